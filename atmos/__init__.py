@@ -1,0 +1,41 @@
+"""atmos: a differentiable renderer of planetary atmospheres.
+
+Single scattering after O'Neil (GPU Gems 2, ch. 16) and Nishita 1993, in JAX: render images
+from Python or the command line, differentiate them with respect to every parameter, and fit
+parameters to images. The pipeline, module by module:
+
+schema (``_schema``) → atmosphere pytree (``_atmosphere``) → camera (``_camera``) →
+integrator (``_integrator``) → rendering (``_render``) → scenes and images (``_scene``,
+``_image``) → command line (``_cli``).
+"""
+
+from ._atmosphere import Atmosphere, load_atmosphere, preset
+from ._camera import Camera, camera_rays
+from ._errors import ImageFileError, InputError, ParameterError, SceneError
+from ._integrator import phase_function
+from ._render import render, render_rays
+from ._schema import PARAMETER_KEYS, PARAMETERS, PRESETS, Parameter, json_schema, markdown_table, parameter
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Atmosphere",
+    "Camera",
+    "ImageFileError",
+    "InputError",
+    "PARAMETERS",
+    "PARAMETER_KEYS",
+    "PRESETS",
+    "Parameter",
+    "ParameterError",
+    "SceneError",
+    "camera_rays",
+    "json_schema",
+    "load_atmosphere",
+    "markdown_table",
+    "parameter",
+    "phase_function",
+    "preset",
+    "render",
+    "render_rays",
+]

@@ -1,0 +1,168 @@
+"""The :class:`Atmosphere` pytree, built from the schema.
+
+Its fields are generated from :data:`atmos.PARAMETERS`, so adding a row to the schema adds a
+field, a JSON key, a JSON-Schema property, a GLSL uniform and a viewer control at once.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import equinox as eqx
+import jax
+import numpy as np
+
+from ._errors import ParameterError
+from ._files import dumps_json, read_json, write_text_atomic
+from ._schema import PARAMETER_KEYS, PARAMETERS, PRESETS
+
+__all__ = ["Atmosphere", "load_atmosphere", "preset"]
+
+
+def _is_traced(value) -> bool:
+    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(value))
+
+
+def _init(self, **fields: Any) -> None:
+    unknown = sorted(set(fields) - set(PARAMETER_KEYS))
+    if unknown:
+        raise ParameterError(unknown[0], f"is not a parameter (known: {', '.join(PARAMETER_KEYS)})")
+    traced = False
+    for p in PARAMETERS:
+        value = fields.get(p.key, p.default)
+        if _is_traced(value):
+            # Inside jit/grad the value is abstract: check its shape, not its bounds.
+            traced = True
+            value = jax.numpy.broadcast_to(jax.numpy.asarray(value), p.shape)
+        else:
+            value = p.check(value)
+        object.__setattr__(self, p.key, value)
+    if not traced and not self.atmosphere_radius > self.planet_radius:
+        raise ParameterError(
+            "atmosphere_radius",
+            f"must be > planet_radius ({float(self.planet_radius):g}), got {float(self.atmosphere_radius):g}",
+        )
+
+
+def _to_dict(self) -> dict[str, float | list[float]]:
+    """The parameters as plain JSON values (floats, lists of 3 floats), in schema order."""
+    out: dict[str, float | list[float]] = {}
+    for p in PARAMETERS:
+        value = np.asarray(getattr(self, p.key), dtype=np.float64)
+        out[p.key] = float(value) if p.shape == () else [float(v) for v in value]
+    return out
+
+
+def _to_json(self, path: str | os.PathLike | None = None, *, indent: int = 2) -> str:
+    """Serialise to JSON (schema keys, full float precision); also write to ``path`` if given.
+
+    The file is written atomically. Floats are printed with Python's shortest round-trip
+    representation, so ``load_atmosphere(path)`` gives back identical values.
+    """
+    text = dumps_json(self.to_dict(), indent=indent)
+    if path is not None:
+        write_text_atomic(path, text)
+    return text
+
+
+def _replace(self, **changes: Any):
+    """A copy with some parameters changed (validated like the constructor)."""
+    return type(self)(**{**{k: getattr(self, k) for k in PARAMETER_KEYS}, **changes})
+
+
+def _from_preset(cls, name: str, **overrides: Any):
+    """Construct from a named preset (``"earth"`` or ``"oneil"``) with optional overrides."""
+    if name not in PRESETS:
+        raise ParameterError("atmosphere", f"unknown preset {name!r} (known: {', '.join(PRESETS)})")
+    return cls(**{**PRESETS[name], **overrides})
+
+
+def _from_dict(cls, data: Any, field: str = "atmosphere"):
+    """Construct from parsed JSON: a preset name, or an object of schema keys.
+
+    An object may name a ``"preset"`` whose values the other keys override.
+    """
+    if isinstance(data, str):
+        return cls.from_preset(data)
+    if not isinstance(data, dict):
+        raise ParameterError(field, f"must be a preset name or an object of parameters, got {type(data).__name__}")
+    data = dict(data)
+    base = data.pop("preset", None)
+    if base is not None:
+        if not isinstance(base, str):
+            raise ParameterError(f"{field}.preset", "must be a preset name")
+        return cls.from_preset(base, **data)
+    return cls(**data)
+
+
+def _docstring() -> str:
+    rows = "\n".join(
+        f"    {p.key} : {'float' if p.shape == () else 'array (3,)'}\n"
+        f"        {p.description} [{p.unit}], valid range {p.bounds_text()}, default {p.default}."
+        for p in PARAMETERS
+    )
+    return f"""Atmosphere parameters: an equinox Module whose fields are JAX pytree leaves.
+
+    Construct with keyword arguments named by the schema; missing keys take the schema
+    default (the ``earth`` preset), unknown keys and out-of-bounds values raise
+    :class:`atmos.ParameterError`. Values are stored as float64 NumPy arrays (converted to
+    the working precision, float32 or float64, when used in JAX); inside ``jax.jit`` or
+    ``jax.grad`` traced values are accepted without bound checks.
+
+    Parameters
+    ----------
+{rows}
+
+    Examples
+    --------
+    >>> import atmos
+    >>> atm = atmos.Atmosphere(g=0.8)
+    >>> float(atm.g), float(atm.H_R)
+    (0.8, 8.0)
+    >>> atmos.Atmosphere(g=1.0)
+    Traceback (most recent call last):
+    ...
+    atmos._errors.ParameterError: g: must be < 1, got 1
+    """
+
+
+def _make_atmosphere_class() -> type:
+    annotations = {p.key: (float if p.shape == () else np.ndarray) for p in PARAMETERS}
+    namespace = {
+        "__annotations__": annotations,
+        "__module__": __name__,
+        "__qualname__": "Atmosphere",
+        "__doc__": _docstring(),
+        "__init__": _init,
+        "to_dict": _to_dict,
+        "to_json": _to_json,
+        "replace": _replace,
+        "from_preset": classmethod(_from_preset),
+        "from_dict": classmethod(_from_dict),
+    }
+    return type("Atmosphere", (eqx.Module,), namespace)
+
+
+Atmosphere = _make_atmosphere_class()
+
+
+def preset(name: str, **overrides: Any) -> Atmosphere:
+    """A named preset atmosphere: ``"earth"`` or ``"oneil"`` (see :data:`atmos.PRESETS`).
+
+    Examples
+    --------
+    >>> import atmos
+    >>> float(atmos.preset("oneil").planet_radius)
+    10.0
+    """
+    return Atmosphere.from_preset(name, **overrides)
+
+
+def load_atmosphere(path: str | os.PathLike) -> Atmosphere:
+    """Load an atmosphere from JSON: a bare parameter object, or any file with an
+    ``"atmosphere"`` entry (a scene, a fit result)."""
+    data = read_json(path)
+    if isinstance(data, dict) and "atmosphere" in data:
+        return Atmosphere.from_dict(data["atmosphere"])
+    return Atmosphere.from_dict(data)

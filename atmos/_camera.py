@@ -1,0 +1,156 @@
+"""A pinhole camera and the rays through its pixel centres."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from ._errors import SceneError
+
+__all__ = ["Camera", "camera_rays"]
+
+MAX_IMAGE_SIDE = 32768
+_CAMERA_KEYS = ("position", "look_at", "up", "fov_deg", "width", "height")
+
+
+def _vector(value, field: str) -> np.ndarray:
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise SceneError(field, f"must be a list of 3 numbers, got {value!r}") from None
+    if array.shape != (3,) or isinstance(value, (str, bytes)):
+        raise SceneError(field, f"must be a list of 3 numbers, got {value!r}")
+    if not np.all(np.isfinite(array)):
+        raise SceneError(field, "must be finite")
+    return array
+
+
+def _image_side(value, field: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) and not (
+        isinstance(value, float) and value.is_integer()
+    ):
+        raise SceneError(field, f"must be a whole number of pixels, got {value!r}")
+    value = int(value)
+    if not 1 <= value <= MAX_IMAGE_SIDE:
+        raise SceneError(field, f"must be between 1 and {MAX_IMAGE_SIDE} pixels, got {value}")
+    return value
+
+
+class Camera(eqx.Module):
+    """Pinhole camera.
+
+    Parameters
+    ----------
+    position
+        Camera centre [km], planet-centred coordinates.
+    look_at
+        A point the camera looks at [km].
+    up
+        Approximate up direction; must not be parallel to the view direction.
+    fov_deg
+        Vertical field of view in degrees, in (0, 180).
+    width, height
+        Image size in pixels (static: part of the compiled shape), 1 to 32768.
+
+    Notes
+    -----
+    Pixel (0, 0) is the top-left; rays go through pixel centres;
+    ``right = normalize(forward × up)`` and the image's up is ``right × forward``.
+
+    Examples
+    --------
+    >>> cam = Camera(position=[0, 0, 20000], look_at=[0, 0, 0], up=[0, 1, 0], fov_deg=45, width=4, height=3)
+    >>> origins, directions = camera_rays(cam)
+    >>> directions.shape
+    (3, 4, 3)
+    """
+
+    position: Float[Array, "3"]
+    look_at: Float[Array, "3"]
+    up: Float[Array, "3"]
+    fov_deg: Float[Array, ""]
+    width: int = eqx.field(static=True)
+    height: int = eqx.field(static=True)
+
+    def __init__(self, position, look_at, up=(0.0, 0.0, 1.0), fov_deg=45.0, width=640, height=480):
+        self.position = _vector(position, "camera.position")
+        self.look_at = _vector(look_at, "camera.look_at")
+        self.up = _vector(up, "camera.up")
+        if isinstance(fov_deg, bool) or not isinstance(fov_deg, (int, float, np.floating, np.integer)):
+            raise SceneError("camera.fov_deg", f"must be a number, got {fov_deg!r}")
+        if not 0 < float(fov_deg) < 180:
+            raise SceneError("camera.fov_deg", f"must be in (0, 180) degrees, got {fov_deg:g}")
+        self.fov_deg = np.float64(fov_deg)
+        self.width = _image_side(width, "camera.width")
+        self.height = _image_side(height, "camera.height")
+        forward = self.look_at - self.position
+        distance = np.linalg.norm(forward)
+        if not distance > 1e-9 * max(1.0, np.linalg.norm(self.position)):
+            raise SceneError("camera.look_at", "must differ from camera.position")
+        norm_up = np.linalg.norm(self.up)
+        if norm_up == 0 or np.linalg.norm(np.cross(forward / distance, self.up / norm_up)) < 1e-6:
+            raise SceneError("camera.up", "must not be zero or parallel to the view direction")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON values."""
+        return {
+            "position": [float(v) for v in self.position],
+            "look_at": [float(v) for v in self.look_at],
+            "up": [float(v) for v in self.up],
+            "fov_deg": float(self.fov_deg),
+            "width": self.width,
+            "height": self.height,
+        }
+
+    @classmethod
+    def from_dict(cls, data: Any) -> Camera:
+        """From parsed JSON; unknown keys are errors."""
+        if not isinstance(data, dict):
+            raise SceneError("camera", "must be an object")
+        unknown = sorted(set(data) - set(_CAMERA_KEYS))
+        if unknown:
+            raise SceneError(f"camera.{unknown[0]}", f"is not a camera field (known: {', '.join(_CAMERA_KEYS)})")
+        for key in ("position", "look_at"):
+            if key not in data:
+                raise SceneError(f"camera.{key}", "is required")
+        return cls(**data)
+
+    def resized(self, width: int | None = None, height: int | None = None) -> Camera:
+        """The same camera with another image size (the vertical fov is kept)."""
+        data = self.to_dict()
+        data["width"] = data["width"] if width is None else width
+        data["height"] = data["height"] if height is None else height
+        return Camera(**data)
+
+
+def _normalize(v):
+    return v / jnp.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def camera_rays(camera: Camera) -> tuple[Float[Array, "H W 3"], Float[Array, "H W 3"]]:
+    """Origins and unit directions of the rays through every pixel centre.
+
+    Returns
+    -------
+    origins, directions
+        Arrays of shape (height, width, 3) in the working precision.
+    """
+    position = jnp.asarray(camera.position)
+    forward = _normalize(jnp.asarray(camera.look_at) - position)
+    right = _normalize(jnp.cross(forward, jnp.asarray(camera.up)))
+    true_up = jnp.cross(right, forward)
+    tan_half = jnp.tan(jnp.asarray(camera.fov_deg) * (math.pi / 360.0))
+    aspect = camera.width / camera.height
+    dtype = forward.dtype
+    u = ((jnp.arange(camera.width, dtype=dtype) + 0.5) / camera.width * 2.0 - 1.0) * tan_half * aspect
+    v = (1.0 - (jnp.arange(camera.height, dtype=dtype) + 0.5) / camera.height * 2.0) * tan_half
+    directions = _normalize(
+        forward + u[None, :, None] * right + v[:, None, None] * true_up
+    )
+    origins = jnp.broadcast_to(position, directions.shape)
+    return origins, directions

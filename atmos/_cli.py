@@ -1,0 +1,157 @@
+"""The ``atmos`` command line.
+
+Every user mistake ends in one line on stderr naming the field and the rule, exit code 2, and
+no output file; a render that is interrupted leaves nothing half-written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from ._errors import InputError
+
+EXIT_BAD_INPUT = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but usage errors are one line and exit 2 like every other bad input."""
+
+    def error(self, message: str):  # noqa: D102 (argparse API)
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
+
+
+def _progress_printer(label: str):
+    """A ``progress(done, total)`` callback that reports on stderr for multi-tile renders."""
+    tty = sys.stderr.isatty()
+    start = time.perf_counter()
+
+    def progress(done: int, total: int) -> None:
+        if total <= 1:
+            return
+        line = f"{label}: {100 * done // total:3d}% ({done}/{total} tiles, {time.perf_counter() - start:.1f} s)"
+        if tty:
+            print("\r" + line, end="\n" if done == total else "", file=sys.stderr, flush=True)
+        elif done == total or done % max(1, total // 4) == 0:
+            print(line, file=sys.stderr, flush=True)
+
+    return progress
+
+
+def _render_scene_to(scene, output: Path, exposure: float, label: str) -> float:
+    from ._image import write_image
+
+    start = time.perf_counter()
+    radiance = scene.render(progress=_progress_printer(label))
+    write_image(output, radiance, scene=scene, exposure=exposure)
+    return time.perf_counter() - start
+
+
+def _cmd_render(args) -> int:
+    from ._atmosphere import load_atmosphere
+    from ._files import check_output_path
+    from ._image import check_image_format
+    from ._scene import load_scene
+
+    output = check_output_path(args.output, "--output")
+    check_image_format(output, "--output")
+    scene = load_scene(args.scene)
+    changes = {}
+    if args.atmosphere is not None:
+        changes["atmosphere"] = load_atmosphere(args.atmosphere)
+    if args.width is not None or args.height is not None:
+        changes["camera"] = scene.camera.resized(args.width, args.height)
+    if args.view_steps is not None:
+        changes["view_steps"] = args.view_steps
+    if args.sun_steps is not None:
+        changes["sun_steps"] = args.sun_steps
+    scene = scene.replace(**changes) if changes else scene
+    seconds = _render_scene_to(scene, output, args.exposure, "render")
+    cam = scene.camera
+    print(f"wrote {output} ({cam.width}×{cam.height}, {scene.view_steps}×{scene.sun_steps} steps, {seconds:.2f} s)")
+    return 0
+
+
+def _cmd_schema(args) -> int:
+    from ._schema import json_schema, markdown_table
+
+    print(markdown_table() if args.markdown else json.dumps(json_schema(), indent=2, ensure_ascii=False))
+    return 0
+
+
+def _cmd_demo(args) -> int:
+    from ._scene import EXAMPLE_SCENES, example_scene
+
+    out = Path(args.output)
+    if out.exists() and not out.is_dir():
+        raise InputError("--output", f"{out} exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    for name in EXAMPLE_SCENES:
+        scene = example_scene(name, width=args.width, height=args.height)
+        scene.to_json(out / f"{name}.json")
+        seconds = _render_scene_to(scene, out / f"{name}.exr", 1.0, name)
+        _render_scene_to(scene, out / f"{name}.png", 1.0, name)
+        print(f"{name:>7}: {out / name}.{{json,exr,png}}  ({args.width}×{args.height}, 16×8 steps, {seconds:.2f} s)")
+    print(f"re-render any of them, e.g.: atmos render {out / 'sunset.json'} -o sunset_hd.png --width 1920 --height 1080")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    parser = _Parser(prog="atmos", description="Differentiable rendering of planetary atmospheres (O'Neil / Nishita single scattering).")
+    parser.add_argument("--version", action="version", version=f"atmos {__version__}")
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    render = commands.add_parser("render", help="render a scene to EXR (linear, scene in the header) or PNG/JPEG (sRGB)")
+    render.add_argument("scene", help="scene JSON, or an EXR written by atmos render")
+    render.add_argument("-o", "--output", required=True, help="output image: .exr/.hdr (linear float) or .png/.jpg/.tif (sRGB)")
+    render.add_argument("--atmosphere", help="replace the scene's atmosphere by this parameter file")
+    render.add_argument("--width", type=int, help="image width in pixels (keeps the vertical fov)")
+    render.add_argument("--height", type=int, help="image height in pixels")
+    render.add_argument("--view-steps", type=int, help="midpoint cells on each view ray (default: the scene's, 16)")
+    render.add_argument("--sun-steps", type=int, help="midpoint cells on each sun ray (default: the scene's, 8)")
+    render.add_argument("--exposure", type=_positive_float, default=1.0, help="radiance multiplier before sRGB encoding (default 1)")
+    render.set_defaults(run=_cmd_render)
+
+    schema = commands.add_parser("schema", help="print the JSON Schema of atmosphere parameter files")
+    schema.add_argument("--markdown", action="store_true", help="print the parameter table (as in the README) instead")
+    schema.set_defaults(run=_cmd_schema)
+
+    demo = commands.add_parser("demo", help="render the example scenes (space, ground, sunset) of the earth preset")
+    demo.add_argument("-o", "--output", default="atmos-demo", help="output folder (default ./atmos-demo)")
+    demo.add_argument("--width", type=int, default=640)
+    demo.add_argument("--height", type=int, default=360)
+    demo.set_defaults(run=_cmd_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``atmos`` console script; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.run(args)
+    except InputError as e:
+        print(f"atmos {args.command}: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"atmos {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

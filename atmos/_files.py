@@ -1,0 +1,127 @@
+"""Strict JSON reading and atomic file writing.
+
+Reading rejects what Python's :mod:`json` would silently accept (``NaN``/``Infinity``
+literals, duplicate keys). Writing goes to a temporary file in the destination folder and is
+renamed into place, so an interrupted write never leaves a half-written file and an existing
+file is only replaced by a complete new one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+from ._errors import InputError
+
+__all__ = ["read_json", "loads_json", "dumps_json", "atomic_path", "write_text_atomic", "check_output_path"]
+
+
+def _reject_constant(name: str):
+    raise ValueError(f"{name} is not valid JSON (numbers must be finite)")
+
+
+def _no_duplicates(pairs):
+    out = {}
+    for key, value in pairs:
+        if key in out:
+            raise ValueError(f"duplicate key {key!r}")
+        out[key] = value
+    return out
+
+
+def loads_json(text: str, field: str):
+    """Parse JSON text strictly; :class:`InputError` naming ``field`` on failure."""
+    try:
+        return json.loads(text, parse_constant=_reject_constant, object_pairs_hook=_no_duplicates)
+    except json.JSONDecodeError as e:
+        raise InputError(field, f"is not valid JSON ({e.msg} at line {e.lineno} column {e.colno})") from None
+    except ValueError as e:
+        raise InputError(field, str(e)) from None
+
+
+def dumps_json(obj, indent: int = 2) -> str:
+    """JSON text with objects indented and lists of numbers kept on one line."""
+
+    def encode(value, depth: int) -> str:
+        pad = " " * (indent * (depth + 1))
+        if isinstance(value, dict):
+            if not value:
+                return "{}"
+            items = [f"{pad}{json.dumps(k)}: {encode(v, depth + 1)}" for k, v in value.items()]
+            return "{\n" + ",\n".join(items) + "\n" + " " * (indent * depth) + "}"
+        if isinstance(value, (list, tuple)) and any(isinstance(v, (dict, list, tuple)) for v in value):
+            items = [f"{pad}{encode(v, depth + 1)}" for v in value]
+            return "[\n" + ",\n".join(items) + "\n" + " " * (indent * depth) + "]"
+        return json.dumps(value, allow_nan=False)
+
+    return encode(obj, 0) + "\n"
+
+
+def read_json(path: str | os.PathLike, field: str | None = None):
+    """Read and strictly parse a JSON file."""
+    path = Path(path)
+    field = field or str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(field, "file does not exist") from None
+    except IsADirectoryError:
+        raise InputError(field, "is a directory, expected a JSON file") from None
+    except UnicodeDecodeError:
+        raise InputError(field, "is not a UTF-8 text file") from None
+    except OSError as e:
+        raise InputError(field, f"cannot be read ({e.strerror})") from None
+    if not text.strip():
+        raise InputError(field, "is empty, expected JSON")
+    return loads_json(text, field)
+
+
+def check_output_path(path: str | os.PathLike, field: str = "output") -> Path:
+    """Check, before any work is done, that ``path`` can be written."""
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if path.is_dir():
+        raise InputError(field, f"{path} is a directory, expected a file name")
+    if not folder.is_dir():
+        raise InputError(field, f"folder {folder} does not exist")
+    if not os.access(folder, os.W_OK):
+        raise InputError(field, f"folder {folder} is not writable")
+    return path
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; rename it onto ``path`` on success.
+
+    The temporary name keeps the extension, so format-sniffing writers (OpenImageIO) pick
+    the right format. On any exception the temporary file is removed and ``path`` is
+    untouched.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent or ".")
+    os.close(fd)
+    tmp_path = Path(tmp)
+    os.chmod(tmp_path, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual mode
+    try:
+        yield tmp_path
+        os.replace(tmp_path, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp_path.unlink()
+        raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to ``path`` atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")

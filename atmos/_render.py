@@ -1,0 +1,232 @@
+"""Rendering rays and images: jit-compiled, vmapped per ray, tiled for bounded memory."""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float
+
+from ._atmosphere import Atmosphere, _is_traced
+from ._camera import Camera, camera_rays
+from ._errors import SceneError
+from ._integrator import integrate_ray
+from ._schema import PARAMETER_KEYS
+
+__all__ = ["render_rays", "render", "check_steps", "check_sun_direction", "DEFAULT_TILE_SIZE"]
+
+#: Rays per compiled tile in :func:`render`; bounds the working set (about
+#: tile × view_steps × sun_steps × 4 bytes per live intermediate).
+DEFAULT_TILE_SIZE = 1 << 14
+MAX_STEPS = 4096
+
+
+def check_steps(view_steps, sun_steps) -> tuple[int, int]:
+    """Validate step counts: whole numbers in [1, 4096]."""
+    for name, value in (("view_steps", view_steps), ("sun_steps", sun_steps)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise SceneError(name, f"must be a whole number, got {value!r}")
+        if not 1 <= value <= MAX_STEPS:
+            raise SceneError(name, f"must be between 1 and {MAX_STEPS}, got {value}")
+    return int(view_steps), int(sun_steps)
+
+
+def check_sun_direction(sun_direction) -> np.ndarray:
+    """Validate a concrete sun direction and return it as float64 (not normalised: the
+    renderer normalises, and a scene keeps the vector it was given)."""
+    try:
+        s = np.asarray(sun_direction, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise SceneError("sun_direction", f"must be a list of 3 numbers, got {sun_direction!r}") from None
+    if s.shape != (3,):
+        raise SceneError("sun_direction", f"must be a list of 3 numbers, got shape {list(s.shape)}")
+    if not np.all(np.isfinite(s)):
+        raise SceneError("sun_direction", "must be finite")
+    if not np.linalg.norm(s) > 0:
+        raise SceneError("sun_direction", "must not be the zero vector")
+    return s
+
+
+def _params(atmosphere: Atmosphere, dtype) -> dict[str, Array]:
+    return {k: jnp.asarray(getattr(atmosphere, k), dtype=dtype) for k in PARAMETER_KEYS}
+
+
+@functools.partial(jax.jit, static_argnames=("view_steps", "sun_steps"))
+def _render_rays_jit(atmosphere, origins, directions, sun, view_steps, sun_steps):
+    dtype = directions.dtype
+    params = _params(atmosphere, dtype)
+    sun = sun.astype(dtype)
+    sun = sun / jnp.linalg.norm(sun)
+    one_ray = functools.partial(integrate_ray, params, sun=sun, view_steps=view_steps, sun_steps=sun_steps)
+    return jax.vmap(lambda o, d: one_ray(o, d))(origins.astype(dtype), directions)
+
+
+def _float_dtype():
+    return jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+
+
+def _check_origins_outside(atmosphere: Atmosphere, origins) -> None:
+    if _is_traced(origins) or _is_traced(atmosphere.planet_radius):
+        return
+    r = np.linalg.norm(np.asarray(origins, dtype=np.float64).reshape(-1, 3), axis=-1)
+    if r.size and np.min(r) <= float(atmosphere.planet_radius):
+        raise SceneError(
+            "camera.position",
+            f"is inside the planet (distance {np.min(r):g} km from the centre, "
+            f"planet_radius {float(atmosphere.planet_radius):g} km)",
+        )
+
+
+def render_rays(
+    atmosphere: Atmosphere,
+    origins: Float[ArrayLike, "N 3"],
+    directions: Float[ArrayLike, "N 3"],
+    sun_direction: Float[ArrayLike, "3"],
+    *,
+    view_steps: int = 16,
+    sun_steps: int = 8,
+    return_transmittance: bool = False,
+):
+    """Radiance along each ray (jit-compiled, vmapped per ray, differentiable).
+
+    Parameters
+    ----------
+    atmosphere
+        The atmosphere; derivatives with respect to any of its fields are exact
+        (``jax.jacfwd`` / ``jax.grad`` through the quadrature).
+    origins
+        (N, 3) ray origins [km], outside the planet (in space or inside the atmosphere).
+    directions
+        (N, 3) unit view directions.
+    sun_direction
+        (3,) direction towards the sun; normalised here.
+    view_steps, sun_steps
+        Midpoint cells on each view segment and each sun ray, 1 to 4096.
+    return_transmittance
+        Also return the (N, 3) transmittance of the background along each ray
+        (1 for misses, 0 where the planet is hit) for compositing.
+
+    Returns
+    -------
+    (N, 3) linear RGB radiance, or ``(radiance, transmittance)``.
+
+    Examples
+    --------
+    >>> import atmos, numpy as np
+    >>> atm = atmos.preset("earth")
+    >>> up = np.array([[0.0, 0.0, 1.0]])
+    >>> sky = atmos.render_rays(atm, np.array([[0.0, 0.0, 6360.001]]), up, [0.0, 0.0, 1.0])
+    >>> bool(sky[0, 2] > sky[0, 0])  # the zenith sky at noon is blue
+    True
+    """
+    view_steps, sun_steps = check_steps(view_steps, sun_steps)
+    if not _is_traced(sun_direction):
+        sun_direction = check_sun_direction(sun_direction)
+    dtype = _float_dtype()
+    origins = jnp.asarray(origins, dtype=dtype)
+    directions = jnp.asarray(directions, dtype=dtype)
+    if origins.ndim != 2 or origins.shape[-1] != 3 or directions.shape != origins.shape:
+        raise SceneError("origins", f"origins and directions must both be (N, 3), got {origins.shape} and {directions.shape}")
+    _check_origins_outside(atmosphere, origins)
+    radiance, transmittance = _render_rays_jit(
+        atmosphere, origins, directions, jnp.asarray(sun_direction, dtype=dtype), view_steps, sun_steps
+    )
+    return (radiance, transmittance) if return_transmittance else radiance
+
+
+def _hits_sphere(origins: np.ndarray, directions: np.ndarray, radius: float) -> np.ndarray:
+    """Rays that meet the sphere ahead of their origin, with a small margin (NumPy, float64)."""
+    b = np.einsum("ij,ij->i", origins, directions)
+    c = np.einsum("ij,ij->i", origins, origins) - radius * radius
+    disc = b * b - c
+    # The margin keeps rays that the working precision might call grazing hits.
+    margin = 1e-6 * radius * radius
+    return (disc > -margin) & (-b + np.sqrt(np.maximum(disc, 0.0)) > -1e-6 * radius)
+
+
+def render(
+    atmosphere: Atmosphere,
+    camera: Camera,
+    sun_direction: Float[ArrayLike, "3"],
+    *,
+    view_steps: int = 16,
+    sun_steps: int = 8,
+    return_transmittance: bool = False,
+    tile_size: int = DEFAULT_TILE_SIZE,
+    progress: Callable[[int, int], None] | None = None,
+):
+    """Render an image, in tiles so memory stays bounded for any size.
+
+    With a concrete atmosphere only the rays that meet the atmosphere are integrated (the
+    rest are black with transmittance 1). Under ``jax.jit``/``jax.grad`` every ray is
+    integrated, in tiles through :func:`jax.lax.map`, so the result is differentiable.
+
+    Parameters
+    ----------
+    atmosphere, sun_direction, view_steps, sun_steps, return_transmittance
+        As for :func:`render_rays`.
+    camera
+        The pinhole camera; fixes the image size.
+    tile_size
+        Rays per compiled tile.
+    progress
+        Called as ``progress(tiles_done, tiles_total)`` after each tile (concrete path).
+
+    Returns
+    -------
+    (height, width, 3) radiance, or ``(radiance, transmittance)``.
+    """
+    view_steps, sun_steps = check_steps(view_steps, sun_steps)
+    origins, directions = camera_rays(camera)
+    shape = directions.shape
+    origins = origins.reshape(-1, 3)
+    directions = directions.reshape(-1, 3)
+    _check_origins_outside(atmosphere, camera.position[None])
+    steps = dict(view_steps=view_steps, sun_steps=sun_steps, return_transmittance=True)
+    n = origins.shape[0]
+
+    if _is_traced(atmosphere) or _is_traced(sun_direction):
+        tiles = -(-n // tile_size)
+        pad = tiles * tile_size - n
+        o = jnp.pad(origins, ((0, pad), (0, 0)), mode="edge").reshape(tiles, tile_size, 3)
+        d = jnp.pad(directions, ((0, pad), (0, 0)), mode="edge").reshape(tiles, tile_size, 3)
+        radiance, transmittance = jax.lax.map(
+            lambda od: render_rays(atmosphere, od[0], od[1], sun_direction, **steps), (o, d)
+        )
+        radiance = radiance.reshape(-1, 3)[:n].reshape(shape)
+        transmittance = transmittance.reshape(-1, 3)[:n].reshape(shape)
+    else:
+        np_dtype = np.dtype(_float_dtype())
+        o_np = np.asarray(origins)
+        d_np = np.asarray(directions)
+        active = np.flatnonzero(_hits_sphere(o_np.astype(np.float64), d_np.astype(np.float64), float(atmosphere.atmosphere_radius)))
+        radiance = np.zeros((n, 3), np_dtype)
+        transmittance = np.ones((n, 3), np_dtype)
+        tiles = -(-active.size // tile_size)
+        pending = []
+        for k in range(tiles):
+            index = active[k * tile_size : (k + 1) * tile_size]
+            # Pad every tile to the same size so one compiled program serves them all.
+            padded = np.pad(index, (0, tile_size - index.size), mode="edge")
+            pending.append((index, render_rays(atmosphere, o_np[padded], d_np[padded], sun_direction, **steps)))
+            # Keep at most two tiles in flight: dispatch is asynchronous.
+            if len(pending) > 1:
+                _store(pending.pop(0), radiance, transmittance)
+                if progress is not None:
+                    progress(k, tiles)
+        for item in pending:
+            _store(item, radiance, transmittance)
+        if progress is not None and tiles:
+            progress(tiles, tiles)
+        radiance = jnp.asarray(radiance.reshape(shape))
+        transmittance = jnp.asarray(transmittance.reshape(shape))
+    return (radiance, transmittance) if return_transmittance else radiance
+
+
+def _store(item, radiance: np.ndarray, transmittance: np.ndarray) -> None:
+    index, (rad, trans) = item
+    radiance[index] = np.asarray(rad)[: index.size]
+    transmittance[index] = np.asarray(trans)[: index.size]

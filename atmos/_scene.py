@@ -1,0 +1,163 @@
+"""Scenes: an atmosphere, a camera, a sun direction and step counts, as one JSON document.
+
+A scene file looks like::
+
+    {"atmosphere": "earth" | {"K_R": ..., ...} | {"preset": "earth", "g": 0.8},
+     "camera": {"position": [...], "look_at": [...], "up": [...], "fov_deg": 45,
+                "width": 640, "height": 480},
+     "sun_direction": [1, 0.3, 0.5], "view_steps": 16, "sun_steps": 8}
+
+``view_steps`` and ``sun_steps`` are optional (16 and 8). Unknown keys are errors. An EXR
+written by ``atmos render`` carries its scene in its header and can stand in for the file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._atmosphere import Atmosphere
+from ._camera import Camera
+from ._errors import SceneError
+from ._files import dumps_json, read_json, write_text_atomic
+from ._render import check_steps, check_sun_direction, render
+
+__all__ = ["Scene", "load_scene", "SCENE_FORMAT_VERSION"]
+
+SCENE_FORMAT_VERSION = 1
+_SCENE_KEYS = ("atmosphere", "camera", "sun_direction", "view_steps", "sun_steps", "version", "atmos_version")
+
+
+@dataclasses.dataclass(frozen=True)
+class Scene:
+    """Everything needed to render an image.
+
+    Examples
+    --------
+    >>> import atmos
+    >>> scene = atmos.Scene.from_dict({"atmosphere": "earth",
+    ...     "camera": {"position": [0, 0, 20000], "look_at": [0, 0, 0], "up": [0, 1, 0],
+    ...                "fov_deg": 40, "width": 8, "height": 8},
+    ...     "sun_direction": [1, 0, 0]})
+    >>> scene.render().shape
+    (8, 8, 3)
+    """
+
+    atmosphere: Atmosphere
+    camera: Camera
+    sun_direction: np.ndarray
+    view_steps: int = 16
+    sun_steps: int = 8
+
+    def __post_init__(self):
+        object.__setattr__(self, "sun_direction", check_sun_direction(self.sun_direction))
+        check_steps(self.view_steps, self.sun_steps)
+        r = float(np.linalg.norm(self.camera.position))
+        if not r > float(self.atmosphere.planet_radius):
+            raise SceneError(
+                "camera.position",
+                f"is inside the planet ({r:g} km from the centre, planet_radius "
+                f"{float(self.atmosphere.planet_radius):g} km)",
+            )
+
+    def render(self, **kwargs):
+        """:func:`atmos.render` of this scene (keyword arguments are passed on)."""
+        kwargs = {"view_steps": self.view_steps, "sun_steps": self.sun_steps, **kwargs}
+        return render(self.atmosphere, self.camera, self.sun_direction, **kwargs)
+
+    def replace(self, **changes) -> Scene:
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON values, including the format and package versions."""
+        from . import __version__
+
+        return {
+            "atmosphere": self.atmosphere.to_dict(),
+            "camera": self.camera.to_dict(),
+            "sun_direction": [float(v) for v in self.sun_direction],
+            "view_steps": self.view_steps,
+            "sun_steps": self.sun_steps,
+            "version": SCENE_FORMAT_VERSION,
+            "atmos_version": __version__,
+        }
+
+    def to_json(self, path: str | os.PathLike | None = None) -> str:
+        """Serialise; also write atomically to ``path`` if given."""
+        text = dumps_json(self.to_dict())
+        if path is not None:
+            write_text_atomic(path, text)
+        return text
+
+    @classmethod
+    def from_dict(cls, data: Any) -> Scene:
+        """From parsed JSON (see the module docstring)."""
+        if not isinstance(data, dict):
+            raise SceneError("scene", "must be a JSON object")
+        unknown = sorted(set(data) - set(_SCENE_KEYS))
+        if unknown:
+            raise SceneError(unknown[0], f"is not a scene field (known: {', '.join(_SCENE_KEYS[:5])})")
+        for key in ("atmosphere", "camera", "sun_direction"):
+            if key not in data:
+                raise SceneError(key, "is required")
+        version = data.get("version", SCENE_FORMAT_VERSION)
+        if version != SCENE_FORMAT_VERSION:
+            raise SceneError("version", f"must be {SCENE_FORMAT_VERSION}, got {version!r}")
+        return cls(
+            atmosphere=Atmosphere.from_dict(data["atmosphere"]),
+            camera=Camera.from_dict(data["camera"]),
+            sun_direction=data["sun_direction"],
+            view_steps=data.get("view_steps", 16),
+            sun_steps=data.get("sun_steps", 8),
+        )
+
+
+def load_scene(path: str | os.PathLike) -> Scene:
+    """Load a scene from a JSON file, or from the header of an EXR written by atmos."""
+    path = Path(path)
+    if path.suffix.lower() == ".exr":
+        from ._image import read_image
+
+        _, scene = read_image(path)
+        if scene is None:
+            raise SceneError(str(path), "carries no atmos scene in its header")
+        return scene
+    return Scene.from_dict(read_json(path))
+
+
+def example_scene(name: str, *, width: int = 320, height: int = 180, atmosphere: Atmosphere | None = None) -> Scene:
+    """A ready-made scene of the ``earth`` preset (or of ``atmosphere``).
+
+    Parameters
+    ----------
+    name
+        ``"space"``: the whole planet from 21 896 km, the framing of the reference report's
+        timing (disc ~800 px across at 1920×1080); ``"ground"``: the sky from 2 m above
+        the surface at mid-morning; ``"sunset"``: the same view towards a sun on the horizon.
+    width, height
+        Image size in pixels.
+    atmosphere
+        Scene atmosphere; positions scale with its planet radius.
+    """
+    atmosphere = atmosphere if atmosphere is not None else Atmosphere.from_preset("earth")
+    R_p = float(atmosphere.planet_radius)
+    R_a = float(atmosphere.atmosphere_radius)
+    eye = R_p + 2e-3 * R_p / 6360.0  # 2 m above an Earth-sized planet
+    if name == "space":
+        camera = {"position": [0.0, 0.0, 21896.0 * R_p / 6360.0], "look_at": [0, 0, 0], "up": [0, 1, 0], "fov_deg": 45.0}
+        sun = [1.0, 0.3, 0.5]
+    elif name in ("ground", "sunset"):
+        camera = {"position": [0.0, 0.0, eye], "look_at": [0.0, R_a - R_p, eye + 0.35 * (R_a - R_p)], "up": [0, 0, 1], "fov_deg": 70.0}
+        sun = [0.4, 0.6, 0.7] if name == "ground" else [0.0, 1.0, 0.02]
+    else:
+        raise SceneError("scene", f"unknown example scene {name!r} (known: space, ground, sunset)")
+    camera = Camera(**camera, width=width, height=height)
+    return Scene(atmosphere=atmosphere, camera=camera, sun_direction=sun)
+
+
+EXAMPLE_SCENES = ("space", "ground", "sunset")

@@ -1,0 +1,276 @@
+"""The parameter schema: the single source of truth for every atmosphere parameter.
+
+Each :class:`Parameter` row says what a value is (key, shape, unit, description), which
+values are valid (bounds, open or closed), its default, and how an optimiser should see it
+(an unconstrained reparameterisation). Everything else is derived from :data:`PARAMETERS`:
+the :class:`atmos.Atmosphere` pytree and its validation, JSON load/save, the JSON Schema
+printed by ``atmos schema``, the README's parameter table, the fit's reparameterisation,
+the GLSL uniforms and the viewer's controls.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Literal
+
+import numpy as np
+
+from ._errors import ParameterError
+
+__all__ = [
+    "Parameter",
+    "PARAMETERS",
+    "PARAMETER_KEYS",
+    "PRESETS",
+    "parameter",
+    "json_schema",
+    "markdown_table",
+]
+
+Transform = Literal["log", "tanh", "identity"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Parameter:
+    """One row of the schema.
+
+    Attributes
+    ----------
+    key
+        JSON key, Python attribute and (prefixed) GLSL uniform name.
+    shape
+        ``()`` for a scalar, ``(3,)`` for a per-RGB-channel vector.
+    unit
+        Physical unit, ``"–"`` for dimensionless.
+    lower, upper
+        Bounds; ``None`` means unbounded on that side.
+    lower_open, upper_open
+        Whether the bound itself is excluded.
+    default
+        Default value (the ``earth`` preset's).
+    description
+        One line for docs, help texts and the viewer.
+    transform
+        How a fitter maps the value ``x`` to an unconstrained ``u``: ``"log"``
+        (``x = lower + exp(u)``), ``"tanh"`` (``x = mid + half_width·tanh(u)``, for a
+        bounded open interval) or ``"identity"``.
+    slider
+        A sensible (min, max) range for interactive controls; the bounds where finite.
+    """
+
+    key: str
+    shape: tuple[int, ...]
+    unit: str
+    lower: float | None
+    upper: float | None
+    lower_open: bool
+    upper_open: bool
+    default: float | tuple[float, ...]
+    description: str
+    transform: Transform
+    slider: tuple[float, float]
+
+    @property
+    def size(self) -> int:
+        """Number of scalar components (1 or 3)."""
+        return int(np.prod(self.shape, dtype=int))
+
+    def bounds_text(self) -> str:
+        """The valid range in interval notation, e.g. ``(-1, 1)`` or ``[0, ∞)``."""
+        lo = "-∞" if self.lower is None else f"{self.lower:g}"
+        hi = "∞" if self.upper is None else f"{self.upper:g}"
+        left = "(" if self.lower is None or self.lower_open else "["
+        right = ")" if self.upper is None or self.upper_open else "]"
+        return f"{left}{lo}, {hi}{right}"
+
+    def check(self, value) -> np.ndarray:
+        """Validate ``value`` and return it as a float64 array of :attr:`shape`.
+
+        Raises
+        ------
+        ParameterError
+            Naming the key and the rule that was broken.
+        """
+        if isinstance(value, bool) or isinstance(value, str) or value is None:
+            raise ParameterError(self.key, f"must be {self._kind()}, got {value!r}")
+        try:
+            array = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ParameterError(self.key, f"must be {self._kind()}, got {value!r}") from None
+        if self.shape == (3,) and array.shape == ():
+            # A scalar for an RGB parameter means "the same in every channel".
+            array = np.full(3, float(array))
+        if array.shape != self.shape:
+            raise ParameterError(
+                self.key, f"must be {self._kind()}, got shape {list(array.shape)}"
+            )
+        if not np.all(np.isfinite(array)):
+            raise ParameterError(self.key, f"must be finite, got {_fmt(array)}")
+        if self.lower is not None:
+            bad = array <= self.lower if self.lower_open else array < self.lower
+            if np.any(bad):
+                op = ">" if self.lower_open else ">="
+                raise ParameterError(self.key, f"must be {op} {self.lower:g}, got {_fmt(array)}")
+        if self.upper is not None:
+            bad = array >= self.upper if self.upper_open else array > self.upper
+            if np.any(bad):
+                op = "<" if self.upper_open else "<="
+                raise ParameterError(self.key, f"must be {op} {self.upper:g}, got {_fmt(array)}")
+        return array
+
+    def _kind(self) -> str:
+        return "a number" if self.shape == () else "a number or a list of 3 numbers (RGB)"
+
+    # -- reparameterisation for optimisers -------------------------------------------
+
+    def to_unconstrained(self, x):
+        """Map a valid value to the unconstrained space (works on NumPy and JAX arrays)."""
+        xp = _namespace(x)
+        if self.transform == "log":
+            return xp.log(x - (self.lower or 0.0))
+        if self.transform == "tanh":
+            mid, half = self._mid_half()
+            return xp.arctanh((x - mid) / half)
+        return x
+
+    def from_unconstrained(self, u):
+        """Inverse of :meth:`to_unconstrained`: any finite ``u`` gives a valid value."""
+        xp = _namespace(u)
+        if self.transform == "log":
+            return (self.lower or 0.0) + xp.exp(u)
+        if self.transform == "tanh":
+            mid, half = self._mid_half()
+            return mid + half * xp.tanh(u)
+        return u
+
+    def _mid_half(self) -> tuple[float, float]:
+        assert self.lower is not None and self.upper is not None
+        return 0.5 * (self.lower + self.upper), 0.5 * (self.upper - self.lower)
+
+
+def _namespace(x):
+    import jax.numpy as jnp
+
+    return np if isinstance(x, (np.ndarray, np.generic, float, int)) else jnp
+
+
+def _fmt(array: np.ndarray) -> str:
+    return f"{float(array):g}" if array.shape == () else "[" + ", ".join(f"{v:g}" for v in array) + "]"
+
+
+def _positive(key, unit, default, description, slider, shape=()):
+    return Parameter(key, shape, unit, 0.0, None, True, False, default, description, "log", slider)
+
+
+def _non_negative(key, unit, default, description, slider, shape=()):
+    # Zero is valid (it switches a term off); a log reparameterisation approaches it.
+    return Parameter(key, shape, unit, 0.0, None, False, False, default, description, "log", slider)
+
+
+# Earth: Rayleigh β_R(550 nm) = 13.558e-3 km⁻¹ and Mie β_M = 3.996e-3 km⁻¹ (Bruneton &
+# Neyret 2008), converted to O'Neil's constants through β_R(λ) = 4π K_R / λ⁴, β_M = 4π K_M.
+EARTH_K_R = 13.558e-3 * 0.55**4 / (4 * math.pi)
+EARTH_K_M = 3.996e-3 / (4 * math.pi)
+
+#: The schema, in display order.
+PARAMETERS: tuple[Parameter, ...] = (
+    _positive("planet_radius", "km", 6360.0, "surface sphere radius R_p, centred at the origin", (1.0, 10000.0)),
+    _positive("atmosphere_radius", "km", 6420.0, "top of the atmosphere R_a (must exceed planet_radius)", (1.0, 10500.0)),
+    _non_negative("K_R", "km⁻¹·µm⁴", EARTH_K_R, "Rayleigh constant: β_R(λ) = 4π·K_R/λ⁴", (0.0, 1e-3)),
+    _non_negative("K_M", "km⁻¹", EARTH_K_M, "Mie constant: β_M = 4π·K_M (no λ dependence)", (0.0, 5e-3)),
+    Parameter("g", (), "–", -1.0, 1.0, True, True, 0.76, "Mie asymmetry; g > 0 scatters forward", "tanh", (-0.99, 0.99)),
+    _positive("H_R", "km", 8.0, "Rayleigh scale height: density exp(−h/H_R)", (0.1, 30.0)),
+    _positive("H_M", "km", 1.2, "Mie scale height: density exp(−h/H_M)", (0.1, 10.0)),
+    _positive("wavelengths", "µm", (0.680, 0.550, 0.440), "wavelength of each RGB channel", (0.38, 0.78), (3,)),
+    _non_negative("sun_intensity", "–", (20.0, 20.0, 20.0), "sun radiance scale I_s per channel", (0.0, 100.0), (3,)),
+    _non_negative("surface_color", "–", (0.0, 0.0, 0.0), "constant surface radiance I_e per channel", (0.0, 1.0), (3,)),
+)
+
+PARAMETER_KEYS: tuple[str, ...] = tuple(p.key for p in PARAMETERS)
+_BY_KEY = {p.key: p for p in PARAMETERS}
+
+#: Named parameter sets. ``oneil`` is GPU Gems 2 ch. 16's demo, in its own length unit
+#: (planet radius 10): its K are per atmosphere thickness (fScale = 1/(R_a − R_p) = 4), so
+#: ours are K/0.25; its single scale depth 0.25 of the thickness gives H = 0.0625; its
+#: Mie g = −0.99 uses cos between the sun and the ray *towards the camera*, which is
+#: g = +0.99 in our convention (cos between the sun and the view direction).
+PRESETS: dict[str, dict[str, object]] = {
+    "earth": {p.key: p.default for p in PARAMETERS},
+    "oneil": {
+        "planet_radius": 10.0,
+        "atmosphere_radius": 10.25,
+        "K_R": 0.0025 / 0.25,
+        "K_M": 0.0010 / 0.25,
+        "g": 0.99,
+        "H_R": 0.25 * 0.25,
+        "H_M": 0.25 * 0.25,
+        "wavelengths": (0.650, 0.570, 0.475),
+        "sun_intensity": (20.0, 20.0, 20.0),
+        "surface_color": (0.0, 0.0, 0.0),
+    },
+}
+
+
+def parameter(key: str) -> Parameter:
+    """The schema row for ``key``; :class:`ParameterError` if there is none."""
+    try:
+        return _BY_KEY[key]
+    except KeyError:
+        raise ParameterError(key, f"is not a parameter (known: {', '.join(PARAMETER_KEYS)})") from None
+
+
+def _json_property(p: Parameter) -> dict:
+    number: dict[str, object] = {"type": "number"}
+    if p.lower is not None:
+        number["exclusiveMinimum" if p.lower_open else "minimum"] = p.lower
+    if p.upper is not None:
+        number["exclusiveMaximum" if p.upper_open else "maximum"] = p.upper
+    prop: dict[str, object]
+    if p.shape == ():
+        prop = dict(number)
+    else:
+        prop = {
+            "oneOf": [
+                {"type": "array", "items": number, "minItems": p.size, "maxItems": p.size},
+                number,
+            ]
+        }
+    prop["description"] = f"{p.description} [{p.unit}]"
+    prop["default"] = list(p.default) if isinstance(p.default, tuple) else p.default
+    return prop
+
+
+def json_schema() -> dict:
+    """JSON Schema (draft 2020-12) of an atmosphere parameter file.
+
+    Keys may be omitted (they take the schema default); unknown keys are errors. The
+    cross-field rule ``atmosphere_radius > planet_radius`` cannot be expressed in JSON
+    Schema and is checked by :class:`atmos.Atmosphere`.
+
+    Examples
+    --------
+    >>> schema = json_schema()
+    >>> schema["properties"]["g"]["exclusiveMaximum"]
+    1.0
+    """
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "$id": "https://github.com/atmos/atmos/atmosphere.schema.json",
+        "title": "atmos atmosphere parameters",
+        "type": "object",
+        "additionalProperties": False,
+        "properties": {p.key: _json_property(p) for p in PARAMETERS},
+    }
+
+
+def markdown_table() -> str:
+    """The parameter table of the README, generated from the schema."""
+    rows = ["| key | shape | unit | valid range | default (earth) | fit transform | meaning |", "|---|---|---|---|---|---|---|"]
+    for p in PARAMETERS:
+        default = ", ".join(f"{v:.4g}" for v in p.default) if isinstance(p.default, tuple) else f"{p.default:.4g}"
+        shape = "scalar" if p.shape == () else "RGB"
+        rows.append(
+            f"| `{p.key}` | {shape} | {p.unit} | {p.bounds_text()} | {default} | {p.transform} | {p.description} |"
+        )
+    return "\n".join(rows)
