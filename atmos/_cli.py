@@ -35,35 +35,36 @@ def _positive_float(text: str) -> float:
 
 
 def _progress_printer(label: str):
-    """A ``progress(done, total)`` callback that reports on stderr for multi-tile renders."""
+    """A ``progress(done, total)`` callback for stderr; silent for renders under a second."""
     tty = sys.stderr.isatty()
     start = time.perf_counter()
+    shown = [False]
 
     def progress(done: int, total: int) -> None:
-        if total <= 1:
+        elapsed = time.perf_counter() - start
+        if total <= 1 or (elapsed < 1.0 and not shown[0]):
             return
-        line = f"{label}: {100 * done // total:3d}% ({done}/{total} tiles, {time.perf_counter() - start:.1f} s)"
+        shown[0] = True
+        line = f"{label}: {100 * done // total:3d}% ({done}/{total} tiles, {elapsed:.1f} s)"
         if tty:
             print("\r" + line, end="\n" if done == total else "", file=sys.stderr, flush=True)
-        elif done == total or done % max(1, total // 4) == 0:
+        elif done == total or done % max(1, total // 10) == 0:
             print(line, file=sys.stderr, flush=True)
 
     return progress
 
 
-def _render_scene_to(scene, output: Path, exposure: float, label: str) -> float:
-    from ._image import write_image
-
+def _render_scene(scene, label: str):
+    """Render with progress; returns (radiance, seconds)."""
     start = time.perf_counter()
     radiance = scene.render(progress=_progress_printer(label))
-    write_image(output, radiance, scene=scene, exposure=exposure)
-    return time.perf_counter() - start
+    return radiance, time.perf_counter() - start
 
 
 def _cmd_render(args) -> int:
     from ._atmosphere import load_atmosphere
     from ._files import check_output_path
-    from ._image import check_image_format
+    from ._image import check_image_format, write_image
     from ._scene import load_scene
 
     output = check_output_path(args.output, "--output")
@@ -79,7 +80,8 @@ def _cmd_render(args) -> int:
     if args.sun_steps is not None:
         changes["sun_steps"] = args.sun_steps
     scene = scene.replace(**changes) if changes else scene
-    seconds = _render_scene_to(scene, output, args.exposure, "render")
+    radiance, seconds = _render_scene(scene, "render")
+    write_image(output, radiance, scene=scene, exposure=args.exposure)
     cam = scene.camera
     print(f"wrote {output} ({cam.width}×{cam.height}, {scene.view_steps}×{scene.sun_steps} steps, {seconds:.2f} s)")
     return 0
@@ -93,6 +95,7 @@ def _cmd_schema(args) -> int:
 
 
 def _cmd_demo(args) -> int:
+    from ._image import write_image
     from ._scene import EXAMPLE_SCENES, example_scene
 
     out = Path(args.output)
@@ -102,8 +105,9 @@ def _cmd_demo(args) -> int:
     for name in EXAMPLE_SCENES:
         scene = example_scene(name, width=args.width, height=args.height)
         scene.to_json(out / f"{name}.json")
-        seconds = _render_scene_to(scene, out / f"{name}.exr", 1.0, name)
-        _render_scene_to(scene, out / f"{name}.png", 1.0, name)
+        radiance, seconds = _render_scene(scene, name)
+        write_image(out / f"{name}.exr", radiance, scene=scene)
+        write_image(out / f"{name}.png", radiance, scene=scene)
         print(f"{name:>7}: {out / name}.{{json,exr,png}}  ({args.width}×{args.height}, 16×8 steps, {seconds:.2f} s)")
     print(f"re-render any of them, e.g.: atmos render {out / 'sunset.json'} -o sunset_hd.png --width 1920 --height 1080")
     return 0
