@@ -137,9 +137,15 @@ def integrate_ray(
     length = jnp.where(hit_atmosphere, t_end - t_near, 0.0)
     ds = length / view_steps
 
-    t = t_near + length * _midpoints(view_steps, dtype)  # (V,)
-    # |x|² = |o + t d|² = |o|² + t(2 o·d + t): no vector arithmetic per sample.
-    r2_view = r2 + t * (2.0 * b + t)
+    # Samples are placed relative to the segment start x_0 = o + t_near d rather than the
+    # camera: |x_0|² ≈ R_a² instead of |o|², which keeps float32 heights to a few metres
+    # for cameras far out in space.
+    x0 = origin + t_near * direction
+    b0 = jnp.dot(x0, direction)
+    r2_x0 = jnp.dot(x0, x0)
+    t = length * _midpoints(view_steps, dtype)  # (V,) distances from x_0
+    # |x|² = |x_0 + t d|² = |x_0|² + t(2 x_0·d + t): no vector arithmetic per sample.
+    r2_view = r2_x0 + t * (2.0 * b0 + t)
     r_view = jnp.sqrt(r2_view)
     h_view = r_view - R_p
     rho_R = jnp.exp(-h_view / H_R)
@@ -153,7 +159,7 @@ def integrate_ray(
     # -- the sun ray from each sample -----------------------------------------------------
     # x·s from o·s and d·s, again without forming x.
     mu = jnp.dot(direction, sun)
-    b_sun = jnp.dot(origin, sun) + t * mu  # (V,)
+    b_sun = jnp.dot(x0, sun) + t * mu  # (V,)
     # In shadow when the sun ray heads down (x·s < 0) and passes within R_p of the centre.
     in_shadow = (b_sun < 0) & (b_sun * b_sun > r2_view - R_p * R_p)
     lit = hit_atmosphere & ~in_shadow

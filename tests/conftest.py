@@ -1,0 +1,67 @@
+"""Shared test helpers: float64 switching, a catalogue of rays, ``tree_allclose``."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+import atmos
+
+
+def tree_allclose(a, b, *, rtol=1e-7, atol=0.0) -> bool:
+    """Every pair of leaves of two pytrees of the same structure is allclose."""
+    leaves_a, tree_a = jax.tree_util.tree_flatten(a)
+    leaves_b, tree_b = jax.tree_util.tree_flatten(b)
+    if tree_a != tree_b:
+        return False
+    return all(np.allclose(np.asarray(x), np.asarray(y), rtol=rtol, atol=atol) for x, y in zip(leaves_a, leaves_b))
+
+
+def tree_isfinite(tree) -> bool:
+    """Every leaf of a pytree is finite."""
+    return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree_util.tree_leaves(tree))
+
+
+@pytest.fixture
+def x64():
+    """Run the test body with jax_enable_x64 (float64 everywhere)."""
+    with jax.enable_x64(True):
+        yield
+
+
+def unit(v) -> np.ndarray:
+    v = np.asarray(v, dtype=np.float64)
+    return v / np.linalg.norm(v)
+
+
+def ray_at_impact(atmosphere, impact: float, distance: float = 30000.0):
+    """A ray from far away along +x whose closest approach to the centre is ``impact`` km."""
+    origin = np.array([-distance, 0.0, impact])
+    return origin, np.array([1.0, 0.0, 0.0])
+
+
+def ray_catalogue(atmosphere=None):
+    """Named (origin, direction, sun) triples covering the geometric cases the renderer must
+    handle: views from space and from inside the atmosphere, misses, rays tangent to either
+    sphere, rays in the planet's shadow and across the terminator."""
+    atmosphere = atmosphere if atmosphere is not None else atmos.preset("earth")
+    R_p = float(atmosphere.planet_radius)
+    R_a = float(atmosphere.atmosphere_radius)
+    ground = np.array([0.0, 0.0, R_p + 0.002])
+    noon = unit([0.3, 0.2, 1.0])
+    cases = {
+        "space_limb": (*ray_at_impact(atmosphere, R_p + 0.3 * (R_a - R_p)), unit([0.2, 1.0, 0.4])),
+        "space_to_ground": (np.array([0.0, 0.0, 3 * R_p]), unit([0.05, 0.02, -1.0]), noon),
+        "space_miss": (*ray_at_impact(atmosphere, 1.2 * R_a), noon),
+        "tangent_atmosphere": (*ray_at_impact(atmosphere, R_a), noon),
+        "tangent_planet": (*ray_at_impact(atmosphere, R_p), unit([0.0, 1.0, 0.3])),
+        "night_side": (np.array([0.0, 0.0, -3 * R_p]), unit([0.0, 0.01, 1.0]), unit([0.0, 0.0, 1.0])),
+        "terminator": (*ray_at_impact(atmosphere, R_p + 0.1 * (R_a - R_p)), unit([0.0, 1.0, 0.0])),
+        "ground_zenith": (ground, unit([0.0, 0.0, 1.0]), noon),
+        "ground_horizon": (ground, unit([0.0, 1.0, 0.0]), unit([0.0, 1.0, 0.02])),
+        "ground_twilight": (ground, unit([0.0, 1.0, 0.1]), unit([0.0, 1.0, -0.05])),
+        "ground_down": (ground, unit([0.0, 1.0, -0.5]), noon),
+        "inside_up_grazing": (np.array([0.0, 0.0, R_p + 0.5 * (R_a - R_p)]), unit([1.0, 0.0, 0.0]), unit([1.0, 0.0, 0.0])),
+    }
+    return cases

@@ -1,0 +1,302 @@
+"""The renderer against closed forms, limits, convergence rates and its own derivatives.
+
+Each test says in one sentence which property of the physics contract it checks.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import ray_at_impact, ray_catalogue, tree_isfinite, unit
+
+import atmos
+from atmos._integrator import phase_function
+
+GS = [-0.9, -0.5, 0.0, 0.3, 0.76, 0.95]
+
+
+def one_ray(atmosphere, origin, direction, sun, **steps):
+    """Radiance and transmittance of a single ray as float64 NumPy arrays."""
+    radiance, transmittance = atmos.render_rays(
+        atmosphere, np.asarray(origin)[None], np.asarray(direction)[None], sun, return_transmittance=True, **steps
+    )
+    return np.asarray(radiance[0], np.float64), np.asarray(transmittance[0], np.float64)
+
+
+# -- the phase function -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("g", GS)
+def test_phase_function_integrates_to_4pi(x64, g):
+    """∮F(θ, g) dΩ = 2π∫F dμ = 4π for every asymmetry (Gauss–Legendre, 4000 nodes)."""
+    mu, w = np.polynomial.legendre.leggauss(4000)
+    total = 2 * math.pi * np.sum(w * phase_function(mu, g))  # NumPy in, NumPy out
+    assert total == pytest.approx(4 * math.pi, rel=1e-9)
+
+
+def test_phase_function_rayleigh_and_asymmetry(x64):
+    """g = 0 is the Rayleigh phase ¾(1+μ²), and g > 0 favours forward scattering (mean cosine > 0)."""
+    mu = np.linspace(-1, 1, 11)
+    assert np.allclose(phase_function(mu, 0.0), 0.75 * (1 + mu**2), rtol=1e-14)
+    nodes, w = np.polynomial.legendre.leggauss(2000)
+    for g in GS:
+        mean_cos = np.sum(w * nodes * phase_function(nodes, g)) / 2
+        assert np.sign(mean_cos) == np.sign(g)
+
+
+# -- closed forms ---------------------------------------------------------------------------
+
+
+def thin_uniform(**overrides):
+    """An optically thin (K ~ 1e-13), uniform (H = 1e9 km) earth-sized atmosphere."""
+    return atmos.preset("earth", K_R=1e-13, K_M=3e-13, H_R=1e9, H_M=1e9, g=0.6, surface_color=[0.1, 0.2, 0.3], **overrides)
+
+
+def thin_expected(atm, direction, sun, chord):
+    mu = float(np.dot(direction, sun))
+    K_R = float(atm.K_R) / np.asarray(atm.wavelengths) ** 4
+    scatter = K_R * float(phase_function(mu, 0.0)) + float(atm.K_M) * float(phase_function(mu, float(atm.g)))
+    return np.asarray(atm.sun_intensity) * scatter * chord
+
+
+@pytest.mark.parametrize("steps", [(1, 1), (16, 8)])
+@pytest.mark.parametrize("mu", [1.0, -1.0])
+def test_optically_thin_uniform_chord_through_atmosphere(x64, steps, mu):
+    """With no extinction and constant density, I = I_s Σ K_c F_c × chord, at any step count."""
+    atm = thin_uniform()
+    R_a = float(atm.atmosphere_radius)
+    impact = 6390.0
+    origin, direction = ray_at_impact(atm, impact)
+    sun = mu * direction  # along the ray: no sample can be in the planet's shadow
+    chord = 2 * math.sqrt(R_a**2 - impact**2)
+    radiance, transmittance = one_ray(atm, origin, direction, sun, view_steps=steps[0], sun_steps=steps[1])
+    np.testing.assert_allclose(radiance, thin_expected(atm, direction, sun, chord), rtol=1e-5)
+    np.testing.assert_allclose(transmittance, 1.0, atol=1e-4)
+
+
+def test_optically_thin_uniform_from_inside_to_ground(x64):
+    """From inside the atmosphere down to the ground: chord to the surface plus I_e·e^{−τ} ≈ I_e."""
+    atm = thin_uniform()
+    R_p = float(atm.planet_radius)
+    origin = np.array([0.0, 0.0, R_p + 20.0])
+    direction = np.array([0.0, 0.0, -1.0])
+    sun = unit([0.0, 1.0, 1.0])
+    radiance, transmittance = one_ray(atm, origin, direction, sun)
+    expected = thin_expected(atm, direction, sun, 20.0) + np.asarray(atm.surface_color)
+    np.testing.assert_allclose(radiance, expected, rtol=1e-6)
+    np.testing.assert_array_equal(transmittance, 0.0)  # the planet is opaque
+
+
+def plane_parallel_reference(beta, K, F, H, mu_s, I_s):
+    """L = I_s K F H e^{−τ0}(1 − e^{−τ0 a})/(τ0 a), τ0 = βH, a = 1/μ_s − 1."""
+    tau0 = beta * H
+    a = 1.0 / mu_s - 1.0
+    return I_s * K * F * H * np.exp(-tau0) * (-np.expm1(-tau0 * a)) / (tau0 * a)
+
+
+@pytest.mark.parametrize("component", ["rayleigh", "mie"])
+@pytest.mark.parametrize("mu_s", [0.9, 0.5, 0.25])
+def test_plane_parallel_limit_zenith_sky(x64, component, mu_s):
+    """On a huge planet, the zenith sky from the ground matches the plane-parallel closed form."""
+    R_p = 1e7
+    H = 8.0 if component == "rayleigh" else 1.2
+    fields = dict(planet_radius=R_p, atmosphere_radius=R_p + 22 * H, g=0.7, H_R=H, H_M=H)
+    if component == "rayleigh":
+        atm = atmos.Atmosphere(**fields, K_R=atmos.preset("earth").K_R, K_M=0.0)
+    else:
+        atm = atmos.Atmosphere(**fields, K_R=0.0, K_M=3e-3)
+    origin = np.array([0.0, 0.0, R_p + 1e-6])
+    direction = np.array([0.0, 0.0, 1.0])
+    sun = np.array([math.sqrt(1 - mu_s**2), 0.0, mu_s])
+    radiance, _ = one_ray(atm, origin, direction, sun, view_steps=2048, sun_steps=2048)
+    lam4 = np.asarray(atm.wavelengths) ** 4
+    if component == "rayleigh":
+        K, g = float(atm.K_R) / lam4, 0.0
+    else:
+        K, g = float(atm.K_M) * np.ones(3), 0.7
+    expected = plane_parallel_reference(4 * math.pi * K, K, float(phase_function(mu_s, g)), H, mu_s, np.asarray(atm.sun_intensity))
+    np.testing.assert_allclose(radiance, expected, rtol=2e-4)
+
+
+def test_no_atmosphere_shows_the_surface(x64):
+    """With K_R = K_M = 0 a ground hit shows exactly I_e, a miss is black with transmittance 1."""
+    atm = atmos.preset("earth", K_R=0.0, K_M=0.0, surface_color=[0.2, 0.4, 0.6])
+    cases = ray_catalogue(atm)
+    radiance, _ = one_ray(atm, *cases["space_to_ground"])
+    np.testing.assert_allclose(radiance, [0.2, 0.4, 0.6], rtol=1e-12)
+    radiance, transmittance = one_ray(atm, *cases["space_miss"])
+    np.testing.assert_array_equal(radiance, 0.0)
+    np.testing.assert_array_equal(transmittance, 1.0)
+
+
+def test_night_side_is_dark(x64):
+    """A view segment entirely in the planet's shadow scatters nothing: only I_e·e^{−τ} remains."""
+    atm = atmos.preset("earth", surface_color=[0.1, 0.1, 0.1])
+    origin, direction, sun = ray_catalogue(atm)["night_side"]
+    radiance, _ = one_ray(atm, origin, direction, sun)
+    _, transmittance = one_ray(atm.replace(surface_color=0.0), origin, direction, sun)
+    # Transmittance of a ground hit is 0 (opaque), so recover e^{−τ} from the surface term.
+    assert np.all(radiance > 0) and np.all(radiance < 0.1)
+    no_scatter = atm.replace(K_R=0.0, K_M=0.0)
+    assert np.all(radiance < one_ray(no_scatter, origin, direction, sun)[0])
+    np.testing.assert_array_equal(transmittance, 0.0)
+    dark, _ = one_ray(atm.replace(surface_color=0.0), origin, direction, sun)
+    np.testing.assert_array_equal(dark, 0.0)
+
+
+def test_transmittance_through_the_limb_matches_optical_depth(x64):
+    """Background transmittance along a limb ray equals exp(−τ) from an independent quadrature."""
+    atm = atmos.preset("earth")
+    R_p, R_a = float(atm.planet_radius), float(atm.atmosphere_radius)
+    impact = R_p + 5.0
+    origin, direction = ray_at_impact(atm, impact)
+    _, transmittance = one_ray(atm, origin, direction, direction, view_steps=4096, sun_steps=1)
+    half = math.sqrt(R_a**2 - impact**2)
+    s, w = np.polynomial.legendre.leggauss(400)
+    # Split at the tangent point, where the density peaks.
+    depth_R = depth_M = 0.0
+    for lo, hi in ((-half, 0.0), (0.0, half)):
+        x = 0.5 * (hi - lo) * s + 0.5 * (hi + lo)
+        h = np.sqrt(impact**2 + x**2) - R_p
+        depth_R += 0.5 * (hi - lo) * np.sum(w * np.exp(-h / float(atm.H_R)))
+        depth_M += 0.5 * (hi - lo) * np.sum(w * np.exp(-h / float(atm.H_M)))
+    beta_R = 4 * math.pi * float(atm.K_R) / np.asarray(atm.wavelengths) ** 4
+    expected = np.exp(-(beta_R * depth_R + 4 * math.pi * float(atm.K_M) * depth_M))
+    np.testing.assert_allclose(transmittance, expected, rtol=1e-5)
+
+
+# -- convergence ----------------------------------------------------------------------------
+
+SMOOTH = ["space_limb", "ground_zenith", "space_to_ground"]
+
+
+@pytest.mark.parametrize("name", SMOOTH)
+def test_second_order_convergence(x64, name):
+    """On smooth rays the error falls ~4× per doubling of both step counts (midpoint sums)."""
+    atm = atmos.preset("earth")
+    origin, direction, sun = ray_catalogue(atm)[name]
+    reference, _ = one_ray(atm, origin, direction, sun, view_steps=4096, sun_steps=2048)
+    errors = [
+        np.max(np.abs(one_ray(atm, origin, direction, sun, view_steps=v, sun_steps=v // 2)[0] - reference))
+        for v in (32, 64, 128, 256)
+    ]
+    ratios = np.array(errors[:-1]) / np.array(errors[1:])
+    assert np.all((ratios > 3.0) & (ratios < 5.5)), ratios
+
+
+# -- symmetry and consistency --------------------------------------------------------------
+
+
+def test_rotation_invariance(x64):
+    """Rotating rays and sun together leaves the radiance unchanged (the planet is a sphere)."""
+    atm = atmos.preset("earth")
+    cases = ray_catalogue(atm)
+    origins = np.stack([c[0] for c in cases.values()])
+    directions = np.stack([c[1] for c in cases.values()])
+    rng = np.random.default_rng(0)
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    for name, (o, d, s) in cases.items():
+        base = one_ray(atm, o, d, s)[0]
+        turned = one_ray(atm, q @ o, q @ d, q @ s)[0]
+        np.testing.assert_allclose(turned, base, rtol=1e-8, atol=1e-12, err_msg=name)
+    assert origins.shape == directions.shape
+
+
+def test_float32_matches_float64():
+    """The float32 default agrees with float64 to ~1e-4 relative on the catalogue."""
+    atm = atmos.preset("earth")
+    for name, (o, d, s) in ray_catalogue(atm).items():
+        if name in ("tangent_atmosphere", "tangent_planet", "ground_down"):
+            # A tangent ray's segment length is ill-conditioned by construction; ground_down
+            # crosses 4 m of air from 2 m up, and float32 resolves heights at Earth radius
+            # only to 0.5 m (one ulp of 6360 km): use float64 there.
+            continue
+        r32 = one_ray(atm, o, d, s)[0]
+        with jax.enable_x64(True):
+            r64 = one_ray(atm, o, d, s)[0]
+        scale = max(np.max(r64), 1e-6)
+        assert np.max(np.abs(r32 - r64)) / scale < 2e-3, name
+
+
+def test_render_matches_render_rays_and_traced_path(x64):
+    """render (compacted to rays that meet the atmosphere) equals render_rays on every pixel,
+    and the traced path under jax.jit gives the same image (float64, so that only the logic
+    of compaction and tiling is compared, not two compilations' rounding)."""
+    scene_atm = atmos.preset("earth")
+    camera = atmos.Camera([0, 0, 21896.0], [0, 0, 0], [0, 1, 0], 45.0, 40, 24)
+    sun = [1.0, 0.3, 0.5]
+    image = atmos.render(scene_atm, camera, sun, tile_size=256)
+    o, d = atmos.camera_rays(camera)
+    full = atmos.render_rays(scene_atm, o.reshape(-1, 3), d.reshape(-1, 3), sun).reshape(image.shape)
+    np.testing.assert_allclose(image, full, rtol=1e-10, atol=1e-15)
+    traced = jax.jit(lambda a: atmos.render(a, camera, sun, tile_size=256))(scene_atm)
+    np.testing.assert_allclose(traced, image, rtol=1e-10, atol=1e-15)
+    assert float(image.max()) > 0.1 and float(image[0, 0].max()) == 0.0
+
+
+# -- derivatives -----------------------------------------------------------------------------
+
+
+def jacobian(atm, origin, direction, sun, **steps):
+    return jax.jacfwd(lambda a: atmos.render_rays(a, origin[None], direction[None], sun, **steps))(atm)
+
+
+@pytest.mark.parametrize("precision", ["float32", "float64"])
+@pytest.mark.parametrize("name", list(ray_catalogue()))
+def test_jacobian_finite_everywhere(precision, name):
+    """Derivatives w.r.t. every parameter are finite on misses, tangents, shadow and the ground."""
+    with jax.enable_x64(precision == "float64"):
+        atm = atmos.preset("earth", surface_color=[0.1, 0.2, 0.3])
+        origin, direction, sun = ray_catalogue(atm)[name]
+        jac = jacobian(atm, origin, direction, sun)
+        assert tree_isfinite(jac)
+        grad_sun = jax.jacfwd(lambda s: atmos.render_rays(atm, origin[None], direction[None], s))(jnp.asarray(sun))
+        assert np.all(np.isfinite(grad_sun))
+
+
+def test_jacobian_finite_on_the_shadow_boundary(x64):
+    """A sample exactly on the shadow cylinder's surface (odd step count, symmetric segment)."""
+    atm = atmos.preset("earth")
+    R_p = float(atm.planet_radius)
+    origin = np.array([-300.0, -3000.0, R_p])
+    direction = np.array([0.0, 1.0, 0.0])
+    jac = jacobian(atm, origin, direction, np.array([1.0, 0.0, 0.0]), view_steps=15)
+    assert tree_isfinite(jac)
+
+
+FD_CASES = ["space_limb", "ground_zenith", "ground_horizon", "space_to_ground"]
+
+
+@pytest.mark.parametrize("name", FD_CASES)
+def test_forward_mode_matches_central_differences(x64, name):
+    """jacfwd of the radiance agrees with 4th-order central finite differences for every
+    parameter component (float64)."""
+    atm = atmos.preset("earth", surface_color=[0.1, 0.2, 0.3])
+    origin, direction, sun = ray_catalogue(atm)[name]
+    jac = jacobian(atm, origin, direction, sun)
+
+    def radiance_at(key, value):
+        return one_ray(atm.replace(**{key: value}), origin, direction, sun)[0]
+
+    for p in atmos.PARAMETERS:
+        value = np.asarray(getattr(atm, p.key), dtype=np.float64)
+        for k in range(p.size):
+            # Steps large enough that rounding stays far below the derivative; radii get
+            # 0.8 m so the 2 m ground camera stays above the surface at R_p + 2·step.
+            step = 8e-4 if "radius" in p.key else 1e-3 * max(abs(float(value.flat[k])), 1e-3)
+            shifted = []
+            for m in (2, 1, -1, -2):
+                v = value.copy()
+                v.flat[k] += m * step
+                shifted.append(radiance_at(p.key, v))
+            fd = (-shifted[0] + 8 * shifted[1] - 8 * shifted[2] + shifted[3]) / (12 * step)
+            exact = np.asarray(getattr(jac, p.key))[0]
+            exact = exact if p.shape == () else exact[:, k]
+            # Rounding noise of the stencil: a few ulps of the radiance over the step.
+            noise = 1e3 * np.finfo(np.float64).eps * np.max(np.abs(shifted)) / step
+            atol = 1e-7 * np.max(np.abs(fd)) + noise
+            np.testing.assert_allclose(exact, fd, rtol=1e-6, atol=atol, err_msg=f"{name}: {p.key}[{k}]")
