@@ -1,0 +1,19 @@
+"""The README's Python example runs as written (at a smaller image size)."""
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def test_readme_python_example_runs():
+    """The first ```python block of the README executes and gives a finite sky and derivative."""
+    code = re.search(r"```python\n(.*?)```", README.read_text(encoding="utf-8"), re.S).group(1)
+    code = code.replace("width=640, height=360", "width=32, height=18")
+    namespace: dict = {}
+    exec(compile(code, str(README), "exec"), namespace)
+    sky, derivative = np.asarray(namespace["sky"]), np.asarray(namespace["dsky_dKR"])
+    assert sky.shape == (18, 32, 3) and np.all(np.isfinite(sky)) and sky.max() > 0
+    assert np.all(np.isfinite(derivative)) and np.abs(derivative).max() > 0
