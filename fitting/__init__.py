@@ -1,5 +1,12 @@
-"""Fitting atmosphere parameters to images (least squares through the JAX renderer).
+"""Fitting atmosphere parameters to images: least squares through the JAX renderer.
 
-The fitting API arrives with the "Fitting" issue; this package exists so that the
-distribution layout (``atmos`` renders, ``fitting`` fits) is fixed from the start.
+``fitting.fit(target, camera, sun_direction, initial, free=...)`` runs optimistix's
+Levenberg–Marquardt on the schema's unconstrained reparameterisation and returns a
+:class:`FitResult` with the fitted atmosphere, convergence as data, 1σ uncertainties and the
+correlation matrix of the free parameters.
 """
+
+from ._fit import FitProblem, FitResult, FitStep, fit
+from ._parameters import DEFAULT_FREE, EXPOSURE, FreeParameters
+
+__all__ = ["DEFAULT_FREE", "EXPOSURE", "FitProblem", "FitResult", "FitStep", "FreeParameters", "fit"]

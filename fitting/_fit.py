@@ -1,0 +1,412 @@
+"""Least-squares fitting of atmosphere parameters to an image.
+
+The residuals are ``sqrt(w)·(exposure · render(atmosphere(u)) − target)`` over the unmasked
+pixels; ``u`` is the flat unconstrained vector of :class:`FreeParameters`. The solve is
+``optimistix.least_squares`` with Levenberg–Marquardt, forward-mode Jacobians (a handful of
+parameters against thousands of residuals) and ``throw=False``: failure is data in the
+:class:`FitResult`, never an exception.
+
+Compile once, fit many: the residual function is module-level and all data (rays, target,
+weights, the fixed parameters) travel in ``args`` as arrays, so a second fit of the same
+shape and free set reuses the compiled solver.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+import atmos
+from atmos import InputError
+from atmos._files import dumps_json, write_text_atomic
+from atmos._integrator import integrate_ray
+from atmos._render import _hits_sphere, check_steps, check_sun_direction
+
+from ._parameters import DEFAULT_FREE, EXPOSURE, FreeParameters
+
+__all__ = ["fit", "FitResult", "FitProblem"]
+
+
+class FitProblem(eqx.Module):
+    """Everything the residual function needs, as a pytree (arrays are leaves)."""
+
+    free: FreeParameters
+    base: atmos.Atmosphere
+    origins: jax.Array
+    directions: jax.Array
+    sun: jax.Array
+    target: jax.Array
+    sqrt_weights: jax.Array
+    view_steps: int = eqx.field(static=True)
+    sun_steps: int = eqx.field(static=True)
+
+
+def _radiance(problem: FitProblem, u):
+    atmosphere, exposure = problem.free.from_unconstrained(u, problem.base)
+    params = {k: jnp.asarray(getattr(atmosphere, k), dtype=u.dtype) for k in atmos.PARAMETER_KEYS}
+
+    def one(o, d):
+        return integrate_ray(params, o, d, problem.sun, problem.view_steps, problem.sun_steps)[0]
+
+    return exposure * jax.vmap(one)(problem.origins, problem.directions)
+
+
+def _residuals(u, problem: FitProblem):
+    return (problem.sqrt_weights[:, None] * (_radiance(problem, u) - problem.target)).reshape(-1)
+
+
+# -- progress: one verbose callback for every solve, so the solver's static fields (and
+# with them the compiled program) stay the same from fit to fit ----------------------------
+
+# A module global rather than a context variable: XLA runs host callbacks on its own
+# threads. Fits in one process therefore report one at a time (the lock).
+_RECORDER: list[Callable[[int, float, float, int], None] | None] = [None]
+_RECORDER_LOCK = threading.Lock()
+
+
+def _record(step, loss_this_step, loss_accepted, accepted):
+    recorder = _RECORDER[0]
+    if recorder is not None:
+        recorder(int(step), float(loss_this_step), float(loss_accepted), int(accepted))
+
+
+def _verbose(**kwargs):
+    jax.debug.callback(
+        _record,
+        kwargs["num_steps"][1],
+        kwargs["loss_this_step"][1],
+        kwargs["loss_last_accepted_step"][1],
+        kwargs["accepted_steps"][1],
+        ordered=True,
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class FitStep:
+    """One Levenberg–Marquardt iteration: the trial's loss and whether it was accepted."""
+
+    step: int
+    loss: float
+    accepted: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class FitResult:
+    """The outcome of :func:`fit`.
+
+    Attributes
+    ----------
+    atmosphere
+        The fitted atmosphere (the best accepted iterate; a valid :class:`atmos.Atmosphere`).
+    exposure
+        The fitted image scale (1 unless ``"exposure"`` was free).
+    success
+        Whether the solver reported convergence.
+    result
+        The optimistix result (``optimistix.RESULTS``); ``message`` is its text.
+    steps
+        Solver iterations (accepted and rejected).
+    loss
+        Final ``½ Σ r²`` over all unmasked pixels.
+    free
+        The free parameters, and ``labels`` one per component.
+    values, uncertainty
+        Physical values and 1σ uncertainties (delta method on ``s²(JᵀJ)⁻¹``), one per label.
+    correlation
+        Correlation matrix of the free components.
+    history
+        Every iteration's trial loss and acceptance.
+    seconds
+        Wall time of the solve (including compilation on a first call).
+    """
+
+    atmosphere: atmos.Atmosphere
+    exposure: float
+    success: bool
+    result: Any
+    message: str
+    steps: int
+    loss: float
+    free: FreeParameters
+    values: np.ndarray
+    uncertainty: np.ndarray
+    correlation: np.ndarray
+    covariance: np.ndarray
+    residual_dof: int
+    history: tuple[FitStep, ...]
+    seconds: float
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        return self.free.labels
+
+    def uncertainty_of(self, label: str) -> float:
+        """1σ of one component, by label (``"K_R"``, ``"sun_intensity[2]"``)."""
+        return float(self.uncertainty[self.labels.index(label)])
+
+    def table(self) -> str:
+        """A plain-text table of the free parameters with their 1σ uncertainties."""
+        lines = [f"{'parameter':<18} {'value':>14} {'1σ':>12} {'1σ/value':>10}"]
+        for label, value, sigma in zip(self.labels, self.values, self.uncertainty):
+            rel = sigma / abs(value) if value != 0 else math.inf
+            lines.append(f"{label:<18} {value:>14.6g} {sigma:>12.3g} {rel:>10.2e}")
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fitted atmosphere in the schema's format plus the fit's statistics."""
+        return {
+            "atmosphere": self.atmosphere.to_dict(),
+            "fit": {
+                "success": self.success,
+                "message": self.message or "converged",
+                "steps": self.steps,
+                "loss": self.loss,
+                "free": list(self.free.names),
+                "exposure": self.exposure,
+                "parameters": {
+                    label: {"value": float(v), "sigma": float(s)}
+                    for label, v, s in zip(self.labels, self.values, self.uncertainty)
+                },
+                "correlation": {"labels": list(self.labels), "matrix": [[float(c) for c in row] for row in self.correlation]},
+                "residual_dof": self.residual_dof,
+                "loss_history": [h.loss for h in self.history],
+                "seconds": self.seconds,
+            },
+        }
+
+    def to_json(self, path=None) -> str:
+        """JSON of :meth:`to_dict`; also written atomically to ``path`` if given."""
+        text = dumps_json(_finite_or_none(self.to_dict()))
+        if path is not None:
+            write_text_atomic(path, text)
+        return text
+
+
+def _finite_or_none(obj):
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_finite_or_none(v) for v in obj]
+    return obj
+
+
+def _check_target(target, camera: atmos.Camera, mask, weights):
+    target = np.asarray(target, dtype=np.float64)
+    expected = (camera.height, camera.width, 3)
+    if target.ndim == 3 and target.shape[:2] == expected[:2] and target.shape[2] >= 3:
+        target = target[..., :3]
+    if target.shape != expected:
+        raise InputError("target", f"must have shape {expected} to match the camera, got {target.shape}")
+    if not np.all(np.isfinite(target)):
+        raise InputError("target", f"contains {int(np.sum(~np.isfinite(target)))} non-finite values (NaN or inf)")
+    keep = np.ones(expected[:2], bool)
+    if mask is not None:
+        mask = np.asarray(mask)
+        if mask.shape != expected[:2]:
+            raise InputError("mask", f"must have shape {expected[:2]} to match the camera, got {mask.shape}")
+        keep &= mask.astype(bool)
+    w = np.ones(expected[:2], np.float64)
+    if weights is not None:
+        w = np.broadcast_to(np.asarray(weights, dtype=np.float64), expected[:2]).copy()
+        if not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise InputError("weights", "must be finite and >= 0")
+    keep &= w > 0
+    if not keep.any():
+        raise InputError("mask", "leaves no pixel to fit (everything is masked out)")
+    return target, keep, w
+
+
+def fit(
+    target,
+    camera: atmos.Camera,
+    sun_direction,
+    initial: atmos.Atmosphere,
+    *,
+    free=DEFAULT_FREE,
+    view_steps: int = 16,
+    sun_steps: int = 8,
+    mask=None,
+    weights=None,
+    exposure: float = 1.0,
+    max_steps: int = 100,
+    rtol: float = 1e-10,
+    atol: float = 1e-10,
+    float64: bool = True,
+    progress: Callable[[FitStep], None] | None = None,
+) -> FitResult:
+    """Fit free atmosphere parameters to a linear-radiance image by least squares.
+
+    Parameters
+    ----------
+    target
+        (H, W, 3) linear radiance matching ``camera``'s size (extra channels are ignored).
+    camera, sun_direction
+        The view the target was taken with.
+    initial
+        Starting atmosphere; parameters not in ``free`` stay at its values.
+    free
+        Schema keys to fit (any of them; RGB keys fit all three channels), plus optionally
+        ``"exposure"``, a free global scale of the rendered image. A comma-separated string
+        is accepted.
+    view_steps, sun_steps
+        Quadrature of the model renders.
+    mask
+        (H, W) booleans, True where a pixel counts.
+    weights
+        (H, W) non-negative weights (e.g. inverse variances); 0 drops a pixel.
+    exposure
+        Starting (or fixed) image scale.
+    max_steps
+        Solver iteration limit; running out is reported as ``success=False``.
+    rtol, atol
+        Levenberg–Marquardt convergence tolerances (on steps and on the loss).
+    float64
+        Solve in float64 (the default: float32 planet-centred heights are only good to
+        ~0.5 m at Earth radius, visible against H_M = 1.2 km).
+    progress
+        Called with each :class:`FitStep` as the solve proceeds.
+
+    Returns
+    -------
+    FitResult
+    """
+    free = free if isinstance(free, FreeParameters) else FreeParameters(free)
+    view_steps, sun_steps = check_steps(view_steps, sun_steps)
+    sun = check_sun_direction(sun_direction)
+    sun = sun / np.linalg.norm(sun)
+    target, keep, w = _check_target(target, camera, mask, weights)
+    if not (np.isfinite(exposure) and exposure > 0):
+        raise InputError("exposure", f"must be a finite number > 0, got {exposure}")
+    if float(np.linalg.norm(camera.position)) <= float(initial.planet_radius):
+        raise InputError("camera.position", "is inside the planet")
+
+    with jax.enable_x64(float64):
+        return _solve(target, camera, sun, initial, free, view_steps, sun_steps, keep, w, exposure, max_steps, rtol, atol, progress)
+
+
+def _solve(target, camera, sun, initial, free, view_steps, sun_steps, keep, w, exposure, max_steps, rtol, atol, progress):
+    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    origins, directions = (np.asarray(a, dtype=np.float64).reshape(-1, 3) for a in atmos.camera_rays(camera))
+    keep = keep.reshape(-1)
+    # Only rays that can meet the atmosphere depend on the parameters; the others add a
+    # constant to the loss. (With a free radius every kept ray is modelled.)
+    if {"atmosphere_radius", "planet_radius"} & set(free.names):
+        modelled = keep
+    else:
+        modelled = keep & _hits_sphere(origins, directions, float(initial.atmosphere_radius))
+    constant = keep & ~modelled
+    flat_target = target.reshape(-1, 3)
+    flat_w = w.reshape(-1)
+    constant_loss = 0.5 * float(np.sum(flat_w[constant, None] * (flat_target[constant]) ** 2))
+
+    problem = FitProblem(
+        free=free,
+        base=initial,
+        origins=jnp.asarray(origins[modelled], dtype),
+        directions=jnp.asarray(directions[modelled], dtype),
+        sun=jnp.asarray(sun, dtype),
+        target=jnp.asarray(flat_target[modelled], dtype),
+        sqrt_weights=jnp.asarray(np.sqrt(flat_w[modelled]), dtype),
+        view_steps=view_steps,
+        sun_steps=sun_steps,
+    )
+    u0 = jnp.asarray(free.to_unconstrained(initial, exposure), dtype)
+
+    history: list[FitStep] = []
+    last_accepted = [0]
+
+    def recorder(step, loss_this_step, loss_accepted, accepted):
+        # The solver reports a trial before knowing its fate; the accepted-step counter on
+        # the next report says whether the previous trial was taken.
+        if history:
+            prev = history[-1]
+            history[-1] = FitStep(prev.step, prev.loss, accepted > last_accepted[0])
+            if progress is not None:
+                progress(history[-1])
+        last_accepted[0] = accepted
+        history.append(FitStep(step, loss_this_step + constant_loss, False))
+
+    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, verbose=_verbose)
+    start = time.perf_counter()
+    with _RECORDER_LOCK:
+        _RECORDER[0] = recorder
+        try:
+            solution = optx.least_squares(
+                _residuals, solver, u0, args=problem, max_steps=max_steps, throw=False, options={"jac": "fwd"}
+            )
+            u = jax.block_until_ready(solution.value)
+            jax.effects_barrier()  # every progress callback has run
+        finally:
+            _RECORDER[0] = None
+    seconds = time.perf_counter() - start
+
+    result = solution.result
+    success = bool(result == optx.RESULTS.successful)
+    message = optx.RESULTS[result] if not success else ""
+    u = np.asarray(u)
+    if not np.all(np.isfinite(u)):
+        # Never hand back NaN parameters: fall back to the start and say so.
+        u, success, message = np.asarray(u0), False, message or "non-finite parameters"
+    if history and success:
+        prev = history[-1]
+        history[-1] = FitStep(prev.step, prev.loss, True)
+
+    residuals = np.asarray(_residuals(jnp.asarray(u, dtype), problem))
+    loss = 0.5 * float(residuals @ residuals) + constant_loss
+    jac_u = np.asarray(jax.jacfwd(_residuals)(jnp.asarray(u, dtype), problem), np.float64)
+    atmosphere, fitted_exposure = free.from_unconstrained(jnp.asarray(u, dtype), initial)
+    atmosphere = atmos.Atmosphere(**{k: np.asarray(getattr(atmosphere, k), np.float64) for k in atmos.PARAMETER_KEYS})
+    values = np.asarray(free.physical(jnp.asarray(u, dtype), initial), np.float64)
+    # d x / d u of the reparameterisation, for the delta method.
+    dx_du = np.asarray(jax.jacfwd(free.physical)(jnp.asarray(u, dtype), initial), np.float64)
+    m = int(keep.sum()) * 3
+    dof = max(m - free.size, 1)
+    covariance = _covariance(jac_u, 2.0 * loss / dof, dx_du)
+    sigma = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        correlation = covariance / np.outer(sigma, sigma)
+    return FitResult(
+        atmosphere=atmosphere,
+        exposure=float(fitted_exposure),
+        success=success,
+        result=result,
+        message=message,
+        steps=int(solution.stats["num_steps"]),
+        loss=loss,
+        free=free,
+        values=values,
+        uncertainty=sigma,
+        correlation=correlation,
+        covariance=covariance,
+        residual_dof=dof,
+        history=tuple(history),
+        seconds=seconds,
+    )
+
+
+def _covariance(jac_u: np.ndarray, s2: float, dx_du: np.ndarray) -> np.ndarray:
+    """``D · s²(JᵀJ)⁻¹ · Dᵀ`` through a QR factorisation of J (never forming JᵀJ).
+
+    A (numerically) rank-deficient J — parameters the image cannot tell apart — gives
+    infinite variances along the unresolved directions rather than a silent wrong number.
+    """
+    _, r = np.linalg.qr(jac_u, mode="reduced")
+    diag = np.abs(np.diag(r))
+    if diag.size == 0 or diag.min() <= 1e-12 * max(diag.max(), 1e-300):
+        n = jac_u.shape[1]
+        return np.full((n, n), np.inf)
+    r_inv = np.linalg.inv(r)  # n×n upper triangular, n = a handful of parameters
+    cov_u = s2 * (r_inv @ r_inv.T)
+    return dx_du @ cov_u @ dx_du.T
