@@ -14,6 +14,7 @@ shape and free set reuses the compiled solver.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import threading
 import time
@@ -63,6 +64,10 @@ def _radiance(problem: FitProblem, u):
 
 def _residuals(u, problem: FitProblem):
     return (problem.sqrt_weights[:, None] * (_radiance(problem, u) - problem.target)).reshape(-1)
+
+
+_residuals_jit = jax.jit(_residuals)
+_jacobian_jit = jax.jit(jax.jacfwd(_residuals))
 
 
 # -- progress: one verbose callback for every solve, so the solver's static fields (and
@@ -244,6 +249,7 @@ def fit(
     rtol: float = 1e-10,
     atol: float = 1e-10,
     float64: bool = True,
+    reflect_g: bool = True,
     progress: Callable[[FitStep], None] | None = None,
 ) -> FitResult:
     """Fit free atmosphere parameters to a linear-radiance image by least squares.
@@ -275,6 +281,11 @@ def fit(
     float64
         Solve in float64 (the default: float32 planet-centred heights are only good to
         ~0.5 m at Earth radius, visible against H_M = 1.2 km).
+    reflect_g
+        When g is free, restart once from the solution with g mirrored (−g) and keep the
+        lower loss. The image constrains the phase function's shape, and a far start can
+        settle in the basin of the mirrored asymmetry (seen from a 2× start on the limb
+        target: g = −0.86 instead of 0.8); the restart costs one more solve, no compile.
     progress
         Called with each :class:`FitStep` as the solve proceeds.
 
@@ -293,10 +304,25 @@ def fit(
         raise InputError("camera.position", "is inside the planet")
 
     with jax.enable_x64(float64):
-        return _solve(target, camera, sun, initial, free, view_steps, sun_steps, keep, w, exposure, max_steps, rtol, atol, progress)
+        solve = functools.partial(_solve, target, camera, sun, free=free, view_steps=view_steps, sun_steps=sun_steps,
+                                  keep=keep, w=w, max_steps=max_steps, rtol=rtol, atol=atol, progress=progress)
+        first = solve(initial, exposure)
+        if not (reflect_g and "g" in free.names):
+            return first
+        # Restart from the solution with the asymmetry mirrored and keep the better fit
+        # (same free set, so the same compiled solver).
+        second = solve(first.atmosphere.replace(g=-float(first.atmosphere.g)), first.exposure)
+    best = second if second.loss < first.loss else first
+    return dataclasses.replace(
+        best, steps=first.steps + second.steps, history=first.history + second.history, seconds=first.seconds + second.seconds
+    )
 
 
-def _solve(target, camera, sun, initial, free, view_steps, sun_steps, keep, w, exposure, max_steps, rtol, atol, progress):
+def _bucket(n: int) -> int:
+    return max(256, 1 << max(n - 1, 1).bit_length())
+
+
+def _solve(target, camera, sun, initial, exposure, *, free, view_steps, sun_steps, keep, w, max_steps, rtol, atol, progress):
     dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
     origins, directions = (np.asarray(a, dtype=np.float64).reshape(-1, 3) for a in atmos.camera_rays(camera))
     keep = keep.reshape(-1)
@@ -311,14 +337,20 @@ def _solve(target, camera, sun, initial, free, view_steps, sun_steps, keep, w, e
     flat_w = w.reshape(-1)
     constant_loss = 0.5 * float(np.sum(flat_w[constant, None] * (flat_target[constant]) ** 2))
 
+    # Pad the modelled rays to a power of two (with weight 0) so that targets of similar
+    # size share one compiled solver.
+    index = np.flatnonzero(modelled)
+    padded = np.pad(index, (0, _bucket(index.size) - index.size), mode="edge")
+    sqrt_w = np.sqrt(flat_w[padded])
+    sqrt_w[index.size :] = 0.0
     problem = FitProblem(
         free=free,
         base=initial,
-        origins=jnp.asarray(origins[modelled], dtype),
-        directions=jnp.asarray(directions[modelled], dtype),
+        origins=jnp.asarray(origins[padded], dtype),
+        directions=jnp.asarray(directions[padded], dtype),
         sun=jnp.asarray(sun, dtype),
-        target=jnp.asarray(flat_target[modelled], dtype),
-        sqrt_weights=jnp.asarray(np.sqrt(flat_w[modelled]), dtype),
+        target=jnp.asarray(flat_target[padded], dtype),
+        sqrt_weights=jnp.asarray(sqrt_w, dtype),
         view_steps=view_steps,
         sun_steps=sun_steps,
     )
@@ -363,9 +395,9 @@ def _solve(target, camera, sun, initial, free, view_steps, sun_steps, keep, w, e
         prev = history[-1]
         history[-1] = FitStep(prev.step, prev.loss, True)
 
-    residuals = np.asarray(_residuals(jnp.asarray(u, dtype), problem))
+    residuals = np.asarray(_residuals_jit(jnp.asarray(u, dtype), problem))
     loss = 0.5 * float(residuals @ residuals) + constant_loss
-    jac_u = np.asarray(jax.jacfwd(_residuals)(jnp.asarray(u, dtype), problem), np.float64)
+    jac_u = np.asarray(_jacobian_jit(jnp.asarray(u, dtype), problem), np.float64)
     atmosphere, fitted_exposure = free.from_unconstrained(jnp.asarray(u, dtype), initial)
     atmosphere = atmos.Atmosphere(**{k: np.asarray(getattr(atmosphere, k), np.float64) for k in atmos.PARAMETER_KEYS})
     values = np.asarray(free.physical(jnp.asarray(u, dtype), initial), np.float64)
