@@ -14,6 +14,7 @@ from ._camera import Camera, camera_rays
 from ._errors import ImageFileError, InputError, ParameterError, SceneError
 from ._integrator import phase_function
 from ._render import render, render_rays
+from ._scene import Scene, example_scene, load_scene
 from ._schema import PARAMETER_KEYS, PARAMETERS, PRESETS, Parameter, json_schema, markdown_table, parameter
 
 __version__ = "0.1.0"
@@ -28,10 +29,13 @@ __all__ = [
     "PRESETS",
     "Parameter",
     "ParameterError",
+    "Scene",
     "SceneError",
     "camera_rays",
+    "example_scene",
     "json_schema",
     "load_atmosphere",
+    "load_scene",
     "markdown_table",
     "parameter",
     "phase_function",

@@ -11,6 +11,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._errors import SceneError
+from ._schema import is_real_array
 
 __all__ = ["Camera", "camera_rays"]
 
@@ -21,9 +22,9 @@ _CAMERA_KEYS = ("position", "look_at", "up", "fov_deg", "width", "height")
 def _vector(value, field: str) -> np.ndarray:
     try:
         array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise SceneError(field, f"must be a list of 3 numbers, got {value!r}") from None
-    if array.shape != (3,) or isinstance(value, (str, bytes)):
+    if array.shape != (3,) or not is_real_array(value):
         raise SceneError(field, f"must be a list of 3 numbers, got {value!r}")
     if not np.all(np.isfinite(array)):
         raise SceneError(field, "must be finite")

@@ -101,9 +101,10 @@ def _cmd_demo(args) -> int:
     out = Path(args.output)
     if out.exists() and not out.is_dir():
         raise InputError("--output", f"{out} exists and is not a folder")
+    # Build (and so validate) every scene before anything is created.
+    scenes = {name: example_scene(name, width=args.width, height=args.height) for name in EXAMPLE_SCENES}
     out.mkdir(parents=True, exist_ok=True)
-    for name in EXAMPLE_SCENES:
-        scene = example_scene(name, width=args.width, height=args.height)
+    for name, scene in scenes.items():
         scene.to_json(out / f"{name}.json")
         radiance, seconds = _render_scene(scene, name)
         write_image(out / f"{name}.exr", radiance, scene=scene)
@@ -140,6 +141,10 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--width", type=int, default=640)
     demo.add_argument("--height", type=int, default=360)
     demo.set_defaults(run=_cmd_demo)
+
+    from fitting._cli import add_fit_command
+
+    add_fit_command(commands)
     return parser
 
 

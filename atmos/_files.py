@@ -24,6 +24,17 @@ def _reject_constant(name: str):
     raise ValueError(f"{name} is not valid JSON (numbers must be finite)")
 
 
+def _parse_int(text: str):
+    # An integer beyond float range becomes ±inf, like an overflowing literal such as 1e400
+    # does, so that validators reject it as not finite, naming the field.
+    value = int(text)
+    try:
+        float(value)
+    except OverflowError:
+        return float(text)
+    return value
+
+
 def _no_duplicates(pairs):
     out = {}
     for key, value in pairs:
@@ -36,7 +47,9 @@ def _no_duplicates(pairs):
 def loads_json(text: str, field: str):
     """Parse JSON text strictly; :class:`InputError` naming ``field`` on failure."""
     try:
-        return json.loads(text, parse_constant=_reject_constant, object_pairs_hook=_no_duplicates)
+        return json.loads(
+            text, parse_constant=_reject_constant, parse_int=_parse_int, object_pairs_hook=_no_duplicates
+        )
     except json.JSONDecodeError as e:
         raise InputError(field, f"is not valid JSON ({e.msg} at line {e.lineno} column {e.colno})") from None
     except ValueError as e:

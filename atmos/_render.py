@@ -14,7 +14,7 @@ from ._atmosphere import Atmosphere, _is_traced
 from ._camera import Camera, camera_rays
 from ._errors import SceneError
 from ._integrator import integrate_ray
-from ._schema import PARAMETER_KEYS
+from ._schema import PARAMETER_KEYS, is_real_array
 
 __all__ = ["render_rays", "render", "check_steps", "check_sun_direction", "DEFAULT_TILE_SIZE"]
 
@@ -38,8 +38,10 @@ def check_sun_direction(sun_direction) -> np.ndarray:
     """Validate a concrete sun direction and return it as float64 (not normalised: the
     renderer normalises, and a scene keeps the vector it was given)."""
     try:
+        if not is_real_array(sun_direction):
+            raise TypeError
         s = np.asarray(sun_direction, dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise SceneError("sun_direction", f"must be a list of 3 numbers, got {sun_direction!r}") from None
     if s.shape != (3,):
         raise SceneError("sun_direction", f"must be a list of 3 numbers, got shape {list(s.shape)}")

@@ -55,7 +55,9 @@ class Scene:
 
     def __post_init__(self):
         object.__setattr__(self, "sun_direction", check_sun_direction(self.sun_direction))
-        check_steps(self.view_steps, self.sun_steps)
+        view_steps, sun_steps = check_steps(self.view_steps, self.sun_steps)
+        object.__setattr__(self, "view_steps", view_steps)  # plain ints (NumPy ones are not JSON)
+        object.__setattr__(self, "sun_steps", sun_steps)
         r = float(np.linalg.norm(self.camera.position))
         if not r > float(self.atmosphere.planet_radius):
             raise SceneError(

@@ -92,11 +92,11 @@ class Parameter:
         ParameterError
             Naming the key and the rule that was broken.
         """
-        if isinstance(value, bool) or isinstance(value, str) or value is None:
+        if not is_real_array(value):
             raise ParameterError(self.key, f"must be {self._kind()}, got {value!r}")
         try:
             array = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise ParameterError(self.key, f"must be {self._kind()}, got {value!r}") from None
         if self.shape == (3,) and array.shape == ():
             # A scalar for an RGB parameter means "the same in every channel".
@@ -138,15 +138,48 @@ class Parameter:
         """Inverse of :meth:`to_unconstrained`: any finite ``u`` gives a valid value."""
         xp = _namespace(u)
         if self.transform == "log":
-            return (self.lower or 0.0) + xp.exp(u)
-        if self.transform == "tanh":
+            x = (self.lower or 0.0) + xp.exp(u)
+        elif self.transform == "tanh":
             mid, half = self._mid_half()
-            return mid + half * xp.tanh(u)
-        return u
+            x = mid + half * xp.tanh(u)
+        else:
+            return u
+        # exp and tanh saturate in floating point (tanh(30) == 1.0): keep x inside the bounds.
+        return xp.clip(x, *self._representable_bounds(x.dtype))
+
+    def _representable_bounds(self, dtype) -> tuple[np.ndarray, np.ndarray]:
+        """The smallest and largest valid values in ``dtype`` (normal numbers, finite)."""
+        info = np.finfo(dtype)
+        lo = np.asarray(-info.max if self.lower is None else self.lower, dtype)
+        hi = np.asarray(info.max if self.upper is None else self.upper, dtype)
+        if self.lower_open:
+            lo = np.maximum(np.nextafter(lo, hi), lo + info.tiny)
+        if self.upper_open:
+            hi = np.minimum(np.nextafter(hi, lo), hi - info.tiny)
+        return lo, hi
 
     def _mid_half(self) -> tuple[float, float]:
         assert self.lower is not None and self.upper is not None
         return 0.5 * (self.lower + self.upper), 0.5 * (self.upper - self.lower)
+
+
+def is_real_array(value) -> bool:
+    """Whether ``value`` is a real number or a (nested) sequence/array of them: no bools,
+    strings, bytes or ``None``, which NumPy would otherwise convert silently."""
+    try:
+        elements = np.asarray(value, dtype=object)
+    except (TypeError, ValueError):
+        return False
+    return all(_real_kind(v) for v in elements.flat)
+
+
+def _real_kind(v) -> bool:
+    if isinstance(v, int) and not isinstance(v, bool):
+        return True  # also those too large for NumPy's integer types
+    try:
+        return np.asarray(v).dtype.kind in "iuf"
+    except (TypeError, ValueError, OverflowError):
+        return False
 
 
 def _namespace(x):
@@ -244,7 +277,8 @@ def _json_property(p: Parameter) -> dict:
 def json_schema() -> dict:
     """JSON Schema (draft 2020-12) of an atmosphere parameter file.
 
-    Keys may be omitted (they take the schema default); unknown keys are errors. The
+    Keys may be omitted (they take the schema default, or the value of the named
+    ``"preset"``, which the other keys override); unknown keys are errors. The
     cross-field rule ``atmosphere_radius > planet_radius`` cannot be expressed in JSON
     Schema and is checked by :class:`atmos.Atmosphere`.
 
@@ -260,7 +294,10 @@ def json_schema() -> dict:
         "title": "atmos atmosphere parameters",
         "type": "object",
         "additionalProperties": False,
-        "properties": {p.key: _json_property(p) for p in PARAMETERS},
+        "properties": {
+            "preset": {"enum": list(PRESETS), "description": "named parameter set that the other keys override"},
+            **{p.key: _json_property(p) for p in PARAMETERS},
+        },
     }
 
 
