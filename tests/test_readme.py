@@ -17,3 +17,18 @@ def test_readme_python_example_runs():
     sky, derivative = np.asarray(namespace["sky"]), np.asarray(namespace["dsky_dKR"])
     assert sky.shape == (18, 32, 3) and np.all(np.isfinite(sky)) and sky.max() > 0
     assert np.all(np.isfinite(derivative)) and np.abs(derivative).max() > 0
+
+
+def test_readme_fitting_example_runs(tmp_path, monkeypatch):
+    """The README's fitting example converges and writes a FITTED.json that loads back."""
+    import atmos
+
+    code = re.findall(r"```python\n(.*?)```", README.read_text(encoding="utf-8"), re.S)[1]
+    (tmp_path / "data_synthetic").symlink_to(README.parent / "data_synthetic")
+    monkeypatch.chdir(tmp_path)
+    namespace: dict = {}
+    exec(compile(code, str(README), "exec"), namespace)
+    assert namespace["result"].success
+    truth = atmos.load_atmosphere(README.parent / "data_synthetic" / "earth_limb_noon.truth.json")
+    fitted = atmos.load_atmosphere(tmp_path / "fitted.json")
+    assert abs(float(fitted.K_R) / float(truth.K_R) - 1) < 1e-4
