@@ -12,6 +12,7 @@ integrator (``_integrator``) → rendering (``_render``) → scenes and images (
 from ._atmosphere import Atmosphere, load_atmosphere, preset
 from ._camera import Camera, camera_rays
 from ._errors import ImageFileError, InputError, ParameterError, SceneError
+from ._image import read_image, write_image
 from ._integrator import phase_function
 from ._render import render, render_rays
 from ._scene import Scene, example_scene, load_scene
@@ -40,6 +41,8 @@ __all__ = [
     "parameter",
     "phase_function",
     "preset",
+    "read_image",
     "render",
     "render_rays",
+    "write_image",
 ]

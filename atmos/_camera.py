@@ -71,9 +71,9 @@ class Camera(eqx.Module):
     (3, 4, 3)
     """
 
-    position: Float[Array, "3"]
-    look_at: Float[Array, "3"]
-    up: Float[Array, "3"]
+    position: Float[Array, 3]
+    look_at: Float[Array, 3]
+    up: Float[Array, 3]
     fov_deg: Float[Array, ""]
     width: int = eqx.field(static=True)
     height: int = eqx.field(static=True)

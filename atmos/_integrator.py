@@ -38,13 +38,13 @@ from jaxtyping import Array, Float
 __all__ = ["phase_function", "integrate_ray", "ray_sphere", "safe_sqrt"]
 
 
-def safe_sqrt(x: Float[Array, "..."]) -> Float[Array, "..."]:
+def safe_sqrt(x: Float[Array, ...]) -> Float[Array, ...]:
     """``sqrt(max(x, 0))`` whose derivative is 0 (not inf or NaN) where ``x <= 0``."""
     positive = x > 0
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
 
 
-def phase_function(mu: Float[Array, "..."], g: Float[Array, "..."]) -> Float[Array, "..."]:
+def phase_function(mu: Float[Array, ...], g: Float[Array, ...]) -> Float[Array, ...]:
     r"""Cornette–Shanks phase function as used by O'Neil.
 
     .. math:: F(\theta, g) = \frac{3(1-g^2)}{2(2+g^2)}
@@ -89,13 +89,13 @@ def _midpoints(n: int, dtype) -> Float[Array, " n"]:
 
 
 def integrate_ray(
-    params: dict[str, Float[Array, "..."]],
-    origin: Float[Array, "3"],
-    direction: Float[Array, "3"],
-    sun: Float[Array, "3"],
+    params: dict[str, Float[Array, ...]],
+    origin: Float[Array, 3],
+    direction: Float[Array, 3],
+    sun: Float[Array, 3],
     view_steps: int,
     sun_steps: int,
-) -> tuple[Float[Array, "3"], Float[Array, "3"]]:
+) -> tuple[Float[Array, 3], Float[Array, 3]]:
     """Radiance and background transmittance along one ray (see the module docstring).
 
     Parameters

@@ -86,7 +86,7 @@ def render_rays(
     atmosphere: Atmosphere,
     origins: Float[ArrayLike, "N 3"],
     directions: Float[ArrayLike, "N 3"],
-    sun_direction: Float[ArrayLike, "3"],
+    sun_direction: Float[ArrayLike, 3],
     *,
     view_steps: int = 16,
     sun_steps: int = 8,
@@ -139,7 +139,13 @@ def render_rays(
     return (radiance, transmittance) if return_transmittance else radiance
 
 
-def _hits_sphere(origins: np.ndarray, directions: np.ndarray, radius: float) -> np.ndarray:
+def ray_bucket(n: int) -> int:
+    """The power of two (at least 256) that ``n`` rays are padded to, so that jobs of
+    similar size share one compiled program."""
+    return max(256, 1 << max(n - 1, 1).bit_length())
+
+
+def rays_meet_sphere(origins: np.ndarray, directions: np.ndarray, radius: float) -> np.ndarray:
     """Rays that meet the sphere ahead of their origin, with a small margin (NumPy, float64)."""
     b = np.einsum("ij,ij->i", origins, directions)
     c = np.einsum("ij,ij->i", origins, origins) - radius * radius
@@ -152,7 +158,7 @@ def _hits_sphere(origins: np.ndarray, directions: np.ndarray, radius: float) -> 
 def render(
     atmosphere: Atmosphere,
     camera: Camera,
-    sun_direction: Float[ArrayLike, "3"],
+    sun_direction: Float[ArrayLike, 3],
     *,
     view_steps: int = 16,
     sun_steps: int = 8,
@@ -191,6 +197,7 @@ def render(
     n = origins.shape[0]
 
     if _is_traced(atmosphere) or _is_traced(sun_direction):
+        tile_size = min(tile_size, n)  # a small image is one tile of its own size
         tiles = -(-n // tile_size)
         pad = tiles * tile_size - n
         o = jnp.pad(origins, ((0, pad), (0, 0)), mode="edge").reshape(tiles, tile_size, 3)
@@ -204,9 +211,11 @@ def render(
         np_dtype = np.dtype(_float_dtype())
         o_np = np.asarray(origins)
         d_np = np.asarray(directions)
-        active = np.flatnonzero(_hits_sphere(o_np.astype(np.float64), d_np.astype(np.float64), float(atmosphere.atmosphere_radius)))
+        active = np.flatnonzero(rays_meet_sphere(o_np.astype(np.float64), d_np.astype(np.float64), float(atmosphere.atmosphere_radius)))
         radiance = np.zeros((n, 3), np_dtype)
         transmittance = np.ones((n, 3), np_dtype)
+        # Small jobs get a smaller tile (a power of two, so programs are still shared).
+        tile_size = min(tile_size, ray_bucket(active.size))
         tiles = -(-active.size // tile_size)
         pending = []
         for k in range(tiles):

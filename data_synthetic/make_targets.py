@@ -20,8 +20,6 @@ import jax
 import numpy as np
 
 import atmos
-from atmos._image import write_image
-from atmos._scene import Scene
 
 SIZE = 64
 FIT_KEYS = ("K_R", "K_M", "g", "H_R", "H_M")
@@ -76,10 +74,10 @@ def starting_atmosphere(truth: atmos.Atmosphere) -> atmos.Atmosphere:
 
 def main() -> None:
     for name, (truth, camera, sun) in targets().items():
-        scene = Scene(truth, camera, sun)
+        scene = atmos.Scene(truth, camera, sun)
         with jax.enable_x64(True):
             radiance = np.asarray(scene.render())
-        write_image(HERE / f"{name}.exr", radiance, scene=scene)
+        atmos.write_image(HERE / f"{name}.exr", radiance, scene=scene)
         truth.to_json(HERE / f"{name}.truth.json")
         scene.replace(atmosphere=starting_atmosphere(truth)).to_json(HERE / f"{name}.scene.json")
         print(f"{name:>16}: max radiance {radiance.max():.3g}, mean {radiance.mean():.3g}")

@@ -7,8 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from atmos._image import write_image
-from atmos._scene import EXAMPLE_SCENES, example_scene
+import atmos
 
 WIDTH, HEIGHT = 480, 270
 
@@ -16,12 +15,12 @@ WIDTH, HEIGHT = 480, 270
 def main() -> None:
     out = Path(__file__).parent
     panels = []
-    for name in EXAMPLE_SCENES:
-        scene = example_scene(name, width=WIDTH, height=HEIGHT)
+    for name in ("space", "ground", "sunset"):
+        scene = atmos.example_scene(name, width=WIDTH, height=HEIGHT)
         panels.append(np.asarray(scene.render()))
     gap = np.zeros((HEIGHT, 4, 3), np.float32)
     strip = np.concatenate([panels[0], gap, panels[1], gap, panels[2]], axis=1)
-    write_image(out / "examples.png", strip)
+    atmos.write_image(out / "examples.png", strip)
     print(f"wrote {out / 'examples.png'}")
 
 

@@ -31,9 +31,9 @@ import atmos
 from atmos import InputError
 from atmos._files import dumps_json, write_text_atomic
 from atmos._integrator import integrate_ray
-from atmos._render import _hits_sphere, check_steps, check_sun_direction
+from atmos._render import check_steps, check_sun_direction, ray_bucket, rays_meet_sphere
 
-from ._parameters import DEFAULT_FREE, EXPOSURE, FreeParameters
+from ._parameters import DEFAULT_FREE, FreeParameters
 
 __all__ = ["fit", "FitResult", "FitProblem"]
 
@@ -318,10 +318,6 @@ def fit(
     )
 
 
-def _bucket(n: int) -> int:
-    return max(256, 1 << max(n - 1, 1).bit_length())
-
-
 def _solve(target, camera, sun, initial, exposure, *, free, view_steps, sun_steps, keep, w, max_steps, rtol, atol, progress):
     dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
     origins, directions = (np.asarray(a, dtype=np.float64).reshape(-1, 3) for a in atmos.camera_rays(camera))
@@ -331,7 +327,7 @@ def _solve(target, camera, sun, initial, exposure, *, free, view_steps, sun_step
     if {"atmosphere_radius", "planet_radius"} & set(free.names):
         modelled = keep
     else:
-        modelled = keep & _hits_sphere(origins, directions, float(initial.atmosphere_radius))
+        modelled = keep & rays_meet_sphere(origins, directions, float(initial.atmosphere_radius))
     constant = keep & ~modelled
     flat_target = target.reshape(-1, 3)
     flat_w = w.reshape(-1)
@@ -340,7 +336,7 @@ def _solve(target, camera, sun, initial, exposure, *, free, view_steps, sun_step
     # Pad the modelled rays to a power of two (with weight 0) so that targets of similar
     # size share one compiled solver.
     index = np.flatnonzero(modelled)
-    padded = np.pad(index, (0, _bucket(index.size) - index.size), mode="edge")
+    padded = np.pad(index, (0, ray_bucket(index.size) - index.size), mode="edge")
     sqrt_w = np.sqrt(flat_w[padded])
     sqrt_w[index.size :] = 0.0
     problem = FitProblem(

@@ -12,8 +12,6 @@ import pytest
 
 import atmos
 import fitting
-from atmos._image import read_image
-from atmos._scene import load_scene
 
 DATA = Path(__file__).resolve().parents[1] / "data_synthetic"
 TARGETS = sorted(p.stem for p in DATA.glob("*.exr"))
@@ -21,8 +19,8 @@ FIVE = fitting.DEFAULT_FREE
 
 
 def load_target(name):
-    target, _ = read_image(DATA / f"{name}.exr")
-    scene = load_scene(DATA / f"{name}.scene.json")
+    target, _ = atmos.read_image(DATA / f"{name}.exr")
+    scene = atmos.load_scene(DATA / f"{name}.scene.json")
     truth = atmos.load_atmosphere(DATA / f"{name}.truth.json")
     return target, scene, truth
 

@@ -1,0 +1,165 @@
+"""Accuracy of ``atmos.render_rays`` against a converged float64 reference, by step count.
+
+Rays (fixed seed, earth preset), in three groups of ``--rays`` each:
+
+* ``space``: rays of the 1920×1080 ``example_scene("space")`` camera that meet the
+  atmosphere, sun (1, 0.3, 0.5): three quarters drawn from the whole disc, one quarter from
+  the limb (closest approach between R_p − 30 km and R_a: grazing the planet or only
+  crossing the atmosphere).
+* ``ground``: from 2 m above the ground, half at noon (sun at the zenith), half at
+  mid-morning (sun (0.4, 0.6, 0.7), 44° high).
+* ``twilight``: the same camera, thirds with the sun 2°, 0° and −3° high.
+
+Ground and twilight directions: three quarters uniform over the sky hemisphere, one
+quarter with elevations uniform in [−2°, 8°] (the horizon, and short rays that end on the
+ground, which from 2 m starts 0.045° below the horizon). The ray set is rounded to float32
+once and used, as float64, by every evaluation, so float32 errors measure the renderer's
+arithmetic, not the rounding of its inputs.
+
+Reference: ``view_steps × sun_steps`` = 4096 × 2048 in float64; the table's "ref check" row
+compares 2048 × 1024 with it, an estimate of how far the reference itself is from converged.
+Relative error of one ray (RGB radiance I, reference R)::
+
+    err = max_c |I_c − R_c| / max(max_c R_c, floor),   floor = 1e-6 · max over the whole set of max_c R_c
+
+so rays in the planet's shadow (R ≈ 0) are measured against the floor instead of blowing
+up. Candidates are evaluated in float32 (the default) and in float64 (``jax.enable_x64``).
+The reference runs in ``--workers`` processes (XLA on CPU uses one core per call).
+
+    python benchmarks/accuracy.py [--rays 1000 --workers 2 --seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import jax
+import numpy as np
+
+import atmos
+from atmos._scene import example_scene
+
+CANDIDATES = ((16, 8), (32, 16), (64, 32), (128, 64), (512, 128))
+REFERENCE, CHECK = (4096, 2048), (2048, 1024)
+GROUPS = ("space", "ground", "twilight")
+
+
+def sun_at(elevation_deg: float, azimuth: float) -> np.ndarray:
+    e = np.radians(elevation_deg)
+    return np.array([np.cos(e) * np.cos(azimuth), np.cos(e) * np.sin(azimuth), np.sin(e)])
+
+
+def ground_directions(rng, n: int) -> np.ndarray:
+    sky = n * 3 // 4
+    sin_el = np.concatenate([rng.uniform(0.0, 1.0, sky), np.sin(np.radians(rng.uniform(-2.0, 8.0, n - sky)))])
+    azimuth = rng.uniform(0.0, 2 * np.pi, n)
+    cos_el = np.sqrt(1.0 - sin_el**2)
+    return np.stack([cos_el * np.cos(azimuth), cos_el * np.sin(azimuth), sin_el], axis=1)
+
+
+def ray_sets(n: int, seed: int) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
+    """(group, origins, directions, sun) batches, each batch sharing one sun."""
+    rng = np.random.default_rng(seed)
+    atmosphere = atmos.preset("earth")
+    R_p, R_a = float(atmosphere.planet_radius), float(atmosphere.atmosphere_radius)
+    space = example_scene("space", width=1920, height=1080)
+    origins, directions = (np.asarray(a, np.float64).reshape(-1, 3) for a in atmos.camera_rays(space.camera))
+    b = np.einsum("ij,ij->i", origins, directions)
+    impact = np.sqrt(np.maximum(np.einsum("ij,ij->i", origins, origins) - b * b, 0.0))
+    disc = np.flatnonzero((b < 0) & (impact < R_a))
+    limb = np.flatnonzero((b < 0) & (impact > R_p - 30.0) & (impact < R_a))
+    pick = np.concatenate([rng.choice(disc, n - n // 4, replace=False), rng.choice(limb, n // 4, replace=False)])
+    batches = [("space", origins[pick], directions[pick], space.sun_direction)]
+    eye = np.array([0.0, 0.0, R_p + 0.002])
+    azimuth = np.arctan2(0.6, 0.4)  # the mid-morning sun's
+    suns = [("ground", sun_at(90.0, azimuth)), ("ground", np.array([0.4, 0.6, 0.7]))]
+    suns += [("twilight", sun_at(e, azimuth)) for e in (2.0, 0.0, -3.0)]
+    for group, sun in suns:
+        count = n // sum(g == group for g, _ in suns)
+        batches.append((group, np.tile(eye, (count, 1)), ground_directions(rng, count), sun))
+    # One set for every evaluation: exactly representable in float32.
+    return [(g, o.astype(np.float32).astype(np.float64), d.astype(np.float32).astype(np.float64), s)
+            for g, o, d, s in batches]
+
+
+def render(origins, directions, sun, steps, x64: bool, chunk: int) -> np.ndarray:
+    """render_rays in fixed-size chunks (the last padded: one compilation per step count)."""
+    atmosphere = atmos.preset("earth")
+    out = []
+    with jax.enable_x64(x64):
+        for start in range(0, len(origins), chunk):
+            index = np.arange(start, start + chunk).clip(max=len(origins) - 1)
+            radiance = atmos.render_rays(atmosphere, origins[index], directions[index], sun,
+                                         view_steps=steps[0], sun_steps=steps[1])
+            out.append(np.asarray(radiance, np.float64)[: len(origins) - start])
+    return np.concatenate(out)
+
+
+def reference_job(job):
+    origins, directions, sun, steps = job
+    return render(origins, directions, sun, steps, x64=True, chunk=1)  # one ray per call is fastest
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rays", type=int, default=1000, help="rays per group")
+    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    start, load = time.perf_counter(), os.getloadavg()[0]
+
+    batches = ray_sets(args.rays, args.seed)
+    group = np.concatenate([[g] * len(o) for g, o, _, _ in batches])
+    R_p = float(atmos.preset("earth").planet_radius)
+    b = np.concatenate([np.einsum("ij,ij->i", o, d) for _, o, d, _ in batches])
+    c = np.concatenate([np.einsum("ij,ij->i", o, o) - R_p**2 for _, o, _, _ in batches])
+    below = (group != "space") & (b < 0) & (b * b > c)  # ground-camera rays that end on the ground
+
+    def evaluate(steps, x64):
+        return np.concatenate([render(o, d, s, steps, x64, chunk=256) for _, o, d, s in batches])
+
+    results = {(steps, x64): evaluate(steps, x64) for steps in CANDIDATES for x64 in (False, True)}
+    t_candidates = time.perf_counter() - start
+    print(f"# candidates done after {t_candidates:.0f} s", file=sys.stderr)
+
+    jobs = [(o[i], d[i], s, steps) for steps in (REFERENCE, CHECK) for _, o, d, s in batches
+            for i in np.array_split(np.arange(len(o)), max(1, len(o) // 25))]
+    with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        parts = list(pool.map(reference_job, jobs))
+    half = len(parts) // 2
+    reference, check = np.concatenate(parts[:half]), np.concatenate(parts[half:])
+    print(f"# references done after {time.perf_counter() - start:.0f} s", file=sys.stderr)
+
+    floor = 1e-6 * reference.max()
+    errors = {key: np.max(np.abs(value - reference), axis=1) / np.maximum(reference.max(axis=1), floor)
+              for key, value in [*results.items(), ((CHECK, True), check)]}
+
+    print(f"# atmos {atmos.__version__} accuracy of render_rays, earth preset — jax {jax.__version__}, "
+          f"{jax.default_backend()}, nproc {os.cpu_count()}, load average at start {load:.2f}, seed {args.seed}")
+    counts = ", ".join(f"{g} {np.sum(group == g)}" for g in GROUPS)
+    print(f"# {len(group)} rays ({counts}; {below.sum()} of the ground and twilight rays end on the ground); "
+          f"reference {REFERENCE[0]}×{REFERENCE[1]} float64; floor {floor:.3g}")
+    print("# relative error per ray = max_c |I_c − I_ref,c| / max(max_c I_ref,c, floor)")
+    print()
+    print("| group | steps | f32 p50 | f32 p99 | f32 max | f64 p50 | f64 p99 | f64 max |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    subsets = [(g, group == g) for g in GROUPS] + [("all", group == group), ("(ends on ground)", below)]
+    for name, mask in subsets:
+        for steps in (*CANDIDATES, CHECK):
+            cells = []
+            for x64 in (False, True):
+                e = errors.get((steps, x64))
+                stats = (np.median(e[mask]), np.percentile(e[mask], 99), e[mask].max()) if e is not None else None
+                cells += [f"{v:.1e}" for v in stats] if stats else ["—"] * 3
+            label = f"{steps[0]}×{steps[1]}" + (" (ref check)" if steps == CHECK else "")
+            print(f"| {name} | {label} | " + " | ".join(cells) + " |")
+    print(f"\n# {time.perf_counter() - start:.0f} s in all, {t_candidates:.0f} s of them for the candidates")
+
+
+if __name__ == "__main__":
+    main()

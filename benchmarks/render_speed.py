@@ -1,0 +1,128 @@
+"""Forward rendering speed of ``atmos.render``: the earth preset seen from space.
+
+The scene is the reference framing: a 1920×1080 camera at (0, 0, 21 896) km looking at
+the planet's centre, up (0, 1, 0), 45° vertical field of view (the atmosphere's disc is
+about 800 px across, so about a quarter of the pixels meet the atmosphere), sun from
+(1, 0.3, 0.5). For 16×8 and 32×16 (view × sun) steps it reports
+
+* the first call, compilation included (in this process; the first row also pays for
+  JAX's start-up), then the median and minimum of ``--repeats`` warm calls, each ended by
+  ``block_until_ready``;
+* throughput in million rays per second, over all pixels and over the rays that meet the
+  atmosphere (the only ones ``render`` integrates), and the process CPU time per wall second
+  (how many cores the warm calls kept busy);
+* where the time goes: one ``atmos.render_rays`` call on exactly the rays that meet the
+  atmosphere, against the whole ``render`` (whose extra work is making the camera rays,
+  the hit test, 16 384-ray tiles padded to full size, and copies to and from the host).
+
+    python benchmarks/render_speed.py [--width 1920 --height 1080 --repeats 5] [--smoke]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+
+import jax
+import numpy as np
+
+import atmos
+from atmos._render import DEFAULT_TILE_SIZE
+
+STEPS = ((16, 8), (32, 16))
+
+
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        return platform.processor() or platform.machine()
+
+
+def timed(fn):
+    """(wall seconds, CPU seconds) of one call of ``fn``, waiting for its result."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    jax.block_until_ready(fn())
+    return time.perf_counter() - wall, time.process_time() - cpu
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--width", type=int, default=1920)
+    parser.add_argument("--height", type=int, default=1080)
+    parser.add_argument("--repeats", type=int, default=5, help="warm calls per measurement (>= 1)")
+    parser.add_argument("--smoke", action="store_true", help="a tiny run (192×108, 2 repeats) to check the script")
+    args = parser.parse_args()
+    if args.smoke:
+        args.width, args.height, args.repeats = 192, 108, 2
+
+    atmosphere = atmos.preset("earth")
+    camera = atmos.Camera((0.0, 0.0, 21896.0), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), 45.0, args.width, args.height)
+    sun = np.array([1.0, 0.3, 0.5])
+
+    # The rays that meet the atmosphere (closest approach below its radius, ahead of the camera).
+    origins, directions = (np.asarray(a).reshape(-1, 3) for a in atmos.camera_rays(camera))
+    o, d = origins.astype(np.float64), directions.astype(np.float64)
+    b = np.einsum("ij,ij->i", o, d)
+    hit = (b < 0) & (np.einsum("ij,ij->i", o, o) - b * b < float(atmosphere.atmosphere_radius) ** 2)
+    hit_origins, hit_directions = jax.device_put(origins[hit]), jax.device_put(directions[hit])
+    n_all, n_hit = origins.shape[0], int(hit.sum())
+    # The same rays in render's tiles: DEFAULT_TILE_SIZE each, the last padded to full size.
+    tiles = -(-n_hit // DEFAULT_TILE_SIZE)
+    index = np.pad(np.flatnonzero(hit), (0, tiles * DEFAULT_TILE_SIZE - n_hit), mode="edge")
+    tiled = [(jax.device_put(origins[i]), jax.device_put(directions[i])) for i in np.split(index, tiles)]
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    print(f"# atmos {atmos.__version__} render speed — {cpu_model()}")
+    print(f"# nproc {cores}, python {platform.python_version()}, jax {jax.__version__}, "
+          f"backend {jax.default_backend()} ({jax.devices()[0].device_kind}), float32, "
+          f"load average at start {os.getloadavg()[0]:.2f}")
+    print(f"# {args.width}×{args.height} space view = {n_all:,} rays, {n_hit:,} meet the atmosphere "
+          f"({100 * n_hit / n_all:.1f}%, disc ≈ {2 * np.sqrt(n_hit / np.pi):.0f} px across); "
+          f"{args.repeats} warm calls each")
+
+    t_rays = statistics.median(timed(lambda: atmos.camera_rays(camera)[1].block_until_ready())[0] for _ in range(3))
+    print(f"# render integrates {tiles} tiles × {DEFAULT_TILE_SIZE} = {tiles * DEFAULT_TILE_SIZE:,} rays "
+          f"({tiles * DEFAULT_TILE_SIZE / n_hit:.2f}× the hitting rays); camera_rays alone: {1e3 * t_rays:.1f} ms")
+    print()
+    header = ("steps", "first call s", "median s", "min s", "Mrays/s all", "Mrays/s hit", "CPU/wall",
+              "render_rays(hit) s", "tiled s", "share")
+    print("| " + " | ".join(header) + " |")
+    print("|" + "|".join("---:" for _ in header) + "|")
+    for view_steps, sun_steps in STEPS:
+        steps = dict(view_steps=view_steps, sun_steps=sun_steps)
+
+        def full(steps=steps):
+            return atmos.render(atmosphere, camera, sun, **steps)
+
+        def rays_only(steps=steps):
+            return atmos.render_rays(atmosphere, hit_origins, hit_directions, sun, **steps)
+
+        def rays_tiled(steps=steps):
+            return [atmos.render_rays(atmosphere, o, d, sun, **steps) for o, d in tiled]
+
+        first, _ = timed(full)
+        warm = [timed(full) for _ in range(args.repeats)]
+        walls = [w for w, _ in warm]
+        median = statistics.median(walls)
+        cpu_per_wall = sum(c for _, c in warm) / sum(walls)
+        timed(rays_only)  # compile for this ray count
+        rays_median = statistics.median(timed(rays_only)[0] for _ in range(args.repeats))
+        timed(rays_tiled)
+        tiled_median = statistics.median(timed(rays_tiled)[0] for _ in range(args.repeats))
+        row = (f"{view_steps}×{sun_steps}", f"{first:.2f}", f"{median:.3f}", f"{min(walls):.3f}",
+               f"{n_all / median / 1e6:.2f}", f"{n_hit / median / 1e6:.2f}", f"{cpu_per_wall:.2f}",
+               f"{rays_median:.3f}", f"{tiled_median:.3f}", f"{100 * tiled_median / median:.0f}%")
+        print("| " + " | ".join(row) + " |")
+    print()
+    print("# render_rays(hit): one call on exactly the hitting rays, arrays already on the device;")
+    print(f"# tiled: the same rays as render feeds them, {DEFAULT_TILE_SIZE}-ray tiles, the last padded;")
+    print("# share = tiled / median render; the rest is render's own overhead (rays, hit test, copies).")
+
+
+if __name__ == "__main__":
+    main()

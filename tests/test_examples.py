@@ -1,0 +1,89 @@
+"""The scripts in examples/ run end to end at tiny sizes and write sensible images."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import atmos
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+SIZE = ["--width", "48", "--height", "27"]
+
+pytestmark = pytest.mark.slow
+
+
+def run_example(name: str, *args: str, cwd: Path) -> str:
+    """Run ``examples/<name>`` with this interpreter; return its stdout (fail on a non-zero exit)."""
+    result = subprocess.run(
+        [sys.executable, str(EXAMPLES / name), *args], cwd=cwd, capture_output=True, text=True, timeout=300
+    )
+    assert result.returncode == 0, f"{name} failed:\n{result.stdout}\n{result.stderr}"
+    return result.stdout
+
+
+def test_space_view_writes_exr_and_png_to_default_folder(tmp_path):
+    """space_view.py writes a planet disc on black (bluish, with its scene in the EXR header) to ./atmos-examples."""
+    stdout = run_example("space_view.py", *SIZE, cwd=tmp_path)
+    out = tmp_path / "atmos-examples"
+    assert f"wrote {Path('atmos-examples') / 'space_view.exr'}" in stdout
+    radiance, scene = atmos.read_image(out / "space_view.exr")
+    png, _ = atmos.read_image(out / "space_view.png")
+    assert radiance.shape == png.shape == (27, 48, 3)
+    assert np.all(np.isfinite(radiance)) and radiance.max() > 0.1
+    assert np.all(radiance[:, 0] == 0) and np.all(radiance[:, -1] == 0)  # space beside the disc is black
+    lit = radiance.max(axis=-1) > 0.05
+    assert 0.05 < lit.mean() < 0.6
+    assert radiance[lit, 2].mean() > radiance[lit, 0].mean()  # Rayleigh blue
+    assert scene is not None and scene.camera.width == 48
+
+
+def test_ground_view_sky_is_blue_above_a_dark_ground(tmp_path):
+    """ground_view.py at noon gives a sky bluer than red above the horizon and a dark ground below it."""
+    run_example("ground_view.py", *SIZE, "--sun", "0", "0", "1", "--out", str(tmp_path), cwd=tmp_path)
+    radiance, _ = atmos.read_image(tmp_path / "ground_view.exr")
+    png, _ = atmos.read_image(tmp_path / "ground_view.png")
+    assert radiance.shape == png.shape == (27, 48, 3)
+    assert np.all(np.isfinite(radiance))
+    sky, ground = radiance[:8], radiance[-3:]
+    assert sky[..., 2].mean() > 1.5 * sky[..., 0].mean() > 0
+    assert ground.mean() < 0.1 * sky.mean()
+
+
+def test_sun_sweep_frames_darken_towards_dusk_with_one_compilation(tmp_path):
+    """sun_sweep.py writes frame_000…frame_002, compiles once, and its dusk frame is the darkest."""
+    stdout = run_example("sun_sweep.py", *SIZE, "--frames", "3", "--out", str(tmp_path), cwd=tmp_path)
+    assert "3 frames" in stdout and "1 compilation(s)" in stdout
+    frames = sorted((tmp_path / "sun_sweep").glob("*.png"))
+    assert [f.name for f in frames] == ["frame_000.png", "frame_001.png", "frame_002.png"]
+    images = [atmos.read_image(f)[0] for f in frames]
+    assert all(image.shape == (27, 48, 3) for image in images)
+    noon, afternoon, dusk = (image.mean() for image in images)
+    assert images[0][:8, :, 2].mean() > images[0][:8, :, 0].mean()  # blue noon sky
+    assert dusk < 0.3 * min(noon, afternoon)
+    assert dusk > 0  # still some twilight, not blank
+
+
+def test_gradient_K_R_is_finite_nonzero_and_matches_finite_differences(tmp_path):
+    """gradient_K_R.py writes a finite, non-zero dI/dK_R that agrees with a central finite difference."""
+    stdout = run_example("gradient_K_R.py", *SIZE, "--out", str(tmp_path), cwd=tmp_path)
+    assert re.search(r"colour scale ±[0-9.e+]+ per unit K_R", stdout)
+    for name in ("space_radiance.png", "space_dI_dK_R.png", "space_dI_dK_R.exr"):
+        assert (tmp_path / name).is_file()
+    derivative, _ = atmos.read_image(tmp_path / "space_dI_dK_R.exr")
+    picture, _ = atmos.read_image(tmp_path / "space_dI_dK_R.png")
+    assert derivative.shape == (27, 48, 3) and picture.shape[:2] == (27, 48)
+    assert np.all(np.isfinite(derivative)) and np.abs(derivative).max() > 0
+    assert len(np.unique(picture.reshape(-1, picture.shape[-1]), axis=0)) > 10  # not a flat colour
+
+    scene = atmos.example_scene("space", width=48, height=27)
+    K_R = float(scene.atmosphere.K_R)
+    h = 1e-2 * K_R
+    up, down = (np.asarray(scene.replace(atmosphere=scene.atmosphere.replace(K_R=K_R + s)).render()) for s in (h, -h))
+    finite_difference = (up - down) / (2 * h)
+    assert np.abs(finite_difference - derivative).max() < 1e-2 * np.abs(derivative).max()
