@@ -25,6 +25,18 @@ def load_target(name):
     return target, scene, truth
 
 
+def small_target(name, size=32):
+    """The target's scene re-rendered at size×size from its truth (float64, 16×8 steps):
+    a quarter of the rays of the committed 64² file, for the many-fit statistical tests."""
+    import jax
+
+    _, scene, truth = load_target(name)
+    scene = scene.replace(camera=scene.camera.resized(size, size))
+    with jax.enable_x64(True):
+        target = np.asarray(scene.replace(atmosphere=truth).render())
+    return target, scene, truth
+
+
 def max_relative_error(fitted, truth, keys=FIVE):
     return max(abs(float(getattr(fitted, k)) / float(getattr(truth, k)) - 1) for k in keys)
 
@@ -62,7 +74,7 @@ def test_recovers_parameters_from_far_starts(name, factor, dg):
 @pytest.mark.parametrize("name", ["earth_limb_noon", "sunset_ground"])
 def test_random_starts_success_rate(name):
     """Over 30 random starts (log-uniform 0.5×–2×, g ± 0.2) at least 95% recover the truth."""
-    target, scene, truth = load_target(name)
+    target, scene, truth = small_target(name)
     rng = np.random.default_rng(1)
     successes = 0
     for _ in range(30):
@@ -78,14 +90,15 @@ def test_random_starts_success_rate(name):
 
 @pytest.mark.slow
 def test_noise_coverage_of_two_sigma_intervals():
-    """With Gaussian noise, truth ± 2σ covers the truth in about 95% of 50 fits × 5 parameters."""
-    target, scene, truth = load_target("sunset_ground")
+    """With Gaussian noise, truth ± 2σ covers the truth in about 95% of 50 fits × 5 parameters
+    (started at the truth, so the mirrored-g restart is switched off)."""
+    target, scene, truth = small_target("sunset_ground")
     noise = 0.01 * float(np.mean(target))
     rng = np.random.default_rng(7)
     covered = total = 0
     for _ in range(50):
         noisy = target + rng.normal(0.0, noise, target.shape)
-        result = fitting.fit(noisy, scene.camera, scene.sun_direction, truth)
+        result = fitting.fit(noisy, scene.camera, scene.sun_direction, truth, reflect_g=False)
         assert result.success
         for label, value, sigma in zip(result.labels, result.values, result.uncertainty):
             covered += abs(value - float(getattr(truth, label))) <= 2 * sigma

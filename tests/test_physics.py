@@ -17,6 +17,8 @@ import atmos
 from atmos._integrator import phase_function
 
 GS = [-0.9, -0.5, 0.0, 0.3, 0.76, 0.95]
+# Gauss–Legendre nodes on [-1, 1], computed once (the eigenvalue solve is O(n²)).
+NODES, WEIGHTS = np.polynomial.legendre.leggauss(1000)
 
 
 def one_ray(atmosphere, origin, direction, sun, **steps):
@@ -32,9 +34,8 @@ def one_ray(atmosphere, origin, direction, sun, **steps):
 
 @pytest.mark.parametrize("g", GS)
 def test_phase_function_integrates_to_4pi(x64, g):
-    """∮F(θ, g) dΩ = 2π∫F dμ = 4π for every asymmetry (Gauss–Legendre, 4000 nodes)."""
-    mu, w = np.polynomial.legendre.leggauss(4000)
-    total = 2 * math.pi * np.sum(w * phase_function(mu, g))  # NumPy in, NumPy out
+    """∮F(θ, g) dΩ = 2π∫F dμ = 4π for every asymmetry (Gauss–Legendre, 1000 nodes)."""
+    total = 2 * math.pi * np.sum(WEIGHTS * phase_function(NODES, g))  # NumPy in, NumPy out
     assert total == pytest.approx(4 * math.pi, rel=1e-9)
 
 
@@ -42,9 +43,8 @@ def test_phase_function_rayleigh_and_asymmetry(x64):
     """g = 0 is the Rayleigh phase ¾(1+μ²), and g > 0 favours forward scattering (mean cosine > 0)."""
     mu = np.linspace(-1, 1, 11)
     assert np.allclose(phase_function(mu, 0.0), 0.75 * (1 + mu**2), rtol=1e-14)
-    nodes, w = np.polynomial.legendre.leggauss(2000)
     for g in GS:
-        mean_cos = np.sum(w * nodes * phase_function(nodes, g)) / 2
+        mean_cos = np.sum(WEIGHTS * NODES * phase_function(NODES, g)) / 2
         assert np.sign(mean_cos) == np.sign(g)
 
 
