@@ -111,7 +111,11 @@ def _cmd_demo(args) -> int:
         write_image(out / f"{name}.png", radiance, scene=scene)
         print(f"{name:>7}: {out / name}.{{json,exr,png}}  ({args.width}×{args.height}, 16×8 steps, {seconds:.2f} s)")
     print(f"re-render any of them, e.g.: atmos render {out / 'sunset.json'} -o sunset_hd.png --width 1920 --height 1080")
-    return 0
+    if args.no_fit:
+        return 0
+    from fitting._demo import fit_demo
+
+    return fit_demo(out)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -136,10 +140,11 @@ def build_parser() -> argparse.ArgumentParser:
     schema.add_argument("--markdown", action="store_true", help="print the parameter table (as in the README) instead")
     schema.set_defaults(run=_cmd_schema)
 
-    demo = commands.add_parser("demo", help="render the example scenes (space, ground, sunset) of the earth preset")
+    demo = commands.add_parser("demo", help="render the example scenes of the earth preset, then fit a synthetic target from it")
     demo.add_argument("-o", "--output", default="atmos-demo", help="output folder (default ./atmos-demo)")
     demo.add_argument("--width", type=int, default=640)
     demo.add_argument("--height", type=int, default=360)
+    demo.add_argument("--no-fit", action="store_true", help="only render; skip fitting a synthetic target")
     demo.set_defaults(run=_cmd_demo)
 
     from fitting._cli import add_fit_command

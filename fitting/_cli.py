@@ -87,8 +87,8 @@ def cmd_fit(args) -> int:
     if args.report is not None:
         from fitting._report import write_report
 
-        fitted = result.exposure * np.asarray(scene.replace(atmosphere=result.atmosphere, view_steps=view_steps, sun_steps=sun_steps).render())
-        summary = write_report(args.report, result, target, fitted, exposure=args.exposure, mask=keep)
+        fit_scene = scene.replace(view_steps=view_steps, sun_steps=sun_steps)
+        summary = write_report(args.report, result, fit_scene, target, exposure=args.exposure, mask=keep)
         de = summary["delta_e_2000"]
         print(f"report: {Path(args.report) / 'report.png'} (ΔE2000 mean {de['mean']:.3g}, p95 {de['p95']:.3g})")
     if not result.success:

@@ -130,7 +130,9 @@ class FitResult:
     correlation
         Correlation matrix of the free components.
     history
-        Every iteration's trial loss and acceptance.
+        Every iteration's trial loss and acceptance, over all solves.
+    restarts
+        Indices into ``history`` where a restarted solve begins (the mirrored-g restart).
     seconds
         Wall time of the solve (including compilation on a first call).
     """
@@ -150,6 +152,7 @@ class FitResult:
     residual_dof: int
     history: tuple[FitStep, ...]
     seconds: float
+    restarts: tuple[int, ...] = ()
 
     @property
     def labels(self) -> tuple[str, ...]:
@@ -314,7 +317,8 @@ def fit(
         second = solve(first.atmosphere.replace(g=-float(first.atmosphere.g)), first.exposure)
     best = second if second.loss < first.loss else first
     return dataclasses.replace(
-        best, steps=first.steps + second.steps, history=first.history + second.history, seconds=first.seconds + second.seconds
+        best, steps=first.steps + second.steps, history=first.history + second.history,
+        seconds=first.seconds + second.seconds, restarts=(len(first.history),),
     )
 
 

@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 
 import colour
+import jax
 import numpy as np
 
 from atmos._files import atomic_path, write_text_atomic
@@ -30,8 +31,12 @@ def delta_e_2000(target, fitted, exposure: float = 1.0) -> np.ndarray:
     return np.asarray(colour.delta_E(labs[0], labs[1], method="CIE 2000"))
 
 
-def write_report(folder, result, target, fitted, *, exposure: float = 1.0, mask=None) -> dict:
-    """Write ``report.png`` and ``report.json`` into ``folder``; returns the summary dict."""
+def write_report(folder, result, scene, target, *, exposure: float = 1.0, mask=None) -> dict:
+    """Write ``report.png`` and ``report.json`` into ``folder``; returns the summary dict.
+
+    ``scene`` is the fit's scene (camera, sun, step counts); the fitted image is rendered
+    from it with the fitted atmosphere and exposure.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -42,7 +47,8 @@ def write_report(folder, result, target, fitted, *, exposure: float = 1.0, mask=
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     target = np.asarray(target, dtype=np.float64)[..., :3]
-    fitted = np.asarray(fitted, dtype=np.float64)[..., :3]
+    with jax.enable_x64(True):  # the fit's own precision: float32 noise (~1e-5) would show as residual
+        fitted = result.exposure * np.asarray(scene.replace(atmosphere=result.atmosphere).render(), dtype=np.float64)
     keep = np.ones(target.shape[:2], bool) if mask is None else np.asarray(mask, bool)
     de = delta_e_2000(target, fitted, exposure)
     residual = np.linalg.norm(fitted - target, axis=-1)
@@ -73,6 +79,8 @@ def write_report(folder, result, target, fitted, *, exposure: float = 1.0, mask=
     steps = np.arange(len(losses))
     ax.semilogy(steps, losses, color="0.6", lw=1)
     ax.semilogy(steps[accepted], np.asarray(losses)[accepted], "o", ms=3, label="accepted")
+    for k, start in enumerate(result.restarts):
+        ax.axvline(start, color="0.3", ls="--", lw=0.8, label="restart with −g" if k == 0 else None)
     ax.set_xlabel("LM step")
     ax.set_ylabel("loss ½Σr²")
     ax.set_title("convergence")

@@ -432,9 +432,9 @@ def test_render_from_exr_to_exr_is_reproducible(rendered):
 
 
 def test_demo_writes_three_scenes(tmp_path, capsys):
-    """`atmos demo -o DIR --width 32 --height 18` writes space/ground/sunset as json, exr and png."""
+    """`atmos demo -o DIR --width 32 --height 18 --no-fit` writes space/ground/sunset as json, exr and png."""
     out_dir = tmp_path / "nested" / "demo"
-    assert main(["demo", "-o", str(out_dir), "--width", "32", "--height", "18"]) == 0
+    assert main(["demo", "-o", str(out_dir), "--width", "32", "--height", "18", "--no-fit"]) == 0
     stdout, _ = capsys.readouterr()
     names = ("space", "ground", "sunset")
     assert sorted(p.name for p in out_dir.iterdir()) == sorted(f"{n}.{ext}" for n in names for ext in ("json", "exr", "png"))

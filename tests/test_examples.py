@@ -87,3 +87,14 @@ def test_gradient_K_R_is_finite_nonzero_and_matches_finite_differences(tmp_path)
     up, down = (np.asarray(scene.replace(atmosphere=scene.atmosphere.replace(K_R=K_R + s)).render()) for s in (h, -h))
     finite_difference = (up - down) / (2 * h)
     assert np.abs(finite_difference - derivative).max() < 1e-2 * np.abs(derivative).max()
+
+
+def test_fit_pipeline_recovers_truth_and_writes_report(tmp_path):
+    """The end-to-end example fits a data_synthetic target from the earth preset, prints the
+    truth beside the fit, and writes FITTED.json (loadable) and the report figure."""
+    stdout = run_example("fit_pipeline.py", "--target", "sunset_ground", "--out", str(tmp_path / "fit"), cwd=tmp_path)
+    assert "converged" in stdout and "NOT" not in stdout
+    fitted = atmos.load_atmosphere(tmp_path / "fit" / "fitted.json")
+    truth = atmos.load_atmosphere(EXAMPLES.parent / "data_synthetic" / "sunset_ground.truth.json")
+    assert abs(float(fitted.H_M) / float(truth.H_M) - 1) < 1e-4
+    assert (tmp_path / "fit" / "report" / "report.png").stat().st_size > 10_000

@@ -184,3 +184,13 @@ def test_cli_fit_end_to_end(tmp_path):
     assert (tmp_path / "report" / "report.png").stat().st_size > 10_000
     assert main(["render", str(DATA / "sunset_ground.scene.json"), "--atmosphere", str(fitted),
                  "-o", str(tmp_path / "again.exr")]) == 0
+
+
+def test_demo_fit_pipeline(tmp_path, capsys):
+    """The fitting half of `atmos demo` converges on its synthetic limb and writes its files."""
+    from fitting._demo import fit_demo
+
+    assert fit_demo(tmp_path, size=24) == 0
+    assert "converged" in capsys.readouterr().out
+    for name in ("fit_target.exr", "fitted.json", "fit_report/report.png", "fit_report/report.json"):
+        assert (tmp_path / name).exists(), name
