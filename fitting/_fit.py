@@ -16,7 +16,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -36,6 +35,9 @@ from atmos._render import check_steps, check_sun_direction, ray_bucket, rays_mee
 from ._parameters import DEFAULT_FREE, FreeParameters
 
 __all__ = ["fit", "FitResult", "FitProblem"]
+
+#: Steps within which the mirrored-g restart must reach a lower loss than the first solve.
+RESTART_BUDGET = 25
 
 
 class FitProblem(eqx.Module):
@@ -70,30 +72,31 @@ _residuals_jit = jax.jit(_residuals)
 _jacobian_jit = jax.jit(jax.jacfwd(_residuals))
 
 
-# -- progress: one verbose callback for every solve, so the solver's static fields (and
-# with them the compiled program) stay the same from fit to fit ----------------------------
+# -- the solver loop --------------------------------------------------------------------
+# optimistix's step API (init / step / terminate), driven from Python one jitted step at a
+# time: progress is reported as it happens, and a solve can be given a step budget or be
+# abandoned without compiling another program (max_steps of optx.least_squares is static).
 
-# A module global rather than a context variable: XLA runs host callbacks on its own
-# threads. Fits in one process therefore report one at a time (the lock).
-_RECORDER: list[Callable[[int, float, float, int], None] | None] = [None]
-_RECORDER_LOCK = threading.Lock()
-
-
-def _record(step, loss_this_step, loss_accepted, accepted):
-    recorder = _RECORDER[0]
-    if recorder is not None:
-        recorder(int(step), float(loss_this_step), float(loss_accepted), int(accepted))
+_OPTIONS = {"jac": "fwd"}
 
 
-def _verbose(**kwargs):
-    jax.debug.callback(
-        _record,
-        kwargs["num_steps"][1],
-        kwargs["loss_this_step"][1],
-        kwargs["loss_last_accepted_step"][1],
-        kwargs["accepted_steps"][1],
-        ordered=True,
-    )
+def _residuals_and_aux(u, problem):
+    return _residuals(u, problem), None
+
+
+@eqx.filter_jit
+def _lm_init(solver, u, problem):
+    f_struct = jax.eval_shape(_residuals, u, problem)
+    return solver.init(_residuals_and_aux, u, problem, _OPTIONS, f_struct, None, frozenset())
+
+
+@eqx.filter_jit
+def _lm_step(solver, u, problem, state):
+    u, state, _ = solver.step(_residuals_and_aux, u, problem, _OPTIONS, state, frozenset())
+    done, result = solver.terminate(_residuals_and_aux, u, problem, _OPTIONS, state, frozenset())
+    result = optx.RESULTS.where(jnp.all(jnp.isfinite(u)), result, optx.RESULTS.nonfinite)
+    loss = 0.5 * jnp.sum(state.f_info.residual**2)
+    return u, state, done, result, loss, state.num_accepted_steps
 
 
 @dataclasses.dataclass(frozen=True)
@@ -248,7 +251,7 @@ def fit(
     mask=None,
     weights=None,
     exposure: float = 1.0,
-    max_steps: int = 100,
+    max_steps: int = 200,
     rtol: float = 1e-8,
     atol: float = 1e-8,
     float64: bool = True,
@@ -314,7 +317,9 @@ def fit(
             return first
         # Restart from the solution with the asymmetry mirrored and keep the better fit
         # (same free set, so the same compiled solver).
-        second = solve(first.atmosphere.replace(g=-float(first.atmosphere.g)), first.exposure)
+        # It must beat the first solve within a few steps or it is abandoned.
+        second = solve(first.atmosphere.replace(g=-float(first.atmosphere.g)), first.exposure,
+                       give_up=(RESTART_BUDGET, first.loss))
     best = second if second.loss < first.loss else first
     return dataclasses.replace(
         best, steps=first.steps + second.steps, history=first.history + second.history,
@@ -322,7 +327,10 @@ def fit(
     )
 
 
-def _solve(target, camera, sun, initial, exposure, *, free, view_steps, sun_steps, keep, w, max_steps, rtol, atol, progress):
+def _solve(target, camera, sun, initial, exposure, *, free, view_steps, sun_steps, keep, w, max_steps, rtol, atol,
+           progress, give_up=None):
+    """One Levenberg–Marquardt solve. ``give_up = (k, loss)`` stops it after step k unless
+    its loss is below ``loss`` by then."""
     dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
     origins, directions = (np.asarray(a, dtype=np.float64).reshape(-1, 3) for a in atmos.camera_rays(camera))
     keep = keep.reshape(-1)
@@ -356,44 +364,40 @@ def _solve(target, camera, sun, initial, exposure, *, free, view_steps, sun_step
     )
     u0 = jnp.asarray(free.to_unconstrained(initial, exposure), dtype)
 
+    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
     history: list[FitStep] = []
-    last_accepted = [0]
-
-    def recorder(step, loss_this_step, loss_accepted, accepted):
-        # The solver reports a trial before knowing its fate; the accepted-step counter on
-        # the next report says whether the previous trial was taken.
-        if history:
-            prev = history[-1]
-            history[-1] = FitStep(prev.step, prev.loss, accepted > last_accepted[0])
-            if progress is not None:
-                progress(history[-1])
-        last_accepted[0] = accepted
-        history.append(FitStep(step, loss_this_step + constant_loss, False))
-
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, verbose=_verbose)
     start = time.perf_counter()
-    with _RECORDER_LOCK:
-        _RECORDER[0] = recorder
-        try:
-            solution = optx.least_squares(
-                _residuals, solver, u0, args=problem, max_steps=max_steps, throw=False, options={"jac": "fwd"}
-            )
-            u = jax.block_until_ready(solution.value)
-            jax.effects_barrier()  # every progress callback has run
-        finally:
-            _RECORDER[0] = None
+    u = u0
+    state = _lm_init(solver, u, problem)
+    accepted_before = 0
+    done, abandoned = False, False
+    result = optx.RESULTS.successful
+    for step in range(max_steps):
+        u, state, done, result, loss, accepted = _lm_step(solver, u, problem, state)
+        record = FitStep(step, float(loss) + constant_loss, int(accepted) > accepted_before)
+        accepted_before = int(accepted)
+        history.append(record)
+        if progress is not None:
+            progress(record)
+        if bool(done) or bool(result != optx.RESULTS.successful):
+            break
+        if give_up is not None and step + 1 == give_up[0] and record.loss >= give_up[1]:
+            abandoned = True
+            break
+    if not bool(done) and bool(result == optx.RESULTS.successful):
+        result = optx.RESULTS.nonlinear_max_steps_reached
+    u = jax.block_until_ready(u)
     seconds = time.perf_counter() - start
 
-    result = solution.result
-    success = bool(result == optx.RESULTS.successful)
-    message = optx.RESULTS[result] if not success else ""
+    success = bool(done) and bool(result == optx.RESULTS.successful)
+    if abandoned:
+        message = f"abandoned after {len(history)} steps: no better than the solve it restarted from"
+    else:
+        message = "" if success else optx.RESULTS[result]
     u = np.asarray(u)
     if not np.all(np.isfinite(u)):
         # Never hand back NaN parameters: fall back to the start and say so.
         u, success, message = np.asarray(u0), False, message or "non-finite parameters"
-    if history and success:
-        prev = history[-1]
-        history[-1] = FitStep(prev.step, prev.loss, True)
 
     residuals = np.asarray(_residuals_jit(jnp.asarray(u, dtype), problem))
     loss = 0.5 * float(residuals @ residuals) + constant_loss
@@ -415,7 +419,7 @@ def _solve(target, camera, sun, initial, exposure, *, free, view_steps, sun_step
         success=success,
         result=result,
         message=message,
-        steps=int(solution.stats["num_steps"]),
+        steps=len(history),
         loss=loss,
         free=free,
         values=values,
