@@ -101,7 +101,8 @@ def _lm_step(solver, u, problem, state):
 
 @dataclasses.dataclass(frozen=True)
 class FitStep:
-    """One Levenberg–Marquardt iteration: the trial's loss and whether it was accepted."""
+    """One Levenberg–Marquardt iteration: whether its trial step was accepted, and the loss
+    ½Σr² of the iterate it leaves (so the loss never increases within a solve)."""
 
     step: int
     loss: float
@@ -133,7 +134,7 @@ class FitResult:
     correlation
         Correlation matrix of the free components.
     history
-        Every iteration's trial loss and acceptance, over all solves.
+        Every iteration's loss and acceptance (:class:`FitStep`), over all solves.
     restarts
         Indices into ``history`` where a restarted solve begins (the mirrored-g restart).
     seconds
