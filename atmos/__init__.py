@@ -12,6 +12,7 @@ integrator (``_integrator``) → rendering (``_render``) → scenes and images (
 from ._atmosphere import Atmosphere, load_atmosphere, preset
 from ._camera import Camera, camera_rays
 from ._errors import ImageFileError, InputError, ParameterError, SceneError
+from ._glsl import generate_shader
 from ._image import read_image, write_image
 from ._integrator import phase_function
 from ._render import render, render_rays
@@ -34,6 +35,7 @@ __all__ = [
     "SceneError",
     "camera_rays",
     "example_scene",
+    "generate_shader",
     "json_schema",
     "load_atmosphere",
     "load_scene",

@@ -80,10 +80,32 @@ def _cmd_render(args) -> int:
     if args.sun_steps is not None:
         changes["sun_steps"] = args.sun_steps
     scene = scene.replace(**changes) if changes else scene
-    radiance, seconds = _render_scene(scene, "render")
+    if args.backend == "glsl":
+        from ._gl import render_scene_glsl
+
+        start = time.perf_counter()
+        radiance = render_scene_glsl(scene)
+        seconds = time.perf_counter() - start
+    else:
+        radiance, seconds = _render_scene(scene, "render")
     write_image(output, radiance, scene=scene, exposure=args.exposure)
     cam = scene.camera
     print(f"wrote {output} ({cam.width}×{cam.height}, {scene.view_steps}×{scene.sun_steps} steps, {seconds:.2f} s)")
+    return 0
+
+
+def _cmd_export(args) -> int:
+    from ._atmosphere import load_atmosphere
+    from ._files import check_output_path, write_text_atomic
+    from ._glsl import TARGETS, generate_shader
+
+    if args.target not in TARGETS:
+        raise InputError("--target", f"unknown target {args.target!r} (known: {', '.join(TARGETS)})")
+    output = check_output_path(args.output, "--output")
+    atmosphere = load_atmosphere(args.fitted)
+    baked = args.baked or args.target == "shadertoy"
+    write_text_atomic(output, generate_shader(args.target, atmosphere, baked=baked))
+    print(f"wrote {output} ({args.target}, {'baked constants' if baked else 'uniforms'})")
     return 0
 
 
@@ -134,7 +156,16 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--view-steps", type=int, help="midpoint cells on each view ray (default: the scene's, 16)")
     render.add_argument("--sun-steps", type=int, help="midpoint cells on each sun ray (default: the scene's, 8)")
     render.add_argument("--exposure", type=_positive_float, default=1.0, help="radiance multiplier before sRGB encoding (default 1)")
+    render.add_argument("--backend", choices=("jax", "glsl"), default="jax",
+                        help="jax (default), or glsl: the generated shader, headless through moderngl/EGL")
     render.set_defaults(run=_cmd_render)
+
+    export = commands.add_parser("export", help="write a GLSL shader of an atmosphere (glsl, webgl or shadertoy)")
+    export.add_argument("fitted", help="atmosphere JSON: bare parameters, a scene, or a fit result")
+    export.add_argument("--target", required=True, help="glsl (#version 330 core), webgl (#version 300 es) or shadertoy")
+    export.add_argument("-o", "--output", required=True, help="output shader file")
+    export.add_argument("--baked", action="store_true", help="values as constants instead of uniforms (always for shadertoy)")
+    export.set_defaults(run=_cmd_export)
 
     schema = commands.add_parser("schema", help="print the JSON Schema of atmosphere parameter files")
     schema.add_argument("--markdown", action="store_true", help="print the parameter table (as in the README) instead")

@@ -5,7 +5,7 @@
  * This file is the GLSL twin of atmos/_integrator.py: the same function, integrate_ray,
  * evaluated by the same formulas in the same order, so that a shader built from it and the
  * JAX renderer agree to float32 rounding (tests/test_glsl.py renders both and compares).
- * Read the two side by side: each block below names the Python lines it mirrors.
+ * Read the two side by side: each block below says which Python lines it mirrors.
  *
  * It is a library: it declares no uniforms and no entry point, and it is not compiled on its
  * own. atmos/_glsl.py (atmos.generate_shader, `atmos export`) puts in front of it the
@@ -31,7 +31,7 @@
  * Units are the schema's: lengths in km (or any unit, as long as radii, scale heights and
  * K_R, K_M agree), wavelengths in micrometres.
  *
- * Two things differ from the Python text, not in value:
+ * Three things differ from the Python text, not in value:
  *
  *  - JAX evaluates all samples of a ray as arrays (a cumulative sum, sums over axes); here
  *    they are loops with running sums. Sums of the same terms in another order differ by
@@ -40,6 +40,9 @@
  *    branches it discards. A shader needs no derivatives: sqrt(max(x, 0)) has the same
  *    value, and a ray that misses the atmosphere simply returns early, with the value the
  *    Python code computes for it through its empty segment (no light, transmittance 1).
+ *  - The ray-sphere discriminant and the dot products are written with mad(a, b, c) =
+ *    a * b + c, so that they can be evaluated with one rounding, as XLA does (see
+ *    "Multiply-adds").
  *
  * Powers are spelled out as products: GLSL's pow(x, y) is exp2(y log2(x)), whose error on
  * many GPUs (and on Mesa's llvmpipe) is far above an ulp; x^1.5 = x sqrt(x) and
@@ -47,8 +50,8 @@
  *
  * Loops: the step counts are run-time values (uniforms), but WebGL2 and some drivers want
  * loops bounded by compile-time constants, so every loop runs to MAX_VIEW_STEPS or
- * MAX_SUN_STEPS and breaks at the requested count. Define them before this file to change
- * the caps (the Python side refuses larger step counts).
+ * MAX_SUN_STEPS and breaks at the requested count. atmos/_glsl.py defines them (512 and
+ * 256) before this file; atmos refuses larger step counts for the GLSL backend.
  */
 
 #ifndef MAX_VIEW_STEPS
@@ -57,6 +60,33 @@
 #ifndef MAX_SUN_STEPS
 #define MAX_SUN_STEPS 256
 #endif
+
+/*
+ * Multiply-adds
+ * -------------
+ *
+ * Float32 leaves one place where a single rounding shows: the discriminant b^2 - c of a
+ * ray-sphere test, a difference of two numbers near |o|^2 (an ulp of 4.8e8 km^2 is 32 km^2
+ * for a camera at 21 896 km). Its error moves the segment ends and so the segment start
+ * x_0, and with it every height; a metre of height is 8e-4 of a Mie density with
+ * H_M = 1.2 km. XLA, which runs the JAX renderer, evaluates b * b - c as one fused
+ * multiply-add (b^2 unrounded) on CPUs that have the instruction, and its dot products of
+ * 3-vectors as a chain of them (x, then y, then z). Here they are mad(b, b, -c) and
+ * dot3(a, b). By default mad(a, b, c) is a * b + c, which the GPU compiler may fuse (most
+ * do). Defining ATMOS_EXACT_FMA makes it a fused multiply-add whatever the compiler does,
+ * through double precision (the product of two floats is exact in a double; needs
+ * GL_ARB_gpu_shader_fp64): the headless parity tests do so, since Mesa's llvmpipe fuses
+ * neither a * b + c nor GLSL 4's fma(). Elsewhere (the sample positions and heights)
+ * fusing or not makes no measurable difference, and the code is the Python text.
+ */
+#ifdef ATMOS_EXACT_FMA
+float mad(float a, float b, float c) { return float(double(a) * double(b) + double(c)); }
+#else
+float mad(float a, float b, float c) { return a * b + c; }
+#endif
+
+// a.b as XLA evaluates it: ((a.x b.x) + a.y b.y) + a.z b.z, each step a multiply-add.
+float dot3(vec3 a, vec3 b) { return mad(a.z, b.z, mad(a.y, b.y, a.x * b.x)); }
 
 // 4 pi, to double precision: the Python code multiplies float32 values by the Python float
 // 4.0 * math.pi = 12.566370614359172, which is rounded to this float32.
@@ -91,7 +121,7 @@ float phase_function(float mu, float g) {
  * t_near and t_far are then both -b.
  */
 bool ray_sphere(float b, float c, out float t_near, out float t_far) {
-  float disc = b * b - c;
+  float disc = mad(b, b, -c);
   float root = sqrt(max(disc, 0.0));
   t_near = -b - root;
   t_far = -b + root;
@@ -108,8 +138,8 @@ bool ray_sphere(float b, float c, out float t_near, out float t_far) {
  *   origin          ray origin, outside the planet (in space or in the atmosphere)
  *   direction       unit view direction
  *   sun             unit direction towards the sun
- *   view_steps      midpoint cells on the view segment, 1 to MAX_VIEW_STEPS
- *   sun_steps       midpoint cells on each sun ray, 1 to MAX_SUN_STEPS
+ *   view_steps      midpoint cells on the view segment, 1 to MAX_VIEW_STEPS (clamped)
+ *   sun_steps       midpoint cells on each sun ray, 1 to MAX_SUN_STEPS (clamped)
  *   transmittance   (out) RGB transmittance of whatever lies behind the atmosphere along
  *                   the ray: 1 for a miss, exp(-tau) through the atmosphere, 0 where the
  *                   opaque planet is hit. Composite as radiance + transmittance * background.
@@ -118,6 +148,9 @@ bool ray_sphere(float b, float c, out float t_near, out float t_far) {
  */
 vec3 integrate_ray(AtmosphereParameters atmosphere, vec3 origin, vec3 direction, vec3 sun,
                    int view_steps, int sun_steps, out vec3 transmittance) {
+  // Step counts outside [1, MAX] are taken as the nearest bound (Python refuses them).
+  view_steps = clamp(view_steps, 1, MAX_VIEW_STEPS);
+  sun_steps = clamp(sun_steps, 1, MAX_SUN_STEPS);
   float R_p = atmosphere.planet_radius;
   float R_a = atmosphere.atmosphere_radius;
   float H_R = atmosphere.H_R;
@@ -130,8 +163,8 @@ vec3 integrate_ray(AtmosphereParameters atmosphere, vec3 origin, vec3 direction,
    * segment then ends on it. A segment starts at the origin if the camera is inside the
    * atmosphere (t_in < 0).
    */
-  float b = dot(origin, direction);
-  float r2 = dot(origin, origin);
+  float b = dot3(origin, direction);
+  float r2 = dot3(origin, origin);
   float t_in, t_out;
   bool hit_atmosphere = ray_sphere(b, r2 - R_a * R_a, t_in, t_out);
   hit_atmosphere = hit_atmosphere && t_out > 0.0;
@@ -161,10 +194,10 @@ vec3 integrate_ray(AtmosphereParameters atmosphere, vec3 origin, vec3 direction,
    * Likewise x_i.s = x_0.s + t_i d.s, the b of the sun ray from x_i.
    */
   vec3 x0 = origin + t_near * direction;
-  float b0 = dot(x0, direction);
-  float r2_x0 = dot(x0, x0);
-  float mu = dot(direction, sun);
-  float b_sun_x0 = dot(x0, sun);
+  float b0 = dot3(x0, direction);
+  float r2_x0 = dot3(x0, x0);
+  float mu = dot3(direction, sun);
+  float b_sun_x0 = dot3(x0, sun);
 
   /*
    * Per-channel constants (computed once; the Python code forms them after the loops, the

@@ -1,0 +1,284 @@
+"""Headless rendering through the generated GLSL shader: moderngl on an EGL context.
+
+With no display, ``moderngl.create_standalone_context(backend="egl")`` gives an OpenGL
+context on whatever EGL driver is installed (on a CPU-only machine, Mesa's llvmpipe;
+Debian packages ``libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri``). The ``glsl`` (or
+``webgl``) shader from :func:`atmos.generate_shader` is drawn over one full-screen triangle
+into two RGBA32F colour attachments, radiance and transmittance, which are read back and
+flipped so that row 0 is the top of the image, as in :func:`atmos.render`.
+
+moderngl is imported only when a context is first needed, so the rest of atmos works
+without it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import _schema
+from ._camera import Camera
+from ._errors import InputError, SceneError
+from ._glsl import MAX_SUN_STEPS, MAX_VIEW_STEPS, generate_shader, with_defines
+from ._render import check_steps, check_sun_direction
+
+__all__ = ["GLUnavailableError", "gl_context", "gl_info", "host_has_fma", "render_glsl", "render_scene_glsl", "render_shadertoy", "camera_uniforms"]
+
+_VERTEX_SHADER = """
+// One triangle that covers the viewport: vertices (-1, -1), (3, -1), (-1, 3).
+void main() {
+  vec2 corner = vec2(float((gl_VertexID << 1) & 2), float(gl_VertexID & 2));
+  gl_Position = vec4(corner * 2.0 - 1.0, 0.0, 1.0);
+}
+"""
+_VERTEX_VERSION = {"glsl": "#version 330 core\n", "webgl": "#version 300 es\nprecision highp float;\n"}
+
+_FP64 = "GL_ARB_gpu_shader_fp64"
+_context = None
+_programs: dict = {}
+
+
+class GLUnavailableError(InputError):
+    """No OpenGL context could be made (moderngl missing, or no working EGL driver)."""
+
+    def __init__(self, reason: str):
+        super().__init__("--backend glsl", reason)
+
+
+def gl_context():
+    """The process's headless moderngl context (made on first use, then reused).
+
+    Raises
+    ------
+    GLUnavailableError
+        If moderngl is not installed or EGL cannot create a context.
+    """
+    global _context
+    if _context is None:
+        try:
+            import moderngl
+        except ImportError:
+            raise GLUnavailableError("needs moderngl (pip install moderngl)") from None
+        try:
+            _context = moderngl.create_standalone_context(backend="egl", require=330)
+        except Exception as e:  # moderngl raises plain Exceptions for EGL failures
+            first = (str(e).strip().splitlines() or ["unknown error"])[0]
+            raise GLUnavailableError(
+                f"cannot create a headless OpenGL context through EGL ({first}); "
+                "install libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri"
+            ) from None
+    return _context
+
+
+def gl_info() -> dict[str, str]:
+    """Vendor, renderer and version strings of the context."""
+    info = gl_context().info
+    return {k: str(info[k]) for k in ("GL_VENDOR", "GL_RENDERER", "GL_VERSION")}
+
+
+def _program(target: str, ray_texture: bool, exact_fma: bool):
+    key = (target, ray_texture, exact_fma)
+    if key not in _programs:
+        if target not in _VERTEX_VERSION:
+            raise InputError("target", f"the GL backend renders the glsl and webgl targets, not {target!r}")
+        fragment = generate_shader(target)
+        if ray_texture:
+            fragment = with_defines(fragment, "ATMOS_RAY_TEXTURE")
+        if exact_fma:
+            fragment = with_defines(fragment, "ATMOS_EXACT_FMA", extensions=(_FP64,))
+        ctx = gl_context()
+        program = ctx.program(vertex_shader=_VERTEX_VERSION[target] + _VERTEX_SHADER, fragment_shader=fragment)
+        _programs[key] = (program, ctx.vertex_array(program, []))
+    return _programs[key]
+
+
+def camera_uniforms(camera: Camera) -> dict[str, np.ndarray]:
+    """``u_camera_*`` and ``u_tan_half_fov`` computed as :func:`atmos.camera_rays` does
+    (in JAX, in its working precision), so the shader's rays match the JAX renderer's."""
+    import math
+
+    import jax.numpy as jnp
+
+    from ._camera import _normalize
+
+    position = jnp.asarray(camera.position)
+    forward = _normalize(jnp.asarray(camera.look_at) - position)
+    right = _normalize(jnp.cross(forward, jnp.asarray(camera.up)))
+    true_up = jnp.cross(right, forward)
+    tan_half = jnp.tan(jnp.asarray(camera.fov_deg) * (math.pi / 360.0))
+    values = {"u_camera_position": position, "u_camera_forward": forward, "u_camera_right": right,
+              "u_camera_up": true_up, "u_tan_half_fov": tan_half}
+    return {k: np.asarray(v, dtype=np.float32) for k, v in values.items()}
+
+
+def _set(program, name: str, value) -> None:
+    # The GLSL compiler drops uniforms that the shader does not use (e.g. the camera basis
+    # when rays come from a texture); setting those is not an error.
+    if name in program:
+        array = np.asarray(value)
+        program[name].value = array.item() if array.shape == () else tuple(array.tolist())
+
+
+def host_has_fma() -> bool:
+    """Whether this CPU has fused multiply-add instructions (which XLA then uses)."""
+    import platform
+
+    if platform.machine().lower() in ("aarch64", "arm64"):
+        return True
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            return any(line.startswith("flags") and " fma" in line for line in f)
+    except OSError:
+        return False
+
+
+def render_glsl(
+    atmosphere,
+    camera: Camera,
+    sun_direction,
+    *,
+    view_steps: int = 16,
+    sun_steps: int = 8,
+    return_transmittance: bool = False,
+    directions=None,
+    target: str = "glsl",
+    exact_fma: bool | None = None,
+    timed_frames: int = 0,
+):
+    """Render an image through the generated GLSL shader, headlessly (float32).
+
+    Parameters
+    ----------
+    atmosphere, camera, sun_direction, view_steps, sun_steps, return_transmittance
+        As for :func:`atmos.render`; steps at most 512 (view) and 256 (sun), the shader's
+        loop bounds.
+    directions
+        Optional (height, width, 3) unit view directions (row 0 the top), fed to the shader
+        as a float texture instead of the rays it computes from the camera uniforms; the
+        origin is still ``camera.position``.
+    target
+        ``"glsl"`` or ``"webgl"`` (both compile on a desktop context).
+    exact_fma
+        Compile with ``ATMOS_EXACT_FMA``: the shader's ``mad()`` (the ray-sphere
+        discriminants and dot products) is evaluated with one rounding, as XLA evaluates
+        the JAX renderer on CPUs with FMA; Mesa's llvmpipe otherwise rounds the products
+        first (see docs/glsl.md). Needs the ``glsl`` target and ``GL_ARB_gpu_shader_fp64``.
+        The default: where both are there and this CPU has FMA.
+    timed_frames
+        Draw this many more frames after the first, each ended by ``ctx.finish()``, and
+        return their wall-clock seconds as a third value (for benchmarks).
+
+    Returns
+    -------
+    (height, width, 3) float32 radiance, or ``(radiance, transmittance)``; then the list of
+    frame times if ``timed_frames``.
+    """
+    import time
+
+    view_steps, sun_steps = check_steps(view_steps, sun_steps)
+    if view_steps > MAX_VIEW_STEPS or sun_steps > MAX_SUN_STEPS:
+        raise SceneError(
+            "view_steps" if view_steps > MAX_VIEW_STEPS else "sun_steps",
+            f"the GLSL backend allows at most {MAX_VIEW_STEPS} view and {MAX_SUN_STEPS} sun steps, "
+            f"got {view_steps}×{sun_steps}",
+        )
+    sun = check_sun_direction(sun_direction)
+    r = float(np.linalg.norm(camera.position))
+    if not r > float(atmosphere.planet_radius):
+        raise SceneError("camera.position", f"is inside the planet ({r:g} km from the centre)")
+    width, height = camera.width, camera.height
+    ctx = gl_context()
+    limit = int(ctx.info["GL_MAX_TEXTURE_SIZE"])
+    if max(width, height) > limit:
+        raise SceneError("camera.width", f"the GLSL backend renders at most {limit} pixels a side, got {width}×{height}")
+    fp64 = _FP64 in ctx.extensions
+    if exact_fma is None:
+        exact_fma = target == "glsl" and fp64 and host_has_fma()
+    elif exact_fma and (target != "glsl" or not fp64):
+        raise InputError("exact_fma", f"needs the glsl target and {_FP64} (got {target!r}, "
+                         f"{'with' if fp64 else 'without'} the extension)")
+    program, vao = _program(target, directions is not None, bool(exact_fma))
+
+    import jax.numpy as jnp
+
+    sun32 = jnp.asarray(sun, dtype=jnp.float32)
+    sun32 = sun32 / jnp.linalg.norm(sun32)  # as render_rays normalises it
+    for p in _schema.PARAMETERS:
+        _set(program, f"u_{p.key}", np.asarray(getattr(atmosphere, p.key), dtype=np.float32))
+    for name, value in camera_uniforms(camera).items():
+        _set(program, name, value)
+    _set(program, "u_resolution", np.array([width, height], dtype=np.float32))
+    _set(program, "u_sun_direction", np.asarray(sun32, dtype=np.float32))
+    _set(program, "u_view_steps", np.int32(view_steps))
+    _set(program, "u_sun_steps", np.int32(sun_steps))
+
+    resources = []
+    times = []
+    try:
+        if directions is not None:
+            rays = np.ascontiguousarray(directions, dtype=np.float32)
+            if rays.shape != (height, width, 3):
+                raise SceneError("directions", f"must be ({height}, {width}, 3), got {rays.shape}")
+            ray_texture = ctx.texture((width, height), 3, rays.tobytes(), dtype="f4")
+            resources.append(ray_texture)
+            ray_texture.use(location=0)
+            _set(program, "u_ray_directions", np.int32(0))
+        colour = ctx.texture((width, height), 4, dtype="f4")
+        transmittance = ctx.texture((width, height), 4, dtype="f4")
+        resources += [colour, transmittance]
+        framebuffer = ctx.framebuffer(color_attachments=[colour, transmittance])
+        resources.append(framebuffer)
+        framebuffer.use()
+        ctx.viewport = (0, 0, width, height)
+        for frame in range(1 + timed_frames):
+            start = time.perf_counter()
+            framebuffer.clear(0.0, 0.0, 0.0, 0.0)
+            vao.render(vertices=3)
+            ctx.finish()
+            if frame:
+                times.append(time.perf_counter() - start)
+        # Rows come back bottom-up (OpenGL's origin); flip so row 0 is the top.
+        radiance = _read(framebuffer, 0, width, height)[::-1, :, :3]
+        trans = _read(framebuffer, 1, width, height)[::-1, :, :3]
+    finally:
+        for resource in reversed(resources):
+            resource.release()
+    radiance, trans = np.ascontiguousarray(radiance), np.ascontiguousarray(trans)
+    result = (radiance, trans) if return_transmittance else radiance
+    return (result, times) if timed_frames else result
+
+
+def _read(framebuffer, attachment: int, width: int, height: int) -> np.ndarray:
+    data = framebuffer.read(components=4, attachment=attachment, dtype="f4")
+    return np.frombuffer(data, dtype=np.float32).reshape(height, width, 4)
+
+
+def render_shadertoy(source: str, width: int, height: int, time: float = 0.0) -> np.ndarray:
+    """Run a Shadertoy image shader (e.g. ``generate_shader("shadertoy")``) headlessly
+    through :func:`atmos._glsl.shadertoy_harness`; returns its (height, width, 4) output,
+    row 0 the top."""
+    from ._glsl import shadertoy_harness
+
+    ctx = gl_context()
+    program = ctx.program(vertex_shader=_VERTEX_VERSION["webgl"] + _VERTEX_SHADER, fragment_shader=shadertoy_harness(source))
+    resources = [program]
+    try:
+        vao = ctx.vertex_array(program, [])
+        colour = ctx.texture((width, height), 4, dtype="f4")
+        framebuffer = ctx.framebuffer(color_attachments=[colour])
+        resources += [vao, colour, framebuffer]
+        _set(program, "iResolution", np.array([width, height, 1.0], dtype=np.float32))
+        _set(program, "iTime", np.float32(time))
+        framebuffer.use()
+        ctx.viewport = (0, 0, width, height)
+        vao.render(vertices=3)
+        ctx.finish()
+        return np.ascontiguousarray(_read(framebuffer, 0, width, height)[::-1])
+    finally:
+        for resource in reversed(resources):
+            resource.release()
+
+
+def render_scene_glsl(scene, **kwargs):
+    """:func:`render_glsl` of an :class:`atmos.Scene` (keyword arguments are passed on)."""
+    kwargs = {"view_steps": scene.view_steps, "sun_steps": scene.sun_steps, **kwargs}
+    return render_glsl(scene.atmosphere, scene.camera, scene.sun_direction, **kwargs)

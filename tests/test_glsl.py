@@ -1,0 +1,345 @@
+"""GLSL generated from the schema: validation, schema-driven uniforms, headless parity with JAX, CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import atmos
+from atmos import _glsl, _schema
+from atmos._camera import camera_rays
+from atmos._cli import main
+from atmos._glsl import TARGETS, generate_shader, shadertoy_harness, uniform_names, with_defines
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "data_synthetic"
+DOCS = ROOT / "docs" / "glsl.md"
+WIDTH, HEIGHT = 192, 108
+RELATIVE_P99 = 1e-4
+
+
+# -- helpers ---------------------------------------------------------------------------------
+
+
+def validate(tmp_path: Path, source: str, name: str = "shader") -> None:
+    """Run ``glslangValidator -S frag`` on ``source`` (written to a .frag file); fail with its log."""
+    exe = shutil.which("glslangValidator")
+    if exe is None:
+        pytest.skip("glslangValidator not installed (Debian package glslang-tools)")
+    path = tmp_path / f"{name}.frag"
+    path.write_text(source, encoding="utf-8")
+    result = subprocess.run([exe, "-S", "frag", str(path)], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, f"{name} does not validate:\n{result.stdout}\n{result.stderr}"
+
+
+def declared_uniforms(source: str) -> list[str]:
+    """Names of the uniforms a shader declares outside ``#ifdef`` blocks, in order."""
+    names, depth = [], 0
+    for line in source.splitlines():
+        stripped = line.strip()
+        if stripped.startswith("#if"):
+            depth += 1
+        elif stripped.startswith("#endif"):
+            depth -= 1
+        elif depth == 0:
+            match = re.match(r"uniform\s+\w+\s+(\w+)\s*;", stripped)
+            if match:
+                names.append(match.group(1))
+    return names
+
+
+def relative_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per non-black pixel, max_c |a_c − b_c| / max(max_c b_c, floor), floor = 1e-6 · max radiance of ``b``."""
+    floor = 1e-6 * float(b.max())
+    difference = np.abs(a - b).max(axis=-1) / np.maximum(b.max(axis=-1), floor)
+    non_black = np.maximum(a.max(axis=-1), b.max(axis=-1)) > 0
+    return difference[non_black]
+
+
+def parity_scenes() -> dict[str, atmos.Scene]:
+    """The scenes of the parity tests, all at WIDTH × HEIGHT, 16×8 steps."""
+
+    def synthetic(name):
+        scene = atmos.load_scene(DATA / f"{name}.scene.json")
+        return scene.replace(camera=scene.camera.resized(WIDTH, HEIGHT))
+
+    return {
+        "space": atmos.example_scene("space", width=WIDTH, height=HEIGHT),
+        "ground": atmos.example_scene("ground", width=WIDTH, height=HEIGHT),
+        "sunset": atmos.example_scene("sunset", width=WIDTH, height=HEIGHT),
+        "twilight_from_space": synthetic("terminator_dusk"),
+        "oneil_space": atmos.example_scene("space", width=WIDTH, height=HEIGHT, atmosphere=atmos.preset("oneil")),
+        "mars_thin": synthetic("mars_thin"),
+    }
+
+
+@pytest.fixture(scope="module")
+def gl():
+    """The headless GL backend (skips the test where EGL cannot make a context)."""
+    from atmos import _gl
+
+    try:
+        _gl.gl_context()
+    except _gl.GLUnavailableError as e:
+        pytest.skip(f"no headless OpenGL: {e}")
+    return _gl
+
+
+@pytest.fixture(scope="module")
+def jax_renders():
+    """JAX float32 renders (radiance, transmittance) of every parity scene, computed once."""
+    return {name: tuple(np.asarray(x) for x in scene.render(return_transmittance=True)) for name, scene in parity_scenes().items()}
+
+
+# -- generation and validation -----------------------------------------------------------------
+
+
+@pytest.mark.parametrize("baked", [False, True], ids=["uniforms", "baked"])
+@pytest.mark.parametrize("target", TARGETS)
+def test_every_target_validates_with_glslang(tmp_path, target, baked):
+    """Each target's shader (Shadertoy's inside a #version 300 es harness) passes glslangValidator."""
+    source = generate_shader(target, atmos.preset("oneil"), baked=baked)
+    if target == "shadertoy":
+        assert not source.lstrip().startswith("#version")
+        source = shadertoy_harness(source)
+    validate(tmp_path, source, f"{target}_{'baked' if baked else 'uniforms'}")
+
+
+@pytest.mark.parametrize("target", ["glsl", "webgl"])
+def test_ray_texture_variant_validates(tmp_path, target):
+    """With ATMOS_RAY_TEXTURE defined, the glsl and webgl shaders still validate."""
+    validate(tmp_path, with_defines(generate_shader(target), "ATMOS_RAY_TEXTURE"), f"{target}_rays")
+
+
+def test_exact_fma_variant_validates(tmp_path):
+    """The parity build (ATMOS_EXACT_FMA with GL_ARB_gpu_shader_fp64, ray texture) validates."""
+    source = with_defines(generate_shader("glsl"), "ATMOS_RAY_TEXTURE", "ATMOS_EXACT_FMA", extensions=("GL_ARB_gpu_shader_fp64",))
+    validate(tmp_path, source, "glsl_exact_fma")
+
+
+def test_targets_have_their_headers():
+    """glsl starts with #version 330 core, webgl with #version 300 es and highp precision, shadertoy with neither."""
+    assert generate_shader("glsl").startswith("#version 330 core\n")
+    webgl = generate_shader("webgl")
+    assert webgl.startswith("#version 300 es\n") and "precision highp float;" in webgl
+    shadertoy = generate_shader("shadertoy")
+    assert not re.search(r"^\s*(#version|precision)\b", shadertoy, re.M)
+    assert "void mainImage(out vec4 fragColor, in vec2 fragCoord)" in shadertoy and "iTime" in shadertoy
+
+
+def test_uniforms_are_one_per_schema_row_then_the_camera():
+    """The glsl shader declares u_<key> (float or vec3) for every schema row in order, then the camera uniforms."""
+    source = generate_shader("glsl")
+    for p in _schema.PARAMETERS:
+        kind = "float" if p.shape == () else "vec3"
+        assert re.search(rf"^uniform {kind} u_{p.key};", source, re.M), p.key
+    expected = [f"u_{p.key}" for p in _schema.PARAMETERS] + [name for _, name, _ in _glsl.CAMERA_UNIFORMS]
+    assert declared_uniforms(source) == expected == uniform_names("glsl")
+    assert declared_uniforms(generate_shader("webgl")) == expected
+
+
+def test_baked_exports_hold_the_float32_values_as_constants():
+    """Baked shaders have no parameter uniforms and one const c_<key> per row equal to float32(value)."""
+    atmosphere = atmos.load_atmosphere(DATA / "mars_thin.truth.json")
+    for target in TARGETS:
+        source = generate_shader(target, atmosphere, baked=True)
+        assert not any(name.startswith("u_") and name[2:] in _schema.PARAMETER_KEYS for name in declared_uniforms(source))
+        for p in _schema.PARAMETERS:
+            match = re.search(rf"^const (float|vec3) c_{p.key} = (.+?);", source, re.M)
+            assert match, (target, p.key)
+            text = match.group(2)
+            values = [float(v) for v in re.findall(r"[-+0-9.e]+", text.removeprefix("vec3"))]
+            expected = np.asarray(getattr(atmosphere, p.key), np.float32).reshape(-1)
+            assert np.array_equal(np.asarray(values, np.float32), expected), (target, p.key, text)
+    assert declared_uniforms(generate_shader("shadertoy", atmosphere)) == []
+
+
+def test_uniform_comments_carry_the_exported_values():
+    """Uniform exports keep the file's values as the defaults in the comments."""
+    atmosphere = atmos.preset("earth", g=0.8125, H_M=1.375)
+    source = generate_shader("glsl", atmosphere)
+    assert re.search(r"^uniform float u_g;  // default 0\.8125\b", source, re.M)
+    assert re.search(r"^uniform float u_H_M;  // default 1\.375 km\b", source, re.M)
+    assert "default 0.76" in generate_shader("glsl")  # the schema default without an atmosphere
+
+
+def test_shaders_are_ascii():
+    """Every generated shader is plain ASCII (WebGL compilers reject anything else, even in comments)."""
+    for target in TARGETS:
+        generate_shader(target).encode("ascii")
+
+
+def test_unknown_target_is_an_input_error():
+    """generate_shader names the known targets when given an unknown one."""
+    with pytest.raises(atmos.InputError, match="unknown target 'hlsl'.*glsl, webgl, shadertoy"):
+        generate_shader("hlsl")
+
+
+def test_an_extra_schema_row_becomes_a_uniform_without_touching_the_generator(monkeypatch, tmp_path):
+    """Adding a row to atmos._schema.PARAMETERS adds its uniform, struct member and constant to the shaders."""
+    extra = dataclasses.replace(_schema.parameter("H_M"), key="H_O", default=25.0, description="ozone scale height")
+    extra_rgb = dataclasses.replace(_schema.parameter("surface_color"), key="ozone_absorption", default=(0.1, 0.2, 0.3))
+    monkeypatch.setattr(_schema, "PARAMETERS", _schema.PARAMETERS + (extra, extra_rgb))
+    source = generate_shader("glsl")
+    assert "uniform float u_H_O;  // default 25 km" in source and "uniform vec3 u_ozone_absorption;" in source
+    assert "  float H_O;" in source and "  atmosphere.ozone_absorption = u_ozone_absorption;" in source
+    assert uniform_names("glsl")[len(_schema.PARAMETERS) - 2 : len(_schema.PARAMETERS)] == ["u_H_O", "u_ozone_absorption"]
+    assert "const vec3 c_ozone_absorption = vec3(0.1, 0.2, 0.3);" in generate_shader("shadertoy")
+    assert "`u_H_O`" in _glsl.markdown_uniforms()
+    validate(tmp_path, source, "extra_row")
+
+
+def test_docs_list_exactly_the_generated_uniforms():
+    """docs/glsl.md's uniform table is markdown_uniforms() and names exactly the glsl target's uniforms."""
+    text = DOCS.read_text(encoding="utf-8")
+    block = text.split("<!-- uniforms:start -->\n", 1)[1].split("\n<!-- uniforms:end -->", 1)[0]
+    assert block == _glsl.markdown_uniforms()
+    listed = re.findall(r"^\| `(u_\w+)`", block, re.M)
+    assert listed == uniform_names("glsl") == declared_uniforms(generate_shader("glsl"))
+
+
+def test_atmos_works_without_moderngl(tmp_path):
+    """With moderngl unimportable, atmos imports, generates shaders, and the GL backend is a clean InputError."""
+    code = (
+        "import sys; sys.modules['moderngl'] = None\n"
+        "import atmos, atmos._gl as gl\n"
+        "assert atmos.generate_shader('webgl').startswith('#version 300 es')\n"
+        "try:\n    gl.gl_context()\nexcept atmos.InputError as e:\n    print('refused:', e)\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert "refused: --backend glsl: needs moderngl" in result.stdout
+
+
+# -- headless rendering: parity with JAX -------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", list(parity_scenes()))
+def test_glsl_matches_jax_on_the_same_rays(gl, jax_renders, name):
+    """Fed the JAX rays, the GLSL shader's radiance has p99 relative difference ≤ 1e-4 over non-black pixels,
+    where per pixel rel = max_c |a − b| / max(max_c b, floor), floor = 1e-6 · max radiance; transmittance agrees to 1e-4."""
+    scene = parity_scenes()[name]
+    radiance, transmittance = jax_renders[name]
+    _, directions = camera_rays(scene.camera)
+    got, got_transmittance = gl.render_scene_glsl(scene, directions=np.asarray(directions), return_transmittance=True)
+    assert got.shape == radiance.shape == (HEIGHT, WIDTH, 3) and got.dtype == np.float32
+    rel = relative_difference(got, radiance)
+    assert rel.size > 0.05 * WIDTH * HEIGHT
+    p99 = float(np.percentile(rel, 99))
+    print(f"{name}: p99 {p99:.2e}, max {rel.max():.2e}, |ΔT| max {np.abs(got_transmittance - transmittance).max():.2e}")
+    assert p99 <= RELATIVE_P99
+    trans_difference = np.abs(got_transmittance - transmittance).max(axis=-1)
+    assert np.percentile(trans_difference, 99.9) <= 1e-4 and trans_difference.max() <= 1e-3
+
+
+@pytest.mark.parametrize("name", ["space", "oneil_space", "mars_thin"])
+def test_rays_computed_in_the_shader_match_camera_rays(gl, jax_renders, name):
+    """From space, the shader's own camera rays (row 0 at the top) give JAX's image to p99 ≤ 1e-3 and the same transmittance."""
+    scene = parity_scenes()[name]
+    radiance, transmittance = jax_renders[name]
+    got, got_transmittance = gl.render_scene_glsl(scene, return_transmittance=True)
+    assert np.percentile(relative_difference(got, radiance), 99) <= 1e-3
+    assert np.percentile(np.abs(got_transmittance - transmittance), 99.9) <= 1e-3
+    assert np.array_equal(got_transmittance == 0, transmittance == 0)  # the same pixels hit the planet
+
+
+def test_webgl_target_computes_what_the_glsl_target_does(gl):
+    """The #version 300 es shader renders the same image as the 330 core one (same code, same compiler)."""
+    scene = parity_scenes()["oneil_space"]
+    glsl = gl.render_scene_glsl(scene, target="glsl", exact_fma=False)
+    webgl = gl.render_scene_glsl(scene, target="webgl")
+    assert np.max(relative_difference(webgl, glsl)) <= 1e-6
+
+
+def test_exact_fma_is_what_brings_the_space_view_to_parity(gl, jax_renders):
+    """Without fused multiply-adds llvmpipe's space view differs from XLA's more than with them (and they agree otherwise)."""
+    scene = parity_scenes()["space"]
+    radiance, _ = jax_renders["space"]
+    rays = np.asarray(camera_rays(scene.camera)[1])
+    fused = np.percentile(relative_difference(gl.render_scene_glsl(scene, directions=rays), radiance), 99)
+    plain = np.percentile(relative_difference(gl.render_scene_glsl(scene, directions=rays, exact_fma=False), radiance), 99)
+    print(f"space p99: exact FMA {fused:.2e}, plain {plain:.2e}")
+    assert fused < plain <= 1e-3
+
+
+def test_shadertoy_export_renders_the_space_view_at_time_zero(gl):
+    """The Shadertoy shader at iTime 0 is the space view's sRGB image to 1/255; later the camera has moved."""
+    from atmos._image import encode_srgb
+
+    atmosphere = atmos.preset("oneil")
+    source = generate_shader("shadertoy", atmosphere)
+    scene = atmos.example_scene("space", width=WIDTH, height=HEIGHT, atmosphere=atmosphere)
+    expected = encode_srgb(np.asarray(scene.render())).astype(np.float64)
+    frame = gl.render_shadertoy(source, WIDTH, HEIGHT, time=0.0)
+    assert np.all(frame[..., 3] == 1.0)
+    assert np.abs(np.round(frame[..., :3] * 255.0) - expected).max() <= 1.0
+    later = gl.render_shadertoy(source, WIDTH, HEIGHT, time=10.0)
+    assert np.abs(later[..., :3] - frame[..., :3]).max() > 0.1
+
+
+def test_gl_backend_refuses_steps_beyond_its_loop_bounds(gl):
+    """More view steps than MAX_VIEW_STEPS is a SceneError naming view_steps."""
+    scene = atmos.example_scene("space", width=8, height=8)
+    with pytest.raises(atmos.SceneError, match="view_steps.*at most 512"):
+        gl.render_scene_glsl(scene, view_steps=513)
+
+
+# -- command line --------------------------------------------------------------------------------
+
+
+def test_cli_export_writes_each_target(tmp_path, capsys):
+    """atmos export writes glsl/webgl (uniforms or --baked) and shadertoy shaders from a scene, a fit result or bare parameters."""
+    fit_result = tmp_path / "fitted.json"
+    fitted = atmos.preset("earth", g=0.8125)
+    fit_result.write_text(json.dumps({"atmosphere": fitted.to_dict(), "fit": {"success": True}}), encoding="utf-8")
+    sources = {"scene": DATA / "mars_thin.scene.json", "fit": fit_result, "bare": DATA / "oneil.truth.json"}
+    for label, source in sources.items():
+        for target, baked in (("glsl", False), ("glsl", True), ("webgl", False), ("webgl", True), ("shadertoy", False)):
+            out = tmp_path / f"{label}_{target}_{baked}.frag"
+            argv = ["export", str(source), "--target", target, "-o", str(out)] + (["--baked"] if baked else [])
+            assert main(argv) == 0
+            assert f"wrote {out}" in capsys.readouterr().out
+            assert out.read_text(encoding="utf-8") == generate_shader(target, atmos.load_atmosphere(source), baked=baked)
+    text = (tmp_path / "fit_glsl_False.frag").read_text(encoding="utf-8")
+    assert "uniform float u_g;  // default 0.8125" in text
+    assert "const float c_g = 0.8125;" in (tmp_path / "fit_webgl_True.frag").read_text(encoding="utf-8")
+
+
+def test_cli_export_bad_target_is_one_line_exit_2(tmp_path, capsys):
+    """An unknown --target exits 2 with one line naming the known targets and writes nothing."""
+    out = tmp_path / "shader.frag"
+    assert main(["export", str(DATA / "oneil.truth.json"), "--target", "hlsl", "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "atmos export: error: --target: unknown target 'hlsl'" in err and "shadertoy" in err
+    assert not out.exists()
+
+
+def test_cli_export_bad_input_writes_nothing(tmp_path, capsys):
+    """A missing input file or output folder is one line, exit 2, no file."""
+    assert main(["export", str(tmp_path / "missing.json"), "--target", "glsl", "-o", str(tmp_path / "a.frag")]) == 2
+    assert main(["export", str(DATA / "oneil.truth.json"), "--target", "glsl", "-o", str(tmp_path / "no" / "a.frag")]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 2 and "file does not exist" in err[0] and "does not exist" in err[1]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_render_backend_glsl_writes_the_same_exr(gl, tmp_path, capsys):
+    """atmos render --backend glsl writes an EXR with the scene in its header, matching the JAX backend's image."""
+    scene_path = DATA / "oneil.scene.json"
+    jax_out, glsl_out = tmp_path / "jax.exr", tmp_path / "glsl.exr"
+    assert main(["render", str(scene_path), "-o", str(jax_out)]) == 0
+    assert main(["render", str(scene_path), "-o", str(glsl_out), "--backend", "glsl"]) == 0
+    assert f"wrote {glsl_out}" in capsys.readouterr().out
+    reference, scene_a = atmos.read_image(jax_out)
+    image, scene_b = atmos.read_image(glsl_out)
+    assert scene_a.to_dict() == scene_b.to_dict() == atmos.load_scene(scene_path).to_dict()
+    assert image.shape == reference.shape == (64, 64, 3)
+    assert np.percentile(relative_difference(image, reference), 99) <= 1e-3
