@@ -39,8 +39,6 @@ from __future__ import annotations
 import argparse
 import inspect
 import os
-import platform
-import subprocess
 import time
 from pathlib import Path
 
@@ -53,6 +51,7 @@ import numpy as np  # noqa: E402
 import optimistix as optx  # noqa: E402
 import scipy  # noqa: E402
 import scipy.optimize  # noqa: E402
+from _machine import cpu_model, git_revision  # noqa: E402 (benchmarks/_machine.py)
 
 import atmos  # noqa: E402
 import fitting  # noqa: E402
@@ -69,12 +68,6 @@ FIVE = fitting.DEFAULT_FREE
 NAME = "sunset_ground"
 
 
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        return platform.processor() or platform.machine()
 
 
 def header(title: str) -> None:
@@ -91,16 +84,6 @@ def header(title: str) -> None:
           f"at git {git_revision()}")
 
 
-def git_revision() -> str:
-    try:
-        root = Path(__file__).resolve().parents[1]
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
-                              check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "atmos", "fitting"],
-                               cwd=root, capture_output=True, text=True, check=True).stdout.strip()
-        return head + (" (atmos/ or fitting/ modified)" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def make_problem(target, camera, sun, base, view_steps=16, sun_steps=8) -> FitProblem:

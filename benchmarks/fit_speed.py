@@ -38,15 +38,14 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
-import subprocess
 import time
 from pathlib import Path
 
 import jax
 import numpy as np
 import optimistix as optx
+from _machine import cpu_model, git_revision, load_avg  # benchmarks/_machine.py
 
 import atmos
 import fitting
@@ -58,31 +57,10 @@ SCENES = ("earth_limb_noon", "sunset_ground", "terminator_dusk")
 TOL = 1e-4
 
 
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        return platform.processor() or platform.machine()
 
 
-def load_avg() -> str:
-    try:
-        return " / ".join(f"{x:.2f}" for x in os.getloadavg())
-    except OSError:
-        return "n/a"
 
 
-def git_revision() -> str:
-    try:
-        root = Path(__file__).resolve().parents[1]
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
-                              check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "atmos", "fitting"],
-                               cwd=root, capture_output=True, text=True, check=True).stdout.strip()
-        return head + (" (atmos/ or fitting/ modified)" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def load(name):

@@ -23,6 +23,7 @@ import statistics
 import time
 
 import numpy as np
+from _machine import cpu_model  # benchmarks/_machine.py
 
 import atmos
 from atmos import _gl
@@ -31,12 +32,6 @@ STEPS = ((2, 1), (4, 2), (8, 4), (16, 8), (32, 16), (64, 32))
 SMOKE_STEPS = ((16, 8), (32, 16))
 
 
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        return platform.processor() or platform.machine()
 
 
 def main() -> None:

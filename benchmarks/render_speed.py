@@ -28,6 +28,7 @@ import time
 
 import jax
 import numpy as np
+from _machine import cpu_model  # benchmarks/_machine.py
 
 import atmos
 from atmos._render import DEFAULT_TILE_SIZE
@@ -35,12 +36,6 @@ from atmos._render import DEFAULT_TILE_SIZE
 STEPS = ((16, 8), (32, 16))
 
 
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        return platform.processor() or platform.machine()
 
 
 def timed(fn):
