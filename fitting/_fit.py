@@ -1,10 +1,11 @@
 """Least-squares fitting of atmosphere parameters to an image.
 
 The residuals are ``sqrt(w)·(exposure · render(atmosphere(u)) − target)`` over the unmasked
-pixels; ``u`` is the flat unconstrained vector of :class:`FreeParameters`. The solve is
-``optimistix.least_squares`` with Levenberg–Marquardt, forward-mode Jacobians (a handful of
-parameters against thousands of residuals) and ``throw=False``: failure is data in the
-:class:`FitResult`, never an exception.
+pixels; ``u`` is the flat unconstrained vector of :class:`FreeParameters`. The solver is
+optimistix's Levenberg–Marquardt with forward-mode Jacobians (a handful of parameters against
+thousands of residuals), stepped through its init/step/terminate API — the loop that
+``optimistix.least_squares`` runs internally, here in Python so that progress is live and a
+solve can be budgeted. Failure is data in the :class:`FitResult`, never an exception.
 
 Compile once, fit many: the residual function is module-level and all data (rays, target,
 weights, the fixed parameters) travel in ``args`` as arrays, so a second fit of the same
