@@ -181,6 +181,10 @@ def build_parser() -> argparse.ArgumentParser:
     from fitting._cli import add_fit_command
 
     add_fit_command(commands)
+
+    from ._viewer import add_view_command
+
+    add_view_command(commands)
     return parser
 
 

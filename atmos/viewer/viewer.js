@@ -1,0 +1,487 @@
+// atmos viewer: runs the generated WebGL2 shader (/shader.frag) on a full-screen triangle.
+// Pass 1 renders linear radiance and transmittance into RGBA32F textures (EXT_color_buffer_float);
+// pass 2 adds a star field and the sun disc times the transmittance, applies exposure and sRGB.
+// Controls are generated from /schema.json: a scalar's number input is named "<key>", an RGB
+// row has three number inputs named "<key>[0]", "<key>[1]", "<key>[2]".
+"use strict";
+
+(function () {
+  const VERTEX = `#version 300 es
+void main() {
+  vec2 p = vec2(float((gl_VertexID << 1) & 2), float(gl_VertexID & 2));
+  gl_Position = vec4(p * 2.0 - 1.0, 0.0, 1.0);
+}`;
+
+  const DISPLAY = `#version 300 es
+precision highp float;
+precision highp int;
+precision highp sampler2D;
+uniform sampler2D u_radiance;
+uniform sampler2D u_transmittance;
+uniform vec3 u_camera_forward;
+uniform vec3 u_camera_right;
+uniform vec3 u_camera_up;
+uniform float u_tan_half_fov;
+uniform vec2 u_resolution;
+uniform vec3 u_sun_direction;
+uniform vec3 u_sun_intensity;
+uniform float u_exposure;
+out vec4 out_color;
+
+float hash(vec3 p) {
+  p = fract(p * vec3(0.1031, 0.1030, 0.0973));
+  p += dot(p, p.yxz + 33.33);
+  return fract((p.x + p.y) * p.z);
+}
+
+vec3 stars(vec3 d) {
+  const float CELLS = 240.0;
+  vec3 q = d * CELLS;
+  vec3 cell = floor(q);
+  float h = hash(cell);
+  if (h < 0.992) return vec3(0.0);
+  vec3 centre = cell + 0.5 + 0.35 * (vec3(hash(cell + 1.7), hash(cell + 5.3), hash(cell + 9.1)) - 0.5);
+  float fall = smoothstep(0.45, 0.0, length(q - centre));
+  float b = (h - 0.992) / 0.008;
+  vec3 tint = mix(vec3(1.0, 0.85, 0.7), vec3(0.75, 0.85, 1.0), hash(cell + 3.1));
+  return tint * fall * (0.05 + 0.6 * b * b);
+}
+
+vec3 srgb_encode(vec3 linear) {
+  vec3 x = clamp(linear, 0.0, 1.0);
+  return mix(12.92 * x, 1.055 * pow(x, vec3(1.0 / 2.4)) - 0.055, step(vec3(0.0031308), x));
+}
+
+void main() {
+  ivec2 pixel = ivec2(gl_FragCoord.xy);
+  vec3 radiance = texelFetch(u_radiance, pixel, 0).rgb;
+  vec3 transmittance = texelFetch(u_transmittance, pixel, 0).rgb;
+  float aspect = u_resolution.x / u_resolution.y;
+  float u = (gl_FragCoord.x / u_resolution.x * 2.0 - 1.0) * u_tan_half_fov * aspect;
+  float v = (1.0 - (u_resolution.y - gl_FragCoord.y) / u_resolution.y * 2.0) * u_tan_half_fov;
+  vec3 d = normalize(u_camera_forward + u * u_camera_right + v * u_camera_up);
+  // The sun disc: twice the real angular radius (0.265 deg), with a soft edge.
+  float c = dot(d, u_sun_direction);
+  float disc = smoothstep(cos(0.0093), cos(0.0080), c);
+  vec3 background = stars(d) + disc * u_sun_intensity;
+  out_color = vec4(srgb_encode(u_exposure * (radiance + transmittance * background)), 1.0);
+}`;
+
+  const $ = (id) => document.getElementById(id);
+  const status = (text) => { $("status").textContent = text; };
+  const DEG = Math.PI / 180;
+
+  function sub(a, b) { return [a[0] - b[0], a[1] - b[1], a[2] - b[2]]; }
+  function cross(a, b) { return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]; }
+  function norm(a) { return Math.hypot(a[0], a[1], a[2]); }
+  function unit(a) { const n = norm(a); return [a[0] / n, a[1] / n, a[2] / n]; }
+
+  // As atmos._gl.camera_uniforms / atmos.camera_rays.
+  function cameraBasis(cam) {
+    const forward = unit(sub(cam.look_at, cam.position));
+    const right = unit(cross(forward, cam.up));
+    const up = cross(right, forward);
+    return { position: cam.position, forward, right, up, tanHalf: Math.tan(cam.fov_deg * Math.PI / 360) };
+  }
+
+  function compile(gl, type, source, label) {
+    const shader = gl.createShader(type);
+    gl.shaderSource(shader, source);
+    gl.compileShader(shader);
+    if (!gl.getShaderParameter(shader, gl.COMPILE_STATUS)) {
+      throw new Error(`${label} shader: ${gl.getShaderInfoLog(shader)}`);
+    }
+    return shader;
+  }
+
+  function link(gl, fragmentSource, label) {
+    const program = gl.createProgram();
+    gl.attachShader(program, compile(gl, gl.VERTEX_SHADER, VERTEX, "vertex"));
+    gl.attachShader(program, compile(gl, gl.FRAGMENT_SHADER, fragmentSource, label));
+    gl.linkProgram(program);
+    if (!gl.getProgramParameter(program, gl.LINK_STATUS)) {
+      throw new Error(`${label} program: ${gl.getProgramInfoLog(program)}`);
+    }
+    const locations = new Map();
+    program.loc = (name) => {
+      if (!locations.has(name)) locations.set(name, gl.getUniformLocation(program, name));
+      return locations.get(name);
+    };
+    return program;
+  }
+
+  function checkValue(p, x) {
+    if (typeof x !== "number" || !Number.isFinite(x)) return "must be a finite number";
+    const b = p.bounds;
+    if (b.lower !== null && (b.lower_open ? x <= b.lower : x < b.lower)) return `must be in ${p.bounds_text}`;
+    if (b.upper !== null && (b.upper_open ? x >= b.upper : x > b.upper)) return `must be in ${p.bounds_text}`;
+    return null;
+  }
+
+  async function fetchOk(path, kind) {
+    const response = await fetch(path, { cache: "no-store" });
+    if (!response.ok) throw new Error(`GET ${path}: ${response.status}`);
+    return kind === "json" ? response.json() : response.text();
+  }
+
+  async function main() {
+    const [schema, data, shaderSource] = await Promise.all([
+      fetchOk("schema.json", "json"), fetchOk("params.json", "json"), fetchOk("shader.frag", "text"),
+    ]);
+    const canvas = $("view");
+    const gl = canvas.getContext("webgl2", { antialias: false, depth: false, preserveDrawingBuffer: true });
+    if (!gl) throw new Error("WebGL2 is not available");
+    if (!gl.getExtension("EXT_color_buffer_float")) throw new Error("EXT_color_buffer_float is not available");
+    const atmosphereProgram = link(gl, shaderSource, "atmosphere");
+    const displayProgram = link(gl, DISPLAY, "display");
+    const vao = gl.createVertexArray();
+
+    // ---- state -------------------------------------------------------------------------
+    const byKey = new Map(schema.map((p) => [p.key, p]));
+    const params = {};
+    for (const p of schema) {
+      const v = data.atmosphere[p.key] ?? p.default;
+      params[p.key] = Array.isArray(v) ? v.slice() : v;
+    }
+    const radius = (key) => params[key];
+    const state = {
+      mode: "space", exposure: 1, viewSteps: data.view_steps ?? 16, sunSteps: data.sun_steps ?? 8,
+      space: { az: 0, el: 0, dist: 21896 * radius("planet_radius") / 6360, fov: 45 },
+      ground: { yaw: Math.PI / 2, pitch: 0.15, alt: 0.5, fov: 70 },
+      sunAz: 0, sunEl: 0,
+    };
+    const sun0 = unit(data.sun_direction ?? [1, 0.3, 0.5]);
+    state.sunAz = Math.atan2(sun0[0], sun0[2]) / DEG;
+    state.sunEl = Math.asin(Math.max(-1, Math.min(1, sun0[1]))) / DEG;
+    if (data.camera) {
+      const c = data.camera;
+      const r = norm(c.position);
+      if (r < radius("atmosphere_radius")) {
+        const f = unit(sub(c.look_at, c.position));
+        state.mode = "ground";
+        state.ground = { yaw: Math.atan2(f[1], f[0]), pitch: Math.asin(f[2]), alt: Math.max(0.001, r - radius("planet_radius")), fov: c.fov_deg };
+      } else {
+        state.space = { az: Math.atan2(c.position[0], c.position[2]), el: Math.asin(c.position[1] / r), dist: r, fov: c.fov_deg };
+      }
+    }
+
+    function viewCamera() {
+      if (state.mode === "space") {
+        const s = state.space;
+        const position = [s.dist * Math.cos(s.el) * Math.sin(s.az), s.dist * Math.sin(s.el), s.dist * Math.cos(s.el) * Math.cos(s.az)];
+        return { position, look_at: [0, 0, 0], up: [0, 1, 0], fov_deg: s.fov };
+      }
+      const g = state.ground;
+      const position = [0, 0, radius("planet_radius") + g.alt];
+      const f = [Math.cos(g.pitch) * Math.cos(g.yaw), Math.cos(g.pitch) * Math.sin(g.yaw), Math.sin(g.pitch)];
+      return { position, look_at: [position[0] + f[0], position[1] + f[1], position[2] + f[2]], up: [0, 0, 1], fov_deg: g.fov };
+    }
+
+    function sunDirection() {
+      const a = state.sunAz * DEG, e = state.sunEl * DEG;
+      return [Math.cos(e) * Math.sin(a), Math.sin(e), Math.cos(e) * Math.cos(a)];
+    }
+
+    // ---- rendering -----------------------------------------------------------------------
+    function makeTarget(width, height) {
+      const textures = [0, 1].map(() => {
+        const t = gl.createTexture();
+        gl.bindTexture(gl.TEXTURE_2D, t);
+        gl.texStorage2D(gl.TEXTURE_2D, 1, gl.RGBA32F, width, height);
+        gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
+        gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
+        return t;
+      });
+      const fb = gl.createFramebuffer();
+      gl.bindFramebuffer(gl.FRAMEBUFFER, fb);
+      textures.forEach((t, i) => gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0 + i, gl.TEXTURE_2D, t, 0));
+      gl.drawBuffers([gl.COLOR_ATTACHMENT0, gl.COLOR_ATTACHMENT1]);
+      const complete = gl.checkFramebufferStatus(gl.FRAMEBUFFER) === gl.FRAMEBUFFER_COMPLETE;
+      gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+      if (!complete) throw new Error("RGBA32F framebuffer is incomplete");
+      return { width, height, fb, textures, free() { gl.deleteFramebuffer(fb); textures.forEach((t) => gl.deleteTexture(t)); } };
+    }
+
+    function setCamera(program, basis, width, height, sun) {
+      gl.uniform3f(program.loc("u_camera_position"), ...basis.position);
+      gl.uniform3f(program.loc("u_camera_forward"), ...basis.forward);
+      gl.uniform3f(program.loc("u_camera_right"), ...basis.right);
+      gl.uniform3f(program.loc("u_camera_up"), ...basis.up);
+      gl.uniform1f(program.loc("u_tan_half_fov"), basis.tanHalf);
+      gl.uniform2f(program.loc("u_resolution"), width, height);
+      gl.uniform3f(program.loc("u_sun_direction"), ...unit(Array.from(new Float32Array(sun))));
+    }
+
+    // Pass 1: the generated shader into a target's two RGBA32F attachments.
+    function drawAtmosphere(target, cam, sun, viewSteps, sunSteps) {
+      const basis = cameraBasis(cam);
+      gl.useProgram(atmosphereProgram);
+      for (const p of schema) {
+        const loc = atmosphereProgram.loc(`u_${p.key}`);
+        const v = params[p.key];
+        if (p.size === 1) gl.uniform1f(loc, v); else gl.uniform3f(loc, v[0], v[1], v[2]);
+      }
+      setCamera(atmosphereProgram, basis, target.width, target.height, sun);
+      gl.uniform1i(atmosphereProgram.loc("u_view_steps"), viewSteps);
+      gl.uniform1i(atmosphereProgram.loc("u_sun_steps"), sunSteps);
+      gl.bindFramebuffer(gl.FRAMEBUFFER, target.fb);
+      gl.viewport(0, 0, target.width, target.height);
+      gl.bindVertexArray(vao);
+      gl.drawArrays(gl.TRIANGLES, 0, 3);
+      return basis;
+    }
+
+    let screen = null;
+    function drawFrame() {
+      const width = Math.max(1, canvas.clientWidth | 0), height = Math.max(1, canvas.clientHeight | 0);
+      if (canvas.width !== width || canvas.height !== height) { canvas.width = width; canvas.height = height; }
+      if (!screen || screen.width !== width || screen.height !== height) {
+        if (screen) screen.free();
+        screen = makeTarget(width, height);
+      }
+      const sun = sunDirection();
+      const basis = drawAtmosphere(screen, viewCamera(), sun, state.viewSteps, state.sunSteps);
+      gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+      gl.viewport(0, 0, width, height);
+      gl.useProgram(displayProgram);
+      gl.activeTexture(gl.TEXTURE0);
+      gl.bindTexture(gl.TEXTURE_2D, screen.textures[0]);
+      gl.activeTexture(gl.TEXTURE1);
+      gl.bindTexture(gl.TEXTURE_2D, screen.textures[1]);
+      gl.uniform1i(displayProgram.loc("u_radiance"), 0);
+      gl.uniform1i(displayProgram.loc("u_transmittance"), 1);
+      setCamera(displayProgram, basis, width, height, sun);
+      gl.uniform3f(displayProgram.loc("u_sun_intensity"), ...params.sun_intensity);
+      gl.uniform1f(displayProgram.loc("u_exposure"), state.exposure);
+      gl.drawArrays(gl.TRIANGLES, 0, 3);
+    }
+
+    // ---- frame loop and FPS ---------------------------------------------------------------
+    let dirty = true;
+    const frameTimes = [];
+    let lastFrameMs = 0;
+    let frameCount = 0;
+    const syncPixel = new Uint8Array(4);
+    function invalidate() { dirty = true; }
+    function loop() {
+      if (dirty || $("continuous").checked) {
+        dirty = false;
+        frameCount += 1;
+        const t0 = performance.now();
+        try {
+          drawFrame();
+          gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, syncPixel);  // wait for the GPU: honest timings
+        } catch (e) { status(String(e.message || e)); throw e; }
+        const now = performance.now();
+        lastFrameMs = now - t0;
+        frameTimes.push(now);
+        while (frameTimes.length && frameTimes[0] < now - 1000) frameTimes.shift();
+        const fps = frameTimes.length >= 2 ? (frameTimes.length - 1) * 1000 / (now - frameTimes[0]) : 1000 / Math.max(lastFrameMs, 0.001);
+        $("fps").textContent = `${fps.toFixed(1)} fps (${lastFrameMs.toFixed(0)} ms)`;
+      }
+      requestAnimationFrame(loop);
+    }
+
+    // ---- controls -------------------------------------------------------------------------
+    const inputs = new Map();  // key -> [{number, slider}] per component
+    function crossCheck() {
+      return params.atmosphere_radius > params.planet_radius ? null : "atmosphere_radius must exceed planet_radius";
+    }
+    function showValue(key) {
+      const p = byKey.get(key);
+      const values = p.size === 1 ? [params[key]] : params[key];
+      inputs.get(key).forEach((c, i) => {
+        c.number.value = String(values[i]);
+        c.number.classList.remove("invalid");
+        if (c.slider) c.slider.value = String(values[i]);
+      });
+    }
+    function setComponent(p, i, x, source) {
+      const problem = checkValue(p, x);
+      const c = inputs.get(p.key)[i];
+      if (problem) { c.number.classList.add("invalid"); status(`${p.key}: ${problem}`); return; }
+      c.number.classList.remove("invalid");
+      if (p.size === 1) params[p.key] = x; else params[p.key][i] = x;
+      if (source === "slider") c.number.value = String(x); else if (c.slider) c.slider.value = String(x);
+      status(crossCheck() || "");
+      invalidate();
+    }
+    const panel = $("parameters");
+    for (const p of schema) {
+      const box = document.createElement("div");
+      box.className = "param";
+      box.dataset.key = p.key;
+      const label = document.createElement("div");
+      label.innerHTML = "<span class=name></span> <span class=unit></span>";
+      label.querySelector(".name").textContent = p.key;
+      label.querySelector(".unit").textContent = p.unit === "–" ? "" : `[${p.unit}]`;
+      const desc = document.createElement("div");
+      desc.className = "desc";
+      desc.textContent = `${p.description}; valid ${p.bounds_text}`;
+      box.append(label);
+      const controls = [];
+      for (let i = 0; i < p.size; i++) {
+        const row = document.createElement("label");
+        row.className = "inputs";
+        const number = document.createElement("input");
+        number.type = "number";
+        number.step = "any";
+        number.name = p.size === 1 ? p.key : `${p.key}[${i}]`;
+        number.title = `${p.key}${p.size === 1 ? "" : ` [${"RGB"[i]}]`}`;
+        const slider = document.createElement("input");
+        slider.type = "range";
+        slider.min = String(p.slider[0]);
+        slider.max = String(p.slider[1]);
+        slider.step = "any";
+        slider.dataset.key = number.name;
+        slider.tabIndex = -1;
+        if (p.size > 1) row.append("RGB"[i]);
+        row.append(number, slider);
+        box.append(row);
+        number.addEventListener("input", () => setComponent(p, i, number.value.trim() === "" ? NaN : Number(number.value), "number"));
+        slider.addEventListener("input", () => setComponent(p, i, Number(slider.value), "slider"));
+        controls.push({ number, slider });
+      }
+      box.append(desc);
+      panel.append(box);
+      inputs.set(p.key, controls);
+      showValue(p.key);
+    }
+
+    const mode = $("mode"), sunAz = $("sun_azimuth"), sunEl = $("sun_elevation");
+    const exposure = $("exposure"), viewSteps = $("view_steps"), sunSteps = $("sun_steps");
+    mode.value = state.mode;
+    sunAz.value = String(state.sunAz);
+    sunEl.value = String(state.sunEl);
+    exposure.value = String(state.exposure);
+    viewSteps.value = String(state.viewSteps);
+    sunSteps.value = String(state.sunSteps);
+    mode.addEventListener("change", () => { state.mode = mode.value; invalidate(); });
+    sunAz.addEventListener("input", () => { state.sunAz = Number(sunAz.value); invalidate(); });
+    sunEl.addEventListener("input", () => { state.sunEl = Number(sunEl.value); invalidate(); });
+    exposure.addEventListener("input", () => {
+      const x = Number(exposure.value);
+      const ok = exposure.value !== "" && Number.isFinite(x) && x >= 0;
+      exposure.classList.toggle("invalid", !ok);
+      if (ok) { state.exposure = x; invalidate(); }
+    });
+    function stepsInput(input, max, key) {
+      input.addEventListener("input", () => {
+        const n = Number(input.value);
+        const ok = Number.isInteger(n) && n >= 1 && n <= max;
+        input.classList.toggle("invalid", !ok);
+        if (ok) { state[key] = n; invalidate(); }
+      });
+    }
+    stepsInput(viewSteps, 512, "viewSteps");
+    stepsInput(sunSteps, 256, "sunSteps");
+
+    // Mouse: drag orbits (space) or looks around (ground); the wheel zooms.
+    let drag = null;
+    canvas.addEventListener("pointerdown", (e) => { drag = { x: e.clientX, y: e.clientY }; canvas.setPointerCapture(e.pointerId); });
+    canvas.addEventListener("pointerup", () => { drag = null; });
+    canvas.addEventListener("pointermove", (e) => {
+      if (!drag) return;
+      const dx = e.clientX - drag.x, dy = e.clientY - drag.y;
+      drag = { x: e.clientX, y: e.clientY };
+      if (state.mode === "space") {
+        state.space.az -= dx * 0.005;
+        state.space.el = Math.max(-1.55, Math.min(1.55, state.space.el + dy * 0.005));
+      } else {
+        state.ground.yaw -= dx * 0.003;
+        state.ground.pitch = Math.max(-1.5, Math.min(1.5, state.ground.pitch + dy * 0.003));
+      }
+      invalidate();
+    });
+    canvas.addEventListener("wheel", (e) => {
+      e.preventDefault();
+      const k = Math.exp(e.deltaY * 0.001);
+      if (state.mode === "space") {
+        const lo = radius("planet_radius") * 1.0002, hi = radius("atmosphere_radius") * 50;
+        state.space.dist = Math.max(lo, Math.min(hi, state.space.dist * k));
+      } else {
+        state.ground.fov = Math.max(5, Math.min(150, state.ground.fov * k));
+      }
+      invalidate();
+    }, { passive: false });
+    window.addEventListener("resize", invalidate);
+
+    // ---- the page's API (also used by the tests) ------------------------------------------
+    function getParams() {
+      const out = {};
+      for (const p of schema) out[p.key] = p.size === 1 ? params[p.key] : params[p.key].slice();
+      return out;
+    }
+    function setParams(obj) {
+      for (const [key, value] of Object.entries(obj)) {
+        const p = byKey.get(key);
+        if (!p) throw new Error(`${key} is not a parameter`);
+        const values = p.size === 1 ? [value] : (Array.isArray(value) ? value : [value, value, value]);
+        if (values.length !== p.size) throw new Error(`${key} needs ${p.size} values`);
+        values.forEach((x) => { const problem = checkValue(p, x); if (problem) throw new Error(`${key}: ${problem}`); });
+      }
+      for (const [key, value] of Object.entries(obj)) {
+        const p = byKey.get(key);
+        params[key] = p.size === 1 ? value : (Array.isArray(value) ? value.slice() : [value, value, value]);
+        showValue(key);
+      }
+      status(crossCheck() || "");
+      invalidate();
+    }
+    async function renderFloat(o) {
+      const width = o.width | 0, height = o.height | 0;
+      const target = makeTarget(width, height);
+      try {
+        drawAtmosphere(target, { position: o.position, look_at: o.look_at, up: o.up ?? [0, 0, 1], fov_deg: o.fov_deg ?? 45 },
+          o.sun_direction, o.view_steps ?? 16, o.sun_steps ?? 8);
+        const raw = new Float32Array(width * height * 4);
+        gl.readBuffer(gl.COLOR_ATTACHMENT0);
+        gl.readPixels(0, 0, width, height, gl.RGBA, gl.FLOAT, raw);
+        const out = new Float32Array(raw.length);
+        const row = width * 4;
+        for (let y = 0; y < height; y++) out.set(raw.subarray((height - 1 - y) * row, (height - y) * row), y * row);
+        return out;
+      } finally {
+        gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+        target.free();
+        invalidate();
+      }
+    }
+    // Frames per second of the full two-pass frame at the canvas size, synchronised each frame.
+    function benchmark(frames = 10) {
+      const pixel = new Uint8Array(4);
+      drawFrame();
+      gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, pixel);
+      const t0 = performance.now();
+      for (let i = 0; i < frames; i++) {
+        drawFrame();
+        gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, pixel);
+      }
+      return { fps: frames * 1000 / (performance.now() - t0), width: canvas.width, height: canvas.height,
+        view_steps: state.viewSteps, sun_steps: state.sunSteps };
+    }
+    function save() {
+      const blob = new Blob([JSON.stringify(getParams(), null, 2) + "\n"], { type: "application/json" });
+      const url = URL.createObjectURL(blob);
+      const a = document.createElement("a");
+      a.href = url;
+      a.download = "atmosphere.json";
+      document.body.append(a);
+      a.click();
+      a.remove();
+      setTimeout(() => URL.revokeObjectURL(url), 10000);
+    }
+    $("save").addEventListener("click", save);
+
+    Object.assign(window.atmos, { getParams, setParams, renderFloat, benchmark, save, schema, gl,
+      draw: drawFrame, frameCount: () => frameCount, setView(v) { Object.assign(state, v); invalidate(); } });
+    requestAnimationFrame(loop);
+  }
+
+  window.atmos = {};
+  window.atmos.ready = main().then(() => true, (e) => {
+    status(`viewer failed: ${e.message || e}`);
+    console.error(e);
+    throw e;
+  });
+})();

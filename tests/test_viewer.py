@@ -1,0 +1,293 @@
+"""The WebGL2 viewer (``atmos view``): its server, and its page driven in Debian's Chromium
+(SwiftShader WebGL2) through Playwright."""
+
+from __future__ import annotations
+
+import http.client
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import OpenImageIO as oiio
+import pytest
+
+import atmos
+from atmos._cli import main
+from atmos._viewer import ViewerServer, view_data
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+DATA = Path(__file__).resolve().parent.parent / "data_synthetic"
+IN_CI = os.environ.get("CI", "").lower() == "true"
+
+# A fit result whose values need every digit of a double.
+FIT_ATMOSPHERE = {
+    **json.loads((DATA / "terminator_dusk.truth.json").read_text(encoding="utf-8")),
+    "g": 0.7123456789012345,
+    "H_M": 1.0000000000000002,
+    "sun_intensity": [19.999999999999996, 20.25, 21.125],
+}
+
+
+def _need_browser():
+    """Chromium and Playwright, or a skip (locally) / a failure (in CI) saying what is missing."""
+    missing = []
+    if not Path(CHROMIUM).exists():
+        missing.append(f"{CHROMIUM} (apt-get install chromium)")
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        missing.append("playwright (pip install playwright; never `playwright install`)")
+    if missing:
+        message = "the viewer tests need " + " and ".join(missing)
+        if IN_CI:
+            pytest.fail(message)
+        pytest.skip(message)
+
+
+@pytest.fixture(scope="module")
+def fit_file(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("viewer") / "fit.json"
+    path.write_text(json.dumps({"atmosphere": FIT_ATMOSPHERE, "fit": {"success": True, "loss": 1e-9}}), encoding="utf-8")
+    return path
+
+
+@pytest.fixture(scope="module")
+def server(fit_file):
+    with ViewerServer(view_data(fit_file)).start() as srv:
+        yield srv
+
+
+@pytest.fixture(scope="module")
+def browser():
+    _need_browser()
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+def open_viewer(browser, url: str, width: int = 480, height: int = 270):
+    """A new page on the viewer, ready and drawn once; ``page.errors`` collects console errors."""
+    page = browser.new_page(viewport={"width": width, "height": height}, accept_downloads=True)
+    errors: list[str] = []
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.errors = errors
+    page.goto(url)
+    page.evaluate("() => window.atmos.ready")
+    page.wait_for_function("() => window.atmos.frameCount() > 0")
+    return page
+
+
+def canvas_pixels(page) -> np.ndarray:
+    """The canvas's current 8-bit RGBA pixels (bottom row first), drawn afresh."""
+    data = page.evaluate(
+        """() => { const gl = window.atmos.gl; window.atmos.draw();
+        const w = gl.drawingBufferWidth, h = gl.drawingBufferHeight, a = new Uint8Array(w * h * 4);
+        gl.readPixels(0, 0, w, h, gl.RGBA, gl.UNSIGNED_BYTE, a); return [w, h, Array.from(a)]; }"""
+    )
+    w, h, values = data
+    return np.asarray(values, dtype=np.uint8).reshape(h, w, 4)
+
+
+def relative_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per non-black pixel, max_c |a_c − b_c| / max(max_c b_c, floor), floor = 1e-6 · max radiance of ``b``."""
+    floor = 1e-6 * float(b.max())
+    difference = np.abs(a - b).max(axis=-1) / np.maximum(b.max(axis=-1), floor)
+    non_black = np.maximum(a.max(axis=-1), b.max(axis=-1)) > 0
+    return difference[non_black]
+
+
+# -- the page ------------------------------------------------------------------------------
+
+
+def test_page_loads_a_fit_result_without_errors_and_draws(browser, server, tmp_path):
+    """The page loads a fit-result JSON with no console errors and its screenshot is not blank."""
+    page = open_viewer(browser, server.url)
+    shot = tmp_path / "shot.png"
+    page.screenshot(path=str(shot))
+    image = oiio.ImageInput.open(str(shot))
+    pixels = image.read_image(format="uint8")
+    image.close()
+    left = np.asarray(pixels)[:, : pixels.shape[1] // 3, :3]  # left of the control panel
+    assert page.errors == []
+    assert left.max() > 40 and left.std() > 2
+    page.close()
+
+
+def test_each_control_shows_the_files_exact_value(browser, server):
+    """Every schema parameter has a number input (RGB: key[0..2]) whose value is the file's number exactly."""
+    page = open_viewer(browser, server.url)
+    for p in atmos.PARAMETERS:
+        expected = FIT_ATMOSPHERE[p.key]
+        if p.shape == ():
+            assert float(page.input_value(f'input[name="{p.key}"]')) == expected, p.key
+        else:
+            got = [float(page.input_value(f'input[name="{p.key}[{i}]"]')) for i in range(3)]
+            assert got == expected, p.key
+    assert page.evaluate("() => window.atmos.getParams()") == atmos.Atmosphere.from_dict(FIT_ATMOSPHERE).to_dict()
+    assert page.errors == []
+    page.close()
+
+
+def test_changing_a_control_changes_the_pixels(browser, server):
+    """Typing a new K_R into its control, then switching to the ground view, each re-render different pixels."""
+    page = open_viewer(browser, server.url)
+    page.evaluate("() => window.atmos.setView({sunAz: 30, sunEl: 20})")
+    before = canvas_pixels(page)
+    frames = page.evaluate("() => window.atmos.frameCount()")
+    page.fill('input[name="K_R"]', "0.0004")
+    page.wait_for_function("n => window.atmos.frameCount() > n", arg=frames)
+    assert page.evaluate("() => window.atmos.getParams().K_R") == 0.0004
+    after = canvas_pixels(page)
+    assert np.abs(after.astype(int) - before.astype(int)).max() > 10
+    page.select_option("#mode", "ground")
+    ground = canvas_pixels(page)
+    assert np.abs(ground.astype(int) - after.astype(int)).max() > 10
+    assert page.errors == []
+    page.close()
+
+
+def test_float_readback_matches_jax(browser, server):
+    """renderFloat of a 64×36 space view of earth matches atmos.render (float32, 16×8 steps) to p99 ≤ 1e-3."""
+    page = open_viewer(browser, server.url)
+    earth = atmos.preset("earth")
+    scene = atmos.example_scene("space", width=64, height=36, atmosphere=earth)
+    page.evaluate("p => window.atmos.setParams(p)", earth.to_dict())
+    camera = scene.camera.to_dict()
+    args = {**camera, "sun_direction": [float(v) for v in scene.sun_direction], "view_steps": 16, "sun_steps": 8}
+    values = page.evaluate("async a => Array.from(await window.atmos.renderFloat(a))", args)
+    got = np.asarray(values, dtype=np.float32).reshape(36, 64, 4)
+    radiance, transmittance = atmos.render(earth, scene.camera, scene.sun_direction, view_steps=16, sun_steps=8,
+                                           return_transmittance=True)
+    radiance, transmittance = np.asarray(radiance), np.asarray(transmittance)
+    assert radiance.dtype == np.float32
+    rel = relative_difference(got[..., :3], radiance)
+    p99 = float(np.percentile(rel, 99))
+    print(f"viewer readback vs JAX: p99 {p99:.2e}, max {rel.max():.2e} over {rel.size} pixels")
+    assert rel.size > 0.05 * 64 * 36
+    assert p99 <= 1e-3
+    assert np.percentile(np.abs(got[..., 3] - transmittance.mean(axis=-1)), 99) <= 1e-3
+    assert page.errors == []
+    page.close()
+
+
+def test_save_and_reload_round_trip_is_exact(browser, server, tmp_path):
+    """Save parameters downloads JSON that load_atmosphere reads back exactly, and a viewer of it shows the same values."""
+    page = open_viewer(browser, server.url)
+    changed = {"g": -0.3333333333333333, "wavelengths": [0.7000000000000001, 0.55, 0.4400000000000001]}
+    page.evaluate("p => window.atmos.setParams(p)", changed)
+    expected = atmos.Atmosphere.from_dict({**FIT_ATMOSPHERE, **changed}).to_dict()
+    with page.expect_download() as info:
+        page.click("#save")
+    saved = tmp_path / "saved.json"
+    info.value.save_as(saved)
+    assert json.loads(saved.read_text(encoding="utf-8")) == expected
+    assert atmos.load_atmosphere(saved).to_dict() == expected
+    page.close()
+    with ViewerServer(view_data(saved)).start() as again:
+        page = open_viewer(browser, again.url)
+        assert page.evaluate("() => window.atmos.getParams()") == expected
+        assert float(page.input_value('input[name="wavelengths[2]"]')) == expected["wavelengths"][2]
+        assert page.errors == []
+        page.close()
+
+
+# -- the server ------------------------------------------------------------------------------
+
+
+def _status(server, path: str, method: str = "GET") -> int:
+    host, port = server.server_address
+    connection = http.client.HTTPConnection(host, port, timeout=10)
+    try:
+        connection.putrequest(method, path, skip_host=True, skip_accept_encoding=True)
+        connection.putheader("Host", f"{host}:{port}")
+        connection.endheaders()
+        response = connection.getresponse()
+        response.read()
+        return response.status
+    finally:
+        connection.close()
+
+
+def test_server_serves_only_its_documents_on_loopback(server):
+    """The server answers its fixed documents, 404 for traversal and unknown paths, and binds 127.0.0.1 only."""
+    for path in ("/", "/index.html", "/viewer.js", "/viewer.css", "/shader.frag", "/schema.json", "/params.json"):
+        assert _status(server, path) == 200, path
+    assert _status(server, "/schema.json", "HEAD") == 200
+    for path in ("/..", "/../pyproject.toml", "/viewer/../../pyproject.toml", "/%2e%2e/pyproject.toml",
+                 "/..%2fpyproject.toml", "/%2E%2E%2F%2E%2E%2Fetc%2Fpasswd", "//etc/passwd", "/etc/passwd",
+                 "/viewer", "/viewer/", "/viewer/index.html", "/glsl/atmosphere.glsl", "/_viewer.py",
+                 "/index.html/", "/favicon.ico", "http://127.0.0.1/etc/passwd", "*"):
+        assert _status(server, path) == 404, path
+    assert _status(server, "/params.json", "POST") == 501
+    assert _status(server, "/" + "a" * 5000) == 414
+    host, port = server.server_address
+    assert host == "127.0.0.1"
+    served = json.loads(server._httpd.documents["/schema.json"][0])
+    assert [row["key"] for row in served] == list(atmos.PARAMETER_KEYS)
+
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.connect(("10.255.255.255", 1))  # UDP: picks the outgoing interface, sends nothing
+        address = probe.getsockname()[0]
+    except OSError:
+        address = None
+    finally:
+        probe.close()
+    if address is None or address.startswith("127."):
+        pytest.skip("this machine has no non-loopback IPv4 address")
+    with pytest.raises(OSError):
+        socket.create_connection((address, port), timeout=3).close()
+
+
+def test_view_command_rejects_a_bad_file_in_one_line(tmp_path, capsys):
+    """atmos view of an invalid parameter file exits 2 with one line on stderr naming the field."""
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"atmosphere": {"g": 1.5}}), encoding="utf-8")
+    assert main(["view", str(bad), "--no-browser"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "g" in err and err.startswith("atmos view: error:")
+    assert main(["view", str(tmp_path / "missing.json"), "--no-browser"]) == 2
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="SIGINT to a child process")
+def test_view_command_serves_and_stops_on_ctrl_c(fit_file):
+    """atmos view --no-browser prints a 127.0.0.1 URL, serves the page and stops on SIGINT without a traceback."""
+    command = [shutil.which("atmos") or sys.executable, "view", str(fit_file), "--no-browser"]
+    if not shutil.which("atmos"):
+        command[1:1] = ["-m", "atmos"]
+    child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = child.stdout.readline()
+        assert "http://127.0.0.1:" in line, line
+        url = line.split("http://", 1)[1].split()[0]
+        host, port = url.rstrip("/").split(":")
+        connection = http.client.HTTPConnection(host, int(port), timeout=10)
+        connection.request("GET", "/params.json")
+        assert json.loads(connection.getresponse().read())["atmosphere"]["g"] == FIT_ATMOSPHERE["g"]
+        connection.close()
+        child.send_signal(signal.SIGINT)
+        _, err = child.communicate(timeout=20)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    assert child.returncode in (0, 130)
+    assert "Traceback" not in err
