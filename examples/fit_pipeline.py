@@ -3,7 +3,7 @@
 Takes a target from ``data_synthetic/`` (an EXR that carries its scene), fits K_R, K_M, g,
 H_R and H_M starting from the ``earth`` preset, prints the parameters with their 1σ
 uncertainties beside the truth, writes the report figure, and exports the fitted
-atmosphere as FITTED.json (and, where the GLSL exporter exists, as a WebGL shader).
+atmosphere as FITTED.json and as a WebGL2 shader with the fitted values baked in.
 
     python examples/fit_pipeline.py --target terminator_dusk --out atmos-examples/fit
 """
@@ -41,10 +41,10 @@ def main() -> None:
     summary = write_report(args.out / "report", result, scene, target)
     print(f"wrote {args.out / 'fitted.json'} and {args.out / 'report' / 'report.png'} "
           f"(ΔE2000 mean {summary['delta_e_2000']['mean']:.2g})")
-    if hasattr(atmos, "generate_shader"):
-        shader = atmos.generate_shader("webgl", result.atmosphere, baked=True)
-        (args.out / "fitted.frag").write_text(shader, encoding="utf-8")
-        print(f"wrote {args.out / 'fitted.frag'} (WebGL2 fragment shader with the fitted values baked in)")
+    shader = atmos.generate_shader("webgl", result.atmosphere, baked=True)
+    (args.out / "fitted.frag").write_text(shader, encoding="utf-8")
+    print(f"wrote {args.out / 'fitted.frag'} (WebGL2 fragment shader with the fitted values baked in); "
+          f"view it with: atmos view {args.out / 'fitted.json'}")
 
 
 if __name__ == "__main__":

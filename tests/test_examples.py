@@ -98,3 +98,4 @@ def test_fit_pipeline_recovers_truth_and_writes_report(tmp_path):
     truth = atmos.load_atmosphere(EXAMPLES.parent / "data_synthetic" / "sunset_ground.truth.json")
     assert abs(float(fitted.H_M) / float(truth.H_M) - 1) < 1e-4
     assert (tmp_path / "fit" / "report" / "report.png").stat().st_size > 10_000
+    assert "#version 300 es" in (tmp_path / "fit" / "fitted.frag").read_text()
