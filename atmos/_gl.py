@@ -19,7 +19,7 @@ from . import _schema
 from ._camera import Camera
 from ._errors import InputError, SceneError
 from ._glsl import MAX_SUN_STEPS, MAX_VIEW_STEPS, generate_shader, with_defines
-from ._render import check_steps, check_sun_direction
+from ._render import check_outside_planet, check_steps, check_sun_direction
 
 __all__ = ["GLUnavailableError", "gl_context", "gl_info", "host_has_fma", "render_glsl", "render_scene_glsl", "render_shadertoy", "camera_uniforms"]
 
@@ -182,9 +182,7 @@ def render_glsl(
             f"got {view_steps}×{sun_steps}",
         )
     sun = check_sun_direction(sun_direction)
-    r = float(np.linalg.norm(camera.position))
-    if not r > float(atmosphere.planet_radius):
-        raise SceneError("camera.position", f"is inside the planet ({r:g} km from the centre)")
+    check_outside_planet(atmosphere, camera.position[None])
     width, height = camera.width, camera.height
     ctx = gl_context()
     limit = int(ctx.info["GL_MAX_TEXTURE_SIZE"])

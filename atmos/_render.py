@@ -16,7 +16,7 @@ from ._errors import SceneError
 from ._integrator import integrate_ray
 from ._schema import PARAMETER_KEYS, is_real_array
 
-__all__ = ["render_rays", "render", "check_steps", "check_sun_direction", "DEFAULT_TILE_SIZE"]
+__all__ = ["render_rays", "render", "check_steps", "check_sun_direction", "check_outside_planet", "DEFAULT_TILE_SIZE"]
 
 #: Rays per compiled tile in :func:`render`; bounds the working set (about
 #: tile × view_steps × sun_steps × 4 bytes per live intermediate).
@@ -70,7 +70,8 @@ def _float_dtype():
     return jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
 
 
-def _check_origins_outside(atmosphere: Atmosphere, origins) -> None:
+def check_outside_planet(atmosphere: Atmosphere, origins) -> None:
+    """SceneError naming camera.position if any concrete origin is not above the surface."""
     if _is_traced(origins) or _is_traced(atmosphere.planet_radius):
         return
     r = np.linalg.norm(np.asarray(origins, dtype=np.float64).reshape(-1, 3), axis=-1)
@@ -132,7 +133,7 @@ def render_rays(
     directions = jnp.asarray(directions, dtype=dtype)
     if origins.ndim != 2 or origins.shape[-1] != 3 or directions.shape != origins.shape:
         raise SceneError("origins", f"origins and directions must both be (N, 3), got {origins.shape} and {directions.shape}")
-    _check_origins_outside(atmosphere, origins)
+    check_outside_planet(atmosphere, origins)
     radiance, transmittance = _render_rays_jit(
         atmosphere, origins, directions, jnp.asarray(sun_direction, dtype=dtype), view_steps, sun_steps
     )
@@ -192,7 +193,7 @@ def render(
     shape = directions.shape
     origins = origins.reshape(-1, 3)
     directions = directions.reshape(-1, 3)
-    _check_origins_outside(atmosphere, camera.position[None])
+    check_outside_planet(atmosphere, camera.position[None])
     steps = dict(view_steps=view_steps, sun_steps=sun_steps, return_transmittance=True)
     n = origins.shape[0]
 

@@ -24,7 +24,7 @@ from ._atmosphere import Atmosphere
 from ._camera import Camera
 from ._errors import SceneError
 from ._files import dumps_json, read_json, write_text_atomic
-from ._render import check_steps, check_sun_direction, render
+from ._render import check_outside_planet, check_steps, check_sun_direction, render
 
 __all__ = ["Scene", "load_scene", "SCENE_FORMAT_VERSION"]
 
@@ -58,13 +58,7 @@ class Scene:
         view_steps, sun_steps = check_steps(self.view_steps, self.sun_steps)
         object.__setattr__(self, "view_steps", view_steps)  # plain ints (NumPy ones are not JSON)
         object.__setattr__(self, "sun_steps", sun_steps)
-        r = float(np.linalg.norm(self.camera.position))
-        if not r > float(self.atmosphere.planet_radius):
-            raise SceneError(
-                "camera.position",
-                f"is inside the planet ({r:g} km from the centre, planet_radius "
-                f"{float(self.atmosphere.planet_radius):g} km)",
-            )
+        check_outside_planet(self.atmosphere, self.camera.position[None])
 
     def render(self, **kwargs):
         """:func:`atmos.render` of this scene (keyword arguments are passed on)."""

@@ -31,7 +31,7 @@ import atmos
 from atmos import InputError
 from atmos._files import dumps_json, write_text_atomic
 from atmos._integrator import integrate_ray
-from atmos._render import check_steps, check_sun_direction, ray_bucket, rays_meet_sphere
+from atmos._render import check_outside_planet, check_steps, check_sun_direction, ray_bucket, rays_meet_sphere
 
 from ._parameters import DEFAULT_FREE, FreeParameters
 
@@ -308,8 +308,7 @@ def fit(
     target, keep, w = _check_target(target, camera, mask, weights)
     if not (np.isfinite(exposure) and exposure > 0):
         raise InputError("exposure", f"must be a finite number > 0, got {exposure}")
-    if float(np.linalg.norm(camera.position)) <= float(initial.planet_radius):
-        raise InputError("camera.position", "is inside the planet")
+    check_outside_planet(initial, camera.position[None])
 
     with jax.enable_x64(float64):
         solve = functools.partial(_solve, target, camera, sun, free=free, view_steps=view_steps, sun_steps=sun_steps,
