@@ -6,7 +6,8 @@ parameters to images. The pipeline, module by module:
 
 schema (``_schema``) → atmosphere pytree (``_atmosphere``) → camera (``_camera``) →
 integrator (``_integrator``) → rendering (``_render``) → scenes and images (``_scene``,
-``_image``) → command line (``_cli``).
+``_image``) → fit (the ``fitting`` package) → export (``_glsl``, ``glsl/atmosphere.glsl``;
+headless GL in ``_gl``) → view (``_viewer``, ``viewer/``) → command line (``_cli``).
 """
 
 from ._atmosphere import Atmosphere, load_atmosphere, preset
