@@ -32,8 +32,6 @@ STEPS = ((2, 1), (4, 2), (8, 4), (16, 8), (32, 16), (64, 32))
 SMOKE_STEPS = ((16, 8), (32, 16))
 
 
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--width", type=int, default=1920)
@@ -46,8 +44,10 @@ def main() -> None:
         args.width, args.height, args.frames, steps = 192, 108, 2, SMOKE_STEPS
 
     atmosphere = atmos.preset("earth")
-    camera = atmos.Camera((0.0, 0.0, 21896.0), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), 45.0, args.width, args.height)
-    sun = np.array([1.0, 0.3, 0.5])
+    # The reference report's framing (disc ~800 px across at 1080p): atmos.example_scene("space").
+    scene = atmos.example_scene("space", width=args.width, height=args.height, atmosphere=atmosphere)
+    camera = scene.camera
+    sun = scene.sun_direction
     info = _gl.gl_info()
     import moderngl
 

@@ -216,8 +216,10 @@ def main() -> None:
         raise SystemExit("gcc not found: the C comparison needs it")
 
     atmosphere = atmos.preset("earth")
-    camera = atmos.Camera((0.0, 0.0, 21896.0), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), 45.0, args.width, args.height)
-    sun = np.array([1.0, 0.3, 0.5])
+    # The reference report's framing (disc ~800 px across at 1080p): atmos.example_scene("space").
+    scene = atmos.example_scene("space", width=args.width, height=args.height, atmosphere=atmosphere)
+    camera = scene.camera
+    sun = scene.sun_direction
     params = pack_params(atmosphere)
 
     with tempfile.TemporaryDirectory(prefix="atmos_native_") as tmp:

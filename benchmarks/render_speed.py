@@ -36,8 +36,6 @@ from atmos._render import DEFAULT_TILE_SIZE
 STEPS = ((16, 8), (32, 16))
 
 
-
-
 def timed(fn):
     """(wall seconds, CPU seconds) of one call of ``fn``, waiting for its result."""
     wall, cpu = time.perf_counter(), time.process_time()
@@ -56,8 +54,10 @@ def main() -> None:
         args.width, args.height, args.repeats = 192, 108, 2
 
     atmosphere = atmos.preset("earth")
-    camera = atmos.Camera((0.0, 0.0, 21896.0), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), 45.0, args.width, args.height)
-    sun = np.array([1.0, 0.3, 0.5])
+    # The reference report's framing (disc ~800 px across at 1080p): atmos.example_scene("space").
+    scene = atmos.example_scene("space", width=args.width, height=args.height, atmosphere=atmosphere)
+    camera = scene.camera
+    sun = scene.sun_direction
 
     # The rays that meet the atmosphere (closest approach below its radius, ahead of the camera).
     origins, directions = (np.asarray(a).reshape(-1, 3) for a in atmos.camera_rays(camera))
