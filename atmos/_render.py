@@ -66,7 +66,8 @@ def _render_rays_jit(atmosphere, origins, directions, sun, view_steps, sun_steps
     return jax.vmap(lambda o, d: one_ray(o, d))(origins.astype(dtype), directions)
 
 
-def _float_dtype():
+def float_dtype():
+    """The working float type: float64 under jax_enable_x64, else float32."""
     return jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
 
 
@@ -128,7 +129,7 @@ def render_rays(
     view_steps, sun_steps = check_steps(view_steps, sun_steps)
     if not _is_traced(sun_direction):
         sun_direction = check_sun_direction(sun_direction)
-    dtype = _float_dtype()
+    dtype = float_dtype()
     origins = jnp.asarray(origins, dtype=dtype)
     directions = jnp.asarray(directions, dtype=dtype)
     if origins.ndim != 2 or origins.shape[-1] != 3 or directions.shape != origins.shape:
@@ -209,7 +210,7 @@ def render(
         radiance = radiance.reshape(-1, 3)[:n].reshape(shape)
         transmittance = transmittance.reshape(-1, 3)[:n].reshape(shape)
     else:
-        np_dtype = np.dtype(_float_dtype())
+        np_dtype = np.dtype(float_dtype())
         o_np = np.asarray(origins)
         d_np = np.asarray(directions)
         active = np.flatnonzero(rays_meet_sphere(o_np.astype(np.float64), d_np.astype(np.float64), float(atmosphere.atmosphere_radius)))

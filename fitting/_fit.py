@@ -31,7 +31,14 @@ import atmos
 from atmos import InputError
 from atmos._files import dumps_json, write_text_atomic
 from atmos._integrator import integrate_ray
-from atmos._render import check_outside_planet, check_steps, check_sun_direction, ray_bucket, rays_meet_sphere
+from atmos._render import (
+    check_outside_planet,
+    check_steps,
+    check_sun_direction,
+    float_dtype,
+    ray_bucket,
+    rays_meet_sphere,
+)
 
 from ._parameters import DEFAULT_FREE, FreeParameters
 
@@ -332,7 +339,7 @@ def _solve(target, camera, sun, initial, exposure, *, free, view_steps, sun_step
            progress, give_up=None):
     """One Levenberg–Marquardt solve. ``give_up = (k, loss)`` stops it after step k unless
     its loss is below ``loss`` by then."""
-    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    dtype = float_dtype()
     origins, directions = (np.asarray(a, dtype=np.float64).reshape(-1, 3) for a in atmos.camera_rays(camera))
     keep = keep.reshape(-1)
     # Only rays that can meet the atmosphere depend on the parameters; the others add a
