@@ -15,7 +15,7 @@ from ._camera import Camera, camera_rays
 from ._errors import ImageFileError, InputError, ParameterError, SceneError
 from ._glsl import generate_shader
 from ._image import read_image, write_image
-from ._integrator import phase_function
+from ._integrator import QUADRATURES, phase_function
 from ._render import render, render_rays
 from ._scene import Scene, example_scene, load_scene
 from ._schema import PARAMETER_KEYS, PARAMETERS, PRESETS, Parameter, json_schema, markdown_table, parameter
@@ -43,6 +43,7 @@ __all__ = [
     "markdown_table",
     "parameter",
     "phase_function",
+    "QUADRATURES",
     "preset",
     "read_image",
     "render",

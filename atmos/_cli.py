@@ -79,6 +79,8 @@ def _cmd_render(args) -> int:
         changes["view_steps"] = args.view_steps
     if args.sun_steps is not None:
         changes["sun_steps"] = args.sun_steps
+    if args.quadrature is not None:
+        changes["quadrature"] = args.quadrature
     scene = scene.replace(**changes) if changes else scene
     if args.backend == "glsl":
         from ._gl import render_scene_glsl
@@ -90,7 +92,7 @@ def _cmd_render(args) -> int:
         radiance, seconds = _render_scene(scene, "render")
     write_image(output, radiance, scene=scene, exposure=args.exposure)
     cam = scene.camera
-    print(f"wrote {output} ({cam.width}×{cam.height}, {scene.view_steps}×{scene.sun_steps} steps, {seconds:.2f} s)")
+    print(f"wrote {output} ({cam.width}×{cam.height}, {scene.view_steps}×{scene.sun_steps} steps, {scene.quadrature} quadrature, {seconds:.2f} s)")
     return 0
 
 
@@ -142,6 +144,7 @@ def _cmd_demo(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
+    from ._integrator import QUADRATURES
 
     parser = _Parser(prog="atmos", description="Differentiable rendering of planetary atmospheres (O'Neil / Nishita single scattering).")
     parser.add_argument("--version", action="version", version=f"atmos {__version__}")
@@ -153,8 +156,9 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--atmosphere", help="replace the scene's atmosphere by this parameter file")
     render.add_argument("--width", type=int, help="image width in pixels (keeps the vertical fov)")
     render.add_argument("--height", type=int, help="image height in pixels")
-    render.add_argument("--view-steps", type=int, help="midpoint cells on each view ray (default: the scene's, 16)")
-    render.add_argument("--sun-steps", type=int, help="midpoint cells on each sun ray (default: the scene's, 8)")
+    render.add_argument("--view-steps", type=int, help="samples on each view ray (default: the scene's, 16)")
+    render.add_argument("--sun-steps", type=int, help="samples on each sun ray (default: the scene's, 8)")
+    render.add_argument("--quadrature", help=f"{' or '.join(QUADRATURES)} (default: the scene's, midpoint)")
     render.add_argument("--exposure", type=_positive_float, default=1.0, help="radiance multiplier before sRGB encoding (default 1)")
     render.add_argument("--backend", choices=("jax", "glsl"), default="jax",
                         help="jax (default), or glsl: the generated shader, headless through moderngl/EGL")

@@ -278,5 +278,7 @@ def render_shadertoy(source: str, width: int, height: int, time: float = 0.0) ->
 
 def render_scene_glsl(scene, **kwargs):
     """:func:`render_glsl` of an :class:`atmos.Scene` (keyword arguments are passed on)."""
+    if scene.quadrature != "midpoint":
+        raise SceneError("quadrature", f"the glsl backend implements only midpoint so far, got {scene.quadrature!r}")
     kwargs = {"view_steps": scene.view_steps, "sun_steps": scene.sun_steps, **kwargs}
     return render_glsl(scene.atmosphere, scene.camera, scene.sun_direction, **kwargs)

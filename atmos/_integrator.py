@@ -15,33 +15,81 @@ with densities :math:`\rho_c = e^{-h/H_c}` at height :math:`h = |x| - R_p`, opti
 :math:`g_M = g`, and :math:`x_\odot` the point where the sun ray from :math:`x` leaves the
 atmosphere. A sample whose sun ray hits the planet is in its shadow and contributes nothing.
 
-Discretisation (the reference scheme): midpoint sums, ``view_steps`` cells on the view
-segment and ``sun_steps`` on each sun ray. Optical depth is kept as two *density lengths*
-(:math:`\int\rho_R\,ds`, :math:`\int\rho_M\,ds`) and only turned into per-channel extinction
-at the end, so the inner loop evaluates two exponentials per sample, not six. The view optical
-depth to sample :math:`i` reuses the running sum of the densities already sampled (no inner
-loop): :math:`\Delta(\sum_{j<i}\rho_j + \rho_i/2)`, which, like the midpoint rule itself, is
-second-order accurate.
+Optical depth is kept as two *density lengths* (:math:`\int\rho_R\,ds`, :math:`\int\rho_M\,ds`)
+and only turned into per-channel extinction where it is used, so each sample evaluates two
+exponentials, not six. The view optical depth to a sample reuses the running sum of the
+densities already sampled (no inner loop): :math:`\sum_{j<i}\rho_j\Delta_j + \rho_i\Delta_i/2`,
+second-order accurate like the midpoint rule itself.
+
+Two quadratures (``quadrature=``):
+
+``"midpoint"`` — the reference scheme (O'Neil's): ``view_steps`` equal cells on the view
+segment, ``sun_steps`` equal cells on each sun ray, one sample at each cell's midpoint.
+
+``"gauss"`` — the same integrals, with the three places where midpoint sums lose accuracy
+handled exactly or spectrally, at the same number of samples:
+
+1. *The shadow boundary.* The planet's shadow is the half-cylinder
+   :math:`|x|^2 - (x\cdot s)^2 < R_p^2,\ x\cdot s < 0`; along the view ray that is a quadratic
+   in :math:`t`, so the shadowed stretch :math:`[t_a, t_b]` is found in closed form. The
+   ``view_steps`` cells are shared between the lit pieces before and after it in proportion to
+   their lengths, so no cell straddles the boundary; the shadowed stretch itself only
+   attenuates (its density lengths are summed with ``max(1, view_steps // 4)`` cells).
+2. *Dense air near the view ray's lowest point.* Cells are equal in the variable
+   :math:`w = \operatorname{sign}(t - t_p)\sqrt{(r - p)/H_R}` rather than in :math:`t`, where
+   :math:`p` is the ray's closest approach to the centre at :math:`t_p`. Along a straight line
+   :math:`r = p + H_R w^2` exactly, so the Rayleigh density is :math:`\rho_R(p)\,e^{-w^2}`, a
+   Gaussian in :math:`w`, and the cells are fine where the air is dense (near the ground on a
+   horizontal ray) and coarse where it is thin. The cell widths are
+   :math:`\Delta t = \Delta w\, dt/dw` with :math:`dt/dw = 2H r / \sqrt{H(p + r)}`.
+3. *The sun's optical depth at low sun.* The same substitution along each sun ray, one per
+   component (scale height :math:`H_c`), turns :math:`\int\rho_c\,dt` into
+   :math:`\int e^{-(p + H_c w^2 - R_p)/H_c}\, dt/dw\; dw` over
+   :math:`w \in [\,b/\sqrt{H_c(r + p)},\ \sqrt{(R_a - p)/H_c}\,]` (:math:`b = x\cdot s`; the
+   lower end is negative when the sun ray first descends through its perigee). The integrand
+   is smooth — a Gaussian times a slowly varying factor — so ``sun_steps`` Gauss–Legendre nodes
+   integrate it to near machine precision where midpoint cells at grazing sun are off by tens
+   of percent. Air beyond :math:`w^2 = w_{lo}^2 + 16` (densities below :math:`e^{-16}` of the
+   densest) is not sampled.
 
 Every ``sqrt`` and every quantity that could blow up on a branch that ``jnp.where`` later
 discards is computed from safe arguments ("double where"), so values *and* derivatives are
 finite on misses, grazing rays and in the planet's shadow.
+
+The code is written for one ray with scalar arithmetic — a :func:`jax.lax.fori_loop` over the
+view cells carrying the running sums, the sun samples unrolled — and vectorised with
+:func:`jax.vmap`: XLA then fuses each view cell into one loop body over a batch of rays, which
+on CPU is several times faster than materialising (rays, view, sun) arrays.
 """
 
 from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
-__all__ = ["phase_function", "integrate_ray", "ray_sphere", "safe_sqrt"]
+__all__ = ["phase_function", "integrate_ray", "ray_sphere", "safe_sqrt", "QUADRATURES", "gauss_legendre"]
+
+#: Quadrature names accepted by ``quadrature=``; the first is the default.
+QUADRATURES = ("midpoint", "gauss")
+
+#: Sun rays with more samples than this run as a loop (unrolled by 8) instead of straight code.
+_UNROLL_LIMIT = 16
 
 
 def safe_sqrt(x: Float[Array, ...]) -> Float[Array, ...]:
     """``sqrt(max(x, 0))`` whose derivative is 0 (not inf or NaN) where ``x <= 0``."""
     positive = x > 0
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
+
+
+def _safe_div(a, b):
+    """``a / b``, 0 where ``b == 0`` (derivatives too)."""
+    nonzero = b != 0
+    return jnp.where(nonzero, a / jnp.where(nonzero, b, 1.0), 0.0)
 
 
 def phase_function(mu: Float[Array, ...], g: Float[Array, ...]) -> Float[Array, ...]:
@@ -84,8 +132,195 @@ def ray_sphere(b: Float[Array, ""], c: Float[Array, ""]):
     return hit, -b - root, -b + root
 
 
-def _midpoints(n: int, dtype) -> Float[Array, " n"]:
-    return (jnp.arange(n, dtype=dtype) + 0.5) / n
+def gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss–Legendre nodes and weights on [-1, 1] (float64; exact for degree ``2n - 1``).
+
+    Examples
+    --------
+    >>> x, w = gauss_legendre(2)
+    >>> [round(float(v), 6) for v in x], float(w.sum())
+    ([-0.57735, 0.57735], 2.0)
+    """
+    return np.polynomial.legendre.leggauss(n)
+
+
+def _sum_samples(n: int, sample, init):
+    """``sum(sample(k) for k in range(n))`` for a pytree-valued ``sample``: straight-line code
+    for short sums (XLA fuses it), a loop unrolled by 8 for long ones."""
+    if n <= _UNROLL_LIMIT:
+        total = init
+        for k in range(n):
+            total = jax.tree.map(jnp.add, total, sample(k))
+        return total
+    return jax.lax.fori_loop(0, n, lambda k, acc: jax.tree.map(jnp.add, acc, sample(k)), init, unroll=8)
+
+
+def _sun_depths_midpoint(r2, b_sun, lit, R_p, R_a, H_R, H_M, sun_steps):
+    """Rayleigh and Mie density lengths from a point to the top of the atmosphere towards the
+    sun: ``sun_steps`` equal cells, sampled at their midpoints."""
+    _, _, t_exit = ray_sphere(b_sun, r2 - R_a * R_a)
+    # Shadowed or missing samples get a zero-length sun ray, which keeps its samples outside
+    # the planet (where exp(−h/H) would overflow) for the discarded branch too.
+    ds = jnp.where(lit, jnp.maximum(t_exit, 0.0), 0.0) / sun_steps
+
+    def sample(k):
+        t = (k + 0.5) * ds
+        h = jnp.sqrt(r2 + t * (2.0 * b_sun + t)) - R_p
+        return jnp.exp(-h / H_R), jnp.exp(-h / H_M)
+
+    zero = jnp.zeros_like(r2)
+    rho_R, rho_M = _sum_samples(sun_steps, sample, (zero, zero))
+    return ds * rho_R, ds * rho_M
+
+
+def _line_depth_gauss(r, b, lit, H, R_p, R_a, nodes, weights):
+    r"""Density length :math:`\int\rho\,dt` with scale height ``H`` from a point at radius ``r``
+    to the top of the atmosphere along a ray with :math:`b = x\cdot\hat u`, by Gauss–Legendre
+    in :math:`w` where :math:`r(w) = p + Hw^2` (see the module docstring, item 3)."""
+    r_safe = jnp.where(lit, r, R_a)
+    b_safe = jnp.where(lit, b, 0.0)
+    p = safe_sqrt(r_safe * r_safe - b_safe * b_safe)  # the line's closest approach to the centre
+    w_lo = b_safe / jnp.sqrt(H * (r_safe + p))  # = sign(b) sqrt((r − p)/H), without cancellation
+    w_lo = jnp.maximum(w_lo, -4.0)
+    w_hi = jnp.minimum(safe_sqrt((R_a - p) / H), jnp.sqrt(jnp.maximum(w_lo, 0.0) ** 2 + 16.0))
+    w_hi = jnp.maximum(w_hi, w_lo)
+    centre, half = 0.5 * (w_hi + w_lo), 0.5 * (w_hi - w_lo)
+    nodes, weights = jnp.asarray(nodes, r.dtype), jnp.asarray(weights, r.dtype)
+
+    def sample(k):
+        w = centre + half * nodes[k]
+        r_w = p + H * w * w
+        # ρ(r_w) dt/dw, with dt/dw = 2H r_w / sqrt(H (p + r_w)); r_w ≥ r ≥ R_p on lit samples.
+        return weights[k] * jnp.exp((R_p - r_w) / H) * (2.0 * H * r_w) * jax.lax.rsqrt(H * (p + r_w))
+
+    total = _sum_samples(len(nodes), sample, jnp.zeros_like(r))
+    return jnp.where(lit, half * total, 0.0)
+
+
+def _shadow_interval(b0, r2_x0, b_sun0, mu, R_p, length):
+    r"""The stretch :math:`[t_a, t_b] \subset [0, L]` of the view segment (from :math:`x_0`) in
+    the planet's shadow; ``(L, L)`` when there is none.
+
+    Inside the shadow cylinder :math:`f(t) = |x|^2 - (x\cdot s)^2 - R_p^2 < 0`, with
+    :math:`f(t) = At^2 + 2Bt + C`, :math:`A = 1-\mu^2`, :math:`B = x_0\cdot d - \mu\, x_0\cdot s`,
+    :math:`C = |x_0|^2 - (x_0\cdot s)^2 - R_p^2`; the shadow is the part with
+    :math:`x\cdot s = x_0\cdot s + \mu t < 0`.
+    """
+    A = 1.0 - mu * mu
+    B = b0 - mu * b_sun0
+    C = r2_x0 - b_sun0 * b_sun0 - R_p * R_p
+    disc = B * B - A * C
+    # Rays (almost) parallel to the sun are left to the per-sample shadow test.
+    crosses = (disc > 0) & (A > 1e-6)
+    root = safe_sqrt(disc)
+    q = -(B + jnp.where(B < 0, -root, root))  # the roots are q/A and C/q, without cancellation
+    t1, t2 = _safe_div(q, jnp.where(crosses, A, 1.0)), _safe_div(C, q)
+    lo, hi = jnp.minimum(t1, t2), jnp.maximum(t1, t2)
+    t_cross = _safe_div(-b_sun0, mu)  # where x·s changes sign
+    lo = jnp.where(mu < 0, jnp.maximum(lo, t_cross), lo)
+    hi = jnp.where(mu > 0, jnp.minimum(hi, t_cross), hi)
+    night = jnp.where(mu == 0, b_sun0 < 0, True)
+    lo, hi = jnp.clip(lo, 0.0, length), jnp.clip(hi, 0.0, length)
+    shadowed = crosses & night & (hi > lo)
+    return jnp.where(shadowed, lo, length), jnp.where(shadowed, hi, length)
+
+
+def _view_midpoint(geometry, length, view_steps, sun_steps):
+    """Density lengths of the whole view segment and the in-scattering sums (the reference
+    scheme): ``view_steps`` equal cells sampled at their midpoints."""
+    R_p, R_a, H_R, H_M, b0, r2_x0, b_sun0, mu, hit_atmosphere, beta_R, beta_M = geometry
+    ds = length / view_steps
+
+    def view_cell(i, carry):
+        depth_R, depth_M, scattered_R, scattered_M = carry
+        t = (i + 0.5) * ds
+        # |x|² = |x_0 + t d|² = |x_0|² + t(2 x_0·d + t): no vector arithmetic per sample.
+        r2 = r2_x0 + t * (2.0 * b0 + t)
+        h = jnp.sqrt(r2) - R_p
+        rho_R, rho_M = jnp.exp(-h / H_R), jnp.exp(-h / H_M)
+        # The sun ray from the sample: x·s from x_0·s and d·s, again without forming x.
+        b_sun = b_sun0 + t * mu
+        lit = hit_atmosphere & _sunlit(r2, b_sun, R_p)
+        sun_R, sun_M = _sun_depths_midpoint(r2, b_sun, lit, R_p, R_a, H_R, H_M, sun_steps)
+        # Optical depth camera → sample → sun: the running view sum plus half this cell.
+        tau = beta_R * (depth_R + 0.5 * ds * rho_R + sun_R) + beta_M * (depth_M + 0.5 * ds * rho_M + sun_M)
+        attenuation = jnp.where(lit, jnp.exp(-tau), 0.0)  # (3,)
+        return (depth_R + ds * rho_R, depth_M + ds * rho_M,
+                scattered_R + (ds * rho_R) * attenuation, scattered_M + (ds * rho_M) * attenuation)
+
+    zero, zero3 = jnp.zeros_like(length), jnp.zeros_like(beta_R)
+    return jax.lax.fori_loop(0, view_steps, view_cell, (zero, zero, zero3, zero3), unroll=min(view_steps, 2))
+
+
+def _sunlit(r2, b_sun, R_p):
+    """Not in the planet's shadow: the sun ray heads up (x·s ≥ 0) or passes outside R_p."""
+    return ~((b_sun < 0) & (b_sun * b_sun > r2 - R_p * R_p))
+
+
+def _gauss_legendre_table(n_max: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row ``n`` holds the ``n`` Gauss–Legendre nodes and weights on [-1, 1], zero-padded to
+    ``n_max`` (row 0 is empty), so a traced node count can pick its row."""
+    x = np.zeros((n_max + 1, max(n_max, 1)))
+    w = np.zeros_like(x)
+    for n in range(1, n_max + 1):
+        x[n, :n], w[n, :n] = gauss_legendre(n)
+    return x, w
+
+
+def _view_gauss(geometry, length, view_steps, sun_steps, ends_on_ground):
+    """Density lengths of the whole view segment and the in-scattering integrals, by the
+    ``"gauss"`` scheme (module docstring, items 1–3)."""
+    R_p, R_a, H_R, H_M, b0, r2_x0, b_sun0, mu, hit_atmosphere, beta_R, beta_M = geometry
+    V = view_steps
+    dtype = length.dtype
+    sun_nodes, sun_weights = gauss_legendre(sun_steps)
+    table_x, table_w = (jnp.asarray(a, dtype) for a in _gauss_legendre_table(V))
+
+    t_a, t_b = _shadow_interval(b0, r2_x0, b_sun0, mu, R_p, length)
+    lit_before, lit_after = t_a, length - t_b
+    share = jnp.round(V * _safe_div(lit_before, lit_before + lit_after))
+    if V > 1:
+        share = jnp.clip(share, 1, V - 1)
+    # Nodes before the shadow; the rest, V − n_before, come after it.
+    n_before = jnp.where(lit_after > 0, jnp.where(lit_before > 0, share, 0), V).astype(jnp.int32)
+
+    # View density lengths from x_0 as differences of line depths to the top of the
+    # atmosphere along a direction whose line never dips below the ground: towards the camera
+    # (−d) for rays that end on the planet, away from it (+d) for the others.
+    sign = jnp.where(ends_on_ground, -1.0, 1.0).astype(dtype)
+
+    def line_depths(t, r):
+        b_line = sign * (b0 + t)  # x·(±d)
+        return tuple(_line_depth_gauss(r, b_line, hit_atmosphere, H, R_p, R_a, sun_nodes, sun_weights) for H in (H_R, H_M))
+
+    start_R, start_M = line_depths(0.0, jnp.sqrt(r2_x0))
+
+    def view_node(i, carry):
+        scattered_R, scattered_M = carry
+        after = i >= n_before
+        k = jnp.where(after, i - n_before, i)
+        n = jnp.where(after, V - n_before, n_before)
+        start = jnp.where(after, t_b, 0.0)
+        half = 0.5 * jnp.where(after, lit_after, lit_before)
+        t = start + half * (1.0 + table_x[n, k])
+        weight = half * table_w[n, k]
+        r2 = r2_x0 + t * (2.0 * b0 + t)
+        r = jnp.sqrt(r2)
+        rho_R, rho_M = jnp.exp((R_p - r) / H_R), jnp.exp((R_p - r) / H_M)
+        b_sun = b_sun0 + t * mu
+        lit = hit_atmosphere & _sunlit(r2, b_sun, R_p)
+        sun_R = _line_depth_gauss(r, b_sun, lit, H_R, R_p, R_a, sun_nodes, sun_weights)
+        sun_M = _line_depth_gauss(r, b_sun, lit, H_M, R_p, R_a, sun_nodes, sun_weights)
+        line_R, line_M = line_depths(t, r)
+        view_R, view_M = sign * (start_R - line_R), sign * (start_M - line_M)
+        tau = beta_R * (view_R + sun_R) + beta_M * (view_M + sun_M)
+        attenuation = jnp.where(lit, jnp.exp(-tau), 0.0)  # (3,)
+        return scattered_R + (weight * rho_R) * attenuation, scattered_M + (weight * rho_M) * attenuation
+
+    zero3 = jnp.zeros_like(beta_R)
+    scattered_R, scattered_M = jax.lax.fori_loop(0, V, view_node, (zero3, zero3), unroll=min(V, 2))
+    end_R, end_M = line_depths(length, jnp.sqrt(r2_x0 + length * (2.0 * b0 + length)))
+    return sign * (start_R - end_R), sign * (start_M - end_M), scattered_R, scattered_M
 
 
 def integrate_ray(
@@ -95,6 +330,7 @@ def integrate_ray(
     sun: Float[Array, 3],
     view_steps: int,
     sun_steps: int,
+    quadrature: str = "midpoint",
 ) -> tuple[Float[Array, 3], Float[Array, 3]]:
     """Radiance and background transmittance along one ray (see the module docstring).
 
@@ -105,7 +341,9 @@ def integrate_ray(
     origin, direction, sun
         Ray origin [km], unit view direction, unit direction towards the sun.
     view_steps, sun_steps
-        Midpoint cells on the view segment and on each sun ray (static).
+        Samples on the view segment and on each sun ray (static).
+    quadrature
+        ``"midpoint"`` (the reference scheme) or ``"gauss"`` (static).
 
     Returns
     -------
@@ -115,11 +353,12 @@ def integrate_ray(
         RGB transmittance of whatever lies behind the atmosphere along the ray: 1 for a miss,
         :math:`e^{-\\tau}` through the atmosphere, 0 where the opaque planet is hit.
     """
+    if quadrature not in QUADRATURES:
+        raise ValueError(f"quadrature must be one of {QUADRATURES}, got {quadrature!r}")
     R_p = params["planet_radius"]
     R_a = params["atmosphere_radius"]
     H_R = params["H_R"]
     H_M = params["H_M"]
-    dtype = origin.dtype
 
     # -- the view segment [t_near, t_end] ------------------------------------------------
     b = jnp.dot(origin, direction)
@@ -135,7 +374,6 @@ def integrate_ray(
     # Misses get an empty segment at a point outside the atmosphere: all sums vanish and
     # every intermediate stays finite.
     length = jnp.where(hit_atmosphere, t_end - t_near, 0.0)
-    ds = length / view_steps
 
     # Samples are placed relative to the segment start x_0 = o + t_near d rather than the
     # camera: |x_0|² ≈ R_a² instead of |o|², which keeps float32 heights to a few metres
@@ -143,55 +381,26 @@ def integrate_ray(
     x0 = origin + t_near * direction
     b0 = jnp.dot(x0, direction)
     r2_x0 = jnp.dot(x0, x0)
-    t = length * _midpoints(view_steps, dtype)  # (V,) distances from x_0
-    # |x|² = |x_0 + t d|² = |x_0|² + t(2 x_0·d + t): no vector arithmetic per sample.
-    r2_view = r2_x0 + t * (2.0 * b0 + t)
-    r_view = jnp.sqrt(r2_view)
-    h_view = r_view - R_p
-    rho_R = jnp.exp(-h_view / H_R)
-    rho_M = jnp.exp(-h_view / H_M)
-
-    # Density lengths from the segment start o_0 to each sample: the running midpoint sum,
-    # taking half of the sample's own cell (second-order accurate, no inner loop).
-    view_depth_R = ds * (jnp.cumsum(rho_R) - 0.5 * rho_R)
-    view_depth_M = ds * (jnp.cumsum(rho_M) - 0.5 * rho_M)
-
-    # -- the sun ray from each sample -----------------------------------------------------
-    # x·s from o·s and d·s, again without forming x.
     mu = jnp.dot(direction, sun)
-    b_sun = jnp.dot(x0, sun) + t * mu  # (V,)
-    # In shadow when the sun ray heads down (x·s < 0) and passes within R_p of the centre.
-    in_shadow = (b_sun < 0) & (b_sun * b_sun > r2_view - R_p * R_p)
-    lit = hit_atmosphere & ~in_shadow
-    _, _, t_exit = ray_sphere(b_sun, r2_view - R_a * R_a)
-    # Shadowed or missing samples get a zero-length sun ray, which keeps its samples
-    # outside the planet (where exp(−h/H) would overflow) for the discarded branch too.
-    sun_length = jnp.where(lit, jnp.maximum(t_exit, 0.0), 0.0)
-    t_sun = sun_length[:, None] * _midpoints(sun_steps, dtype)  # (V, S)
-    r2_sun = r2_view[:, None] + t_sun * (2.0 * b_sun[:, None] + t_sun)
-    h_sun = jnp.sqrt(r2_sun) - R_p
-    sun_ds = sun_length / sun_steps
-    sun_depth_R = sun_ds * jnp.sum(jnp.exp(-h_sun / H_R), axis=-1)
-    sun_depth_M = sun_ds * jnp.sum(jnp.exp(-h_sun / H_M), axis=-1)
+    b_sun0 = jnp.dot(x0, sun)
 
-    # -- per-channel extinction and the in-scattering sums --------------------------------
     inv_lambda4 = params["wavelengths"] ** -4.0  # (3,)
     K_R = params["K_R"] * inv_lambda4  # K_R(λ)
     K_M = params["K_M"]
     beta_R = 4.0 * math.pi * K_R  # (3,)
     beta_M = 4.0 * math.pi * K_M
-    tau = beta_R * (view_depth_R + sun_depth_R)[:, None] + beta_M * (view_depth_M + sun_depth_M)[:, None]
-    attenuation = jnp.where(lit[:, None], jnp.exp(-tau), 0.0)  # (V, 3)
-    scattered_R = ds * jnp.sum(rho_R[:, None] * attenuation, axis=0)
-    scattered_M = ds * jnp.sum(rho_M[:, None] * attenuation, axis=0)
+
+    geometry = (R_p, R_a, H_R, H_M, b0, r2_x0, b_sun0, mu, hit_atmosphere, beta_R, beta_M)
+    if quadrature == "gauss":
+        depths_and_sums = _view_gauss(geometry, length, view_steps, sun_steps, hit_planet)
+    else:
+        depths_and_sums = _view_midpoint(geometry, length, view_steps, sun_steps)
+    depth_R, depth_M, scattered_R, scattered_M = depths_and_sums
 
     in_scattered = params["sun_intensity"] * (
         K_R * phase_function(mu, 0.0) * scattered_R + K_M * phase_function(mu, params["g"]) * scattered_M
     )
-    # Whole-segment view transmittance: the plain midpoint sum of the densities.
-    total_depth = beta_R * (ds * jnp.sum(rho_R)) + beta_M * (ds * jnp.sum(rho_M))
-    view_transmittance = jnp.exp(-total_depth)
+    view_transmittance = jnp.exp(-(beta_R * depth_R + beta_M * depth_M))
     surface = jnp.where(hit_planet, params["surface_color"] * view_transmittance, 0.0)
     transmittance = jnp.where(hit_planet, 0.0, view_transmittance)
     return in_scattered + surface, transmittance
-

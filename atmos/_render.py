@@ -13,10 +13,10 @@ from jaxtyping import Array, ArrayLike, Float
 from ._atmosphere import Atmosphere, _is_traced
 from ._camera import Camera, camera_rays
 from ._errors import SceneError
-from ._integrator import integrate_ray
+from ._integrator import QUADRATURES, integrate_ray
 from ._schema import PARAMETER_KEYS, is_real_array
 
-__all__ = ["render_rays", "render", "check_steps", "check_sun_direction", "check_outside_planet", "DEFAULT_TILE_SIZE"]
+__all__ = ["render_rays", "render", "check_steps", "check_quadrature", "check_sun_direction", "check_outside_planet", "DEFAULT_TILE_SIZE"]
 
 #: Rays per compiled tile in :func:`render`; bounds the working set (about
 #: tile × view_steps × sun_steps × 4 bytes per live intermediate).
@@ -32,6 +32,13 @@ def check_steps(view_steps, sun_steps) -> tuple[int, int]:
         if not 1 <= value <= MAX_STEPS:
             raise SceneError(name, f"must be between 1 and {MAX_STEPS}, got {value}")
     return int(view_steps), int(sun_steps)
+
+
+def check_quadrature(quadrature) -> str:
+    """Validate a quadrature name (see :data:`atmos.QUADRATURES`)."""
+    if quadrature not in QUADRATURES:
+        raise SceneError("quadrature", f"must be one of {', '.join(QUADRATURES)}, got {quadrature!r}")
+    return quadrature
 
 
 def check_sun_direction(sun_direction) -> np.ndarray:
@@ -56,13 +63,14 @@ def _params(atmosphere: Atmosphere, dtype) -> dict[str, Array]:
     return {k: jnp.asarray(getattr(atmosphere, k), dtype=dtype) for k in PARAMETER_KEYS}
 
 
-@functools.partial(jax.jit, static_argnames=("view_steps", "sun_steps"))
-def _render_rays_jit(atmosphere, origins, directions, sun, view_steps, sun_steps):
+@functools.partial(jax.jit, static_argnames=("view_steps", "sun_steps", "quadrature"))
+def _render_rays_jit(atmosphere, origins, directions, sun, view_steps, sun_steps, quadrature):
     dtype = directions.dtype
     params = _params(atmosphere, dtype)
     sun = sun.astype(dtype)
     sun = sun / jnp.linalg.norm(sun)
-    one_ray = functools.partial(integrate_ray, params, sun=sun, view_steps=view_steps, sun_steps=sun_steps)
+    one_ray = functools.partial(integrate_ray, params, sun=sun, view_steps=view_steps, sun_steps=sun_steps,
+                                quadrature=quadrature)
     return jax.vmap(lambda o, d: one_ray(o, d))(origins.astype(dtype), directions)
 
 
@@ -92,6 +100,7 @@ def render_rays(
     *,
     view_steps: int = 16,
     sun_steps: int = 8,
+    quadrature: str = "midpoint",
     return_transmittance: bool = False,
 ):
     """Radiance along each ray (jit-compiled, vmapped per ray, differentiable).
@@ -108,7 +117,13 @@ def render_rays(
     sun_direction
         (3,) direction towards the sun; normalised here.
     view_steps, sun_steps
-        Midpoint cells on each view segment and each sun ray, 1 to 4096.
+        Samples on each view segment and each sun ray, 1 to 4096.
+    quadrature
+        ``"midpoint"``: O'Neil's midpoint sums (the reference scheme). ``"gauss"``: the
+        shadow boundary found exactly, Gauss–Legendre nodes on the view segment and on each
+        sun ray in a variable where the density is Gaussian — p99 error 0.2% at 16×8
+        against 10% for ``"midpoint"`` (``benchmarks/accuracy.py``), for about twice the
+        work per sample. See :mod:`atmos._integrator`.
     return_transmittance
         Also return the (N, 3) transmittance of the background along each ray
         (1 for misses, 0 where the planet is hit) for compositing.
@@ -127,6 +142,7 @@ def render_rays(
     True
     """
     view_steps, sun_steps = check_steps(view_steps, sun_steps)
+    quadrature = check_quadrature(quadrature)
     if not _is_traced(sun_direction):
         sun_direction = check_sun_direction(sun_direction)
     dtype = float_dtype()
@@ -136,7 +152,7 @@ def render_rays(
         raise SceneError("origins", f"origins and directions must both be (N, 3), got {origins.shape} and {directions.shape}")
     check_outside_planet(atmosphere, origins)
     radiance, transmittance = _render_rays_jit(
-        atmosphere, origins, directions, jnp.asarray(sun_direction, dtype=dtype), view_steps, sun_steps
+        atmosphere, origins, directions, jnp.asarray(sun_direction, dtype=dtype), view_steps, sun_steps, quadrature
     )
     return (radiance, transmittance) if return_transmittance else radiance
 
@@ -164,6 +180,7 @@ def render(
     *,
     view_steps: int = 16,
     sun_steps: int = 8,
+    quadrature: str = "midpoint",
     return_transmittance: bool = False,
     tile_size: int = DEFAULT_TILE_SIZE,
     progress: Callable[[int, int], None] | None = None,
@@ -176,7 +193,7 @@ def render(
 
     Parameters
     ----------
-    atmosphere, sun_direction, view_steps, sun_steps, return_transmittance
+    atmosphere, sun_direction, view_steps, sun_steps, quadrature, return_transmittance
         As for :func:`render_rays`.
     camera
         The pinhole camera; fixes the image size.
@@ -190,12 +207,13 @@ def render(
     (height, width, 3) radiance, or ``(radiance, transmittance)``.
     """
     view_steps, sun_steps = check_steps(view_steps, sun_steps)
+    quadrature = check_quadrature(quadrature)
     origins, directions = camera_rays(camera)
     shape = directions.shape
     origins = origins.reshape(-1, 3)
     directions = directions.reshape(-1, 3)
     check_outside_planet(atmosphere, camera.position[None])
-    steps = dict(view_steps=view_steps, sun_steps=sun_steps, return_transmittance=True)
+    steps = dict(view_steps=view_steps, sun_steps=sun_steps, quadrature=quadrature, return_transmittance=True)
     n = origins.shape[0]
 
     if _is_traced(atmosphere) or _is_traced(sun_direction):

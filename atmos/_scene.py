@@ -5,9 +5,9 @@ A scene file looks like::
     {"atmosphere": "earth" | {"K_R": ..., ...} | {"preset": "earth", "g": 0.8},
      "camera": {"position": [...], "look_at": [...], "up": [...], "fov_deg": 45,
                 "width": 640, "height": 480},
-     "sun_direction": [1, 0.3, 0.5], "view_steps": 16, "sun_steps": 8}
+     "sun_direction": [1, 0.3, 0.5], "view_steps": 16, "sun_steps": 8, "quadrature": "midpoint"}
 
-``view_steps`` and ``sun_steps`` are optional (16 and 8). Unknown keys are errors. An EXR
+``view_steps``, ``sun_steps`` and ``quadrature`` are optional (16, 8 and ``"midpoint"``). Unknown keys are errors. An EXR
 written by ``atmos render`` carries its scene in its header and can stand in for the file.
 """
 
@@ -24,12 +24,14 @@ from ._atmosphere import Atmosphere
 from ._camera import Camera
 from ._errors import SceneError
 from ._files import dumps_json, read_json, write_text_atomic
-from ._render import check_outside_planet, check_steps, check_sun_direction, render
+from ._render import check_outside_planet, check_quadrature, check_steps, check_sun_direction, render
 
 __all__ = ["Scene", "load_scene", "SCENE_FORMAT_VERSION"]
 
 SCENE_FORMAT_VERSION = 1
-_SCENE_KEYS = ("atmosphere", "camera", "sun_direction", "view_steps", "sun_steps", "version", "atmos_version")
+_SCENE_KEYS = ("atmosphere", "camera", "sun_direction", "view_steps", "sun_steps", "quadrature", "version",
+               "atmos_version")
+_REQUIRED_AND_RENDER_KEYS = 6  # _SCENE_KEYS[:6] are what a user writes
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,17 +54,19 @@ class Scene:
     sun_direction: np.ndarray
     view_steps: int = 16
     sun_steps: int = 8
+    quadrature: str = "midpoint"
 
     def __post_init__(self):
         object.__setattr__(self, "sun_direction", check_sun_direction(self.sun_direction))
         view_steps, sun_steps = check_steps(self.view_steps, self.sun_steps)
         object.__setattr__(self, "view_steps", view_steps)  # plain ints (NumPy ones are not JSON)
         object.__setattr__(self, "sun_steps", sun_steps)
+        check_quadrature(self.quadrature)
         check_outside_planet(self.atmosphere, self.camera.position[None])
 
     def render(self, **kwargs):
         """:func:`atmos.render` of this scene (keyword arguments are passed on)."""
-        kwargs = {"view_steps": self.view_steps, "sun_steps": self.sun_steps, **kwargs}
+        kwargs = {"view_steps": self.view_steps, "sun_steps": self.sun_steps, "quadrature": self.quadrature, **kwargs}
         return render(self.atmosphere, self.camera, self.sun_direction, **kwargs)
 
     def replace(self, **changes) -> Scene:
@@ -79,6 +83,7 @@ class Scene:
             "sun_direction": [float(v) for v in self.sun_direction],
             "view_steps": self.view_steps,
             "sun_steps": self.sun_steps,
+            "quadrature": self.quadrature,
             "version": SCENE_FORMAT_VERSION,
             "atmos_version": __version__,
         }
@@ -97,7 +102,7 @@ class Scene:
             raise SceneError("scene", "must be a JSON object")
         unknown = sorted(set(data) - set(_SCENE_KEYS))
         if unknown:
-            raise SceneError(unknown[0], f"is not a scene field (known: {', '.join(_SCENE_KEYS[:5])})")
+            raise SceneError(unknown[0], f"is not a scene field (known: {', '.join(_SCENE_KEYS[:_REQUIRED_AND_RENDER_KEYS])})")
         for key in ("atmosphere", "camera", "sun_direction"):
             if key not in data:
                 raise SceneError(key, "is required")
@@ -110,6 +115,7 @@ class Scene:
             sun_direction=data["sun_direction"],
             view_steps=data.get("view_steps", 16),
             sun_steps=data.get("sun_steps", 8),
+            quadrature=data.get("quadrature", "midpoint"),
         )
 
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+import atmos
 from atmos import InputError
 
 EXIT_NOT_CONVERGED = 1
@@ -24,6 +25,7 @@ def add_fit_command(commands) -> None:
     p.add_argument("--mask", help="mask image: pixels with value > 0.5 in the first channel are fitted")
     p.add_argument("--view-steps", type=int, help="model quadrature on view rays (default: the scene's)")
     p.add_argument("--sun-steps", type=int, help="model quadrature on sun rays (default: the scene's)")
+    p.add_argument("--quadrature", help=f"model quadrature: {' or '.join(atmos.QUADRATURES)} (default: the scene's)")
     p.add_argument("--max-steps", type=int, default=100, help="Levenberg–Marquardt iteration limit (default 100)")
     p.add_argument("--exposure", type=float, default=1.0, help="display exposure for the report and for PNG targets (default 1)")
     p.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
@@ -72,6 +74,7 @@ def cmd_fit(args) -> int:
     target, scene, keep = _load_inputs(args)
     view_steps = args.view_steps if args.view_steps is not None else scene.view_steps
     sun_steps = args.sun_steps if args.sun_steps is not None else scene.sun_steps
+    quadrature = args.quadrature if args.quadrature is not None else scene.quadrature
     free = fitting.FreeParameters(args.free)
 
     def progress(step):
@@ -80,14 +83,14 @@ def cmd_fit(args) -> int:
 
     result = fitting.fit(
         target, scene.camera, scene.sun_direction, scene.atmosphere, free=free, view_steps=view_steps,
-        sun_steps=sun_steps, mask=keep, max_steps=args.max_steps, progress=progress,
+        sun_steps=sun_steps, quadrature=quadrature, mask=keep, max_steps=args.max_steps, progress=progress,
     )
     result.to_json(output)
     print(result.table())
     if args.report is not None:
         from fitting._report import write_report
 
-        fit_scene = scene.replace(view_steps=view_steps, sun_steps=sun_steps)
+        fit_scene = scene.replace(view_steps=view_steps, sun_steps=sun_steps, quadrature=quadrature)
         summary = write_report(args.report, result, fit_scene, target, exposure=args.exposure, mask=keep)
         de = summary["delta_e_2000"]
         print(f"report: {Path(args.report) / 'report.png'} (ΔE2000 mean {de['mean']:.3g}, p95 {de['p95']:.3g})")

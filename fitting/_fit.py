@@ -33,6 +33,7 @@ from atmos._files import dumps_json, write_text_atomic
 from atmos._integrator import integrate_ray
 from atmos._render import (
     check_outside_planet,
+    check_quadrature,
     check_steps,
     check_sun_direction,
     float_dtype,
@@ -60,6 +61,7 @@ class FitProblem(eqx.Module):
     sqrt_weights: jax.Array
     view_steps: int = eqx.field(static=True)
     sun_steps: int = eqx.field(static=True)
+    quadrature: str = eqx.field(static=True)
 
 
 def _radiance(problem: FitProblem, u):
@@ -67,7 +69,7 @@ def _radiance(problem: FitProblem, u):
     params = {k: jnp.asarray(getattr(atmosphere, k), dtype=u.dtype) for k in atmos.PARAMETER_KEYS}
 
     def one(o, d):
-        return integrate_ray(params, o, d, problem.sun, problem.view_steps, problem.sun_steps)[0]
+        return integrate_ray(params, o, d, problem.sun, problem.view_steps, problem.sun_steps, problem.quadrature)[0]
 
     return exposure * jax.vmap(one)(problem.origins, problem.directions)
 
@@ -257,6 +259,7 @@ def fit(
     free=DEFAULT_FREE,
     view_steps: int = 16,
     sun_steps: int = 8,
+    quadrature: str = "midpoint",
     mask=None,
     weights=None,
     exposure: float = 1.0,
@@ -281,8 +284,9 @@ def fit(
         Schema keys to fit (any of them; RGB keys fit all three channels), plus optionally
         ``"exposure"``, a free global scale of the rendered image. A comma-separated string
         is accepted.
-    view_steps, sun_steps
-        Quadrature of the model renders.
+    view_steps, sun_steps, quadrature
+        Quadrature of the model renders (as for :func:`atmos.render`; ``"gauss"`` models
+        real or finely rendered images far better at the same step counts).
     mask
         (H, W) booleans, True where a pixel counts.
     weights
@@ -310,6 +314,7 @@ def fit(
     """
     free = free if isinstance(free, FreeParameters) else FreeParameters(free)
     view_steps, sun_steps = check_steps(view_steps, sun_steps)
+    quadrature = check_quadrature(quadrature)
     sun = check_sun_direction(sun_direction)
     sun = sun / np.linalg.norm(sun)
     target, keep, w = _check_target(target, camera, mask, weights)
@@ -319,7 +324,7 @@ def fit(
 
     with jax.enable_x64(float64):
         solve = functools.partial(_solve, target, camera, sun, free=free, view_steps=view_steps, sun_steps=sun_steps,
-                                  keep=keep, w=w, max_steps=max_steps, rtol=rtol, atol=atol, progress=progress)
+                                  quadrature=quadrature, keep=keep, w=w, max_steps=max_steps, rtol=rtol, atol=atol, progress=progress)
         first = solve(initial, exposure)
         if not (reflect_g and "g" in free.names):
             return first
@@ -335,7 +340,7 @@ def fit(
     )
 
 
-def _solve(target, camera, sun, initial, exposure, *, free, view_steps, sun_steps, keep, w, max_steps, rtol, atol,
+def _solve(target, camera, sun, initial, exposure, *, free, view_steps, sun_steps, quadrature, keep, w, max_steps, rtol, atol,
            progress, give_up=None):
     """One Levenberg–Marquardt solve. ``give_up = (k, loss)`` stops it after step k unless
     its loss is below ``loss`` by then."""
@@ -369,6 +374,7 @@ def _solve(target, camera, sun, initial, exposure, *, free, view_steps, sun_step
         sqrt_weights=jnp.asarray(sqrt_w, dtype),
         view_steps=view_steps,
         sun_steps=sun_steps,
+        quadrature=quadrature,
     )
     u0 = jnp.asarray(free.to_unconstrained(initial, exposure), dtype)
 
