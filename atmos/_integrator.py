@@ -184,17 +184,34 @@ def _line_depth_gauss(r, b, lit, H, R_p, R_a, nodes, weights):
     w_lo = jnp.maximum(w_lo, -4.0)
     w_hi = jnp.minimum(safe_sqrt((R_a - p) / H), jnp.sqrt(jnp.maximum(w_lo, 0.0) ** 2 + 16.0))
     w_hi = jnp.maximum(w_hi, w_lo)
-    centre, half = 0.5 * (w_hi + w_lo), 0.5 * (w_hi - w_lo)
+    # Nodes equally spread in z = k(w − c)/sqrt(1 + k²(w − c)²), k = 1/2, about the densest
+    # point c of the interval: the map's density (1 + k²w²)^{−3/2} follows the Gaussian's
+    # peak, so 8 nodes integrate e^{−w²} over any [w_lo, w_hi] ⊂ [−4, 4] to ~1e-4.
+    c = jnp.clip(0.0, w_lo, w_hi)
+    z_lo, z_hi = _to_z(w_lo - c), _to_z(w_hi - c)
+    centre, half = 0.5 * (z_hi + z_lo), 0.5 * (z_hi - z_lo)
     nodes, weights = jnp.asarray(nodes, r.dtype), jnp.asarray(weights, r.dtype)
 
     def sample(k):
-        w = centre + half * nodes[k]
+        z = centre + half * nodes[k]
+        inv = jax.lax.rsqrt(1.0 - z * z)  # sqrt(1 + k²(w − c)²)
+        w = c + z * inv / _Z_SCALE
         r_w = p + H * w * w
-        # ρ(r_w) dt/dw, with dt/dw = 2H r_w / sqrt(H (p + r_w)); r_w ≥ r ≥ R_p on lit samples.
-        return weights[k] * jnp.exp((R_p - r_w) / H) * (2.0 * H * r_w) * jax.lax.rsqrt(H * (p + r_w))
+        # ρ(r_w) dt/dw dw/dz, with dt/dw = 2H r_w / sqrt(H (p + r_w)) and dw/dz = inv³/k;
+        # r_w ≥ r ≥ R_p on lit samples.
+        dt_dz = (2.0 * H * r_w) * jax.lax.rsqrt(H * (p + r_w)) * (inv * inv * inv / _Z_SCALE)
+        return weights[k] * jnp.exp((R_p - r_w) / H) * dt_dz
 
     total = _sum_samples(len(nodes), sample, jnp.zeros_like(r))
     return jnp.where(lit, half * total, 0.0)
+
+
+_Z_SCALE = 0.5
+
+
+def _to_z(w):
+    kw = _Z_SCALE * w
+    return kw * jax.lax.rsqrt(1.0 + kw * kw)
 
 
 def _shadow_interval(b0, r2_x0, b_sun0, mu, R_p, length):

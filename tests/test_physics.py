@@ -17,6 +17,7 @@ import atmos
 from atmos._integrator import phase_function
 
 GS = [-0.9, -0.5, 0.0, 0.3, 0.76, 0.95]
+QUADRATURES = atmos.QUADRATURES
 # Gauss–Legendre nodes on [-1, 1], computed once (the eigenvalue solve is O(n²)).
 NODES, WEIGHTS = np.polynomial.legendre.leggauss(1000)
 
@@ -63,9 +64,10 @@ def thin_expected(atm, direction, sun, chord):
     return np.asarray(atm.sun_intensity) * scatter * chord
 
 
+@pytest.mark.parametrize("quadrature", QUADRATURES)
 @pytest.mark.parametrize("steps", [(1, 1), (16, 8)])
 @pytest.mark.parametrize("mu", [1.0, -1.0])
-def test_optically_thin_uniform_chord_through_atmosphere(x64, steps, mu):
+def test_optically_thin_uniform_chord_through_atmosphere(x64, steps, mu, quadrature):
     """With no extinction and constant density, I = I_s Σ K_c F_c × chord, at any step count."""
     atm = thin_uniform()
     R_a = float(atm.atmosphere_radius)
@@ -73,19 +75,21 @@ def test_optically_thin_uniform_chord_through_atmosphere(x64, steps, mu):
     origin, direction = ray_at_impact(atm, impact)
     sun = mu * direction  # along the ray: no sample can be in the planet's shadow
     chord = 2 * math.sqrt(R_a**2 - impact**2)
-    radiance, transmittance = one_ray(atm, origin, direction, sun, view_steps=steps[0], sun_steps=steps[1])
+    radiance, transmittance = one_ray(atm, origin, direction, sun, view_steps=steps[0], sun_steps=steps[1],
+                                      quadrature=quadrature)
     np.testing.assert_allclose(radiance, thin_expected(atm, direction, sun, chord), rtol=1e-5)
     np.testing.assert_allclose(transmittance, 1.0, atol=1e-4)
 
 
-def test_optically_thin_uniform_from_inside_to_ground(x64):
+@pytest.mark.parametrize("quadrature", QUADRATURES)
+def test_optically_thin_uniform_from_inside_to_ground(x64, quadrature):
     """From inside the atmosphere down to the ground: chord to the surface plus I_e·e^{−τ} ≈ I_e."""
     atm = thin_uniform()
     R_p = float(atm.planet_radius)
     origin = np.array([0.0, 0.0, R_p + 20.0])
     direction = np.array([0.0, 0.0, -1.0])
     sun = unit([0.0, 1.0, 1.0])
-    radiance, transmittance = one_ray(atm, origin, direction, sun)
+    radiance, transmittance = one_ray(atm, origin, direction, sun, quadrature=quadrature)
     expected = thin_expected(atm, direction, sun, 20.0) + np.asarray(atm.surface_color)
     np.testing.assert_allclose(radiance, expected, rtol=1e-6)
     np.testing.assert_array_equal(transmittance, 0.0)  # the planet is opaque
@@ -98,10 +102,12 @@ def plane_parallel_reference(beta, K, F, H, mu_s, I_s):
     return I_s * K * F * H * np.exp(-tau0) * (-np.expm1(-tau0 * a)) / (tau0 * a)
 
 
+@pytest.mark.parametrize(("quadrature", "steps", "rtol"), [("midpoint", 2048, 2e-4), ("gauss", 16, 2e-4)])
 @pytest.mark.parametrize("component", ["rayleigh", "mie"])
 @pytest.mark.parametrize("mu_s", [0.9, 0.5, 0.25])
-def test_plane_parallel_limit_zenith_sky(x64, component, mu_s):
-    """On a huge planet, the zenith sky from the ground matches the plane-parallel closed form."""
+def test_plane_parallel_limit_zenith_sky(x64, component, mu_s, quadrature, steps, rtol):
+    """On a huge planet, the zenith sky from the ground matches the plane-parallel closed form:
+    midpoint sums need 2048 steps for 2e-4, Gauss–Legendre nodes 16."""
     R_p = 1e7
     H = 8.0 if component == "rayleigh" else 1.2
     fields = dict(planet_radius=R_p, atmosphere_radius=R_p + 22 * H, g=0.7, H_R=H, H_M=H)
@@ -112,14 +118,14 @@ def test_plane_parallel_limit_zenith_sky(x64, component, mu_s):
     origin = np.array([0.0, 0.0, R_p + 1e-6])
     direction = np.array([0.0, 0.0, 1.0])
     sun = np.array([math.sqrt(1 - mu_s**2), 0.0, mu_s])
-    radiance, _ = one_ray(atm, origin, direction, sun, view_steps=2048, sun_steps=2048)
+    radiance, _ = one_ray(atm, origin, direction, sun, view_steps=steps, sun_steps=steps, quadrature=quadrature)
     lam4 = np.asarray(atm.wavelengths) ** 4
     if component == "rayleigh":
         K, g = float(atm.K_R) / lam4, 0.0
     else:
         K, g = float(atm.K_M) * np.ones(3), 0.7
     expected = plane_parallel_reference(4 * math.pi * K, K, float(phase_function(mu_s, g)), H, mu_s, np.asarray(atm.sun_intensity))
-    np.testing.assert_allclose(radiance, expected, rtol=2e-4)
+    np.testing.assert_allclose(radiance, expected, rtol=rtol)
 
 
 def test_no_atmosphere_shows_the_surface(x64):
@@ -133,28 +139,33 @@ def test_no_atmosphere_shows_the_surface(x64):
     np.testing.assert_array_equal(transmittance, 1.0)
 
 
-def test_night_side_is_dark(x64):
+@pytest.mark.parametrize("quadrature", QUADRATURES)
+def test_night_side_is_dark(x64, quadrature):
     """A view segment entirely in the planet's shadow scatters nothing: only I_e·e^{−τ} remains."""
     atm = atmos.preset("earth", surface_color=[0.1, 0.1, 0.1])
     origin, direction, sun = ray_catalogue(atm)["night_side"]
-    radiance, _ = one_ray(atm, origin, direction, sun)
-    _, transmittance = one_ray(atm.replace(surface_color=0.0), origin, direction, sun)
+    radiance, _ = one_ray(atm, origin, direction, sun, quadrature=quadrature)
+    _, transmittance = one_ray(atm.replace(surface_color=0.0), origin, direction, sun, quadrature=quadrature)
     # Transmittance of a ground hit is 0 (opaque), so recover e^{−τ} from the surface term.
     assert np.all(radiance > 0) and np.all(radiance < 0.1)
     no_scatter = atm.replace(K_R=0.0, K_M=0.0)
-    assert np.all(radiance < one_ray(no_scatter, origin, direction, sun)[0])
+    assert np.all(radiance < one_ray(no_scatter, origin, direction, sun, quadrature=quadrature)[0])
     np.testing.assert_array_equal(transmittance, 0.0)
-    dark, _ = one_ray(atm.replace(surface_color=0.0), origin, direction, sun)
+    dark, _ = one_ray(atm.replace(surface_color=0.0), origin, direction, sun, quadrature=quadrature)
     np.testing.assert_array_equal(dark, 0.0)
 
 
-def test_transmittance_through_the_limb_matches_optical_depth(x64):
-    """Background transmittance along a limb ray equals exp(−τ) from an independent quadrature."""
+@pytest.mark.parametrize(("quadrature", "steps", "rtol"), [("midpoint", (4096, 1), 1e-5), ("gauss", (8, 8), 5e-4),
+                                                         ("gauss", (8, 16), 1e-5)])
+def test_transmittance_through_the_limb_matches_optical_depth(x64, quadrature, steps, rtol):
+    """Background transmittance along a limb ray equals exp(−τ) from an independent quadrature
+    (midpoint sums with 4096 cells; the gauss scheme's line depths, 2e-4 off with 8 nodes)."""
     atm = atmos.preset("earth")
     R_p, R_a = float(atm.planet_radius), float(atm.atmosphere_radius)
     impact = R_p + 5.0
     origin, direction = ray_at_impact(atm, impact)
-    _, transmittance = one_ray(atm, origin, direction, direction, view_steps=4096, sun_steps=1)
+    _, transmittance = one_ray(atm, origin, direction, direction, view_steps=steps[0], sun_steps=steps[1],
+                               quadrature=quadrature)
     half = math.sqrt(R_a**2 - impact**2)
     s, w = np.polynomial.legendre.leggauss(400)
     # Split at the tangent point, where the density peaks.
@@ -166,7 +177,7 @@ def test_transmittance_through_the_limb_matches_optical_depth(x64):
         depth_M += 0.5 * (hi - lo) * np.sum(w * np.exp(-h / float(atm.H_M)))
     beta_R = 4 * math.pi * float(atm.K_R) / np.asarray(atm.wavelengths) ** 4
     expected = np.exp(-(beta_R * depth_R + 4 * math.pi * float(atm.K_M) * depth_M))
-    np.testing.assert_allclose(transmittance, expected, rtol=1e-5)
+    np.testing.assert_allclose(transmittance, expected, rtol=rtol)
 
 
 # -- convergence ----------------------------------------------------------------------------
@@ -188,6 +199,43 @@ def test_second_order_convergence(x64, name):
     assert np.all((ratios > 3.0) & (ratios < 5.5)), ratios
 
 
+GAUSS_CASES = ["space_limb", "space_to_ground", "terminator", "ground_zenith", "ground_horizon", "ground_twilight",
+               "inside_up_grazing"]
+
+
+@pytest.mark.parametrize("name", GAUSS_CASES)
+def test_gauss_at_16x8_matches_a_converged_midpoint_reference(x64, name):
+    """The gauss scheme at the default 16×8 is within 0.5% of midpoint sums at 4096×2048 —
+    across the terminator and at grazing sun too, where 16×8 midpoint sums are off by more."""
+    atm = atmos.preset("earth")
+    origin, direction, sun = ray_catalogue(atm)[name]
+    reference, _ = one_ray(atm, origin, direction, sun, view_steps=4096, sun_steps=2048)
+    gauss, _ = one_ray(atm, origin, direction, sun, quadrature="gauss")
+    assert np.max(np.abs(gauss - reference)) <= 5e-3 * np.max(reference), name
+
+
+def test_shadow_interval_is_the_cylinder_crossing():
+    """The shadowed stretch found in closed form starts and ends on the shadow cylinder
+    |x|² − (x·s)² = R_p² on its night side, and is empty for a ray that stays lit."""
+    from atmos._integrator import _shadow_interval
+
+    R_p = 6360.0
+    sun = np.array([1.0, 0.0, 0.0])
+    x0 = np.array([-3000.0, -6400.0, 100.0])  # behind the planet, crossing its shadow along +y
+    d = unit([0.05, 1.0, 0.0])
+    length = 12800.0
+    with jax.enable_x64(True):
+        t_a, t_b = (float(t) for t in _shadow_interval(x0 @ d, x0 @ x0, x0 @ sun, d @ sun, R_p, length))
+    for t in (t_a, t_b):
+        x = x0 + t * d
+        assert abs(x @ x - (x @ sun) ** 2 - R_p**2) < 1e-6 * R_p**2 and x @ sun < 0
+    assert 0 < t_a < t_b < length
+    lit_x0 = np.array([3000.0, -6400.0, 100.0])  # the day side: never shadowed
+    with jax.enable_x64(True):
+        t_a, t_b = (float(t) for t in _shadow_interval(lit_x0 @ d, lit_x0 @ lit_x0, lit_x0 @ sun, d @ sun, R_p, length))
+    assert t_a == t_b == length
+
+
 # -- symmetry and consistency --------------------------------------------------------------
 
 
@@ -200,13 +248,15 @@ def test_rotation_invariance(x64):
     rng = np.random.default_rng(0)
     q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
     for name, (o, d, s) in cases.items():
-        base = one_ray(atm, o, d, s)[0]
-        turned = one_ray(atm, q @ o, q @ d, q @ s)[0]
-        np.testing.assert_allclose(turned, base, rtol=1e-8, atol=1e-12, err_msg=name)
+        for quadrature in QUADRATURES:
+            base = one_ray(atm, o, d, s, quadrature=quadrature)[0]
+            turned = one_ray(atm, q @ o, q @ d, q @ s, quadrature=quadrature)[0]
+            np.testing.assert_allclose(turned, base, rtol=1e-8, atol=1e-12, err_msg=f"{name} {quadrature}")
     assert origins.shape == directions.shape
 
 
-def test_float32_matches_float64():
+@pytest.mark.parametrize("quadrature", QUADRATURES)
+def test_float32_matches_float64(quadrature):
     """The float32 default agrees with float64 to ~1e-4 relative on the catalogue."""
     atm = atmos.preset("earth")
     for name, (o, d, s) in ray_catalogue(atm).items():
@@ -215,9 +265,9 @@ def test_float32_matches_float64():
             # crosses 4 m of air from 2 m up, and float32 resolves heights at Earth radius
             # only to 0.5 m (one ulp of 6360 km): use float64 there.
             continue
-        r32 = one_ray(atm, o, d, s)[0]
+        r32 = one_ray(atm, o, d, s, quadrature=quadrature)[0]
         with jax.enable_x64(True):
-            r64 = one_ray(atm, o, d, s)[0]
+            r64 = one_ray(atm, o, d, s, quadrature=quadrature)[0]
         scale = max(np.max(r64), 1e-6)
         assert np.max(np.abs(r32 - r64)) / scale < 2e-3, name
 
@@ -245,42 +295,46 @@ def jacobian(atm, origin, direction, sun, **steps):
     return jax.jacfwd(lambda a: atmos.render_rays(a, origin[None], direction[None], sun, **steps))(atm)
 
 
+@pytest.mark.parametrize("quadrature", QUADRATURES)
 @pytest.mark.parametrize("precision", ["float32", "float64"])
 @pytest.mark.parametrize("name", list(ray_catalogue()))
-def test_jacobian_finite_everywhere(precision, name):
+def test_jacobian_finite_everywhere(precision, name, quadrature):
     """Derivatives w.r.t. every parameter are finite on misses, tangents, shadow and the ground."""
     with jax.enable_x64(precision == "float64"):
         atm = atmos.preset("earth", surface_color=[0.1, 0.2, 0.3])
         origin, direction, sun = ray_catalogue(atm)[name]
-        jac = jacobian(atm, origin, direction, sun)
+        jac = jacobian(atm, origin, direction, sun, quadrature=quadrature)
         assert tree_isfinite(jac)
-        grad_sun = jax.jacfwd(lambda s: atmos.render_rays(atm, origin[None], direction[None], s))(jnp.asarray(sun))
+        grad_sun = jax.jacfwd(lambda s: atmos.render_rays(atm, origin[None], direction[None], s,
+                                                           quadrature=quadrature))(jnp.asarray(sun))
         assert np.all(np.isfinite(grad_sun))
 
 
-def test_jacobian_finite_on_the_shadow_boundary(x64):
+@pytest.mark.parametrize("quadrature", QUADRATURES)
+def test_jacobian_finite_on_the_shadow_boundary(x64, quadrature):
     """A sample exactly on the shadow cylinder's surface (odd step count, symmetric segment)."""
     atm = atmos.preset("earth")
     R_p = float(atm.planet_radius)
     origin = np.array([-300.0, -3000.0, R_p])
     direction = np.array([0.0, 1.0, 0.0])
-    jac = jacobian(atm, origin, direction, np.array([1.0, 0.0, 0.0]), view_steps=15)
+    jac = jacobian(atm, origin, direction, np.array([1.0, 0.0, 0.0]), view_steps=15, quadrature=quadrature)
     assert tree_isfinite(jac)
 
 
 FD_CASES = ["space_limb", "ground_zenith", "ground_horizon", "space_to_ground"]
 
 
+@pytest.mark.parametrize("quadrature", QUADRATURES)
 @pytest.mark.parametrize("name", FD_CASES)
-def test_forward_mode_matches_central_differences(x64, name):
+def test_forward_mode_matches_central_differences(x64, name, quadrature):
     """jacfwd of the radiance agrees with 4th-order central finite differences for every
     parameter component (float64)."""
     atm = atmos.preset("earth", surface_color=[0.1, 0.2, 0.3])
     origin, direction, sun = ray_catalogue(atm)[name]
-    jac = jacobian(atm, origin, direction, sun)
+    jac = jacobian(atm, origin, direction, sun, quadrature=quadrature)
 
     def radiance_at(key, value):
-        return one_ray(atm.replace(**{key: value}), origin, direction, sun)[0]
+        return one_ray(atm.replace(**{key: value}), origin, direction, sun, quadrature=quadrature)[0]
 
     for p in atmos.PARAMETERS:
         value = np.asarray(getattr(atm, p.key), dtype=np.float64)
