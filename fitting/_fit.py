@@ -45,6 +45,9 @@ from ._parameters import DEFAULT_FREE, FreeParameters
 
 __all__ = ["fit", "FitResult", "FitProblem"]
 
+#: Rays per tile of the residual function (a power of two, like the padded ray count).
+FIT_TILE_SIZE = 1 << 12
+
 #: Steps within which the mirrored-g restart must reach a lower loss than the first solve.
 RESTART_BUDGET = 25
 
@@ -71,7 +74,13 @@ def _radiance(problem: FitProblem, u):
     def one(o, d):
         return integrate_ray(params, o, d, problem.sun, problem.view_steps, problem.sun_steps, problem.quadrature)[0]
 
-    return exposure * jax.vmap(one)(problem.origins, problem.directions)
+    # In tiles (the ray count is a power of two), so that the Jacobian's intermediates stay
+    # bounded: tile × steps × free parameters, not rays × steps × free parameters.
+    n = problem.origins.shape[0]
+    tile = min(n, FIT_TILE_SIZE)
+    tiles = (problem.origins.reshape(n // tile, tile, 3), problem.directions.reshape(n // tile, tile, 3))
+    radiance = jax.lax.map(lambda od: jax.vmap(one)(*od), tiles).reshape(n, 3)
+    return exposure * radiance
 
 
 def _residuals(u, problem: FitProblem):
