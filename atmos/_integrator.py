@@ -26,31 +26,32 @@ Two quadratures (``quadrature=``):
 ``"midpoint"`` — the reference scheme (O'Neil's): ``view_steps`` equal cells on the view
 segment, ``sun_steps`` equal cells on each sun ray, one sample at each cell's midpoint.
 
-``"gauss"`` — the same integrals, with the three places where midpoint sums lose accuracy
-handled exactly or spectrally, at the same number of samples:
+``"gauss"`` — the same integrals with the three places where midpoint sums lose accuracy
+handled exactly or spectrally (p99 error 2e-4 at 12×6 and 16×8 against 6% for midpoint 16×8,
+``benchmarks/accuracy.py``):
 
 1. *The shadow boundary.* The planet's shadow is the half-cylinder
    :math:`|x|^2 - (x\cdot s)^2 < R_p^2,\ x\cdot s < 0`; along the view ray that is a quadratic
    in :math:`t`, so the shadowed stretch :math:`[t_a, t_b]` is found in closed form. The
-   ``view_steps`` cells are shared between the lit pieces before and after it in proportion to
-   their lengths, so no cell straddles the boundary; the shadowed stretch itself only
-   attenuates (its density lengths are summed with ``max(1, view_steps // 4)`` cells).
-2. *Dense air near the view ray's lowest point.* Cells are equal in the variable
-   :math:`w = \operatorname{sign}(t - t_p)\sqrt{(r - p)/H_R}` rather than in :math:`t`, where
-   :math:`p` is the ray's closest approach to the centre at :math:`t_p`. Along a straight line
-   :math:`r = p + H_R w^2` exactly, so the Rayleigh density is :math:`\rho_R(p)\,e^{-w^2}`, a
-   Gaussian in :math:`w`, and the cells are fine where the air is dense (near the ground on a
-   horizontal ray) and coarse where it is thin. The cell widths are
-   :math:`\Delta t = \Delta w\, dt/dw` with :math:`dt/dw = 2H r / \sqrt{H(p + r)}`.
-3. *The sun's optical depth at low sun.* The same substitution along each sun ray, one per
-   component (scale height :math:`H_c`), turns :math:`\int\rho_c\,dt` into
-   :math:`\int e^{-(p + H_c w^2 - R_p)/H_c}\, dt/dw\; dw` over
-   :math:`w \in [\,b/\sqrt{H_c(r + p)},\ \sqrt{(R_a - p)/H_c}\,]` (:math:`b = x\cdot s`; the
-   lower end is negative when the sun ray first descends through its perigee). The integrand
-   is smooth — a Gaussian times a slowly varying factor — so ``sun_steps`` Gauss–Legendre nodes
-   integrate it to near machine precision where midpoint cells at grazing sun are off by tens
-   of percent. Air beyond :math:`w^2 = w_{lo}^2 + 16` (densities below :math:`e^{-16}` of the
-   densest) is not sampled.
+   ``view_steps`` nodes are shared between the lit pieces before and after it in proportion to
+   their lengths, and each lit piece gets its own Gauss–Legendre nodes: no node is wasted in
+   the dark and the integrand has no kink inside a piece.
+2. *Optical depths as line integrals.* Along any straight line :math:`r^2 = p^2 + u^2`
+   (:math:`p` the closest approach to the centre, :math:`u` the distance from it), and in
+   :math:`w = \operatorname{sign}(u)\sqrt{(r - p)/H}` the height is exactly
+   :math:`r - p = Hw^2`: the density is a Gaussian :math:`\rho(p)e^{-w^2}` and
+   :math:`dt/dw = 2Hr/\sqrt{H(p + r)}` is smooth. The density length from a point to the top
+   of the atmosphere, :math:`D = \int e^{-(p + Hw^2 - R_p)/H}\,dt/dw\,dw` over
+   :math:`w \in [\,b/\sqrt{H(r + p)},\ \sqrt{(R_a - p)/H}\,]` (:math:`b` = position · direction),
+   is integrated with ``sun_steps`` Gauss–Legendre nodes spread by the algebraic map
+   :math:`z = kw/\sqrt{1 + k^2w^2}`, :math:`k = 1/2`, about the interval's densest point,
+   which follows the Gaussian's peak: 8 nodes give ~1e-4 on any interval. Air beyond
+   :math:`|w| = 4` about the peak (densities below :math:`e^{-16}`) is not sampled.
+3. *Sun and view depths from* :math:`D`. The sun depth of a sample is :math:`D` towards the
+   sun; the view depth from :math:`x_0` to a node is a difference of two :math:`D` along the
+   view line, taken towards the camera for rays that end on the ground and away from it
+   otherwise, so that the line never dips below the surface. No running sum, so no error that
+   grows along the ray; each node costs two sun-ray-sized sums instead of one.
 
 Every ``sqrt`` and every quantity that could blow up on a branch that ``jnp.where`` later
 discards is computed from safe arguments ("double where"), so values *and* derivatives are
@@ -92,6 +93,39 @@ def _safe_div(a, b):
     return jnp.where(nonzero, a / jnp.where(nonzero, b, 1.0), 0.0)
 
 
+def _two_sum(a, b):
+    """``a + b`` as ``(s, e)`` with ``s + e`` exact (Knuth's TwoSum)."""
+    s = a + b
+    b_virtual = s - a
+    return s, (a - (s - b_virtual)) + (b - b_virtual)
+
+
+def _split(x):
+    """Veltkamp's split ``x = hi + lo`` into halves of the mantissa, whose products are exact."""
+    factor = 134217729.0 if x.dtype == jnp.float64 else 4097.0  # 2^⌈p/2⌉ + 1
+    scaled = factor * x
+    hi = scaled - (scaled - x)
+    return hi, x - hi
+
+
+def norm2_minus_square(x: Float[Array, 3], radius: Float[Array, ""]) -> Float[Array, ""]:
+    """:math:`|x|^2 - R^2`, accurate to a few ulps of the *result* even when the two terms
+    nearly cancel — a camera metres above the ground, where the plain float32 difference of
+    two numbers ~4e7 km² is off by several km² and ground-ending rays get the wrong length.
+    Every product is split into exact halves and the terms are added with TwoSum."""
+    x_hi, x_lo = _split(x)
+    r_hi, r_lo = _split(radius)
+    terms = [x_hi[0] * x_hi[0], x_hi[1] * x_hi[1], x_hi[2] * x_hi[2], -(r_hi * r_hi),
+             2.0 * x_hi * x_lo, x_lo * x_lo, -2.0 * r_hi * r_lo, -(r_lo * r_lo)]
+    total, error = terms[0], jnp.zeros_like(radius)
+    for term in terms[1:4]:
+        total, e = _two_sum(total, term)
+        error = error + e
+    # The small terms (products with a low half) need no compensation.
+    small = jnp.sum(terms[4]) + jnp.sum(terms[5]) + terms[6] + terms[7]
+    return total + (error + small)
+
+
 def phase_function(mu: Float[Array, ...], g: Float[Array, ...]) -> Float[Array, ...]:
     r"""Cornette–Shanks phase function as used by O'Neil.
 
@@ -125,11 +159,17 @@ def ray_sphere(b: Float[Array, ""], c: Float[Array, ""]):
 
     With :math:`b = o\cdot d` and :math:`c = |o|^2 - R^2`, returns ``(hit, t_near, t_far)``;
     ``hit`` is False when the line misses or is tangent, and the roots are then ``-b``.
+    The root of larger magnitude is formed without cancellation and the other as ``c`` over
+    it, so a near root a few metres away is exact even when ``|b|`` is thousands of km.
     """
     disc = b * b - c
     hit = disc > 0
     root = safe_sqrt(disc)
-    return hit, -b - root, -b + root
+    big = -b + jnp.where(b < 0, root, -root)
+    small = _safe_div(c, big)
+    t_near = jnp.where(hit, jnp.where(b < 0, small, big), -b)
+    t_far = jnp.where(hit, jnp.where(b < 0, big, small), -b)
+    return hit, t_near, t_far
 
 
 def gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -155,34 +195,44 @@ def _sum_samples(n: int, sample, init):
     return jax.lax.fori_loop(0, n, lambda k, acc: jax.tree.map(jnp.add, acc, sample(k)), init, unroll=8)
 
 
-def _sun_depths_midpoint(r2, b_sun, lit, R_p, R_a, H_R, H_M, sun_steps):
-    """Rayleigh and Mie density lengths from a point to the top of the atmosphere towards the
-    sun: ``sun_steps`` equal cells, sampled at their midpoints."""
-    _, _, t_exit = ray_sphere(b_sun, r2 - R_a * R_a)
+def _altitude(q, R_p):
+    """Height :math:`r - R_p` from :math:`q = r^2 - R_p^2`, without the cancellation of
+    ``sqrt(r²) − R_p`` (float32 resolves r at Earth radius only to 0.5 m)."""
+    return q / (jnp.sqrt(jnp.maximum(R_p * R_p + q, 0.0)) + R_p)
+
+
+def _sun_depths_midpoint(q, b_sun, lit, R_p, R_a, H_R, H_M, sun_steps):
+    """Rayleigh and Mie density lengths from a point (``q = r² − R_p²``) to the top of the
+    atmosphere towards the sun: ``sun_steps`` equal cells, sampled at their midpoints."""
+    _, _, t_exit = ray_sphere(b_sun, q - (R_a - R_p) * (R_a + R_p))
     # Shadowed or missing samples get a zero-length sun ray, which keeps its samples outside
     # the planet (where exp(−h/H) would overflow) for the discarded branch too.
     ds = jnp.where(lit, jnp.maximum(t_exit, 0.0), 0.0) / sun_steps
 
     def sample(k):
         t = (k + 0.5) * ds
-        h = jnp.sqrt(r2 + t * (2.0 * b_sun + t)) - R_p
+        h = _altitude(q + t * (2.0 * b_sun + t), R_p)
         return jnp.exp(-h / H_R), jnp.exp(-h / H_M)
 
-    zero = jnp.zeros_like(r2)
+    zero = jnp.zeros_like(q)
     rho_R, rho_M = _sum_samples(sun_steps, sample, (zero, zero))
     return ds * rho_R, ds * rho_M
 
 
-def _line_depth_gauss(r, b, lit, H, R_p, R_a, nodes, weights):
-    r"""Density length :math:`\int\rho\,dt` with scale height ``H`` from a point at radius ``r``
-    to the top of the atmosphere along a ray with :math:`b = x\cdot\hat u`, by Gauss–Legendre
-    in :math:`w` where :math:`r(w) = p + Hw^2` (see the module docstring, item 3)."""
-    r_safe = jnp.where(lit, r, R_a)
+def _line_depth_gauss(q, b, lit, H, R_p, R_a, nodes, weights):
+    r"""Density length :math:`\int\rho\,dt` with scale height ``H`` from a point with
+    :math:`q = r^2 - R_p^2` to the top of the atmosphere along a ray with
+    :math:`b = x\cdot\hat u`, by Gauss–Legendre in :math:`w` where :math:`r(w) = p + Hw^2`
+    (see the module docstring, item 2)."""
+    q_safe = jnp.where(lit, q, (R_a - R_p) * (R_a + R_p))
     b_safe = jnp.where(lit, b, 0.0)
-    p = safe_sqrt(r_safe * r_safe - b_safe * b_safe)  # the line's closest approach to the centre
-    w_lo = b_safe / jnp.sqrt(H * (r_safe + p))  # = sign(b) sqrt((r − p)/H), without cancellation
+    r = R_p + _altitude(q_safe, R_p)
+    p2_minus = q_safe - b_safe * b_safe  # p² − R_p², p the line's closest approach to the centre
+    p = safe_sqrt(R_p * R_p + p2_minus)
+    p_altitude = p2_minus / (p + R_p)  # p − R_p, accurate near the ground
+    w_lo = b_safe / jnp.sqrt(H * (r + p))  # = sign(b) sqrt((r − p)/H), without cancellation
     w_lo = jnp.maximum(w_lo, -4.0)
-    w_hi = jnp.minimum(safe_sqrt((R_a - p) / H), jnp.sqrt(jnp.maximum(w_lo, 0.0) ** 2 + 16.0))
+    w_hi = jnp.minimum(safe_sqrt((R_a - R_p - p_altitude) / H), jnp.sqrt(jnp.maximum(w_lo, 0.0) ** 2 + 16.0))
     w_hi = jnp.maximum(w_hi, w_lo)
     # Nodes equally spread in z = k(w − c)/sqrt(1 + k²(w − c)²), k = 1/2, about the densest
     # point c of the interval: the map's density (1 + k²w²)^{−3/2} follows the Gaussian's
@@ -190,19 +240,20 @@ def _line_depth_gauss(r, b, lit, H, R_p, R_a, nodes, weights):
     c = jnp.clip(0.0, w_lo, w_hi)
     z_lo, z_hi = _to_z(w_lo - c), _to_z(w_hi - c)
     centre, half = 0.5 * (z_hi + z_lo), 0.5 * (z_hi - z_lo)
-    nodes, weights = jnp.asarray(nodes, r.dtype), jnp.asarray(weights, r.dtype)
+    nodes, weights = jnp.asarray(nodes, q.dtype), jnp.asarray(weights, q.dtype)
 
     def sample(k):
         z = centre + half * nodes[k]
         inv = jax.lax.rsqrt(1.0 - z * z)  # sqrt(1 + k²(w − c)²)
         w = c + z * inv / _Z_SCALE
-        r_w = p + H * w * w
+        height_above_p = H * w * w
+        r_w = p + height_above_p
         # ρ(r_w) dt/dw dw/dz, with dt/dw = 2H r_w / sqrt(H (p + r_w)) and dw/dz = inv³/k;
         # r_w ≥ r ≥ R_p on lit samples.
         dt_dz = (2.0 * H * r_w) * jax.lax.rsqrt(H * (p + r_w)) * (inv * inv * inv / _Z_SCALE)
-        return weights[k] * jnp.exp((R_p - r_w) / H) * dt_dz
+        return weights[k] * jnp.exp(-(p_altitude + height_above_p) / H) * dt_dz
 
-    total = _sum_samples(len(nodes), sample, jnp.zeros_like(r))
+    total = _sum_samples(len(nodes), sample, jnp.zeros_like(q))
     return jnp.where(lit, half * total, 0.0)
 
 
@@ -214,18 +265,18 @@ def _to_z(w):
     return kw * jax.lax.rsqrt(1.0 + kw * kw)
 
 
-def _shadow_interval(b0, r2_x0, b_sun0, mu, R_p, length):
+def _shadow_interval(b0, q0, b_sun0, mu, R_p, length):
     r"""The stretch :math:`[t_a, t_b] \subset [0, L]` of the view segment (from :math:`x_0`) in
     the planet's shadow; ``(L, L)`` when there is none.
 
     Inside the shadow cylinder :math:`f(t) = |x|^2 - (x\cdot s)^2 - R_p^2 < 0`, with
     :math:`f(t) = At^2 + 2Bt + C`, :math:`A = 1-\mu^2`, :math:`B = x_0\cdot d - \mu\, x_0\cdot s`,
-    :math:`C = |x_0|^2 - (x_0\cdot s)^2 - R_p^2`; the shadow is the part with
+    :math:`C = q_0 - (x_0\cdot s)^2` with :math:`q_0 = |x_0|^2 - R_p^2`; the shadow is the part with
     :math:`x\cdot s = x_0\cdot s + \mu t < 0`.
     """
     A = 1.0 - mu * mu
     B = b0 - mu * b_sun0
-    C = r2_x0 - b_sun0 * b_sun0 - R_p * R_p
+    C = q0 - b_sun0 * b_sun0
     disc = B * B - A * C
     # Rays (almost) parallel to the sun are left to the per-sample shadow test.
     crosses = (disc > 0) & (A > 1e-6)
@@ -245,20 +296,20 @@ def _shadow_interval(b0, r2_x0, b_sun0, mu, R_p, length):
 def _view_midpoint(geometry, length, view_steps, sun_steps):
     """Density lengths of the whole view segment and the in-scattering sums (the reference
     scheme): ``view_steps`` equal cells sampled at their midpoints."""
-    R_p, R_a, H_R, H_M, b0, r2_x0, b_sun0, mu, hit_atmosphere, beta_R, beta_M = geometry
+    R_p, R_a, H_R, H_M, b0, q0, b_sun0, mu, hit_atmosphere, beta_R, beta_M = geometry
     ds = length / view_steps
 
     def view_cell(i, carry):
         depth_R, depth_M, scattered_R, scattered_M = carry
         t = (i + 0.5) * ds
-        # |x|² = |x_0 + t d|² = |x_0|² + t(2 x_0·d + t): no vector arithmetic per sample.
-        r2 = r2_x0 + t * (2.0 * b0 + t)
-        h = jnp.sqrt(r2) - R_p
+        # q = |x|² − R_p² = q_0 + t(2 x_0·d + t): no vector arithmetic per sample.
+        q = q0 + t * (2.0 * b0 + t)
+        h = _altitude(q, R_p)
         rho_R, rho_M = jnp.exp(-h / H_R), jnp.exp(-h / H_M)
         # The sun ray from the sample: x·s from x_0·s and d·s, again without forming x.
         b_sun = b_sun0 + t * mu
-        lit = hit_atmosphere & _sunlit(r2, b_sun, R_p)
-        sun_R, sun_M = _sun_depths_midpoint(r2, b_sun, lit, R_p, R_a, H_R, H_M, sun_steps)
+        lit = hit_atmosphere & _sunlit(q, b_sun)
+        sun_R, sun_M = _sun_depths_midpoint(q, b_sun, lit, R_p, R_a, H_R, H_M, sun_steps)
         # Optical depth camera → sample → sun: the running view sum plus half this cell.
         tau = beta_R * (depth_R + 0.5 * ds * rho_R + sun_R) + beta_M * (depth_M + 0.5 * ds * rho_M + sun_M)
         attenuation = jnp.where(lit, jnp.exp(-tau), 0.0)  # (3,)
@@ -269,9 +320,10 @@ def _view_midpoint(geometry, length, view_steps, sun_steps):
     return jax.lax.fori_loop(0, view_steps, view_cell, (zero, zero, zero3, zero3), unroll=min(view_steps, 2))
 
 
-def _sunlit(r2, b_sun, R_p):
-    """Not in the planet's shadow: the sun ray heads up (x·s ≥ 0) or passes outside R_p."""
-    return ~((b_sun < 0) & (b_sun * b_sun > r2 - R_p * R_p))
+def _sunlit(q, b_sun):
+    """Not in the planet's shadow: the sun ray heads up (x·s ≥ 0) or passes outside R_p
+    (``q = |x|² − R_p²`` > (x·s)²)."""
+    return ~((b_sun < 0) & (b_sun * b_sun > q))
 
 
 def _gauss_legendre_table(n_max: int) -> tuple[np.ndarray, np.ndarray]:
@@ -287,13 +339,13 @@ def _gauss_legendre_table(n_max: int) -> tuple[np.ndarray, np.ndarray]:
 def _view_gauss(geometry, length, view_steps, sun_steps, ends_on_ground):
     """Density lengths of the whole view segment and the in-scattering integrals, by the
     ``"gauss"`` scheme (module docstring, items 1–3)."""
-    R_p, R_a, H_R, H_M, b0, r2_x0, b_sun0, mu, hit_atmosphere, beta_R, beta_M = geometry
+    R_p, R_a, H_R, H_M, b0, q0, b_sun0, mu, hit_atmosphere, beta_R, beta_M = geometry
     V = view_steps
     dtype = length.dtype
     sun_nodes, sun_weights = gauss_legendre(sun_steps)
     table_x, table_w = (jnp.asarray(a, dtype) for a in _gauss_legendre_table(V))
 
-    t_a, t_b = _shadow_interval(b0, r2_x0, b_sun0, mu, R_p, length)
+    t_a, t_b = _shadow_interval(b0, q0, b_sun0, mu, R_p, length)
     lit_before, lit_after = t_a, length - t_b
     share = jnp.round(V * _safe_div(lit_before, lit_before + lit_after))
     if V > 1:
@@ -306,11 +358,14 @@ def _view_gauss(geometry, length, view_steps, sun_steps, ends_on_ground):
     # (−d) for rays that end on the planet, away from it (+d) for the others.
     sign = jnp.where(ends_on_ground, -1.0, 1.0).astype(dtype)
 
-    def line_depths(t, r):
+    def line_depths(t, q):
         b_line = sign * (b0 + t)  # x·(±d)
-        return tuple(_line_depth_gauss(r, b_line, hit_atmosphere, H, R_p, R_a, sun_nodes, sun_weights) for H in (H_R, H_M))
+        return tuple(_line_depth_gauss(q, b_line, hit_atmosphere, H, R_p, R_a, sun_nodes, sun_weights) for H in (H_R, H_M))
 
-    start_R, start_M = line_depths(0.0, jnp.sqrt(r2_x0))
+    def q_at(t):
+        return q0 + t * (2.0 * b0 + t)
+
+    start_R, start_M = line_depths(0.0, q0)
 
     def view_node(i, carry):
         scattered_R, scattered_M = carry
@@ -321,14 +376,14 @@ def _view_gauss(geometry, length, view_steps, sun_steps, ends_on_ground):
         half = 0.5 * jnp.where(after, lit_after, lit_before)
         t = start + half * (1.0 + table_x[n, k])
         weight = half * table_w[n, k]
-        r2 = r2_x0 + t * (2.0 * b0 + t)
-        r = jnp.sqrt(r2)
-        rho_R, rho_M = jnp.exp((R_p - r) / H_R), jnp.exp((R_p - r) / H_M)
+        q = q_at(t)
+        h = _altitude(q, R_p)
+        rho_R, rho_M = jnp.exp(-h / H_R), jnp.exp(-h / H_M)
         b_sun = b_sun0 + t * mu
-        lit = hit_atmosphere & _sunlit(r2, b_sun, R_p)
-        sun_R = _line_depth_gauss(r, b_sun, lit, H_R, R_p, R_a, sun_nodes, sun_weights)
-        sun_M = _line_depth_gauss(r, b_sun, lit, H_M, R_p, R_a, sun_nodes, sun_weights)
-        line_R, line_M = line_depths(t, r)
+        lit = hit_atmosphere & _sunlit(q, b_sun)
+        sun_R = _line_depth_gauss(q, b_sun, lit, H_R, R_p, R_a, sun_nodes, sun_weights)
+        sun_M = _line_depth_gauss(q, b_sun, lit, H_M, R_p, R_a, sun_nodes, sun_weights)
+        line_R, line_M = line_depths(t, q)
         view_R, view_M = sign * (start_R - line_R), sign * (start_M - line_M)
         tau = beta_R * (view_R + sun_R) + beta_M * (view_M + sun_M)
         attenuation = jnp.where(lit, jnp.exp(-tau), 0.0)  # (3,)
@@ -336,7 +391,7 @@ def _view_gauss(geometry, length, view_steps, sun_steps, ends_on_ground):
 
     zero3 = jnp.zeros_like(beta_R)
     scattered_R, scattered_M = jax.lax.fori_loop(0, V, view_node, (zero3, zero3), unroll=min(V, 2))
-    end_R, end_M = line_depths(length, jnp.sqrt(r2_x0 + length * (2.0 * b0 + length)))
+    end_R, end_M = line_depths(length, q_at(length))
     return sign * (start_R - end_R), sign * (start_M - end_M), scattered_R, scattered_M
 
 
@@ -379,10 +434,9 @@ def integrate_ray(
 
     # -- the view segment [t_near, t_end] ------------------------------------------------
     b = jnp.dot(origin, direction)
-    r2 = jnp.dot(origin, origin)
-    hit_atmosphere, t_in, t_out = ray_sphere(b, r2 - R_a * R_a)
+    hit_atmosphere, t_in, t_out = ray_sphere(b, norm2_minus_square(origin, R_a))
     hit_atmosphere = hit_atmosphere & (t_out > 0)
-    hit_planet, t_ground, _ = ray_sphere(b, r2 - R_p * R_p)
+    hit_planet, t_ground, _ = ray_sphere(b, norm2_minus_square(origin, R_p))
     # The camera is outside the planet, so both planet roots have one sign: t_ground > 0
     # means the planet is ahead.
     hit_planet = hit_atmosphere & hit_planet & (t_ground > 0)
@@ -393,11 +447,11 @@ def integrate_ray(
     length = jnp.where(hit_atmosphere, t_end - t_near, 0.0)
 
     # Samples are placed relative to the segment start x_0 = o + t_near d rather than the
-    # camera: |x_0|² ≈ R_a² instead of |o|², which keeps float32 heights to a few metres
-    # for cameras far out in space.
+    # camera, and carry q = |x|² − R_p² rather than |x|²: heights come out accurate to
+    # float32 rounding of the height itself, not of the radius (0.5 m at Earth radius).
     x0 = origin + t_near * direction
     b0 = jnp.dot(x0, direction)
-    r2_x0 = jnp.dot(x0, x0)
+    q0 = norm2_minus_square(x0, R_p)
     mu = jnp.dot(direction, sun)
     b_sun0 = jnp.dot(x0, sun)
 
@@ -407,7 +461,7 @@ def integrate_ray(
     beta_R = 4.0 * math.pi * K_R  # (3,)
     beta_M = 4.0 * math.pi * K_M
 
-    geometry = (R_p, R_a, H_R, H_M, b0, r2_x0, b_sun0, mu, hit_atmosphere, beta_R, beta_M)
+    geometry = (R_p, R_a, H_R, H_M, b0, q0, b_sun0, mu, hit_atmosphere, beta_R, beta_M)
     if quadrature == "gauss":
         depths_and_sums = _view_gauss(geometry, length, view_steps, sun_steps, hit_planet)
     else:

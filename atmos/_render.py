@@ -120,10 +120,10 @@ def render_rays(
         Samples on each view segment and each sun ray, 1 to 4096.
     quadrature
         ``"midpoint"``: O'Neil's midpoint sums (the reference scheme). ``"gauss"``: the
-        shadow boundary found exactly, Gauss–Legendre nodes on the view segment and on each
-        sun ray in a variable where the density is Gaussian — p99 error 0.2% at 16×8
-        against 10% for ``"midpoint"`` (``benchmarks/accuracy.py``), for about twice the
-        work per sample. See :mod:`atmos._integrator`.
+        shadow boundary found exactly and Gauss–Legendre nodes in a variable where the density
+        is Gaussian — p99 error 2e-4 at 12×6 or 16×8 against 6% for midpoint 16×8
+        (``benchmarks/accuracy.py``); each sample costs about twice as much. See
+        :mod:`atmos._integrator`.
     return_transmittance
         Also return the (N, 3) transmittance of the background along each ray
         (1 for misses, 0 where the planet is hit) for compositing.

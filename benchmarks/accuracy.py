@@ -16,8 +16,9 @@ ground, which from 2 m starts 0.045° below the horizon). The ray set is rounded
 once and used, as float64, by every evaluation, so float32 errors measure the renderer's
 arithmetic, not the rounding of its inputs.
 
-Reference: ``view_steps × sun_steps`` = 4096 × 2048 in float64; the table's "ref check" row
-compares 2048 × 1024 with it, an estimate of how far the reference itself is from converged.
+Reference: the ``gauss`` scheme at 256 × 64 in float64; the header line compares midpoint sums
+at 4096 × 2048 (an independent scheme) with it, an estimate of how far the reference itself is
+from converged. Cost: the float32 ``render_rays`` time per ray on this machine.
 Relative error of one ray (RGB radiance I, reference R)::
 
     err = max_c |I_c − R_c| / max(max_c R_c, floor),   floor = 1e-6 · max over the whole set of max_c R_c
@@ -26,7 +27,7 @@ so rays in the planet's shadow (R ≈ 0) are measured against the floor instead 
 up. Candidates are evaluated in float32 (the default) and in float64 (``jax.enable_x64``).
 The reference runs in ``--workers`` processes (XLA on CPU uses one core per call).
 
-    python benchmarks/accuracy.py [--rays 1000 --workers 2 --seed 0]
+    python benchmarks/accuracy.py [--rays 1000 --workers 2 --seed 0 --plot docs/accuracy.png]
 """
 
 from __future__ import annotations
@@ -44,8 +45,15 @@ import numpy as np
 import atmos
 from atmos._scene import example_scene
 
-CANDIDATES = ((16, 8), (32, 16), (64, 32), (128, 64), (512, 128))
-REFERENCE, CHECK = (4096, 2048), (2048, 1024)
+#: (quadrature, view_steps, sun_steps) evaluated in float32 and float64.
+CANDIDATES = (
+    ("midpoint", 8, 4), ("midpoint", 16, 8), ("midpoint", 32, 16), ("midpoint", 64, 32), ("midpoint", 128, 64),
+    ("midpoint", 512, 128),
+    ("gauss", 8, 4), ("gauss", 8, 6), ("gauss", 10, 6), ("gauss", 12, 6), ("gauss", 16, 6), ("gauss", 16, 8),
+    ("gauss", 32, 8),
+)
+#: The converged reference, and an independent check of it by the other scheme.
+REFERENCE, CHECK = ("gauss", 256, 64), ("midpoint", 4096, 2048)
 GROUPS = ("space", "ground", "twilight")
 
 
@@ -88,14 +96,15 @@ def ray_sets(n: int, seed: int) -> list[tuple[str, np.ndarray, np.ndarray, np.nd
 
 
 def render(origins, directions, sun, steps, x64: bool, chunk: int) -> np.ndarray:
-    """render_rays in fixed-size chunks (the last padded: one compilation per step count)."""
+    """render_rays in fixed-size chunks (the last padded: one compilation per step count);
+    ``steps`` is (quadrature, view_steps, sun_steps)."""
     atmosphere = atmos.preset("earth")
     out = []
     with jax.enable_x64(x64):
         for start in range(0, len(origins), chunk):
             index = np.arange(start, start + chunk).clip(max=len(origins) - 1)
             radiance = atmos.render_rays(atmosphere, origins[index], directions[index], sun,
-                                         view_steps=steps[0], sun_steps=steps[1])
+                                         quadrature=steps[0], view_steps=steps[1], sun_steps=steps[2])
             out.append(np.asarray(radiance, np.float64)[: len(origins) - start])
     return np.concatenate(out)
 
@@ -105,11 +114,43 @@ def reference_job(job):
     return render(origins, directions, sun, steps, x64=True, chunk=1)  # one ray per call is fastest
 
 
+def label(steps) -> str:
+    return f"{steps[0]} {steps[1]}×{steps[2]}"
+
+
+def plot(path, rows) -> None:
+    """p99 error against cost, one line per quadrature and precision."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=120)
+    for quadrature, colour in zip(atmos.QUADRATURES, ("tab:red", "tab:blue")):
+        for x64, style in ((False, "o-"), (True, "s--")):
+            pts = [(us, p99[x64], steps) for steps, us, p99 in rows if steps[0] == quadrature]
+            ax.loglog([p[0] for p in pts], [p[1] for p in pts], style, color=colour, mfc="none" if x64 else colour,
+                      label=f"{quadrature}, {'float64' if x64 else 'float32'}")
+            if not x64:
+                for us, err, steps in pts:
+                    ax.annotate(f"{steps[1]}×{steps[2]}", (us, err), textcoords="offset points", xytext=(4, 4), fontsize=7)
+    ax.axhline(5e-3, color="grey", lw=0.8, ls=":")
+    ax.text(ax.get_xlim()[0], 5.5e-3, " 0.5%", color="grey", fontsize=8)
+    ax.set_xlabel("cost: µs per ray (float32, render_rays, this machine)")
+    ax.set_ylabel("p99 relative error, all rays")
+    ax.set_title("atmos accuracy per cost (earth: space, ground, twilight rays)", fontsize=10)
+    ax.legend(fontsize=8)
+    ax.grid(True, which="both", lw=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rays", type=int, default=1000, help="rays per group")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--plot", help="write the error-against-cost figure here (PNG)")
     args = parser.parse_args()
     start, load = time.perf_counter(), os.getloadavg()[0]
 
@@ -120,45 +161,59 @@ def main() -> None:
     c = np.concatenate([np.einsum("ij,ij->i", o, o) - R_p**2 for _, o, _, _ in batches])
     below = (group != "space") & (b < 0) & (b * b > c)  # ground-camera rays that end on the ground
 
-    def evaluate(steps, x64):
-        return np.concatenate([render(o, d, s, steps, x64, chunk=256) for _, o, d, s in batches])
+    def evaluate(steps, x64, chunk=256):
+        return np.concatenate([render(o, d, s, steps, x64, chunk) for _, o, d, s in batches])
 
-    results = {(steps, x64): evaluate(steps, x64) for steps in CANDIDATES for x64 in (False, True)}
+    results, seconds = {}, {}
+    for steps in CANDIDATES:
+        for x64 in (False, True):
+            results[steps, x64] = evaluate(steps, x64)
+        evaluate(steps, False, chunk=1024)  # compile the timed chunk size
+        t0 = time.perf_counter()
+        evaluate(steps, False, chunk=1024)
+        seconds[steps] = time.perf_counter() - t0
+    reference = evaluate(REFERENCE, True)
     t_candidates = time.perf_counter() - start
-    print(f"# candidates done after {t_candidates:.0f} s", file=sys.stderr)
+    print(f"# candidates and reference done after {t_candidates:.0f} s", file=sys.stderr)
 
-    jobs = [(o[i], d[i], s, steps) for steps in (REFERENCE, CHECK) for _, o, d, s in batches
-            for i in np.array_split(np.arange(len(o)), max(1, len(o) // 25))]
+    jobs = [(o[i], d[i], s, CHECK) for _, o, d, s in batches for i in np.array_split(np.arange(len(o)), max(1, len(o) // 25))]
     with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        parts = list(pool.map(reference_job, jobs))
-    half = len(parts) // 2
-    reference, check = np.concatenate(parts[:half]), np.concatenate(parts[half:])
-    print(f"# references done after {time.perf_counter() - start:.0f} s", file=sys.stderr)
+        check = np.concatenate(list(pool.map(reference_job, jobs)))
+    print(f"# check done after {time.perf_counter() - start:.0f} s", file=sys.stderr)
 
     floor = 1e-6 * reference.max()
-    errors = {key: np.max(np.abs(value - reference), axis=1) / np.maximum(reference.max(axis=1), floor)
-              for key, value in [*results.items(), ((CHECK, True), check)]}
+
+    def error(value):
+        return np.max(np.abs(value - reference), axis=1) / np.maximum(reference.max(axis=1), floor)
+
+    errors = {key: error(value) for key, value in results.items()}
+    check_error = error(check)
 
     print(f"# atmos {atmos.__version__} accuracy of render_rays, earth preset — jax {jax.__version__}, "
           f"{jax.default_backend()}, nproc {os.cpu_count()}, load average at start {load:.2f}, seed {args.seed}")
     counts = ", ".join(f"{g} {np.sum(group == g)}" for g in GROUPS)
-    print(f"# {len(group)} rays ({counts}; {below.sum()} of the ground and twilight rays end on the ground); "
-          f"reference {REFERENCE[0]}×{REFERENCE[1]} float64; floor {floor:.3g}")
-    print("# relative error per ray = max_c |I_c − I_ref,c| / max(max_c I_ref,c, floor)")
+    print(f"# {len(group)} rays ({counts}; {below.sum()} of the ground and twilight rays end on the ground)")
+    print(f"# reference: {label(REFERENCE)} float64; {label(CHECK)} float64 differs from it by p99 "
+          f"{np.percentile(check_error, 99):.1e}, max {check_error.max():.1e}; floor {floor:.3g}")
+    print("# relative error per ray = max_c |I_c − I_ref,c| / max(max_c I_ref,c, floor); cost = float32 "
+          "render_rays time over all rays (chunks of 1024)")
     print()
-    print("| group | steps | f32 p50 | f32 p99 | f32 max | f64 p50 | f64 p99 | f64 max |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
-    subsets = [(g, group == g) for g in GROUPS] + [("all", group == group), ("(ends on ground)", below)]
-    for name, mask in subsets:
-        for steps in (*CANDIDATES, CHECK):
-            cells = []
-            for x64 in (False, True):
-                e = errors.get((steps, x64))
-                stats = (np.median(e[mask]), np.percentile(e[mask], 99), e[mask].max()) if e is not None else None
-                cells += [f"{v:.1e}" for v in stats] if stats else ["—"] * 3
-            label = f"{steps[0]}×{steps[1]}" + (" (ref check)" if steps == CHECK else "")
-            print(f"| {name} | {label} | " + " | ".join(cells) + " |")
-    print(f"\n# {time.perf_counter() - start:.0f} s in all, {t_candidates:.0f} s of them for the candidates")
+    subsets = [(g, group == g) for g in GROUPS] + [("all", group == group), ("ends on ground", below)]
+    print("| quadrature | steps | µs/ray | " + " | ".join(f"p99 {n} f32" for n, _ in subsets)
+          + " | p99 all f64 | max all f32 |")
+    print("|:---|---:|---:|" + "---:|" * (len(subsets) + 2))
+    rows = []
+    for steps in CANDIDATES:
+        us = 1e6 * seconds[steps] / len(group)
+        e32, e64 = errors[steps, False], errors[steps, True]
+        cells = [f"{np.percentile(e32[m], 99):.1e}" for _, m in subsets]
+        print(f"| {steps[0]} | {steps[1]}×{steps[2]} | {us:.2f} | " + " | ".join(cells)
+              + f" | {np.percentile(e64, 99):.1e} | {e32.max():.1e} |")
+        rows.append((steps, us, {False: np.percentile(e32, 99), True: np.percentile(e64, 99)}))
+    if args.plot:
+        plot(args.plot, rows)
+        print(f"\n# figure: {args.plot}")
+    print(f"\n# {time.perf_counter() - start:.0f} s in all")
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ pytestmark = pytest.mark.slow
         ["fit_speed.py", "--smoke"],
         ["fit_compare.py", "--smoke"],
         ["native_vs_jax.py", "--smoke"],
+        ["cost.py", "--smoke"],
     ],
     ids=lambda c: c[0],
 )

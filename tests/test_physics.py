@@ -225,14 +225,14 @@ def test_shadow_interval_is_the_cylinder_crossing():
     d = unit([0.05, 1.0, 0.0])
     length = 12800.0
     with jax.enable_x64(True):
-        t_a, t_b = (float(t) for t in _shadow_interval(x0 @ d, x0 @ x0, x0 @ sun, d @ sun, R_p, length))
+        t_a, t_b = (float(t) for t in _shadow_interval(x0 @ d, x0 @ x0 - R_p**2, x0 @ sun, d @ sun, R_p, length))
     for t in (t_a, t_b):
         x = x0 + t * d
         assert abs(x @ x - (x @ sun) ** 2 - R_p**2) < 1e-6 * R_p**2 and x @ sun < 0
     assert 0 < t_a < t_b < length
     lit_x0 = np.array([3000.0, -6400.0, 100.0])  # the day side: never shadowed
     with jax.enable_x64(True):
-        t_a, t_b = (float(t) for t in _shadow_interval(lit_x0 @ d, lit_x0 @ lit_x0, lit_x0 @ sun, d @ sun, R_p, length))
+        t_a, t_b = (float(t) for t in _shadow_interval(lit_x0 @ d, lit_x0 @ lit_x0 - R_p**2, lit_x0 @ sun, d @ sun, R_p, length))
     assert t_a == t_b == length
 
 

@@ -116,16 +116,64 @@ float phase_function(float mu, float g) {
  * -----------------------
  *
  * The ray o + t d (|d| = 1) meets the sphere |x| = R where t^2 + 2 b t + c = 0, with
- * b = o.d and c = |o|^2 - R^2 (_integrator.ray_sphere). The roots are -b -/+ sqrt(b^2 - c).
- * The result says whether the line crosses the sphere (a tangent or a miss is not a hit);
- * t_near and t_far are then both -b.
+ * b = o.d and c = |o|^2 - R^2 (_integrator.ray_sphere). The roots are -b -/+ sqrt(b^2 - c):
+ * the one of larger magnitude is formed without cancellation and the other as c over it
+ * (their product is c), so that a root a few metres away is exact even when |b| is
+ * thousands of km. The result says whether the line crosses the sphere (a tangent or a
+ * miss is not a hit); t_near and t_far are then both -b.
  */
 bool ray_sphere(float b, float c, out float t_near, out float t_far) {
   float disc = mad(b, b, -c);
   float root = sqrt(max(disc, 0.0));
-  t_near = -b - root;
-  t_far = -b + root;
-  return disc > 0.0;
+  float big = b < 0.0 ? -b + root : -b - root;
+  float small = big != 0.0 ? c / big : 0.0;
+  bool hit = disc > 0.0;
+  t_near = hit ? (b < 0.0 ? small : big) : -b;
+  t_far = hit ? (b < 0.0 ? big : small) : -b;
+  return hit;
+}
+
+/*
+ * |x|^2 - R^2 without cancellation (_integrator.norm2_minus_square)
+ * -----------------------------------------------------------------
+ *
+ * For a camera metres above the ground the two terms are ~4e7 km^2 and their float32
+ * difference is off by several km^2, which moves the ground hit of a low ray by tens of
+ * percent. Each factor is split into halves of its mantissa (Veltkamp: hi = (4097 x) -
+ * ((4097 x) - x)), whose products are exact in float32, and the large products are added
+ * with TwoSum, which keeps the rounding error of each addition.
+ */
+vec2 split_float(float x) {
+  float scaled = 4097.0 * x;
+  float hi = scaled - (scaled - x);
+  return vec2(hi, x - hi);
+}
+
+vec2 two_sum(float a, float b) {
+  float s = a + b;
+  float b_virtual = s - a;
+  return vec2(s, (a - (s - b_virtual)) + (b - b_virtual));
+}
+
+float norm2_minus_square(vec3 x, float radius) {
+  vec2 sx = split_float(x.x), sy = split_float(x.y), sz = split_float(x.z), sr = split_float(radius);
+  vec2 acc = two_sum(sx.x * sx.x, sy.x * sy.x);
+  vec2 next = two_sum(acc.x, sz.x * sz.x);
+  float error = acc.y + next.y;
+  next = two_sum(next.x, -(sr.x * sr.x));
+  error += next.y;
+  float small = ((2.0 * sx.x * sx.y + 2.0 * sy.x * sy.y) + 2.0 * sz.x * sz.y)
+              + ((sx.y * sx.y + sy.y * sy.y) + sz.y * sz.y) + (-2.0 * sr.x * sr.y) + (-(sr.y * sr.y));
+  return next.x + (error + small);
+}
+
+/*
+ * Height r - R_p from q = r^2 - R_p^2 (_integrator._altitude), without the cancellation of
+ * sqrt(r^2) - R_p: float32 resolves r at Earth radius only to 0.5 m, q / (r + R_p) to
+ * float32 rounding of the height itself.
+ */
+float altitude(float q, float R_p) {
+  return q / (sqrt(max(R_p * R_p + q, 0.0)) + R_p);
 }
 
 /*
@@ -164,12 +212,11 @@ vec3 integrate_ray(AtmosphereParameters atmosphere, vec3 origin, vec3 direction,
    * atmosphere (t_in < 0).
    */
   float b = dot3(origin, direction);
-  float r2 = dot3(origin, origin);
   float t_in, t_out;
-  bool hit_atmosphere = ray_sphere(b, r2 - R_a * R_a, t_in, t_out);
+  bool hit_atmosphere = ray_sphere(b, norm2_minus_square(origin, R_a), t_in, t_out);
   hit_atmosphere = hit_atmosphere && t_out > 0.0;
   float t_ground, t_ground_far;
-  bool hit_planet = ray_sphere(b, r2 - R_p * R_p, t_ground, t_ground_far);
+  bool hit_planet = ray_sphere(b, norm2_minus_square(origin, R_p), t_ground, t_ground_far);
   hit_planet = hit_atmosphere && hit_planet && t_ground > 0.0;
   // A miss: Python integrates an empty segment, whose sums all vanish: no light, and the
   // background is seen unattenuated.
@@ -184,18 +231,17 @@ vec3 integrate_ray(AtmosphereParameters atmosphere, vec3 origin, vec3 direction,
 
   /*
    * Samples are placed relative to the segment start x_0 = o + t_near d rather than to the
-   * camera: |x_0|^2 is about R_a^2 instead of |o|^2, which keeps float32 heights to a few
-   * metres for cameras far out in space. Sample i sits at the midpoint of its cell,
-   * t_i = L (i + 1/2) / V from x_0, and its squared distance from the centre needs no
-   * vector arithmetic:
+   * camera, and carry q = |x|^2 - R_p^2 rather than |x|^2, so that heights are accurate to
+   * float32 rounding of the height, not of the radius. Sample i sits at the midpoint of its
+   * cell, t_i = L (i + 1/2) / V from x_0, and its q needs no vector arithmetic:
    *
-   *   |x_i|^2 = |x_0 + t_i d|^2 = |x_0|^2 + t_i (2 x_0.d + t_i).
+   *   q_i = |x_0 + t_i d|^2 - R_p^2 = q_0 + t_i (2 x_0.d + t_i).
    *
    * Likewise x_i.s = x_0.s + t_i d.s, the b of the sun ray from x_i.
    */
   vec3 x0 = origin + t_near * direction;
   float b0 = dot3(x0, direction);
-  float r2_x0 = dot3(x0, x0);
+  float q0 = norm2_minus_square(x0, R_p);
   float mu = dot3(direction, sun);
   float b_sun_x0 = dot3(x0, sun);
 
@@ -220,8 +266,8 @@ vec3 integrate_ray(AtmosphereParameters atmosphere, vec3 origin, vec3 direction,
   for (int i = 0; i < MAX_VIEW_STEPS; ++i) {
     if (i >= view_steps) break;
     float t = segment_length * ((float(i) + 0.5) / float(view_steps));
-    float r2_view = r2_x0 + t * (2.0 * b0 + t);
-    float h_view = sqrt(r2_view) - R_p;
+    float q_view = q0 + t * (2.0 * b0 + t);
+    float h_view = altitude(q_view, R_p);
     float rho_R = exp(-h_view / H_R);
     float rho_M = exp(-h_view / H_M);
 
@@ -240,30 +286,29 @@ vec3 integrate_ray(AtmosphereParameters atmosphere, vec3 origin, vec3 direction,
     /*
      * The shadow test. The sun ray x_i + u s meets the planet ahead (u > 0) exactly when
      * it heads down, x_i.s < 0, and passes within R_p of the centre,
-     * (x_i.s)^2 > |x_i|^2 - R_p^2. Such a sample is in the planet's shadow: its
+     * (x_i.s)^2 > |x_i|^2 - R_p^2 = q_i. Such a sample is in the planet's shadow: its
      * attenuation is 0, and its sun ray is not marched (Python gives it a zero-length one;
      * either way it contributes nothing). Its density still counts in the view depth.
      */
     float b_sun = b_sun_x0 + t * mu;
-    bool in_shadow = b_sun < 0.0 && b_sun * b_sun > r2_view - R_p * R_p;
+    bool in_shadow = b_sun < 0.0 && b_sun * b_sun > q_view;
     if (in_shadow) continue;
 
     /*
      * The sun ray from x_i to where it leaves the atmosphere, t_exit (the far root; it is
      * >= 0 for points inside the atmosphere, the max only guards rounding), in sun_steps
-     * midpoint cells. Heights come from |x_i + u s|^2 = |x_i|^2 + u (2 x_i.s + u), as on
-     * the view ray.
+     * midpoint cells. Heights come from q = q_i + u (2 x_i.s + u), as on the view ray, and
+     * |x_i|^2 - R_a^2 = q_i - (R_a - R_p)(R_a + R_p).
      */
     float t_enter_unused, t_exit;
-    ray_sphere(b_sun, r2_view - R_a * R_a, t_enter_unused, t_exit);
+    ray_sphere(b_sun, q_view - (R_a - R_p) * (R_a + R_p), t_enter_unused, t_exit);
     float sun_length = max(t_exit, 0.0);
     float sun_density_R = 0.0;
     float sun_density_M = 0.0;
     for (int j = 0; j < MAX_SUN_STEPS; ++j) {
       if (j >= sun_steps) break;
       float t_sun = sun_length * ((float(j) + 0.5) / float(sun_steps));
-      float r2_sun = r2_view + t_sun * (2.0 * b_sun + t_sun);
-      float h_sun = sqrt(r2_sun) - R_p;
+      float h_sun = altitude(q_view + t_sun * (2.0 * b_sun + t_sun), R_p);
       sun_density_R += exp(-h_sun / H_R);
       sun_density_M += exp(-h_sun / H_M);
     }

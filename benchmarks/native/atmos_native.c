@@ -130,7 +130,8 @@ ATMOS_API void atmos_render(int n, const real *origins, const real *directions, 
         real t_in = -b - root_a, t_out = -b + root_a;
         if (!(t_out > 0)) continue;                     /* atmosphere behind the camera */
         real disc_p = b * b - (r2 - R_p2);
-        real t_ground = -b - safe_sqrt(disc_p);
+        /* The near root as c / (far root), without cancellation (ray_sphere). */
+        real t_ground = b < 0 ? (r2 - R_p2) / (-b + safe_sqrt(disc_p)) : -b - safe_sqrt(disc_p);
         int hit_planet = (disc_p > 0) && (t_ground > 0);
         real t_near = t_in > 0 ? t_in : (real)0;
         real t_end = hit_planet ? t_ground : t_out;
@@ -138,15 +139,18 @@ ATMOS_API void atmos_render(int n, const real *origins, const real *directions, 
         real ds = length * inv_V;
 
         real x0[3] = {o[0] + t_near * d[0], o[1] + t_near * d[1], o[2] + t_near * d[2]};
-        real b0 = dot3(x0, d), r2_x0 = dot3(x0, x0);
+        /* q = |x|² − R_p², carried instead of |x|² (heights as q / (r + R_p)). The camera's
+           and x_0's q are plain differences here: -ffast-math would undo the compensated
+           sum JAX uses, and in this benchmark's space view nothing cancels. */
+        real b0 = dot3(x0, d), q0 = dot3(x0, x0) - R_p2;
         real mu = dot3(d, s), b_sun0 = dot3(x0, s);
 
         real cum_R = 0, cum_M = 0;
         real acc_R[3] = {0, 0, 0}, acc_M[3] = {0, 0, 0};
         for (int v = 0; v < view_steps; ++v) {
             real t = length * (((real)v + (real)0.5) * inv_V);
-            real r2_view = r2_x0 + t * ((real)2 * b0 + t);
-            real h = SQRT(r2_view) - R_p;
+            real q = q0 + t * ((real)2 * b0 + t);
+            real h = q / (SQRT(R_p2 + q) + R_p);
             real rho_R = EXP(-h * inv_H_R), rho_M = EXP(-h * inv_H_M);
             cum_R += rho_R;
             cum_M += rho_M;
@@ -155,14 +159,16 @@ ATMOS_API void atmos_render(int n, const real *origins, const real *directions, 
 
             /* -- the sun ray from this sample -- */
             real b_sun = b_sun0 + t * mu;
-            if (b_sun < 0 && b_sun * b_sun > r2_view - R_p2) continue;   /* planet's shadow */
-            real t_exit = -b_sun + safe_sqrt(b_sun * b_sun - (r2_view - R_a2));
+            if (b_sun < 0 && b_sun * b_sun > q) continue;   /* planet's shadow */
+            real c_exit = q - (R_a2 - R_p2);
+            real root_exit = safe_sqrt(b_sun * b_sun - c_exit);
+            real t_exit = b_sun < 0 ? -b_sun + root_exit : c_exit / (-b_sun - root_exit);
             real sun_length = t_exit > 0 ? t_exit : (real)0;
             real sum_R = 0, sum_M = 0;
             for (int k = 0; k < sun_steps; ++k) {
                 real ts = sun_length * (((real)k + (real)0.5) * inv_S);
-                real r2_sun = r2_view + ts * ((real)2 * b_sun + ts);
-                real hs = SQRT(r2_sun) - R_p;
+                real q_sun = q + ts * ((real)2 * b_sun + ts);
+                real hs = q_sun / (SQRT(R_p2 + q_sun) + R_p);
                 sum_R += EXP(-hs * inv_H_R);
                 sum_M += EXP(-hs * inv_H_M);
             }
