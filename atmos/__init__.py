@@ -10,15 +10,19 @@ integrator (``_integrator``) → rendering (``_render``) → scenes and images (
 headless GL in ``_gl``) → view (``_viewer``, ``viewer/``) → command line (``_cli``).
 """
 
-from ._atmosphere import Atmosphere, load_atmosphere, preset
-from ._camera import Camera, camera_rays
-from ._errors import ImageFileError, InputError, ParameterError, SceneError
-from ._glsl import generate_shader
-from ._image import read_image, write_image
-from ._integrator import QUADRATURES, phase_function
-from ._render import render, render_rays
-from ._scene import Scene, example_scene, load_scene
-from ._schema import PARAMETER_KEYS, PARAMETERS, PRESETS, Parameter, json_schema, markdown_table, parameter
+from ._devices import request_cpu_devices
+
+request_cpu_devices()  # before anything runs on JAX's backend (see atmos._devices)
+
+from ._atmosphere import Atmosphere, load_atmosphere, preset  # noqa: E402
+from ._camera import Camera, camera_rays  # noqa: E402
+from ._errors import ImageFileError, InputError, ParameterError, SceneError  # noqa: E402
+from ._glsl import generate_shader  # noqa: E402
+from ._image import read_image, write_image  # noqa: E402
+from ._integrator import QUADRATURES, phase_function  # noqa: E402
+from ._render import render, render_rays  # noqa: E402
+from ._scene import Scene, example_scene, load_scene  # noqa: E402
+from ._schema import PARAMETER_KEYS, PARAMETERS, PRESETS, Parameter, json_schema, markdown_table, parameter  # noqa: E402
 
 __version__ = "0.1.0"
 

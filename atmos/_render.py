@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import functools
 from collections.abc import Callable
 
@@ -12,6 +13,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from ._atmosphere import Atmosphere, _is_traced
 from ._camera import Camera, camera_rays
+from ._devices import render_devices
 from ._errors import SceneError
 from ._integrator import QUADRATURES, integrate_ray
 from ._schema import PARAMETER_KEYS, is_real_array
@@ -173,6 +175,15 @@ def rays_meet_sphere(origins: np.ndarray, directions: np.ndarray, radius: float)
     return (disc > -margin) & (-b + np.sqrt(np.maximum(disc, 0.0)) > -1e-6 * radius)
 
 
+@jax.jit
+def _meets_sphere(origins, directions, radius):
+    """Rays that may meet the sphere ahead of their origin (a generous margin for rounding:
+    rays kept by mistake are integrated as the misses they are)."""
+    b = jnp.sum(origins * directions, axis=-1)
+    disc = b * b - (jnp.sum(origins * origins, axis=-1) - radius * radius)
+    return (disc > -1e-5 * radius * radius) & (-b + jnp.sqrt(jnp.maximum(disc, 0.0)) > -1e-5 * radius)
+
+
 def render(
     atmosphere: Atmosphere,
     camera: Camera,
@@ -229,27 +240,33 @@ def render(
         transmittance = transmittance.reshape(-1, 3)[:n].reshape(shape)
     else:
         np_dtype = np.dtype(float_dtype())
+        active = np.flatnonzero(np.asarray(_meets_sphere(origins, directions, float(atmosphere.atmosphere_radius))))
         o_np = np.asarray(origins)
         d_np = np.asarray(directions)
-        active = np.flatnonzero(rays_meet_sphere(o_np.astype(np.float64), d_np.astype(np.float64), float(atmosphere.atmosphere_radius)))
         radiance = np.zeros((n, 3), np_dtype)
         transmittance = np.ones((n, 3), np_dtype)
-        # Small jobs get a smaller tile (a power of two, so programs are still shared).
-        tile_size = min(tile_size, ray_bucket(active.size))
+        devices = render_devices()
+        # Small jobs get smaller tiles, at least one per device (powers of two, so that
+        # programs are still shared).
+        tile_size = min(tile_size, ray_bucket(-(-active.size // len(devices))))
         tiles = -(-active.size // tile_size)
-        pending = []
+        sun = jnp.asarray(check_sun_direction(sun_direction), dtype=np_dtype)
+        pending = collections.deque()
         for k in range(tiles):
             index = active[k * tile_size : (k + 1) * tile_size]
-            # Pad every tile to the same size so one compiled program serves them all.
+            # Pad every tile to the same size so one compiled program serves them all, and
+            # deal the tiles out to the devices in turn (dispatch is asynchronous).
             padded = np.pad(index, (0, tile_size - index.size), mode="edge")
-            pending.append((index, render_rays(atmosphere, o_np[padded], d_np[padded], sun_direction, **steps)))
-            # Keep at most two tiles in flight: dispatch is asynchronous.
-            if len(pending) > 1:
-                _store(pending.pop(0), radiance, transmittance)
+            device = devices[k % len(devices)]
+            o_tile, d_tile = (jax.device_put(a[padded], device) for a in (o_np, d_np))
+            pending.append((index, _render_rays_jit(atmosphere, o_tile, d_tile, sun, view_steps, sun_steps, quadrature)))
+            # A bounded number of tiles in flight: two per device.
+            if len(pending) > 2 * len(devices):
+                _store(pending.popleft(), radiance, transmittance)
                 if progress is not None:
-                    progress(k, tiles)
-        for item in pending:
-            _store(item, radiance, transmittance)
+                    progress(k + 1 - len(pending), tiles)
+        while pending:
+            _store(pending.popleft(), radiance, transmittance)
         if progress is not None and tiles:
             progress(tiles, tiles)
         radiance = jnp.asarray(radiance.reshape(shape))
