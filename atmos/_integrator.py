@@ -65,6 +65,7 @@ on CPU is several times faster than materialising (rays, view, sun) arrays.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -201,9 +202,10 @@ def _altitude(q, R_p):
     return q / (jnp.sqrt(jnp.maximum(R_p * R_p + q, 0.0)) + R_p)
 
 
-def _sun_depths_midpoint(q, b_sun, lit, R_p, R_a, H_R, H_M, sun_steps):
+def _sun_depths_midpoint(q, b_sun, lit, R_p, R_a, H_R, H_M, sun_steps, partials=False):
     """Rayleigh and Mie density lengths from a point (``q = r² − R_p²``) to the top of the
-    atmosphere towards the sun: ``sun_steps`` equal cells, sampled at their midpoints."""
+    atmosphere towards the sun: ``sun_steps`` equal cells, sampled at their midpoints. With
+    ``partials``, also their derivatives with respect to H_R and H_M (∂ρ/∂H = ρ h/H²)."""
     _, _, t_exit = ray_sphere(b_sun, q - (R_a - R_p) * (R_a + R_p))
     # Shadowed or missing samples get a zero-length sun ray, which keeps its samples outside
     # the planet (where exp(−h/H) would overflow) for the discarded branch too.
@@ -212,11 +214,14 @@ def _sun_depths_midpoint(q, b_sun, lit, R_p, R_a, H_R, H_M, sun_steps):
     def sample(k):
         t = (k + 0.5) * ds
         h = _altitude(q + t * (2.0 * b_sun + t), R_p)
-        return jnp.exp(-h / H_R), jnp.exp(-h / H_M)
+        rho_R, rho_M = jnp.exp(-h / H_R), jnp.exp(-h / H_M)
+        return (rho_R, rho_M, rho_R * h, rho_M * h) if partials else (rho_R, rho_M)
 
     zero = jnp.zeros_like(q)
-    rho_R, rho_M = _sum_samples(sun_steps, sample, (zero, zero))
-    return ds * rho_R, ds * rho_M
+    sums = _sum_samples(sun_steps, sample, (zero,) * (4 if partials else 2))
+    if not partials:
+        return ds * sums[0], ds * sums[1]
+    return ds * sums[0], ds * sums[1], ds * sums[2] / (H_R * H_R), ds * sums[3] / (H_M * H_M)
 
 
 def _line_depth_gauss(q, b, lit, H, R_p, R_a, nodes, weights):
@@ -293,14 +298,22 @@ def _shadow_interval(b0, q0, b_sun0, mu, R_p, length):
     return jnp.where(shadowed, lo, length), jnp.where(shadowed, hi, length)
 
 
-def _view_midpoint(geometry, length, view_steps, sun_steps):
+def _view_midpoint(geometry, length, view_steps, sun_steps, partials=False):
     """Density lengths of the whole view segment and the in-scattering sums (the reference
-    scheme): ``view_steps`` equal cells sampled at their midpoints."""
+    scheme): ``view_steps`` equal cells sampled at their midpoints.
+
+    With ``partials`` the loop also carries what the derivatives need (sample positions do
+    not depend on the parameters, so these are exact derivatives of the sums): with A, B the
+    Rayleigh and Mie density lengths camera → sample → sun and att = e^{−β_R A − β_M B},
+    SA_c = Σ Δ ρ_c att A and SB_c = Σ Δ ρ_c att B (∂S_c/∂β_R = −SA_c, ∂S_c/∂β_M = −SB_c),
+    dS_c/dH_R = Σ Δ (∂ρ_c/∂H_R − ρ_c β_R ∂A/∂H_R) att (likewise H_M), and the derivatives of
+    the whole-segment density lengths.
+    """
     R_p, R_a, H_R, H_M, b0, q0, b_sun0, mu, hit_atmosphere, beta_R, beta_M = geometry
     ds = length / view_steps
 
     def view_cell(i, carry):
-        depth_R, depth_M, scattered_R, scattered_M = carry
+        depth_R, depth_M, scattered_R, scattered_M = carry[:4]
         t = (i + 0.5) * ds
         # q = |x|² − R_p² = q_0 + t(2 x_0·d + t): no vector arithmetic per sample.
         q = q0 + t * (2.0 * b0 + t)
@@ -309,15 +322,29 @@ def _view_midpoint(geometry, length, view_steps, sun_steps):
         # The sun ray from the sample: x·s from x_0·s and d·s, again without forming x.
         b_sun = b_sun0 + t * mu
         lit = hit_atmosphere & _sunlit(q, b_sun)
-        sun_R, sun_M = _sun_depths_midpoint(q, b_sun, lit, R_p, R_a, H_R, H_M, sun_steps)
+        sun = _sun_depths_midpoint(q, b_sun, lit, R_p, R_a, H_R, H_M, sun_steps, partials)
         # Optical depth camera → sample → sun: the running view sum plus half this cell.
-        tau = beta_R * (depth_R + 0.5 * ds * rho_R + sun_R) + beta_M * (depth_M + 0.5 * ds * rho_M + sun_M)
-        attenuation = jnp.where(lit, jnp.exp(-tau), 0.0)  # (3,)
-        return (depth_R + ds * rho_R, depth_M + ds * rho_M,
-                scattered_R + (ds * rho_R) * attenuation, scattered_M + (ds * rho_M) * attenuation)
+        A = depth_R + 0.5 * ds * rho_R + sun[0]
+        B = depth_M + 0.5 * ds * rho_M + sun[1]
+        attenuation = jnp.where(lit, jnp.exp(-(beta_R * A + beta_M * B)), 0.0)  # (3,)
+        w_R, w_M = (ds * rho_R) * attenuation, (ds * rho_M) * attenuation
+        out = (depth_R + ds * rho_R, depth_M + ds * rho_M, scattered_R + w_R, scattered_M + w_M)
+        if not partials:
+            return out
+        (SA_R, SA_M, SB_R, SB_M, dS_R_dHR, dS_M_dHR, dS_R_dHM, dS_M_dHM, d_depth_R, d_depth_M) = carry[4:]
+        d_rho_R, d_rho_M = rho_R * h / (H_R * H_R), rho_M * h / (H_M * H_M)
+        dA = d_depth_R + 0.5 * ds * d_rho_R + sun[2]  # ∂A/∂H_R
+        dB = d_depth_M + 0.5 * ds * d_rho_M + sun[3]  # ∂B/∂H_M
+        return out + (
+            SA_R + w_R * A, SA_M + w_M * A, SB_R + w_R * B, SB_M + w_M * B,
+            dS_R_dHR + (ds * d_rho_R) * attenuation - w_R * beta_R * dA, dS_M_dHR - w_M * beta_R * dA,
+            dS_R_dHM - w_R * beta_M * dB, dS_M_dHM + (ds * d_rho_M) * attenuation - w_M * beta_M * dB,
+            d_depth_R + ds * d_rho_R, d_depth_M + ds * d_rho_M,
+        )
 
     zero, zero3 = jnp.zeros_like(length), jnp.zeros_like(beta_R)
-    return jax.lax.fori_loop(0, view_steps, view_cell, (zero, zero, zero3, zero3), unroll=min(view_steps, 2))
+    init = (zero, zero, zero3, zero3) + ((zero3,) * 8 + (zero, zero) if partials else ())
+    return jax.lax.fori_loop(0, view_steps, view_cell, init, unroll=min(view_steps, 2))
 
 
 def _sunlit(q, b_sun):
@@ -427,6 +454,14 @@ def integrate_ray(
     """
     if quadrature not in QUADRATURES:
         raise ValueError(f"quadrature must be one of {QUADRATURES}, got {quadrature!r}")
+    if quadrature == "midpoint":
+        return _integrate_midpoint(params, origin, direction, sun, view_steps, sun_steps)
+    return _integrate(params, origin, direction, sun, view_steps, sun_steps, quadrature)[:2]
+
+
+def _ray_setup(params, origin, direction, sun):
+    """The view segment, its start x_0 and the per-channel constants (shared by both
+    quadratures and by the midpoint scheme's hand-written derivative)."""
     R_p = params["planet_radius"]
     R_a = params["atmosphere_radius"]
     H_R = params["H_R"]
@@ -462,16 +497,105 @@ def integrate_ray(
     beta_M = 4.0 * math.pi * K_M
 
     geometry = (R_p, R_a, H_R, H_M, b0, q0, b_sun0, mu, hit_atmosphere, beta_R, beta_M)
-    if quadrature == "gauss":
-        depths_and_sums = _view_gauss(geometry, length, view_steps, sun_steps, hit_planet)
-    else:
-        depths_and_sums = _view_midpoint(geometry, length, view_steps, sun_steps)
-    depth_R, depth_M, scattered_R, scattered_M = depths_and_sums
+    return geometry, length, hit_planet, K_R, K_M
 
-    in_scattered = params["sun_intensity"] * (
-        K_R * phase_function(mu, 0.0) * scattered_R + K_M * phase_function(mu, params["g"]) * scattered_M
-    )
+
+def _integrate(params, origin, direction, sun, view_steps, sun_steps, quadrature, partials=False):
+    """Radiance, transmittance and (``partials=True``, midpoint only) the partial
+    derivatives of both with respect to the parameters that the loop can carry."""
+    geometry, length, hit_planet, K_R, K_M = _ray_setup(params, origin, direction, sun)
+    mu, beta_R, beta_M = geometry[7], geometry[9], geometry[10]
+    if quadrature == "gauss":
+        sums = _view_gauss(geometry, length, view_steps, sun_steps, hit_planet)
+    else:
+        sums = _view_midpoint(geometry, length, view_steps, sun_steps, partials)
+    depth_R, depth_M, scattered_R, scattered_M = sums[:4]
+
+    F_R, F_M = phase_function(mu, 0.0), phase_function(mu, params["g"])
+    I_s, I_e = params["sun_intensity"], params["surface_color"]
+    in_scattered = I_s * (K_R * F_R * scattered_R + K_M * F_M * scattered_M)
     view_transmittance = jnp.exp(-(beta_R * depth_R + beta_M * depth_M))
-    surface = jnp.where(hit_planet, params["surface_color"] * view_transmittance, 0.0)
+    surface = jnp.where(hit_planet, I_e * view_transmittance, 0.0)
     transmittance = jnp.where(hit_planet, 0.0, view_transmittance)
-    return in_scattered + surface, transmittance
+    if not partials:
+        return in_scattered + surface, transmittance
+
+    # ∂/∂β of the in-scattering sums is −Σ ω ρ_c att × (density length), so the loop's
+    # SA (Rayleigh lengths) and SB (Mie lengths) sums give the K derivatives; its dS sums
+    # are the H derivatives (see _view_midpoint).
+    (SA_R, SA_M, SB_R, SB_M, dS_R_dHR, dS_M_dHR, dS_R_dHM, dS_M_dHM, d_depth_R, d_depth_M) = sums[4:]
+    four_pi = 4.0 * math.pi
+    g = params["g"]
+    _, dF_M_dg = jax.jvp(lambda x: phase_function(mu, x), (g,), (jnp.ones_like(g),))
+    ground = hit_planet.astype(K_R.dtype)
+    surface_T = ground * I_e * view_transmittance
+    # Derivatives with respect to K_R(λ) (per channel), from which K_R and λ follow.
+    d_rad_dKRl = I_s * (F_R * scattered_R - four_pi * (K_R * F_R * SA_R + K_M * F_M * SA_M)) - four_pi * depth_R * surface_T
+    d_rad = {
+        "K_R": d_rad_dKRl * params["wavelengths"] ** -4.0,
+        "wavelengths": d_rad_dKRl * (-4.0 * K_R / params["wavelengths"]),
+        "K_M": I_s * (F_M * scattered_M - four_pi * (K_R * F_R * SB_R + K_M * F_M * SB_M)) - four_pi * depth_M * surface_T,
+        "g": I_s * K_M * dF_M_dg * scattered_M,
+        "H_R": I_s * (K_R * F_R * dS_R_dHR + K_M * F_M * dS_M_dHR) - beta_R * d_depth_R * surface_T,
+        "H_M": I_s * (K_R * F_R * dS_R_dHM + K_M * F_M * dS_M_dHM) - beta_M * d_depth_M * surface_T,
+        "sun_intensity": K_R * F_R * scattered_R + K_M * F_M * scattered_M,
+        "surface_color": ground * view_transmittance,
+    }
+    T = transmittance
+    d_trans = {
+        "K_R": -four_pi * params["wavelengths"] ** -4.0 * depth_R * T,
+        "wavelengths": -four_pi * depth_R * (-4.0 * K_R / params["wavelengths"]) * T,
+        "K_M": -four_pi * depth_M * T,
+        "H_R": -beta_R * d_depth_R * T,
+        "H_M": -beta_M * d_depth_M * T,
+    }
+    return in_scattered + surface, transmittance, d_rad, d_trans
+
+
+#: Parameters whose derivatives the midpoint loop carries; tangents of the others (radii)
+#: or of the rays themselves fall back to differentiating the loop.
+_CARRIED = ("K_R", "K_M", "g", "H_R", "H_M", "wavelengths", "sun_intensity", "surface_color")
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(4, 5))
+def _integrate_midpoint(params, origin, direction, sun, view_steps, sun_steps):
+    return _integrate(params, origin, direction, sun, view_steps, sun_steps, "midpoint")
+
+
+@functools.partial(_integrate_midpoint.defjvp, symbolic_zeros=True)
+def _integrate_midpoint_jvp(view_steps, sun_steps, primals, tangents):
+    r"""Forward-mode derivative of the midpoint scheme in one pass: the loop carries, next to
+    its sums, the sums whose combinations are the partial derivatives with respect to the
+    scattering constants, g, the scale heights, the wavelengths and the two intensities
+    (exact derivatives of the discrete sums: the sample positions do not depend on them).
+    That costs a few multiply-adds per sample where differentiating the loop generically
+    costs several times the forward pass. Any other tangent (radii, rays, sun) takes the
+    generic path."""
+    params, origin, direction, sun = primals
+    t_params, t_origin, t_direction, t_sun = tangents
+
+    def is_zero(t):
+        return isinstance(t, jax.custom_derivatives.SymbolicZero)
+
+    generic = not all(is_zero(t) for t in (t_origin, t_direction, t_sun)) or any(
+        not is_zero(t) for k, t in t_params.items() if k not in _CARRIED)
+    if generic:
+        def instantiate(t, x):
+            return jnp.zeros_like(x) if is_zero(t) else t
+
+        tangents = jax.tree.map(instantiate, tangents, primals, is_leaf=is_zero)
+        return jax.jvp(lambda *a: _integrate(*a, view_steps, sun_steps, "midpoint"), primals, tangents)
+
+    radiance, transmittance, d_rad, d_trans = _integrate(
+        params, origin, direction, sun, view_steps, sun_steps, "midpoint", partials=True)
+    t_rad = jnp.zeros_like(radiance)
+    t_trans = jnp.zeros_like(transmittance)
+    for key in _CARRIED:
+        t = t_params[key]
+        if is_zero(t):
+            continue
+        # Vector parameters act channel by channel (their derivative is diagonal).
+        t_rad = t_rad + d_rad[key] * t
+        if key in d_trans:
+            t_trans = t_trans + d_trans[key] * t
+    return (radiance, transmittance), (t_rad, t_trans)

@@ -49,7 +49,7 @@ __all__ = ["fit", "FitResult", "FitProblem"]
 FIT_TILE_SIZE = 1 << 12
 
 #: Steps within which the mirrored-g restart must reach a lower loss than the first solve.
-RESTART_BUDGET = 25
+RESTART_BUDGET = 8
 
 
 class FitProblem(eqx.Module):
