@@ -58,9 +58,12 @@ discards is computed from safe arguments ("double where"), so values *and* deriv
 finite on misses, grazing rays and in the planet's shadow.
 
 The code is written for one ray with scalar arithmetic — a :func:`jax.lax.fori_loop` over the
-view cells carrying the running sums, the sun samples unrolled — and vectorised with
-:func:`jax.vmap`: XLA then fuses each view cell into one loop body over a batch of rays, which
-on CPU is several times faster than materialising (rays, view, sun) arrays.
+view cells carrying the running sums, with a short unrolled loop over each sun ray inside —
+and vectorised with :func:`jax.vmap`: XLA then fuses each view cell into one loop body over a
+batch of rays, which on CPU is several times faster than materialising (rays, view, sun)
+arrays. The midpoint scheme's derivative with respect to the atmosphere's optical
+parameters is written by hand and carried in the same loop (:func:`_integrate_midpoint_jvp`):
+a 5-parameter Jacobian costs about twice the forward pass instead of ten times.
 """
 
 from __future__ import annotations
@@ -77,9 +80,6 @@ __all__ = ["phase_function", "integrate_ray", "ray_sphere", "safe_sqrt", "QUADRA
 
 #: Quadrature names accepted by ``quadrature=``; the first is the default.
 QUADRATURES = ("midpoint", "gauss")
-
-#: Sun rays with more samples than this run as a loop (unrolled by 8) instead of straight code.
-_UNROLL_LIMIT = 16
 
 
 def safe_sqrt(x: Float[Array, ...]) -> Float[Array, ...]:
@@ -186,14 +186,10 @@ def gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _sum_samples(n: int, sample, init):
-    """``sum(sample(k) for k in range(n))`` for a pytree-valued ``sample``: straight-line code
-    for short sums (XLA fuses it), a loop unrolled by 8 for long ones."""
-    if n <= _UNROLL_LIMIT:
-        total = init
-        for k in range(n):
-            total = jax.tree.map(jnp.add, total, sample(k))
-        return total
-    return jax.lax.fori_loop(0, n, lambda k, acc: jax.tree.map(jnp.add, acc, sample(k)), init, unroll=8)
+    """``sum(sample(k) for k in range(n))`` for a pytree-valued ``sample``, as a loop unrolled
+    by 4 (on CPU faster than straight-line code, whose size also makes derivatives slow to
+    compile and run)."""
+    return jax.lax.fori_loop(0, n, lambda k, acc: jax.tree.map(jnp.add, acc, sample(k)), init, unroll=min(n, 4))
 
 
 def _altitude(q, R_p):
@@ -417,7 +413,7 @@ def _view_gauss(geometry, length, view_steps, sun_steps, ends_on_ground):
         return scattered_R + (weight * rho_R) * attenuation, scattered_M + (weight * rho_M) * attenuation
 
     zero3 = jnp.zeros_like(beta_R)
-    scattered_R, scattered_M = jax.lax.fori_loop(0, V, view_node, (zero3, zero3), unroll=min(V, 2))
+    scattered_R, scattered_M = jax.lax.fori_loop(0, V, view_node, (zero3, zero3))
     end_R, end_M = line_depths(length, q_at(length))
     return sign * (start_R - end_R), sign * (start_M - end_M), scattered_R, scattered_M
 

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import ray_at_impact, ray_catalogue, tree_isfinite, unit
+from conftest import ray_at_impact, ray_catalogue, tree_allclose, tree_isfinite, unit
 
 import atmos
 from atmos._integrator import phase_function
@@ -354,3 +354,26 @@ def test_forward_mode_matches_central_differences(x64, name, quadrature):
             noise = 1e3 * np.finfo(np.float64).eps * np.max(np.abs(shifted)) / step
             atol = 1e-7 * np.max(np.abs(fd)) + noise
             np.testing.assert_allclose(exact, fd, rtol=1e-6, atol=atol, err_msg=f"{name}: {p.key}[{k}]")
+
+
+@pytest.mark.parametrize("name", list(ray_catalogue()))
+def test_midpoint_hand_written_derivative_equals_autodiff(x64, name):
+    """The midpoint scheme's one-pass derivative (custom_jvp) equals JAX differentiating the
+    loop itself, forward and reverse, for every parameter it carries."""
+    from atmos._integrator import _CARRIED, _integrate, integrate_ray
+    from atmos._render import _params
+
+    atm = atmos.preset("earth", surface_color=[0.1, 0.2, 0.3])
+    params = _params(atm, jnp.float64)
+    carried = {k: params[k] for k in _CARRIED}
+    o, d, s = (jnp.asarray(x) for x in ray_catalogue(atm)[name])
+
+    def hand(c):
+        return integrate_ray({**params, **c}, o, d, s, 16, 8)
+
+    def generic(c):
+        return _integrate({**params, **c}, o, d, s, 16, 8, "midpoint")
+
+    assert tree_allclose(jax.jacfwd(hand)(carried), jax.jacfwd(generic)(carried), rtol=1e-10, atol=1e-300)
+    assert tree_allclose(jax.grad(lambda c: hand(c)[0].sum())(carried),
+                         jax.grad(lambda c: generic(c)[0].sum())(carried), rtol=1e-10, atol=1e-300)
