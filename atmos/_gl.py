@@ -18,8 +18,9 @@ import numpy as np
 from . import _schema
 from ._camera import Camera
 from ._errors import InputError, SceneError
-from ._glsl import MAX_SUN_STEPS, MAX_VIEW_STEPS, generate_shader, with_defines
-from ._render import check_outside_planet, check_steps, check_sun_direction
+from ._glsl import MAX_GAUSS_SUN_STEPS, MAX_SUN_STEPS, MAX_VIEW_STEPS, generate_shader, with_defines
+from ._integrator import QUADRATURES
+from ._render import check_outside_planet, check_quadrature, check_steps, check_sun_direction
 
 __all__ = ["GLUnavailableError", "gl_context", "gl_info", "host_has_fma", "render_glsl", "render_scene_glsl", "render_shadertoy", "camera_uniforms"]
 
@@ -138,6 +139,7 @@ def render_glsl(
     *,
     view_steps: int = 16,
     sun_steps: int = 8,
+    quadrature: str = "midpoint",
     return_transmittance: bool = False,
     directions=None,
     target: str = "glsl",
@@ -148,9 +150,9 @@ def render_glsl(
 
     Parameters
     ----------
-    atmosphere, camera, sun_direction, view_steps, sun_steps, return_transmittance
-        As for :func:`atmos.render`; steps at most 512 (view) and 256 (sun), the shader's
-        loop bounds.
+    atmosphere, camera, sun_direction, view_steps, sun_steps, quadrature, return_transmittance
+        As for :func:`atmos.render`; steps at most 512 (view) and 256 (sun; 64 for gauss),
+        the shader's loop bounds.
     directions
         Optional (height, width, 3) unit view directions (row 0 the top), fed to the shader
         as a float texture instead of the rays it computes from the camera uniforms; the
@@ -175,10 +177,12 @@ def render_glsl(
     import time
 
     view_steps, sun_steps = check_steps(view_steps, sun_steps)
-    if view_steps > MAX_VIEW_STEPS or sun_steps > MAX_SUN_STEPS:
+    quadrature = check_quadrature(quadrature)
+    max_sun = MAX_GAUSS_SUN_STEPS if quadrature == "gauss" else MAX_SUN_STEPS
+    if view_steps > MAX_VIEW_STEPS or sun_steps > max_sun:
         raise SceneError(
             "view_steps" if view_steps > MAX_VIEW_STEPS else "sun_steps",
-            f"the GLSL backend allows at most {MAX_VIEW_STEPS} view and {MAX_SUN_STEPS} sun steps, "
+            f"the GLSL backend allows at most {MAX_VIEW_STEPS} view and {max_sun} sun steps ({quadrature}), "
             f"got {view_steps}×{sun_steps}",
         )
     sun = check_sun_direction(sun_direction)
@@ -208,6 +212,7 @@ def render_glsl(
     _set(program, "u_sun_direction", np.asarray(sun32, dtype=np.float32))
     _set(program, "u_view_steps", np.int32(view_steps))
     _set(program, "u_sun_steps", np.int32(sun_steps))
+    _set(program, "u_quadrature", np.int32(QUADRATURES.index(quadrature)))
 
     resources = []
     times = []
@@ -278,7 +283,5 @@ def render_shadertoy(source: str, width: int, height: int, time: float = 0.0) ->
 
 def render_scene_glsl(scene, **kwargs):
     """:func:`render_glsl` of an :class:`atmos.Scene` (keyword arguments are passed on)."""
-    if scene.quadrature != "midpoint":
-        raise SceneError("quadrature", f"the glsl backend implements only midpoint so far, got {scene.quadrature!r}")
-    kwargs = {"view_steps": scene.view_steps, "sun_steps": scene.sun_steps, **kwargs}
+    kwargs = {"view_steps": scene.view_steps, "sun_steps": scene.sun_steps, "quadrature": scene.quadrature, **kwargs}
     return render_glsl(scene.atmosphere, scene.camera, scene.sun_direction, **kwargs)

@@ -52,12 +52,14 @@ import numpy as np
 
 from . import _schema
 from ._atmosphere import Atmosphere, preset  # noqa: F401 (preset: the doctest)
+from ._integrator import QUADRATURES
 
 __all__ = [
     "TARGETS",
     "CAMERA_UNIFORMS",
     "MAX_VIEW_STEPS",
     "MAX_SUN_STEPS",
+    "MAX_GAUSS_SUN_STEPS",
     "generate_shader",
     "parameter_uniforms",
     "uniform_names",
@@ -70,9 +72,11 @@ __all__ = [
 #: Export targets, in the order of ``atmos export --target``.
 TARGETS = ("glsl", "webgl", "shadertoy")
 
-#: Compile-time loop bounds (the step counts are uniforms up to these).
+#: Compile-time loop bounds (the step counts are uniforms up to these; the gauss quadrature
+#: keeps its sun-ray nodes in an array of MAX_GAUSS_SUN_STEPS).
 MAX_VIEW_STEPS = 512
 MAX_SUN_STEPS = 256
+MAX_GAUSS_SUN_STEPS = 64
 
 #: Camera, sun and step uniforms of the ``glsl`` and ``webgl`` targets: (type, name, meaning).
 CAMERA_UNIFORMS: tuple[tuple[str, str, str], ...] = (
@@ -83,8 +87,9 @@ CAMERA_UNIFORMS: tuple[tuple[str, str, str], ...] = (
     ("float", "u_tan_half_fov", "tan(vertical field of view / 2)"),
     ("vec2", "u_resolution", "viewport size in pixels (width, height)"),
     ("vec3", "u_sun_direction", "unit direction towards the sun"),
-    ("int", "u_view_steps", f"midpoint cells on each view ray, 1 to {MAX_VIEW_STEPS}"),
-    ("int", "u_sun_steps", f"midpoint cells on each sun ray, 1 to {MAX_SUN_STEPS}"),
+    ("int", "u_view_steps", f"samples on each view ray, 1 to {MAX_VIEW_STEPS}"),
+    ("int", "u_sun_steps", f"samples on each sun ray, 1 to {MAX_SUN_STEPS} ({MAX_GAUSS_SUN_STEPS} for gauss)"),
+    ("int", "u_quadrature", " or ".join(f"{i}: {name}" for i, name in enumerate(QUADRATURES))),
 )
 
 _VERSION = {"glsl": "#version 330 core", "webgl": "#version 300 es"}
@@ -293,8 +298,8 @@ vec3 camera_ray() {{
 
 void main() {{
   vec3 transmittance;
-  vec3 radiance = integrate_ray(atmosphere_parameters(), u_camera_position, camera_ray(), u_sun_direction,
-                                u_view_steps, u_sun_steps, transmittance);
+  vec3 radiance = integrate_ray_with(u_quadrature, atmosphere_parameters(), u_camera_position, camera_ray(),
+                                     u_sun_direction, u_view_steps, u_sun_steps, transmittance);
   frag_color = vec4(radiance, (transmittance.r + transmittance.g + transmittance.b) / 3.0);
   frag_transmittance = vec4(transmittance, 1.0);
 }}
@@ -391,7 +396,8 @@ def generate_shader(target: str = "glsl", atmosphere: Atmosphere | None = None, 
             version += "\nprecision highp float;\nprecision highp int;\nprecision highp sampler2D;"
         parts.append(version + "\n")
     parts.append(_header(target, baked))
-    parts.append(f"\n#define MAX_VIEW_STEPS {MAX_VIEW_STEPS}\n#define MAX_SUN_STEPS {MAX_SUN_STEPS}\n\n")
+    parts.append(f"\n#define MAX_VIEW_STEPS {MAX_VIEW_STEPS}\n#define MAX_SUN_STEPS {MAX_SUN_STEPS}\n"
+                 f"#define MAX_GAUSS_SUN_STEPS {MAX_GAUSS_SUN_STEPS}\n\n")
     parts.append(_parameter_block(atmosphere, baked))
     parts.append("\n" + library_source())
     parts.append(_shadertoy_main(atmosphere) if target == "shadertoy" else _camera_main())

@@ -21,10 +21,13 @@ c. **Noise coverage.** ``sunset_ground`` plus Gaussian noise of σ = 1% of the m
    pulls (value − truth)/σ (ideal 1). These fits use ``reflect_g=False``: they start at the
    truth, where the mirrored-g restart can only confirm the first solve and would more
    than double the time.
-d. **Model-mismatch bias.** The same three scenes at 64×64, rendered from the truth at
-   256×64 steps, fitted from the truth at 16×8 and at 64×32 steps (``reflect_g=False``, as
-   in c, and ``max_steps=400``: in the K_M–H_M valley of the disc view LM can crawl for
-   more than the default 100 steps): the relative bias value/truth − 1 of each parameter.
+d. **Model-mismatch bias.** The same three scenes at 64×64, rendered from the truth by a
+   different, converged renderer — the midpoint scheme at 1024×512 steps (float64; p99 error
+   ~2e-4) — and fitted from the truth with each quadrature at the step counts of
+   ``MISMATCH_FITS`` (``reflect_g=False``, as in c, and ``max_steps=400``: in the K_M–H_M
+   valley of the disc view LM can crawl for more than the default 100 steps): the relative
+   bias value/truth − 1 of each parameter. This is the error a fit of a real image inherits
+   from the renderer's quadrature.
 
     python benchmarks/fit_speed.py [--starts 30 --noise-fits 50] [--smoke]
 
@@ -166,24 +169,30 @@ def part_c(fits: int) -> None:
     print()
 
 
+#: (quadrature, view_steps, sun_steps) of the model in part d.
+MISMATCH_FITS = (("midpoint", 16, 8), ("midpoint", 64, 32), ("gauss", 12, 6), ("gauss", 16, 8))
+MISMATCH_TARGET = ("midpoint", 1024, 512)
+
+
 def part_d(size: int | None) -> None:
-    print("## d. model-mismatch bias: targets rendered from the truth at 256×64 steps (float64), fitted from the")
-    print("##    truth at 16×8 and 64×32 (reflect_g=False, max_steps=400); relative bias value/truth − 1")
-    print(f"{'target':<16} {'quadrature':>10} " + " ".join(f"{k:>10}" for k in FIVE)
+    quadrature, view, sun = MISMATCH_TARGET
+    print(f"## d. model-mismatch bias: targets rendered from the truth by {quadrature} {view}×{sun} (float64),")
+    print("##    fitted from the truth (reflect_g=False, max_steps=400); relative bias value/truth − 1")
+    print(f"{'target':<16} {'model':>14} " + " ".join(f"{k:>10}" for k in FIVE)
           + f" {'max |bias|':>10} {'LM steps':>8} {'s':>6}")
     for name in SCENES:
         _, scene, truth = load(name)
         camera = scene.camera if size is None else scene.camera.resized(size, size)
-        target = render64(scene, truth, camera, 256, 64)
-        for view_steps, sun_steps in ((16, 8), (64, 32)):
-            result, wall = timed_fit(target, camera, scene.sun_direction, truth, view_steps=view_steps,
-                                     sun_steps=sun_steps, reflect_g=False, max_steps=400)
+        target = render64(scene.replace(quadrature=quadrature), truth, camera, view, sun)
+        for model in MISMATCH_FITS:
+            result, wall = timed_fit(target, camera, scene.sun_direction, truth, quadrature=model[0],
+                                     view_steps=model[1], sun_steps=model[2], reflect_g=False, max_steps=400)
             bias = [float(getattr(result.atmosphere, k)) / float(getattr(truth, k)) - 1 for k in FIVE]
             flag = "" if result.success else "  (not converged)"
-            print(f"{name:<16} {f'{view_steps}×{sun_steps}':>10} " + " ".join(f"{b:>+10.2e}" for b in bias)
+            print(f"{name:<16} {f'{model[0]} {model[1]}×{model[2]}':>14} " + " ".join(f"{b:>+10.2e}" for b in bias)
                   + f" {max(map(abs, bias)):>10.2e} {result.steps:>8} {wall:>6.1f}{flag}")
     print(f"# camera {'as committed (64×64)' if size is None else f'{size}×{size}'}; "
-          "s: wall time of the fit (the first 64×32 fit compiles)")
+          "s: wall time of the fit (the first fit of each model compiles)")
     print()
 
 

@@ -343,3 +343,18 @@ def test_cli_render_backend_glsl_writes_the_same_exr(gl, tmp_path, capsys):
     assert scene_a.to_dict() == scene_b.to_dict() == atmos.load_scene(scene_path).to_dict()
     assert image.shape == reference.shape == (64, 64, 3)
     assert np.percentile(relative_difference(image, reference), 99) <= 1e-3
+
+
+@pytest.mark.parametrize("name", list(parity_scenes()))
+def test_glsl_gauss_quadrature_matches_jax(gl, name):
+    """The shader's gauss quadrature (u_quadrature = 1; Gauss–Legendre nodes by Newton's method
+    in the shader, from numpy in Python) agrees with JAX's to the same p99 as the midpoint scheme."""
+    scene = parity_scenes()[name].replace(quadrature="gauss")
+    radiance, transmittance = (np.asarray(a) for a in scene.render(return_transmittance=True))
+    _, directions = camera_rays(scene.camera)
+    got, got_transmittance = gl.render_scene_glsl(scene, directions=np.asarray(directions), return_transmittance=True)
+    rel = relative_difference(got, radiance)
+    p99 = float(np.percentile(rel, 99))
+    print(f"{name} gauss: p99 {p99:.2e}, max {rel.max():.2e}, |ΔT| max {np.abs(got_transmittance - transmittance).max():.2e}")
+    assert p99 <= RELATIVE_P99
+    assert np.percentile(np.abs(got_transmittance - transmittance).max(axis=-1), 99.9) <= 1e-4

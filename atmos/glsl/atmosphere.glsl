@@ -91,6 +91,7 @@ float dot3(vec3 a, vec3 b) { return mad(a.z, b.z, mad(a.y, b.y, a.x * b.x)); }
 // 4 pi, to double precision: the Python code multiplies float32 values by the Python float
 // 4.0 * math.pi = 12.566370614359172, which is rounded to this float32.
 const float FOUR_PI = 12.566370614359172;
+const float PI = 3.141592653589793;
 
 /*
  * Phase function
@@ -346,4 +347,220 @@ vec3 integrate_ray(AtmosphereParameters atmosphere, vec3 origin, vec3 direction,
   vec3 surface = hit_planet ? atmosphere.surface_color * view_transmittance : vec3(0.0);
   transmittance = hit_planet ? vec3(0.0) : view_transmittance;
   return in_scattered + surface;
+}
+
+/*
+ * The "gauss" quadrature (_integrator._view_gauss and its helpers)
+ * ================================================================
+ *
+ * The same integrals with the shadow boundary found in closed form, Gauss-Legendre nodes
+ * on the lit pieces of the view segment, and optical depths as line integrals in the
+ * variable w where the height above the line's closest approach p is exactly H w^2 (see
+ * the Python module docstring, items 1-3).
+ *
+ * Gauss-Legendre nodes. Python takes them from numpy (leggauss, float64); here node k of n
+ * is found by Newton's method on the Legendre polynomial P_n from the classical first
+ * guess cos(pi (k + 3/4) / (n + 1/2)), which converges to float32 precision in a few
+ * steps; the weight is 2 / ((1 - x^2) P_n'(x)^2). Nodes are returned in increasing order,
+ * as numpy's.
+ */
+#ifndef MAX_GAUSS_SUN_STEPS
+#define MAX_GAUSS_SUN_STEPS 64
+#endif
+
+void gauss_legendre_node(int n, int k, out float node, out float weight) {
+  // Node n - 1 - k of the decreasing cosines is node k of the increasing order.
+  float x = cos(PI * (float(n - 1 - k) + 0.75) / (float(n) + 0.5));
+  float derivative = 1.0;
+  for (int iteration = 0; iteration < 6; ++iteration) {
+    // P_n(x) and P_{n-1}(x) by the three-term recurrence.
+    float p0 = 1.0, p1 = x;
+    for (int j = 2; j <= MAX_VIEW_STEPS; ++j) {
+      if (j > n) break;
+      float p2 = (float(2 * j - 1) * x * p1 - float(j - 1) * p0) / float(j);
+      p0 = p1;
+      p1 = p2;
+    }
+    derivative = float(n) * (x * p1 - p0) / (x * x - 1.0);
+    x -= p1 / derivative;
+  }
+  node = x;
+  weight = 2.0 / ((1.0 - x * x) * derivative * derivative);
+}
+
+// The sun-ray (and view-line) nodes, computed once per ray for all its line integrals.
+float g_line_nodes[MAX_GAUSS_SUN_STEPS];
+float g_line_weights[MAX_GAUSS_SUN_STEPS];
+
+const float Z_SCALE = 0.5;
+
+float to_z(float w) {
+  float kw = Z_SCALE * w;
+  return kw / sqrt(1.0 + kw * kw);
+}
+
+/*
+ * Density length with scale height H from a point with q = r^2 - R_p^2 to the top of the
+ * atmosphere along a direction with b = x.u (_integrator._line_depth_gauss). Along the
+ * line r(w) = p + H w^2 with p its closest approach to the centre; the nodes are spread in
+ * z = k (w - c) / sqrt(1 + k^2 (w - c)^2), k = 1/2, about the interval's densest point c.
+ */
+float line_depth_gauss(float q, float b, float H, float R_p, float R_a, int steps) {
+  float r = R_p + altitude(q, R_p);
+  float p2_minus = q - b * b;  // p^2 - R_p^2
+  float p = sqrt(max(R_p * R_p + p2_minus, 0.0));
+  float p_altitude = p2_minus / (p + R_p);
+  float w_lo = max(b / sqrt(H * (r + p)), -4.0);
+  float w_hi = min(sqrt(max((R_a - R_p - p_altitude) / H, 0.0)), sqrt(max(w_lo, 0.0) * max(w_lo, 0.0) + 16.0));
+  w_hi = max(w_hi, w_lo);
+  float c = clamp(0.0, w_lo, w_hi);
+  float z_lo = to_z(w_lo - c), z_hi = to_z(w_hi - c);
+  float centre = 0.5 * (z_hi + z_lo), half_width = 0.5 * (z_hi - z_lo);
+  float total = 0.0;
+  for (int k = 0; k < MAX_GAUSS_SUN_STEPS; ++k) {
+    if (k >= steps) break;
+    float z = centre + half_width * g_line_nodes[k];
+    float inv = inversesqrt(1.0 - z * z);  // sqrt(1 + k^2 (w - c)^2)
+    float w = c + z * inv / Z_SCALE;
+    float height_above_p = H * w * w;
+    float r_w = p + height_above_p;
+    float dt_dz = (2.0 * H * r_w) * inversesqrt(H * (p + r_w)) * (inv * inv * inv / Z_SCALE);
+    total += g_line_weights[k] * exp(-(p_altitude + height_above_p) / H) * dt_dz;
+  }
+  return half_width * total;
+}
+
+/*
+ * The stretch [t_a, t_b] of the view segment from x_0 in the planet's shadow, (L, L) when
+ * there is none (_integrator._shadow_interval): inside the cylinder
+ * f(t) = A t^2 + 2 B t + C < 0, A = 1 - mu^2, B = x_0.d - mu x_0.s, C = q_0 - (x_0.s)^2, on
+ * its night side x.s = x_0.s + mu t < 0.
+ */
+void shadow_interval(float b0, float q0, float b_sun0, float mu, float R_p, float L, out float t_a, out float t_b) {
+  float A = 1.0 - mu * mu;
+  float B = b0 - mu * b_sun0;
+  float C = q0 - b_sun0 * b_sun0;
+  float disc = B * B - A * C;
+  bool crosses = disc > 0.0 && A > 1e-6;
+  float root = sqrt(max(disc, 0.0));
+  float q = -(B + (B < 0.0 ? -root : root));
+  float t1 = crosses ? q / A : 0.0;
+  float t2 = q != 0.0 ? C / q : 0.0;
+  float lo = min(t1, t2), hi = max(t1, t2);
+  float t_cross = mu != 0.0 ? -b_sun0 / mu : 0.0;
+  if (mu < 0.0) lo = max(lo, t_cross);
+  if (mu > 0.0) hi = min(hi, t_cross);
+  bool night = mu == 0.0 ? b_sun0 < 0.0 : true;
+  lo = clamp(lo, 0.0, L);
+  hi = clamp(hi, 0.0, L);
+  bool shadowed = crosses && night && hi > lo;
+  t_a = shadowed ? lo : L;
+  t_b = shadowed ? hi : L;
+}
+
+vec3 integrate_ray_gauss(AtmosphereParameters atmosphere, vec3 origin, vec3 direction, vec3 sun,
+                         int view_steps, int sun_steps, out vec3 transmittance) {
+  view_steps = clamp(view_steps, 1, MAX_VIEW_STEPS);
+  sun_steps = clamp(sun_steps, 1, MAX_GAUSS_SUN_STEPS);
+  float R_p = atmosphere.planet_radius;
+  float R_a = atmosphere.atmosphere_radius;
+  float H_R = atmosphere.H_R;
+  float H_M = atmosphere.H_M;
+
+  // The view segment and x_0, as in integrate_ray.
+  float b = dot3(origin, direction);
+  float t_in, t_out;
+  bool hit_atmosphere = ray_sphere(b, norm2_minus_square(origin, R_a), t_in, t_out);
+  hit_atmosphere = hit_atmosphere && t_out > 0.0;
+  float t_ground, t_ground_far;
+  bool hit_planet = ray_sphere(b, norm2_minus_square(origin, R_p), t_ground, t_ground_far);
+  hit_planet = hit_atmosphere && hit_planet && t_ground > 0.0;
+  if (!hit_atmosphere) {
+    transmittance = vec3(1.0);
+    return vec3(0.0);
+  }
+  float t_near = max(t_in, 0.0);
+  float t_end = hit_planet ? t_ground : t_out;
+  float L = t_end - t_near;
+  vec3 x0 = origin + t_near * direction;
+  float b0 = dot3(x0, direction);
+  float q0 = norm2_minus_square(x0, R_p);
+  float mu = dot3(direction, sun);
+  float b_sun0 = dot3(x0, sun);
+
+  vec3 lambda2 = atmosphere.wavelengths * atmosphere.wavelengths;
+  vec3 K_R = atmosphere.K_R / (lambda2 * lambda2);
+  float K_M = atmosphere.K_M;
+  vec3 beta_R = FOUR_PI * K_R;
+  float beta_M = FOUR_PI * K_M;
+
+  for (int k = 0; k < MAX_GAUSS_SUN_STEPS; ++k) {
+    if (k >= sun_steps) break;
+    gauss_legendre_node(sun_steps, k, g_line_nodes[k], g_line_weights[k]);
+  }
+
+  // The view nodes, shared between the lit pieces before and after the shadow in
+  // proportion to their lengths (at least one each when both exist).
+  float t_a, t_b;
+  shadow_interval(b0, q0, b_sun0, mu, R_p, L, t_a, t_b);
+  float lit_before = t_a, lit_after = L - t_b;
+  float total_lit = lit_before + lit_after;
+  int share = int(floor(float(view_steps) * (total_lit != 0.0 ? lit_before / total_lit : 0.0) + 0.5));
+  if (view_steps > 1) share = clamp(share, 1, view_steps - 1);
+  int n_before = lit_after > 0.0 ? (lit_before > 0.0 ? share : 0) : view_steps;
+
+  // View density lengths from x_0 as differences of line depths, towards the camera for
+  // rays that end on the ground (so the line never dips below it), away from it otherwise.
+  float sign_line = hit_planet ? -1.0 : 1.0;
+  float start_R = line_depth_gauss(q0, sign_line * b0, H_R, R_p, R_a, sun_steps);
+  float start_M = line_depth_gauss(q0, sign_line * b0, H_M, R_p, R_a, sun_steps);
+
+  vec3 scattered_R = vec3(0.0);
+  vec3 scattered_M = vec3(0.0);
+  for (int i = 0; i < MAX_VIEW_STEPS; ++i) {
+    if (i >= view_steps) break;
+    bool after = i >= n_before;
+    int k = after ? i - n_before : i;
+    int n = after ? view_steps - n_before : n_before;
+    float start = after ? t_b : 0.0;
+    float half_length = 0.5 * (after ? lit_after : lit_before);
+    float node, weight;
+    gauss_legendre_node(n, k, node, weight);
+    float t = start + half_length * (1.0 + node);
+    weight *= half_length;
+    float q = q0 + t * (2.0 * b0 + t);
+    float h = altitude(q, R_p);
+    float rho_R = exp(-h / H_R);
+    float rho_M = exp(-h / H_M);
+    float b_sun = b_sun0 + t * mu;
+    if (b_sun < 0.0 && b_sun * b_sun > q) continue;  // in the planet's shadow
+    float sun_R = line_depth_gauss(q, b_sun, H_R, R_p, R_a, sun_steps);
+    float sun_M = line_depth_gauss(q, b_sun, H_M, R_p, R_a, sun_steps);
+    float b_line = sign_line * (b0 + t);
+    float view_R = sign_line * (start_R - line_depth_gauss(q, b_line, H_R, R_p, R_a, sun_steps));
+    float view_M = sign_line * (start_M - line_depth_gauss(q, b_line, H_M, R_p, R_a, sun_steps));
+    vec3 attenuation = exp(-(beta_R * (view_R + sun_R) + beta_M * (view_M + sun_M)));
+    scattered_R += (weight * rho_R) * attenuation;
+    scattered_M += (weight * rho_M) * attenuation;
+  }
+  float q_end = q0 + L * (2.0 * b0 + L);
+  float depth_R = sign_line * (start_R - line_depth_gauss(q_end, sign_line * (b0 + L), H_R, R_p, R_a, sun_steps));
+  float depth_M = sign_line * (start_M - line_depth_gauss(q_end, sign_line * (b0 + L), H_M, R_p, R_a, sun_steps));
+
+  vec3 in_scattered = atmosphere.sun_intensity *
+      (K_R * phase_function(mu, 0.0) * scattered_R + K_M * phase_function(mu, atmosphere.g) * scattered_M);
+  vec3 view_transmittance = exp(-(beta_R * depth_R + beta_M * depth_M));
+  vec3 surface = hit_planet ? atmosphere.surface_color * view_transmittance : vec3(0.0);
+  transmittance = hit_planet ? vec3(0.0) : view_transmittance;
+  return in_scattered + surface;
+}
+
+/*
+ * integrate_ray with the quadrature chosen at run time: 0 midpoint, 1 gauss (the order of
+ * atmos.QUADRATURES).
+ */
+vec3 integrate_ray_with(int quadrature, AtmosphereParameters atmosphere, vec3 origin, vec3 direction, vec3 sun,
+                        int view_steps, int sun_steps, out vec3 transmittance) {
+  if (quadrature == 1) return integrate_ray_gauss(atmosphere, origin, direction, sun, view_steps, sun_steps, transmittance);
+  return integrate_ray(atmosphere, origin, direction, sun, view_steps, sun_steps, transmittance);
 }
