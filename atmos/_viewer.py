@@ -11,7 +11,7 @@
     The controls' specification, one entry per :data:`atmos.PARAMETERS` row.
 ``/params.json``
     ``{"atmosphere": Atmosphere.to_dict(), ...}`` plus ``camera``, ``sun_direction``,
-    ``view_steps`` and ``sun_steps`` when the file is a scene.
+    ``view_steps``, ``sun_steps`` and ``quadrature`` when the file is a scene.
 
 Anything else is 404 (there is no file system behind the paths: no listing, no traversal);
 only GET and HEAD are answered, request lines are bounded and connections time out; nothing
@@ -31,6 +31,7 @@ from importlib import resources
 from urllib.parse import urlsplit
 
 from ._errors import InputError
+from ._integrator import QUADRATURES
 
 __all__ = ["HOST", "STATIC_FILES", "ViewerServer", "view_data", "schema_spec", "serve"]
 
@@ -90,7 +91,8 @@ def view_data(path: str | os.PathLike) -> dict:
     if isinstance(data, dict) and "camera" in data:
         scene = Scene.from_dict(data)
         out = scene.to_dict()
-        return {key: out[key] for key in ("atmosphere", "camera", "sun_direction", "view_steps", "sun_steps")}
+        return {key: out[key] for key in ("atmosphere", "camera", "sun_direction", "view_steps", "sun_steps",
+                                          "quadrature")}
     return {"atmosphere": load_atmosphere(path).to_dict()}
 
 
@@ -102,6 +104,8 @@ def _documents(params: dict) -> dict[str, tuple[bytes, str]]:
     docs["/"] = docs["/index.html"]
     docs["/shader.frag"] = (generate_shader("webgl").encode("utf-8"), "text/plain; charset=utf-8")
     docs["/schema.json"] = (json.dumps(schema_spec(), ensure_ascii=False).encode("utf-8"), "application/json")
+    # The quadrature names in the shader's u_quadrature order (the viewer's select lists them).
+    params = {**params, "quadratures": list(QUADRATURES)}
     docs["/params.json"] = (json.dumps(params, ensure_ascii=False).encode("utf-8"), "application/json")
     return docs
 

@@ -165,18 +165,21 @@ def test_changing_a_control_changes_the_pixels(browser, server):
     page.close()
 
 
-def test_float_readback_matches_jax(browser, server):
-    """renderFloat of a 64×36 space view of earth matches atmos.render (float32, 16×8 steps) to p99 ≤ 1e-3."""
+@pytest.mark.parametrize("quadrature", atmos.QUADRATURES)
+def test_float_readback_matches_jax(browser, server, quadrature):
+    """renderFloat of a 64×36 space view of earth matches atmos.render (float32, 16×8 steps, the
+    same quadrature) to p99 ≤ 1e-3."""
     page = open_viewer(browser, server.url)
     earth = atmos.preset("earth")
     scene = atmos.example_scene("space", width=64, height=36, atmosphere=earth)
     page.evaluate("p => window.atmos.setParams(p)", earth.to_dict())
     camera = scene.camera.to_dict()
-    args = {**camera, "sun_direction": [float(v) for v in scene.sun_direction], "view_steps": 16, "sun_steps": 8}
+    args = {**camera, "sun_direction": [float(v) for v in scene.sun_direction], "view_steps": 16, "sun_steps": 8,
+            "quadrature": quadrature}
     values = page.evaluate("async a => Array.from(await window.atmos.renderFloat(a))", args)
     got = np.asarray(values, dtype=np.float32).reshape(36, 64, 4)
     radiance, transmittance = atmos.render(earth, scene.camera, scene.sun_direction, view_steps=16, sun_steps=8,
-                                           return_transmittance=True)
+                                           quadrature=quadrature, return_transmittance=True)
     radiance, transmittance = np.asarray(radiance), np.asarray(transmittance)
     assert radiance.dtype == np.float32
     rel = relative_difference(got[..., :3], radiance)

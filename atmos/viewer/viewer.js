@@ -138,6 +138,7 @@ void main() {
 
     // ---- state -------------------------------------------------------------------------
     const byKey = new Map(schema.map((p) => [p.key, p]));
+    const quadratures = data.quadratures ?? ["midpoint"];  // u_quadrature order
     const params = {};
     for (const p of schema) {
       const v = data.atmosphere[p.key] ?? p.default;
@@ -146,6 +147,7 @@ void main() {
     const radius = (key) => params[key];
     const state = {
       mode: "space", exposure: 1, viewSteps: data.view_steps ?? 16, sunSteps: data.sun_steps ?? 8,
+      quadrature: Math.max(0, quadratures.indexOf(data.quadrature ?? quadratures[0])),
       space: { az: 0, el: 0, dist: 21896 * radius("planet_radius") / 6360, fov: 45 },
       ground: { yaw: Math.PI / 2, pitch: 0.15, alt: 0.5, fov: 70 },
       sunAz: 0, sunEl: 0,
@@ -213,7 +215,7 @@ void main() {
     }
 
     // Pass 1: the generated shader into a target's two RGBA32F attachments.
-    function drawAtmosphere(target, cam, sun, viewSteps, sunSteps) {
+    function drawAtmosphere(target, cam, sun, viewSteps, sunSteps, quadrature = state.quadrature) {
       const basis = cameraBasis(cam);
       gl.useProgram(atmosphereProgram);
       for (const p of schema) {
@@ -224,6 +226,7 @@ void main() {
       setCamera(atmosphereProgram, basis, target.width, target.height, sun);
       gl.uniform1i(atmosphereProgram.loc("u_view_steps"), viewSteps);
       gl.uniform1i(atmosphereProgram.loc("u_sun_steps"), sunSteps);
+      gl.uniform1i(atmosphereProgram.loc("u_quadrature"), quadrature);
       gl.bindFramebuffer(gl.FRAMEBUFFER, target.fb);
       gl.viewport(0, 0, target.width, target.height);
       gl.bindVertexArray(vao);
@@ -350,6 +353,10 @@ void main() {
 
     const mode = $("mode"), sunAz = $("sun_azimuth"), sunEl = $("sun_elevation");
     const exposure = $("exposure"), viewSteps = $("view_steps"), sunSteps = $("sun_steps");
+    const quadrature = $("quadrature");
+    for (const name of quadratures) quadrature.append(new Option(name, name));
+    quadrature.value = quadratures[state.quadrature];
+    quadrature.addEventListener("change", () => { state.quadrature = quadratures.indexOf(quadrature.value); invalidate(); });
     mode.value = state.mode;
     sunAz.value = String(state.sunAz);
     sunEl.value = String(state.sunEl);
@@ -433,7 +440,8 @@ void main() {
       const target = makeTarget(width, height);
       try {
         drawAtmosphere(target, { position: o.position, look_at: o.look_at, up: o.up ?? [0, 0, 1], fov_deg: o.fov_deg ?? 45 },
-          o.sun_direction, o.view_steps ?? 16, o.sun_steps ?? 8);
+          o.sun_direction, o.view_steps ?? 16, o.sun_steps ?? 8,
+          Math.max(0, quadratures.indexOf(o.quadrature ?? quadratures[0])));
         const raw = new Float32Array(width * height * 4);
         gl.readBuffer(gl.COLOR_ATTACHMENT0);
         gl.readPixels(0, 0, width, height, gl.RGBA, gl.FLOAT, raw);
@@ -458,7 +466,7 @@ void main() {
         gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, pixel);
       }
       return { fps: frames * 1000 / (performance.now() - t0), width: canvas.width, height: canvas.height,
-        view_steps: state.viewSteps, sun_steps: state.sunSteps };
+        view_steps: state.viewSteps, sun_steps: state.sunSteps, quadrature: quadratures[state.quadrature] };
     }
     function save() {
       const blob = new Blob([JSON.stringify(getParams(), null, 2) + "\n"], { type: "application/json" });
