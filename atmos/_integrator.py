@@ -27,8 +27,8 @@ Two quadratures (``quadrature=``):
 segment, ``sun_steps`` equal cells on each sun ray, one sample at each cell's midpoint.
 
 ``"gauss"`` — the same integrals with the three places where midpoint sums lose accuracy
-handled exactly or spectrally (p99 error 2e-4 at 12×6 and 16×8 against 6% for midpoint 16×8,
-``benchmarks/accuracy.py``):
+handled exactly or spectrally (``benchmarks/accuracy.py``: p99 error 2e-3 at 10×5, 1e-4 at
+12×6 and 2e-5 at 16×8, against 9% for midpoint sums at 16×8):
 
 1. *The shadow boundary.* The planet's shadow is the half-cylinder
    :math:`|x|^2 - (x\cdot s)^2 < R_p^2,\ x\cdot s < 0`; along the view ray that is a quadratic
@@ -47,11 +47,12 @@ handled exactly or spectrally (p99 error 2e-4 at 12×6 and 16×8 against 6% for 
    :math:`z = kw/\sqrt{1 + k^2w^2}`, :math:`k = 1/2`, about the interval's densest point,
    which follows the Gaussian's peak: 8 nodes give ~1e-4 on any interval. Air beyond
    :math:`|w| = 4` about the peak (densities below :math:`e^{-16}`) is not sampled.
-3. *Sun and view depths from* :math:`D`. The sun depth of a sample is :math:`D` towards the
-   sun; the view depth from :math:`x_0` to a node is a difference of two :math:`D` along the
-   view line, taken towards the camera for rays that end on the ground and away from it
-   otherwise, so that the line never dips below the surface. No running sum, so no error that
-   grows along the ray; each node costs two sun-ray-sized sums instead of one.
+3. *Sun and view depths.* The sun depth of a sample is :math:`D` towards the sun. The view
+   depth to a node is the running sum of the density over the gaps between neighbouring
+   nodes (4-point Gauss–Legendre each: the nodes resolve the density, so the gaps are short),
+   restarted after the shadowed stretch from a difference of two :math:`D` along the view
+   line (taken towards the camera for rays that end on the ground and away from it
+   otherwise, so that the line never dips below the surface).
 
 Every ``sqrt`` and every quantity that could blow up on a branch that ``jnp.where`` later
 discards is computed from safe arguments ("double where"), so values *and* derivatives are
@@ -359,6 +360,10 @@ def _gauss_legendre_table(n_max: int) -> tuple[np.ndarray, np.ndarray]:
     return x, w
 
 
+#: Gauss–Legendre points for the density between neighbouring view nodes.
+_GAP_NODES = 4
+
+
 def _view_gauss(geometry, length, view_steps, sun_steps, ends_on_ground):
     """Density lengths of the whole view segment and the in-scattering integrals, by the
     ``"gauss"`` scheme (module docstring, items 1–3)."""
@@ -367,6 +372,7 @@ def _view_gauss(geometry, length, view_steps, sun_steps, ends_on_ground):
     dtype = length.dtype
     sun_nodes, sun_weights = gauss_legendre(sun_steps)
     table_x, table_w = (jnp.asarray(a, dtype) for a in _gauss_legendre_table(V))
+    gap_x, gap_w = (jnp.asarray(a, dtype) for a in gauss_legendre(_GAP_NODES))
 
     t_a, t_b = _shadow_interval(b0, q0, b_sun0, mu, R_p, length)
     lit_before, lit_after = t_a, length - t_b
@@ -376,22 +382,40 @@ def _view_gauss(geometry, length, view_steps, sun_steps, ends_on_ground):
     # Nodes before the shadow; the rest, V − n_before, come after it.
     n_before = jnp.where(lit_after > 0, jnp.where(lit_before > 0, share, 0), V).astype(jnp.int32)
 
-    # View density lengths from x_0 as differences of line depths to the top of the
-    # atmosphere along a direction whose line never dips below the ground: towards the camera
-    # (−d) for rays that end on the planet, away from it (+d) for the others.
-    sign = jnp.where(ends_on_ground, -1.0, 1.0).astype(dtype)
-
-    def line_depths(t, q):
-        b_line = sign * (b0 + t)  # x·(±d)
-        return tuple(_line_depth_gauss(q, b_line, hit_atmosphere, H, R_p, R_a, sun_nodes, sun_weights) for H in (H_R, H_M))
-
     def q_at(t):
         return q0 + t * (2.0 * b0 + t)
 
-    start_R, start_M = line_depths(0.0, q0)
+    def log_densities(t):
+        h = _altitude(q_at(t), R_p)
+        return -h / H_R, -h / H_M
+
+    def gap(a, b):
+        """Density lengths from a to b on the view ray, by _GAP_NODES-point Gauss–Legendre
+        (the gaps between neighbouring nodes are short: the nodes resolve the density)."""
+        def sample(k):
+            ln_R, ln_M = log_densities(0.5 * (a + b) + 0.5 * (b - a) * gap_x[k])
+            return gap_w[k] * jnp.exp(ln_R), gap_w[k] * jnp.exp(ln_M)
+
+        zero = jnp.zeros_like(length)
+        total_R, total_M = _sum_samples(_GAP_NODES, sample, (zero, zero))
+        return 0.5 * (b - a) * total_R, 0.5 * (b - a) * total_M
+
+    # Across the shadowed stretch, which may be long and dip into dense air, the view density
+    # lengths come from differences of line depths to the top of the atmosphere, along a
+    # direction whose line never dips below the ground: towards the camera (−d) for rays
+    # that end on the planet, away from it otherwise. depth(t) = ±(D(x_0) − D(x(t))).
+    sign = jnp.where(ends_on_ground, -1.0, 1.0).astype(dtype)
+
+    def line_depths(t):
+        return [_line_depth_gauss(q_at(t), sign * (b0 + t), hit_atmosphere, H, R_p, R_a, sun_nodes, sun_weights)
+                for H in (H_R, H_M)]
+
+    start, before_shadow, after_shadow = line_depths(0.0), line_depths(t_a), line_depths(t_b)
+    depth_at_t_b = [sign * (a - b) for a, b in zip(start, after_shadow)]
+    shadow_R, shadow_M = (sign * (a - b) for a, b in zip(before_shadow, after_shadow))
 
     def view_node(i, carry):
-        scattered_R, scattered_M = carry
+        t_prev, depth_R, depth_M, scattered_R, scattered_M = carry
         after = i >= n_before
         k = jnp.where(after, i - n_before, i)
         n = jnp.where(after, V - n_before, n_before)
@@ -399,6 +423,12 @@ def _view_gauss(geometry, length, view_steps, sun_steps, ends_on_ground):
         half = 0.5 * jnp.where(after, lit_after, lit_before)
         t = start + half * (1.0 + table_x[n, k])
         weight = half * table_w[n, k]
+        # View density lengths: the running sum over the gaps between nodes; the first node
+        # after the shadow starts again from the line-depth value at t_b.
+        crossing = i == n_before
+        gap_R, gap_M = gap(jnp.where(crossing, t_b, t_prev), t)
+        depth_R = jnp.where(crossing, depth_at_t_b[0], depth_R) + gap_R
+        depth_M = jnp.where(crossing, depth_at_t_b[1], depth_M) + gap_M
         q = q_at(t)
         h = _altitude(q, R_p)
         rho_R, rho_M = jnp.exp(-h / H_R), jnp.exp(-h / H_M)
@@ -406,16 +436,19 @@ def _view_gauss(geometry, length, view_steps, sun_steps, ends_on_ground):
         lit = hit_atmosphere & _sunlit(q, b_sun)
         sun_R = _line_depth_gauss(q, b_sun, lit, H_R, R_p, R_a, sun_nodes, sun_weights)
         sun_M = _line_depth_gauss(q, b_sun, lit, H_M, R_p, R_a, sun_nodes, sun_weights)
-        line_R, line_M = line_depths(t, q)
-        view_R, view_M = sign * (start_R - line_R), sign * (start_M - line_M)
-        tau = beta_R * (view_R + sun_R) + beta_M * (view_M + sun_M)
+        tau = beta_R * (depth_R + sun_R) + beta_M * (depth_M + sun_M)
         attenuation = jnp.where(lit, jnp.exp(-tau), 0.0)  # (3,)
-        return scattered_R + (weight * rho_R) * attenuation, scattered_M + (weight * rho_M) * attenuation
+        return (t, depth_R, depth_M,
+                scattered_R + (weight * rho_R) * attenuation, scattered_M + (weight * rho_M) * attenuation)
 
-    zero3 = jnp.zeros_like(beta_R)
-    scattered_R, scattered_M = jax.lax.fori_loop(0, V, view_node, (zero3, zero3))
-    end_R, end_M = line_depths(length, q_at(length))
-    return sign * (start_R - end_R), sign * (start_M - end_M), scattered_R, scattered_M
+    zero, zero3 = jnp.zeros_like(length), jnp.zeros_like(beta_R)
+    t_last, depth_R, depth_M, scattered_R, scattered_M = jax.lax.fori_loop(
+        0, V, view_node, (zero, zero, zero, zero3, zero3))
+    # The rest of the last piece, and the shadowed stretch if it runs to the end.
+    tail_R, tail_M = gap(t_last, jnp.where(n_before < V, length, t_a))
+    depth_R = depth_R + tail_R + jnp.where(n_before >= V, shadow_R, 0.0)
+    depth_M = depth_M + tail_M + jnp.where(n_before >= V, shadow_M, 0.0)
+    return depth_R, depth_M, scattered_R, scattered_M
 
 
 def integrate_ray(

@@ -458,6 +458,24 @@ void shadow_interval(float b0, float q0, float b_sun0, float mu, float R_p, floa
   t_b = shadowed ? hi : L;
 }
 
+/*
+ * Density lengths (Rayleigh, Mie) from t = a to t = b on the view ray, by 4-point
+ * Gauss-Legendre: the gaps between neighbouring view nodes are short (_integrator._view_gauss,
+ * gap).
+ */
+const float GAP_X[4] = float[4](-0.8611363115940526, -0.33998104358485626, 0.33998104358485626, 0.8611363115940526);
+const float GAP_W[4] = float[4](0.34785484513745385, 0.6521451548625461, 0.6521451548625461, 0.34785484513745385);
+
+vec2 view_gap(float a, float b, float q0, float b0, float R_p, float H_R, float H_M) {
+  vec2 total = vec2(0.0);
+  for (int k = 0; k < 4; ++k) {
+    float t = 0.5 * (a + b) + 0.5 * (b - a) * GAP_X[k];
+    float h = altitude(q0 + t * (2.0 * b0 + t), R_p);
+    total += GAP_W[k] * vec2(exp(-h / H_R), exp(-h / H_M));
+  }
+  return 0.5 * (b - a) * total;
+}
+
 vec3 integrate_ray_gauss(AtmosphereParameters atmosphere, vec3 origin, vec3 direction, vec3 sun,
                          int view_steps, int sun_steps, out vec3 transmittance) {
   view_steps = clamp(view_steps, 1, MAX_VIEW_STEPS);
@@ -509,14 +527,24 @@ vec3 integrate_ray_gauss(AtmosphereParameters atmosphere, vec3 origin, vec3 dire
   if (view_steps > 1) share = clamp(share, 1, view_steps - 1);
   int n_before = lit_after > 0.0 ? (lit_before > 0.0 ? share : 0) : view_steps;
 
-  // View density lengths from x_0 as differences of line depths, towards the camera for
-  // rays that end on the ground (so the line never dips below it), away from it otherwise.
+  // Across the shadowed stretch the view density lengths come from differences of line
+  // depths, towards the camera for rays that end on the ground (so the line never dips
+  // below it), away from it otherwise: depth(t) = sign (D(x_0) - D(x(t))).
   float sign_line = hit_planet ? -1.0 : 1.0;
-  float start_R = line_depth_gauss(q0, sign_line * b0, H_R, R_p, R_a, sun_steps);
-  float start_M = line_depth_gauss(q0, sign_line * b0, H_M, R_p, R_a, sun_steps);
+  float q_a = q0 + t_a * (2.0 * b0 + t_a), q_b = q0 + t_b * (2.0 * b0 + t_b);
+  vec2 line_start = vec2(line_depth_gauss(q0, sign_line * b0, H_R, R_p, R_a, sun_steps),
+                         line_depth_gauss(q0, sign_line * b0, H_M, R_p, R_a, sun_steps));
+  vec2 line_a = vec2(line_depth_gauss(q_a, sign_line * (b0 + t_a), H_R, R_p, R_a, sun_steps),
+                     line_depth_gauss(q_a, sign_line * (b0 + t_a), H_M, R_p, R_a, sun_steps));
+  vec2 line_b = vec2(line_depth_gauss(q_b, sign_line * (b0 + t_b), H_R, R_p, R_a, sun_steps),
+                     line_depth_gauss(q_b, sign_line * (b0 + t_b), H_M, R_p, R_a, sun_steps));
+  vec2 depth_at_t_b = sign_line * (line_start - line_b);
+  vec2 shadow = sign_line * (line_a - line_b);
 
   vec3 scattered_R = vec3(0.0);
   vec3 scattered_M = vec3(0.0);
+  vec2 depth = vec2(0.0);  // Rayleigh, Mie density lengths from x_0 to the current node
+  float t_prev = 0.0;
   for (int i = 0; i < MAX_VIEW_STEPS; ++i) {
     if (i >= view_steps) break;
     bool after = i >= n_before;
@@ -528,6 +556,11 @@ vec3 integrate_ray_gauss(AtmosphereParameters atmosphere, vec3 origin, vec3 dire
     gauss_legendre_node(n, k, node, weight);
     float t = start + half_length * (1.0 + node);
     weight *= half_length;
+    // The running sum over the gaps between nodes; the first node after the shadow starts
+    // again from the line-depth value at t_b.
+    bool crossing = i == n_before;
+    depth = (crossing ? depth_at_t_b : depth) + view_gap(crossing ? t_b : t_prev, t, q0, b0, R_p, H_R, H_M);
+    t_prev = t;
     float q = q0 + t * (2.0 * b0 + t);
     float h = altitude(q, R_p);
     float rho_R = exp(-h / H_R);
@@ -536,16 +569,14 @@ vec3 integrate_ray_gauss(AtmosphereParameters atmosphere, vec3 origin, vec3 dire
     if (b_sun < 0.0 && b_sun * b_sun > q) continue;  // in the planet's shadow
     float sun_R = line_depth_gauss(q, b_sun, H_R, R_p, R_a, sun_steps);
     float sun_M = line_depth_gauss(q, b_sun, H_M, R_p, R_a, sun_steps);
-    float b_line = sign_line * (b0 + t);
-    float view_R = sign_line * (start_R - line_depth_gauss(q, b_line, H_R, R_p, R_a, sun_steps));
-    float view_M = sign_line * (start_M - line_depth_gauss(q, b_line, H_M, R_p, R_a, sun_steps));
-    vec3 attenuation = exp(-(beta_R * (view_R + sun_R) + beta_M * (view_M + sun_M)));
+    vec3 attenuation = exp(-(beta_R * (depth.x + sun_R) + beta_M * (depth.y + sun_M)));
     scattered_R += (weight * rho_R) * attenuation;
     scattered_M += (weight * rho_M) * attenuation;
   }
-  float q_end = q0 + L * (2.0 * b0 + L);
-  float depth_R = sign_line * (start_R - line_depth_gauss(q_end, sign_line * (b0 + L), H_R, R_p, R_a, sun_steps));
-  float depth_M = sign_line * (start_M - line_depth_gauss(q_end, sign_line * (b0 + L), H_M, R_p, R_a, sun_steps));
+  // The rest of the last piece, and the shadowed stretch if it runs to the end.
+  depth += view_gap(t_prev, n_before < view_steps ? L : t_a, q0, b0, R_p, H_R, H_M);
+  if (n_before >= view_steps) depth += shadow;
+  float depth_R = depth.x, depth_M = depth.y;
 
   vec3 in_scattered = atmosphere.sun_intensity *
       (K_R * phase_function(mu, 0.0) * scattered_R + K_M * phase_function(mu, atmosphere.g) * scattered_M);
