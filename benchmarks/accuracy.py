@@ -49,8 +49,7 @@ from atmos._scene import example_scene
 CANDIDATES = (
     ("midpoint", 8, 4), ("midpoint", 16, 8), ("midpoint", 32, 16), ("midpoint", 64, 32), ("midpoint", 128, 64),
     ("midpoint", 512, 128),
-    ("gauss", 8, 4), ("gauss", 8, 6), ("gauss", 10, 6), ("gauss", 12, 6), ("gauss", 16, 6), ("gauss", 16, 8),
-    ("gauss", 32, 8),
+    ("gauss", 8, 4), ("gauss", 10, 4), ("gauss", 10, 5), ("gauss", 12, 6), ("gauss", 16, 8), ("gauss", 32, 16),
 )
 #: The converged reference, and an independent check of it by the other scheme.
 REFERENCE, CHECK = ("gauss", 256, 64), ("midpoint", 4096, 2048)

@@ -3,7 +3,7 @@
 The scene is the reference framing: a 1920×1080 camera at (0, 0, 21 896) km looking at
 the planet's centre, up (0, 1, 0), 45° vertical field of view (the atmosphere's disc is
 about 800 px across, so about a quarter of the pixels meet the atmosphere), sun from
-(1, 0.3, 0.5). For 16×8 and 32×16 (view × sun) steps it reports
+(1, 0.3, 0.5). For each (quadrature, view × sun steps) of ``STEPS`` it reports
 
 * the first call, compilation included (in this process; the first row also pays for
   JAX's start-up), then the median and minimum of ``--repeats`` warm calls, each ended by
@@ -33,7 +33,7 @@ from _machine import cpu_model  # benchmarks/_machine.py
 import atmos
 from atmos._render import DEFAULT_TILE_SIZE
 
-STEPS = ((16, 8), (32, 16))
+STEPS = (("midpoint", 16, 8), ("midpoint", 32, 16), ("gauss", 10, 5), ("gauss", 16, 8))
 
 
 def timed(fn):
@@ -74,8 +74,8 @@ def main() -> None:
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     print(f"# atmos {atmos.__version__} render speed — {cpu_model()}")
     print(f"# nproc {cores}, python {platform.python_version()}, jax {jax.__version__}, "
-          f"backend {jax.default_backend()} ({jax.devices()[0].device_kind}), float32, "
-          f"load average at start {os.getloadavg()[0]:.2f}")
+          f"backend {jax.default_backend()} ({len(jax.devices())} × {jax.devices()[0].device_kind}: render deals "
+          f"its tiles out to all of them), float32, load average at start {os.getloadavg()[0]:.2f}")
     print(f"# {args.width}×{args.height} space view = {n_all:,} rays, {n_hit:,} meet the atmosphere "
           f"({100 * n_hit / n_all:.1f}%, disc ≈ {2 * np.sqrt(n_hit / np.pi):.0f} px across); "
           f"{args.repeats} warm calls each")
@@ -84,12 +84,12 @@ def main() -> None:
     print(f"# render integrates {tiles} tiles × {DEFAULT_TILE_SIZE} = {tiles * DEFAULT_TILE_SIZE:,} rays "
           f"({tiles * DEFAULT_TILE_SIZE / n_hit:.2f}× the hitting rays); camera_rays alone: {1e3 * t_rays:.1f} ms")
     print()
-    header = ("steps", "first call s", "median s", "min s", "Mrays/s all", "Mrays/s hit", "CPU/wall",
+    header = ("quadrature", "steps", "first call s", "median s", "min s", "Mrays/s all", "Mrays/s hit", "CPU/wall",
               "render_rays(hit) s", "tiled s", "share")
     print("| " + " | ".join(header) + " |")
-    print("|" + "|".join("---:" for _ in header) + "|")
-    for view_steps, sun_steps in STEPS:
-        steps = dict(view_steps=view_steps, sun_steps=sun_steps)
+    print("|:---|" + "|".join("---:" for _ in header[1:]) + "|")
+    for quadrature, view_steps, sun_steps in STEPS:
+        steps = dict(view_steps=view_steps, sun_steps=sun_steps, quadrature=quadrature)
 
         def full(steps=steps):
             return atmos.render(atmosphere, camera, sun, **steps)
@@ -109,14 +109,15 @@ def main() -> None:
         rays_median = statistics.median(timed(rays_only)[0] for _ in range(args.repeats))
         timed(rays_tiled)
         tiled_median = statistics.median(timed(rays_tiled)[0] for _ in range(args.repeats))
-        row = (f"{view_steps}×{sun_steps}", f"{first:.2f}", f"{median:.3f}", f"{min(walls):.3f}",
+        row = (quadrature, f"{view_steps}×{sun_steps}", f"{first:.2f}", f"{median:.3f}", f"{min(walls):.3f}",
                f"{n_all / median / 1e6:.2f}", f"{n_hit / median / 1e6:.2f}", f"{cpu_per_wall:.2f}",
                f"{rays_median:.3f}", f"{tiled_median:.3f}", f"{100 * tiled_median / median:.0f}%")
         print("| " + " | ".join(row) + " |")
     print()
     print("# render_rays(hit): one call on exactly the hitting rays, arrays already on the device;")
-    print(f"# tiled: the same rays as render feeds them, {DEFAULT_TILE_SIZE}-ray tiles, the last padded;")
-    print("# share = tiled / median render; the rest is render's own overhead (rays, hit test, copies).")
+    print(f"# tiled: the same rays as render feeds them, {DEFAULT_TILE_SIZE}-ray tiles, the last padded, all on one device;")
+    print("# share = tiled / median render: above 100% where render's spreading over the devices gains more than")
+    print("# its own overhead (rays, hit test, copies) costs.")
 
 
 if __name__ == "__main__":

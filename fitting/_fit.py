@@ -370,6 +370,9 @@ def _solve(target, camera, sun, initial, exposure, *, free, view_steps, sun_step
     # Pad the modelled rays to a power of two (with weight 0) so that targets of similar
     # size share one compiled solver.
     index = np.flatnonzero(modelled)
+    if index.size == 0:
+        raise InputError("initial", "no unmasked pixel's ray meets its atmosphere: there is nothing to fit "
+                         "(camera and atmosphere radii do not belong together?)")
     padded = np.pad(index, (0, ray_bucket(index.size) - index.size), mode="edge")
     sqrt_w = np.sqrt(flat_w[padded])
     sqrt_w[index.size :] = 0.0

@@ -1,0 +1,209 @@
+"""Robustness: property-based fuzzing of the renderer over valid scenes, deterministic output,
+and fits that fail as data, never as NaN.
+
+Each test says in one sentence which promise it checks.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import tree_isfinite
+from hypothesis import HealthCheck, example, given, settings
+from hypothesis import strategies as st
+
+import atmos
+import fitting
+from atmos._integrator import integrate_ray
+from atmos._render import _params
+
+DATA = Path(__file__).resolve().parents[1] / "data_synthetic"
+FIVE = ("K_R", "K_M", "g", "H_R", "H_M")
+
+# -- property-based fuzzing of the integrator -------------------------------------------------
+
+
+def unit_vector(theta: float, phi: float) -> np.ndarray:
+    """A unit vector from spherical angles (theta from +z, phi about z)."""
+    return np.array([math.sin(theta) * math.cos(phi), math.sin(theta) * math.sin(phi), math.cos(theta)])
+
+
+angles = st.tuples(st.floats(0.0, math.pi), st.floats(-math.pi, math.pi))
+
+#: A valid atmosphere: log-uniform scattering constants and heights around the earth preset's,
+#: any planet size, a shell from 1 km to 5 scale-heights-of-Rayleigh and more.
+atmospheres = st.fixed_dictionaries({
+    "planet_radius": st.floats(1.0, 1e4),
+    "shell": st.floats(0.5, 500.0),
+    "K_R": st.floats(-4.0, 2.0),  # log10 of the factor on the preset's value
+    "K_M": st.floats(-4.0, 2.0),
+    "g": st.floats(-0.99, 0.99),
+    "H_R": st.floats(-1.5, 1.5),
+    "H_M": st.floats(-1.5, 1.5),
+})
+
+#: Where the camera sits, as a height above the ground relative to the shell thickness: on
+#: the ground (1e-6), inside the atmosphere, on its top (1) or far out in space.
+heights = st.one_of(st.sampled_from([1e-6, 0.5, 1.0, 1.0 + 1e-7]), st.floats(1e-6, 50.0))
+
+
+def build(spec) -> atmos.Atmosphere:
+    earth = atmos.preset("earth")
+    R_p = spec["planet_radius"]
+    return atmos.Atmosphere(
+        planet_radius=R_p,
+        atmosphere_radius=R_p + spec["shell"],
+        K_R=float(earth.K_R) * 10 ** spec["K_R"],
+        K_M=float(earth.K_M) * 10 ** spec["K_M"],
+        g=spec["g"],
+        H_R=float(earth.H_R) * 10 ** spec["H_R"] * spec["shell"] / 60.0,
+        H_M=float(earth.H_M) * 10 ** spec["H_M"] * spec["shell"] / 60.0,
+        surface_color=[0.1, 0.2, 0.3],
+    )
+
+
+@functools.partial(jax.jit, static_argnames=("quadrature",))
+def radiance_and_jacobian(params, origin, direction, sun, quadrature):
+    """Radiance, transmittance and the Jacobian of the radiance w.r.t. the five fit parameters."""
+
+    def f(x):
+        p = {**params, **dict(zip(FIVE, x))}
+        return integrate_ray(p, origin, direction, sun, 16, 8, quadrature)
+
+    x = jnp.stack([params[k] for k in FIVE])
+    (radiance, transmittance), jac = f(x), jax.jacfwd(lambda y: f(y)[0])(x)
+    return radiance, transmittance, jac
+
+
+def check_ray(atmosphere, origin, direction, sun):
+    for quadrature in atmos.QUADRATURES:
+        params = _params(atmosphere, jnp.float32)
+        o, d, s = (jnp.asarray(v, jnp.float32) for v in (origin, direction, sun))
+        radiance, transmittance, jac = radiance_and_jacobian(params, o, d, s, quadrature)
+        radiance, transmittance = np.asarray(radiance), np.asarray(transmittance)
+        assert np.all(np.isfinite(radiance)) and np.all(radiance >= 0), (quadrature, radiance)
+        assert np.all((transmittance >= 0) & (transmittance <= 1)), (quadrature, transmittance)
+        assert tree_isfinite(jac), (quadrature, jac)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(spec=atmospheres, height=heights, where=angles, view=angles, sun=angles)
+def test_random_valid_scenes_give_finite_non_negative_radiance_and_finite_jacobians(spec, height, where, view, sun):
+    """Any atmosphere within the bounds, any camera outside the planet, any view and sun
+    direction: radiance finite and ≥ 0, transmittance in [0, 1], Jacobian finite (both
+    quadratures, float32)."""
+    atmosphere = build(spec)
+    R_p, R_a = float(atmosphere.planet_radius), float(atmosphere.atmosphere_radius)
+    origin = (R_p + height * (R_a - R_p)) * unit_vector(*where)
+    check_ray(atmosphere, origin, unit_vector(*view), unit_vector(*sun))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(spec=atmospheres, sphere=st.sampled_from(["planet", "atmosphere"]), distance=st.floats(1.0, 10.0),
+       sun=angles)
+@example(spec={"planet_radius": 6360.0, "shell": 60.0, "K_R": 0.0, "K_M": 0.0, "g": 0.76, "H_R": 0.0, "H_M": 0.0},
+         sphere="planet", distance=3.0, sun=(math.pi / 2, 0.0))
+def test_rays_tangent_to_either_sphere(spec, sphere, distance, sun):
+    """A ray whose closest approach is exactly the planet's or the atmosphere's radius (the
+    discriminant is zero up to rounding) stays finite, with finite derivatives."""
+    atmosphere = build(spec)
+    radius = float(getattr(atmosphere, f"{sphere}_radius"))
+    R_a = float(atmosphere.atmosphere_radius)
+    origin = np.array([-distance * R_a, 0.0, radius])
+    check_ray(atmosphere, origin, np.array([1.0, 0.0, 0.0]), unit_vector(*sun))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(spec=atmospheres, along=st.floats(-3.0, 3.0), height=st.floats(0.0, 1.0), tilt=st.floats(-0.5, 0.5))
+def test_samples_on_the_shadow_boundary(spec, along, height, tilt):
+    """Rays that run along or across the shadow cylinder |x|² − (x·s)² = R_p² on the night side
+    (the sun along +x, the ray in the plane z = R_p + a height inside the shell)."""
+    atmosphere = build(spec)
+    R_p, R_a = float(atmosphere.planet_radius), float(atmosphere.atmosphere_radius)
+    z = R_p + height * (R_a - R_p) * 0.999
+    origin = np.array([-along * R_p - 2 * R_a, 0.0, z])
+    direction = np.array([1.0, tilt, 0.0]) / math.hypot(1.0, tilt)
+    check_ray(atmosphere, origin, direction, np.array([1.0, 0.0, 0.0]))
+
+
+# -- deterministic output ---------------------------------------------------------------------
+
+
+def test_the_same_render_gives_bit_identical_exrs(tmp_path):
+    """Rendering one scene twice (the image's tiles dealt out to several CPU devices) writes
+    byte-identical EXR files."""
+    from atmos._cli import main
+
+    scene = atmos.example_scene("space", width=96, height=54)
+    scene.to_json(tmp_path / "scene.json")
+    for name in ("a.exr", "b.exr"):
+        assert main(["render", str(tmp_path / "scene.json"), "-o", str(tmp_path / name)]) == 0
+    assert (tmp_path / "a.exr").read_bytes() == (tmp_path / "b.exr").read_bytes()
+
+
+# -- fits that fail as data -------------------------------------------------------------------
+
+
+def small_scene(size=16):
+    scene = atmos.load_scene(DATA / "sunset_ground.scene.json")
+    return scene.replace(camera=scene.camera.resized(size, size))
+
+
+@pytest.mark.parametrize("kind", ["zeros", "constant", "noise"])
+def test_degenerate_targets_give_finite_results(kind):
+    """All-zero, constant and pure-noise targets: the fit ends (converged or not) with finite
+    parameters and uncertainties that are finite or reported as such, never NaN parameters."""
+    scene = small_scene()
+    rng = np.random.default_rng(0)
+    shape = (scene.camera.height, scene.camera.width, 3)
+    target = {"zeros": np.zeros(shape), "constant": np.full(shape, 0.3),
+              "noise": np.abs(rng.normal(0.1, 0.05, shape))}[kind]
+    result = fitting.fit(target, scene.camera, scene.sun_direction, scene.atmosphere, max_steps=30)
+    values = np.asarray([float(getattr(result.atmosphere, k)) for k in FIVE])
+    assert np.all(np.isfinite(values)) and np.isfinite(result.loss)
+    assert isinstance(result.success, bool) and (result.success or result.message)
+
+
+@pytest.mark.parametrize("start", [{"g": 0.999}, {"g": -0.999}, {"K_M": 1e-9}, {"H_M": 1e-3}, {"H_R": 1e3}])
+def test_starts_at_the_bounds_give_finite_results(start):
+    """Starts at (or next to) the bounds of the reparameterisation still end with finite
+    parameters."""
+    scene = small_scene()
+    target = np.asarray(scene.render())
+    result = fitting.fit(target, scene.camera, scene.sun_direction, scene.atmosphere.replace(**start), max_steps=30)
+    values = np.asarray([float(getattr(result.atmosphere, k)) for k in FIVE])
+    assert np.all(np.isfinite(values)) and np.isfinite(result.loss)
+
+
+def test_cli_reports_a_fit_that_did_not_converge_in_one_line_with_exit_code_1(tmp_path, capsys):
+    """`atmos fit` that runs out of steps exits 1 (not 2, which is bad input) with one line on
+    stderr, and still writes its (finite) result."""
+    from atmos._cli import main
+
+    fitted = tmp_path / "fitted.json"
+    code = main(["fit", str(DATA / "sunset_ground.exr"), "--scene", str(DATA / "sunset_ground.scene.json"),
+                 "--max-steps", "1", "-o", str(fitted), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert err.count("\n") == 1 and "did not converge" in err
+    fitted_atmosphere = atmos.load_atmosphere(fitted)
+    assert all(np.isfinite(float(getattr(fitted_atmosphere, k))) for k in FIVE)
+
+
+def test_cli_fit_whose_atmosphere_no_pixel_sees_is_bad_input(tmp_path, capsys):
+    """Starting a fit of an Earth-sized view from the 10 km `oneil` planet (no pixel's ray meets
+    its atmosphere) is bad input: exit 2, one line naming --initial's field, no output file."""
+    from atmos._cli import main
+
+    fitted = tmp_path / "fitted.json"
+    code = main(["fit", str(DATA / "sunset_ground.exr"), "--scene", str(DATA / "sunset_ground.scene.json"),
+                 "--initial", "oneil", "-o", str(fitted), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "initial" in err
+    assert not fitted.exists()
