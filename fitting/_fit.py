@@ -64,7 +64,7 @@ class FitProblem(eqx.Module):
     sqrt_weights: jax.Array
     view_steps: int = eqx.field(static=True)
     sun_steps: int = eqx.field(static=True)
-    quadrature: str = eqx.field(static=True)
+    quadrature: str = eqx.field(static=True, default="midpoint")
 
 
 def _radiance(problem: FitProblem, u):
