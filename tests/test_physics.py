@@ -156,10 +156,10 @@ def test_night_side_is_dark(x64, quadrature):
 
 
 @pytest.mark.parametrize(("quadrature", "steps", "rtol"), [("midpoint", (4096, 1), 1e-5), ("gauss", (8, 8), 5e-4),
-                                                         ("gauss", (8, 16), 1e-5)])
+                                                         ("gauss", (16, 8), 1e-5)])
 def test_transmittance_through_the_limb_matches_optical_depth(x64, quadrature, steps, rtol):
     """Background transmittance along a limb ray equals exp(−τ) from an independent quadrature
-    (midpoint sums with 4096 cells; the gauss scheme's line depths, 2e-4 off with 8 nodes)."""
+    (midpoint sums with 4096 cells; the gauss scheme with 8 view nodes to 5e-4, with 16 to 1e-5)."""
     atm = atmos.preset("earth")
     R_p, R_a = float(atm.planet_radius), float(atm.atmosphere_radius)
     impact = R_p + 5.0
