@@ -76,12 +76,12 @@ def gl_info() -> dict[str, str]:
     return {k: str(info[k]) for k in ("GL_VENDOR", "GL_RENDERER", "GL_VERSION")}
 
 
-def _program(target: str, ray_texture: bool, exact_fma: bool):
-    key = (target, ray_texture, exact_fma)
+def _program(target: str, ray_texture: bool, exact_fma: bool, quadrature: str = "midpoint"):
+    key = (target, ray_texture, exact_fma, quadrature)
     if key not in _programs:
         if target not in _VERTEX_VERSION:
             raise InputError("target", f"the GL backend renders the glsl and webgl targets, not {target!r}")
-        fragment = generate_shader(target)
+        fragment = with_defines(generate_shader(target), f"ATMOS_QUADRATURE {QUADRATURES.index(quadrature)}")
         if ray_texture:
             fragment = with_defines(fragment, "ATMOS_RAY_TEXTURE")
         if exact_fma:
@@ -198,7 +198,7 @@ def render_glsl(
     elif exact_fma and (target != "glsl" or not fp64):
         raise InputError("exact_fma", f"needs the glsl target and {_FP64} (got {target!r}, "
                          f"{'with' if fp64 else 'without'} the extension)")
-    program, vao = _program(target, directions is not None, bool(exact_fma))
+    program, vao = _program(target, directions is not None, bool(exact_fma), quadrature)
 
     import jax.numpy as jnp
 
@@ -212,7 +212,6 @@ def render_glsl(
     _set(program, "u_sun_direction", np.asarray(sun32, dtype=np.float32))
     _set(program, "u_view_steps", np.int32(view_steps))
     _set(program, "u_sun_steps", np.int32(sun_steps))
-    _set(program, "u_quadrature", np.int32(QUADRATURES.index(quadrature)))
 
     resources = []
     times = []

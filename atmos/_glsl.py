@@ -89,7 +89,6 @@ CAMERA_UNIFORMS: tuple[tuple[str, str, str], ...] = (
     ("vec3", "u_sun_direction", "unit direction towards the sun"),
     ("int", "u_view_steps", f"samples on each view ray, 1 to {MAX_VIEW_STEPS}"),
     ("int", "u_sun_steps", f"samples on each sun ray, 1 to {MAX_SUN_STEPS} ({MAX_GAUSS_SUN_STEPS} for gauss)"),
-    ("int", "u_quadrature", " or ".join(f"{i}: {name}" for i, name in enumerate(QUADRATURES))),
 )
 
 _VERSION = {"glsl": "#version 330 core", "webgl": "#version 300 es"}
@@ -298,7 +297,7 @@ vec3 camera_ray() {{
 
 void main() {{
   vec3 transmittance;
-  vec3 radiance = integrate_ray_with(u_quadrature, atmosphere_parameters(), u_camera_position, camera_ray(),
+  vec3 radiance = integrate_ray_with(ATMOS_QUADRATURE, atmosphere_parameters(), u_camera_position, camera_ray(),
                                      u_sun_direction, u_view_steps, u_sun_steps, transmittance);
   frag_color = vec4(radiance, (transmittance.r + transmittance.g + transmittance.b) / 3.0);
   frag_transmittance = vec4(transmittance, 1.0);
@@ -397,7 +396,11 @@ def generate_shader(target: str = "glsl", atmosphere: Atmosphere | None = None, 
         parts.append(version + "\n")
     parts.append(_header(target, baked))
     parts.append(f"\n#define MAX_VIEW_STEPS {MAX_VIEW_STEPS}\n#define MAX_SUN_STEPS {MAX_SUN_STEPS}\n"
-                 f"#define MAX_GAUSS_SUN_STEPS {MAX_GAUSS_SUN_STEPS}\n\n")
+                 f"#define MAX_GAUSS_SUN_STEPS {MAX_GAUSS_SUN_STEPS}\n"
+                 "// The quadrature, fixed at compile time (a run-time choice costs the midpoint scheme\n"
+                 "// half its speed on llvmpipe): " + ", ".join(f"{i} {q}" for i, q in enumerate(QUADRATURES))
+                 + "; define ATMOS_QUADRATURE before this line to choose.\n"
+                 "#ifndef ATMOS_QUADRATURE\n#define ATMOS_QUADRATURE 0\n#endif\n\n")
     parts.append(_parameter_block(atmosphere, baked))
     parts.append("\n" + library_source())
     parts.append(_shadertoy_main(atmosphere) if target == "shadertoy" else _camera_main())

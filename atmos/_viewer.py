@@ -104,7 +104,7 @@ def _documents(params: dict) -> dict[str, tuple[bytes, str]]:
     docs["/"] = docs["/index.html"]
     docs["/shader.frag"] = (generate_shader("webgl").encode("utf-8"), "text/plain; charset=utf-8")
     docs["/schema.json"] = (json.dumps(schema_spec(), ensure_ascii=False).encode("utf-8"), "application/json")
-    # The quadrature names in the shader's u_quadrature order (the viewer's select lists them).
+    # The quadrature names in the shader's ATMOS_QUADRATURE order (the viewer's select lists them).
     params = {**params, "quadratures": list(QUADRATURES)}
     docs["/params.json"] = (json.dumps(params, ensure_ascii=False).encode("utf-8"), "application/json")
     return docs

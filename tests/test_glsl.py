@@ -347,7 +347,7 @@ def test_cli_render_backend_glsl_writes_the_same_exr(gl, tmp_path, capsys):
 
 @pytest.mark.parametrize("name", list(parity_scenes()))
 def test_glsl_gauss_quadrature_matches_jax(gl, name):
-    """The shader's gauss quadrature (u_quadrature = 1; Gauss–Legendre nodes by Newton's method
+    """The shader's gauss quadrature (ATMOS_QUADRATURE 1; Gauss–Legendre nodes by Newton's method
     in the shader, from numpy in Python) agrees with JAX's to the same p99 as the midpoint scheme."""
     scene = parity_scenes()[name].replace(quadrature="gauss")
     radiance, transmittance = (np.asarray(a) for a in scene.render(return_transmittance=True))

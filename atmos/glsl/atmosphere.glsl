@@ -587,8 +587,10 @@ vec3 integrate_ray_gauss(AtmosphereParameters atmosphere, vec3 origin, vec3 dire
 }
 
 /*
- * integrate_ray with the quadrature chosen at run time: 0 midpoint, 1 gauss (the order of
- * atmos.QUADRATURES).
+ * integrate_ray with the quadrature chosen by its index in atmos.QUADRATURES: 0 midpoint,
+ * 1 gauss. Shaders pass the compile-time constant ATMOS_QUADRATURE, so that the compiler
+ * drops the other scheme (a shader holding both runs the midpoint scheme at half speed on
+ * llvmpipe).
  */
 vec3 integrate_ray_with(int quadrature, AtmosphereParameters atmosphere, vec3 origin, vec3 direction, vec3 sun,
                         int view_steps, int sun_steps, out vec3 transmittance) {

@@ -132,13 +132,23 @@ void main() {
     const gl = canvas.getContext("webgl2", { antialias: false, depth: false, preserveDrawingBuffer: true });
     if (!gl) throw new Error("WebGL2 is not available");
     if (!gl.getExtension("EXT_color_buffer_float")) throw new Error("EXT_color_buffer_float is not available");
-    const atmosphereProgram = link(gl, shaderSource, "atmosphere");
+    // One program per quadrature (ATMOS_QUADRATURE is a compile-time choice), linked on first use.
+    const atmospherePrograms = new Map();
+    function atmosphereProgramFor(quadrature) {
+      if (!atmospherePrograms.has(quadrature)) {
+        const newline = shaderSource.indexOf("\n");
+        const source = shaderSource.slice(0, newline + 1) + `#define ATMOS_QUADRATURE ${quadrature}\n` +
+          shaderSource.slice(newline + 1);
+        atmospherePrograms.set(quadrature, link(gl, source, "atmosphere"));
+      }
+      return atmospherePrograms.get(quadrature);
+    }
     const displayProgram = link(gl, DISPLAY, "display");
     const vao = gl.createVertexArray();
 
     // ---- state -------------------------------------------------------------------------
     const byKey = new Map(schema.map((p) => [p.key, p]));
-    const quadratures = data.quadratures ?? ["midpoint"];  // u_quadrature order
+    const quadratures = data.quadratures ?? ["midpoint"];  // ATMOS_QUADRATURE order
     const params = {};
     for (const p of schema) {
       const v = data.atmosphere[p.key] ?? p.default;
@@ -217,6 +227,7 @@ void main() {
     // Pass 1: the generated shader into a target's two RGBA32F attachments.
     function drawAtmosphere(target, cam, sun, viewSteps, sunSteps, quadrature = state.quadrature) {
       const basis = cameraBasis(cam);
+      const atmosphereProgram = atmosphereProgramFor(quadrature);
       gl.useProgram(atmosphereProgram);
       for (const p of schema) {
         const loc = atmosphereProgram.loc(`u_${p.key}`);
@@ -226,7 +237,6 @@ void main() {
       setCamera(atmosphereProgram, basis, target.width, target.height, sun);
       gl.uniform1i(atmosphereProgram.loc("u_view_steps"), viewSteps);
       gl.uniform1i(atmosphereProgram.loc("u_sun_steps"), sunSteps);
-      gl.uniform1i(atmosphereProgram.loc("u_quadrature"), quadrature);
       gl.bindFramebuffer(gl.FRAMEBUFFER, target.fb);
       gl.viewport(0, 0, target.width, target.height);
       gl.bindVertexArray(vao);
