@@ -27,8 +27,8 @@ Two quadratures (``quadrature=``):
 segment, ``sun_steps`` equal cells on each sun ray, one sample at each cell's midpoint.
 
 ``"gauss"`` — the same integrals with the three places where midpoint sums lose accuracy
-handled exactly or spectrally (``benchmarks/accuracy.py``: p99 error 2e-3 at 10×5, 1e-4 at
-12×6 and 2e-5 at 16×8, against 9% for midpoint sums at 16×8):
+handled exactly or spectrally (``benchmarks/accuracy.py``, float64: p99 error 3e-3 at 10×5,
+1e-4 at 12×6 and 3e-5 at 16×8, against 8% for midpoint sums at 16×8):
 
 1. *The shadow boundary.* The planet's shadow is the half-cylinder
    :math:`|x|^2 - (x\cdot s)^2 < R_p^2,\ x\cdot s < 0`; along the view ray that is a quadratic

@@ -123,8 +123,9 @@ def render_rays(
     quadrature
         ``"midpoint"``: O'Neil's midpoint sums (the reference scheme). ``"gauss"``: the
         shadow boundary found exactly and Gauss–Legendre nodes in a variable where the density
-        is Gaussian — p99 error 2e-3 at 10×5, 2e-5 at 16×8, against 9% for midpoint sums at
-        16×8 (``benchmarks/accuracy.py``); a sample costs about 1.6 times a midpoint one.
+        is Gaussian — p99 error 3e-3 at 10×5 and 2e-4 at 16×8 (float32; 3e-5 in float64),
+        against 8% for midpoint sums at 16×8 (``benchmarks/accuracy.py``); a sample costs
+        about 1.6 times a midpoint one.
         See :mod:`atmos._integrator`.
     return_transmittance
         Also return the (N, 3) transmittance of the background along each ray

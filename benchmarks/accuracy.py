@@ -127,7 +127,7 @@ def plot(path, rows) -> None:
     fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=120)
     for quadrature, colour in zip(atmos.QUADRATURES, ("tab:red", "tab:blue")):
         for x64, style in ((False, "o-"), (True, "s--")):
-            pts = [(us, p99[x64], steps) for steps, us, p99 in rows if steps[0] == quadrature]
+            pts = sorted((us, p99[x64], steps) for steps, us, p99 in rows if steps[0] == quadrature)
             ax.loglog([p[0] for p in pts], [p[1] for p in pts], style, color=colour, mfc="none" if x64 else colour,
                       label=f"{quadrature}, {'float64' if x64 else 'float32'}")
             if not x64:

@@ -28,8 +28,10 @@ from _machine import cpu_model  # benchmarks/_machine.py
 import atmos
 from atmos import _gl
 
-STEPS = ((2, 1), (4, 2), (8, 4), (16, 8), (32, 16), (64, 32))
-SMOKE_STEPS = ((16, 8), (32, 16))
+#: (quadrature, view steps, sun steps); each quadrature is its own compiled program.
+STEPS = (("midpoint", 2, 1), ("midpoint", 4, 2), ("midpoint", 8, 4), ("midpoint", 16, 8), ("midpoint", 32, 16),
+         ("midpoint", 64, 32), ("gauss", 10, 5), ("gauss", 16, 8))
+SMOKE_STEPS = (("midpoint", 16, 8), ("gauss", 8, 4))
 
 
 def main() -> None:
@@ -37,7 +39,7 @@ def main() -> None:
     parser.add_argument("--width", type=int, default=1920)
     parser.add_argument("--height", type=int, default=1080)
     parser.add_argument("--frames", type=int, default=5, help="timed frames per step count (>= 1)")
-    parser.add_argument("--smoke", action="store_true", help="a tiny run (192×108, 2 frames, 16×8 and 32×16) to check the script")
+    parser.add_argument("--smoke", action="store_true", help="a tiny run (192×108, 2 frames, two step counts) to check the script")
     args = parser.parse_args()
     steps = STEPS
     if args.smoke:
@@ -67,11 +69,11 @@ def main() -> None:
     print(f"# {args.width}×{args.height} space view = {n_all:,} pixels, {n_hit:,} meet the atmosphere "
           f"({100 * n_hit / n_all:.1f}%); glsl target, uniforms, RGBA32F ×2; median of {args.frames} frames after 1 warm-up")
     print()
-    header = ("steps", "median ms", "min ms", "fps", "Mrays/s", "CPU/wall", "median ms, exact FMA")
+    header = ("quadrature", "steps", "median ms", "min ms", "fps", "Mrays/s", "CPU/wall", "median ms, exact FMA")
     print("| " + " | ".join(header) + " |")
-    print("|" + "|".join("---:" for _ in header) + "|")
-    for view_steps, sun_steps in steps:
-        kwargs = dict(view_steps=view_steps, sun_steps=sun_steps, timed_frames=args.frames)
+    print("|:---|" + "|".join("---:" for _ in header[1:]) + "|")
+    for quadrature, view_steps, sun_steps in steps:
+        kwargs = dict(view_steps=view_steps, sun_steps=sun_steps, quadrature=quadrature, timed_frames=args.frames)
         wall, cpu = time.perf_counter(), time.process_time()
         _, times = _gl.render_glsl(atmosphere, camera, sun, exact_fma=False, **kwargs)
         cpu_per_wall = (time.process_time() - cpu) / (time.perf_counter() - wall)
@@ -80,7 +82,7 @@ def main() -> None:
         if fma_available:
             _, exact_times = _gl.render_glsl(atmosphere, camera, sun, exact_fma=True, **kwargs)
             exact = f"{1e3 * statistics.median(exact_times):.1f}"
-        row = (f"{view_steps}×{sun_steps}", f"{1e3 * median:.1f}", f"{1e3 * min(times):.1f}", f"{1 / median:.2f}",
+        row = (quadrature, f"{view_steps}×{sun_steps}", f"{1e3 * median:.1f}", f"{1e3 * min(times):.1f}", f"{1 / median:.2f}",
                f"{n_all / median / 1e6:.1f}", f"{cpu_per_wall:.2f}", exact)
         print("| " + " | ".join(row) + " |")
     print()
