@@ -178,6 +178,48 @@ float altitude(float q, float R_p) {
 }
 
 /*
+ * The view segment (_integrator._ray_setup)
+ * -----------------------------------------
+ *
+ * [t_near, t_near + segment_length] along o + t d. The ray meets the atmosphere if the line
+ * crosses its sphere and the far crossing is ahead of the origin (the return value). The
+ * camera is outside the planet, so both planet roots have one sign: t_ground > 0 means the
+ * planet is ahead, and the segment then ends on it (hit_planet). A segment starts at the
+ * origin if the camera is inside the atmosphere (t_in < 0).
+ */
+bool view_segment(float R_p, float R_a, vec3 origin, vec3 direction, out bool hit_planet, out float t_near,
+                  out float segment_length) {
+  float b = dot3(origin, direction);
+  float t_in, t_out;
+  bool hit_atmosphere = ray_sphere(b, norm2_minus_square(origin, R_a), t_in, t_out);
+  hit_atmosphere = hit_atmosphere && t_out > 0.0;
+  float t_ground, t_ground_far;
+  hit_planet = ray_sphere(b, norm2_minus_square(origin, R_p), t_ground, t_ground_far);
+  hit_planet = hit_atmosphere && hit_planet && t_ground > 0.0;
+  t_near = max(t_in, 0.0);
+  float t_end = hit_planet ? t_ground : t_out;
+  segment_length = t_end - t_near;
+  return hit_atmosphere;
+}
+
+/*
+ * The radiance from the in-scattering integrals and the whole segment's optical depth
+ * (_integrator._integrate, both quadratures): the integrals weighted by the scattering
+ * constants and the phases (g_R = 0, g_M = g). A ray that ends on the planet adds the
+ * surface's own radiance I_e, attenuated on its way to the camera, and hides whatever is
+ * behind (transmittance 0).
+ */
+vec3 finish_ray(AtmosphereParameters atmosphere, bool hit_planet, float mu, vec3 K_R, vec3 scattered_R,
+                vec3 scattered_M, vec3 total_depth, out vec3 transmittance) {
+  vec3 in_scattered = atmosphere.sun_intensity *
+      (K_R * phase_function(mu, 0.0) * scattered_R + atmosphere.K_M * phase_function(mu, atmosphere.g) * scattered_M);
+  vec3 view_transmittance = exp(-total_depth);
+  vec3 surface = hit_planet ? atmosphere.surface_color * view_transmittance : vec3(0.0);
+  transmittance = hit_planet ? vec3(0.0) : view_transmittance;
+  return in_scattered + surface;
+}
+
+/*
  * integrate_ray
  * -------------
  *
@@ -205,29 +247,14 @@ vec3 integrate_ray(AtmosphereParameters atmosphere, vec3 origin, vec3 direction,
   float H_R = atmosphere.H_R;
   float H_M = atmosphere.H_M;
 
-  /*
-   * The view segment [t_near, t_end]. The ray meets the atmosphere if the line crosses its
-   * sphere and the far crossing is ahead of the origin. The camera is outside the planet,
-   * so both planet roots have one sign: t_ground > 0 means the planet is ahead, and the
-   * segment then ends on it. A segment starts at the origin if the camera is inside the
-   * atmosphere (t_in < 0).
-   */
-  float b = dot3(origin, direction);
-  float t_in, t_out;
-  bool hit_atmosphere = ray_sphere(b, norm2_minus_square(origin, R_a), t_in, t_out);
-  hit_atmosphere = hit_atmosphere && t_out > 0.0;
-  float t_ground, t_ground_far;
-  bool hit_planet = ray_sphere(b, norm2_minus_square(origin, R_p), t_ground, t_ground_far);
-  hit_planet = hit_atmosphere && hit_planet && t_ground > 0.0;
   // A miss: Python integrates an empty segment, whose sums all vanish: no light, and the
   // background is seen unattenuated.
-  if (!hit_atmosphere) {
+  bool hit_planet;
+  float t_near, segment_length;
+  if (!view_segment(R_p, R_a, origin, direction, hit_planet, t_near, segment_length)) {
     transmittance = vec3(1.0);
     return vec3(0.0);
   }
-  float t_near = max(t_in, 0.0);
-  float t_end = hit_planet ? t_ground : t_out;
-  float segment_length = t_end - t_near;
   float ds = segment_length / float(view_steps);
 
   /*
@@ -329,24 +356,12 @@ vec3 integrate_ray(AtmosphereParameters atmosphere, vec3 origin, vec3 direction,
   }
 
   /*
-   * The in-scattering integrals are the midpoint sums Delta sum_i rho_c,i exp(-tau_i),
-   * weighted by the scattering constants and the phases (g_R = 0, g_M = g).
-   */
-  vec3 scattered_R = ds * scattered_sum_R;
-  vec3 scattered_M = ds * scattered_sum_M;
-  vec3 in_scattered = atmosphere.sun_intensity *
-      (K_R * phase_function(mu, 0.0) * scattered_R + K_M * phase_function(mu, atmosphere.g) * scattered_M);
-
-  /*
-   * Whole-segment view transmittance: the plain midpoint sum of the densities. A ray that
-   * ends on the planet adds the surface's own radiance I_e, attenuated on its way to the
-   * camera, and hides whatever is behind (transmittance 0).
+   * The in-scattering integrals are the midpoint sums Delta sum_i rho_c,i exp(-tau_i); the
+   * whole-segment optical depth is the plain midpoint sum of the densities.
    */
   vec3 total_depth = beta_R * (ds * density_sum_R) + beta_M * (ds * density_sum_M);
-  vec3 view_transmittance = exp(-total_depth);
-  vec3 surface = hit_planet ? atmosphere.surface_color * view_transmittance : vec3(0.0);
-  transmittance = hit_planet ? vec3(0.0) : view_transmittance;
-  return in_scattered + surface;
+  return finish_ray(atmosphere, hit_planet, mu, K_R, ds * scattered_sum_R, ds * scattered_sum_M, total_depth,
+                    transmittance);
 }
 
 /*
@@ -486,20 +501,12 @@ vec3 integrate_ray_gauss(AtmosphereParameters atmosphere, vec3 origin, vec3 dire
   float H_M = atmosphere.H_M;
 
   // The view segment and x_0, as in integrate_ray.
-  float b = dot3(origin, direction);
-  float t_in, t_out;
-  bool hit_atmosphere = ray_sphere(b, norm2_minus_square(origin, R_a), t_in, t_out);
-  hit_atmosphere = hit_atmosphere && t_out > 0.0;
-  float t_ground, t_ground_far;
-  bool hit_planet = ray_sphere(b, norm2_minus_square(origin, R_p), t_ground, t_ground_far);
-  hit_planet = hit_atmosphere && hit_planet && t_ground > 0.0;
-  if (!hit_atmosphere) {
+  bool hit_planet;
+  float t_near, L;
+  if (!view_segment(R_p, R_a, origin, direction, hit_planet, t_near, L)) {
     transmittance = vec3(1.0);
     return vec3(0.0);
   }
-  float t_near = max(t_in, 0.0);
-  float t_end = hit_planet ? t_ground : t_out;
-  float L = t_end - t_near;
   vec3 x0 = origin + t_near * direction;
   float b0 = dot3(x0, direction);
   float q0 = norm2_minus_square(x0, R_p);
@@ -507,7 +514,7 @@ vec3 integrate_ray_gauss(AtmosphereParameters atmosphere, vec3 origin, vec3 dire
   float b_sun0 = dot3(x0, sun);
 
   vec3 lambda2 = atmosphere.wavelengths * atmosphere.wavelengths;
-  vec3 K_R = atmosphere.K_R / (lambda2 * lambda2);
+  vec3 K_R = atmosphere.K_R * (1.0 / (lambda2 * lambda2));
   float K_M = atmosphere.K_M;
   vec3 beta_R = FOUR_PI * K_R;
   float beta_M = FOUR_PI * K_M;
@@ -576,14 +583,8 @@ vec3 integrate_ray_gauss(AtmosphereParameters atmosphere, vec3 origin, vec3 dire
   // The rest of the last piece, and the shadowed stretch if it runs to the end.
   depth += view_gap(t_prev, n_before < view_steps ? L : t_a, q0, b0, R_p, H_R, H_M);
   if (n_before >= view_steps) depth += shadow;
-  float depth_R = depth.x, depth_M = depth.y;
-
-  vec3 in_scattered = atmosphere.sun_intensity *
-      (K_R * phase_function(mu, 0.0) * scattered_R + K_M * phase_function(mu, atmosphere.g) * scattered_M);
-  vec3 view_transmittance = exp(-(beta_R * depth_R + beta_M * depth_M));
-  vec3 surface = hit_planet ? atmosphere.surface_color * view_transmittance : vec3(0.0);
-  transmittance = hit_planet ? vec3(0.0) : view_transmittance;
-  return in_scattered + surface;
+  return finish_ray(atmosphere, hit_planet, mu, K_R, scattered_R, scattered_M, beta_R * depth.x + beta_M * depth.y,
+                    transmittance);
 }
 
 /*
