@@ -166,20 +166,10 @@ def ray_bucket(n: int) -> int:
     return max(256, 1 << max(n - 1, 1).bit_length())
 
 
-def rays_meet_sphere(origins: np.ndarray, directions: np.ndarray, radius: float) -> np.ndarray:
-    """Rays that meet the sphere ahead of their origin, with a small margin (NumPy, float64)."""
-    b = np.einsum("ij,ij->i", origins, directions)
-    c = np.einsum("ij,ij->i", origins, origins) - radius * radius
-    disc = b * b - c
-    # The margin keeps rays that the working precision might call grazing hits.
-    margin = 1e-6 * radius * radius
-    return (disc > -margin) & (-b + np.sqrt(np.maximum(disc, 0.0)) > -1e-6 * radius)
-
-
 @jax.jit
-def _meets_sphere(origins, directions, radius):
-    """Rays that may meet the sphere ahead of their origin (a generous margin for rounding:
-    rays kept by mistake are integrated as the misses they are)."""
+def rays_meet_sphere(origins, directions, radius):
+    """Rays that may meet the sphere ahead of their origin, in the working precision (a
+    generous margin for rounding: rays kept by mistake are integrated as the misses they are)."""
     b = jnp.sum(origins * directions, axis=-1)
     disc = b * b - (jnp.sum(origins * origins, axis=-1) - radius * radius)
     return (disc > -1e-5 * radius * radius) & (-b + jnp.sqrt(jnp.maximum(disc, 0.0)) > -1e-5 * radius)
@@ -241,7 +231,7 @@ def render(
         transmittance = transmittance.reshape(-1, 3)[:n].reshape(shape)
     else:
         np_dtype = np.dtype(float_dtype())
-        active = np.flatnonzero(np.asarray(_meets_sphere(origins, directions, float(atmosphere.atmosphere_radius))))
+        active = np.flatnonzero(np.asarray(rays_meet_sphere(origins, directions, float(atmosphere.atmosphere_radius))))
         o_np = np.asarray(origins)
         d_np = np.asarray(directions)
         radiance = np.zeros((n, 3), np_dtype)

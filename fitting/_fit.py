@@ -361,7 +361,7 @@ def _solve(target, camera, sun, initial, exposure, *, free, view_steps, sun_step
     if {"atmosphere_radius", "planet_radius"} & set(free.names):
         modelled = keep
     else:
-        modelled = keep & rays_meet_sphere(origins, directions, float(initial.atmosphere_radius))
+        modelled = keep & np.asarray(rays_meet_sphere(origins, directions, float(initial.atmosphere_radius)))
     constant = keep & ~modelled
     flat_target = target.reshape(-1, 3)
     flat_w = w.reshape(-1)
