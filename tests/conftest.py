@@ -1,12 +1,44 @@
-"""Shared test helpers: float64 switching, a catalogue of rays, ``tree_allclose``."""
+"""Shared test helpers: float64 switching, a catalogue of rays, ``tree_allclose``, and the
+hypothesis profiles.
+
+Property-based tests run under one of three hypothesis profiles, chosen by
+``ATMOS_HYPOTHESIS_PROFILE`` or, when that is unset, by ``CI``:
+
+``ci`` (``CI=true``)
+    Derandomized (the examples are a function of the test alone) and without an example
+    database, so a clean clone on any fresh machine runs exactly the same cases.
+``dev`` (the default elsewhere)
+    Random examples, remembered in ``.hypothesis/``: a failure found once is replayed first.
+``thorough``
+    Random examples, :func:`fuzz_examples` counts ×10: run before resolving an issue
+    (``ATMOS_HYPOTHESIS_PROFILE=thorough .venv/bin/python -m pytest tests/test_robustness.py``).
+"""
 
 from __future__ import annotations
+
+import os
 
 import jax
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, settings
 
 import atmos
+
+_COMMON = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow], print_blob=True)
+settings.register_profile("ci", derandomize=True, database=None, **_COMMON)
+settings.register_profile("dev", **_COMMON)
+settings.register_profile("thorough", **_COMMON)
+HYPOTHESIS_PROFILE = os.environ.get("ATMOS_HYPOTHESIS_PROFILE") or (
+    "ci" if os.environ.get("CI", "").lower() in ("1", "true", "yes") else "dev")
+settings.load_profile(HYPOTHESIS_PROFILE)
+_FUZZ_FACTOR = 10 if HYPOTHESIS_PROFILE == "thorough" else 1
+
+
+def fuzz_examples(n: int) -> int:
+    """The number of examples a property-based test runs: ``n``, or ``10 n`` under the
+    ``thorough`` profile."""
+    return n * _FUZZ_FACTOR
 
 
 def tree_allclose(a, b, *, rtol=1e-7, atol=0.0) -> bool:

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import jsonschema
 import numpy as np
 import pytest
+from conftest import fuzz_examples
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
@@ -21,7 +22,7 @@ README = Path(__file__).resolve().parent.parent / "README.md"
 TABLE_START = "<!-- schema-table:start -->"
 TABLE_END = "<!-- schema-table:end -->"
 
-SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = settings(max_examples=fuzz_examples(60), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
 @pytest.fixture(scope="module")
@@ -283,7 +284,7 @@ def test_bounds_text_matches_bounds(p):
     assert ("-∞" in text) is (p.lower is None) and ("∞)" in text) is (p.upper is None)
 
 
-@settings(SETTINGS, max_examples=300)
+@settings(SETTINGS, max_examples=fuzz_examples(300))
 @given(p=st.sampled_from(atmos.PARAMETERS), value=_json_values)
 @example(p=atmos.parameter("wavelengths"), value=[True, 0.5, 0.5])
 @example(p=atmos.parameter("sun_intensity"), value=["1", "1", "1"])
