@@ -10,7 +10,6 @@ import argparse
 import json
 import sys
 import time
-from pathlib import Path
 
 from ._errors import InputError
 
@@ -24,7 +23,8 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
 
 
-def _positive_float(text: str) -> float:
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
     try:
         value = float(text)
     except ValueError:
@@ -119,12 +119,11 @@ def _cmd_schema(args) -> int:
 
 
 def _cmd_demo(args) -> int:
+    from ._files import check_output_folder
     from ._image import write_image
     from ._scene import EXAMPLE_SCENES, example_scene
 
-    out = Path(args.output)
-    if out.exists() and not out.is_dir():
-        raise InputError("--output", f"{out} exists and is not a folder")
+    out = check_output_folder(args.output, "--output")
     # Build (and so validate) every scene before anything is created.
     scenes = {name: example_scene(name, width=args.width, height=args.height) for name in EXAMPLE_SCENES}
     out.mkdir(parents=True, exist_ok=True)
@@ -159,7 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--view-steps", type=int, help="samples on each view ray (default: the scene's, 16)")
     render.add_argument("--sun-steps", type=int, help="samples on each sun ray (default: the scene's, 8)")
     render.add_argument("--quadrature", help=f"{' or '.join(QUADRATURES)} (default: the scene's, midpoint)")
-    render.add_argument("--exposure", type=_positive_float, default=1.0, help="radiance multiplier before sRGB encoding (default 1)")
+    render.add_argument("--exposure", type=positive_float, default=1.0, help="radiance multiplier before sRGB encoding (default 1)")
     render.add_argument("--backend", choices=("jax", "glsl"), default="jax",
                         help="jax (default), or glsl: the generated shader, headless through moderngl/EGL")
     render.set_defaults(run=_cmd_render)

@@ -10,14 +10,17 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
+import re
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
 from ._errors import InputError
 
-__all__ = ["read_json", "loads_json", "dumps_json", "atomic_path", "write_text_atomic", "check_output_path"]
+__all__ = ["read_json", "loads_json", "json_depth", "MAX_JSON_DEPTH", "MAX_JSON_BYTES", "dumps_json", "atomic_path", "write_text_atomic", "check_output_path",
+           "check_output_folder", "finite_or_none"]
 
 
 def _reject_constant(name: str):
@@ -44,8 +47,39 @@ def _no_duplicates(pairs):
     return out
 
 
+#: Deepest nesting of arrays and objects a JSON document may have (a scene needs 3); deeper
+#: documents are refused before parsing, which would otherwise recurse once per level.
+MAX_JSON_DEPTH = 64
+#: Largest JSON file read [bytes] (a scene or fit result is a few kB).
+MAX_JSON_BYTES = 16 << 20
+
+_JSON_TOKENS = re.compile(r'"(?:[^"\\]|\\.)*"?|[\[\]{}]')
+
+
+def json_depth(text: str) -> int:
+    """The deepest nesting of ``[`` and ``{`` in JSON text (brackets inside strings ignored).
+
+    Examples
+    --------
+    >>> json_depth('{"a": [1, [2]], "b": "[[["}')
+    3
+    """
+    depth = deepest = 0
+    for match in _JSON_TOKENS.finditer(text):
+        token = match.group()
+        if token in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif token in "]}":
+            depth -= 1
+    return deepest
+
+
 def loads_json(text: str, field: str):
-    """Parse JSON text strictly; :class:`InputError` naming ``field`` on failure."""
+    """Parse JSON text strictly; :class:`InputError` naming ``field`` on failure (also for
+    documents nested deeper than :data:`MAX_JSON_DEPTH`)."""
+    if json_depth(text) > MAX_JSON_DEPTH:
+        raise InputError(field, f"is nested deeper than {MAX_JSON_DEPTH} levels of arrays and objects")
     try:
         return json.loads(
             text, parse_constant=_reject_constant, parse_int=_parse_int, object_pairs_hook=_no_duplicates
@@ -79,7 +113,11 @@ def read_json(path: str | os.PathLike, field: str | None = None):
     path = Path(path)
     field = field or str(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        with open(path, "rb") as f:
+            data = f.read(MAX_JSON_BYTES + 1)  # bounded: a FIFO or /dev/zero ends here too
+        if len(data) > MAX_JSON_BYTES:
+            raise InputError(field, f"is larger than {MAX_JSON_BYTES >> 20} MiB, too large for a JSON parameter file")
+        text = data.decode("utf-8")
     except FileNotFoundError:
         raise InputError(field, "file does not exist") from None
     except IsADirectoryError:
@@ -138,3 +176,39 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
     """Write ``text`` to ``path`` atomically."""
     with atomic_path(path) as tmp:
         tmp.write_text(text, encoding="utf-8")
+
+
+def check_output_folder(path: str | os.PathLike, field: str = "output") -> Path:
+    """Check, before any work is done, that ``path`` is a folder or can be created as one:
+    it is not a file, and its nearest existing ancestor is a writable folder."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(field, f"{path} exists and is not a folder")
+    ancestor = path
+    while not ancestor.exists():
+        if ancestor.parent == ancestor:
+            break
+        ancestor = ancestor.parent
+    if ancestor.exists() and not ancestor.is_dir():
+        raise InputError(field, f"cannot create folder {path}: {ancestor} is not a folder")
+    if not os.access(ancestor, os.W_OK):
+        raise InputError(field, f"cannot create folder {path}: {ancestor} is not writable")
+    return path
+
+
+def finite_or_none(obj):
+    """A copy of parsed-JSON-like data with every non-finite float replaced by ``None``
+    (JSON has no NaN or infinity).
+
+    Examples
+    --------
+    >>> finite_or_none({"a": [1.0, float("nan")], "b": float("inf")})
+    {'a': [1.0, None], 'b': None}
+    """
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite_or_none(v) for v in obj]
+    return obj

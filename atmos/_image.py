@@ -9,9 +9,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from pathlib import Path
+from typing import Any
 
 import colour
 import numpy as np
@@ -20,7 +22,7 @@ import OpenImageIO as oiio
 from ._errors import ImageFileError, InputError
 from ._files import atomic_path, check_output_path, loads_json
 
-__all__ = ["write_image", "read_image", "check_image_format", "encode_srgb", "decode_srgb", "FLOAT_FORMATS", "DISPLAY_FORMATS"]
+__all__ = ["write_image", "read_image", "read_image_header", "ImageHeader", "check_image_format", "encode_srgb", "decode_srgb", "FLOAT_FORMATS", "DISPLAY_FORMATS"]
 
 FLOAT_FORMATS = (".exr", ".hdr")
 DISPLAY_FORMATS = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
@@ -105,8 +107,80 @@ def write_image(
     return path
 
 
-def read_image(path: str | os.PathLike, field: str | None = None):
+@dataclasses.dataclass(frozen=True)
+class ImageHeader:
+    """What an image file's header says, read without decoding its pixels.
+
+    Attributes
+    ----------
+    width, height, channels
+        Image size [pixels] and channel count.
+    integer
+        Whether the pixels are stored as integers (sRGB-encoded, decoded on reading).
+    scene
+        The :class:`atmos.Scene` stored by ``atmos render`` in the header, else ``None``.
+    """
+
+    width: int
+    height: int
+    channels: int
+    integer: bool
+    scene: Any
+
+    @property
+    def pixels(self) -> int:
+        """``width × height``."""
+        return self.width * self.height
+
+
+def _open_image(path: Path, field: str):
+    if not path.exists():
+        raise ImageFileError(field, "file does not exist")
+    if path.is_dir():
+        raise ImageFileError(field, "is a directory, expected an image")
+    image = oiio.ImageInput.open(str(path))
+    if image is None:
+        raise ImageFileError(field, f"is not a readable image ({_first_line(oiio.geterror())})")
+    return image
+
+
+def _header(image, field: str) -> ImageHeader:
+    from ._scene import Scene
+
+    spec = image.spec()
+    header = spec.getattribute(SCENE_ATTRIBUTE)
+    scene = None
+    if isinstance(header, str) and header:
+        scene = Scene.from_dict(loads_json(header, f"{field} header {SCENE_ATTRIBUTE}"))
+    return ImageHeader(width=spec.width, height=spec.height, channels=spec.nchannels,
+                       integer=spec.format.basetype not in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE), scene=scene)
+
+
+def read_image_header(path: str | os.PathLike, field: str | None = None) -> ImageHeader:
+    """Size, channels and atmos scene of an image file, without decoding its pixels (cheap
+    for any size: check an image before :func:`read_image` allocates it)."""
+    path = Path(path)
+    field = field or str(path)
+    image = _open_image(path, field)
+    try:
+        return _header(image, field)
+    finally:
+        image.close()
+
+
+def read_image(path: str | os.PathLike, field: str | None = None, *, max_pixels: int | None = None):
     """Read an image as linear float32 radiance.
+
+    Parameters
+    ----------
+    path
+        An image file in any format OpenImageIO reads.
+    field
+        Name used in error messages (default: the path).
+    max_pixels
+        Refuse (:class:`ImageFileError`) images with more pixels, from the header, before
+        decoding; default :data:`atmos.MAX_PIXELS` (the largest camera), so that no image
+        file can exhaust memory.
 
     Returns
     -------
@@ -115,35 +189,27 @@ def read_image(path: str | os.PathLike, field: str | None = None):
     scene
         The :class:`atmos.Scene` from the header of an image written by atmos, else ``None``.
     """
-    from ._scene import Scene
+    from . import _camera
 
     path = Path(path)
     field = field or str(path)
-    if not path.exists():
-        raise ImageFileError(field, "file does not exist")
-    if path.is_dir():
-        raise ImageFileError(field, "is a directory, expected an image")
-    image = oiio.ImageInput.open(str(path))
-    if image is None:
-        raise ImageFileError(field, f"is not a readable image ({_first_line(oiio.geterror())})")
+    max_pixels = getattr(_camera, "MAX_PIXELS", 1 << 26) if max_pixels is None else max_pixels  # TODO(coordinator)
+    image = _open_image(path, field)
     try:
-        spec = image.spec()
+        header = _header(image, field)
+        if header.pixels > max_pixels:
+            raise ImageFileError(field, f"has {header.width}×{header.height} pixels, more than the {max_pixels} allowed")
         pixels = image.read_image(oiio.FLOAT)
         if pixels is None:
             raise ImageFileError(field, f"cannot be read ({_first_line(image.geterror())})")
-        header = spec.getattribute(SCENE_ATTRIBUTE)
-        integer = spec.format.basetype not in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE)
     finally:
         image.close()
-    pixels = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
-    if integer:
+    pixels = np.asarray(pixels, dtype=np.float32).reshape(header.height, header.width, header.channels)
+    if header.integer:
         # OpenImageIO scales integers to [0, 1]; undo the sRGB transfer on colour channels.
-        colour_channels = min(spec.nchannels, 3)
+        colour_channels = min(header.channels, 3)
         pixels[..., :colour_channels] = decode_srgb(pixels[..., :colour_channels])
-    scene = None
-    if isinstance(header, str) and header:
-        scene = Scene.from_dict(loads_json(header, f"{field} header {SCENE_ATTRIBUTE}"))
-    return pixels, scene
+    return pixels, header.scene
 
 
 def _first_line(text: str) -> str:

@@ -123,9 +123,9 @@ def load_scene(path: str | os.PathLike) -> Scene:
     """Load a scene from a JSON file, or from the header of an EXR written by atmos."""
     path = Path(path)
     if path.suffix.lower() == ".exr":
-        from ._image import read_image
+        from ._image import read_image_header
 
-        _, scene = read_image(path)
+        scene = read_image_header(path).scene  # the header only: the pixels are not needed
         if scene is None:
             raise SceneError(str(path), "carries no atmos scene in its header")
         return scene

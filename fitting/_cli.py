@@ -13,12 +13,29 @@ from atmos import InputError
 EXIT_NOT_CONVERGED = 1
 
 
+MAX_FIT_STEPS = 10_000
+
+
+def _step_budget(text: str) -> int:
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+    if not 1 <= value <= MAX_FIT_STEPS:
+        raise argparse.ArgumentTypeError(f"must be between 1 and {MAX_FIT_STEPS}, got {value}")
+    return value
+
+
 def add_fit_command(commands) -> None:
     """Register ``atmos fit`` on the CLI's subparsers."""
+    from atmos._cli import positive_float
+
     p = commands.add_parser("fit", help="fit atmosphere parameters to a target image (Levenberg–Marquardt)")
     p.add_argument("target", help="target image: EXR/HDR (linear) or PNG/JPEG/TIFF (sRGB, decoded to linear)")
     p.add_argument("--scene", help="scene JSON giving camera, sun and the starting atmosphere (default: the target EXR's own scene)")
-    p.add_argument("--initial", help="starting atmosphere: a preset name or a parameter file (overrides the scene's)")
+    p.add_argument("--initial", help="starting atmosphere: a parameter file (an existing file, or any name ending in .json) or a preset name (overrides the scene's)")
     p.add_argument("--free", default="K_R,K_M,g,H_R,H_M", help="comma-separated parameters to fit; 'exposure' adds a free image scale")
     p.add_argument("-o", "--output", required=True, help="FITTED.json: fitted atmosphere, uncertainties, convergence")
     p.add_argument("--report", help="folder for report.png (target | fit | residual | loss | table) and report.json (ΔE2000)")
@@ -26,51 +43,65 @@ def add_fit_command(commands) -> None:
     p.add_argument("--view-steps", type=int, help="model quadrature on view rays (default: the scene's)")
     p.add_argument("--sun-steps", type=int, help="model quadrature on sun rays (default: the scene's)")
     p.add_argument("--quadrature", help=f"model quadrature: {' or '.join(atmos.QUADRATURES)} (default: the scene's)")
-    p.add_argument("--max-steps", type=int, default=100, help="Levenberg–Marquardt iteration limit (default 100)")
-    p.add_argument("--exposure", type=float, default=1.0, help="display exposure for the report and for PNG targets (default 1)")
+    p.add_argument("--max-steps", type=_step_budget, default=100, help=f"Levenberg–Marquardt iteration limit, 1 to {MAX_FIT_STEPS} (default 100)")
+    p.add_argument("--exposure", type=positive_float, default=1.0, help="display exposure for the report and for PNG targets (default 1)")
     p.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
     p.set_defaults(run=cmd_fit)
 
 
-def _load_inputs(args):
-    from atmos import load_atmosphere, preset
-    from atmos._image import read_image
-    from atmos._scene import load_scene
+def _initial_atmosphere(name: str):
+    """``--initial``: a parameter file if it exists or is named like one, else a preset."""
+    if Path(name).is_file() or Path(name).suffix.lower() == ".json":
+        return atmos.load_atmosphere(name)
+    return atmos.preset(name)
 
-    target, header_scene = read_image(args.target, "target")
-    if target.shape[2] < 3:
-        raise InputError("target", f"must have 3 colour channels, got {target.shape[2]}")
-    target = target[..., :3]
-    integer_format = Path(args.target).suffix.lower() not in (".exr", ".hdr")
-    keep = np.ones(target.shape[:2], bool)
-    if integer_format:
-        # Saturated 8-bit pixels only bound the radiance from below: leave them out.
-        keep &= np.all(target < 1.0, axis=-1)
-        target = target / args.exposure
+
+def _load_inputs(args):
+    """Target, scene and the mask of fitted pixels. Every image's header is read and checked
+    against the scene's camera before any pixels are decoded."""
+    from atmos._image import read_image, read_image_header
+
+    header = read_image_header(args.target, "target")
     if args.scene is not None:
-        scene = load_scene(args.scene)
-    elif header_scene is not None:
-        scene = header_scene
+        scene = atmos.load_scene(args.scene)
+    elif header.scene is not None:
+        scene = header.scene
     else:
         raise InputError("--scene", "is required: the target carries no atmos scene in its header")
     if args.initial is not None:
-        initial = preset(args.initial) if not args.initial.endswith(".json") else load_atmosphere(args.initial)
-        scene = scene.replace(atmosphere=initial)
+        scene = scene.replace(atmosphere=_initial_atmosphere(args.initial))
+    camera = scene.camera
+
+    def check_size(field, image):
+        if (image.width, image.height) != (camera.width, camera.height):
+            raise InputError(field, f"must be {camera.width}×{camera.height} like the scene's camera, got {image.width}×{image.height}")
+
+    check_size("target", header)
+    if args.mask is not None:
+        check_size("--mask", read_image_header(args.mask, "--mask"))
+    if header.channels < 3:
+        raise InputError("target", f"must have 3 colour channels, got {header.channels}")
+    target, _ = read_image(args.target, "target")
+    target = target[..., :3]
+    keep = np.ones(target.shape[:2], bool)
+    if header.integer:
+        # Saturated 8-bit pixels only bound the radiance from below: leave them out.
+        keep &= np.all(target < 1.0, axis=-1)
+        target = target / args.exposure
     if args.mask is not None:
         mask, _ = read_image(args.mask, "--mask")
-        if mask.shape[:2] != target.shape[:2]:
-            raise InputError("--mask", f"must be {target.shape[1]}×{target.shape[0]} like the target, got {mask.shape[1]}×{mask.shape[0]}")
         keep &= mask[..., 0] > 0.5
     return target, scene, keep
 
 
 def cmd_fit(args) -> int:
     import fitting
-    from atmos._files import check_output_path
+    from atmos._files import check_output_folder, check_output_path
 
+    # Every output is checked before any work, so that nothing is written when one is bad.
     output = check_output_path(args.output, "--output")
-    if args.report is not None and Path(args.report).exists() and not Path(args.report).is_dir():
-        raise InputError("--report", f"{args.report} exists and is not a folder")
+    if args.report is not None:
+        check_output_folder(args.report, "--report")
     target, scene, keep = _load_inputs(args)
     view_steps = args.view_steps if args.view_steps is not None else scene.view_steps
     sun_steps = args.sun_steps if args.sun_steps is not None else scene.sun_steps

@@ -29,7 +29,7 @@ import optimistix as optx
 
 import atmos
 from atmos import InputError
-from atmos._files import dumps_json, write_text_atomic
+from atmos._files import dumps_json, finite_or_none, write_text_atomic
 from atmos._integrator import integrate_ray
 from atmos._render import (
     check_outside_planet,
@@ -217,20 +217,10 @@ class FitResult:
 
     def to_json(self, path=None) -> str:
         """JSON of :meth:`to_dict`; also written atomically to ``path`` if given."""
-        text = dumps_json(_finite_or_none(self.to_dict()))
+        text = dumps_json(finite_or_none(self.to_dict()))
         if path is not None:
             write_text_atomic(path, text)
         return text
-
-
-def _finite_or_none(obj):
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _finite_or_none(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_finite_or_none(v) for v in obj]
-    return obj
 
 
 def _check_target(target, camera: atmos.Camera, mask, weights):
@@ -250,7 +240,9 @@ def _check_target(target, camera: atmos.Camera, mask, weights):
         keep &= mask.astype(bool)
     w = np.ones(expected[:2], np.float64)
     if weights is not None:
-        w = np.broadcast_to(np.asarray(weights, dtype=np.float64), expected[:2]).copy()
+        w = np.asarray(weights, dtype=np.float64)
+        if w.shape != expected[:2]:
+            raise InputError("weights", f"must have shape {expected[:2]} to match the camera, got {w.shape}")
         if not np.all(np.isfinite(w)) or np.any(w < 0):
             raise InputError("weights", "must be finite and >= 0")
     keep &= w > 0

@@ -7,14 +7,13 @@ converted to CIE L*a*b* (D65).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import colour
 import jax
 import numpy as np
 
-from atmos._files import atomic_path, write_text_atomic
+from atmos._files import atomic_path, dumps_json, finite_or_none, write_text_atomic
 
 __all__ = ["delta_e_2000", "write_report"]
 
@@ -98,5 +97,5 @@ def write_report(folder, result, scene, target, *, exposure: float = 1.0, mask=N
     with atomic_path(folder / "report.png") as tmp:
         fig.savefig(tmp, dpi=100, format="png")
     plt.close(fig)
-    write_text_atomic(folder / "report.json", json.dumps(summary, indent=2) + "\n")
+    write_text_atomic(folder / "report.json", dumps_json(finite_or_none(summary)))  # strict JSON: no NaN literals
     return summary

@@ -70,6 +70,27 @@ def _png(path: Path) -> None:
     write_image(path, np.full((3, 4, 3), 0.5, np.float32))
 
 
+def _target(width: int = 8, height: int = 6, scene: bool = True) -> Callable[[Path], None]:
+    """An EXR fit target of SCENE's camera (or of another size), with SCENE in its header."""
+
+    def make(path: Path) -> None:
+        header = Scene.from_dict(json.loads(GOOD)) if scene else None
+        write_image(path, np.full((height, width, 3), 0.1, np.float32), scene=header)
+
+    return make
+
+
+def fit_case(field: str, *extra: str, files: dict | None = None, output: str = "f.json") -> Case:
+    """`atmos fit t.exr -o f.json EXTRA...` with an 8×6 target that carries SCENE."""
+    return Case(["fit", "t.exr", "-o", "f.json", "--quiet", *extra], field, {"t.exr": _target(), **(files or {})},
+                output=output, command="fit")
+
+
+def export_case(atmosphere_json: str, field: str, *extra: str) -> Case:
+    return Case(["export", "atm.json", "--target", "glsl", "-o", "out.glsl", *extra], field, {"atm.json": atmosphere_json},
+                output="out.glsl", command="export")
+
+
 @dataclasses.dataclass
 class Case:
     """One bad invocation: files to create, the arguments, the field the error must name."""
@@ -241,6 +262,41 @@ CATALOGUE = [
     pytest.param(render_case(b"v/1\x01" + bytes(64), "junk.exr", name="junk.exr"), id="truncated-exr"),
     pytest.param(render_case(_exr_with_header('{"atmosphere": '), "bad.exr header atmos:scene", name="bad.exr"), id="exr-corrupt-header"),
     pytest.param(render_case(_exr_with_header(scene_with(**{"atmosphere.g": 2})), "g", name="bad.exr"), id="exr-header-out-of-bounds"),
+    # -- resources ---------------------------------------------------------------------
+    pytest.param(render_case('{"atmosphere": ' + "[" * 100000 + "]" * 100000 + "}", "scene.json"), id="json-nested-100000-deep"),
+    pytest.param(render_case(GOOD[:-1] + ', "x": ' + "[" * 65 + "]" * 65 + "}", "scene.json"), id="json-nested-65-deep"),
+    pytest.param(render_case(GOOD + " " * (16 << 20), "scene.json"), id="json-over-16-MiB"),
+    pytest.param(render_case(_exr_with_header('{"camera": ' + "{" * 1000 + "}" * 1000 + "}"), "bad.exr header atmos:scene",
+                             name="bad.exr"), id="exr-header-nested-too-deep"),
+    # -- atmos fit -------------------------------------------------------------------
+    pytest.param(fit_case("argument --max-steps", "--max-steps", "-1"), id="fit-max-steps-negative"),
+    pytest.param(fit_case("argument --max-steps", "--max-steps", "0"), id="fit-max-steps-0"),
+    pytest.param(fit_case("argument --max-steps", "--max-steps", "1e9"), id="fit-max-steps-not-whole"),
+    pytest.param(fit_case("argument --max-steps", "--max-steps", "100000"), id="fit-max-steps-huge"),
+    pytest.param(fit_case("argument --exposure", "--exposure", "nan", "--report", "rep"), id="fit-exposure-nan"),
+    pytest.param(fit_case("argument --exposure", "--exposure", "0"), id="fit-exposure-0"),
+    pytest.param(fit_case("argument --exposure", "--exposure", "-inf"), id="fit-exposure-minus-inf"),
+    pytest.param(fit_case("--report", "--report", "afile/sub", files={"afile": "not a folder"}), id="fit-report-under-a-file"),
+    pytest.param(fit_case("--report", "--report", "afile", files={"afile": "not a folder"}), id="fit-report-is-a-file"),
+    pytest.param(fit_case("--output", files={"f.json/keep": "x"}, output="nothing"), id="fit-output-is-a-folder"),
+    pytest.param(fit_case("START.JSON", "--initial", "START.JSON"), id="fit-initial-upper-case-json-missing"),
+    pytest.param(fit_case("g", "--initial", "START.JSON", files={"START.JSON": '{"g": 2}'}), id="fit-initial-upper-case-json-read"),
+    pytest.param(fit_case("g", "--initial", "start", files={"start": '{"preset": "earth", "g": 2}'}), id="fit-initial-file-without-suffix"),
+    pytest.param(fit_case("atmosphere", "--initial", "mars"), id="fit-initial-unknown-preset"),
+    pytest.param(Case(["fit", "t.exr", "-o", "f.json"], "target", {"t.exr": _target(16, 12)}, output="f.json", command="fit"),
+                 id="fit-target-not-the-camera-size"),
+    pytest.param(Case(["fit", "t.exr", "-o", "f.json"], "--scene", {"t.exr": _target(scene=False)}, output="f.json", command="fit"),
+                 id="fit-target-without-scene"),
+    pytest.param(fit_case("--mask", "--mask", "m.exr", files={"m.exr": _target(4, 3, scene=False)}), id="fit-mask-not-the-camera-size"),
+    pytest.param(fit_case("--mask", "--mask", "missing.exr"), id="fit-mask-missing"),
+    pytest.param(Case(["fit", "t.png", "--scene", "scene.json", "-o", "f.json"], "target", {"t.png": _png, "scene.json": GOOD},
+                      output="f.json", command="fit"), id="fit-target-png-wrong-size"),
+    pytest.param(fit_case("free", "--free", "K_R,K_R"), id="fit-free-repeated"),
+    # -- atmos export ----------------------------------------------------------------
+    pytest.param(export_case('{"g": 2}', "g"), id="export-out-of-bounds"),
+    pytest.param(export_case("[" * 100 + "]" * 100, "atm.json"), id="export-json-too-deep"),
+    pytest.param(Case(["export", "atm.json", "--target", "glsl", "-o", "no/out.glsl"], "--output", {"atm.json": "{}"},
+                      output="no", command="export"), id="export-output-folder-missing"),
     # -- demo and usage --------------------------------------------------------------
     pytest.param(
         Case(["demo", "-o", "demo", "--width", "0", "--height", "18"], "camera.width", output="demo", output_is_folder=True, command="demo"),

@@ -154,10 +154,17 @@ def test_model_mismatch_bias_falls_with_steps():
         ({"free": ("K_R", "bogus")}, "bogus"),
         ({"free": ()}, "free"),
         ({"free": ("K_R", "K_R")}, "free"),
+        ({"weights": np.ones((2, 2))}, "weights"),
+        ({"weights": np.ones((64, 64, 3))}, "weights"),
+        ({"weights": -np.ones((64, 64))}, "weights"),
+        ({"mask": np.ones((2, 2), bool)}, "mask"),
+        ({"exposure": 0.0}, "exposure"),
+        ({"exposure": float("nan")}, "exposure"),
     ],
 )
 def test_bad_input_is_a_clear_error(change, field):
-    """Size mismatch, NaN, an all-masked target and unknown/empty/repeated free sets raise InputError."""
+    """Size mismatch, NaN, an all-masked target, unknown/empty/repeated free sets, weights or
+    a mask of the wrong shape and a non-positive exposure raise InputError naming the field."""
     target, scene, truth = load_target("sunset_ground")
     kwargs = {"target": target, "free": FIVE, "mask": None}
     kwargs.update(change)
