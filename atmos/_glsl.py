@@ -52,6 +52,7 @@ import numpy as np
 
 from . import _schema
 from ._atmosphere import Atmosphere, preset  # noqa: F401 (preset: the doctest)
+from ._errors import ParameterError
 from ._integrator import QUADRATURES
 
 __all__ = [
@@ -129,6 +130,8 @@ def float_literal(value: float) -> str:
 
 def _value_literal(p: _schema.Parameter, value) -> str:
     array = np.asarray(value, dtype=np.float64).reshape(p.shape)
+    if not np.all(np.abs(array) <= np.finfo(np.float32).max):
+        raise ParameterError(p.key, f"cannot be baked into a shader: {value} is beyond float32's range (|x| <= 3.4e38)")
     if p.shape == ():
         return float_literal(float(array))
     return "vec3(" + ", ".join(float_literal(v) for v in array) + ")"

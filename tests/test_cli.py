@@ -294,6 +294,10 @@ CATALOGUE = [
     pytest.param(fit_case("free", "--free", "K_R,K_R"), id="fit-free-repeated"),
     # -- atmos export ----------------------------------------------------------------
     pytest.param(export_case('{"g": 2}', "g"), id="export-out-of-bounds"),
+    pytest.param(export_case('{"K_R": 1e308}', "K_R", "--baked"), id="export-baked-beyond-float32"),
+    pytest.param(Case(["export", "atm.json", "--target", "shadertoy", "-o", "out.glsl"], "sun_intensity",
+                      {"atm.json": '{"sun_intensity": [1e39, 1, 1]}'}, output="out.glsl", command="export"),
+                 id="export-shadertoy-beyond-float32"),
     pytest.param(export_case("[" * 100 + "]" * 100, "atm.json"), id="export-json-too-deep"),
     pytest.param(Case(["export", "atm.json", "--target", "glsl", "-o", "no/out.glsl"], "--output", {"atm.json": "{}"},
                       output="no", command="export"), id="export-output-folder-missing"),
