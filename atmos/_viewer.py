@@ -132,6 +132,21 @@ def _documents(params: dict) -> dict[str, tuple[bytes, str]]:
     return docs
 
 
+def _close(connection: socket.socket) -> None:
+    """Send FIN, read what the client has sent so far (never blocking), close.
+
+    Closing on unread data would reset the connection, and the client could lose its reply."""
+    try:
+        connection.setblocking(False)
+        connection.shutdown(socket.SHUT_WR)
+        for _ in range(4):
+            if not connection.recv(65536):
+                break
+    except OSError:
+        pass
+    connection.close()
+
+
 def _bare_reply(connection: socket.socket, status: HTTPStatus) -> None:
     """Best effort, never blocking: an empty-bodied ``status`` reply, then close."""
     try:
@@ -140,7 +155,7 @@ def _bare_reply(connection: socket.socket, status: HTTPStatus) -> None:
                         f"Connection: close\r\n\r\n".encode("ascii"))
     except OSError:
         pass
-    connection.close()
+    _close(connection)
 
 
 class _Handler(BaseHTTPRequestHandler):
@@ -174,7 +189,6 @@ class _Handler(BaseHTTPRequestHandler):
             self.connection.settimeout(WRITE_TIMEOUT_S)  # the whole sendall, not each send
             try:
                 self.connection.sendall(reply)
-                self.connection.shutdown(socket.SHUT_WR)
             except OSError:
                 pass
 
@@ -393,7 +407,7 @@ class _Server:
             except Exception:  # noqa: BLE001 (one bad request must not cost a worker)
                 pass
             finally:
-                connection.close()
+                _close(connection)
                 self._slots.release()
 
     # -- control -----------------------------------------------------------------------------

@@ -22,6 +22,7 @@ pytestmark = pytest.mark.slow
         ["fit_compare.py", "--smoke"],
         ["native_vs_jax.py", "--smoke"],
         ["cost.py", "--smoke"],
+        ["viewer_load.py", "--smoke"],
     ],
     ids=lambda c: c[0],
 )

@@ -11,6 +11,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -259,6 +260,116 @@ def test_server_serves_only_its_documents_on_loopback(server):
         pytest.skip("this machine has no non-loopback IPv4 address")
     with pytest.raises(OSError):
         socket.create_connection((address, port), timeout=3).close()
+
+
+def _exchange(server, request: bytes, pieces: int = 1, pause_s: float = 0.0) -> bytes:
+    """Send ``request`` (in ``pieces``, ``pause_s`` apart) on a raw connection; the reply up to EOF."""
+    with socket.create_connection(server.server_address, timeout=10) as sock:
+        size = -(-len(request) // pieces)
+        for start in range(0, len(request), size):
+            sock.sendall(request[start:start + size])
+            time.sleep(pause_s)
+        reply = b""
+        while data := sock.recv(65536):
+            reply += data
+    return reply
+
+
+# Host header lines ({port}: the server's), "Host" omitted when None; the first line's version last.
+HOST_CASES = [
+    pytest.param(["127.0.0.1"], "HTTP/1.1", 200, id="ipv4"),
+    pytest.param(["127.0.0.1:{port}"], "HTTP/1.1", 200, id="ipv4-port"),
+    pytest.param(["localhost"], "HTTP/1.1", 200, id="localhost"),
+    pytest.param(["localhost:{port}"], "HTTP/1.1", 200, id="localhost-port"),
+    pytest.param(["LocalHost:{port}"], "HTTP/1.1", 200, id="localhost-any-case"),
+    pytest.param(["[::1]"], "HTTP/1.1", 200, id="ipv6"),
+    pytest.param(["[::1]:{port}"], "HTTP/1.1", 200, id="ipv6-port"),
+    pytest.param([" 127.0.0.1:{port} "], "HTTP/1.1", 200, id="surrounding-whitespace"),
+    pytest.param(None, "HTTP/1.0", 200, id="none-on-http1.0"),
+    pytest.param(["127.0.0.1:{port}"], "HTTP/1.0", 200, id="ipv4-port-on-http1.0"),
+    pytest.param(["attacker.example"], "HTTP/1.1", 421, id="other-name"),
+    pytest.param(["attacker.example:{port}"], "HTTP/1.1", 421, id="other-name-port"),
+    pytest.param(["attacker.example"], "HTTP/1.0", 421, id="other-name-on-http1.0"),
+    pytest.param(["127.0.0.1.evil.com"], "HTTP/1.1", 421, id="loopback-prefix"),
+    pytest.param(["localhost.evil.com:{port}"], "HTTP/1.1", 421, id="localhost-prefix"),
+    pytest.param(["evil.127.0.0.1"], "HTTP/1.1", 421, id="loopback-suffix"),
+    pytest.param(["localhost."], "HTTP/1.1", 421, id="trailing-dot"),
+    pytest.param(["127.0.0.2"], "HTTP/1.1", 421, id="other-loopback-address"),
+    pytest.param(["0.0.0.0:{port}"], "HTTP/1.1", 421, id="any-address"),
+    pytest.param(["2130706433"], "HTTP/1.1", 421, id="decimal-address"),
+    pytest.param(["127.0.0.1:1{port}"], "HTTP/1.1", 421, id="other-port"),
+    pytest.param(["127.0.0.1:"], "HTTP/1.1", 421, id="empty-port"),
+    pytest.param(["127.0.0.1 :{port}"], "HTTP/1.1", 421, id="space-before-port"),
+    pytest.param(["user@127.0.0.1"], "HTTP/1.1", 421, id="userinfo"),
+    pytest.param(["[::1"], "HTTP/1.1", 421, id="unclosed-bracket"),
+    pytest.param([""], "HTTP/1.1", 421, id="empty"),
+    pytest.param(None, "HTTP/1.1", 421, id="none-on-http1.1"),
+    pytest.param(["127.0.0.1", "127.0.0.1"], "HTTP/1.1", 421, id="two-good"),
+    pytest.param(["127.0.0.1:{port}", "attacker.example"], "HTTP/1.1", 421, id="good-then-bad"),
+    pytest.param(["attacker.example", "127.0.0.1:{port}"], "HTTP/1.1", 421, id="bad-then-good"),
+]
+
+
+@pytest.mark.parametrize(("hosts", "version", "status"), HOST_CASES)
+@pytest.mark.parametrize("method", ["GET", "HEAD"])
+def test_only_a_loopback_host_is_answered(server, hosts, version, status, method):
+    """A request is answered only with one Host naming loopback (bare or with the server's port;
+    none only on HTTP/1.0): anything else gets 421 and none of the document (DNS rebinding)."""
+    port = server.server_address[1]
+    lines = [f"{method} /params.json {version}"] + [f"Host: {h.format(port=port)}" for h in hosts or []]
+    reply = _exchange(server, ("\r\n".join(lines) + "\r\n\r\n").encode("ascii"))
+    head, _, body = reply.partition(b"\r\n\r\n")
+    assert head.startswith(f"HTTP/1.0 {status} ".encode())
+    assert b"Content-Security-Policy: default-src 'self'" in head
+    document = server._httpd.documents["/params.json"][0]
+    if status == 200:
+        assert body == (document if method == "GET" else b"")
+    else:
+        assert document not in reply
+
+
+def test_a_bad_host_is_refused_before_the_method(server):
+    """POST with a foreign Host gets 421, not 501: nothing about the server answers a rebound name."""
+    reply = _exchange(server, b"POST /params.json HTTP/1.1\r\nHost: attacker.example\r\nContent-Length: 0\r\n\r\n")
+    assert reply.startswith(b"HTTP/1.0 421 ")
+
+
+@pytest.mark.parametrize(
+    ("request_bytes", "status"),
+    [
+        pytest.param(b"GET /params.json HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n", 200, id="crlf"),
+        pytest.param(b"GET /params.json HTTP/1.1\nHost: 127.0.0.1\n\n", 200, id="bare-lf"),
+        pytest.param(b"GET /params.json HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Pad: " + b"a" * 7000 + b"\r\n\r\n", 200,
+                     id="head-7kB"),
+        pytest.param(b"GET /params.json HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Pad: " + b"a" * 9000 + b"\r\n\r\n", 431,
+                     id="head-over-8KiB"),
+        pytest.param(b"GET /params.json HTTP/1.1\r\nHost: 127.0.0.1\r\n" + b"X-Pad: a\r\n" * 1000, 431,
+                     id="endless-headers"),
+        pytest.param(b"GET /" + b"a" * 3000, 414, id="endless-request-line"),
+    ],
+)
+def test_request_heads_are_bounded(server, request_bytes, status):
+    """Heads end at a blank line (CRLF or LF); a request line over 2 KiB gets 414 and a head over 8 KiB
+    431 as soon as that much has arrived, without waiting for the rest."""
+    reply = _exchange(server, request_bytes)
+    assert reply.startswith(f"HTTP/1.0 {status} ".encode()), reply[:80]
+
+
+def test_http09_is_refused_as_it_has_no_host(server):
+    """An HTTP/0.9 request line (no version, so no Host) gets the 421 page (0.9 replies have no
+    status line), not the document."""
+    reply = _exchange(server, b"GET /params.json\r\n\r\n")
+    assert b"Error code: 421" in reply
+    assert server._httpd.documents["/params.json"][0] not in reply
+
+
+def test_a_head_sent_in_pieces_within_the_deadline_is_answered(server):
+    """A request head arriving in 6 pieces over about 1.2 s is answered (the deadline is on the whole
+    head, 5 s, not on gaps between reads)."""
+    port = server.server_address[1]
+    request = f"GET /params.json HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUser-Agent: slow but honest\r\n\r\n"
+    reply = _exchange(server, request.encode("ascii"), pieces=6, pause_s=0.2)
+    assert reply.startswith(b"HTTP/1.0 200 ")
 
 
 def test_view_command_rejects_a_bad_file_in_one_line(tmp_path, capsys):
