@@ -20,7 +20,7 @@ from ._camera import Camera
 from ._errors import InputError, SceneError
 from ._glsl import MAX_GAUSS_SUN_STEPS, MAX_SUN_STEPS, MAX_VIEW_STEPS, generate_shader, with_defines
 from ._integrator import QUADRATURES
-from ._render import check_outside_planet, check_quadrature, check_steps, check_sun_direction
+from ._render import check_outside_planet, check_quadrature, check_steps, scaled_sun_direction
 
 __all__ = ["GLUnavailableError", "gl_context", "gl_info", "host_has_fma", "render_glsl", "render_scene_glsl", "render_shadertoy", "camera_uniforms"]
 
@@ -95,17 +95,9 @@ def _program(target: str, ray_texture: bool, exact_fma: bool, quadrature: str = 
 def camera_uniforms(camera: Camera) -> dict[str, np.ndarray]:
     """``u_camera_*`` and ``u_tan_half_fov`` computed as :func:`atmos.camera_rays` does
     (in JAX, in its working precision), so the shader's rays match the JAX renderer's."""
-    import math
+    from ._camera import camera_frame
 
-    import jax.numpy as jnp
-
-    from ._camera import _normalize
-
-    position = jnp.asarray(camera.position)
-    forward = _normalize(jnp.asarray(camera.look_at) - position)
-    right = _normalize(jnp.cross(forward, jnp.asarray(camera.up)))
-    true_up = jnp.cross(right, forward)
-    tan_half = jnp.tan(jnp.asarray(camera.fov_deg) * (math.pi / 360.0))
+    position, forward, right, true_up, tan_half = camera_frame(camera)
     values = {"u_camera_position": position, "u_camera_forward": forward, "u_camera_right": right,
               "u_camera_up": true_up, "u_tan_half_fov": tan_half}
     return {k: np.asarray(v, dtype=np.float32) for k, v in values.items()}
@@ -185,7 +177,7 @@ def render_glsl(
             f"the GLSL backend allows at most {MAX_VIEW_STEPS} view and {max_sun} sun steps ({quadrature}), "
             f"got {view_steps}×{sun_steps}",
         )
-    sun = check_sun_direction(sun_direction)
+    sun = scaled_sun_direction(sun_direction)
     check_outside_planet(atmosphere, camera.position[None])
     width, height = camera.width, camera.height
     ctx = gl_context()

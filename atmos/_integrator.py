@@ -199,6 +199,15 @@ def _altitude(q, R_p):
     return q / (jnp.sqrt(jnp.maximum(R_p * R_p + q, 0.0)) + R_p)
 
 
+def _height(q, R_p):
+    """The height of a sample for its density: :func:`_altitude`, but at least 0. Rounding
+    can put a sample a little below the surface (a ray from a camera far away, whose start
+    point carries the rounding of its distance, or a sample next to a ray's ground hit),
+    where ``exp(−h/H)`` would exceed 1 and overflow for a small ``H``; the planet is
+    opaque, so no density is larger than the surface's."""
+    return jnp.maximum(_altitude(q, R_p), 0.0)
+
+
 def _sun_depths_midpoint(q, b_sun, lit, R_p, R_a, H_R, H_M, sun_steps, partials=False):
     """Rayleigh and Mie density lengths from a point (``q = r² − R_p²``) to the top of the
     atmosphere towards the sun: ``sun_steps`` equal cells, sampled at their midpoints. With
@@ -210,7 +219,7 @@ def _sun_depths_midpoint(q, b_sun, lit, R_p, R_a, H_R, H_M, sun_steps, partials=
 
     def sample(k):
         t = (k + 0.5) * ds
-        h = _altitude(q + t * (2.0 * b_sun + t), R_p)
+        h = _height(q + t * (2.0 * b_sun + t), R_p)
         rho_R, rho_M = jnp.exp(-h / H_R), jnp.exp(-h / H_M)
         return (rho_R, rho_M, rho_R * h, rho_M * h) if partials else (rho_R, rho_M)
 
@@ -253,7 +262,8 @@ def _line_depth_gauss(q, b, lit, H, R_p, R_a, nodes, weights):
         # ρ(r_w) dt/dw dw/dz, with dt/dw = 2H r_w / sqrt(H (p + r_w)) and dw/dz = inv³/k;
         # r_w ≥ r ≥ R_p on lit samples.
         dt_dz = (2.0 * H * r_w) * jax.lax.rsqrt(H * (p + r_w)) * (inv * inv * inv / _Z_SCALE)
-        return weights[k] * jnp.exp(-(p_altitude + height_above_p) / H) * dt_dz
+        # The height p − R_p + H w² is ≥ 0 on the segment; rounding may take it below.
+        return weights[k] * jnp.exp(-jnp.maximum(p_altitude + height_above_p, 0.0) / H) * dt_dz
 
     total = _sum_samples(len(nodes), sample, jnp.zeros_like(q))
     return jnp.where(lit, half * total, 0.0)
@@ -314,7 +324,7 @@ def _view_midpoint(geometry, length, view_steps, sun_steps, partials=False):
         t = (i + 0.5) * ds
         # q = |x|² − R_p² = q_0 + t(2 x_0·d + t): no vector arithmetic per sample.
         q = q0 + t * (2.0 * b0 + t)
-        h = _altitude(q, R_p)
+        h = _height(q, R_p)
         rho_R, rho_M = jnp.exp(-h / H_R), jnp.exp(-h / H_M)
         # The sun ray from the sample: x·s from x_0·s and d·s, again without forming x.
         b_sun = b_sun0 + t * mu
@@ -350,13 +360,17 @@ def _sunlit(q, b_sun):
     return ~((b_sun < 0) & (b_sun * b_sun > q))
 
 
+@functools.lru_cache(maxsize=16)
 def _gauss_legendre_table(n_max: int) -> tuple[np.ndarray, np.ndarray]:
     """Row ``n`` holds the ``n`` Gauss–Legendre nodes and weights on [-1, 1], zero-padded to
-    ``n_max`` (row 0 is empty), so a traced node count can pick its row."""
+    ``n_max`` (row 0 is empty), so a traced node count can pick its row. Building it costs
+    O(n_max⁴) (an eigenvalue problem per row; 0.6 s for 256), hence the cache and the
+    renderer's limit ``MAX_GAUSS_STEPS``."""
     x = np.zeros((n_max + 1, max(n_max, 1)))
     w = np.zeros_like(x)
     for n in range(1, n_max + 1):
         x[n, :n], w[n, :n] = gauss_legendre(n)
+    x.flags.writeable = w.flags.writeable = False
     return x, w
 
 
@@ -386,7 +400,7 @@ def _view_gauss(geometry, length, view_steps, sun_steps, ends_on_ground):
         return q0 + t * (2.0 * b0 + t)
 
     def log_densities(t):
-        h = _altitude(q_at(t), R_p)
+        h = _height(q_at(t), R_p)
         return -h / H_R, -h / H_M
 
     def gap(a, b):
@@ -411,8 +425,10 @@ def _view_gauss(geometry, length, view_steps, sun_steps, ends_on_ground):
                 for H in (H_R, H_M)]
 
     start, before_shadow, after_shadow = line_depths(0.0), line_depths(t_a), line_depths(t_b)
-    depth_at_t_b = [sign * (a - b) for a, b in zip(start, after_shadow)]
-    shadow_R, shadow_M = (sign * (a - b) for a, b in zip(before_shadow, after_shadow))
+    # Differences of two line depths; rounding may make a short one negative, which a large
+    # β would turn into an overflowing exp(−τ): density lengths are ≥ 0.
+    depth_at_t_b = [jnp.maximum(sign * (a - b), 0.0) for a, b in zip(start, after_shadow)]
+    shadow_R, shadow_M = (jnp.maximum(sign * (a - b), 0.0) for a, b in zip(before_shadow, after_shadow))
 
     def view_node(i, carry):
         t_prev, depth_R, depth_M, scattered_R, scattered_M = carry
@@ -430,7 +446,7 @@ def _view_gauss(geometry, length, view_steps, sun_steps, ends_on_ground):
         depth_R = jnp.where(crossing, depth_at_t_b[0], depth_R) + gap_R
         depth_M = jnp.where(crossing, depth_at_t_b[1], depth_M) + gap_M
         q = q_at(t)
-        h = _altitude(q, R_p)
+        h = _height(q, R_p)
         rho_R, rho_M = jnp.exp(-h / H_R), jnp.exp(-h / H_M)
         b_sun = b_sun0 + t * mu
         lit = hit_atmosphere & _sunlit(q, b_sun)
@@ -500,10 +516,16 @@ def _ray_setup(params, origin, direction, sun):
     b = jnp.dot(origin, direction)
     hit_atmosphere, t_in, t_out = ray_sphere(b, norm2_minus_square(origin, R_a))
     hit_atmosphere = hit_atmosphere & (t_out > 0)
-    hit_planet, t_ground, _ = ray_sphere(b, norm2_minus_square(origin, R_p))
+    c_planet = norm2_minus_square(origin, R_p)
+    hit_planet, t_ground, _ = ray_sphere(b, c_planet)
     # The camera is outside the planet, so both planet roots have one sign: t_ground > 0
-    # means the planet is ahead.
-    hit_planet = hit_atmosphere & hit_planet & (t_ground > 0)
+    # means the planet is ahead. A camera on the surface in the working precision
+    # (c_planet <= 0: a camera millimetres above an Earth-sized planet is exactly on it in
+    # float32, or an ulp below) looking down (b < 0) sees the ground at t = 0: an empty
+    # segment, the surface term only (its ray would otherwise run through the planet).
+    on_surface = (c_planet <= 0) & (b < 0)
+    hit_planet = hit_atmosphere & ((hit_planet & (t_ground > 0)) | on_surface)
+    t_ground = jnp.where(on_surface, 0.0, t_ground)
     t_near = jnp.maximum(t_in, 0.0)
     t_end = jnp.where(hit_planet, t_ground, t_out)
     # Misses get an empty segment at a point outside the atmosphere: all sums vanish and
@@ -540,7 +562,10 @@ def _integrate(params, origin, direction, sun, view_steps, sun_steps, quadrature
         sums = _view_midpoint(geometry, length, view_steps, sun_steps, partials)
     depth_R, depth_M, scattered_R, scattered_M = sums[:4]
 
-    F_R, F_M = phase_function(mu, 0.0), phase_function(mu, params["g"])
+    # d·s of two unit vectors in floating point may exceed 1 by an ulp or two, which near
+    # |g| = 1 can take 1 + g² − 2gμ through zero: the phase sees a cosine.
+    mu_phase = jnp.clip(mu, -1.0, 1.0)
+    F_R, F_M = phase_function(mu_phase, 0.0), phase_function(mu_phase, params["g"])
     I_s, I_e = params["sun_intensity"], params["surface_color"]
     in_scattered = I_s * (K_R * F_R * scattered_R + K_M * F_M * scattered_M)
     view_transmittance = jnp.exp(-(beta_R * depth_R + beta_M * depth_M))
@@ -555,7 +580,7 @@ def _integrate(params, origin, direction, sun, view_steps, sun_steps, quadrature
     (SA_R, SA_M, SB_R, SB_M, dS_R_dHR, dS_M_dHR, dS_R_dHM, dS_M_dHM, d_depth_R, d_depth_M) = sums[4:]
     four_pi = 4.0 * math.pi
     g = params["g"]
-    _, dF_M_dg = jax.jvp(lambda x: phase_function(mu, x), (g,), (jnp.ones_like(g),))
+    _, dF_M_dg = jax.jvp(lambda x: phase_function(mu_phase, x), (g,), (jnp.ones_like(g),))
     ground = hit_planet.astype(K_R.dtype)
     surface_T = ground * I_e * view_transmittance
     # Derivatives with respect to K_R(λ) (per channel), from which K_R and λ follow.

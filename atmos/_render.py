@@ -12,27 +12,40 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._atmosphere import Atmosphere, _is_traced
-from ._camera import Camera, camera_rays
+from ._camera import MAX_COORDINATE, Camera, camera_rays
 from ._devices import render_devices
 from ._errors import SceneError
 from ._integrator import QUADRATURES, integrate_ray
 from ._schema import PARAMETER_KEYS, is_real_array
 
-__all__ = ["render_rays", "render", "check_steps", "check_quadrature", "check_sun_direction", "check_outside_planet", "DEFAULT_TILE_SIZE"]
+__all__ = ["render_rays", "render", "check_steps", "check_quadrature", "check_sun_direction", "scaled_sun_direction",
+           "check_rays", "check_outside_planet", "DEFAULT_TILE_SIZE", "MAX_STEPS", "MAX_GAUSS_STEPS"]
 
 #: Rays per compiled tile in :func:`render`; bounds the working set (about
 #: tile × view_steps × sun_steps × 4 bytes per live intermediate).
 DEFAULT_TILE_SIZE = 1 << 14
+#: Most samples on a view or sun ray (``midpoint``): the loops' cost is linear in them.
 MAX_STEPS = 4096
+#: Most view or sun nodes for ``gauss``. Each lit piece of a view ray (either side of the
+#: planet's shadow) gets its own node count, so the compiled program carries a table of the
+#: Gauss–Legendre rules for *every* count up to ``view_steps``, built by NumPy's eigenvalue
+#: method: O(n⁴) in all and an n² constant in the program (0.6 s for 256, minutes for
+#: 1024). The scheme has converged to float32 long before (p99 error 2e-4 at 12×6; the
+#: accuracy benchmark's float64 reference is 256×64).
+MAX_GAUSS_STEPS = 256
 
 
-def check_steps(view_steps, sun_steps) -> tuple[int, int]:
-    """Validate step counts: whole numbers in [1, 4096]."""
+def check_steps(view_steps, sun_steps, quadrature: str = "midpoint") -> tuple[int, int]:
+    """Validate step counts: whole numbers in [1, 4096] (``MAX_STEPS``), at most 256
+    (``MAX_GAUSS_STEPS``) for ``quadrature="gauss"``."""
+    limit = MAX_GAUSS_STEPS if quadrature == "gauss" else MAX_STEPS
     for name, value in (("view_steps", view_steps), ("sun_steps", sun_steps)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
             raise SceneError(name, f"must be a whole number, got {value!r}")
         if not 1 <= value <= MAX_STEPS:
             raise SceneError(name, f"must be between 1 and {MAX_STEPS}, got {value}")
+        if value > limit:
+            raise SceneError(name, f"must be at most {limit} for the {quadrature} quadrature, got {value}")
     return int(view_steps), int(sun_steps)
 
 
@@ -56,9 +69,41 @@ def check_sun_direction(sun_direction) -> np.ndarray:
         raise SceneError("sun_direction", f"must be a list of 3 numbers, got shape {list(s.shape)}")
     if not np.all(np.isfinite(s)):
         raise SceneError("sun_direction", "must be finite")
-    if not np.linalg.norm(s) > 0:
+    if not np.any(s != 0):  # not the norm, which overflows for components near 1e308
         raise SceneError("sun_direction", "must not be the zero vector")
     return s
+
+
+def scaled_sun_direction(sun_direction) -> np.ndarray:
+    """:func:`check_sun_direction`, then scaled on the host (float64) by the power of two
+    that puts its largest component in [0.5, 1).
+
+    The renderer normalises the sun direction in the working precision; a vector such as
+    (1e39, 0, 0) or (1e-30, 0, 0) overflows or underflows there (its float32 cast, or the
+    square in its norm). A power of two changes no bit of the normalised result, so every
+    vector that was fine renders exactly as before.
+    """
+    s = check_sun_direction(sun_direction)
+    _, exponent = np.frexp(np.max(np.abs(s)))
+    return np.ldexp(s, -exponent)
+
+
+def check_rays(origins, directions) -> None:
+    """SceneError naming ``origins`` or ``directions`` unless the concrete rays are finite,
+    the origins within ``MAX_COORDINATE`` km of the centre (as a camera) and the directions
+    unit vectors (to 1e-3)."""
+    for field, value in (("origins", origins), ("directions", directions)):
+        if _is_traced(value):
+            continue
+        array = np.asarray(value, dtype=np.float64)
+        if not np.all(np.isfinite(array)):
+            raise SceneError(field, "must be finite (no NaN or infinity)")
+        norms = np.linalg.norm(array.reshape(-1, 3), axis=-1)
+        if field == "origins" and norms.size and np.max(norms) > MAX_COORDINATE:
+            raise SceneError(field, f"must be within {MAX_COORDINATE:g} km of the planet's centre, got {np.max(norms):g} km")
+        if field == "directions" and norms.size and np.max(np.abs(norms - 1.0)) > 1e-3:
+            bad = norms[np.argmax(np.abs(norms - 1.0))]
+            raise SceneError(field, f"must be unit vectors, got one of length {bad:g}")
 
 
 def _params(atmosphere: Atmosphere, dtype) -> dict[str, Array]:
@@ -144,11 +189,12 @@ def render_rays(
     >>> bool(sky[0, 2] > sky[0, 0])  # the zenith sky at noon is blue
     True
     """
-    view_steps, sun_steps = check_steps(view_steps, sun_steps)
     quadrature = check_quadrature(quadrature)
+    view_steps, sun_steps = check_steps(view_steps, sun_steps, quadrature)
     if not _is_traced(sun_direction):
-        sun_direction = check_sun_direction(sun_direction)
+        sun_direction = scaled_sun_direction(sun_direction)
     dtype = float_dtype()
+    check_rays(origins, directions)
     origins = jnp.asarray(origins, dtype=dtype)
     directions = jnp.asarray(directions, dtype=dtype)
     if origins.ndim != 2 or origins.shape[-1] != 3 or directions.shape != origins.shape:
@@ -200,7 +246,7 @@ def render(
     camera
         The pinhole camera; fixes the image size.
     tile_size
-        Rays per compiled tile.
+        Rays per compiled tile, a whole number >= 1.
     progress
         Called as ``progress(tiles_done, tiles_total)`` after each tile (concrete path).
 
@@ -208,8 +254,13 @@ def render(
     -------
     (height, width, 3) radiance, or ``(radiance, transmittance)``.
     """
-    view_steps, sun_steps = check_steps(view_steps, sun_steps)
     quadrature = check_quadrature(quadrature)
+    view_steps, sun_steps = check_steps(view_steps, sun_steps, quadrature)
+    if isinstance(tile_size, bool) or not isinstance(tile_size, (int, np.integer)) or tile_size < 1:
+        raise SceneError("tile_size", f"must be a whole number >= 1, got {tile_size!r}")
+    tile_size = int(tile_size)
+    if not _is_traced(sun_direction):
+        sun_direction = scaled_sun_direction(sun_direction)
     origins, directions = camera_rays(camera)
     shape = directions.shape
     origins = origins.reshape(-1, 3)
@@ -241,7 +292,7 @@ def render(
         # programs are still shared).
         tile_size = min(tile_size, ray_bucket(-(-active.size // len(devices))))
         tiles = -(-active.size // tile_size)
-        sun = jnp.asarray(check_sun_direction(sun_direction), dtype=np_dtype)
+        sun = jnp.asarray(sun_direction, dtype=np_dtype)
         pending = collections.deque()
         for k in range(tiles):
             index = active[k * tile_size : (k + 1) * tile_size]

@@ -152,6 +152,11 @@ class Parameter:
         info = np.finfo(dtype)
         lo = np.asarray(-info.max if self.lower is None else self.lower, dtype)
         hi = np.asarray(info.max if self.upper is None else self.upper, dtype)
+        # A bound such as 1e-6 is not a float32: round it inwards.
+        if self.lower is not None and lo < self.lower:
+            lo = np.nextafter(lo, hi)
+        if self.upper is not None and hi > self.upper:
+            hi = np.nextafter(hi, lo)
         if self.lower_open:
             lo = np.maximum(np.nextafter(lo, hi), lo + info.tiny)
         if self.upper_open:
@@ -192,13 +197,41 @@ def _fmt(array: np.ndarray) -> str:
     return f"{float(array):g}" if array.shape == () else "[" + ", ".join(f"{v:g}" for v in array) + "]"
 
 
-def _positive(key, unit, default, description, slider, shape=()):
-    return Parameter(key, shape, unit, 0.0, None, True, False, default, description, "log", slider)
+# -- float32 limits ------------------------------------------------------------------
+# Values are checked in float64 but rendered in float32 (largest 3.4e38, smallest normal
+# 1.2e-38), so every bound is one that keeps each derived float32 quantity finite:
+#
+# * Lengths (radii, scale heights) in [1e-6, 1e9] km. The largest products are of two
+#   lengths or of a length and a camera coordinate (at most 1e12 km, atmos._camera's
+#   MAX_COORDINATE): |x|², t(2b + t), H(p + r), Veltkamp's 4097·x, at most ~1e25; h/H²
+#   (the scale heights' derivatives) stays below 1e24; 1e-6 km keeps squares normal
+#   (1e-12), where a radius of 1e-30 km squares to 0 in float32.
+# * Wavelengths in [0.01, 1e4] µm: λ⁻⁴ ≤ 1e8, λ⁴ ≤ 1e16.
+# * K_R, K_M ≤ 1e10: extinction β_R = 4π·K_R/λ⁴ ≤ 1.3e19 km⁻¹ (β_M ≤ 1.3e11) and optical
+#   depths β × length ≤ 1e29 are finite (exp(−τ) then underflows to 0, harmlessly; an
+#   infinite β would give ∞·0 = NaN on every empty segment), as is K·F ≤ 1e16·F_max.
+# * g in (−0.999, 0.999): the phase function's denominator 1 + g² − 2gμ is (1 − |g|)² ≥ 1e-6
+#   at μ = ±1, which float32 still resolves (at g = 0.9999 it rounds to 0 or below:
+#   inf and NaN); the phase function is then at most F_max ≈ 2e6.
+# * sun_intensity, surface_color ≤ 1e20: the in-scattering of each component is at most
+#   I_s·K·F·∫ρe^{−βD}dt ≤ I_s·F/(4π) (the integral is at most 1/β, since its exponent is
+#   at least β times the density length D travelled; the midpoint sums obey the same
+#   bound), so radiance ≤ 1e20·(1.5 + 2e6)/(4π) + 1e20 ≈ 2e25, with 1e13 to spare for
+#   an exposure.
+MIN_LENGTH, MAX_LENGTH = 1e-6, 1e9
+MIN_WAVELENGTH, MAX_WAVELENGTH = 0.01, 1e4
+MAX_K = 1e10
+MAX_ABS_G = 0.999
+MAX_INTENSITY = 1e20
 
 
-def _non_negative(key, unit, default, description, slider, shape=()):
+def _length(key, unit, default, description, slider, shape=(), lower=MIN_LENGTH, upper=MAX_LENGTH):
+    return Parameter(key, shape, unit, lower, upper, False, False, default, description, "log", slider)
+
+
+def _non_negative(key, unit, default, description, slider, shape=(), upper=MAX_INTENSITY):
     # Zero is valid (it switches a term off); a log reparameterisation approaches it.
-    return Parameter(key, shape, unit, 0.0, None, False, False, default, description, "log", slider)
+    return Parameter(key, shape, unit, 0.0, upper, False, False, default, description, "log", slider)
 
 
 # Earth: Rayleigh β_R(550 nm) = 13.558e-3 km⁻¹ and Mie β_M = 3.996e-3 km⁻¹ (Bruneton &
@@ -208,14 +241,16 @@ EARTH_K_M = 3.996e-3 / (4 * math.pi)
 
 #: The schema, in display order.
 PARAMETERS: tuple[Parameter, ...] = (
-    _positive("planet_radius", "km", 6360.0, "surface sphere radius R_p, centred at the origin", (1.0, 10000.0)),
-    _positive("atmosphere_radius", "km", 6420.0, "top of the atmosphere R_a (must exceed planet_radius)", (1.0, 10500.0)),
-    _non_negative("K_R", "km⁻¹·µm⁴", EARTH_K_R, "Rayleigh constant: β_R(λ) = 4π·K_R/λ⁴", (0.0, 1e-3)),
-    _non_negative("K_M", "km⁻¹", EARTH_K_M, "Mie constant: β_M = 4π·K_M (no λ dependence)", (0.0, 5e-3)),
-    Parameter("g", (), "–", -1.0, 1.0, True, True, 0.76, "Mie asymmetry; g > 0 scatters forward", "tanh", (-0.99, 0.99)),
-    _positive("H_R", "km", 8.0, "Rayleigh scale height: density exp(−h/H_R)", (0.1, 30.0)),
-    _positive("H_M", "km", 1.2, "Mie scale height: density exp(−h/H_M)", (0.1, 10.0)),
-    _positive("wavelengths", "µm", (0.680, 0.550, 0.440), "wavelength of each RGB channel", (0.38, 0.78), (3,)),
+    _length("planet_radius", "km", 6360.0, "surface sphere radius R_p, centred at the origin", (1.0, 10000.0)),
+    _length("atmosphere_radius", "km", 6420.0, "top of the atmosphere R_a (must exceed planet_radius)", (1.0, 10500.0)),
+    _non_negative("K_R", "km⁻¹·µm⁴", EARTH_K_R, "Rayleigh constant: β_R(λ) = 4π·K_R/λ⁴", (0.0, 1e-3), upper=MAX_K),
+    _non_negative("K_M", "km⁻¹", EARTH_K_M, "Mie constant: β_M = 4π·K_M (no λ dependence)", (0.0, 5e-3), upper=MAX_K),
+    Parameter("g", (), "–", -MAX_ABS_G, MAX_ABS_G, True, True, 0.76, "Mie asymmetry; g > 0 scatters forward", "tanh",
+              (-0.99, 0.99)),
+    _length("H_R", "km", 8.0, "Rayleigh scale height: density exp(−h/H_R)", (0.1, 30.0)),
+    _length("H_M", "km", 1.2, "Mie scale height: density exp(−h/H_M)", (0.1, 10.0)),
+    _length("wavelengths", "µm", (0.680, 0.550, 0.440), "wavelength of each RGB channel", (0.38, 0.78), (3,),
+            lower=MIN_WAVELENGTH, upper=MAX_WAVELENGTH),
     _non_negative("sun_intensity", "–", (20.0, 20.0, 20.0), "sun radiance scale I_s per channel", (0.0, 100.0), (3,)),
     _non_negative("surface_color", "–", (0.0, 0.0, 0.0), "constant surface radiance I_e per channel", (0.0, 1.0), (3,)),
 )

@@ -177,6 +177,13 @@ float altitude(float q, float R_p) {
   return q / (sqrt(max(R_p * R_p + q, 0.0)) + R_p);
 }
 
+// The height of a sample for its density (_integrator._height): at least 0, so that a sample
+// that rounding puts below the surface gets no density above the surface's (exp(-h / H) would
+// overflow for a small H).
+float sample_height(float q, float R_p) {
+  return max(altitude(q, R_p), 0.0);
+}
+
 /*
  * The view segment (_integrator._ray_setup)
  * -----------------------------------------
@@ -194,8 +201,13 @@ bool view_segment(float R_p, float R_a, vec3 origin, vec3 direction, out bool hi
   bool hit_atmosphere = ray_sphere(b, norm2_minus_square(origin, R_a), t_in, t_out);
   hit_atmosphere = hit_atmosphere && t_out > 0.0;
   float t_ground, t_ground_far;
-  hit_planet = ray_sphere(b, norm2_minus_square(origin, R_p), t_ground, t_ground_far);
-  hit_planet = hit_atmosphere && hit_planet && t_ground > 0.0;
+  float c_planet = norm2_minus_square(origin, R_p);
+  hit_planet = ray_sphere(b, c_planet, t_ground, t_ground_far);
+  // A camera on the surface in float32 (c_planet <= 0) looking down sees the ground at t = 0:
+  // an empty segment, the surface term only.
+  bool on_surface = c_planet <= 0.0 && b < 0.0;
+  hit_planet = hit_atmosphere && ((hit_planet && t_ground > 0.0) || on_surface);
+  if (on_surface) t_ground = 0.0;
   t_near = max(t_in, 0.0);
   float t_end = hit_planet ? t_ground : t_out;
   segment_length = t_end - t_near;
@@ -211,8 +223,11 @@ bool view_segment(float R_p, float R_a, vec3 origin, vec3 direction, out bool hi
  */
 vec3 finish_ray(AtmosphereParameters atmosphere, bool hit_planet, float mu, vec3 K_R, vec3 scattered_R,
                 vec3 scattered_M, vec3 total_depth, out vec3 transmittance) {
+  // d.s may exceed 1 by an ulp: the phase function sees a cosine.
+  float mu_phase = clamp(mu, -1.0, 1.0);
   vec3 in_scattered = atmosphere.sun_intensity *
-      (K_R * phase_function(mu, 0.0) * scattered_R + atmosphere.K_M * phase_function(mu, atmosphere.g) * scattered_M);
+      (K_R * phase_function(mu_phase, 0.0) * scattered_R
+       + atmosphere.K_M * phase_function(mu_phase, atmosphere.g) * scattered_M);
   vec3 view_transmittance = exp(-total_depth);
   vec3 surface = hit_planet ? atmosphere.surface_color * view_transmittance : vec3(0.0);
   transmittance = hit_planet ? vec3(0.0) : view_transmittance;
@@ -295,7 +310,7 @@ vec3 integrate_ray(AtmosphereParameters atmosphere, vec3 origin, vec3 direction,
     if (i >= view_steps) break;
     float t = segment_length * ((float(i) + 0.5) / float(view_steps));
     float q_view = q0 + t * (2.0 * b0 + t);
-    float h_view = altitude(q_view, R_p);
+    float h_view = sample_height(q_view, R_p);
     float rho_R = exp(-h_view / H_R);
     float rho_M = exp(-h_view / H_M);
 
@@ -336,7 +351,7 @@ vec3 integrate_ray(AtmosphereParameters atmosphere, vec3 origin, vec3 direction,
     for (int j = 0; j < MAX_SUN_STEPS; ++j) {
       if (j >= sun_steps) break;
       float t_sun = sun_length * ((float(j) + 0.5) / float(sun_steps));
-      float h_sun = altitude(q_view + t_sun * (2.0 * b_sun + t_sun), R_p);
+      float h_sun = sample_height(q_view + t_sun * (2.0 * b_sun + t_sun), R_p);
       sun_density_R += exp(-h_sun / H_R);
       sun_density_M += exp(-h_sun / H_M);
     }
@@ -440,7 +455,7 @@ float line_depth_gauss(float q, float b, float H, float R_p, float R_a, int step
     float height_above_p = H * w * w;
     float r_w = p + height_above_p;
     float dt_dz = (2.0 * H * r_w) * inversesqrt(H * (p + r_w)) * (inv * inv * inv / Z_SCALE);
-    total += g_line_weights[k] * exp(-(p_altitude + height_above_p) / H) * dt_dz;
+    total += g_line_weights[k] * exp(-max(p_altitude + height_above_p, 0.0) / H) * dt_dz;
   }
   return half_width * total;
 }
@@ -485,7 +500,7 @@ vec2 view_gap(float a, float b, float q0, float b0, float R_p, float H_R, float 
   vec2 total = vec2(0.0);
   for (int k = 0; k < 4; ++k) {
     float t = 0.5 * (a + b) + 0.5 * (b - a) * GAP_X[k];
-    float h = altitude(q0 + t * (2.0 * b0 + t), R_p);
+    float h = sample_height(q0 + t * (2.0 * b0 + t), R_p);
     total += GAP_W[k] * vec2(exp(-h / H_R), exp(-h / H_M));
   }
   return 0.5 * (b - a) * total;
@@ -545,8 +560,9 @@ vec3 integrate_ray_gauss(AtmosphereParameters atmosphere, vec3 origin, vec3 dire
                      line_depth_gauss(q_a, sign_line * (b0 + t_a), H_M, R_p, R_a, sun_steps));
   vec2 line_b = vec2(line_depth_gauss(q_b, sign_line * (b0 + t_b), H_R, R_p, R_a, sun_steps),
                      line_depth_gauss(q_b, sign_line * (b0 + t_b), H_M, R_p, R_a, sun_steps));
-  vec2 depth_at_t_b = sign_line * (line_start - line_b);
-  vec2 shadow = sign_line * (line_a - line_b);
+  // Density lengths are >= 0 (a difference of two line depths may round below).
+  vec2 depth_at_t_b = max(sign_line * (line_start - line_b), vec2(0.0));
+  vec2 shadow = max(sign_line * (line_a - line_b), vec2(0.0));
 
   vec3 scattered_R = vec3(0.0);
   vec3 scattered_M = vec3(0.0);
@@ -569,7 +585,7 @@ vec3 integrate_ray_gauss(AtmosphereParameters atmosphere, vec3 origin, vec3 dire
     depth = (crossing ? depth_at_t_b : depth) + view_gap(crossing ? t_b : t_prev, t, q0, b0, R_p, H_R, H_M);
     t_prev = t;
     float q = q0 + t * (2.0 * b0 + t);
-    float h = altitude(q, R_p);
+    float h = sample_height(q, R_p);
     float rho_R = exp(-h / H_R);
     float rho_M = exp(-h / H_M);
     float b_sun = b_sun0 + t * mu;
