@@ -54,7 +54,7 @@ def _to_dict(self) -> dict[str, float | list[float]]:
     return out
 
 
-def _to_json(self, path: str | os.PathLike | None = None, *, indent: int = 2) -> str:
+def _to_json(self, path: str | os.PathLike | None = None, *, indent: int = 2, field: str = "output") -> str:
     """Serialise to JSON (schema keys, full float precision); also write to ``path`` if given.
 
     The file is written atomically. Floats are printed with Python's shortest round-trip
@@ -62,7 +62,7 @@ def _to_json(self, path: str | os.PathLike | None = None, *, indent: int = 2) ->
     """
     text = dumps_json(self.to_dict(), indent=indent)
     if path is not None:
-        write_text_atomic(path, text)
+        write_text_atomic(path, text, field)
     return text
 
 

@@ -1,14 +1,22 @@
 """The ``atmos`` command line.
 
 Every user mistake ends in one line on stderr naming the field and the rule, exit code 2, and
-no output file; a render that is interrupted leaves nothing half-written.
+no output file. A failed write (a full disk, no free inodes) is such a line too, and leaves an
+existing output file as it was. SIGINT, SIGTERM and SIGHUP end every command the same clean way:
+temporary files removed, nothing half-written, one line on stderr (``atmos render: interrupted``,
+``atmos render: terminated (SIGTERM)``) and the shell's exit code for the signal, 128 + its
+number: 130 for SIGINT, 143 for SIGTERM, 129 for SIGHUP (see :func:`main`).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
+import signal
 import sys
+import threading
 import time
 
 from ._errors import InputError
@@ -90,7 +98,7 @@ def _cmd_render(args) -> int:
         seconds = time.perf_counter() - start
     else:
         radiance, seconds = _render_scene(scene, "render")
-    write_image(output, radiance, scene=scene, exposure=args.exposure)
+    write_image(output, radiance, scene=scene, exposure=args.exposure, field="--output")
     cam = scene.camera
     print(f"wrote {output} ({cam.width}×{cam.height}, {scene.view_steps}×{scene.sun_steps} steps, {scene.quadrature} quadrature, {seconds:.2f} s)")
     return 0
@@ -106,7 +114,7 @@ def _cmd_export(args) -> int:
     output = check_output_path(args.output, "--output")
     atmosphere = load_atmosphere(args.fitted)
     baked = args.baked or args.target == "shadertoy"
-    write_text_atomic(output, generate_shader(args.target, atmosphere, baked=baked))
+    write_text_atomic(output, generate_shader(args.target, atmosphere, baked=baked), field="--output")
     print(f"wrote {output} ({args.target}, {'baked constants' if baked else 'uniforms'})")
     return 0
 
@@ -128,10 +136,10 @@ def _cmd_demo(args) -> int:
     scenes = {name: example_scene(name, width=args.width, height=args.height) for name in EXAMPLE_SCENES}
     out.mkdir(parents=True, exist_ok=True)
     for name, scene in scenes.items():
-        scene.to_json(out / f"{name}.json")
+        scene.to_json(out / f"{name}.json", field="--output")
         radiance, seconds = _render_scene(scene, name)
-        write_image(out / f"{name}.exr", radiance, scene=scene)
-        write_image(out / f"{name}.png", radiance, scene=scene)
+        write_image(out / f"{name}.exr", radiance, scene=scene, field="--output")
+        write_image(out / f"{name}.png", radiance, scene=scene, field="--output")
         print(f"{name:>7}: {out / name}.{{json,exr,png}}  ({args.width}×{args.height}, 16×8 steps, {seconds:.2f} s)")
     print(f"re-render any of them, e.g.: atmos render {out / 'sunset.json'} -o sunset_hd.png --width 1920 --height 1080")
     if args.no_fit:
@@ -191,18 +199,86 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Signals that end a command cleanly: their handlers (installed by :func:`main`) raise
+#: :class:`atmos._files.Interrupted`, a KeyboardInterrupt, so temporary files are removed
+#: and nothing half-written is renamed into place; the exit status is 128 + the signal number.
+EXIT_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name))
+
+
+def _on_signal(signum, frame):
+    from . import _files
+
+    _files._received_signals.append(signum)
+    raise _files.Interrupted(signum)
+
+
+def _install_signal_handlers() -> dict:
+    """Route :data:`EXIT_SIGNALS` to :func:`_on_signal`; returns the previous handlers.
+
+    Signals that are ignored (``nohup``, a background job's SIGINT) stay ignored, and only
+    the main thread can install handlers (elsewhere nothing changes).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    previous = {}
+    for signum in EXIT_SIGNALS:
+        handler = signal.getsignal(signum)
+        if handler is not signal.SIG_IGN:
+            previous[signum] = signal.SIG_DFL if handler is None else handler
+            signal.signal(signum, _on_signal)
+    return previous
+
+
+def _restore_signal_handlers(previous: dict, finished: bool = False) -> None:
+    """Put back the handlers :func:`_install_signal_handlers` replaced, or, when the command
+    ran as the program (``finished``), ignore these signals from now on: the outputs are
+    complete, and a signal during the interpreter's shutdown would only kill it (exit -2)."""
+    from . import _files
+
+    for signum, handler in previous.items():
+        signal.signal(signum, signal.SIG_IGN if finished else handler)
+    _files._received_signals.clear()
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``atmos`` console script; returns the exit code."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """Entry point of the ``atmos`` console script; returns the exit code.
+
+    Bad input is one line on stderr and exit code 2. SIGINT, SIGTERM and SIGHUP end a command
+    cleanly: ``atmos CMD: interrupted`` (SIGINT) or ``atmos CMD: terminated (SIGTERM)`` on
+    stderr, temporary files removed, existing outputs unchanged, exit code 128 + the signal
+    number (130, 143, 129). The previous signal handlers are restored on return (run as the
+    program, these signals are ignored from then on instead).
+
+    Run as the program (``argv`` is ``None``: the console script, ``python -m atmos``), an
+    interrupted command leaves through :func:`os._exit` once its files are cleaned up and
+    stdout and stderr flushed: an interrupt can leave an XLA compilation running on one of
+    jaxlib's threads, and the interpreter's shutdown would destroy the client it uses under
+    it (a segmentation fault, exit code -11).
+    """
+    previous = _install_signal_handlers()
+    command = None
     try:
+        args = build_parser().parse_args(argv)
+        command = args.command
         return args.run(args)
     except InputError as e:
-        print(f"atmos {args.command}: error: {e}", file=sys.stderr)
+        print(f"atmos {command}: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print(f"atmos {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        for signum in previous:  # a second signal while reporting this one changes nothing
+            signal.signal(signum, signal.SIG_IGN)
+        signum = getattr(e, "signum", signal.SIGINT)
+        what = "interrupted" if signum == signal.SIGINT else f"terminated ({signal.Signals(signum).name})"
+        print(f"atmos{' ' + command if command else ''}: {what}", file=sys.stderr)
+        code = 128 + signum
+        if argv is None:
+            for stream in (sys.stdout, sys.stderr):
+                with contextlib.suppress(Exception):
+                    stream.flush()
+            os._exit(code)
+        return code
+    finally:
+        _restore_signal_handlers(previous, finished=argv is None)
 
 
 if __name__ == "__main__":

@@ -3,7 +3,9 @@
 Reading rejects what Python's :mod:`json` would silently accept (``NaN``/``Infinity``
 literals, duplicate keys). Writing goes to a temporary file in the destination folder and is
 renamed into place, so an interrupted write never leaves a half-written file and an existing
-file is only replaced by a complete new one.
+file is only replaced by a complete new one. Every stage of a write is checked (creating the
+temporary file, writing, ``fsync``, renaming), and a failure (a full disk, no free inodes, a
+read-only folder) is an :class:`InputError` naming the field, never a traceback.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import json
 import math
 import os
 import re
+import signal
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -144,26 +147,120 @@ def check_output_path(path: str | os.PathLike, field: str = "output") -> Path:
     return path
 
 
+class Interrupted(KeyboardInterrupt):
+    """SIGINT, SIGTERM or SIGHUP, raised in the main thread by the handlers of :func:`atmos._cli.main`.
+
+    A :class:`KeyboardInterrupt`, so every ``except KeyboardInterrupt`` (and every cleanup)
+    treats the three signals alike; ``signum`` says which one arrived.
+    """
+
+    def __init__(self, signum: int):
+        self.signum = signum
+        super().__init__(signal.Signals(signum).name)
+
+
+#: Signals received by the command line's handlers while it runs (``atmos._cli.main``
+#: empties it when it returns). Once one has arrived, :func:`atomic_path` renames nothing
+#: into place: the handler's exception can be lost (Python only prints exceptions raised in
+#: garbage-collector callbacks and ``__del__``), so the commit point looks again.
+_received_signals: list[int] = []
+
+
+def write_error_rule(path: str | os.PathLike, reason: str) -> str:
+    """The rule text of a failed write of ``path``: ``cannot write PATH: REASON``, and
+    ``(existing file unchanged)`` when there is one."""
+    lines = (reason or "").strip().splitlines()
+    reason = lines[0].strip() if lines else "unknown error"
+    kept = " (existing file unchanged)" if os.path.lexists(path) else ""
+    return f"cannot write {path}: {reason}{kept}"
+
+
+def disk_full(folder: str | os.PathLike) -> bool:
+    """Whether the file system holding ``folder`` has no free blocks or no free inodes
+    (for explaining failures of writers, such as OpenImageIO, that do not pass on errno)."""
+    try:
+        stats = os.statvfs(folder)
+    except (OSError, AttributeError):
+        return False
+    return stats.f_bavail == 0 or (stats.f_files > 0 and stats.f_favail == 0)
+
+
 @contextlib.contextmanager
-def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+def atomic_path(path: str | os.PathLike, field: str = "output", error: type[InputError] = InputError) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it onto ``path`` on success.
 
     The temporary name keeps the extension, so format-sniffing writers (OpenImageIO) pick
-    the right format. On any exception the temporary file is removed and ``path`` is
-    untouched.
+    the right format, and is unique, so concurrent writers of one path never share a
+    temporary file (the last rename wins; each leaves a complete file). Every stage is
+    checked: creating the temporary file, the writes in the ``with`` block, flushing it to
+    the disk (``fsync``), the rename; the folder is then flushed too (best effort).
+
+    Parameters
+    ----------
+    path
+        Destination file.
+    field
+        Name used in error messages.
+    error
+        The :class:`InputError` subclass raised for a failed write.
+
+    Raises
+    ------
+    InputError
+        (``error``) An :class:`OSError` in any stage, the ``with`` block's included, as
+        ``FIELD: cannot write PATH: REASON (existing file unchanged)``.
+    Interrupted
+        A signal arrived (see :data:`_received_signals`) before the rename.
+
+    On any exception the temporary file is removed and ``path`` is untouched.
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent or ".")
-    os.close(fd)
-    tmp_path = Path(tmp)
-    os.chmod(tmp_path, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual mode
+    tmp_path = None
     try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent or ".")
+        tmp_path = Path(tmp)
+        try:
+            os.chmod(fd if os.chmod in os.supports_fd else tmp_path, 0o666 & ~_umask())  # mkstemp makes 0600
+        finally:
+            os.close(fd)
         yield tmp_path
+        _fsync(tmp_path)
+        if _received_signals:
+            raise Interrupted(_received_signals[-1])
         os.replace(tmp_path, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp_path.unlink()
+    except BaseException as e:
+        if tmp_path is not None:
+            _discard(tmp_path)
+        if isinstance(e, OSError):
+            raise error(field, write_error_rule(path, e.strerror or str(e))) from e
         raise
+    _fsync(path.parent, folder=True)
+
+
+def _fsync(path: Path, folder: bool = False) -> None:
+    """Flush a file (errors raised) or a folder (best effort: not every system can) to the disk."""
+    try:
+        fd = os.open(path, os.O_RDONLY | (getattr(os, "O_DIRECTORY", 0) if folder else 0))
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    except OSError:
+        if not folder:
+            raise
+
+
+def _discard(path: Path) -> None:
+    """Remove a temporary file, also when a second signal interrupts the removal (the first
+    one's exception is already on its way)."""
+    for _ in range(3):
+        try:
+            os.unlink(path)
+        except OSError:
+            return  # gone already, or nothing more to do
+        except BaseException:  # noqa: S112 (a second KeyboardInterrupt: try again)
+            continue
+        return
 
 
 def _umask() -> int:
@@ -172,9 +269,10 @@ def _umask() -> int:
     return mask
 
 
-def write_text_atomic(path: str | os.PathLike, text: str) -> None:
-    """Write ``text`` to ``path`` atomically."""
-    with atomic_path(path) as tmp:
+def write_text_atomic(path: str | os.PathLike, text: str, field: str = "output") -> None:
+    """Write ``text`` to ``path`` atomically (UTF-8); :class:`InputError` naming ``field``
+    if it cannot be written (see :func:`atomic_path`)."""
+    with atomic_path(path, field) as tmp:
         tmp.write_text(text, encoding="utf-8")
 
 

@@ -10,8 +10,10 @@
 from __future__ import annotations
 
 import dataclasses
+import errno
 import json
 import os
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +22,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 from ._errors import ImageFileError, InputError
-from ._files import atomic_path, check_output_path, loads_json
+from ._files import atomic_path, check_output_path, disk_full, loads_json, write_error_rule
 
 __all__ = ["write_image", "read_image", "read_image_header", "ImageHeader", "check_image_format", "encode_srgb", "decode_srgb", "FLOAT_FORMATS", "DISPLAY_FORMATS"]
 
@@ -76,6 +78,14 @@ def write_image(
         Multiplier applied before sRGB encoding (display formats only), > 0.
     field
         Name used in error messages.
+
+    Raises
+    ------
+    ImageFileError
+        Bad arguments, or the file cannot be written: every stage (creating, opening,
+        writing, closing, ``fsync``, renaming) is checked, so a full disk is
+        ``FIELD: cannot write PATH: REASON (existing file unchanged)``, never a truncated
+        file or a traceback.
     """
     path = check_output_path(path, field)
     suffix = check_image_format(path, field)
@@ -95,16 +105,98 @@ def write_image(
     if scene is not None:
         spec.attribute(SCENE_ATTRIBUTE, json.dumps(scene.to_dict()))
     spec.attribute("Software", "atmos")
-    with atomic_path(path) as tmp:
+    with atomic_path(path, field, ImageFileError) as tmp:
+
+        def failed(message: str) -> ImageFileError:
+            # OpenImageIO names the temporary file and drops errno: name the destination,
+            # and say so when the disk is full (checked now, before the temporary file goes).
+            oiio.geterror()  # clear the global message too, else OpenImageIO prints it at exit
+            message = _first_line(message).strip().replace(str(tmp), str(path))
+            if disk_full(path.parent) and os.strerror(errno.ENOSPC) not in message:
+                message += f" ({os.strerror(errno.ENOSPC)})"
+            return ImageFileError(field, write_error_rule(path, message))
+
+        if suffix in (".jpg", ".jpeg"):
+            # libjpeg ends the process (exit 1, temporary file left) when a write fails while
+            # OpenImageIO closes a JPEG: refuse up front when the raw pixels would not fit.
+            _check_free_space(path, data.nbytes + (32 << 10), field)
         out = oiio.ImageOutput.create(str(tmp))
-        if out is None or not out.open(str(tmp), spec):
-            raise ImageFileError(field, f"cannot write {path}: {oiio.geterror() or 'unknown error'}")
+        if out is None:
+            raise failed(oiio.geterror())
+        if not out.open(str(tmp), spec):
+            raise failed(out.geterror() or oiio.geterror())
+        # Each stage can fail by returning False or by only recording an error: a PNG on a
+        # full disk writes "successfully" and records "Write error at position ...".
         try:
-            if not out.write_image(np.ascontiguousarray(data)):
-                raise ImageFileError(field, f"cannot write {path}: {out.geterror()}")
+            written = out.write_image(np.ascontiguousarray(data))
+            write_error = out.geterror()
         finally:
-            out.close()
+            closed = out.close()  # flushes the file (PNG data is written here)
+        close_error = out.geterror()  # not decisive alone: TIFF closes record Exif complaints
+        if not written or write_error:
+            raise failed(write_error or "writing the pixels failed")
+        if not closed:
+            raise failed(close_error or oiio.geterror() or "closing the file failed")
+        # Nor is a successful close: libpng drops the error of its last flush, so a PNG cut
+        # short by a full disk closes cleanly. Read the file back before it replaces anything.
+        problem = _unreadable(tmp, suffix, (width, height, channels))
+        if problem:
+            raise failed(close_error or f"the file written does not read back ({problem})")
+        oiio.geterror()
     return path
+
+
+def _check_free_space(path: Path, needed: int, field: str) -> None:
+    try:
+        stats = os.statvfs(path.parent)
+    except (OSError, AttributeError):
+        return
+    free = stats.f_bavail * stats.f_frsize
+    if free < needed:
+        reason = f"{os.strerror(errno.ENOSPC)} ({free >> 10} KiB free, up to {needed >> 10} KiB needed)"
+        raise ImageFileError(field, write_error_rule(path, reason))
+
+
+def _png_complete(path: Path) -> bool:
+    """Whether a PNG file is whole: signature, then chunks with intact CRCs up to IEND."""
+    with open(path, "rb") as f:
+        data = f.read()
+    if data[:8] != b"\x89PNG\r\n\x1a\n":
+        return False
+    at = 8
+    while at + 12 <= len(data):
+        length = int.from_bytes(data[at : at + 4], "big")
+        kind = data[at + 4 : at + 8]
+        end = at + 12 + length
+        if end > len(data) or zlib.crc32(data[at + 4 : end - 4]) != int.from_bytes(data[end - 4 : end], "big"):
+            return False
+        if kind == b"IEND":
+            return True
+        at = end
+    return False
+
+
+def _unreadable(path: Path, suffix: str, shape: tuple[int, int, int]) -> str:
+    """Why a file just written is not a whole image of ``shape`` (width, height, channels), or "".
+
+    PNGs are checked chunk by chunk first, since libpng prints its complaints about a cut
+    file on stderr itself.
+    """
+    if suffix == ".png" and not _png_complete(path):
+        return "cut short"
+    image = oiio.ImageInput.open(str(path))
+    if image is None:
+        return oiio.geterror() or "not an image"
+    try:
+        spec = image.spec()
+        if (spec.width, spec.height, spec.nchannels) != shape:
+            return f"{spec.width}×{spec.height}×{spec.nchannels} instead of {shape[0]}×{shape[1]}×{shape[2]}"
+        # The last row: present only in a whole file (and cheap to decode for EXR and TIFF).
+        if image.read_scanline(spec.height - 1, 0, oiio.FLOAT) is None:
+            return image.geterror() or "unreadable pixels"
+        return ""
+    finally:
+        image.close()
 
 
 @dataclasses.dataclass(frozen=True)

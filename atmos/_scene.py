@@ -88,11 +88,11 @@ class Scene:
             "atmos_version": __version__,
         }
 
-    def to_json(self, path: str | os.PathLike | None = None) -> str:
-        """Serialise; also write atomically to ``path`` if given."""
+    def to_json(self, path: str | os.PathLike | None = None, *, field: str = "output") -> str:
+        """Serialise; also write atomically to ``path`` if given (``field`` names it in errors)."""
         text = dumps_json(self.to_dict())
         if path is not None:
-            write_text_atomic(path, text)
+            write_text_atomic(path, text, field)
         return text
 
     @classmethod

@@ -116,7 +116,7 @@ def cmd_fit(args) -> int:
         target, scene.camera, scene.sun_direction, scene.atmosphere, free=free, view_steps=view_steps,
         sun_steps=sun_steps, quadrature=quadrature, mask=keep, max_steps=args.max_steps, progress=progress,
     )
-    result.to_json(output)
+    result.to_json(output, field="--output")
     print(result.table())
     if args.report is not None:
         from fitting._report import write_report

@@ -215,11 +215,11 @@ class FitResult:
             },
         }
 
-    def to_json(self, path=None) -> str:
-        """JSON of :meth:`to_dict`; also written atomically to ``path`` if given."""
+    def to_json(self, path=None, *, field: str = "output") -> str:
+        """JSON of :meth:`to_dict`; also written atomically to ``path`` if given (``field`` names it in errors)."""
         text = dumps_json(finite_or_none(self.to_dict()))
         if path is not None:
-            write_text_atomic(path, text)
+            write_text_atomic(path, text, field)
         return text
 
 

@@ -94,8 +94,8 @@ def write_report(folder, result, scene, target, *, exposure: float = 1.0, mask=N
         f"{'converged' if result.success else 'NOT converged: ' + result.message} in {result.steps} steps · "
         f"loss {result.loss:.3g} · ΔE2000 mean {de_text['mean']:.3g}, p95 {de_text['p95']:.3g}, max {de_text['max']:.3g}"
     )
-    with atomic_path(folder / "report.png") as tmp:
+    with atomic_path(folder / "report.png", "--report") as tmp:
         fig.savefig(tmp, dpi=100, format="png")
     plt.close(fig)
-    write_text_atomic(folder / "report.json", dumps_json(finite_or_none(summary)))  # strict JSON: no NaN literals
+    write_text_atomic(folder / "report.json", dumps_json(finite_or_none(summary)), "--report")  # strict JSON: no NaN literals
     return summary

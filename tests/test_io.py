@@ -376,7 +376,7 @@ def test_failed_rename_leaves_no_temp_file(tmp_path, monkeypatch):
         raise OSError("rename failed")
 
     monkeypatch.setattr(atmos._files.os, "replace", fail)
-    with pytest.raises(OSError):
+    with pytest.raises(atmos.InputError, match="cannot write .*: rename failed"):  # an OSError, reported as bad output
         write_text_atomic(path, "new")
     monkeypatch.undo()
     assert path.read_text() == "old"
