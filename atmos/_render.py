@@ -194,12 +194,15 @@ def render_rays(
     if not _is_traced(sun_direction):
         sun_direction = scaled_sun_direction(sun_direction)
     dtype = float_dtype()
+    o_shape, d_shape = np.shape(origins), np.shape(directions)
+    if len(o_shape) != 2 or o_shape[-1] != 3 or d_shape != o_shape:
+        raise SceneError("origins", f"origins and directions must both be (N, 3), got {o_shape} and {d_shape}")
     check_rays(origins, directions)
+    # Checked as given (float64), like a camera's position: a camera 10 cm above the ground
+    # is valid though float32 rounds it onto the surface.
+    check_outside_planet(atmosphere, origins)
     origins = jnp.asarray(origins, dtype=dtype)
     directions = jnp.asarray(directions, dtype=dtype)
-    if origins.ndim != 2 or origins.shape[-1] != 3 or directions.shape != origins.shape:
-        raise SceneError("origins", f"origins and directions must both be (N, 3), got {origins.shape} and {directions.shape}")
-    check_outside_planet(atmosphere, origins)
     radiance, transmittance = _render_rays_jit(
         atmosphere, origins, directions, jnp.asarray(sun_direction, dtype=dtype), view_steps, sun_steps, quadrature
     )

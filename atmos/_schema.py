@@ -153,9 +153,9 @@ class Parameter:
         lo = np.asarray(-info.max if self.lower is None else self.lower, dtype)
         hi = np.asarray(info.max if self.upper is None else self.upper, dtype)
         # A bound such as 1e-6 is not a float32: round it inwards.
-        if self.lower is not None and lo < self.lower:
+        if self.lower is not None and np.float64(lo) < self.lower:
             lo = np.nextafter(lo, hi)
-        if self.upper is not None and hi > self.upper:
+        if self.upper is not None and np.float64(hi) > self.upper:
             hi = np.nextafter(hi, lo)
         if self.lower_open:
             lo = np.maximum(np.nextafter(lo, hi), lo + info.tiny)

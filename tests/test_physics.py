@@ -377,3 +377,73 @@ def test_midpoint_hand_written_derivative_equals_autodiff(x64, name):
     assert tree_allclose(jax.jacfwd(hand)(carried), jax.jacfwd(generic)(carried), rtol=1e-10, atol=1e-300)
     assert tree_allclose(jax.grad(lambda c: hand(c)[0].sum())(carried),
                          jax.grad(lambda c: generic(c)[0].sum())(carried), rtol=1e-10, atol=1e-300)
+
+
+# -- the edges of the valid range (issue 11) --------------------------------------------------
+
+
+@pytest.mark.parametrize("quadrature", QUADRATURES)
+@pytest.mark.parametrize("precision", ["float32", "float64"])
+@pytest.mark.parametrize(
+    ("radius", "height", "direction"),
+    [
+        pytest.param(32.0, 1e-6, unit([0.909, 0.0, -0.416]), id="small-planet-1e-6-shells-up"),
+        pytest.param(6360.0, 1e-4, unit([0.0, 1.0, -0.01]), id="earth-10cm-up"),
+        pytest.param(6360.0, 1e-9, unit([0.3, 0.0, -1.0]), id="earth-1-micron-up"),
+    ],
+)
+def test_camera_on_the_surface_looking_down_sees_only_the_surface(precision, radius, height, direction, quadrature):
+    """A camera on the surface in the working precision (float32 rounds 10 cm above Earth's
+    radius to the radius itself) looking into the ground has an empty segment: radiance is
+    I_e (to the rounding of a segment at most a few ulps long), transmittance 0, never NaN."""
+    atm = atmos.Atmosphere(planet_radius=radius, atmosphere_radius=radius * 1.01, surface_color=[0.1, 0.2, 0.3])
+    origin = np.array([0.0, 0.0, radius + height])
+    with jax.enable_x64(precision == "float64"):
+        radiance, transmittance = one_ray(atm, origin, direction, [0.0, 0.0, 1.0], quadrature=quadrature)
+    np.testing.assert_allclose(radiance, [0.1, 0.2, 0.3], rtol=1e-3)
+    np.testing.assert_array_equal(transmittance, 0.0)
+
+
+def _earth(**changes):
+    return atmos.preset("earth", **changes)
+
+
+#: Valid scenes at the edges of what the float32 renderer represents: (atmosphere, sun).
+EDGE_SCENES = [
+    pytest.param(_earth(), [1e308, 1e308, 0.0], id="sun-1e308"),
+    pytest.param(_earth(), [1e-30, 0.0, 0.0], id="sun-1e-30"),
+    pytest.param(_earth(), [1e39, 0.0, 0.0], id="sun-1e39"),
+    pytest.param(_earth(), [5e-324, 0.0, 5e-324], id="sun-subnormal"),
+    pytest.param(_earth(K_R=1e10, K_M=1e10, wavelengths=0.01), [0.4, 0.6, 0.7], id="K-max-wavelength-min"),
+    pytest.param(_earth(sun_intensity=1e20, surface_color=1e20, g=0.99899), [0.4, 0.6, 0.7], id="intensity-max-g-max"),
+    pytest.param(_earth(wavelengths=1e4, g=-0.99899), [0.4, 0.6, 0.7], id="wavelength-max-g-min"),
+    pytest.param(_earth(H_R=1e-6, H_M=1e-6), [0.4, 0.6, 0.7], id="H-min"),
+    pytest.param(_earth(H_R=1e9, H_M=1e9, K_R=1e10, K_M=1e10), [0.4, 0.6, 0.7], id="H-max-K-max"),
+]
+
+
+@pytest.mark.parametrize("quadrature", QUADRATURES)
+@pytest.mark.parametrize(("atm", "sun"), EDGE_SCENES)
+def test_scenes_at_the_edges_of_the_valid_range_render_finite(atm, sun, quadrature):
+    """Valid scenes whose float32 intermediates used to overflow (a huge or tiny sun vector,
+    the largest K at the shortest wavelength, the largest intensities with |g| near its
+    bound, the smallest and largest scale heights) render finite, non-negative radiance and
+    a transmittance in [0, 1] from the ground, 10 cm up, and from space."""
+    for position, look_at in (([0, 0, 6360.002], [0, 60, 6381]), ([0, 0, 6360.0001], [0, 100, 6360]),
+                              ([0, 0, 21896.0], [0, 0, 0])):
+        camera = atmos.Camera(position, look_at, [0, 0, 1] if position[2] < 7000 else [0, 1, 0], 70.0, 12, 8)
+        radiance, transmittance = atmos.render(atm, camera, sun, quadrature=quadrature, return_transmittance=True)
+        radiance, transmittance = np.asarray(radiance), np.asarray(transmittance)
+        assert np.all(np.isfinite(radiance)) and np.all(radiance >= 0), (position, radiance)
+        assert np.all((transmittance >= 0) & (transmittance <= 1)), position
+
+
+def test_sun_direction_scale_changes_no_bit():
+    """The sun direction is scaled on the host by a power of two before the renderer
+    normalises it: any multiple 2^k of a vector renders bit-identically (float32 midpoint)."""
+    atm = atmos.preset("earth")
+    camera = atmos.Camera([0, 0, 6360.002], [0, 60, 6381], [0, 0, 1], 70.0, 8, 4)
+    sun = np.array([0.4, 0.6, 0.7])
+    image = np.asarray(atmos.render(atm, camera, sun))
+    for k in (-1000, -130, -1, 1, 130, 1000):
+        np.testing.assert_array_equal(np.asarray(atmos.render(atm, camera, np.ldexp(sun, k))), image)

@@ -92,8 +92,18 @@ def check_ray(atmosphere, origin, direction, sun):
         assert tree_isfinite(jac), (quadrature, jac)
 
 
+#: The ray hypothesis found (issue 11): a camera 1e-6 shell-thicknesses above a 32 km planet
+#: (in float32 exactly on its surface) looking into the ground; its segment used to run
+#: through the planet (NaN).
+ON_THE_SURFACE = dict(spec={"planet_radius": 32.0, "shell": 1.0, "K_R": 0.0, "K_M": 0.0, "g": 0.76, "H_R": 0.0,
+                            "H_M": 0.0},
+                      height=1e-6, where=(0.0, 0.0), view=(math.acos(-0.416 / math.hypot(0.909, 0.416)), 0.0),
+                      sun=(0.0, 0.0))
+
+
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(spec=atmospheres, height=heights, where=angles, view=angles, sun=angles)
+@example(**ON_THE_SURFACE)
 def test_random_valid_scenes_give_finite_non_negative_radiance_and_finite_jacobians(spec, height, where, view, sun):
     """Any atmosphere within the bounds, any camera outside the planet, any view and sun
     direction: radiance finite and ≥ 0, transmittance in [0, 1], Jacobian finite (both
@@ -102,6 +112,60 @@ def test_random_valid_scenes_give_finite_non_negative_radiance_and_finite_jacobi
     R_p, R_a = float(atmosphere.planet_radius), float(atmosphere.atmosphere_radius)
     origin = (R_p + height * (R_a - R_p)) * unit_vector(*where)
     check_ray(atmosphere, origin, unit_vector(*view), unit_vector(*sun))
+
+
+def test_camera_on_the_surface_in_float32_looking_into_the_ground():
+    """The hypothesis-found ray, deterministically: the camera rounds onto the surface in
+    float32, so its segment is empty: radiance I_e, transmittance 0, finite Jacobian."""
+    atmosphere = build(ON_THE_SURFACE["spec"])
+    origin = (32.0 + 1e-6) * unit_vector(*ON_THE_SURFACE["where"])
+    assert np.float32(origin[2]) == np.float32(32.0)
+    check_ray(atmosphere, origin, unit_vector(*ON_THE_SURFACE["view"]), unit_vector(*ON_THE_SURFACE["sun"]))
+    for quadrature in atmos.QUADRATURES:
+        params = _params(atmosphere, jnp.float32)
+        o, d, s = (jnp.asarray(v, jnp.float32) for v in (origin, unit_vector(*ON_THE_SURFACE["view"]), [0, 0, 1]))
+        radiance, transmittance = integrate_ray(params, o, d, s, 16, 8, quadrature)
+        np.testing.assert_allclose(np.asarray(radiance), [0.1, 0.2, 0.3], rtol=1e-6)
+        np.testing.assert_array_equal(np.asarray(transmittance), 0.0)
+
+
+def _log_uniform(p):
+    """Values of one schema row over its whole valid range: log-uniform between its bounds
+    (zero too, where valid), and the bounds themselves."""
+    if p.transform == "tanh":
+        return st.floats(p.lower, p.upper, exclude_min=True, exclude_max=True)
+    lo = max(p.lower, 1e-30)
+    exponents = st.floats(math.log10(lo), math.log10(p.upper)).map(lambda e: min(max(10.0**e, lo), p.upper))
+    return st.one_of(exponents, st.sampled_from([v for v in (p.lower, p.upper) if v is not None]))
+
+
+@st.composite
+def any_valid_atmosphere(draw):
+    values = {p.key: draw(_log_uniform(p)) for p in atmos.PARAMETERS}
+    lower, upper = sorted((values["planet_radius"], values["atmosphere_radius"]))
+    if lower == upper:  # both at a bound: move one off it
+        lower, upper = (lower, 2 * lower) if upper < 1.0 else (upper / 2, upper)
+    values["planet_radius"], values["atmosphere_radius"] = lower, upper
+    return atmos.Atmosphere(**values)
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(atmosphere=any_valid_atmosphere(), height=st.one_of(st.floats(1e-9, 1e6), st.sampled_from([1e-9, 1.0])),
+       where=angles, view=angles, sun=angles, sun_scale=st.sampled_from([1e-300, 1e-30, 1.0, 1e39, 1e300]))
+def test_any_valid_atmosphere_renders_finite(atmosphere, height, where, view, sun, sun_scale):
+    """Over the schema's whole valid range (log-uniform, bounds included), from just above the
+    ground to far out, with a sun vector of any size: radiance finite and ≥ 0, transmittance in
+    [0, 1] (both quadratures, float32, through render_rays)."""
+    R_p, R_a = float(atmosphere.planet_radius), float(atmosphere.atmosphere_radius)
+    r = min(R_p * (1.0 + 1e-7) + height * (R_a - R_p), 1e12)
+    origin = r * unit_vector(*where)
+    for quadrature in atmos.QUADRATURES:
+        radiance, transmittance = atmos.render_rays(atmosphere, origin[None], unit_vector(*view)[None],
+                                                    sun_scale * unit_vector(*sun), quadrature=quadrature,
+                                                    return_transmittance=True)
+        radiance, transmittance = np.asarray(radiance), np.asarray(transmittance)
+        assert np.all(np.isfinite(radiance)) and np.all(radiance >= 0), (quadrature, radiance)
+        assert np.all((transmittance >= 0) & (transmittance <= 1)), (quadrature, transmittance)
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -170,7 +234,7 @@ def test_degenerate_targets_give_finite_results(kind):
     assert isinstance(result.success, bool) and (result.success or result.message)
 
 
-@pytest.mark.parametrize("start", [{"g": 0.999}, {"g": -0.999}, {"K_M": 1e-9}, {"H_M": 1e-3}, {"H_R": 1e3}])
+@pytest.mark.parametrize("start", [{"g": 0.9989}, {"g": -0.9989}, {"K_M": 1e-9}, {"H_M": 1e-3}, {"H_R": 1e3}])
 def test_starts_at_the_bounds_give_finite_results(start):
     """Starts at (or next to) the bounds of the reparameterisation still end with finite
     parameters."""

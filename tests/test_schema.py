@@ -72,8 +72,11 @@ def valid_atmosphere_dicts(draw):
         if p.key == "atmosphere_radius" or draw(st.booleans()):
             data[p.key] = draw(_valid_value(p))
     planet = data.get("planet_radius", atmos.parameter("planet_radius").default)
+    upper = atmos.parameter("atmosphere_radius").upper
+    if planet >= upper:  # no atmosphere fits above the largest planet
+        planet = data["planet_radius"] = upper / 2
     data["atmosphere_radius"] = draw(
-        st.floats(min_value=planet, max_value=1e308, exclude_min=True, allow_nan=False, allow_infinity=False)
+        st.floats(min_value=planet, max_value=upper, exclude_min=True, allow_nan=False, allow_infinity=False)
     )
     return data
 
@@ -236,6 +239,18 @@ def test_presets_validate_against_schema(validator, name):
         pytest.param({"preset": "mars"}, id="unknown-preset"),
         pytest.param({"preset": 3}, id="non-string-preset"),
         pytest.param([], id="not-an-object"),
+        # Beyond what the float32 renderer represents (issue 11): each would render NaN or inf.
+        pytest.param({"K_R": 1e308}, id="K_R-1e308"),
+        pytest.param({"K_M": 1e11}, id="K_M-above-1e10"),
+        pytest.param({"sun_intensity": 1e308}, id="sun_intensity-1e308"),
+        pytest.param({"surface_color": [0, 0, 1e21]}, id="surface_color-above-1e20"),
+        pytest.param({"wavelengths": 1e-30}, id="wavelengths-1e-30"),
+        pytest.param({"wavelengths": [0.6, 0.5, 1e39]}, id="wavelength-not-a-float32"),
+        pytest.param({"g": 0.9999}, id="g=0.9999"),
+        pytest.param({"H_R": 1e-7}, id="H_R-below-1e-6"),
+        pytest.param({"H_M": 1e308}, id="H_M-1e308"),
+        pytest.param({"planet_radius": 1e-30}, id="planet_radius-1e-30"),
+        pytest.param({"atmosphere_radius": 1e10}, id="atmosphere_radius-above-1e9"),
     ],
 )
 def test_bad_documents_fail_schema_and_loader(validator, document):
@@ -419,3 +434,86 @@ def test_cli_schema_markdown_prints_the_table(capsys):
     assert main(["schema", "--markdown"]) == 0
     out, _ = capsys.readouterr()
     assert out.strip() == atmos.markdown_table()
+
+
+# -- cameras and render arguments the renderer cannot represent (issue 11) -------------
+
+
+def _camera(**changes):
+    return {"position": [0, 0, 20000], "look_at": [0, 0, 0], "up": [0, 1, 0], "fov_deg": 45, "width": 8, "height": 6,
+            **changes}
+
+
+def _render_rays(origins=((0.0, 0.0, 7000.0),), directions=((0.0, 0.0, -1.0),), **kwargs):
+    return lambda: atmos.render_rays(atmos.preset("earth"), np.array(origins), np.array(directions), [0, 0, 1], **kwargs)
+
+
+def _render(**kwargs):
+    camera = atmos.Camera(**_camera())
+    return lambda: atmos.render(atmos.preset("earth"), camera, [0, 0, 1], **kwargs)
+
+
+@pytest.mark.parametrize(
+    ("make", "field", "words"),
+    [
+        pytest.param(lambda: atmos.Camera(**_camera(position=[0, 0, 1e300])), "camera.position", "1e+12 km", id="position-1e300"),
+        pytest.param(lambda: atmos.Camera(**_camera(look_at=[1e13, 0, 0])), "camera.look_at", "1e+12 km", id="look-at-1e13"),
+        pytest.param(lambda: atmos.Camera(**_camera(look_at=[0, 0, 19999.99997])), "camera.look_at", "float32",
+                     id="look-at-equal-in-float32"),
+        pytest.param(lambda: atmos.Camera(**_camera(look_at=[0, 0.0001, 19999.999])), "camera.look_at", "float32",
+                     id="look-direction-off-in-float32"),
+        pytest.param(lambda: atmos.Camera(**_camera(fov_deg=179.999999999)), "camera.fov_deg", "float32",
+                     id="fov-180-in-float32"),
+        pytest.param(lambda: atmos.Camera(**_camera(width=32768, height=32768)), "camera.width", str(1 << 25),
+                     id="pixels-32768-squared"),
+        pytest.param(lambda: atmos.Camera(**_camera(width=8193, height=4096)), "camera.width", str(1 << 25),
+                     id="pixels-just-above-2^25"),
+        pytest.param(lambda: atmos.Camera(**_camera(up=[0, 1e-308, 1e308])), "camera.up", "parallel",
+                     id="huge-up-parallel"),
+        pytest.param(_render_rays(origins=[[0, 0, np.nan]]), "origins", "finite", id="nan-origin"),
+        pytest.param(_render_rays(origins=[[0, 0, np.inf]]), "origins", "finite", id="inf-origin"),
+        pytest.param(_render_rays(origins=[[0, 0, 2e12]]), "origins", "1e+12 km", id="far-origin"),
+        pytest.param(_render_rays(directions=[[0, np.nan, -1]]), "directions", "finite", id="nan-direction"),
+        pytest.param(_render_rays(directions=[[0, -np.inf, 0]]), "directions", "finite", id="inf-direction"),
+        pytest.param(_render_rays(directions=[[0, 0, -2]]), "directions", "unit", id="non-unit-direction"),
+        pytest.param(_render(tile_size=0), "tile_size", ">= 1", id="tile-size-0"),
+        pytest.param(_render(tile_size=-3), "tile_size", ">= 1", id="tile-size-negative"),
+        pytest.param(_render(tile_size=2.5), "tile_size", "whole number", id="tile-size-float"),
+        pytest.param(_render(tile_size=True), "tile_size", "whole number", id="tile-size-bool"),
+        pytest.param(_render(quadrature="gauss", view_steps=4096), "view_steps", "at most 256", id="gauss-4096-view-steps"),
+        pytest.param(_render(quadrature="gauss", view_steps=257), "view_steps", "at most 256", id="gauss-257-view-steps"),
+        pytest.param(_render(quadrature="gauss", sun_steps=1024), "sun_steps", "at most 256", id="gauss-1024-sun-steps"),
+        pytest.param(_render_rays(quadrature="gauss", view_steps=1024), "view_steps", "at most 256", id="gauss-rays-1024"),
+        pytest.param(lambda: atmos.render(atmos.preset("earth"), atmos.Camera(**_camera()), [0, 0, 0]),
+                     "sun_direction", "zero", id="zero-sun"),
+    ],
+)
+def test_inputs_the_float32_renderer_cannot_represent_raise_scene_error(make, field, words):
+    """Cameras, rays and render arguments that the float32 renderer cannot represent (or that
+    would exhaust memory or time) raise SceneError naming the field and the rule, within a
+    second and before any rendering."""
+    import time
+
+    start = time.perf_counter()
+    with pytest.raises(atmos.SceneError) as e:
+        make()
+    assert time.perf_counter() - start < 1.0
+    assert e.value.field == field and words in e.value.rule, e.value
+
+
+def test_limits_at_the_bounds_are_accepted():
+    """Exactly at each new limit the input is valid: 2^25 pixels, a camera 1e12 km out, gauss
+    with 256 view steps (its table cached), a look_at 1 km from a camera at 1000 km."""
+    atmos.Camera(**_camera(width=8192, height=4096))
+    atmos.Camera(**_camera(position=[0, 0, 1e12]))
+    atmos.Camera(**_camera(position=[0, 0, 1000], look_at=[0, 0, 999]))
+    camera = atmos.Camera(**_camera(up=[1e308, 1e308, 0], width=4, height=2))  # scaled, not overflowing
+    assert np.all(np.isfinite(np.asarray(atmos.camera_rays(camera)[1])))
+    assert atmos._render.check_steps(256, 256, "gauss") == (256, 256)
+
+
+def test_a_scene_keeps_the_sun_vector_it_was_given():
+    """The renderer scales the sun direction on the host; the scene keeps the vector as given."""
+    scene = atmos.Scene.from_dict({"atmosphere": "earth", "camera": _camera(), "sun_direction": [1e39, 0, 0]})
+    assert scene.sun_direction.tolist() == [1e39, 0.0, 0.0]
+    assert json.loads(scene.to_json())["sun_direction"] == [1e39, 0.0, 0.0]
