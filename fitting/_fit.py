@@ -40,8 +40,14 @@ from atmos._render import (
     ray_bucket,
     rays_meet_sphere,
 )
+from atmos._resources import check_memory
 
 from ._parameters import DEFAULT_FREE, FreeParameters
+
+#: Peak memory of a fit per modelled ray [bytes], float64: 2.7 kB measured over the process
+#: baseline for a 512×512 five-parameter fit (``benchmarks/cost.py``), rounded up. A fit
+#: whose rays would need more than the available memory is refused before it starts.
+FIT_BYTES_PER_RAY = 3072
 
 __all__ = ["fit", "FitResult", "FitProblem"]
 
@@ -319,6 +325,9 @@ def fit(
     sun = check_sun_direction(sun_direction)
     sun = sun / np.linalg.norm(sun)
     target, keep, w = _check_target(target, camera, mask, weights)
+    fitted = int(keep.sum())
+    check_memory(ray_bucket(fitted) * FIT_BYTES_PER_RAY, "target",
+                 f"a fit of {fitted} pixels (padded to {ray_bucket(fitted)} rays)")
     if not (np.isfinite(exposure) and exposure > 0):
         raise InputError("exposure", f"must be a finite number > 0, got {exposure}")
     check_outside_planet(initial, camera.position[None])

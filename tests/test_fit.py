@@ -201,3 +201,17 @@ def test_demo_fit_pipeline(tmp_path, capsys):
     assert "converged" in capsys.readouterr().out
     for name in ("fit_target.exr", "fitted.json", "fit_report/report.png", "fit_report/report.json"):
         assert (tmp_path / name).exists(), name
+
+
+def test_a_fit_that_needs_more_memory_than_is_available_is_refused_up_front(monkeypatch):
+    """With less memory available than the fit's estimate (FIT_BYTES_PER_RAY per modelled ray),
+    fitting.fit raises InputError naming the target before any work; with the memory there,
+    or where the system does not report it, the same call proceeds."""
+    import atmos._resources
+
+    target, scene, truth = load_target("sunset_ground")
+    monkeypatch.setattr(atmos._resources, "available_memory", lambda: 1 << 20)
+    with pytest.raises(atmos.InputError, match=r"^target: a fit of 4096 pixels .* needs about 0\.0117 GiB"):
+        fitting.fit(target, scene.camera, scene.sun_direction, truth, max_steps=1)
+    monkeypatch.setattr(atmos._resources, "available_memory", lambda: None)
+    assert np.isfinite(fitting.fit(target, scene.camera, scene.sun_direction, truth, max_steps=1, reflect_g=False).loss)
