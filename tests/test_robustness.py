@@ -157,7 +157,7 @@ def test_any_valid_atmosphere_renders_finite(atmosphere, height, where, view, su
     ground to far out, with a sun vector of any size: radiance finite and ≥ 0, transmittance in
     [0, 1] (both quadratures, float32, through render_rays)."""
     R_p, R_a = float(atmosphere.planet_radius), float(atmosphere.atmosphere_radius)
-    r = min(R_p * (1.0 + 1e-7) + height * (R_a - R_p), 1e12)
+    r = min(R_p * (1.0 + 1e-7) + height * (R_a - R_p), 0.999e12)  # within MAX_COORDINATE
     origin = r * unit_vector(*where)
     for quadrature in atmos.QUADRATURES:
         radiance, transmittance = atmos.render_rays(atmosphere, origin[None], unit_vector(*view)[None],
