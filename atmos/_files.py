@@ -11,12 +11,13 @@ read-only folder) is an :class:`InputError` naming the field, never a traceback.
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import math
 import os
 import re
+import secrets
 import signal
-import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -217,12 +218,20 @@ def atomic_path(path: str | os.PathLike, field: str = "output", error: type[Inpu
     path = Path(path)
     tmp_path = None
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent or ".")
-        tmp_path = Path(tmp)
-        try:
-            os.chmod(fd if os.chmod in os.supports_fd else tmp_path, 0o666 & ~_umask())  # mkstemp makes 0600
-        finally:
+        for _ in range(100):
+            # Named before it is created, so that a signal at any point after the creation
+            # finds it to remove (tempfile.mkstemp would return the name too late). Mode 0666
+            # minus the umask, like any new file.
+            tmp_path = (path.parent or Path(".")) / f".{path.stem}.{secrets.token_hex(6)}{path.suffix}"
+            try:
+                fd = os.open(tmp_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o666)
+            except FileExistsError:
+                tmp_path = None  # another writer's: never removed here
+                continue
             os.close(fd)
+            break
+        else:
+            raise FileExistsError(errno.EEXIST, "no unused temporary file name")
         yield tmp_path
         _fsync(tmp_path)
         if _received_signals:
@@ -261,12 +270,6 @@ def _discard(path: Path) -> None:
         except BaseException:  # noqa: S112 (a second KeyboardInterrupt: try again)
             continue
         return
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def write_text_atomic(path: str | os.PathLike, text: str, field: str = "output") -> None:

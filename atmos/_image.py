@@ -141,7 +141,7 @@ def write_image(
         # short by a full disk closes cleanly. Read the file back before it replaces anything.
         problem = _unreadable(tmp, suffix, (width, height, channels))
         if problem:
-            raise failed(close_error or f"the file written does not read back ({problem})")
+            raise failed(close_error or f"the file written does not read back ({_first_line(problem).strip()})")
         oiio.geterror()
     return path
 
