@@ -168,8 +168,8 @@ def render_glsl(
     """
     import time
 
-    view_steps, sun_steps = check_steps(view_steps, sun_steps)
     quadrature = check_quadrature(quadrature)
+    view_steps, sun_steps = check_steps(view_steps, sun_steps, quadrature)
     max_sun = MAX_GAUSS_SUN_STEPS if quadrature == "gauss" else MAX_SUN_STEPS
     if view_steps > MAX_VIEW_STEPS or sun_steps > max_sun:
         raise SceneError(

@@ -12,10 +12,11 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._atmosphere import Atmosphere, _is_traced
-from ._camera import MAX_COORDINATE, Camera, camera_rays
+from ._camera import BYTES_PER_PIXEL, MAX_COORDINATE, Camera, camera_rays
 from ._devices import render_devices
 from ._errors import SceneError
 from ._integrator import QUADRATURES, integrate_ray
+from ._resources import check_memory
 from ._schema import PARAMETER_KEYS, is_real_array
 
 __all__ = ["render_rays", "render", "check_steps", "check_quadrature", "check_sun_direction", "scaled_sun_direction",
@@ -35,7 +36,7 @@ MAX_STEPS = 4096
 MAX_GAUSS_STEPS = 256
 
 
-def check_steps(view_steps, sun_steps, quadrature: str = "midpoint") -> tuple[int, int]:
+def check_steps(view_steps, sun_steps, quadrature: str) -> tuple[int, int]:
     """Validate step counts: whole numbers in [1, 4096] (``MAX_STEPS``), at most 256
     (``MAX_GAUSS_STEPS``) for ``quadrature="gauss"``."""
     limit = MAX_GAUSS_STEPS if quadrature == "gauss" else MAX_STEPS
@@ -264,11 +265,14 @@ def render(
     tile_size = int(tile_size)
     if not _is_traced(sun_direction):
         sun_direction = scaled_sun_direction(sun_direction)
+    check_outside_planet(atmosphere, camera.position[None])
+    pixels = camera.width * camera.height
+    check_memory(pixels * BYTES_PER_PIXEL * np.dtype(float_dtype()).itemsize / 4, "camera",
+                 f"a {camera.width}×{camera.height} render")
     origins, directions = camera_rays(camera)
     shape = directions.shape
     origins = origins.reshape(-1, 3)
     directions = directions.reshape(-1, 3)
-    check_outside_planet(atmosphere, camera.position[None])
     steps = dict(view_steps=view_steps, sun_steps=sun_steps, quadrature=quadrature, return_transmittance=True)
     n = origins.shape[0]
 

@@ -58,10 +58,10 @@ class Scene:
 
     def __post_init__(self):
         object.__setattr__(self, "sun_direction", check_sun_direction(self.sun_direction))
+        check_quadrature(self.quadrature)
         view_steps, sun_steps = check_steps(self.view_steps, self.sun_steps, self.quadrature)
         object.__setattr__(self, "view_steps", view_steps)  # plain ints (NumPy ones are not JSON)
         object.__setattr__(self, "sun_steps", sun_steps)
-        check_quadrature(self.quadrature)
         check_outside_planet(self.atmosphere, self.camera.position[None])
 
     def render(self, **kwargs):

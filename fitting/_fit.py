@@ -320,8 +320,8 @@ def fit(
     FitResult
     """
     free = free if isinstance(free, FreeParameters) else FreeParameters(free)
-    view_steps, sun_steps = check_steps(view_steps, sun_steps)
     quadrature = check_quadrature(quadrature)
+    view_steps, sun_steps = check_steps(view_steps, sun_steps, quadrature)
     sun = check_sun_direction(sun_direction)
     sun = sun / np.linalg.norm(sun)
     target, keep, w = _check_target(target, camera, mask, weights)

@@ -268,7 +268,19 @@ CATALOGUE = [
     pytest.param(render_case(GOOD + " " * (16 << 20), "scene.json"), id="json-over-16-MiB"),
     pytest.param(render_case(_exr_with_header('{"camera": ' + "{" * 1000 + "}" * 1000 + "}"), "bad.exr header atmos:scene",
                              name="bad.exr"), id="exr-header-nested-too-deep"),
+    pytest.param(render_case(GOOD, "camera.width", "--width", "32768", "--height", "32768"), id="pixels-beyond-the-limit"),
+    pytest.param(render_case(GOOD, "view_steps", "--quadrature", "gauss", "--view-steps", "4096"), id="gauss-view-steps-4096"),
+    pytest.param(render_case(GOOD, "view_steps", "--quadrature", "gauss", "--view-steps", "1024"), id="gauss-view-steps-1024"),
+    pytest.param(render_case(scene_with(quadrature="gauss", sun_steps=300), "sun_steps"), id="json-gauss-sun-steps-300"),
+    # -- valid JSON that float32 cannot render (the renderer's precision) ----------------
+    pytest.param(render_case(scene_with(**{"atmosphere.K_R": 1e308}), "K_R"), id="K_R-1e308"),
+    pytest.param(render_case(scene_with(**{"atmosphere.sun_intensity": [1e308, 1, 1]}), "sun_intensity"), id="sun-intensity-1e308"),
+    pytest.param(render_case(scene_with(**{"atmosphere.wavelengths": [1e-30, 0.55, 0.44]}), "wavelengths"), id="wavelength-1e-30"),
+    pytest.param(render_case(scene_with(**{"atmosphere.H_R": 1e-30}), "H_R"), id="H_R-1e-30"),
+    pytest.param(render_case(scene_with(**{"camera.position": [0, 0, 1e300]}), "camera.position"), id="position-1e300"),
+    pytest.param(render_case(scene_with(**{"camera.look_at": [0, 0, 19999.99997]}), "camera.look_at"), id="look-at-equal-in-float32"),
     # -- atmos fit -------------------------------------------------------------------
+    pytest.param(fit_case("view_steps", "--quadrature", "gauss", "--view-steps", "1024"), id="fit-gauss-view-steps-1024"),
     pytest.param(fit_case("argument --max-steps", "--max-steps", "-1"), id="fit-max-steps-negative"),
     pytest.param(fit_case("argument --max-steps", "--max-steps", "0"), id="fit-max-steps-0"),
     pytest.param(fit_case("argument --max-steps", "--max-steps", "1e9"), id="fit-max-steps-not-whole"),
@@ -435,6 +447,28 @@ def test_interrupted_render_exits_130_and_writes_nothing(tmp_path, monkeypatch, 
     _, err = capsys.readouterr()
     assert rc == 130 and err == "atmos render: interrupted\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["scene.json"]
+
+
+def test_a_render_or_fit_larger_than_the_available_memory_is_refused_up_front(tmp_path, monkeypatch, capsys):
+    """With 1 MiB of memory available, `atmos render` of a 640×480 scene and `atmos fit` of
+    its 64×48 target exit 2 with one line naming camera / target and the estimate: nothing is
+    computed and nothing written."""
+    import atmos._resources
+
+    def target(path):
+        scene = Scene.from_dict(json.loads(scene_with(**{"camera.width": 64, "camera.height": 48})))
+        write_image(path, np.full((48, 64, 3), 0.1, np.float32), scene=scene)
+
+    big = scene_with(**{"camera.width": 640, "camera.height": 480})
+    _prepare(tmp_path, monkeypatch, Case([], "", {"scene.json": big, "t.exr": target}))
+    monkeypatch.setattr(atmos._resources, "available_memory", lambda: 1 << 20)
+    before = _snapshot(tmp_path)
+    for argv, field in ((["render", "scene.json", "-o", "out.png"], "camera"), (["fit", "t.exr", "-o", "f.json"], "target")):
+        rc = _run(argv)
+        out, err = capsys.readouterr()
+        _check_error(rc, out, err, Case(argv, field, command=argv[0]))
+        assert "needs about" in err and "available" in err
+    assert _snapshot(tmp_path) == before
 
 
 # -- happy paths -----------------------------------------------------------------------
