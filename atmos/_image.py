@@ -281,11 +281,11 @@ def read_image(path: str | os.PathLike, field: str | None = None, *, max_pixels:
     scene
         The :class:`atmos.Scene` from the header of an image written by atmos, else ``None``.
     """
-    from . import _camera
+    from ._camera import MAX_PIXELS
 
     path = Path(path)
     field = field or str(path)
-    max_pixels = getattr(_camera, "MAX_PIXELS", 1 << 26) if max_pixels is None else max_pixels  # TODO(coordinator)
+    max_pixels = MAX_PIXELS if max_pixels is None else max_pixels
     image = _open_image(path, field)
     try:
         header = _header(image, field)

@@ -230,6 +230,39 @@ def test_read_image_errors_name_the_file(tmp_path):
         assert "\n" not in str(e.value)
 
 
+def test_image_size_is_checked_from_the_header_before_any_pixel_is_decoded(tmp_path, monkeypatch, pixels, scene):
+    """read_image_header gives size, channels and scene without decoding; read_image refuses an
+    image of more than max_pixels (default MAX_PIXELS, the largest camera) from its header, and
+    load_scene of an EXR never decodes its pixels."""
+    path = write_image(tmp_path / "a.exr", pixels, scene=scene)
+    height, width, channels = pixels.shape
+
+    def no_decoding(self, *args, **kwargs):
+        raise AssertionError("pixels were decoded")
+
+    monkeypatch.setattr(oiio.ImageInput, "read_image", no_decoding)
+    header = atmos._image.read_image_header(path)
+    assert (header.width, header.height, header.channels, header.integer) == (width, height, channels, False)
+    assert header.scene.to_dict() == scene.to_dict()
+    assert load_scene(path).to_dict() == scene.to_dict()
+    with pytest.raises(atmos.ImageFileError, match=rf"has {width}×{height} pixels, more than the {width * height - 1} allowed"):
+        read_image(path, "target", max_pixels=width * height - 1)
+
+
+def test_json_nesting_is_bounded_before_parsing():
+    """A document nested deeper than MAX_JSON_DEPTH (64) is refused naming the field, however deep
+    (100 000 levels would exhaust Python's recursion); 64 levels and brackets inside strings are
+    fine."""
+    from atmos._files import MAX_JSON_DEPTH, json_depth
+
+    assert loads_json("[" * MAX_JSON_DEPTH + "]" * MAX_JSON_DEPTH, "x") is not None
+    assert loads_json('{"a": "' + "[" * 1000 + '"}', "x") == {"a": "[" * 1000}
+    for depth in (MAX_JSON_DEPTH + 1, 100_000):
+        with pytest.raises(atmos.InputError, match="^x: is nested deeper than 64 levels"):
+            loads_json("[" * depth + "]" * depth, "x")
+    assert json_depth(r'{"a": [{"b": "x\"]]"}], "c": [[]]}') == 3  # an escaped quote inside a string
+
+
 def test_load_scene_of_exr_without_scene_is_a_scene_error(tmp_path, pixels):
     """load_scene of an EXR that carries no scene raises SceneError naming the file."""
     path = write_image(tmp_path / "plain.exr", pixels)

@@ -14,8 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import tree_isfinite
-from hypothesis import HealthCheck, example, given, settings
+from conftest import fuzz_examples, tree_isfinite
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import atmos
@@ -101,7 +101,7 @@ ON_THE_SURFACE = dict(spec={"planet_radius": 32.0, "shell": 1.0, "K_R": 0.0, "K_
                       sun=(0.0, 0.0))
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=fuzz_examples(150))  # deadline and health checks: the profile (conftest)
 @given(spec=atmospheres, height=heights, where=angles, view=angles, sun=angles)
 @example(**ON_THE_SURFACE)
 def test_random_valid_scenes_give_finite_non_negative_radiance_and_finite_jacobians(spec, height, where, view, sun):
@@ -149,7 +149,7 @@ def any_valid_atmosphere(draw):
     return atmos.Atmosphere(**values)
 
 
-@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=fuzz_examples(100))  # deadline and health checks: the profile (conftest)
 @given(atmosphere=any_valid_atmosphere(), height=st.one_of(st.floats(1e-9, 1e6), st.sampled_from([1e-9, 1.0])),
        where=angles, view=angles, sun=angles, sun_scale=st.sampled_from([1e-300, 1e-30, 1.0, 1e39, 1e300]))
 def test_any_valid_atmosphere_renders_finite(atmosphere, height, where, view, sun, sun_scale):
@@ -168,7 +168,7 @@ def test_any_valid_atmosphere_renders_finite(atmosphere, height, where, view, su
         assert np.all((transmittance >= 0) & (transmittance <= 1)), (quadrature, transmittance)
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=fuzz_examples(60))  # deadline and health checks: the profile (conftest)
 @given(spec=atmospheres, sphere=st.sampled_from(["planet", "atmosphere"]), distance=st.floats(1.0, 10.0),
        sun=angles)
 @example(spec={"planet_radius": 6360.0, "shell": 60.0, "K_R": 0.0, "K_M": 0.0, "g": 0.76, "H_R": 0.0, "H_M": 0.0},
@@ -183,7 +183,7 @@ def test_rays_tangent_to_either_sphere(spec, sphere, distance, sun):
     check_ray(atmosphere, origin, np.array([1.0, 0.0, 0.0]), unit_vector(*sun))
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=fuzz_examples(60))  # deadline and health checks: the profile (conftest)
 @given(spec=atmospheres, along=st.floats(-3.0, 3.0), height=st.floats(0.0, 1.0), tilt=st.floats(-0.5, 0.5))
 def test_samples_on_the_shadow_boundary(spec, along, height, tilt):
     """Rays that run along or across the shadow cylinder |x|² − (x·s)² = R_p² on the night side

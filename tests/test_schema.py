@@ -12,7 +12,7 @@ import jsonschema
 import numpy as np
 import pytest
 from conftest import fuzz_examples
-from hypothesis import HealthCheck, example, given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import atmos
@@ -22,7 +22,7 @@ README = Path(__file__).resolve().parent.parent / "README.md"
 TABLE_START = "<!-- schema-table:start -->"
 TABLE_END = "<!-- schema-table:end -->"
 
-SETTINGS = settings(max_examples=fuzz_examples(60), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = settings(max_examples=fuzz_examples(60))  # deadline and health checks: the profile (conftest)
 
 
 @pytest.fixture(scope="module")
