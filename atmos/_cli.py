@@ -126,6 +126,15 @@ def _cmd_schema(args) -> int:
     return 0
 
 
+def _cmd_limits(args) -> int:
+    from fitting._cli import fit_limits
+
+    from ._resources import limits, limits_markdown
+
+    print(limits_markdown(limits() + fit_limits()))
+    return 0
+
+
 def _cmd_demo(args) -> int:
     from ._files import check_output_folder
     from ._image import write_image
@@ -181,6 +190,9 @@ def build_parser() -> argparse.ArgumentParser:
     schema = commands.add_parser("schema", help="print the JSON Schema of atmosphere parameter files")
     schema.add_argument("--markdown", action="store_true", help="print the parameter table (as in the README) instead")
     schema.set_defaults(run=_cmd_schema)
+
+    limits = commands.add_parser("limits", help="print the limits on images, steps, files and memory that every command enforces")
+    limits.set_defaults(run=_cmd_limits)
 
     demo = commands.add_parser("demo", help="render the example scenes of the earth preset, then fit a synthetic target from it")
     demo.add_argument("-o", "--output", default="atmos-demo", help="output folder (default ./atmos-demo)")

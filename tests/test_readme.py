@@ -32,3 +32,16 @@ def test_readme_fitting_example_runs(tmp_path, monkeypatch):
     truth = atmos.load_atmosphere(README.parent / "data_synthetic" / "earth_limb_noon.truth.json")
     fitted = atmos.load_atmosphere(tmp_path / "fitted.json")
     assert abs(float(fitted.K_R) / float(truth.K_R) - 1) < 1e-4
+
+
+def test_readme_limits_table_is_what_atmos_limits_prints(capsys):
+    """The README's resource policy (between the limits-table markers) is `atmos limits`'s
+    output, so every limit it states is the constant that enforces it."""
+    from atmos._cli import main
+
+    assert main(["limits"]) == 0
+    printed = capsys.readouterr().out
+    text = README.read_text(encoding="utf-8")
+    table = text.split("<!-- limits-table:start -->", 1)[1].split("<!-- limits-table:end -->", 1)[0]
+    assert table.strip() == printed.strip()
+    assert printed.count("\n") >= 12
