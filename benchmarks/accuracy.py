@@ -43,7 +43,7 @@ import jax
 import numpy as np
 
 import atmos
-from atmos._scene import example_scene
+from atmos import example_scene
 
 #: (quadrature, view_steps, sun_steps) evaluated in float32 and float64.
 CANDIDATES = (

@@ -55,7 +55,7 @@ from _machine import cpu_model, git_revision  # noqa: E402 (benchmarks/_machine.
 
 import atmos  # noqa: E402
 import fitting  # noqa: E402
-from atmos._image import read_image  # noqa: E402
+from atmos import read_image  # noqa: E402
 from fitting._fit import FitProblem, _residuals  # noqa: E402
 
 try:

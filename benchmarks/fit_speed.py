@@ -52,7 +52,7 @@ from _machine import cpu_model, git_revision, load_avg  # benchmarks/_machine.py
 
 import atmos
 import fitting
-from atmos._image import read_image
+from atmos import read_image
 
 DATA = Path(__file__).resolve().parents[1] / "data_synthetic"
 FIVE = fitting.DEFAULT_FREE

@@ -31,7 +31,7 @@ import numpy as np
 from _machine import cpu_model  # benchmarks/_machine.py
 
 import atmos
-from atmos._render import DEFAULT_TILE_SIZE
+from atmos.internal import DEFAULT_TILE_SIZE
 
 STEPS = (("midpoint", 16, 8), ("midpoint", 32, 16), ("gauss", 10, 5), ("gauss", 16, 8))
 

@@ -42,7 +42,7 @@ def fit_limits() -> list[tuple[str, str, str]]:
 
 def add_fit_command(commands) -> None:
     """Register ``atmos fit`` on the CLI's subparsers."""
-    from atmos._cli import positive_float
+    from atmos.internal import positive_float
 
     p = commands.add_parser("fit", help="fit atmosphere parameters to a target image (Levenberg–Marquardt)")
     p.add_argument("target", help="target image: EXR/HDR (linear) or PNG/JPEG/TIFF (sRGB, decoded to linear)")
@@ -71,7 +71,8 @@ def _initial_atmosphere(name: str):
 def _load_inputs(args):
     """Target, scene and the mask of fitted pixels. Every image's header is read and checked
     against the scene's camera before any pixels are decoded."""
-    from atmos._image import read_image, read_image_header
+    from atmos import read_image
+    from atmos.internal import read_image_header
 
     header = read_image_header(args.target, "target")
     if args.scene is not None:
@@ -108,7 +109,7 @@ def _load_inputs(args):
 
 def cmd_fit(args) -> int:
     import fitting
-    from atmos._files import check_output_folder, check_output_path
+    from atmos.internal import check_output_folder, check_output_path
 
     # Every output is checked before any work, so that nothing is written when one is bad.
     output = check_output_path(args.output, "--output")

@@ -29,18 +29,20 @@ import optimistix as optx
 
 import atmos
 from atmos import InputError
-from atmos._files import dumps_json, finite_or_none, write_text_atomic
-from atmos._integrator import integrate_ray
-from atmos._render import (
+from atmos.internal import (
+    check_memory,
     check_outside_planet,
     check_quadrature,
     check_steps,
     check_sun_direction,
+    dumps_json,
+    finite_or_none,
     float_dtype,
+    integrate_ray,
     ray_bucket,
     rays_meet_sphere,
+    write_text_atomic,
 )
-from atmos._resources import check_memory
 
 from ._parameters import DEFAULT_FREE, FreeParameters
 

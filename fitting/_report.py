@@ -13,7 +13,7 @@ import colour
 import jax
 import numpy as np
 
-from atmos._files import atomic_path, dumps_json, finite_or_none, write_text_atomic
+from atmos.internal import atomic_path, dumps_json, encode_srgb, finite_or_none, write_text_atomic
 
 __all__ = ["delta_e_2000", "write_report"]
 
@@ -40,8 +40,6 @@ def write_report(folder, result, scene, target, *, exposure: float = 1.0, mask=N
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from atmos._image import encode_srgb
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,44 @@
+"""Semi-public helpers for atmos's sibling package :mod:`fitting`, the benchmarks and tests.
+
+Everything here is re-exported from atmos's private modules so that ``fitting`` depends on
+names, not on the module layout; like ``equinox.internal``, there is no stability promise
+beyond this repository.
+"""
+
+from ._cli import positive_float
+from ._files import atomic_path, check_output_folder, check_output_path, dumps_json, finite_or_none, write_text_atomic
+from ._image import encode_srgb, read_image_header
+from ._integrator import integrate_ray
+from ._render import (
+    DEFAULT_TILE_SIZE,
+    check_outside_planet,
+    check_quadrature,
+    check_steps,
+    check_sun_direction,
+    float_dtype,
+    ray_bucket,
+    rays_meet_sphere,
+)
+from ._resources import check_memory
+
+__all__ = [
+    "DEFAULT_TILE_SIZE",
+    "atomic_path",
+    "check_memory",
+    "check_output_folder",
+    "check_output_path",
+    "check_outside_planet",
+    "check_quadrature",
+    "check_steps",
+    "check_sun_direction",
+    "dumps_json",
+    "encode_srgb",
+    "finite_or_none",
+    "float_dtype",
+    "integrate_ray",
+    "positive_float",
+    "ray_bucket",
+    "rays_meet_sphere",
+    "read_image_header",
+    "write_text_atomic",
+]
