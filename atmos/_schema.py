@@ -321,7 +321,7 @@ def json_schema() -> dict:
     --------
     >>> schema = json_schema()
     >>> schema["properties"]["g"]["exclusiveMaximum"]
-    1.0
+    0.999
     """
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
