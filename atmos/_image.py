@@ -105,6 +105,9 @@ def write_image(
     if scene is not None:
         spec.attribute(SCENE_ATTRIBUTE, json.dumps(scene.to_dict()))
     spec.attribute("Software", "atmos")
+    # No time stamp (OpenImageIO would add the write time, to the second): the same render
+    # gives the same bytes.
+    spec.attribute("DateTime", "")
     with atomic_path(path, field, ImageFileError) as tmp:
 
         def failed(message: str) -> ImageFileError:

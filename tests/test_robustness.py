@@ -199,16 +199,21 @@ def test_samples_on_the_shadow_boundary(spec, along, height, tilt):
 # -- deterministic output ---------------------------------------------------------------------
 
 
-def test_the_same_render_gives_bit_identical_exrs(tmp_path):
-    """Rendering one scene twice (the image's tiles dealt out to several CPU devices) writes
-    byte-identical EXR files."""
+@pytest.mark.parametrize("suffix", [".exr", ".png"])
+def test_the_same_render_gives_bit_identical_files(tmp_path, suffix):
+    """Rendering one scene twice, more than a second apart (the image's tiles dealt out to
+    several CPU devices), writes byte-identical files: no time stamp in the header (a
+    randomised run found OpenImageIO's DateTime making two EXRs differ)."""
+    import time
+
     from atmos._cli import main
 
     scene = atmos.example_scene("space", width=96, height=54)
     scene.to_json(tmp_path / "scene.json")
-    for name in ("a.exr", "b.exr"):
-        assert main(["render", str(tmp_path / "scene.json"), "-o", str(tmp_path / name)]) == 0
-    assert (tmp_path / "a.exr").read_bytes() == (tmp_path / "b.exr").read_bytes()
+    for name in ("a", "b"):
+        assert main(["render", str(tmp_path / "scene.json"), "-o", str(tmp_path / (name + suffix))]) == 0
+        time.sleep(1.1)
+    assert (tmp_path / f"a{suffix}").read_bytes() == (tmp_path / f"b{suffix}").read_bytes()
 
 
 # -- fits that fail as data -------------------------------------------------------------------
