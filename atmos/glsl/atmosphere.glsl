@@ -2,7 +2,7 @@
  * atmos/glsl/atmosphere.glsl: single scattering along one view ray, O'Neil (GPU Gems 2,
  * ch. 16) after Nishita 1993, in GLSL.
  *
- * This file is the GLSL twin of atmos/_integrator.py: the same function, integrate_ray,
+ * This file is the GLSL twin of the atmos/_integrator/ package: the same function, integrate_ray,
  * evaluated by the same formulas in the same order, so that a shader built from it and the
  * JAX renderer agree to float32 rounding (tests/test_glsl.py renders both and compares).
  * Read the two side by side: each block below says which Python lines it mirrors.
@@ -97,7 +97,7 @@ const float PI = 3.141592653589793;
  * Phase function
  * --------------
  *
- * Cornette-Shanks, as used by O'Neil (_integrator.phase_function):
+ * Cornette-Shanks, as used by O'Neil (_integrator._phase.phase_function):
  *
  *   F(theta, g) = 3 (1 - g^2) / (2 (2 + g^2)) (1 + cos^2 theta) / (1 + g^2 - 2 g cos theta)^(3/2),
  *
@@ -117,7 +117,7 @@ float phase_function(float mu, float g) {
  * -----------------------
  *
  * The ray o + t d (|d| = 1) meets the sphere |x| = R where t^2 + 2 b t + c = 0, with
- * b = o.d and c = |o|^2 - R^2 (_integrator.ray_sphere). The roots are -b -/+ sqrt(b^2 - c):
+ * b = o.d and c = |o|^2 - R^2 (_integrator._geometry.ray_sphere). The roots are -b -/+ sqrt(b^2 - c):
  * the one of larger magnitude is formed without cancellation and the other as c over it
  * (their product is c), so that a root a few metres away is exact even when |b| is
  * thousands of km. The result says whether the line crosses the sphere (a tangent or a
@@ -135,7 +135,7 @@ bool ray_sphere(float b, float c, out float t_near, out float t_far) {
 }
 
 /*
- * |x|^2 - R^2 without cancellation (_integrator.norm2_minus_square)
+ * |x|^2 - R^2 without cancellation (_integrator._geometry.norm2_minus_square)
  * -----------------------------------------------------------------
  *
  * For a camera metres above the ground the two terms are ~4e7 km^2 and their float32
@@ -169,7 +169,7 @@ float norm2_minus_square(vec3 x, float radius) {
 }
 
 /*
- * Height r - R_p from q = r^2 - R_p^2 (_integrator._altitude), without the cancellation of
+ * Height r - R_p from q = r^2 - R_p^2 (_integrator._density._altitude), without the cancellation of
  * sqrt(r^2) - R_p: float32 resolves r at Earth radius only to 0.5 m, q / (r + R_p) to
  * float32 rounding of the height itself.
  */
@@ -177,7 +177,7 @@ float altitude(float q, float R_p) {
   return q / (sqrt(max(R_p * R_p + q, 0.0)) + R_p);
 }
 
-// The height of a sample for its density (_integrator._height): at least 0, so that a sample
+// The height of a sample for its density (_integrator._density._height): at least 0, so that a sample
 // that rounding puts below the surface gets no density above the surface's (exp(-h / H) would
 // overflow for a small H).
 float sample_height(float q, float R_p) {
@@ -185,7 +185,7 @@ float sample_height(float q, float R_p) {
 }
 
 /*
- * The view segment (_integrator._ray_setup)
+ * The view segment (_integrator._ray._ray_setup)
  * -----------------------------------------
  *
  * [t_near, t_near + segment_length] along o + t d. The ray meets the atmosphere if the line
@@ -216,7 +216,7 @@ bool view_segment(float R_p, float R_a, vec3 origin, vec3 direction, out bool hi
 
 /*
  * The radiance from the in-scattering integrals and the whole segment's optical depth
- * (_integrator._integrate, both quadratures): the integrals weighted by the scattering
+ * (_integrator._ray._integrate, both quadratures): the integrals weighted by the scattering
  * constants and the phases (g_R = 0, g_M = g). A ray that ends on the planet adds the
  * surface's own radiance I_e, attenuated on its way to the camera, and hides whatever is
  * behind (transmittance 0).
@@ -238,7 +238,7 @@ vec3 finish_ray(AtmosphereParameters atmosphere, bool hit_planet, float mu, vec3
  * integrate_ray
  * -------------
  *
- * Radiance and background transmittance along one ray (_integrator.integrate_ray).
+ * Radiance and background transmittance along one ray (_integrator._ray.integrate_ray).
  *
  *   atmosphere      the parameters (schema keys as members)
  *   origin          ray origin, outside the planet (in space or in the atmosphere)
@@ -380,7 +380,7 @@ vec3 integrate_ray(AtmosphereParameters atmosphere, vec3 origin, vec3 direction,
 }
 
 /*
- * The "gauss" quadrature (_integrator._view_gauss and its helpers)
+ * The "gauss" quadrature (_integrator._gauss._view_gauss and its helpers)
  * ================================================================
  *
  * The same integrals with the shadow boundary found in closed form, Gauss-Legendre nodes
@@ -431,7 +431,7 @@ float to_z(float w) {
 
 /*
  * Density length with scale height H from a point with q = r^2 - R_p^2 to the top of the
- * atmosphere along a direction with b = x.u (_integrator._line_depth_gauss). Along the
+ * atmosphere along a direction with b = x.u (_integrator._gauss._line_depth_gauss). Along the
  * line r(w) = p + H w^2 with p its closest approach to the centre; the nodes are spread in
  * z = k (w - c) / sqrt(1 + k^2 (w - c)^2), k = 1/2, about the interval's densest point c.
  */
@@ -462,7 +462,7 @@ float line_depth_gauss(float q, float b, float H, float R_p, float R_a, int step
 
 /*
  * The stretch [t_a, t_b] of the view segment from x_0 in the planet's shadow, (L, L) when
- * there is none (_integrator._shadow_interval): inside the cylinder
+ * there is none (_integrator._geometry._shadow_interval): inside the cylinder
  * f(t) = A t^2 + 2 B t + C < 0, A = 1 - mu^2, B = x_0.d - mu x_0.s, C = q_0 - (x_0.s)^2, on
  * its night side x.s = x_0.s + mu t < 0.
  */
@@ -490,7 +490,7 @@ void shadow_interval(float b0, float q0, float b_sun0, float mu, float R_p, floa
 
 /*
  * Density lengths (Rayleigh, Mie) from t = a to t = b on the view ray, by 4-point
- * Gauss-Legendre: the gaps between neighbouring view nodes are short (_integrator._view_gauss,
+ * Gauss-Legendre: the gaps between neighbouring view nodes are short (_integrator._gauss._view_gauss,
  * gap).
  */
 const float GAP_X[4] = float[4](-0.8611363115940526, -0.33998104358485626, 0.33998104358485626, 0.8611363115940526);

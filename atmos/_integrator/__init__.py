@@ -1,0 +1,91 @@
+r"""Single scattering along one view ray: O'Neil (GPU Gems 2, ch. 16) after Nishita 1993.
+
+The radiance reaching the camera along the ray :math:`x(t) = o + t\,d`, :math:`t\in[t_0,t_1]`, is
+
+.. math::
+
+    I(\lambda) = I_s(\lambda) \sum_{c \in \{R, M\}} K_c(\lambda)\, F(d\cdot s, g_c)
+        \int_{t_0}^{t_1} \rho_c(x)\, e^{-\tau(x, x_\odot) - \tau(o_0, x)}\, dt
+        \;+\; [\text{ray ends on the planet}]\; I_e\, e^{-\tau(o_0, x(t_1))},
+
+with densities :math:`\rho_c = e^{-h/H_c}` at height :math:`h = |x| - R_p`, optical depth
+:math:`\tau(A, B) = \int_A^B \beta_R(\lambda)\rho_R + \beta_M\rho_M\, ds`, extinction
+:math:`\beta_R = 4\pi K_R/\lambda^4`, :math:`\beta_M = 4\pi K_M`, scattering constants
+:math:`K_R(\lambda) = K_R/\lambda^4`, :math:`K_M(\lambda) = K_M`, :math:`g_R = 0`,
+:math:`g_M = g`, and :math:`x_\odot` the point where the sun ray from :math:`x` leaves the
+atmosphere. A sample whose sun ray hits the planet is in its shadow and contributes nothing.
+
+Optical depth is kept as two *density lengths* (:math:`\int\rho_R\,ds`, :math:`\int\rho_M\,ds`)
+and only turned into per-channel extinction where it is used, so each sample evaluates two
+exponentials, not six. The view optical depth to a sample reuses the running sum of the
+densities already sampled (no inner loop): :math:`\sum_{j<i}\rho_j\Delta_j + \rho_i\Delta_i/2`,
+second-order accurate like the midpoint rule itself.
+
+Two quadratures (``quadrature=``):
+
+``"midpoint"`` — the reference scheme (O'Neil's): ``view_steps`` equal cells on the view
+segment, ``sun_steps`` equal cells on each sun ray, one sample at each cell's midpoint.
+
+``"gauss"`` — the same integrals with the three places where midpoint sums lose accuracy
+handled exactly or spectrally (``benchmarks/accuracy.py``, float64: p99 error 3e-3 at 10×5,
+1e-4 at 12×6 and 3e-5 at 16×8, against 8% for midpoint sums at 16×8):
+
+1. *The shadow boundary.* The planet's shadow is the half-cylinder
+   :math:`|x|^2 - (x\cdot s)^2 < R_p^2,\ x\cdot s < 0`; along the view ray that is a quadratic
+   in :math:`t`, so the shadowed stretch :math:`[t_a, t_b]` is found in closed form. The
+   ``view_steps`` nodes are shared between the lit pieces before and after it in proportion to
+   their lengths, and each lit piece gets its own Gauss–Legendre nodes: no node is wasted in
+   the dark and the integrand has no kink inside a piece.
+2. *Optical depths as line integrals.* Along any straight line :math:`r^2 = p^2 + u^2`
+   (:math:`p` the closest approach to the centre, :math:`u` the distance from it), and in
+   :math:`w = \operatorname{sign}(u)\sqrt{(r - p)/H}` the height is exactly
+   :math:`r - p = Hw^2`: the density is a Gaussian :math:`\rho(p)e^{-w^2}` and
+   :math:`dt/dw = 2Hr/\sqrt{H(p + r)}` is smooth. The density length from a point to the top
+   of the atmosphere, :math:`D = \int e^{-(p + Hw^2 - R_p)/H}\,dt/dw\,dw` over
+   :math:`w \in [\,b/\sqrt{H(r + p)},\ \sqrt{(R_a - p)/H}\,]` (:math:`b` = position · direction),
+   is integrated with ``sun_steps`` Gauss–Legendre nodes spread by the algebraic map
+   :math:`z = kw/\sqrt{1 + k^2w^2}`, :math:`k = 1/2`, about the interval's densest point,
+   which follows the Gaussian's peak: 8 nodes give ~1e-4 on any interval. Air beyond
+   :math:`|w| = 4` about the peak (densities below :math:`e^{-16}`) is not sampled.
+3. *Sun and view depths.* The sun depth of a sample is :math:`D` towards the sun. The view
+   depth to a node is the running sum of the density over the gaps between neighbouring
+   nodes (4-point Gauss–Legendre each: the nodes resolve the density, so the gaps are short),
+   restarted after the shadowed stretch from a difference of two :math:`D` along the view
+   line (taken towards the camera for rays that end on the ground and away from it
+   otherwise, so that the line never dips below the surface).
+
+Every ``sqrt`` and every quantity that could blow up on a branch that ``jnp.where`` later
+discards is computed from safe arguments ("double where"), so values *and* derivatives are
+finite on misses, grazing rays and in the planet's shadow.
+
+The code is written for one ray with scalar arithmetic — a :func:`jax.lax.fori_loop` over the
+view cells carrying the running sums, with a short unrolled loop over each sun ray inside —
+and vectorised with :func:`jax.vmap`: XLA then fuses each view cell into one loop body over a
+batch of rays, which on CPU is several times faster than materialising (rays, view, sun)
+arrays. The midpoint scheme's derivative with respect to the atmosphere's optical
+parameters is written by hand and carried in the same loop (:func:`_integrate_midpoint_jvp`):
+a 5-parameter Jacobian costs about twice the forward pass instead of ten times.
+"""
+
+from __future__ import annotations
+
+# The package, in dependency order (each module imports only those above it):
+#
+#   _geometry   rays against spheres, |x|² − R² without cancellation, the planet's shadow
+#   _phase      the Cornette–Shanks phase function
+#   _density    heights for densities, and the unrolled sum over samples both schemes use
+#   _midpoint   the "midpoint" view and sun sums, with the sums its derivative needs
+#   _gauss      Gauss–Legendre tables, line depths and the "gauss" view sums
+#   _ray        the view segment, either scheme's sums combined into radiance, the midpoint
+#               scheme's custom_jvp, and integrate_ray
+#
+# Names other modules import from here; the private ones are semi-public for tests.
+from ._gauss import gauss_legendre
+from ._geometry import _shadow_interval as _shadow_interval
+from ._geometry import ray_sphere, safe_sqrt
+from ._phase import phase_function
+from ._ray import _CARRIED as _CARRIED
+from ._ray import QUADRATURES, integrate_ray
+from ._ray import _integrate as _integrate
+
+__all__ = ["phase_function", "integrate_ray", "ray_sphere", "safe_sqrt", "QUADRATURES", "gauss_legendre"]

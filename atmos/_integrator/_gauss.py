@@ -1,0 +1,179 @@
+"""The ``"gauss"`` quadrature (:mod:`atmos._integrator`, items 1–3): Gauss–Legendre tables,
+density lengths along a line to the top of the atmosphere, and the view sums."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._density import _altitude, _height, _sum_samples
+from ._geometry import _safe_div, _shadow_interval, _sunlit, safe_sqrt
+
+
+def gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss–Legendre nodes and weights on [-1, 1] (float64; exact for degree ``2n - 1``).
+
+    Examples
+    --------
+    >>> x, w = gauss_legendre(2)
+    >>> [round(float(v), 6) for v in x], float(w.sum())
+    ([-0.57735, 0.57735], 2.0)
+    """
+    return np.polynomial.legendre.leggauss(n)
+
+
+def _line_depth_gauss(q, b, lit, H, R_p, R_a, nodes, weights):
+    r"""Density length :math:`\int\rho\,dt` with scale height ``H`` from a point with
+    :math:`q = r^2 - R_p^2` to the top of the atmosphere along a ray with
+    :math:`b = x\cdot\hat u`, by Gauss–Legendre in :math:`w` where :math:`r(w) = p + Hw^2`
+    (see the package docstring, :mod:`atmos._integrator`, item 2)."""
+    q_safe = jnp.where(lit, q, (R_a - R_p) * (R_a + R_p))
+    b_safe = jnp.where(lit, b, 0.0)
+    r = R_p + _altitude(q_safe, R_p)
+    p2_minus = q_safe - b_safe * b_safe  # p² − R_p², p the line's closest approach to the centre
+    p = safe_sqrt(R_p * R_p + p2_minus)
+    p_altitude = p2_minus / (p + R_p)  # p − R_p, accurate near the ground
+    w_lo = b_safe / jnp.sqrt(H * (r + p))  # = sign(b) sqrt((r − p)/H), without cancellation
+    w_lo = jnp.maximum(w_lo, -4.0)
+    w_hi = jnp.minimum(safe_sqrt((R_a - R_p - p_altitude) / H), jnp.sqrt(jnp.maximum(w_lo, 0.0) ** 2 + 16.0))
+    w_hi = jnp.maximum(w_hi, w_lo)
+    # Nodes equally spread in z = k(w − c)/sqrt(1 + k²(w − c)²), k = 1/2, about the densest
+    # point c of the interval: the map's density (1 + k²w²)^{−3/2} follows the Gaussian's
+    # peak, so 8 nodes integrate e^{−w²} over any [w_lo, w_hi] ⊂ [−4, 4] to ~1e-4.
+    c = jnp.clip(0.0, w_lo, w_hi)
+    z_lo, z_hi = _to_z(w_lo - c), _to_z(w_hi - c)
+    centre, half = 0.5 * (z_hi + z_lo), 0.5 * (z_hi - z_lo)
+    nodes, weights = jnp.asarray(nodes, q.dtype), jnp.asarray(weights, q.dtype)
+
+    def sample(k):
+        z = centre + half * nodes[k]
+        inv = jax.lax.rsqrt(1.0 - z * z)  # sqrt(1 + k²(w − c)²)
+        w = c + z * inv / _Z_SCALE
+        height_above_p = H * w * w
+        r_w = p + height_above_p
+        # ρ(r_w) dt/dw dw/dz, with dt/dw = 2H r_w / sqrt(H (p + r_w)) and dw/dz = inv³/k;
+        # r_w ≥ r ≥ R_p on lit samples.
+        dt_dz = (2.0 * H * r_w) * jax.lax.rsqrt(H * (p + r_w)) * (inv * inv * inv / _Z_SCALE)
+        # The height p − R_p + H w² is ≥ 0 on the segment; rounding may take it below.
+        return weights[k] * jnp.exp(-jnp.maximum(p_altitude + height_above_p, 0.0) / H) * dt_dz
+
+    total = _sum_samples(len(nodes), sample, jnp.zeros_like(q))
+    return jnp.where(lit, half * total, 0.0)
+
+
+_Z_SCALE = 0.5
+
+
+def _to_z(w):
+    kw = _Z_SCALE * w
+    return kw * jax.lax.rsqrt(1.0 + kw * kw)
+
+
+@functools.lru_cache(maxsize=16)
+def _gauss_legendre_table(n_max: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row ``n`` holds the ``n`` Gauss–Legendre nodes and weights on [-1, 1], zero-padded to
+    ``n_max`` (row 0 is empty), so a traced node count can pick its row. Building it costs
+    O(n_max⁴) (an eigenvalue problem per row; 0.6 s for 256), hence the cache and the
+    renderer's limit ``MAX_GAUSS_STEPS``."""
+    x = np.zeros((n_max + 1, max(n_max, 1)))
+    w = np.zeros_like(x)
+    for n in range(1, n_max + 1):
+        x[n, :n], w[n, :n] = gauss_legendre(n)
+    x.flags.writeable = w.flags.writeable = False
+    return x, w
+
+
+#: Gauss–Legendre points for the density between neighbouring view nodes.
+_GAP_NODES = 4
+
+
+def _view_gauss(geometry, length, view_steps, sun_steps, ends_on_ground):
+    """Density lengths of the whole view segment and the in-scattering integrals, by the
+    ``"gauss"`` scheme (:mod:`atmos._integrator` docstring, items 1–3)."""
+    R_p, R_a, H_R, H_M, b0, q0, b_sun0, mu, hit_atmosphere, beta_R, beta_M = geometry
+    V = view_steps
+    dtype = length.dtype
+    sun_nodes, sun_weights = gauss_legendre(sun_steps)
+    table_x, table_w = (jnp.asarray(a, dtype) for a in _gauss_legendre_table(V))
+    gap_x, gap_w = (jnp.asarray(a, dtype) for a in gauss_legendre(_GAP_NODES))
+
+    t_a, t_b = _shadow_interval(b0, q0, b_sun0, mu, R_p, length)
+    lit_before, lit_after = t_a, length - t_b
+    share = jnp.round(V * _safe_div(lit_before, lit_before + lit_after))
+    if V > 1:
+        share = jnp.clip(share, 1, V - 1)
+    # Nodes before the shadow; the rest, V − n_before, come after it.
+    n_before = jnp.where(lit_after > 0, jnp.where(lit_before > 0, share, 0), V).astype(jnp.int32)
+
+    def q_at(t):
+        return q0 + t * (2.0 * b0 + t)
+
+    def log_densities(t):
+        h = _height(q_at(t), R_p)
+        return -h / H_R, -h / H_M
+
+    def gap(a, b):
+        """Density lengths from a to b on the view ray, by _GAP_NODES-point Gauss–Legendre
+        (the gaps between neighbouring nodes are short: the nodes resolve the density)."""
+        def sample(k):
+            ln_R, ln_M = log_densities(0.5 * (a + b) + 0.5 * (b - a) * gap_x[k])
+            return gap_w[k] * jnp.exp(ln_R), gap_w[k] * jnp.exp(ln_M)
+
+        zero = jnp.zeros_like(length)
+        total_R, total_M = _sum_samples(_GAP_NODES, sample, (zero, zero))
+        return 0.5 * (b - a) * total_R, 0.5 * (b - a) * total_M
+
+    # Across the shadowed stretch, which may be long and dip into dense air, the view density
+    # lengths come from differences of line depths to the top of the atmosphere, along a
+    # direction whose line never dips below the ground: towards the camera (−d) for rays
+    # that end on the planet, away from it otherwise. depth(t) = ±(D(x_0) − D(x(t))).
+    sign = jnp.where(ends_on_ground, -1.0, 1.0).astype(dtype)
+
+    def line_depths(t):
+        return [_line_depth_gauss(q_at(t), sign * (b0 + t), hit_atmosphere, H, R_p, R_a, sun_nodes, sun_weights)
+                for H in (H_R, H_M)]
+
+    start, before_shadow, after_shadow = line_depths(0.0), line_depths(t_a), line_depths(t_b)
+    # Differences of two line depths; rounding may make a short one negative, which a large
+    # β would turn into an overflowing exp(−τ): density lengths are ≥ 0.
+    depth_at_t_b = [jnp.maximum(sign * (a - b), 0.0) for a, b in zip(start, after_shadow)]
+    shadow_R, shadow_M = (jnp.maximum(sign * (a - b), 0.0) for a, b in zip(before_shadow, after_shadow))
+
+    def view_node(i, carry):
+        t_prev, depth_R, depth_M, scattered_R, scattered_M = carry
+        after = i >= n_before
+        k = jnp.where(after, i - n_before, i)
+        n = jnp.where(after, V - n_before, n_before)
+        start = jnp.where(after, t_b, 0.0)
+        half = 0.5 * jnp.where(after, lit_after, lit_before)
+        t = start + half * (1.0 + table_x[n, k])
+        weight = half * table_w[n, k]
+        # View density lengths: the running sum over the gaps between nodes; the first node
+        # after the shadow starts again from the line-depth value at t_b.
+        crossing = i == n_before
+        gap_R, gap_M = gap(jnp.where(crossing, t_b, t_prev), t)
+        depth_R = jnp.where(crossing, depth_at_t_b[0], depth_R) + gap_R
+        depth_M = jnp.where(crossing, depth_at_t_b[1], depth_M) + gap_M
+        q = q_at(t)
+        h = _height(q, R_p)
+        rho_R, rho_M = jnp.exp(-h / H_R), jnp.exp(-h / H_M)
+        b_sun = b_sun0 + t * mu
+        lit = hit_atmosphere & _sunlit(q, b_sun)
+        sun_R = _line_depth_gauss(q, b_sun, lit, H_R, R_p, R_a, sun_nodes, sun_weights)
+        sun_M = _line_depth_gauss(q, b_sun, lit, H_M, R_p, R_a, sun_nodes, sun_weights)
+        tau = beta_R * (depth_R + sun_R) + beta_M * (depth_M + sun_M)
+        attenuation = jnp.where(lit, jnp.exp(-tau), 0.0)  # (3,)
+        return (t, depth_R, depth_M,
+                scattered_R + (weight * rho_R) * attenuation, scattered_M + (weight * rho_M) * attenuation)
+
+    zero, zero3 = jnp.zeros_like(length), jnp.zeros_like(beta_R)
+    t_last, depth_R, depth_M, scattered_R, scattered_M = jax.lax.fori_loop(
+        0, V, view_node, (zero, zero, zero, zero3, zero3))
+    # The rest of the last piece, and the shadowed stretch if it runs to the end.
+    tail_R, tail_M = gap(t_last, jnp.where(n_before < V, length, t_a))
+    depth_R = depth_R + tail_R + jnp.where(n_before >= V, shadow_R, 0.0)
+    depth_M = depth_M + tail_M + jnp.where(n_before >= V, shadow_M, 0.0)
+    return depth_R, depth_M, scattered_R, scattered_M
