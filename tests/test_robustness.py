@@ -152,6 +152,13 @@ def any_valid_atmosphere(draw):
 @settings(max_examples=fuzz_examples(100))  # deadline and health checks: the profile (conftest)
 @given(atmosphere=any_valid_atmosphere(), height=st.one_of(st.floats(1e-9, 1e6), st.sampled_from([1e-9, 1.0])),
        where=angles, view=angles, sun=angles, sun_scale=st.sampled_from([1e-300, 1e-30, 1.0, 1e39, 1e300]))
+# Found by the thorough profile: a 1 m planet under a 3 km atmosphere, the camera at its top
+# looking through the centre; q's rounding (~1e-6 km²) dwarfs R_p², so a lit point's altitude
+# came out below −R_p and the gauss line depth took sqrt of a negative number.
+@example(atmosphere=atmos.Atmosphere(planet_radius=1e-6, atmosphere_radius=3.1622776601683795, K_R=1.0, K_M=1.0, g=0.0,
+                                     H_R=1.0, H_M=1.0, wavelengths=[1, 1, 1], sun_intensity=[1, 1, 1],
+                                     surface_color=[1, 1, 1]),
+         height=1.0, where=(math.pi, 0.0), view=(0.0, 0.0), sun=(1.0, 0.0), sun_scale=1e-300)
 def test_any_valid_atmosphere_renders_finite(atmosphere, height, where, view, sun, sun_scale):
     """Over the schema's whole valid range (log-uniform, bounds included), from just above the
     ground to far out, with a sun vector of any size: radiance finite and ≥ 0, transmittance in

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._density import _altitude, _height, _sum_samples
+from ._density import _height, _sum_samples
 from ._geometry import _safe_div, _shadow_interval, _sunlit, safe_sqrt
 
 
@@ -32,7 +32,10 @@ def _line_depth_gauss(q, b, lit, H, R_p, R_a, nodes, weights):
     (see the package docstring, :mod:`atmos._integrator`, item 2)."""
     q_safe = jnp.where(lit, q, (R_a - R_p) * (R_a + R_p))
     b_safe = jnp.where(lit, b, 0.0)
-    r = R_p + _altitude(q_safe, R_p)
+    # r ≥ R_p: the point is lit, so outside the planet. Where q carries rounding larger than
+    # R_p² (a planet metres across seen from kilometres away) its altitude can come out below
+    # −R_p, and sqrt(H (r + p)) below would be NaN.
+    r = R_p + _height(q_safe, R_p)
     p2_minus = q_safe - b_safe * b_safe  # p² − R_p², p the line's closest approach to the centre
     p = safe_sqrt(R_p * R_p + p2_minus)
     p_altitude = p2_minus / (p + R_p)  # p − R_p, accurate near the ground

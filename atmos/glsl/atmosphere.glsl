@@ -436,7 +436,7 @@ float to_z(float w) {
  * z = k (w - c) / sqrt(1 + k^2 (w - c)^2), k = 1/2, about the interval's densest point c.
  */
 float line_depth_gauss(float q, float b, float H, float R_p, float R_a, int steps) {
-  float r = R_p + altitude(q, R_p);
+  float r = R_p + sample_height(q, R_p);  // >= R_p: the point is lit, so outside the planet
   float p2_minus = q - b * b;  // p^2 - R_p^2
   float p = sqrt(max(R_p * R_p + p2_minus, 0.0));
   float p_altitude = p2_minus / (p + R_p);
