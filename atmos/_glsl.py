@@ -8,7 +8,7 @@
    and either one ``uniform`` per row named ``u_<key>`` (``float`` for scalars, ``vec3`` for
    RGB rows, the value as a comment) or, baked, one ``const`` per row named ``c_<key>``;
    ``atmosphere_parameters()`` returns the struct;
-3. ``atmos/glsl/atmosphere.glsl``, the literate GLSL twin of ``atmos/_integrator.py``;
+3. ``atmos/glsl/atmosphere.glsl``, the literate GLSL twin of ``atmos/_integrator/``;
 4. an entry point.
 
 Targets:
