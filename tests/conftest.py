@@ -17,6 +17,7 @@ Property-based tests run under one of three hypothesis profiles, chosen by
 from __future__ import annotations
 
 import os
+import signal
 
 import jax
 import numpy as np
@@ -53,6 +54,34 @@ def tree_allclose(a, b, *, rtol=1e-7, atol=0.0) -> bool:
 def tree_isfinite(tree) -> bool:
     """Every leaf of a pytree is finite."""
     return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree_util.tree_leaves(tree))
+
+
+#: The signals the command line handles. A background job inherits SIGINT ignored (and nohup
+#: SIGHUP), and atmos leaves ignored signals ignored, so tests that send them first restore
+#: the defaults.
+EXIT_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name))
+
+
+def default_signals() -> None:
+    """``preexec_fn`` for a child process that tests send signals to: their default actions
+    (a Python child then turns SIGINT into KeyboardInterrupt, as in a terminal)."""
+    for signum in EXIT_SIGNALS:
+        signal.signal(signum, signal.SIG_DFL)
+
+
+@pytest.fixture
+def signals_not_ignored():
+    """Run the test body with SIGINT raising KeyboardInterrupt and SIGTERM/SIGHUP at their
+    defaults (as in a terminal), whatever this process inherited; restored afterwards."""
+    previous = {signum: signal.getsignal(signum) for signum in EXIT_SIGNALS}
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    for signum in EXIT_SIGNALS[1:]:
+        signal.signal(signum, signal.SIG_DFL)
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 @pytest.fixture

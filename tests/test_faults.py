@@ -404,7 +404,7 @@ def test_signal_during_render_exits_cleanly(tmp_path, name, phase):
 
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
 @pytest.mark.parametrize("name", ["SIGINT", "SIGTERM", "SIGHUP"])
-def test_signal_in_process_exits_with_its_code_and_restores_handlers(tmp_path, monkeypatch, capsys, name):
+def test_signal_in_process_exits_with_its_code_and_restores_handlers(tmp_path, monkeypatch, capsys, signals_not_ignored, name):
     """In-process main() turns the signal into exit 128 + signum with one line, writes nothing, and puts the caller's handlers back."""
     signum = getattr(signal, name)
     example_scene("space", width=8, height=6).to_json(tmp_path / "scene.json")

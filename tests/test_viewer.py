@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 import pytest
+from conftest import default_signals
 
 import atmos
 from atmos._cli import main
@@ -388,7 +389,7 @@ def test_view_command_serves_and_stops_on_ctrl_c(fit_file):
     command = [shutil.which("atmos") or sys.executable, "view", str(fit_file), "--no-browser"]
     if not shutil.which("atmos"):
         command[1:1] = ["-m", "atmos"]
-    child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=default_signals)
     try:
         line = child.stdout.readline()
         assert "http://127.0.0.1:" in line, line
