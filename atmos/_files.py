@@ -23,8 +23,10 @@ from pathlib import Path
 
 from ._errors import InputError
 
-__all__ = ["read_json", "loads_json", "json_depth", "MAX_JSON_DEPTH", "MAX_JSON_BYTES", "dumps_json", "atomic_path", "write_text_atomic", "check_output_path",
-           "check_output_folder", "finite_or_none"]
+__all__ = [
+    "read_json", "loads_json", "json_depth", "dumps_json", "finite_or_none", "MAX_JSON_DEPTH", "MAX_JSON_BYTES",
+    "atomic_path", "write_text_atomic", "check_output_path", "check_output_folder",
+]
 
 
 def _reject_constant(name: str):
