@@ -62,11 +62,15 @@ def tree_isfinite(tree) -> bool:
 EXIT_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name))
 
 
-def default_signals() -> None:
-    """``preexec_fn`` for a child process that tests send signals to: their default actions
-    (a Python child then turns SIGINT into KeyboardInterrupt, as in a terminal)."""
-    for signum in EXIT_SIGNALS:
-        signal.signal(signum, signal.SIG_DFL)
+#: ``python -c`` code that runs ``python -m atmos`` with SIGINT raising KeyboardInterrupt and
+#: SIGTERM/SIGHUP at their defaults, as in a terminal, for child processes that tests send
+#: signals to (a ``preexec_fn`` would do it too, but forking a process that runs JAX's threads
+#: can deadlock).
+ATMOS_WITH_DEFAULT_SIGNALS = (
+    "import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    "signal.signal(signal.SIGTERM, signal.SIG_DFL); signal.signal(signal.SIGHUP, signal.SIG_DFL); "
+    "sys.argv[0] = 'atmos'; runpy.run_module('atmos', run_name='__main__', alter_sys=True)"
+)
 
 
 @pytest.fixture

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 import pytest
+from conftest import ATMOS_WITH_DEFAULT_SIGNALS
 
 import atmos
 import atmos._files
@@ -356,15 +357,6 @@ SIGNAL_CASES = [
 ]
 
 
-#: ``python -m atmos`` with the three signals at their defaults first (a background job
-#: inherits SIGINT ignored, nohup SIGHUP; main() leaves ignored signals ignored).
-_ATMOS_WITH_DEFAULT_SIGNALS = (
-    "import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
-    "signal.signal(signal.SIGTERM, signal.SIG_DFL); signal.signal(signal.SIGHUP, signal.SIG_DFL); "
-    "sys.argv[0] = 'atmos'; runpy.run_module('atmos', run_name='__main__', alter_sys=True)"
-)
-
-
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
 @pytest.mark.parametrize("name, phase", SIGNAL_CASES)
 def test_signal_during_render_exits_cleanly(tmp_path, name, phase):
@@ -375,7 +367,7 @@ def test_signal_during_render_exits_cleanly(tmp_path, name, phase):
     write_image(old, np.full((4, 4, 3), 0.25, np.float32))
     before = old.read_bytes()
     env = dict(os.environ, JAX_LOG_COMPILES="1" if phase == "compile" else "0")
-    child = subprocess.Popen([sys.executable, "-c", _ATMOS_WITH_DEFAULT_SIGNALS, "render", "scene.json", "-o", "out.exr", "--width", "1536", "--height", "768"],
+    child = subprocess.Popen([sys.executable, "-c", ATMOS_WITH_DEFAULT_SIGNALS, "render", "scene.json", "-o", "out.exr", "--width", "1536", "--height", "768"],
                              cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60

@@ -6,7 +6,6 @@ from __future__ import annotations
 import http.client
 import json
 import os
-import shutil
 import signal
 import socket
 import subprocess
@@ -17,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 import pytest
-from conftest import default_signals
+from conftest import ATMOS_WITH_DEFAULT_SIGNALS
 
 import atmos
 from atmos._cli import main
@@ -386,10 +385,8 @@ def test_view_command_rejects_a_bad_file_in_one_line(tmp_path, capsys):
 @pytest.mark.skipif(sys.platform == "win32", reason="SIGINT to a child process")
 def test_view_command_serves_and_stops_on_ctrl_c(fit_file):
     """atmos view --no-browser prints a 127.0.0.1 URL, serves the page and stops on SIGINT without a traceback."""
-    command = [shutil.which("atmos") or sys.executable, "view", str(fit_file), "--no-browser"]
-    if not shutil.which("atmos"):
-        command[1:1] = ["-m", "atmos"]
-    child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=default_signals)
+    command = [sys.executable, "-c", ATMOS_WITH_DEFAULT_SIGNALS, "view", str(fit_file), "--no-browser"]
+    child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = child.stdout.readline()
         assert "http://127.0.0.1:" in line, line
