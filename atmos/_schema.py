@@ -253,10 +253,32 @@ PARAMETERS: tuple[Parameter, ...] = (
             lower=MIN_WAVELENGTH, upper=MAX_WAVELENGTH),
     _non_negative("sun_intensity", "–", (20.0, 20.0, 20.0), "sun radiance scale I_s per channel", (0.0, 100.0), (3,)),
     _non_negative("surface_color", "–", (0.0, 0.0, 0.0), "constant surface radiance I_e per channel", (0.0, 1.0), (3,)),
+    _non_negative("K_MA", "km⁻¹", 0.0, "Mie absorption constant: Mie extinction is 4π·(K_M + K_MA)", (0.0, 5e-3),
+                  upper=MAX_K),
+    _non_negative("K_O", "km⁻¹", (0.0, 0.0, 0.0), "ozone absorption constant per channel: β_O = 4π·K_O·ρ_O", (0.0, 5e-4),
+                  (3,), upper=MAX_K),
+    _non_negative("ozone_height", "km", 25.0, "height of the ozone layer's peak density", (0.0, 60.0), upper=MAX_LENGTH),
+    _length("ozone_half_width", "km", 15.0, "ozone layer half-width: density ρ_O = max(0, 1 − abs(h − ozone_height)/half-width)",
+            (1.0, 30.0)),
+    Parameter("surface_albedo", (3,), "–", 0.0, 1.0, False, False, (0.0, 0.0, 0.0),
+              "Lambertian ground albedo per channel, lit by the sun (and the sky, with multiple scattering)", "tanh",
+              (0.0, 1.0)),
 )
 
 PARAMETER_KEYS: tuple[str, ...] = tuple(p.key for p in PARAMETERS)
 _BY_KEY = {p.key: p for p in PARAMETERS}
+
+# Bruneton's 2017 demo Earth (precomputed_atmospheric_scattering, atmosphere/demo/demo.cc), in
+# km: Rayleigh β_R(λ) = 1.24062e-3 km⁻¹·µm⁴/λ⁴; Mie extinction 5.328e-3/1.2 km (Ångström β
+# over the scale height, α = 0) with single-scattering albedo 0.9; ozone 300 Dobson units
+# (2.687e20 molecules/m² each) spread over a 15 km half-width tent, times its absorption
+# cross-section at 680, 550, 440 nm [m²] (the demo's table); the result in km⁻¹.
+BRUNETON_RAYLEIGH = 1.24062e-3
+BRUNETON_MIE_EXTINCTION = 5.328e-3 / 1.2
+BRUNETON_MIE_ALBEDO = 0.9
+# Peak number density [m⁻³], times 1e3 so that density × cross-section [m²] comes out in km⁻¹.
+BRUNETON_OZONE_DENSITY = 300.0 * 2.687e20 / 15000.0 * 1e3
+BRUNETON_OZONE_CROSS_SECTION = (1.209e-25, 3.5e-25, 1.582e-26)
 
 #: Named parameter sets. ``oneil`` is GPU Gems 2 ch. 16's demo, in its own length unit
 #: (planet radius 10): its K are per atmosphere thickness (fScale = 1/(R_a − R_p) = 4), so
@@ -266,6 +288,7 @@ _BY_KEY = {p.key: p for p in PARAMETERS}
 PRESETS: dict[str, dict[str, object]] = {
     "earth": {p.key: p.default for p in PARAMETERS},
     "oneil": {
+        **{p.key: p.default for p in PARAMETERS},
         "planet_radius": 10.0,
         "atmosphere_radius": 10.25,
         "K_R": 0.0025 / 0.25,
@@ -276,6 +299,24 @@ PRESETS: dict[str, dict[str, object]] = {
         "wavelengths": (0.650, 0.570, 0.475),
         "sun_intensity": (20.0, 20.0, 20.0),
         "surface_color": (0.0, 0.0, 0.0),
+    },
+    "earth_full": {
+        **{p.key: p.default for p in PARAMETERS},
+        "planet_radius": 6360.0,
+        "atmosphere_radius": 6420.0,
+        "K_R": BRUNETON_RAYLEIGH / (4 * math.pi),
+        "K_M": BRUNETON_MIE_EXTINCTION * BRUNETON_MIE_ALBEDO / (4 * math.pi),
+        "K_MA": BRUNETON_MIE_EXTINCTION * (1 - BRUNETON_MIE_ALBEDO) / (4 * math.pi),
+        "g": 0.8,
+        "H_R": 8.0,
+        "H_M": 1.2,
+        "wavelengths": (0.680, 0.550, 0.440),
+        "sun_intensity": (20.0, 20.0, 20.0),
+        "surface_color": (0.0, 0.0, 0.0),
+        "K_O": tuple(BRUNETON_OZONE_DENSITY * c / (4 * math.pi) for c in BRUNETON_OZONE_CROSS_SECTION),
+        "ozone_height": 25.0,
+        "ozone_half_width": 15.0,
+        "surface_albedo": (0.1, 0.1, 0.1),
     },
 }
 
