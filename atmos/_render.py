@@ -15,11 +15,13 @@ from ._atmosphere import Atmosphere, _is_traced
 from ._camera import BYTES_PER_PIXEL, MAX_COORDINATE, Camera, camera_rays
 from ._devices import render_devices
 from ._errors import SceneError
-from ._integrator import QUADRATURES, integrate_ray
+from ._integrator import FULL_PHYSICS, QUADRATURES, SCATTERINGS, Medium, Physics, ScatteringTables, integrate_ray
+from ._integrator import scattering_tables
 from ._resources import check_memory
 from ._schema import PARAMETER_KEYS, is_real_array
 
-__all__ = ["render_rays", "render", "check_steps", "check_quadrature", "check_sun_direction", "scaled_sun_direction",
+__all__ = ["render_rays", "render", "check_steps", "check_quadrature", "check_scattering", "physics_of",
+           "atmosphere_tables", "tables_for", "check_sun_direction", "scaled_sun_direction",
            "check_rays", "check_outside_planet", "DEFAULT_TILE_SIZE", "MAX_STEPS", "MAX_GAUSS_STEPS"]
 
 #: Rays per compiled tile in :func:`render`; bounds the working set (about
@@ -111,14 +113,45 @@ def _params(atmosphere: Atmosphere, dtype) -> dict[str, Array]:
     return {k: jnp.asarray(getattr(atmosphere, k), dtype=dtype) for k in PARAMETER_KEYS}
 
 
-@functools.partial(jax.jit, static_argnames=("view_steps", "sun_steps", "quadrature"))
-def _render_rays_jit(atmosphere, origins, directions, sun, view_steps, sun_steps, quadrature):
+def check_scattering(scattering) -> str:
+    """Validate a scattering mode (see :data:`atmos.SCATTERINGS`)."""
+    if scattering not in SCATTERINGS:
+        raise SceneError("scattering", f"must be one of {', '.join(SCATTERINGS)}, got {scattering!r}")
+    return scattering
+
+
+def physics_of(atmosphere: Atmosphere, free=()) -> Physics:
+    """The optional terms an atmosphere needs: absorption unless ``K_MA`` and ``K_O`` are
+    known zeros, the lit ground unless ``surface_albedo`` is. A traced value, or a key in
+    ``free`` (a fit's free parameters), may be anything and needs its term."""
+    def needed(*keys):
+        return any(key in free or _is_traced(getattr(atmosphere, key)) or np.any(np.asarray(getattr(atmosphere, key)) != 0)
+                   for key in keys)
+
+    return Physics(absorbing=needed("K_MA", "K_O"), lit_ground=needed("surface_albedo"))
+
+
+@functools.partial(jax.jit, static_argnames=("physics",))
+def atmosphere_tables(atmosphere: Atmosphere, physics: Physics = FULL_PHYSICS) -> ScatteringTables:
+    """The atmosphere's multiple-scattering tables (:mod:`atmos._integrator._multiple`), in the
+    working precision; built once per render and once per fit step."""
+    params = _params(atmosphere, float_dtype())
+    return scattering_tables(params, Medium.from_params(params, physics.absorbing))
+
+
+def tables_for(atmosphere: Atmosphere, scattering: str, physics: Physics):
+    """The tables ``scattering`` needs: ``None`` for ``"single"``."""
+    return None if scattering == "single" else atmosphere_tables(atmosphere, physics)
+
+
+@functools.partial(jax.jit, static_argnames=("view_steps", "sun_steps", "quadrature", "physics"))
+def _render_rays_jit(atmosphere, origins, directions, sun, view_steps, sun_steps, quadrature, physics, tables):
     dtype = directions.dtype
     params = _params(atmosphere, dtype)
     sun = sun.astype(dtype)
     sun = sun / jnp.linalg.norm(sun)
     one_ray = functools.partial(integrate_ray, params, sun=sun, view_steps=view_steps, sun_steps=sun_steps,
-                                quadrature=quadrature)
+                                quadrature=quadrature, physics=physics, tables=tables)
     return jax.vmap(lambda o, d: one_ray(o, d))(origins.astype(dtype), directions)
 
 
@@ -149,7 +182,9 @@ def render_rays(
     view_steps: int = 16,
     sun_steps: int = 8,
     quadrature: str = "midpoint",
+    scattering: str = "single",
     return_transmittance: bool = False,
+    tables: ScatteringTables | None = None,
 ):
     """Radiance along each ray (jit-compiled, vmapped per ray, differentiable).
 
@@ -173,6 +208,11 @@ def render_rays(
         against 8% for midpoint sums at 16×8 (``benchmarks/accuracy.py``); a sample costs
         about 1.6 times a midpoint one.
         See :mod:`atmos._integrator`.
+    scattering
+        ``"single"``: light scattered once, by the air or the ground (O'Neil's model, the
+        default). ``"multiple"``: every order, by Hillaire's (2020) tables built from the
+        atmosphere (once per call; see :mod:`atmos._integrator._multiple`); the ground is
+        then lit by the sky too.
     return_transmittance
         Also return the (N, 3) transmittance of the background along each ray
         (1 for misses, 0 where the planet is hit) for compositing.
@@ -191,6 +231,7 @@ def render_rays(
     True
     """
     quadrature = check_quadrature(quadrature)
+    scattering = check_scattering(scattering)
     view_steps, sun_steps = check_steps(view_steps, sun_steps, quadrature)
     if not _is_traced(sun_direction):
         sun_direction = scaled_sun_direction(sun_direction)
@@ -204,8 +245,12 @@ def render_rays(
     check_outside_planet(atmosphere, origins)
     origins = jnp.asarray(origins, dtype=dtype)
     directions = jnp.asarray(directions, dtype=dtype)
+    physics = physics_of(atmosphere)
+    if tables is None:
+        tables = tables_for(atmosphere, scattering, physics)
     radiance, transmittance = _render_rays_jit(
-        atmosphere, origins, directions, jnp.asarray(sun_direction, dtype=dtype), view_steps, sun_steps, quadrature
+        atmosphere, origins, directions, jnp.asarray(sun_direction, dtype=dtype), view_steps, sun_steps, quadrature,
+        physics, tables if scattering == "multiple" else None,
     )
     return (radiance, transmittance) if return_transmittance else radiance
 
@@ -233,6 +278,7 @@ def render(
     view_steps: int = 16,
     sun_steps: int = 8,
     quadrature: str = "midpoint",
+    scattering: str = "single",
     return_transmittance: bool = False,
     tile_size: int = DEFAULT_TILE_SIZE,
     progress: Callable[[int, int], None] | None = None,
@@ -245,8 +291,8 @@ def render(
 
     Parameters
     ----------
-    atmosphere, sun_direction, view_steps, sun_steps, quadrature, return_transmittance
-        As for :func:`render_rays`.
+    atmosphere, sun_direction, view_steps, sun_steps, quadrature, scattering, return_transmittance
+        As for :func:`render_rays`; the multiple-scattering tables are built once per image.
     camera
         The pinhole camera; fixes the image size.
     tile_size
@@ -259,6 +305,7 @@ def render(
     (height, width, 3) radiance, or ``(radiance, transmittance)``.
     """
     quadrature = check_quadrature(quadrature)
+    scattering = check_scattering(scattering)
     view_steps, sun_steps = check_steps(view_steps, sun_steps, quadrature)
     if isinstance(tile_size, bool) or not isinstance(tile_size, (int, np.integer)) or tile_size < 1:
         raise SceneError("tile_size", f"must be a whole number >= 1, got {tile_size!r}")
@@ -273,7 +320,10 @@ def render(
     shape = directions.shape
     origins = origins.reshape(-1, 3)
     directions = directions.reshape(-1, 3)
-    steps = dict(view_steps=view_steps, sun_steps=sun_steps, quadrature=quadrature, return_transmittance=True)
+    physics = physics_of(atmosphere)
+    tables = tables_for(atmosphere, scattering, physics)
+    steps = dict(view_steps=view_steps, sun_steps=sun_steps, quadrature=quadrature, scattering=scattering,
+                 return_transmittance=True, tables=tables)
     n = origins.shape[0]
 
     if _is_traced(atmosphere) or _is_traced(sun_direction):
@@ -308,7 +358,8 @@ def render(
             padded = np.pad(index, (0, tile_size - index.size), mode="edge")
             device = devices[k % len(devices)]
             o_tile, d_tile = (jax.device_put(a[padded], device) for a in (o_np, d_np))
-            pending.append((index, _render_rays_jit(atmosphere, o_tile, d_tile, sun, view_steps, sun_steps, quadrature)))
+            pending.append((index, _render_rays_jit(atmosphere, o_tile, d_tile, sun, view_steps, sun_steps, quadrature,
+                                                    physics, tables)))
             # A bounded number of tiles in flight: two per device.
             if len(pending) > 2 * len(devices):
                 _store(pending.popleft(), radiance, transmittance)

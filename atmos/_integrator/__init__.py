@@ -84,8 +84,15 @@ from ._gauss import gauss_legendre
 from ._geometry import _shadow_interval as _shadow_interval
 from ._geometry import ray_sphere, safe_sqrt
 from ._phase import phase_function
+from ._density import Medium
+from ._multiple import DEFAULT_TABLE_SIZES, ScatteringTables, TableSizes, scattering_tables
 from ._ray import _CARRIED as _CARRIED
-from ._ray import QUADRATURES, integrate_ray
+from ._ray import FULL_PHYSICS, QUADRATURES, Physics, integrate_ray
+
+#: Scattering modes accepted by ``scattering=``; the first is the default.
+SCATTERINGS = ("single", "multiple")
 from ._ray import _integrate as _integrate
 
-__all__ = ["phase_function", "integrate_ray", "ray_sphere", "safe_sqrt", "QUADRATURES", "gauss_legendre"]
+__all__ = ["phase_function", "integrate_ray", "ray_sphere", "safe_sqrt", "QUADRATURES", "SCATTERINGS", "gauss_legendre",
+           "Physics", "FULL_PHYSICS", "Medium", "ScatteringTables", "TableSizes", "DEFAULT_TABLE_SIZES",
+           "scattering_tables"]

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._density import _height, _sum_samples
+from ._density import _height, _ozone_density, _sum_samples
 from ._geometry import _safe_div, _shadow_interval, _sunlit, safe_sqrt
 
 
@@ -75,6 +75,49 @@ def _to_z(w):
     return kw * jax.lax.rsqrt(1.0 + kw * kw)
 
 
+#: Gauss–Legendre points on each piece of a line through the ozone layer.
+_OZONE_NODES = 3
+
+
+def _line_depth_ozone(q, b, lit, medium):
+    r"""Ozone density length :math:`\int\rho_O\,dt` from a point with :math:`q = r^2 - R_p^2`
+    to the top of the atmosphere along a ray with :math:`b = x\cdot\hat u`.
+
+    In :math:`s`, the distance along the line from its closest approach :math:`p` to the
+    centre, :math:`r = \sqrt{p^2 + s^2}` is smooth and the tent profile is linear in
+    :math:`r` between its three spheres :math:`r = R_p + h_O - w_O,\ R_p + h_O,\ R_p + h_O + w_O`,
+    which the line crosses at :math:`\pm s_k`. The segment :math:`[b, s_{top}]` is the
+    outgoing half :math:`[\max(b, 0), s_{top}]` plus, when it starts before the closest
+    approach, the mirror image :math:`[0, -b]` of the incoming half; each half is cut at the
+    :math:`s_k` (ordered, so no sorting) into four pieces on which ``_OZONE_NODES``-point
+    Gauss–Legendre is exact to rounding for all practical purposes."""
+    R_p, R_a = medium.R_p, medium.R_a
+    q_safe = jnp.where(lit, q, (R_a - R_p) * (R_a + R_p))
+    b_safe = jnp.where(lit, b, 0.0)
+    p2_minus = q_safe - b_safe * b_safe  # p² − R_p², accurate near the ground
+    s_top = safe_sqrt((R_a - R_p) * (R_a + R_p) - p2_minus)
+    heights = (medium.ozone_height - medium.ozone_half_width, medium.ozone_height,
+               medium.ozone_height + medium.ozone_half_width)
+    # r_k² − p² = h_k(2R_p + h_k) − (p² − R_p²): increasing in h_k, so the s_k are ordered.
+    crossings = [safe_sqrt(h * (2.0 * R_p + h) - p2_minus) for h in heights]
+    nodes, weights = (jnp.asarray(a, q.dtype) for a in gauss_legendre(_OZONE_NODES))
+
+    def half(lo, hi):
+        cuts = [lo] + [jnp.clip(s_k, lo, hi) for s_k in crossings] + [hi]
+        total = jnp.zeros_like(q)
+        for a, b_ in zip(cuts[:-1], cuts[1:]):
+            centre, width = 0.5 * (a + b_), 0.5 * (b_ - a)
+            for x, w in zip(nodes, weights):
+                s_node = centre + width * x
+                h = _height(p2_minus + s_node * s_node, R_p)
+                total = total + (w * width) * _ozone_density(h, medium.ozone_height, medium.ozone_half_width)
+        return total
+
+    lo = jnp.minimum(jnp.maximum(b_safe, 0.0), s_top)
+    depth = half(lo, s_top) + half(jnp.zeros_like(q), jnp.maximum(-b_safe, 0.0))
+    return jnp.where(lit, depth, 0.0)
+
+
 @functools.lru_cache(maxsize=16)
 def _gauss_legendre_table(n_max: int) -> tuple[np.ndarray, np.ndarray]:
     """Row ``n`` holds the ``n`` Gauss–Legendre nodes and weights on [-1, 1], zero-padded to
@@ -93,10 +136,11 @@ def _gauss_legendre_table(n_max: int) -> tuple[np.ndarray, np.ndarray]:
 _GAP_NODES = 4
 
 
-def _view_gauss(geometry, length, view_steps, sun_steps, ends_on_ground):
+def _view_gauss(geometry, medium, length, view_steps, sun_steps, ends_on_ground):
     """Density lengths of the whole view segment and the in-scattering integrals, by the
     ``"gauss"`` scheme (:mod:`atmos._integrator` docstring, items 1–3)."""
-    R_p, R_a, H_R, H_M, b0, q0, b_sun0, mu, hit_atmosphere, beta_R, beta_M = geometry
+    b0, q0, b_sun0, mu, hit_atmosphere = geometry
+    R_p, R_a, H_R, H_M = medium.R_p, medium.R_a, medium.H_R, medium.H_M
     V = view_steps
     dtype = length.dtype
     sun_nodes, sun_weights = gauss_legendre(sun_steps)
@@ -114,20 +158,22 @@ def _view_gauss(geometry, length, view_steps, sun_steps, ends_on_ground):
     def q_at(t):
         return q0 + t * (2.0 * b0 + t)
 
-    def log_densities(t):
-        h = _height(q_at(t), R_p)
-        return -h / H_R, -h / H_M
+    n_c = medium.components
 
     def gap(a, b):
         """Density lengths from a to b on the view ray, by _GAP_NODES-point Gauss–Legendre
         (the gaps between neighbouring nodes are short: the nodes resolve the density)."""
         def sample(k):
-            ln_R, ln_M = log_densities(0.5 * (a + b) + 0.5 * (b - a) * gap_x[k])
-            return gap_w[k] * jnp.exp(ln_R), gap_w[k] * jnp.exp(ln_M)
+            densities = medium.densities(_height(q_at(0.5 * (a + b) + 0.5 * (b - a) * gap_x[k]), R_p))
+            return tuple(gap_w[k] * rho for rho in densities)
 
-        zero = jnp.zeros_like(length)
-        total_R, total_M = _sum_samples(_GAP_NODES, sample, (zero, zero))
-        return 0.5 * (b - a) * total_R, 0.5 * (b - a) * total_M
+        totals = _sum_samples(_GAP_NODES, sample, (jnp.zeros_like(length),) * n_c)
+        return tuple(0.5 * (b - a) * total for total in totals)
+
+    def line_depths(q, b, lit):
+        """Each component's density length from a point to the top of the atmosphere."""
+        depths = [_line_depth_gauss(q, b, lit, H, R_p, R_a, sun_nodes, sun_weights) for H in (H_R, H_M)]
+        return depths + [_line_depth_ozone(q, b, lit, medium)] if medium.absorbing else depths
 
     # Across the shadowed stretch, which may be long and dip into dense air, the view density
     # lengths come from differences of line depths to the top of the atmosphere, along a
@@ -135,18 +181,17 @@ def _view_gauss(geometry, length, view_steps, sun_steps, ends_on_ground):
     # that end on the planet, away from it otherwise. depth(t) = ±(D(x_0) − D(x(t))).
     sign = jnp.where(ends_on_ground, -1.0, 1.0).astype(dtype)
 
-    def line_depths(t):
-        return [_line_depth_gauss(q_at(t), sign * (b0 + t), hit_atmosphere, H, R_p, R_a, sun_nodes, sun_weights)
-                for H in (H_R, H_M)]
+    def view_line_depths(t):
+        return line_depths(q_at(t), sign * (b0 + t), hit_atmosphere)
 
-    start, before_shadow, after_shadow = line_depths(0.0), line_depths(t_a), line_depths(t_b)
+    start, before_shadow, after_shadow = view_line_depths(0.0), view_line_depths(t_a), view_line_depths(t_b)
     # Differences of two line depths; rounding may make a short one negative, which a large
     # β would turn into an overflowing exp(−τ): density lengths are ≥ 0.
     depth_at_t_b = [jnp.maximum(sign * (a - b), 0.0) for a, b in zip(start, after_shadow)]
-    shadow_R, shadow_M = (jnp.maximum(sign * (a - b), 0.0) for a, b in zip(before_shadow, after_shadow))
+    shadow = [jnp.maximum(sign * (a - b), 0.0) for a, b in zip(before_shadow, after_shadow)]
 
     def view_node(i, carry):
-        t_prev, depth_R, depth_M, scattered_R, scattered_M = carry
+        t_prev, depths, (scattered_R, scattered_M) = carry[0], carry[1:1 + n_c], carry[1 + n_c:]
         after = i >= n_before
         k = jnp.where(after, i - n_before, i)
         n = jnp.where(after, V - n_before, n_before)
@@ -157,26 +202,23 @@ def _view_gauss(geometry, length, view_steps, sun_steps, ends_on_ground):
         # View density lengths: the running sum over the gaps between nodes; the first node
         # after the shadow starts again from the line-depth value at t_b.
         crossing = i == n_before
-        gap_R, gap_M = gap(jnp.where(crossing, t_b, t_prev), t)
-        depth_R = jnp.where(crossing, depth_at_t_b[0], depth_R) + gap_R
-        depth_M = jnp.where(crossing, depth_at_t_b[1], depth_M) + gap_M
+        gaps = gap(jnp.where(crossing, t_b, t_prev), t)
+        depths = tuple(jnp.where(crossing, restart, depth) + extra
+                       for depth, restart, extra in zip(depths, depth_at_t_b, gaps))
         q = q_at(t)
         h = _height(q, R_p)
         rho_R, rho_M = jnp.exp(-h / H_R), jnp.exp(-h / H_M)
         b_sun = b_sun0 + t * mu
         lit = hit_atmosphere & _sunlit(q, b_sun)
-        sun_R = _line_depth_gauss(q, b_sun, lit, H_R, R_p, R_a, sun_nodes, sun_weights)
-        sun_M = _line_depth_gauss(q, b_sun, lit, H_M, R_p, R_a, sun_nodes, sun_weights)
-        tau = beta_R * (depth_R + sun_R) + beta_M * (depth_M + sun_M)
+        sun = line_depths(q, b_sun, lit)
+        tau = medium.optical_depth(*(depth + sun_c for depth, sun_c in zip(depths, sun)))
         attenuation = jnp.where(lit, jnp.exp(-tau), 0.0)  # (3,)
-        return (t, depth_R, depth_M,
-                scattered_R + (weight * rho_R) * attenuation, scattered_M + (weight * rho_M) * attenuation)
+        return (t,) + depths + (scattered_R + (weight * rho_R) * attenuation, scattered_M + (weight * rho_M) * attenuation)
 
-    zero, zero3 = jnp.zeros_like(length), jnp.zeros_like(beta_R)
-    t_last, depth_R, depth_M, scattered_R, scattered_M = jax.lax.fori_loop(
-        0, V, view_node, (zero, zero, zero, zero3, zero3))
+    zero, zero3 = jnp.zeros_like(length), jnp.zeros_like(medium.beta_R)
+    out = jax.lax.fori_loop(0, V, view_node, (zero,) * (1 + n_c) + (zero3, zero3))
+    t_last, depths, scattered = out[0], out[1:1 + n_c], out[1 + n_c:]
     # The rest of the last piece, and the shadowed stretch if it runs to the end.
-    tail_R, tail_M = gap(t_last, jnp.where(n_before < V, length, t_a))
-    depth_R = depth_R + tail_R + jnp.where(n_before >= V, shadow_R, 0.0)
-    depth_M = depth_M + tail_M + jnp.where(n_before >= V, shadow_M, 0.0)
-    return depth_R, depth_M, scattered_R, scattered_M
+    tail = gap(t_last, jnp.where(n_before < V, length, t_a))
+    depths = tuple(depth + extra + jnp.where(n_before >= V, dark, 0.0) for depth, extra, dark in zip(depths, tail, shadow))
+    return depths + scattered

@@ -5,18 +5,36 @@ from __future__ import annotations
 
 import functools
 import math
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._gauss import _view_gauss
-from ._geometry import norm2_minus_square, ray_sphere
-from ._midpoint import _view_midpoint
+from ._density import Medium
+from ._gauss import _line_depth_gauss, _line_depth_ozone, _view_gauss, gauss_legendre
+from ._geometry import _sunlit, norm2_minus_square, ray_sphere
+from ._midpoint import _sun_depths_midpoint, _view_midpoint
+from ._multiple import multiple_scattering_view
 from ._phase import phase_function
 
 #: Quadrature names accepted by ``quadrature=``; the first is the default.
 QUADRATURES = ("midpoint", "gauss")
+
+
+class Physics(NamedTuple):
+    """Which optional terms a ray integrates (static: each choice compiles its own program).
+
+    An atmosphere known to have no absorption (``K_MA = 0``, ``K_O = 0``) or a black ground
+    (``surface_albedo = 0``) skips those terms, costing and rendering exactly what it did
+    before they existed; anything traced (a fit, a gradient) must integrate them all.
+    """
+
+    absorbing: bool = True
+    lit_ground: bool = True
+
+
+FULL_PHYSICS = Physics()
 
 
 def integrate_ray(
@@ -27,6 +45,8 @@ def integrate_ray(
     view_steps: int,
     sun_steps: int,
     quadrature: str = "midpoint",
+    physics: Physics = FULL_PHYSICS,
+    tables=None,
 ) -> tuple[Float[Array, 3], Float[Array, 3]]:
     """Radiance and background transmittance along one ray (see the :mod:`atmos._integrator` docstring).
 
@@ -40,6 +60,11 @@ def integrate_ray(
         Samples on the view segment and on each sun ray (static).
     quadrature
         ``"midpoint"`` (the reference scheme) or ``"gauss"`` (static).
+    physics
+        Which optional terms to integrate (:class:`Physics`, static).
+    tables
+        ``None`` for single scattering; the atmosphere's :class:`ScatteringTables`
+        (:func:`scattering_tables`) to add every order of scattering above the first.
 
     Returns
     -------
@@ -52,17 +77,22 @@ def integrate_ray(
     if quadrature not in QUADRATURES:
         raise ValueError(f"quadrature must be one of {QUADRATURES}, got {quadrature!r}")
     if quadrature == "midpoint":
-        return _integrate_midpoint(params, origin, direction, sun, view_steps, sun_steps)
-    return _integrate(params, origin, direction, sun, view_steps, sun_steps, quadrature)[:2]
+        radiance, transmittance = _integrate_midpoint(params, origin, direction, sun, view_steps, sun_steps, physics)
+    else:
+        radiance, transmittance = _integrate(params, origin, direction, sun, view_steps, sun_steps, quadrature,
+                                             physics)[:2]
+    if tables is not None:
+        geometry, medium, length, hit_planet = _ray_setup(params, origin, direction, sun, physics.absorbing)
+        radiance = radiance + multiple_scattering_view(params, medium, tables, geometry, length, hit_planet, view_steps,
+                                                       physics.lit_ground)
+    return radiance, transmittance
 
 
-def _ray_setup(params, origin, direction, sun):
-    """The view segment, its start x_0 and the per-channel constants (shared by both
+def _ray_setup(params, origin, direction, sun, absorbing=True):
+    """The view segment, its start x_0 and the medium's constants (shared by both
     quadratures and by the midpoint scheme's hand-written derivative)."""
-    R_p = params["planet_radius"]
-    R_a = params["atmosphere_radius"]
-    H_R = params["H_R"]
-    H_M = params["H_M"]
+    medium = Medium.from_params(params, absorbing)
+    R_p, R_a = medium.R_p, medium.R_a
 
     # -- the view segment [t_near, t_end] ------------------------------------------------
     b = jnp.dot(origin, direction)
@@ -92,49 +122,81 @@ def _ray_setup(params, origin, direction, sun):
     q0 = norm2_minus_square(x0, R_p)
     mu = jnp.dot(direction, sun)
     b_sun0 = jnp.dot(x0, sun)
-
-    inv_lambda4 = params["wavelengths"] ** -4.0  # (3,)
-    K_R = params["K_R"] * inv_lambda4  # K_R(λ)
-    K_M = params["K_M"]
-    beta_R = 4.0 * math.pi * K_R  # (3,)
-    beta_M = 4.0 * math.pi * K_M
-
-    geometry = (R_p, R_a, H_R, H_M, b0, q0, b_sun0, mu, hit_atmosphere, beta_R, beta_M)
-    return geometry, length, hit_planet, K_R, K_M
+    geometry = (b0, q0, b_sun0, mu, hit_atmosphere)
+    return geometry, medium, length, hit_planet
 
 
-def _integrate(params, origin, direction, sun, view_steps, sun_steps, quadrature, partials=False):
+def _ground_sun(geometry, medium, length, hit_planet, sun_steps, quadrature, partials=False):
+    """Where the view ray ends on the planet: the cosine of the sun's zenith angle there
+    (0 at night) and the density lengths of the sun ray from it (each quadrature's own; with
+    ``partials``, the midpoint ones' H derivatives too)."""
+    b0, q0, b_sun0, mu, _ = geometry
+    q = q0 + length * (2.0 * b0 + length)
+    b_sun = b_sun0 + length * mu  # z·s, and |z| = R_p
+    lit = hit_planet & _sunlit(q, b_sun)
+    cos_sun = jnp.where(lit, jnp.clip(b_sun / medium.R_p, 0.0, 1.0), 0.0)
+    if quadrature == "gauss":
+        nodes, weights = gauss_legendre(sun_steps)
+        depths = tuple(_line_depth_gauss(q, b_sun, lit, H, medium.R_p, medium.R_a, nodes, weights)
+                       for H in (medium.H_R, medium.H_M))
+        if medium.absorbing:
+            depths += (_line_depth_ozone(q, b_sun, lit, medium),)
+    else:
+        depths = _sun_depths_midpoint(q, b_sun, lit, medium, sun_steps, partials)
+    sun_transmittance = jnp.where(lit, jnp.exp(-medium.optical_depth(*depths[:medium.components])), 0.0)
+    return cos_sun, sun_transmittance, depths
+
+
+def _integrate(params, origin, direction, sun, view_steps, sun_steps, quadrature, physics=FULL_PHYSICS,
+               partials=False):
     """Radiance, transmittance and (``partials=True``, midpoint only) the partial
     derivatives of both with respect to the parameters that the loop can carry."""
-    geometry, length, hit_planet, K_R, K_M = _ray_setup(params, origin, direction, sun)
-    mu, beta_R, beta_M = geometry[7], geometry[9], geometry[10]
+    geometry, medium, length, hit_planet = _ray_setup(params, origin, direction, sun, physics.absorbing)
+    mu = geometry[3]
     if quadrature == "gauss":
-        sums = _view_gauss(geometry, length, view_steps, sun_steps, hit_planet)
+        sums = _view_gauss(geometry, medium, length, view_steps, sun_steps, hit_planet)
     else:
-        sums = _view_midpoint(geometry, length, view_steps, sun_steps, partials)
-    depth_R, depth_M, scattered_R, scattered_M = sums[:4]
+        sums = _view_midpoint(geometry, medium, length, view_steps, sun_steps, partials)
+    n = medium.components
+    depths, (scattered_R, scattered_M) = sums[:n], sums[n:n + 2]
+    depth_R, depth_M = depths[:2]
 
     # d·s of two unit vectors in floating point may exceed 1 by an ulp or two, which near
     # |g| = 1 can take 1 + g² − 2gμ through zero: the phase sees a cosine.
     mu_phase = jnp.clip(mu, -1.0, 1.0)
     F_R, F_M = phase_function(mu_phase, 0.0), phase_function(mu_phase, params["g"])
+    K_R = params["K_R"] * params["wavelengths"] ** -4.0  # K_R(λ)
+    K_M = params["K_M"]
     I_s, I_e = params["sun_intensity"], params["surface_color"]
     in_scattered = I_s * (K_R * F_R * scattered_R + K_M * F_M * scattered_M)
-    view_transmittance = jnp.exp(-(beta_R * depth_R + beta_M * depth_M))
-    surface = jnp.where(hit_planet, I_e * view_transmittance, 0.0)
+    view_transmittance = jnp.exp(-medium.optical_depth(*depths))
+    # The ground: its own radiance I_e, and the sun's light reflected by a Lambertian
+    # surface, (a/π) I_s cos θ_s e^{−τ_sun}.
+    if physics.lit_ground:
+        cos_sun, ground_sun, ground_depths = _ground_sun(geometry, medium, length, hit_planet, sun_steps, quadrature,
+                                                         partials)
+        reflected = params["surface_albedo"] / math.pi * cos_sun * ground_sun  # per unit I_s
+        surface = jnp.where(hit_planet, (I_e + I_s * reflected) * view_transmittance, 0.0)
+    else:
+        surface = jnp.where(hit_planet, I_e * view_transmittance, 0.0)
     transmittance = jnp.where(hit_planet, 0.0, view_transmittance)
     if not partials:
         return in_scattered + surface, transmittance
 
     # ∂/∂β of the in-scattering sums is −Σ ω ρ_c att × (density length), so the loop's
     # SA (Rayleigh lengths) and SB (Mie lengths) sums give the K derivatives; its dS sums
-    # are the H derivatives (see _view_midpoint).
-    (SA_R, SA_M, SB_R, SB_M, dS_R_dHR, dS_M_dHR, dS_R_dHM, dS_M_dHM, d_depth_R, d_depth_M) = sums[4:]
+    # are the H derivatives (see _view_midpoint). The reflected sunlight adds its sun ray's
+    # density lengths to the view ray's.
+    (SA_R, SA_M, SB_R, SB_M, dS_R_dHR, dS_M_dHR, dS_R_dHM, dS_M_dHM, d_depth_R, d_depth_M) = sums[n + 2:]
     four_pi = 4.0 * math.pi
+    beta_R, beta_M = medium.beta_R, medium.beta_M_extinction
     g = params["g"]
     _, dF_M_dg = jax.jvp(lambda x: phase_function(mu_phase, x), (g,), (jnp.ones_like(g),))
     ground = hit_planet.astype(K_R.dtype)
-    surface_T = ground * I_e * view_transmittance
+    if physics.lit_ground:
+        surface_T = ground * (I_e + I_s * reflected) * view_transmittance
+    else:
+        surface_T = ground * I_e * view_transmittance
     # Derivatives with respect to K_R(λ) (per channel), from which K_R and λ follow.
     d_rad_dKRl = I_s * (F_R * scattered_R - four_pi * (K_R * F_R * SA_R + K_M * F_M * SA_M)) - four_pi * depth_R * surface_T
     d_rad = {
@@ -146,7 +208,20 @@ def _integrate(params, origin, direction, sun, view_steps, sun_steps, quadrature
         "H_M": I_s * (K_R * F_R * dS_R_dHM + K_M * F_M * dS_M_dHM) - beta_M * d_depth_M * surface_T,
         "sun_intensity": K_R * F_R * scattered_R + K_M * F_M * scattered_M,
         "surface_color": ground * view_transmittance,
+        "surface_albedo": jnp.zeros_like(view_transmittance),
     }
+    if physics.lit_ground:
+        # The reflected sunlight's sun ray adds its density lengths to the view ray's.
+        reflected_T = ground * I_s * reflected * view_transmittance
+        (D_R, D_M), (dD_R, dD_M) = ground_depths[:2], ground_depths[n:]
+        dKRl = -four_pi * D_R * reflected_T
+        d_rad["K_R"] = d_rad["K_R"] + dKRl * params["wavelengths"] ** -4.0
+        d_rad["wavelengths"] = d_rad["wavelengths"] + dKRl * (-4.0 * K_R / params["wavelengths"])
+        d_rad["K_M"] = d_rad["K_M"] - four_pi * D_M * reflected_T
+        d_rad["H_R"] = d_rad["H_R"] - beta_R * dD_R * reflected_T
+        d_rad["H_M"] = d_rad["H_M"] - beta_M * dD_M * reflected_T
+        d_rad["sun_intensity"] = d_rad["sun_intensity"] + ground * reflected * view_transmittance
+        d_rad["surface_albedo"] = ground * I_s * (cos_sun * ground_sun / math.pi) * view_transmittance
     T = transmittance
     d_trans = {
         "K_R": -four_pi * params["wavelengths"] ** -4.0 * depth_R * T,
@@ -160,16 +235,16 @@ def _integrate(params, origin, direction, sun, view_steps, sun_steps, quadrature
 
 #: Parameters whose derivatives the midpoint loop carries; tangents of the others (radii)
 #: or of the rays themselves fall back to differentiating the loop.
-_CARRIED = ("K_R", "K_M", "g", "H_R", "H_M", "wavelengths", "sun_intensity", "surface_color")
+_CARRIED = ("K_R", "K_M", "g", "H_R", "H_M", "wavelengths", "sun_intensity", "surface_color", "surface_albedo")
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(4, 5))
-def _integrate_midpoint(params, origin, direction, sun, view_steps, sun_steps):
-    return _integrate(params, origin, direction, sun, view_steps, sun_steps, "midpoint")
+@functools.partial(jax.custom_jvp, nondiff_argnums=(4, 5, 6))
+def _integrate_midpoint(params, origin, direction, sun, view_steps, sun_steps, physics):
+    return _integrate(params, origin, direction, sun, view_steps, sun_steps, "midpoint", physics)
 
 
 @functools.partial(_integrate_midpoint.defjvp, symbolic_zeros=True)
-def _integrate_midpoint_jvp(view_steps, sun_steps, primals, tangents):
+def _integrate_midpoint_jvp(view_steps, sun_steps, physics, primals, tangents):
     r"""Forward-mode derivative of the midpoint scheme in one pass: the loop carries, next to
     its sums, the sums whose combinations are the partial derivatives with respect to the
     scattering constants, g, the scale heights, the wavelengths and the two intensities
@@ -190,10 +265,10 @@ def _integrate_midpoint_jvp(view_steps, sun_steps, primals, tangents):
             return jnp.zeros_like(x) if is_zero(t) else t
 
         tangents = jax.tree.map(instantiate, tangents, primals, is_leaf=is_zero)
-        return jax.jvp(lambda *a: _integrate(*a, view_steps, sun_steps, "midpoint"), primals, tangents)
+        return jax.jvp(lambda *a: _integrate(*a, view_steps, sun_steps, "midpoint", physics), primals, tangents)
 
     radiance, transmittance, d_rad, d_trans = _integrate(
-        params, origin, direction, sun, view_steps, sun_steps, "midpoint", partials=True)
+        params, origin, direction, sun, view_steps, sun_steps, "midpoint", physics, partials=True)
     t_rad = jnp.zeros_like(radiance)
     t_trans = jnp.zeros_like(transmittance)
     for key in _CARRIED:

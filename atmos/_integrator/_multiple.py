@@ -1,0 +1,256 @@
+r"""Every order of scattering above the first (``scattering="multiple"``): Hillaire's (2020)
+multiple-scattering table, the sky's irradiance of the ground, and their lookup along a
+view ray.
+
+**Precomputation.** At a point :math:`x` at height :math:`h` with the sun at zenith cosine
+:math:`\mu_s`, Hillaire approximates the light of orders ≥ 2 arriving at :math:`x` by two
+integrals over the sphere of directions :math:`\omega`, each along the ray from :math:`x` to
+the ground or the top of the atmosphere, with the isotropic phase :math:`p_u = 1/4\pi`:
+
+.. math::
+
+    L_2(x) = \oint p_u \Big[\int_0^{t_1} T(x, y)\,\sigma_s(y)\,p_u\,T_\odot(y)\,dt
+             + T(x, z)\,\tfrac{a}{\pi}\,\max(n_z\cdot s, 0)\,T_\odot(z)\Big]\,d\omega,
+    \qquad
+    f_{ms}(x) = \oint p_u \int_0^{t_1} T(x, y)\,\sigma_s(y)\,dt\,d\omega,
+
+the second-order light (per unit sun irradiance; :math:`z` the ground point where the ray
+ends on the planet, :math:`T_\odot` the transmittance to the sun, 0 in the planet's shadow)
+and the fraction of isotropic light at :math:`x` that is scattered back to it once more.
+Assuming every further order has the same distribution, the orders sum as a geometric
+series, :math:`\Psi_{ms} = L_2 / (1 - f_{ms})`. The table holds :math:`\Psi_{ms}` on
+:math:`x_h = \sqrt{h/(R_a - R_p)}` (rows denser near the ground, where Mie air lives) ×
+:math:`x_\mu = (\mu_s + 1)/2`. Directions are a product rule: Gauss–Legendre in the zenith
+cosine, split at the local horizon (the ground below it, the sky above: the integrand jumps
+there) × equal azimuths over a half turn (the field is mirror-symmetric about the plane of
+the zenith and the sun). Along each direction ``MULTIPLE_STEPS`` midpoint cells in
+:math:`u`, :math:`t = t_1 u^2`, crowd the samples near :math:`x`, where the transmittance
+falls; the sun transmittance comes from :mod:`._transmittance`'s table.
+
+The ground's irradiance by the sky, :math:`E(\mu_s) = \int_{\mu > 0} L_{sky}(\omega)\,\mu\,d\omega`
+at :math:`h = 0`, integrates single scattering with the true phase functions plus
+:math:`\sigma_s\Psi_{ms}` over the upper hemisphere; it lights the ground with
+:math:`\tfrac{a}{\pi}E`.
+
+**Lookup.** Along a view ray, each of ``view_steps`` midpoint cells adds
+:math:`I_s\,T(o, y)\,\sigma_s(y)\,\Psi_{ms}(h_y, \mu_{s,y})\,\Delta t`, and a ray that ends on
+the ground adds :math:`T(o, z)\,\tfrac{a}{\pi}\,I_s\,E(\mu_{s,z})`.
+
+References: S. Hillaire, *A Scalable and Production Ready Sky and Atmosphere Rendering
+Technique*, Computer Graphics Forum 39(4), 2020; E. Bruneton, precomputed_atmospheric_scattering
+(2017), for the transmittance table's parameterisation.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ._density import _height
+from ._gauss import gauss_legendre
+from ._geometry import _sunlit, ray_sphere, safe_sqrt
+from ._phase import phase_function
+from ._transmittance import TRANSMITTANCE_SIZE, bilinear, optical_depth_lookup, transmittance_table
+
+
+class TableSizes(NamedTuple):
+    """Resolutions of the multiple-scattering precomputation (static)."""
+
+    transmittance: tuple[int, int] = TRANSMITTANCE_SIZE
+    multiple: tuple[int, int] = (32, 32)  # (height, sun zenith cosine)
+    ground_directions: int = 4  # zenith-cosine nodes below the horizon
+    sky_directions: int = 8  # zenith-cosine nodes above it
+    azimuths: int = 6  # over a half turn
+    steps: int = 16  # midpoint cells along each direction
+
+
+DEFAULT_TABLE_SIZES = TableSizes()
+
+
+class ScatteringTables(eqx.Module):
+    """The tables of one atmosphere, per unit sun irradiance (a pytree of arrays).
+
+    Attributes
+    ----------
+    transmittance
+        (n_r, n_μ, 3) optical depth to the top of the atmosphere (:mod:`._transmittance`).
+    multiple
+        (n_h, n_μs, 3) :math:`\\Psi_{ms}` [km⁻¹·sr⁻¹ per km⁻¹ of scattering: radiance per unit
+        scattering coefficient and unit sun irradiance].
+    irradiance
+        (n_μs, 3) the sky's irradiance of the ground per unit sun irradiance.
+    """
+
+    transmittance: Float[Array, "n_r n_mu 3"]
+    multiple: Float[Array, "n_h n_mus 3"]
+    irradiance: Float[Array, "n_mus 3"]
+
+
+def _sun_transmittance(tables_T, medium, q, b_sun):
+    """Transmittance to the sun from a point (``q = r² − R_p²``, ``b_sun = x·s``): the
+    table's, or 0 in the planet's shadow."""
+    lit = _sunlit(q, b_sun)
+    tau = optical_depth_lookup(tables_T, medium, q, b_sun)
+    return jnp.where(lit, jnp.exp(-tau), 0.0)
+
+
+def _direction_rule(medium, q, r, sizes: TableSizes):
+    """Zenith cosines and solid-angle weights of the product rule at a point: Gauss–Legendre
+    below and above the horizon cosine, times ``sizes.azimuths`` equal azimuths on [0, π]."""
+    mu_horizon = -safe_sqrt(q) / r  # cos of the horizon's zenith angle: −sqrt(1 − (R_p/r)²)
+    pieces = []
+    for n, lo, hi in ((sizes.ground_directions, -1.0, mu_horizon), (sizes.sky_directions, mu_horizon, 1.0)):
+        x, w = (jnp.asarray(a, r.dtype) for a in gauss_legendre(n))
+        half = 0.5 * (hi - lo)
+        pieces.append((lo + half * (1.0 + x), half * w))
+    mus = jnp.concatenate([p[0] for p in pieces])
+    weights = jnp.concatenate([p[1] for p in pieces]) * (2.0 * math.pi / sizes.azimuths)  # 2 × π/n: both halves
+    phis = (jnp.arange(sizes.azimuths, dtype=r.dtype) + 0.5) * (math.pi / sizes.azimuths)
+    return mus, weights, phis
+
+
+def _march(medium, q, r, mu, cos_sun_direction, b_sun0, steps, sample, init):
+    """Integrate ``sample(h, b_sun, transmittance, σ_s, σ_t)`` times dt along the ray from a
+    point (``q = r² − R_p²``) with zenith cosine ``mu`` to the ground or the top of the
+    atmosphere, in ``steps`` midpoint cells of u, t = t₁u². Returns the integral and, for a
+    ray that ends on the ground, (ground hit, transmittance to it, z·s there)."""
+    R_p, R_a = medium.R_p, medium.R_a
+    b = r * mu
+    hit_ground, t_ground, _ = ray_sphere(b, q)
+    hit_ground = hit_ground & (t_ground > 0)
+    _, _, t_top = ray_sphere(b, q - (R_a - R_p) * (R_a + R_p))
+    t_end = jnp.maximum(jnp.where(hit_ground, t_ground, t_top), 0.0)
+
+    def cell(k, carry):
+        tau, total = carry
+        u = (k + 0.5) / steps
+        t, dt = t_end * u * u, t_end * 2.0 * u / steps
+        q_t = q + t * (2.0 * b + t)
+        h = _height(q_t, R_p)
+        rho = medium.densities(h)
+        sigma_t = medium.optical_depth(*rho)
+        sigma_s = medium.scattering(rho[0], rho[1])
+        b_sun = b_sun0 + t * cos_sun_direction
+        transmittance = jnp.exp(-(tau + 0.5 * dt * sigma_t))
+        return tau + dt * sigma_t, jax.tree.map(lambda a, v: a + v * dt, total,
+                                                 sample(h, q_t, b_sun, transmittance, sigma_s, rho))
+
+    tau, total = jax.lax.fori_loop(0, steps, cell, (jnp.zeros_like(medium.beta_R), init), unroll=min(steps, 2))
+    return total, hit_ground, jnp.exp(-tau), b_sun0 + t_end * cos_sun_direction
+
+
+def _multiple_texel(medium, tables_T, albedo, h, mu_s, sizes: TableSizes):
+    """Ψ_ms (3,) at height h with the sun at zenith cosine mu_s (the module docstring)."""
+    R_p = medium.R_p
+    r = R_p + h
+    q = h * (2.0 * R_p + h)
+    sin_s = safe_sqrt(1.0 - mu_s * mu_s)
+    mus, weights, phis = _direction_rule(medium, q, r, sizes)
+    p_u = 1.0 / (4.0 * math.pi)
+
+    def one_direction(mu, phi):
+        cos_sun_direction = sin_s * safe_sqrt(1.0 - mu * mu) * jnp.cos(phi) + mu_s * mu  # ω·s
+
+        def sample(h_t, q_t, b_sun, transmittance, sigma_s, rho):
+            lit = transmittance * sigma_s
+            return lit * p_u * _sun_transmittance(tables_T, medium, q_t, b_sun), lit
+
+        zero3 = jnp.zeros_like(medium.beta_R)
+        (second, f), hit_ground, T_ground, b_sun_ground = _march(
+            medium, q, r, mu, cos_sun_direction, r * mu_s, sizes.steps, sample, (zero3, zero3))
+        cos_ground = jnp.clip(b_sun_ground / R_p, 0.0, 1.0)
+        ground = albedo / math.pi * cos_ground * _sun_transmittance(tables_T, medium, jnp.zeros_like(q), b_sun_ground)
+        second = second + jnp.where(hit_ground, T_ground * ground, 0.0)
+        return second, f
+
+    per_mu = jax.vmap(lambda mu: jax.vmap(lambda phi: one_direction(mu, phi))(phis))(mus)
+    second = p_u * jnp.einsum("m,mpc->c", weights, per_mu[0])
+    f_ms = p_u * jnp.einsum("m,mpc->c", weights, per_mu[1])
+    # f_ms < 1 (scattering never exceeds extinction); the floor keeps an opaque,
+    # non-absorbing atmosphere finite, where the series itself diverges.
+    return second / jnp.maximum(1.0 - f_ms, 1e-3)
+
+
+def multiple_lookup(table, medium, h, mu_s):
+    """Ψ_ms (3,) at height h [km] and sun zenith cosine mu_s, from the table."""
+    return bilinear(table, safe_sqrt(h / (medium.R_a - medium.R_p)), 0.5 * (mu_s + 1.0))
+
+
+def _irradiance_texel(medium, tables_T, table_ms, g, mu_s, sizes: TableSizes):
+    """The sky's irradiance (3,) of the ground with the sun at zenith cosine mu_s."""
+    q, r = jnp.zeros_like(mu_s), medium.R_p + jnp.zeros_like(mu_s)
+    sin_s = safe_sqrt(1.0 - mu_s * mu_s)
+    n = sizes.sky_directions
+    x, w = (jnp.asarray(a, mu_s.dtype) for a in gauss_legendre(n))
+    mus, weights = 0.5 * (1.0 + x), 0.5 * w * (2.0 * math.pi / sizes.azimuths)
+    phis = (jnp.arange(sizes.azimuths, dtype=mu_s.dtype) + 0.5) * (math.pi / sizes.azimuths)
+
+    def one_direction(mu, phi):
+        cos_sun_direction = sin_s * safe_sqrt(1.0 - mu * mu) * jnp.cos(phi) + mu_s * mu
+        nu = jnp.clip(cos_sun_direction, -1.0, 1.0)
+        F_R, F_M = phase_function(nu, 0.0) / (4.0 * math.pi), phase_function(nu, g) / (4.0 * math.pi)
+
+        def sample(h_t, q_t, b_sun, transmittance, sigma_s, rho):
+            single = (medium.beta_R * rho[0] * F_R + medium.beta_M * rho[1] * F_M) * _sun_transmittance(
+                tables_T, medium, q_t, b_sun)
+            multiple = sigma_s * multiple_lookup(table_ms, medium, h_t, b_sun / jnp.sqrt(medium.R_p ** 2 + q_t))
+            return transmittance * (single + multiple)
+
+        radiance, *_ = _march(medium, q, r, mu, cos_sun_direction, r * mu_s, sizes.steps, sample,
+                              jnp.zeros_like(medium.beta_R))
+        return radiance * mu
+
+    per_mu = jax.vmap(lambda mu: jax.vmap(lambda phi: one_direction(mu, phi))(phis))(mus)
+    return jnp.einsum("m,mpc->c", weights, per_mu)
+
+
+def scattering_tables(params, medium, sizes: TableSizes = DEFAULT_TABLE_SIZES) -> ScatteringTables:
+    """Build the atmosphere's tables (differentiable with respect to every parameter)."""
+    tables_T = transmittance_table(medium, sizes.transmittance)
+    n_h, n_mus = sizes.multiple
+    dtype = medium.R_p.dtype
+    heights = (medium.R_a - medium.R_p) * jnp.linspace(0.0, 1.0, n_h, dtype=dtype) ** 2
+    mu_s = jnp.linspace(-1.0, 1.0, n_mus, dtype=dtype)
+    albedo = params["surface_albedo"]
+    table_ms = jax.vmap(lambda h: jax.vmap(lambda m: _multiple_texel(medium, tables_T, albedo, h, m, sizes))(mu_s))(
+        heights)
+    irradiance = jax.vmap(lambda m: _irradiance_texel(medium, tables_T, table_ms, params["g"], m, sizes))(mu_s)
+    return ScatteringTables(tables_T, table_ms, irradiance)
+
+
+def multiple_scattering_view(params, medium, tables: ScatteringTables, geometry, length, hit_planet, view_steps,
+                             lit_ground: bool = True):
+    """Radiance (3,) of every order above the first along one view ray (module docstring)."""
+    b0, q0, b_sun0, mu, hit_atmosphere = geometry
+    R_p = medium.R_p
+    ds = length / view_steps
+
+    def cell(i, carry):
+        tau, total = carry
+        t = (i + 0.5) * ds
+        q = q0 + t * (2.0 * b0 + t)
+        h = _height(q, R_p)
+        rho = medium.densities(h)
+        sigma_t = medium.optical_depth(*rho)
+        sigma_s = medium.scattering(rho[0], rho[1])
+        mu_s = (b_sun0 + t * mu) / jnp.sqrt(R_p * R_p + jnp.maximum(q, 0.0))
+        transmittance = jnp.exp(-(tau + 0.5 * ds * sigma_t))
+        return tau + ds * sigma_t, total + transmittance * sigma_s * multiple_lookup(tables.multiple, medium, h, mu_s) * ds
+
+    zero3 = jnp.zeros_like(medium.beta_R)
+    tau, total = jax.lax.fori_loop(0, view_steps, cell, (zero3, zero3), unroll=min(view_steps, 2))
+    radiance = jnp.where(hit_atmosphere, total, 0.0)
+    if lit_ground:
+        q_end = q0 + length * (2.0 * b0 + length)
+        cos_sun = jnp.clip((b_sun0 + length * mu) / jnp.sqrt(R_p * R_p + jnp.maximum(q_end, 0.0)), -1.0, 1.0)
+        n_mus = tables.irradiance.shape[0]
+        sky = jnp.stack([jnp.interp(0.5 * (cos_sun + 1.0), jnp.linspace(0.0, 1.0, n_mus, dtype=cos_sun.dtype),
+                                    tables.irradiance[:, c]) for c in range(3)])
+        ground = params["surface_albedo"] / math.pi * sky * jnp.exp(-tau)
+        radiance = radiance + jnp.where(hit_planet, ground, 0.0)
+    return params["sun_intensity"] * radiance
