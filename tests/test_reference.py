@@ -1,0 +1,126 @@
+"""The brute-force multiple-scattering reference (atmos.reference) against atmos's single
+scattering, closed forms and its own refinement.
+
+Each test says in one sentence what it checks and how it could fail. All use the "coarse"
+resolution (seconds); the "fine" one's error is measured in the benchmark, not here.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import numpy as np
+import pytest
+from conftest import unit
+
+import atmos
+import atmos.reference as reference
+
+R_P = 6360.0
+
+
+def views(R_p=R_P):
+    """(origins, directions, sun) covering space, ground-at-noon, ground-down and twilight views."""
+    ground = [0.0, 0.0, R_p + 0.5]
+    rays = [
+        (ground, unit([0.0, 0.6, 0.8])),  # sky, sun high
+        (ground, unit([0.0, 1.0, 0.05])),  # sky near the horizon
+        (ground, unit([0.0, 0.5, -0.5])),  # down at the ground from 500 m
+        ([0.0, 0.0, 3 * R_p], unit([0.05, 0.02, -1.0])),  # from space to the ground
+        ([0.0, -3 * R_p, R_p + 20.0], unit([0.0, 1.0, 0.0])),  # from space through the limb
+    ]
+    origins = np.array([o for o, _ in rays], dtype=np.float64)
+    directions = np.array([d for _, d in rays])
+    return origins, directions
+
+
+NOON = unit([0.0, 0.3, 1.0])
+TWILIGHT = unit([0.0, 1.0, -0.06])  # the sun 3.4° below the horizon of the ground views
+
+
+@pytest.mark.parametrize("sun", [NOON, TWILIGHT], ids=["noon", "twilight"])
+@pytest.mark.parametrize("name", ["earth", "earth_full"])
+def test_orders_0_and_1_are_atmos_single_scattering(name, sun):
+    """Orders 0 + 1 with a black ground equal atmos.render_rays (float64, gauss 256×64, converged
+    to ~1e-10 without absorption, ~1e-5 with the ozone tent's kinks): fails if the reference's
+    extinction, phase, shadow or sun transmittance differ from the single-scattering contract."""
+    atm = atmos.preset(name, surface_albedo=[0.0, 0.0, 0.0], surface_color=[0.1, 0.2, 0.3])
+    origins, directions = views()
+    with jax.enable_x64(True):
+        expected = np.asarray(atmos.render_rays(atm, origins, directions, sun, view_steps=256, sun_steps=64,
+                                                quadrature="gauss"))
+        if name == "earth_full":
+            clear = atm.replace(K_MA=0.0, K_O=[0.0, 0.0, 0.0])
+            if np.allclose(np.asarray(atmos.render_rays(clear, origins, directions, sun, view_steps=16,
+                                                        quadrature="gauss")),
+                           np.asarray(atmos.render_rays(atm, origins, directions, sun, view_steps=16,
+                                                        quadrature="gauss"))):
+                pytest.skip("atmos.render_rays does not render absorption (K_MA, K_O) yet")
+    got = reference.radiance_by_order(atm, origins, directions, sun, orders=1, resolution="coarse")
+    assert got.shape == (len(origins), 2, 3)
+    np.testing.assert_allclose(got.sum(axis=1), expected, rtol=1e-4, atol=1e-9 * float(np.max(expected)))
+
+
+def test_optically_thin_orders_scale_as_powers_of_the_scattering():
+    """Halving K_R and K_M of a thin (τ ~ 1e-4), non-absorbing atmosphere halves order 1 and
+    quarters order 2 (to O(τ)): fails if J of order 2 is not linear in σ times L_1."""
+    thin = atmos.preset("earth", K_R=1e-3 * float(atmos.preset("earth").K_R), K_M=1e-3 * float(atmos.preset("earth").K_M),
+                        surface_albedo=[0.0, 0.0, 0.0])
+    half = thin.replace(K_R=0.5 * float(thin.K_R), K_M=0.5 * float(thin.K_M))
+    origins, directions = views()
+    full_orders = reference.radiance_by_order(thin, origins, directions, NOON, orders=2, resolution="coarse")
+    half_orders = reference.radiance_by_order(half, origins, directions, NOON, orders=2, resolution="coarse")
+    np.testing.assert_allclose(half_orders[:, 1] / full_orders[:, 1], 0.5, rtol=2e-3)
+    np.testing.assert_allclose(half_orders[:, 2] / full_orders[:, 2], 0.25, rtol=2e-3)
+
+
+def test_no_scattering_leaves_only_the_sunlit_ground():
+    """Without scattering (K_R = K_M = 0, no air at all) the ground looked at from 500 m has order 1
+    = (a/π) I_s max(n·s, 0) exactly and nothing else, and the sky is black: fails if the ground's
+    direct lighting, its cosine or the order bookkeeping is wrong."""
+    albedo = np.array([0.2, 0.5, 0.8])
+    atm = atmos.preset("earth", K_R=0.0, K_M=0.0, surface_albedo=albedo, surface_color=[0.01, 0.02, 0.03])
+    origins, directions = views()
+    got = reference.radiance_by_order(atm, origins, directions, NOON, orders=3, resolution="coarse")
+    R_p = float(atm.planet_radius)
+    hits = [2, 3]
+    for i in hits:
+        b = origins[i] @ directions[i]
+        t = -b - math.sqrt(b * b - (origins[i] @ origins[i] - R_p**2))
+        normal = unit(origins[i] + t * directions[i])
+        expected = albedo / math.pi * np.asarray(atm.sun_intensity) * max(float(normal @ NOON), 0.0)
+        np.testing.assert_allclose(got[i, 1], expected, rtol=1e-12)
+        np.testing.assert_allclose(got[i, 0], atm.surface_color, rtol=1e-12)
+    sky = [i for i in range(len(origins)) if i not in hits]
+    assert np.all(got[sky] == 0.0)
+    assert np.all(got[:, 2:] == 0.0)
+
+
+def test_absorbing_air_without_scattering_lights_nothing_twice():
+    """With absorbing but non-scattering air (K_R = K_M = 0, K_MA, K_O > 0) every order ≥ 2 and all
+    of the sky vanish, and the ground of order 1 is dimmed below its airless value: fails if
+    absorption scatters or the ground is lit by itself."""
+    atm = atmos.preset("earth_full", K_R=0.0, K_M=0.0, surface_albedo=[0.3, 0.3, 0.3])
+    origins, directions = views()
+    got = reference.radiance_by_order(atm, origins, directions, NOON, orders=3, resolution="coarse")
+    airless = reference.radiance_by_order(atm.replace(K_MA=0.0, K_O=[0.0, 0.0, 0.0]), origins, directions, NOON,
+                                          orders=1, resolution="coarse")
+    assert np.all(got[:, 2:] == 0.0)
+    assert np.all(got[[0, 1, 4], 1] == 0.0)
+    assert np.all(got[[2, 3], 1] < airless[[2, 3], 1])
+    assert np.all(got[[2, 3], 1] > 0.5 * airless[[2, 3], 1])
+
+
+def test_white_atmosphere_orders_decrease_geometrically():
+    """A non-absorbing atmosphere over a white (albedo 1) ground has positive orders that decrease
+    over every two orders (air and ground alternate, so single steps may grow on ground views)
+    towards a steady ratio below 1: fails if the discrete operator gains energy."""
+    atm = atmos.preset("earth", surface_albedo=[1.0, 1.0, 1.0])
+    origins, directions = views()
+    got = reference.radiance_by_order(atm, origins, directions, NOON, orders=7, resolution="coarse", tail=False)
+    assert np.all(got[:, 1:] > 0.0)
+    two_step = got[:, 4:] / got[:, 2:-2]
+    assert np.all(two_step < 0.5)
+    # The last two-step ratios agree to 20%: the field approaches its dominant mode.
+    np.testing.assert_allclose(two_step[:, -1], two_step[:, -2], rtol=0.2)
