@@ -7,6 +7,12 @@ Debian packages ``libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri``). The ``glsl`` (
 into two RGBA32F colour attachments, radiance and transmittance, which are read back and
 flipped so that row 0 is the top of the image, as in :func:`atmos.render`.
 
+``scattering="multiple"`` first runs the three table passes
+(:func:`atmos._glsl.generate_table_shader`: transmittance, Ψ_ms, the sky's irradiance of the
+ground), each into an RGBA32F texture one fragment per texel, and binds the last two to the
+main shader (:func:`render_tables`; :func:`glsl_tables` reads them back for comparison with
+:func:`atmos._render.atmosphere_tables`).
+
 moderngl is imported only when a context is first needed, so the rest of atmos works
 without it.
 """
@@ -18,11 +24,13 @@ import numpy as np
 from . import _schema
 from ._camera import Camera
 from ._errors import InputError, SceneError
-from ._glsl import MAX_GAUSS_SUN_STEPS, MAX_SUN_STEPS, MAX_VIEW_STEPS, generate_shader, with_defines
-from ._integrator import QUADRATURES
-from ._render import check_outside_planet, check_quadrature, check_steps, scaled_sun_direction
+from ._glsl import (MAX_GAUSS_SUN_STEPS, MAX_SUN_STEPS, MAX_VIEW_STEPS, TABLE_PASSES, TABLE_UNIFORMS, generate_shader,
+                    generate_table_shader, table_shape, with_defines)
+from ._integrator import QUADRATURES, SCATTERINGS
+from ._render import check_outside_planet, check_quadrature, check_scattering, check_steps, scaled_sun_direction
 
-__all__ = ["GLUnavailableError", "gl_context", "gl_info", "host_has_fma", "render_glsl", "render_scene_glsl", "render_shadertoy", "camera_uniforms"]
+__all__ = ["GLUnavailableError", "gl_context", "gl_info", "host_has_fma", "render_glsl", "render_scene_glsl",
+           "render_shadertoy", "render_tables", "glsl_tables", "camera_uniforms"]
 
 _VERTEX_SHADER = """
 // One triangle that covers the viewport: vertices (-1, -1), (3, -1), (-1, 3).
@@ -76,12 +84,17 @@ def gl_info() -> dict[str, str]:
     return {k: str(info[k]) for k in ("GL_VENDOR", "GL_RENDERER", "GL_VERSION")}
 
 
-def _program(target: str, ray_texture: bool, exact_fma: bool, quadrature: str = "midpoint"):
-    key = (target, ray_texture, exact_fma, quadrature)
+def _program(target: str, ray_texture: bool, exact_fma: bool, quadrature: str = "midpoint", scattering: str = "single",
+             table: str | None = None):
+    key = (target, ray_texture, exact_fma, quadrature, scattering, table)
     if key not in _programs:
         if target not in _VERTEX_VERSION:
             raise InputError("target", f"the GL backend renders the glsl and webgl targets, not {target!r}")
-        fragment = with_defines(generate_shader(target), f"ATMOS_QUADRATURE {QUADRATURES.index(quadrature)}")
+        if table is not None:
+            fragment = generate_table_shader(table, target)
+        else:
+            fragment = with_defines(generate_shader(target), f"ATMOS_QUADRATURE {QUADRATURES.index(quadrature)}",
+                                    f"ATMOS_SCATTERING {SCATTERINGS.index(scattering)}")
         if ray_texture:
             fragment = with_defines(fragment, "ATMOS_RAY_TEXTURE")
         if exact_fma:
@@ -124,6 +137,95 @@ def host_has_fma() -> bool:
         return False
 
 
+def _set_atmosphere(program, atmosphere) -> None:
+    for p in _schema.PARAMETERS:
+        _set(program, f"u_{p.key}", np.asarray(getattr(atmosphere, p.key), dtype=np.float32))
+
+
+def _exact_fma_default(target: str, exact_fma: bool | None) -> bool:
+    fp64 = _FP64 in gl_context().extensions
+    if exact_fma is None:
+        return target == "glsl" and fp64 and host_has_fma()
+    if exact_fma and (target != "glsl" or not fp64):
+        raise InputError("exact_fma", f"needs the glsl target and {_FP64} (got {target!r}, "
+                         f"{'with' if fp64 else 'without'} the extension)")
+    return bool(exact_fma)
+
+
+def render_tables(atmosphere, *, target: str = "glsl", exact_fma: bool | None = None, times: list | None = None) -> dict:
+    """Run the table passes of ``scattering="multiple"`` for ``atmosphere``.
+
+    Each pass draws a full-screen triangle into an RGBA32F texture of
+    :func:`atmos._glsl.table_shape` texels (one fragment per texel), reading the textures of
+    the passes before it through ``texelFetch``.
+
+    Parameters
+    ----------
+    atmosphere
+        The :class:`atmos.Atmosphere` (its values go in as float32 uniforms).
+    target, exact_fma
+        As for :func:`render_glsl`.
+    times
+        If a list, each pass's wall-clock seconds (ended by ``ctx.finish()``) are appended.
+
+    Returns
+    -------
+    ``{name: moderngl.Texture}`` for every pass in :data:`atmos._glsl.TABLE_PASSES`; the caller
+    releases them.
+    """
+    import time
+
+    ctx = gl_context()
+    exact_fma = _exact_fma_default(target, exact_fma)
+    textures: dict = {}
+    try:
+        for name in TABLE_PASSES:
+            program, vao = _program(target, False, exact_fma, table=name)
+            _set_atmosphere(program, atmosphere)
+            for unit, earlier in enumerate(textures):
+                textures[earlier].use(location=unit)
+                _set(program, TABLE_UNIFORMS[earlier], np.int32(unit))
+            width, height = table_shape(name)
+            texture = ctx.texture((width, height), 4, dtype="f4")
+            texture.filter = (ctx.NEAREST, ctx.NEAREST)
+            textures[name] = texture
+            framebuffer = ctx.framebuffer(color_attachments=[texture])
+            try:
+                framebuffer.use()
+                ctx.viewport = (0, 0, width, height)
+                start = time.perf_counter()
+                vao.render(vertices=3)
+                ctx.finish()
+                if times is not None:
+                    times.append(time.perf_counter() - start)
+            finally:
+                framebuffer.release()
+    except BaseException:
+        for texture in textures.values():
+            texture.release()
+        raise
+    return textures
+
+
+def glsl_tables(atmosphere, **kwargs) -> dict[str, np.ndarray]:
+    """The table passes' textures read back as arrays shaped like
+    :func:`atmos._render.atmosphere_tables`' fields: transmittance (n_r, n_μ, 3), multiple
+    (n_h, n_μs, 3), irradiance (n_μs, 3). Keyword arguments go to :func:`render_tables`."""
+    textures = render_tables(atmosphere, **kwargs)
+    try:
+        out = {}
+        for name, texture in textures.items():
+            width, height = texture.size
+            texels = np.frombuffer(texture.read(), dtype=np.float32).reshape(height, width, 4)[..., :3]
+            # Texture rows are the second index j: table[i, j] = texel (i, j) = texels[j, i].
+            table = np.ascontiguousarray(texels.transpose(1, 0, 2))
+            out[name] = table[:, 0] if name == "irradiance" else table
+        return out
+    finally:
+        for texture in textures.values():
+            texture.release()
+
+
 def render_glsl(
     atmosphere,
     camera: Camera,
@@ -132,6 +234,7 @@ def render_glsl(
     view_steps: int = 16,
     sun_steps: int = 8,
     quadrature: str = "midpoint",
+    scattering: str = "single",
     return_transmittance: bool = False,
     directions=None,
     target: str = "glsl",
@@ -142,9 +245,10 @@ def render_glsl(
 
     Parameters
     ----------
-    atmosphere, camera, sun_direction, view_steps, sun_steps, quadrature, return_transmittance
+    atmosphere, camera, sun_direction, view_steps, sun_steps, quadrature, scattering, return_transmittance
         As for :func:`atmos.render`; steps at most 512 (view) and 256 (sun; 64 for gauss),
-        the shader's loop bounds.
+        the shader's loop bounds. ``scattering="multiple"`` runs the table passes
+        (:func:`render_tables`) before the image.
     directions
         Optional (height, width, 3) unit view directions (row 0 the top), fed to the shader
         as a float texture instead of the rays it computes from the camera uniforms; the
@@ -159,7 +263,9 @@ def render_glsl(
         The default: where both are there and this CPU has FMA.
     timed_frames
         Draw this many more frames after the first, each ended by ``ctx.finish()``, and
-        return their wall-clock seconds as a third value (for benchmarks).
+        return their wall-clock seconds as a third value (for benchmarks; the table passes
+        run once, before the first frame, and are not counted: time them with
+        :func:`render_tables`).
 
     Returns
     -------
@@ -169,6 +275,7 @@ def render_glsl(
     import time
 
     quadrature = check_quadrature(quadrature)
+    scattering = check_scattering(scattering)
     view_steps, sun_steps = check_steps(view_steps, sun_steps, quadrature)
     max_sun = MAX_GAUSS_SUN_STEPS if quadrature == "gauss" else MAX_SUN_STEPS
     if view_steps > MAX_VIEW_STEPS or sun_steps > max_sun:
@@ -184,20 +291,13 @@ def render_glsl(
     limit = int(ctx.info["GL_MAX_TEXTURE_SIZE"])
     if max(width, height) > limit:
         raise SceneError("camera.width", f"the GLSL backend renders at most {limit} pixels a side, got {width}×{height}")
-    fp64 = _FP64 in ctx.extensions
-    if exact_fma is None:
-        exact_fma = target == "glsl" and fp64 and host_has_fma()
-    elif exact_fma and (target != "glsl" or not fp64):
-        raise InputError("exact_fma", f"needs the glsl target and {_FP64} (got {target!r}, "
-                         f"{'with' if fp64 else 'without'} the extension)")
-    program, vao = _program(target, directions is not None, bool(exact_fma), quadrature)
+    exact_fma = _exact_fma_default(target, exact_fma)
+    program, vao = _program(target, directions is not None, exact_fma, quadrature, scattering)
 
     import jax.numpy as jnp
 
     sun32 = jnp.asarray(sun, dtype=jnp.float32)
     sun32 = sun32 / jnp.linalg.norm(sun32)  # as render_rays normalises it
-    for p in _schema.PARAMETERS:
-        _set(program, f"u_{p.key}", np.asarray(getattr(atmosphere, p.key), dtype=np.float32))
     for name, value in camera_uniforms(camera).items():
         _set(program, name, value)
     _set(program, "u_resolution", np.array([width, height], dtype=np.float32))
@@ -208,6 +308,15 @@ def render_glsl(
     resources = []
     times = []
     try:
+        if scattering == "multiple":
+            tables = render_tables(atmosphere, target=target, exact_fma=exact_fma)
+            resources += list(tables.values())
+            # Units 1 and 2 (unit 0 is the ray texture's).
+            for unit, name in ((1, "multiple"), (2, "irradiance")):
+                tables[name].use(location=unit)
+                _set(program, TABLE_UNIFORMS[name], np.int32(unit))
+        # After the passes, which use the same uniform names in their own programs.
+        _set_atmosphere(program, atmosphere)
         if directions is not None:
             rays = np.ascontiguousarray(directions, dtype=np.float32)
             if rays.shape != (height, width, 3):

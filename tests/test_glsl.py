@@ -358,3 +358,106 @@ def test_glsl_gauss_quadrature_matches_jax(gl, name):
     print(f"{name} gauss: p99 {p99:.2e}, max {rel.max():.2e}, |ΔT| max {np.abs(got_transmittance - transmittance).max():.2e}")
     assert p99 <= RELATIVE_P99
     assert np.percentile(np.abs(got_transmittance - transmittance).max(axis=-1), 99.9) <= 1e-4
+
+
+# -- absorption, the lit ground and multiple scattering ---------------------------------------
+
+SMALL_WIDTH, SMALL_HEIGHT = 32, 24
+NEW_PHYSICS_P99 = 1e-3
+
+
+@pytest.mark.parametrize("target", ["glsl", "webgl"])
+def test_table_passes_and_the_multiple_variant_validate(tmp_path, target):
+    """Each table pass and the main shader with ATMOS_SCATTERING 1 (either quadrature) pass glslangValidator."""
+    for name in _glsl.TABLE_PASSES:
+        validate(tmp_path, _glsl.generate_table_shader(name, target), f"{target}_{name}_pass")
+    for quadrature in (0, 1):
+        source = with_defines(generate_shader(target), "ATMOS_SCATTERING 1", f"ATMOS_QUADRATURE {quadrature}")
+        validate(tmp_path, source, f"{target}_multiple_{quadrature}")
+
+
+def test_table_sizes_are_generated_from_the_integrators():
+    """The shader's table-size defines are DEFAULT_TABLE_SIZES' (a change there must reach the GLSL)."""
+    from atmos._integrator import DEFAULT_TABLE_SIZES
+
+    source = generate_shader("glsl")
+    sizes = DEFAULT_TABLE_SIZES
+    for name, value in (("TRANSMITTANCE_WIDTH", sizes.transmittance[0]), ("TRANSMITTANCE_HEIGHT", sizes.transmittance[1]),
+                        ("MULTIPLE_WIDTH", sizes.multiple[0]), ("MULTIPLE_HEIGHT", sizes.multiple[1]),
+                        ("MS_AZIMUTHS", sizes.azimuths), ("MS_STEPS", sizes.steps)):
+        assert re.search(rf"^#define {name} {value}$", source, re.M), name
+
+
+@pytest.fixture(scope="module")
+def table_pair():
+    """The JAX float32 tables of earth_full and earth, and the atmospheres, computed once."""
+    from atmos._render import atmosphere_tables, physics_of
+
+    pairs = {}
+    for name in ("earth_full", "earth"):
+        atmosphere = atmos.preset(name)
+        reference = atmosphere_tables(atmosphere, physics_of(atmosphere))
+        pairs[name] = ({k: np.asarray(getattr(reference, k)) for k in _glsl.TABLE_PASSES}, atmosphere)
+    return pairs
+
+
+@pytest.mark.parametrize("preset", ["earth_full", "earth"])
+def test_table_texels_match_atmosphere_tables(gl, table_pair, preset):
+    """Every texel of the three GLSL table passes equals JAX's to 1e-4 relative (floor 1e-6 of the table's largest value):
+    they mirror transmittance_table, _multiple_texel and _irradiance_texel formula for formula."""
+    reference, atmosphere = table_pair[preset]
+    times = []
+    got = gl.glsl_tables(atmosphere, times=times)
+    print(f"{preset} pass times [s]: " + ", ".join(f"{n} {t:.3f}" for n, t in zip(_glsl.TABLE_PASSES, times)))
+    for name in _glsl.TABLE_PASSES:
+        expected = reference[name]
+        assert got[name].shape == expected.shape, name
+        error = np.abs(got[name] - expected)
+        allowed = 1e-4 * np.abs(expected) + 1e-6 * np.abs(expected).max()
+        print(f"  {name}: max |Δ|/allowed {float((error / allowed).max()):.2f}")
+        assert np.all(error <= allowed), name
+
+
+# earth in single scattering is test_glsl_matches_jax's (to 1e-4); each combination here costs a JAX compile (10-30 s).
+@pytest.mark.parametrize("preset, quadrature, scattering", [
+    ("earth_full", "midpoint", "single"), ("earth_full", "gauss", "single"), ("earth_full", "midpoint", "multiple"),
+    ("earth_full", "gauss", "multiple"), ("earth", "midpoint", "multiple"), ("earth", "gauss", "multiple")])
+def test_absorption_lit_ground_and_multiple_scattering_match_jax(gl, preset, quadrature, scattering):
+    """On the space view (lit ground, limb) and the ground view (sky, horizon, lit ground below), the shader with absorption,
+    a lit ground and (multiple) the table passes has p99 relative difference ≤ 1e-3 from JAX float32 on the same rays."""
+    atmosphere = atmos.preset(preset)
+    for scene_name in ("space", "ground"):
+        scene = atmos.example_scene(scene_name, width=SMALL_WIDTH, height=SMALL_HEIGHT, atmosphere=atmosphere)
+        expected, expected_T = (np.asarray(a) for a in atmos.render(
+            atmosphere, scene.camera, scene.sun_direction, view_steps=16, sun_steps=8, quadrature=quadrature,
+            scattering=scattering, return_transmittance=True))
+        _, directions = camera_rays(scene.camera)
+        got, got_T = gl.render_glsl(atmosphere, scene.camera, scene.sun_direction, view_steps=16, sun_steps=8,
+                                    quadrature=quadrature, scattering=scattering, directions=np.asarray(directions),
+                                    return_transmittance=True)
+        rel = relative_difference(got, expected)
+        p99 = float(np.percentile(rel, 99))
+        print(f"{preset} {scene_name} {quadrature} {scattering}: p99 {p99:.2e}, max {rel.max():.2e}")
+        assert rel.size > 0.05 * SMALL_WIDTH * SMALL_HEIGHT
+        assert p99 <= NEW_PHYSICS_P99
+        assert np.percentile(np.abs(got_T - expected_T).max(axis=-1), 99.9) <= 1e-4
+
+
+def test_multiple_scattering_brightens_and_the_ground_is_lit(gl):
+    """On earth_full the multiple-scattering image is brighter than the single one, and a grey albedo brightens the ground."""
+    atmosphere = atmos.preset("earth_full")
+    scene = atmos.example_scene("space", width=SMALL_WIDTH, height=SMALL_HEIGHT, atmosphere=atmosphere)
+    single, transmittance = gl.render_glsl(atmosphere, scene.camera, scene.sun_direction, return_transmittance=True)
+    multiple = gl.render_glsl(atmosphere, scene.camera, scene.sun_direction, scattering="multiple")
+    black = gl.render_glsl(atmos.preset("earth_full", surface_albedo=0.0), scene.camera, scene.sun_direction)
+    ground = transmittance.max(axis=-1) == 0
+    assert ground.any()
+    assert multiple.mean() > 1.05 * single.mean()
+    assert single[ground].mean() > 1.5 * black[ground].mean()
+
+
+def test_gl_backend_refuses_an_unknown_scattering(gl):
+    """scattering= must be one of atmos.SCATTERINGS: a SceneError naming it."""
+    scene = atmos.example_scene("space", width=8, height=8)
+    with pytest.raises(atmos.SceneError, match="scattering"):
+        gl.render_scene_glsl(scene, scattering="double")

@@ -1,6 +1,8 @@
 /**
- * atmos/glsl/atmosphere.glsl: single scattering along one view ray, O'Neil (GPU Gems 2,
- * ch. 16) after Nishita 1993, in GLSL.
+ * atmos/glsl/atmosphere.glsl: light scattered in a planet's atmosphere along one view ray,
+ * in GLSL: single scattering after O'Neil (GPU Gems 2, ch. 16) and Nishita 1993, with
+ * absorption (Mie, an ozone layer) and a sunlit Lambertian ground; every higher order of
+ * scattering by Hillaire's (2020) tables.
  *
  * This file is the GLSL twin of the atmos/_integrator/ package: the same function, integrate_ray,
  * evaluated by the same formulas in the same order, so that a shader built from it and the
@@ -9,33 +11,51 @@
  *
  * It is a library: it declares no uniforms and no entry point, and it is not compiled on its
  * own. atmos/_glsl.py (atmos.generate_shader, `atmos export`) puts in front of it the
- * `#version` line and the parameter block generated from the schema (atmos/_schema.py):
- * the struct AtmosphereParameters, one member per schema row, filled from uniforms u_<key>
- * or, for baked exports, from constants, and after it a main() for each target.
+ * `#version` line, the loop bounds and table sizes, and the parameter block generated from
+ * the schema (atmos/_schema.py): the struct AtmosphereParameters, one member per schema row,
+ * filled from uniforms u_<key> or, for baked exports, from constants, and after it a main()
+ * for each target, or for each table pass (atmos._glsl.generate_table_shader).
  *
- * Notation (as in the Python module docstring). The view ray is x(t) = o + t d with unit
+ * Contents, in the package's order (each heading names the Python module it mirrors):
+ *
+ *   Multiply-adds                    mad(), dot3(): XLA's single roundings
+ *   Phase function                   _phase
+ *   Ray-sphere, |x|^2 - R^2          _geometry
+ *   Heights, ozone, the medium       _density (Medium: extinction and scattering constants)
+ *   The view segment                 _ray._ray_setup (needed by both schemes, so it comes first)
+ *   The "midpoint" quadrature        _midpoint
+ *   The "gauss" quadrature           _gauss (nodes, line depths, the ozone line depth, view sums)
+ *   One ray end to end               _ray (the lit ground, the radiance, integrate_ray)
+ *   Transmittance table              _transmittance (its texels, bilinear lookup)
+ *   Multiple scattering              _multiple (Psi_ms and irradiance texels, the view march)
+ *
+ * Notation (as in the Python package docstring). The view ray is x(t) = o + t d with unit
  * d, the sun direction s is a unit vector towards the sun. The planet is the sphere of
  * radius R_p centred at the origin, the atmosphere the shell up to R_a. At height
  * h = |x| - R_p the density of component c in {R (Rayleigh), M (Mie)} is
- * rho_c = exp(-h / H_c). The radiance reaching the camera is
+ * rho_c = exp(-h / H_c), and the ozone layer's is the tent rho_O = max(0, 1 - |h - h_O| / w_O).
+ * The single-scattered radiance reaching the camera is
  *
  *   I(lambda) = I_s sum_c K_c(lambda) F(d.s, g_c)
  *                 integral_{t0}^{t1} rho_c(x) exp(-tau(x, x_sun) - tau(x(t0), x)) dt
- *             + [ray ends on the planet] I_e exp(-tau(x(t0), x(t1))),
+ *             + [ray ends on the planet at z] (I_e + (a / pi) I_s cos(theta_s) exp(-tau(z, z_sun)))
+ *                                            exp(-tau(x(t0), z)),
  *
- * with optical depth tau(A, B) = integral_A^B beta_R(lambda) rho_R + beta_M rho_M ds,
- * beta_R = 4 pi K_R / lambda^4, beta_M = 4 pi K_M, K_R(lambda) = K_R / lambda^4,
- * K_M(lambda) = K_M, g_R = 0, g_M = g, and x_sun the point where the sun ray from x leaves
- * the atmosphere. A sample whose sun ray hits the planet is in its shadow: it adds nothing.
+ * with optical depth tau(A, B) = integral_A^B beta_R(lambda) rho_R + beta_M^ext rho_M + beta_O rho_O ds,
+ * beta_R = 4 pi K_R / lambda^4, beta_M^ext = 4 pi (K_M + K_MA), beta_O = 4 pi K_O (RGB),
+ * scattering constants K_R(lambda) = K_R / lambda^4, K_M(lambda) = K_M, g_R = 0, g_M = g,
+ * a the ground's albedo, theta_s the sun's zenith angle at z, and x_sun the point where the
+ * sun ray from x leaves the atmosphere. A point whose sun ray hits the planet is in its
+ * shadow: it receives no sunlight.
  *
  * Units are the schema's: lengths in km (or any unit, as long as radii, scale heights and
  * K_R, K_M agree), wavelengths in micrometres.
  *
  * Three things differ from the Python text, not in value:
  *
- *  - JAX evaluates all samples of a ray as arrays (a cumulative sum, sums over axes); here
- *    they are loops with running sums. Sums of the same terms in another order differ by
- *    a few float32 ulps, which is all the tests allow for.
+ *  - JAX evaluates some sums as arrays (sums over axes, einsum); here they are loops with
+ *    running sums. Sums of the same terms in another order differ by a few float32 ulps,
+ *    which is all the tests allow for.
  *  - JAX guards every sqrt with a "double where" so that *derivatives* stay finite on
  *    branches it discards. A shader needs no derivatives: sqrt(max(x, 0)) has the same
  *    value, and a ray that misses the atmosphere simply returns early, with the value the
@@ -51,7 +71,8 @@
  * Loops: the step counts are run-time values (uniforms), but WebGL2 and some drivers want
  * loops bounded by compile-time constants, so every loop runs to MAX_VIEW_STEPS or
  * MAX_SUN_STEPS and breaks at the requested count. atmos/_glsl.py defines them (512 and
- * 256) before this file; atmos refuses larger step counts for the GLSL backend.
+ * 256) before this file; atmos refuses larger step counts for the GLSL backend. The table
+ * sizes are compile-time constants too, generated from atmos._integrator.DEFAULT_TABLE_SIZES.
  */
 
 #ifndef MAX_VIEW_STEPS
@@ -59,6 +80,25 @@
 #endif
 #ifndef MAX_SUN_STEPS
 #define MAX_SUN_STEPS 256
+#endif
+#ifndef MAX_GAUSS_SUN_STEPS
+#define MAX_GAUSS_SUN_STEPS 64
+#endif
+// Table sizes and direction rules of scattering = "multiple" (atmos._integrator.TableSizes;
+// atmos/_glsl.py generates these from DEFAULT_TABLE_SIZES, the values below are the same).
+#ifndef TRANSMITTANCE_WIDTH
+#define TRANSMITTANCE_WIDTH 32
+#define TRANSMITTANCE_HEIGHT 64
+#define TRANSMITTANCE_NODES 12
+#define MULTIPLE_WIDTH 32
+#define MULTIPLE_HEIGHT 32
+#define IRRADIANCE_SIZE 32
+#define MS_GROUND_DIRECTIONS 4
+#define MS_SKY_DIRECTIONS 8
+#define MS_AZIMUTHS 6
+#define MS_STEPS 16
+#define MS_AZIMUTH_STEP 0.5235987755982988
+#define MS_AZIMUTH_WEIGHT 1.0471975511965976
 #endif
 
 /*
@@ -184,220 +224,213 @@ float sample_height(float q, float R_p) {
   return max(altitude(q, R_p), 0.0);
 }
 
+// The ozone layer's tent profile (_integrator._density._ozone_density): 0 at h_O -/+ w_O,
+// 1 at the peak, rho_O = max(0, 1 - |h - h_O| / w_O) (Bruneton 2017's two linear layers).
+float ozone_density(float h, float ozone_height, float ozone_half_width) {
+  return max(1.0 - abs(h - ozone_height) / ozone_half_width, 0.0);
+}
+
+/*
+ * The medium (_integrator._density.Medium)
+ * ----------------------------------------
+ *
+ * The constants that multiply the density lengths, computed once per ray (per texel in the
+ * table passes): per-channel Rayleigh scattering, also its extinction,
+ * beta_R = 4 pi K_R / lambda^4; Mie scattering beta_M = 4 pi K_M and extinction
+ * 4 pi (K_M + K_MA); ozone absorption beta_O = 4 pi K_O (RGB). The components of every
+ * density length are (Rayleigh, Mie, ozone), as a vec3: here the ozone layer is always
+ * integrated (Python skips it, statically, for an atmosphere known to have K_MA = K_O = 0;
+ * with those zero the extra terms add exact zeros, and the values agree).
+ */
+struct Medium {
+  float R_p;
+  float R_a;
+  float H_R;
+  float H_M;
+  float ozone_height;
+  float ozone_half_width;
+  vec3 K_R;  // K_R(lambda) = K_R / lambda^4, the Rayleigh scattering constant per channel
+  vec3 beta_R;
+  float beta_M;
+  float beta_M_extinction;
+  vec3 beta_O;
+};
+
+Medium medium_from(AtmosphereParameters atmosphere) {
+  Medium m;
+  m.R_p = atmosphere.planet_radius;
+  m.R_a = atmosphere.atmosphere_radius;
+  m.H_R = atmosphere.H_R;
+  m.H_M = atmosphere.H_M;
+  m.ozone_height = atmosphere.ozone_height;
+  m.ozone_half_width = atmosphere.ozone_half_width;
+  vec3 lambda2 = atmosphere.wavelengths * atmosphere.wavelengths;
+  m.K_R = atmosphere.K_R * (1.0 / (lambda2 * lambda2));
+  m.beta_R = FOUR_PI * m.K_R;
+  m.beta_M = FOUR_PI * atmosphere.K_M;
+  m.beta_M_extinction = FOUR_PI * (atmosphere.K_M + atmosphere.K_MA);
+  m.beta_O = FOUR_PI * atmosphere.K_O;
+  return m;
+}
+
+// Rayleigh, Mie and ozone densities at height h >= 0 (Medium.densities).
+vec3 densities(Medium m, float h) {
+  return vec3(exp(-h / m.H_R), exp(-h / m.H_M), ozone_density(h, m.ozone_height, m.ozone_half_width));
+}
+
+// Per-channel optical depth of (Rayleigh, Mie, ozone) density lengths (Medium.optical_depth),
+// summed in Python's order.
+vec3 optical_depth(Medium m, vec3 depths) {
+  return m.beta_R * depths.x + m.beta_M_extinction * depths.y + m.beta_O * depths.z;
+}
+
+// Per-channel scattering coefficient sigma_s = beta_R rho_R + beta_M rho_M (Medium.scattering).
+vec3 scattering_coefficient(Medium m, float rho_R, float rho_M) {
+  return m.beta_R * rho_R + m.beta_M * rho_M;
+}
+
+/*
+ * The planet's shadow, per sample (_integrator._geometry._sunlit): the sun ray x + u s meets
+ * the planet ahead (u > 0) exactly when it heads down, x.s < 0, and passes within R_p of the
+ * centre, (x.s)^2 > |x|^2 - R_p^2 = q.
+ */
+bool sunlit(float q, float b_sun) {
+  return !(b_sun < 0.0 && b_sun * b_sun > q);
+}
+
 /*
  * The view segment (_integrator._ray._ray_setup)
- * -----------------------------------------
+ * ----------------------------------------------
  *
- * [t_near, t_near + segment_length] along o + t d. The ray meets the atmosphere if the line
- * crosses its sphere and the far crossing is ahead of the origin (the return value). The
- * camera is outside the planet, so both planet roots have one sign: t_ground > 0 means the
- * planet is ahead, and the segment then ends on it (hit_planet). A segment starts at the
- * origin if the camera is inside the atmosphere (t_in < 0).
+ * [t_near, t_near + L] along o + t d. The ray meets the atmosphere if the line crosses
+ * its sphere and the far crossing is ahead of the origin (the return value). The camera is
+ * outside the planet, so both planet roots have one sign: t_ground > 0 means the planet is
+ * ahead, and the segment then ends on it (hit_planet). A segment starts at the origin if the
+ * camera is inside the atmosphere (t_in < 0).
+ *
+ * Samples are placed relative to the segment start x_0 = o + t_near d rather than to the
+ * camera, and carry q = |x|^2 - R_p^2 rather than |x|^2, so that heights are accurate to
+ * float32 rounding of the height, not of the radius. A sample at t from x_0 needs no vector
+ * arithmetic: q(t) = q_0 + t (2 x_0.d + t), and x(t).s = x_0.s + t d.s, the b of its sun ray.
  */
-bool view_segment(float R_p, float R_a, vec3 origin, vec3 direction, out bool hit_planet, out float t_near,
-                  out float segment_length) {
+struct RayGeometry {
+  float b0;      // x_0.d
+  float q0;      // |x_0|^2 - R_p^2
+  float b_sun0;  // x_0.s
+  float mu;      // d.s
+  float L;       // the segment's length [km]
+  bool hit_planet;
+};
+
+bool ray_setup(float R_p, float R_a, vec3 origin, vec3 direction, vec3 sun, out RayGeometry g) {
   float b = dot3(origin, direction);
   float t_in, t_out;
   bool hit_atmosphere = ray_sphere(b, norm2_minus_square(origin, R_a), t_in, t_out);
   hit_atmosphere = hit_atmosphere && t_out > 0.0;
   float t_ground, t_ground_far;
   float c_planet = norm2_minus_square(origin, R_p);
-  hit_planet = ray_sphere(b, c_planet, t_ground, t_ground_far);
+  bool hit_planet = ray_sphere(b, c_planet, t_ground, t_ground_far);
   // A camera on the surface in float32 (c_planet <= 0) looking down sees the ground at t = 0:
   // an empty segment, the surface term only.
   bool on_surface = c_planet <= 0.0 && b < 0.0;
-  hit_planet = hit_atmosphere && ((hit_planet && t_ground > 0.0) || on_surface);
+  g.hit_planet = hit_atmosphere && ((hit_planet && t_ground > 0.0) || on_surface);
   if (on_surface) t_ground = 0.0;
-  t_near = max(t_in, 0.0);
-  float t_end = hit_planet ? t_ground : t_out;
-  segment_length = t_end - t_near;
+  float t_near = max(t_in, 0.0);
+  float t_end = g.hit_planet ? t_ground : t_out;
+  g.L = t_end - t_near;
+  vec3 x0 = origin + t_near * direction;
+  g.b0 = dot3(x0, direction);
+  g.q0 = norm2_minus_square(x0, R_p);
+  g.mu = dot3(direction, sun);
+  g.b_sun0 = dot3(x0, sun);
   return hit_atmosphere;
 }
 
 /*
- * The radiance from the in-scattering integrals and the whole segment's optical depth
- * (_integrator._ray._integrate, both quadratures): the integrals weighted by the scattering
- * constants and the phases (g_R = 0, g_M = g). A ray that ends on the planet adds the
- * surface's own radiance I_e, attenuated on its way to the camera, and hides whatever is
- * behind (transmittance 0).
+ * The "midpoint" quadrature (_integrator._midpoint)
+ * =================================================
+ *
+ * Density lengths (Rayleigh, Mie, ozone) from a point with q = r^2 - R_p^2 to the top of the
+ * atmosphere towards the sun (_sun_depths_midpoint): the sun ray x + u s leaves the
+ * atmosphere at u = t_exit (the far root; >= 0 for points inside, the max guards rounding),
+ * cut into sun_steps cells sampled at their midpoints. Heights come from
+ * q(u) = q + u (2 x.s + u), and |x|^2 - R_a^2 = q - (R_a - R_p)(R_a + R_p). Callers only ask
+ * for lit points (Python gives shadowed ones a zero-length ray: either way they add nothing).
  */
-vec3 finish_ray(AtmosphereParameters atmosphere, bool hit_planet, float mu, vec3 K_R, vec3 scattered_R,
-                vec3 scattered_M, vec3 total_depth, out vec3 transmittance) {
-  // d.s may exceed 1 by an ulp: the phase function sees a cosine.
-  float mu_phase = clamp(mu, -1.0, 1.0);
-  vec3 in_scattered = atmosphere.sun_intensity *
-      (K_R * phase_function(mu_phase, 0.0) * scattered_R
-       + atmosphere.K_M * phase_function(mu_phase, atmosphere.g) * scattered_M);
-  vec3 view_transmittance = exp(-total_depth);
-  vec3 surface = hit_planet ? atmosphere.surface_color * view_transmittance : vec3(0.0);
-  transmittance = hit_planet ? vec3(0.0) : view_transmittance;
-  return in_scattered + surface;
+vec3 sun_depths_midpoint(Medium m, float q, float b_sun, int sun_steps) {
+  float t_enter_unused, t_exit;
+  ray_sphere(b_sun, q - (m.R_a - m.R_p) * (m.R_a + m.R_p), t_enter_unused, t_exit);
+  float sun_length = max(t_exit, 0.0);
+  vec3 sun_density = vec3(0.0);
+  for (int j = 0; j < MAX_SUN_STEPS; ++j) {
+    if (j >= sun_steps) break;
+    float t_sun = sun_length * ((float(j) + 0.5) / float(sun_steps));
+    sun_density += densities(m, sample_height(q + t_sun * (2.0 * b_sun + t_sun), m.R_p));
+  }
+  return (sun_length / float(sun_steps)) * sun_density;
 }
 
 /*
- * integrate_ray
- * -------------
- *
- * Radiance and background transmittance along one ray (_integrator._ray.integrate_ray).
- *
- *   atmosphere      the parameters (schema keys as members)
- *   origin          ray origin, outside the planet (in space or in the atmosphere)
- *   direction       unit view direction
- *   sun             unit direction towards the sun
- *   view_steps      midpoint cells on the view segment, 1 to MAX_VIEW_STEPS (clamped)
- *   sun_steps       midpoint cells on each sun ray, 1 to MAX_SUN_STEPS (clamped)
- *   transmittance   (out) RGB transmittance of whatever lies behind the atmosphere along
- *                   the ray: 1 for a miss, exp(-tau) through the atmosphere, 0 where the
- *                   opaque planet is hit. Composite as radiance + transmittance * background.
- *
- * Returns the RGB radiance, in the units of sun_intensity.
+ * The view sums (_view_midpoint): view_steps equal cells on the segment, one sample at each
+ * midpoint t_i = L (i + 1/2) / V. Returns the in-scattering sums
+ * Delta sum_i rho_c,i exp(-tau_i) (c = R, M) and the whole segment's density lengths.
  */
-vec3 integrate_ray(AtmosphereParameters atmosphere, vec3 origin, vec3 direction, vec3 sun,
-                   int view_steps, int sun_steps, out vec3 transmittance) {
-  // Step counts outside [1, MAX] are taken as the nearest bound (Python refuses them).
-  view_steps = clamp(view_steps, 1, MAX_VIEW_STEPS);
-  sun_steps = clamp(sun_steps, 1, MAX_SUN_STEPS);
-  float R_p = atmosphere.planet_radius;
-  float R_a = atmosphere.atmosphere_radius;
-  float H_R = atmosphere.H_R;
-  float H_M = atmosphere.H_M;
-
-  // A miss: Python integrates an empty segment, whose sums all vanish: no light, and the
-  // background is seen unattenuated.
-  bool hit_planet;
-  float t_near, segment_length;
-  if (!view_segment(R_p, R_a, origin, direction, hit_planet, t_near, segment_length)) {
-    transmittance = vec3(1.0);
-    return vec3(0.0);
-  }
-  float ds = segment_length / float(view_steps);
-
-  /*
-   * Samples are placed relative to the segment start x_0 = o + t_near d rather than to the
-   * camera, and carry q = |x|^2 - R_p^2 rather than |x|^2, so that heights are accurate to
-   * float32 rounding of the height, not of the radius. Sample i sits at the midpoint of its
-   * cell, t_i = L (i + 1/2) / V from x_0, and its q needs no vector arithmetic:
-   *
-   *   q_i = |x_0 + t_i d|^2 - R_p^2 = q_0 + t_i (2 x_0.d + t_i).
-   *
-   * Likewise x_i.s = x_0.s + t_i d.s, the b of the sun ray from x_i.
-   */
-  vec3 x0 = origin + t_near * direction;
-  float b0 = dot3(x0, direction);
-  float q0 = norm2_minus_square(x0, R_p);
-  float mu = dot3(direction, sun);
-  float b_sun_x0 = dot3(x0, sun);
-
-  /*
-   * Per-channel constants (computed once; the Python code forms them after the loops, the
-   * values are the same): K_R(lambda) = K_R / lambda^4, beta = 4 pi K.
-   */
-  vec3 lambda2 = atmosphere.wavelengths * atmosphere.wavelengths;
-  vec3 inv_lambda4 = 1.0 / (lambda2 * lambda2);
-  vec3 K_R = atmosphere.K_R * inv_lambda4;
-  float K_M = atmosphere.K_M;
-  vec3 beta_R = FOUR_PI * K_R;
-  float beta_M = FOUR_PI * K_M;
-
-  // Running sums over the view samples: densities (for the view optical depth), and the
-  // density-weighted attenuation of each component (the in-scattering integrals).
-  float density_sum_R = 0.0;
-  float density_sum_M = 0.0;
+void view_midpoint(Medium m, RayGeometry g, int view_steps, int sun_steps, out vec3 scattered_R,
+                   out vec3 scattered_M, out vec3 segment_depths) {
+  float ds = g.L / float(view_steps);
+  // Running sums over the view samples: densities (for the view density lengths), and the
+  // density-weighted attenuation of each scattering component.
+  vec3 density_sum = vec3(0.0);
   vec3 scattered_sum_R = vec3(0.0);
   vec3 scattered_sum_M = vec3(0.0);
-
   for (int i = 0; i < MAX_VIEW_STEPS; ++i) {
     if (i >= view_steps) break;
-    float t = segment_length * ((float(i) + 0.5) / float(view_steps));
-    float q_view = q0 + t * (2.0 * b0 + t);
-    float h_view = sample_height(q_view, R_p);
-    float rho_R = exp(-h_view / H_R);
-    float rho_M = exp(-h_view / H_M);
+    float t = g.L * ((float(i) + 0.5) / float(view_steps));
+    float q_view = g.q0 + t * (2.0 * g.b0 + t);
+    vec3 rho = densities(m, sample_height(q_view, m.R_p));
 
     /*
-     * Density lengths (integral of rho ds) from the segment start to the sample: the
-     * running midpoint sum of the densities already sampled plus half of the sample's own
-     * cell, Delta (sum_{j<i} rho_j + rho_i / 2). Like the midpoint rule itself this is
-     * second-order accurate, and it needs no inner loop. Python: ds * (cumsum(rho) - rho/2);
-     * density_sum is that cumsum.
+     * Density lengths from the segment start to the sample: the running midpoint sum of the
+     * densities already sampled plus half of the sample's own cell,
+     * Delta (sum_{j<i} rho_j + rho_i / 2), second-order accurate like the midpoint rule
+     * itself, without an inner loop (Python: the running sum of Delta rho plus Delta rho / 2).
      */
-    density_sum_R += rho_R;
-    density_sum_M += rho_M;
-    float view_depth_R = ds * (density_sum_R - 0.5 * rho_R);
-    float view_depth_M = ds * (density_sum_M - 0.5 * rho_M);
+    density_sum += rho;
+    vec3 view_depth = ds * (density_sum - 0.5 * rho);
+
+    // In the planet's shadow a sample adds no light; its density still counts in the view depth.
+    float b_sun = g.b_sun0 + t * g.mu;
+    if (!sunlit(q_view, b_sun)) continue;
+    vec3 sun_depth = sun_depths_midpoint(m, q_view, b_sun, sun_steps);
 
     /*
-     * The shadow test. The sun ray x_i + u s meets the planet ahead (u > 0) exactly when
-     * it heads down, x_i.s < 0, and passes within R_p of the centre,
-     * (x_i.s)^2 > |x_i|^2 - R_p^2 = q_i. Such a sample is in the planet's shadow: its
-     * attenuation is 0, and its sun ray is not marched (Python gives it a zero-length one;
-     * either way it contributes nothing). Its density still counts in the view depth.
+     * Optical depth camera -> x_i -> sun, turned into per-channel extinction only here: the
+     * loops carry three density lengths instead of nine optical depths.
      */
-    float b_sun = b_sun_x0 + t * mu;
-    bool in_shadow = b_sun < 0.0 && b_sun * b_sun > q_view;
-    if (in_shadow) continue;
-
-    /*
-     * The sun ray from x_i to where it leaves the atmosphere, t_exit (the far root; it is
-     * >= 0 for points inside the atmosphere, the max only guards rounding), in sun_steps
-     * midpoint cells. Heights come from q = q_i + u (2 x_i.s + u), as on the view ray, and
-     * |x_i|^2 - R_a^2 = q_i - (R_a - R_p)(R_a + R_p).
-     */
-    float t_enter_unused, t_exit;
-    ray_sphere(b_sun, q_view - (R_a - R_p) * (R_a + R_p), t_enter_unused, t_exit);
-    float sun_length = max(t_exit, 0.0);
-    float sun_density_R = 0.0;
-    float sun_density_M = 0.0;
-    for (int j = 0; j < MAX_SUN_STEPS; ++j) {
-      if (j >= sun_steps) break;
-      float t_sun = sun_length * ((float(j) + 0.5) / float(sun_steps));
-      float h_sun = sample_height(q_view + t_sun * (2.0 * b_sun + t_sun), R_p);
-      sun_density_R += exp(-h_sun / H_R);
-      sun_density_M += exp(-h_sun / H_M);
-    }
-    float sun_ds = sun_length / float(sun_steps);
-    float sun_depth_R = sun_ds * sun_density_R;
-    float sun_depth_M = sun_ds * sun_density_M;
-
-    /*
-     * Optical depth camera -> x_i -> sun, turned into per-channel extinction only here:
-     * the loops carry two density lengths instead of six optical depths, and evaluate two
-     * exponentials per sample, not six.
-     */
-    vec3 tau = beta_R * (view_depth_R + sun_depth_R) + beta_M * (view_depth_M + sun_depth_M);
-    vec3 attenuation = exp(-tau);
-    scattered_sum_R += rho_R * attenuation;
-    scattered_sum_M += rho_M * attenuation;
+    vec3 attenuation = exp(-optical_depth(m, view_depth + sun_depth));
+    scattered_sum_R += rho.x * attenuation;
+    scattered_sum_M += rho.y * attenuation;
   }
-
-  /*
-   * The in-scattering integrals are the midpoint sums Delta sum_i rho_c,i exp(-tau_i); the
-   * whole-segment optical depth is the plain midpoint sum of the densities.
-   */
-  vec3 total_depth = beta_R * (ds * density_sum_R) + beta_M * (ds * density_sum_M);
-  return finish_ray(atmosphere, hit_planet, mu, K_R, ds * scattered_sum_R, ds * scattered_sum_M, total_depth,
-                    transmittance);
+  scattered_R = ds * scattered_sum_R;
+  scattered_M = ds * scattered_sum_M;
+  segment_depths = ds * density_sum;
 }
 
 /*
- * The "gauss" quadrature (_integrator._gauss._view_gauss and its helpers)
- * ================================================================
+ * The "gauss" quadrature (_integrator._gauss)
+ * ===========================================
  *
  * The same integrals with the shadow boundary found in closed form, Gauss-Legendre nodes
  * on the lit pieces of the view segment, and optical depths as line integrals in the
  * variable w where the height above the line's closest approach p is exactly H w^2 (see
- * the Python module docstring, items 1-3).
+ * the Python package docstring, items 1-3).
  *
- * Gauss-Legendre nodes. Python takes them from numpy (leggauss, float64); here node k of n
- * is found by Newton's method on the Legendre polynomial P_n from the classical first
- * guess cos(pi (k + 3/4) / (n + 1/2)), which converges to float32 precision in a few
- * steps; the weight is 2 / ((1 - x^2) P_n'(x)^2). Nodes are returned in increasing order,
+ * Gauss-Legendre nodes (gauss_legendre). Python takes them from numpy (leggauss, float64);
+ * here node k of n is found by Newton's method on the Legendre polynomial P_n from the
+ * classical first guess cos(pi (k + 3/4) / (n + 1/2)), which converges to float32 precision
+ * in a few steps; the weight is 2 / ((1 - x^2) P_n'(x)^2). Nodes come in increasing order,
  * as numpy's.
  */
-#ifndef MAX_GAUSS_SUN_STEPS
-#define MAX_GAUSS_SUN_STEPS 64
-#endif
-
 void gauss_legendre_node(int n, int k, out float node, out float weight) {
   // Node n - 1 - k of the decreasing cosines is node k of the increasing order.
   float x = cos(PI * (float(n - 1 - k) + 0.75) / (float(n) + 0.5));
@@ -418,9 +451,17 @@ void gauss_legendre_node(int n, int k, out float node, out float weight) {
   weight = 2.0 / ((1.0 - x * x) * derivative * derivative);
 }
 
-// The sun-ray (and view-line) nodes, computed once per ray for all its line integrals.
+// The nodes of the line integrals (sun rays, view lines; the transmittance table's), filled
+// once per ray or texel by set_line_nodes for all its line integrals.
 float g_line_nodes[MAX_GAUSS_SUN_STEPS];
 float g_line_weights[MAX_GAUSS_SUN_STEPS];
+
+void set_line_nodes(int n) {
+  for (int k = 0; k < MAX_GAUSS_SUN_STEPS; ++k) {
+    if (k >= n) break;
+    gauss_legendre_node(n, k, g_line_nodes[k], g_line_weights[k]);
+  }
+}
 
 const float Z_SCALE = 0.5;
 
@@ -430,10 +471,11 @@ float to_z(float w) {
 }
 
 /*
- * Density length with scale height H from a point with q = r^2 - R_p^2 to the top of the
- * atmosphere along a direction with b = x.u (_integrator._gauss._line_depth_gauss). Along the
- * line r(w) = p + H w^2 with p its closest approach to the centre; the nodes are spread in
- * z = k (w - c) / sqrt(1 + k^2 (w - c)^2), k = 1/2, about the interval's densest point c.
+ * Density length with scale height H from a lit point with q = r^2 - R_p^2 to the top of
+ * the atmosphere along a direction with b = x.u (_line_depth_gauss), with the first `steps`
+ * line nodes. Along the line r(w) = p + H w^2 with p its closest approach to the centre;
+ * the nodes are spread in z = k (w - c) / sqrt(1 + k^2 (w - c)^2), k = 1/2, about the
+ * interval's densest point c.
  */
 float line_depth_gauss(float q, float b, float H, float R_p, float R_a, int steps) {
   float r = R_p + sample_height(q, R_p);  // >= R_p: the point is lit, so outside the planet
@@ -458,6 +500,50 @@ float line_depth_gauss(float q, float b, float H, float R_p, float R_a, int step
     total += g_line_weights[k] * exp(-max(p_altitude + height_above_p, 0.0) / H) * dt_dz;
   }
   return half_width * total;
+}
+
+/*
+ * The ozone density length from a lit point (q = r^2 - R_p^2) to the top of the atmosphere
+ * along a direction with b = x.u (_line_depth_ozone). In s, the distance along the line from
+ * its closest approach p, r = sqrt(p^2 + s^2) is smooth, and the tent is linear in r between
+ * its three spheres R_p + h_O - w_O, R_p + h_O, R_p + h_O + w_O, which the line crosses at
+ * +/- s_k with s_k^2 = h_k (2 R_p + h_k) - (p^2 - R_p^2) (increasing in h_k: ordered). The
+ * segment [b, s_top] is the outgoing half [max(b, 0), s_top] plus, when it starts before the
+ * closest approach, the mirror image [0, -b] of the incoming half; each half is cut at the
+ * s_k into four pieces, each integrated by 3-point Gauss-Legendre (exact to rounding for
+ * all practical purposes).
+ */
+const float OZONE_X[3] = float[3](-0.7745966692414834, 0.0, 0.7745966692414834);
+const float OZONE_W[3] = float[3](0.5555555555555556, 0.8888888888888888, 0.5555555555555556);
+
+float ozone_half(Medium m, float lo, float hi, float p2_minus, vec3 crossings) {
+  float cuts[5] = float[5](lo, clamp(crossings.x, lo, hi), clamp(crossings.y, lo, hi), clamp(crossings.z, lo, hi), hi);
+  float total = 0.0;
+  for (int piece = 0; piece < 4; ++piece) {
+    float centre = 0.5 * (cuts[piece] + cuts[piece + 1]), width = 0.5 * (cuts[piece + 1] - cuts[piece]);
+    for (int k = 0; k < 3; ++k) {
+      float s = centre + width * OZONE_X[k];
+      float h = sample_height(p2_minus + s * s, m.R_p);
+      total += (OZONE_W[k] * width) * ozone_density(h, m.ozone_height, m.ozone_half_width);
+    }
+  }
+  return total;
+}
+
+float line_depth_ozone(Medium m, float q, float b) {
+  float p2_minus = q - b * b;  // p^2 - R_p^2, accurate near the ground
+  float s_top = sqrt(max((m.R_a - m.R_p) * (m.R_a + m.R_p) - p2_minus, 0.0));
+  vec3 heights = vec3(m.ozone_height - m.ozone_half_width, m.ozone_height, m.ozone_height + m.ozone_half_width);
+  vec3 crossings = sqrt(max(heights * (2.0 * m.R_p + heights) - p2_minus, vec3(0.0)));
+  float lo = min(max(b, 0.0), s_top);
+  return ozone_half(m, lo, s_top, p2_minus, crossings) + ozone_half(m, 0.0, max(-b, 0.0), p2_minus, crossings);
+}
+
+// Each component's density length from a lit point to the top of the atmosphere
+// (line_depths in _view_gauss).
+vec3 line_depths(Medium m, float q, float b, int steps) {
+  return vec3(line_depth_gauss(q, b, m.H_R, m.R_p, m.R_a, steps), line_depth_gauss(q, b, m.H_M, m.R_p, m.R_a, steps),
+              line_depth_ozone(m, q, b));
 }
 
 /*
@@ -489,60 +575,29 @@ void shadow_interval(float b0, float q0, float b_sun0, float mu, float R_p, floa
 }
 
 /*
- * Density lengths (Rayleigh, Mie) from t = a to t = b on the view ray, by 4-point
- * Gauss-Legendre: the gaps between neighbouring view nodes are short (_integrator._gauss._view_gauss,
- * gap).
+ * Density lengths (Rayleigh, Mie, ozone) from t = a to t = b on the view ray, by 4-point
+ * Gauss-Legendre: the gaps between neighbouring view nodes are short (_view_gauss, gap).
  */
 const float GAP_X[4] = float[4](-0.8611363115940526, -0.33998104358485626, 0.33998104358485626, 0.8611363115940526);
 const float GAP_W[4] = float[4](0.34785484513745385, 0.6521451548625461, 0.6521451548625461, 0.34785484513745385);
 
-vec2 view_gap(float a, float b, float q0, float b0, float R_p, float H_R, float H_M) {
-  vec2 total = vec2(0.0);
+vec3 view_gap(Medium m, float a, float b, float q0, float b0) {
+  vec3 total = vec3(0.0);
   for (int k = 0; k < 4; ++k) {
     float t = 0.5 * (a + b) + 0.5 * (b - a) * GAP_X[k];
-    float h = sample_height(q0 + t * (2.0 * b0 + t), R_p);
-    total += GAP_W[k] * vec2(exp(-h / H_R), exp(-h / H_M));
+    total += GAP_W[k] * densities(m, sample_height(q0 + t * (2.0 * b0 + t), m.R_p));
   }
   return 0.5 * (b - a) * total;
 }
 
-vec3 integrate_ray_gauss(AtmosphereParameters atmosphere, vec3 origin, vec3 direction, vec3 sun,
-                         int view_steps, int sun_steps, out vec3 transmittance) {
-  view_steps = clamp(view_steps, 1, MAX_VIEW_STEPS);
-  sun_steps = clamp(sun_steps, 1, MAX_GAUSS_SUN_STEPS);
-  float R_p = atmosphere.planet_radius;
-  float R_a = atmosphere.atmosphere_radius;
-  float H_R = atmosphere.H_R;
-  float H_M = atmosphere.H_M;
-
-  // The view segment and x_0, as in integrate_ray.
-  bool hit_planet;
-  float t_near, L;
-  if (!view_segment(R_p, R_a, origin, direction, hit_planet, t_near, L)) {
-    transmittance = vec3(1.0);
-    return vec3(0.0);
-  }
-  vec3 x0 = origin + t_near * direction;
-  float b0 = dot3(x0, direction);
-  float q0 = norm2_minus_square(x0, R_p);
-  float mu = dot3(direction, sun);
-  float b_sun0 = dot3(x0, sun);
-
-  vec3 lambda2 = atmosphere.wavelengths * atmosphere.wavelengths;
-  vec3 K_R = atmosphere.K_R * (1.0 / (lambda2 * lambda2));
-  float K_M = atmosphere.K_M;
-  vec3 beta_R = FOUR_PI * K_R;
-  float beta_M = FOUR_PI * K_M;
-
-  for (int k = 0; k < MAX_GAUSS_SUN_STEPS; ++k) {
-    if (k >= sun_steps) break;
-    gauss_legendre_node(sun_steps, k, g_line_nodes[k], g_line_weights[k]);
-  }
-
+// The view sums by the gauss scheme (_view_gauss); the line nodes must hold sun_steps nodes.
+void view_gauss(Medium m, RayGeometry g, int view_steps, int sun_steps, out vec3 scattered_R, out vec3 scattered_M,
+                out vec3 segment_depths) {
+  float L = g.L, b0 = g.b0, q0 = g.q0;
   // The view nodes, shared between the lit pieces before and after the shadow in
   // proportion to their lengths (at least one each when both exist).
   float t_a, t_b;
-  shadow_interval(b0, q0, b_sun0, mu, R_p, L, t_a, t_b);
+  shadow_interval(b0, q0, g.b_sun0, g.mu, m.R_p, L, t_a, t_b);
   float lit_before = t_a, lit_after = L - t_b;
   float total_lit = lit_before + lit_after;
   int share = int(floor(float(view_steps) * (total_lit != 0.0 ? lit_before / total_lit : 0.0) + 0.5));
@@ -552,21 +607,18 @@ vec3 integrate_ray_gauss(AtmosphereParameters atmosphere, vec3 origin, vec3 dire
   // Across the shadowed stretch the view density lengths come from differences of line
   // depths, towards the camera for rays that end on the ground (so the line never dips
   // below it), away from it otherwise: depth(t) = sign (D(x_0) - D(x(t))).
-  float sign_line = hit_planet ? -1.0 : 1.0;
+  float sign_line = g.hit_planet ? -1.0 : 1.0;
   float q_a = q0 + t_a * (2.0 * b0 + t_a), q_b = q0 + t_b * (2.0 * b0 + t_b);
-  vec2 line_start = vec2(line_depth_gauss(q0, sign_line * b0, H_R, R_p, R_a, sun_steps),
-                         line_depth_gauss(q0, sign_line * b0, H_M, R_p, R_a, sun_steps));
-  vec2 line_a = vec2(line_depth_gauss(q_a, sign_line * (b0 + t_a), H_R, R_p, R_a, sun_steps),
-                     line_depth_gauss(q_a, sign_line * (b0 + t_a), H_M, R_p, R_a, sun_steps));
-  vec2 line_b = vec2(line_depth_gauss(q_b, sign_line * (b0 + t_b), H_R, R_p, R_a, sun_steps),
-                     line_depth_gauss(q_b, sign_line * (b0 + t_b), H_M, R_p, R_a, sun_steps));
+  vec3 line_start = line_depths(m, q0, sign_line * b0, sun_steps);
+  vec3 line_a = line_depths(m, q_a, sign_line * (b0 + t_a), sun_steps);
+  vec3 line_b = line_depths(m, q_b, sign_line * (b0 + t_b), sun_steps);
   // Density lengths are >= 0 (a difference of two line depths may round below).
-  vec2 depth_at_t_b = max(sign_line * (line_start - line_b), vec2(0.0));
-  vec2 shadow = max(sign_line * (line_a - line_b), vec2(0.0));
+  vec3 depth_at_t_b = max(sign_line * (line_start - line_b), vec3(0.0));
+  vec3 shadow = max(sign_line * (line_a - line_b), vec3(0.0));
 
-  vec3 scattered_R = vec3(0.0);
-  vec3 scattered_M = vec3(0.0);
-  vec2 depth = vec2(0.0);  // Rayleigh, Mie density lengths from x_0 to the current node
+  scattered_R = vec3(0.0);
+  scattered_M = vec3(0.0);
+  vec3 depth = vec3(0.0);  // density lengths from x_0 to the current node
   float t_prev = 0.0;
   for (int i = 0; i < MAX_VIEW_STEPS; ++i) {
     if (i >= view_steps) break;
@@ -582,35 +634,410 @@ vec3 integrate_ray_gauss(AtmosphereParameters atmosphere, vec3 origin, vec3 dire
     // The running sum over the gaps between nodes; the first node after the shadow starts
     // again from the line-depth value at t_b.
     bool crossing = i == n_before;
-    depth = (crossing ? depth_at_t_b : depth) + view_gap(crossing ? t_b : t_prev, t, q0, b0, R_p, H_R, H_M);
+    depth = (crossing ? depth_at_t_b : depth) + view_gap(m, crossing ? t_b : t_prev, t, q0, b0);
     t_prev = t;
     float q = q0 + t * (2.0 * b0 + t);
-    float h = sample_height(q, R_p);
-    float rho_R = exp(-h / H_R);
-    float rho_M = exp(-h / H_M);
-    float b_sun = b_sun0 + t * mu;
-    if (b_sun < 0.0 && b_sun * b_sun > q) continue;  // in the planet's shadow
-    float sun_R = line_depth_gauss(q, b_sun, H_R, R_p, R_a, sun_steps);
-    float sun_M = line_depth_gauss(q, b_sun, H_M, R_p, R_a, sun_steps);
-    vec3 attenuation = exp(-(beta_R * (depth.x + sun_R) + beta_M * (depth.y + sun_M)));
+    float h = sample_height(q, m.R_p);
+    float rho_R = exp(-h / m.H_R);
+    float rho_M = exp(-h / m.H_M);
+    float b_sun = g.b_sun0 + t * g.mu;
+    if (!sunlit(q, b_sun)) continue;  // in the planet's shadow
+    vec3 attenuation = exp(-optical_depth(m, depth + line_depths(m, q, b_sun, sun_steps)));
     scattered_R += (weight * rho_R) * attenuation;
     scattered_M += (weight * rho_M) * attenuation;
   }
   // The rest of the last piece, and the shadowed stretch if it runs to the end.
-  depth += view_gap(t_prev, n_before < view_steps ? L : t_a, q0, b0, R_p, H_R, H_M);
+  depth += view_gap(m, t_prev, n_before < view_steps ? L : t_a, q0, b0);
   if (n_before >= view_steps) depth += shadow;
-  return finish_ray(atmosphere, hit_planet, mu, K_R, scattered_R, scattered_M, beta_R * depth.x + beta_M * depth.y,
-                    transmittance);
+  segment_depths = depth;
 }
 
 /*
- * integrate_ray with the quadrature chosen by its index in atmos.QUADRATURES: 0 midpoint,
- * 1 gauss. Shaders pass the compile-time constant ATMOS_QUADRATURE, so that the compiler
- * drops the other scheme (a shader holding both runs the midpoint scheme at half speed on
- * llvmpipe).
+ * One ray end to end (_integrator._ray)
+ * =====================================
+ *
+ * The lit ground (_ground_sun). Where the view ray ends on the planet, at z = x(L) with
+ * |z| = R_p, the sun stands at zenith cosine z.s / R_p (0 at night, where z is in the
+ * shadow); its light reaches z through the sun ray's optical depth, by the quadrature's own
+ * sun depths (quadrature 0 midpoint, 1 gauss, whose line nodes hold sun_steps nodes).
+ * Returns the cosine and sets the sun transmittance T_sun(z).
+ */
+float ground_sun(Medium m, RayGeometry g, int quadrature, int sun_steps, out vec3 sun_transmittance) {
+  float q = g.q0 + g.L * (2.0 * g.b0 + g.L);
+  float b_sun = g.b_sun0 + g.L * g.mu;  // z.s
+  sun_transmittance = vec3(0.0);
+  if (!g.hit_planet || !sunlit(q, b_sun)) return 0.0;
+  vec3 depths = quadrature == 1 ? line_depths(m, q, b_sun, sun_steps) : sun_depths_midpoint(m, q, b_sun, sun_steps);
+  sun_transmittance = exp(-optical_depth(m, depths));
+  return clamp(b_sun / m.R_p, 0.0, 1.0);
+}
+
+/*
+ * The radiance from the in-scattering integrals and the whole segment's density lengths
+ * (_integrate, both quadratures): the integrals weighted by the scattering constants and the
+ * phases (g_R = 0, g_M = g). A ray that ends on the planet adds the surface's radiance,
+ * attenuated on its way to the camera, and hides whatever is behind (transmittance 0): its
+ * own I_e plus the sunlight a Lambertian ground of albedo a reflects,
+ * (a / pi) I_s cos(theta_s) T_sun(z).
+ */
+vec3 finish_ray(AtmosphereParameters atmosphere, Medium m, RayGeometry g, vec3 scattered_R, vec3 scattered_M,
+                vec3 segment_depths, float cos_sun, vec3 ground_sun_transmittance, out vec3 transmittance) {
+  // d.s may exceed 1 by an ulp: the phase function sees a cosine.
+  float mu_phase = clamp(g.mu, -1.0, 1.0);
+  vec3 in_scattered = atmosphere.sun_intensity *
+      (m.K_R * phase_function(mu_phase, 0.0) * scattered_R
+       + atmosphere.K_M * phase_function(mu_phase, atmosphere.g) * scattered_M);
+  vec3 view_transmittance = exp(-optical_depth(m, segment_depths));
+  vec3 reflected = atmosphere.surface_albedo / PI * cos_sun * ground_sun_transmittance;  // per unit I_s
+  vec3 surface = g.hit_planet ? (atmosphere.surface_color + atmosphere.sun_intensity * reflected) * view_transmittance
+                              : vec3(0.0);
+  transmittance = g.hit_planet ? vec3(0.0) : view_transmittance;
+  return in_scattered + surface;
+}
+
+/*
+ * integrate_ray
+ * -------------
+ *
+ * Single-scattering radiance and background transmittance along one ray
+ * (_integrator._ray.integrate_ray with tables=None), by the quadrature with index
+ * `quadrature` in atmos.QUADRATURES (0 midpoint, 1 gauss).
+ *
+ *   atmosphere      the parameters (schema keys as members)
+ *   origin          ray origin, outside the planet (in space or in the atmosphere)
+ *   direction       unit view direction
+ *   sun             unit direction towards the sun
+ *   view_steps      cells (midpoint) or nodes (gauss) on the view segment, 1 to MAX_VIEW_STEPS
+ *   sun_steps       cells or nodes on each sun ray, 1 to MAX_SUN_STEPS (midpoint) or
+ *                   MAX_GAUSS_SUN_STEPS (gauss); clamped (Python refuses others)
+ *   transmittance   (out) RGB transmittance of whatever lies behind the atmosphere along
+ *                   the ray: 1 for a miss, exp(-tau) through the atmosphere, 0 where the
+ *                   opaque planet is hit. Composite as radiance + transmittance * background.
+ *
+ * Returns the RGB radiance, in the units of sun_intensity.
+ */
+vec3 integrate_ray_by(int quadrature, AtmosphereParameters atmosphere, vec3 origin, vec3 direction, vec3 sun,
+                      int view_steps, int sun_steps, out vec3 transmittance) {
+  view_steps = clamp(view_steps, 1, MAX_VIEW_STEPS);
+  sun_steps = clamp(sun_steps, 1, quadrature == 1 ? MAX_GAUSS_SUN_STEPS : MAX_SUN_STEPS);
+  Medium m = medium_from(atmosphere);
+  // A miss: Python integrates an empty segment, whose sums all vanish: no light, and the
+  // background is seen unattenuated.
+  RayGeometry g;
+  if (!ray_setup(m.R_p, m.R_a, origin, direction, sun, g)) {
+    transmittance = vec3(1.0);
+    return vec3(0.0);
+  }
+  vec3 scattered_R, scattered_M, segment_depths;
+  if (quadrature == 1) {
+    set_line_nodes(sun_steps);
+    view_gauss(m, g, view_steps, sun_steps, scattered_R, scattered_M, segment_depths);
+  } else {
+    view_midpoint(m, g, view_steps, sun_steps, scattered_R, scattered_M, segment_depths);
+  }
+  vec3 ground_sun_transmittance;
+  float cos_sun = ground_sun(m, g, quadrature, sun_steps, ground_sun_transmittance);
+  return finish_ray(atmosphere, m, g, scattered_R, scattered_M, segment_depths, cos_sun, ground_sun_transmittance,
+                    transmittance);
+}
+
+// The midpoint scheme (the reference; Shadertoy's), and the gauss scheme.
+vec3 integrate_ray(AtmosphereParameters atmosphere, vec3 origin, vec3 direction, vec3 sun,
+                   int view_steps, int sun_steps, out vec3 transmittance) {
+  return integrate_ray_by(0, atmosphere, origin, direction, sun, view_steps, sun_steps, transmittance);
+}
+
+vec3 integrate_ray_gauss(AtmosphereParameters atmosphere, vec3 origin, vec3 direction, vec3 sun,
+                         int view_steps, int sun_steps, out vec3 transmittance) {
+  return integrate_ray_by(1, atmosphere, origin, direction, sun, view_steps, sun_steps, transmittance);
+}
+
+/*
+ * integrate_ray with the quadrature chosen by its index in atmos.QUADRATURES: shaders pass
+ * the compile-time constant ATMOS_QUADRATURE, so that the compiler drops the other scheme
+ * (a shader holding both runs the midpoint scheme at half speed on llvmpipe).
  */
 vec3 integrate_ray_with(int quadrature, AtmosphereParameters atmosphere, vec3 origin, vec3 direction, vec3 sun,
                         int view_steps, int sun_steps, out vec3 transmittance) {
-  if (quadrature == 1) return integrate_ray_gauss(atmosphere, origin, direction, sun, view_steps, sun_steps, transmittance);
-  return integrate_ray(atmosphere, origin, direction, sun, view_steps, sun_steps, transmittance);
+  return integrate_ray_by(quadrature, atmosphere, origin, direction, sun, view_steps, sun_steps, transmittance);
+}
+
+/*
+ * Transmittance to the top of the atmosphere, tabulated (_integrator._transmittance)
+ * ==================================================================================
+ *
+ * The first of the three tables behind scattering = "multiple". Along a ray that leaves the
+ * atmosphere without meeting the planet, the optical depth from radius r in the direction of
+ * zenith cosine mu is a function of (r, mu) alone, tabulated on Bruneton's (2017)
+ * parameterisation, which puts texels where it changes fastest (near the ground and the
+ * horizon): with H = sqrt(R_a^2 - R_p^2), rho = sqrt(r^2 - R_p^2) and d the distance to the
+ * top of the atmosphere,
+ *
+ *   x_r = rho / H,   x_mu = (d - d_min) / (d_max - d_min),   d_min = R_a - r, d_max = rho + H,
+ *
+ * both sampled at i / (n - 1). Texel (i, j) of a TRANSMITTANCE_WIDTH x TRANSMITTANCE_HEIGHT
+ * RGBA32F texture (i the radius, j the zenith cosine) holds the RGB optical depth, the line
+ * integrals of the gauss quadrature with TRANSMITTANCE_NODES nodes (transmittance_table).
+ * The ray a texel stands for (_texel_ray): (q, b) = (r^2 - R_p^2, r mu), mu from the law of
+ * cosines R_a^2 = r^2 + d^2 + 2 r d mu (straight up where d = 0).
+ */
+vec3 transmittance_texel(AtmosphereParameters atmosphere, ivec2 texel) {
+  Medium m = medium_from(atmosphere);
+  float x_r = float(texel.x) * (1.0 / float(TRANSMITTANCE_WIDTH - 1));
+  float x_mu = float(texel.y) * (1.0 / float(TRANSMITTANCE_HEIGHT - 1));
+  float H2 = (m.R_a - m.R_p) * (m.R_a + m.R_p);
+  float H = sqrt(H2);
+  float rho = H * x_r;
+  float r = sqrt(rho * rho + m.R_p * m.R_p);
+  float d_min = m.R_a - r, d_max = rho + H;
+  float d = d_min + x_mu * (d_max - d_min);
+  float mu = d > 0.0 ? (H2 - rho * rho - d * d) / (2.0 * r * d) : 1.0;
+  set_line_nodes(TRANSMITTANCE_NODES);
+  return optical_depth(m, line_depths(m, rho * rho, r * clamp(mu, -1.0, 1.0), TRANSMITTANCE_NODES));
+}
+
+/*
+ * Bilinear interpolation (_transmittance.bilinear) of table[i, j] (texel (i, j) of a
+ * size.x x size.y texture) sampled at (i / (size.x - 1), j / (size.y - 1)), at (x, y) clamped
+ * to [0, 1]. By texelFetch and arithmetic rather than the hardware's filtering, whose
+ * weights have 8 bits on many GPUs: the same rule and the same rounding as JAX.
+ */
+vec3 table_bilinear(sampler2D table, ivec2 size, float x, float y) {
+  float fx = clamp(x, 0.0, 1.0) * float(size.x - 1);
+  float fy = clamp(y, 0.0, 1.0) * float(size.y - 1);
+  int i = clamp(int(floor(fx)), 0, size.x - 2);
+  int j = clamp(int(floor(fy)), 0, size.y - 2);
+  float ax = fx - float(i), ay = fy - float(j);
+  vec3 top = texelFetch(table, ivec2(i, j), 0).rgb * (1.0 - ay) + texelFetch(table, ivec2(i, j + 1), 0).rgb * ay;
+  vec3 bottom = texelFetch(table, ivec2(i + 1, j), 0).rgb * (1.0 - ay) + texelFetch(table, ivec2(i + 1, j + 1), 0).rgb * ay;
+  return top * (1.0 - ax) + bottom * ax;
+}
+
+// Optical depth to the top of the atmosphere from a point (q = r^2 - R_p^2) along a ray with
+// b = x.u that does not meet the planet, from the table (optical_depth_lookup).
+vec3 optical_depth_lookup(sampler2D transmittance_table, Medium m, float q, float b) {
+  float H2 = (m.R_a - m.R_p) * (m.R_a + m.R_p);
+  float H = sqrt(H2);
+  float rho = sqrt(max(q, 0.0));
+  float r = sqrt(m.R_p * m.R_p + max(q, 0.0));
+  float d_near_unused, d;
+  ray_sphere(b, q - H2, d_near_unused, d);
+  float d_min = m.R_a - r, d_max = rho + H;
+  float span = d_max - d_min;
+  float x_mu = span > 0.0 ? (d - d_min) / span : 0.0;
+  return table_bilinear(transmittance_table, ivec2(TRANSMITTANCE_WIDTH, TRANSMITTANCE_HEIGHT), rho / H, x_mu);
+}
+
+/*
+ * Every order of scattering above the first (_integrator._multiple)
+ * ================================================================
+ *
+ * Hillaire (2020). At a point x at height h with the sun at zenith cosine mu_s, the light of
+ * orders >= 2 is approximated by two integrals over the sphere of directions omega, each
+ * along the ray from x to the ground or the top of the atmosphere, with the isotropic phase
+ * p_u = 1 / (4 pi):
+ *
+ *   L_2(x)  = oint p_u [ int_0^t1 T(x, y) sigma_s(y) p_u T_sun(y) dt
+ *                        + T(x, z) (a / pi) max(n_z.s, 0) T_sun(z) ] domega,
+ *   f_ms(x) = oint p_u int_0^t1 T(x, y) sigma_s(y) dt domega,
+ *
+ * the second-order light per unit sun irradiance (z the ground point where a ray ends on the
+ * planet) and the fraction of isotropic light at x scattered back to it once more. The
+ * orders sum as a geometric series, Psi_ms = L_2 / (1 - f_ms), tabulated on
+ * x_h = sqrt(h / (R_a - R_p)) x x_mu = (mu_s + 1) / 2 (texel (i, j) of a
+ * MULTIPLE_WIDTH x MULTIPLE_HEIGHT texture). Directions are a product rule: Gauss-Legendre in
+ * the zenith cosine split at the local horizon (MS_GROUND_DIRECTIONS below it,
+ * MS_SKY_DIRECTIONS above) x MS_AZIMUTHS equal azimuths over a half turn (the field is
+ * mirror-symmetric about the plane of the zenith and the sun). Along each direction
+ * MS_STEPS midpoint cells in u, t = t_1 u^2, crowd the samples near x, where the
+ * transmittance falls; the sun transmittance comes from the transmittance table.
+ *
+ * The sky's irradiance of the ground, E(mu_s) = int_{mu > 0} L_sky mu domega at h = 0
+ * (texel j of an IRRADIANCE_SIZE x 1 texture), integrates single scattering with the true
+ * phase functions plus sigma_s Psi_ms over the upper hemisphere.
+ */
+
+// Transmittance to the sun from a point (q, b_sun = x.s): the table's, 0 in the planet's
+// shadow (_sun_transmittance).
+vec3 table_sun_transmittance(sampler2D transmittance_table, Medium m, float q, float b_sun) {
+  return sunlit(q, b_sun) ? exp(-optical_depth_lookup(transmittance_table, m, q, b_sun)) : vec3(0.0);
+}
+
+/*
+ * The product rule's zenith cosines and solid-angle weights at a point (_direction_rule):
+ * direction k < MS_GROUND_DIRECTIONS lies below the horizon cosine
+ * mu_h = -sqrt(1 - (R_p / r)^2) = -sqrt(q) / r, the rest above it; each weight carries the
+ * azimuths' 2 x pi / MS_AZIMUTHS (both halves of the turn).
+ */
+void direction_node(float q, float r, int k, out float mu, out float weight) {
+  float mu_horizon = -sqrt(max(q, 0.0)) / r;
+  bool ground = k < MS_GROUND_DIRECTIONS;
+  float lo = ground ? -1.0 : mu_horizon, hi = ground ? mu_horizon : 1.0;
+  float node;
+  gauss_legendre_node(ground ? MS_GROUND_DIRECTIONS : MS_SKY_DIRECTIONS, ground ? k : k - MS_GROUND_DIRECTIONS,
+                      node, weight);
+  float half_width = 0.5 * (hi - lo);
+  mu = lo + half_width * (1.0 + node);
+  weight = half_width * weight * MS_AZIMUTH_WEIGHT;
+}
+
+/*
+ * The march along one direction (_march): from a point (q, r) with zenith cosine mu to the
+ * ground or the top of the atmosphere, t_end, in MS_STEPS midpoint cells of u, t = t_end u^2,
+ * dt = 2 t_end u / MS_STEPS. At each sample: the densities, sigma_t and sigma_s, x.s, and the
+ * transmittance from the point, exp(-(tau + sigma_t dt / 2)) with tau the running sum. The
+ * two integrands (Psi's and the irradiance's) differ, so the march is written out in each
+ * texel function; this one returns the geometry they share.
+ */
+float march_length(Medium m, float q, float r, float mu, out bool hit_ground) {
+  float b = r * mu;
+  float t_ground, t_far_unused, t_near_unused, t_top;
+  hit_ground = ray_sphere(b, q, t_ground, t_far_unused);
+  hit_ground = hit_ground && t_ground > 0.0;
+  ray_sphere(b, q - (m.R_a - m.R_p) * (m.R_a + m.R_p), t_near_unused, t_top);
+  return max(hit_ground ? t_ground : t_top, 0.0);
+}
+
+// Psi_ms at table texel (i, j): h = (R_a - R_p) x_h^2, mu_s = 2 x_mu - 1 (_multiple_texel).
+vec3 multiple_texel(AtmosphereParameters atmosphere, sampler2D transmittance_table, ivec2 texel) {
+  Medium m = medium_from(atmosphere);
+  float x_h = float(texel.x) * (1.0 / float(MULTIPLE_WIDTH - 1));
+  float h = (m.R_a - m.R_p) * (x_h * x_h);
+  float mu_s = -1.0 + float(texel.y) * (2.0 / float(MULTIPLE_HEIGHT - 1));
+  float r = m.R_p + h;
+  float q = h * (2.0 * m.R_p + h);
+  float sin_s = sqrt(max(1.0 - mu_s * mu_s, 0.0));
+  float b_sun0 = r * mu_s;
+  const float P_U = 0.07957747154594767;  // 1 / (4 pi)
+  vec3 second_sum = vec3(0.0), f_sum = vec3(0.0);
+  for (int k = 0; k < MS_GROUND_DIRECTIONS + MS_SKY_DIRECTIONS; ++k) {
+    float mu, weight;
+    direction_node(q, r, k, mu, weight);
+    float b = r * mu;
+    bool hit_ground;
+    float t_end = march_length(m, q, r, mu, hit_ground);
+    for (int a = 0; a < MS_AZIMUTHS; ++a) {
+      float phi = (float(a) + 0.5) * MS_AZIMUTH_STEP;
+      float cos_sun_direction = sin_s * sqrt(max(1.0 - mu * mu, 0.0)) * cos(phi) + mu_s * mu;  // omega.s
+      vec3 tau = vec3(0.0), second = vec3(0.0), f = vec3(0.0);
+      for (int s = 0; s < MS_STEPS; ++s) {
+        float u = (float(s) + 0.5) / float(MS_STEPS);
+        float t = t_end * u * u, dt = t_end * 2.0 * u / float(MS_STEPS);
+        float q_t = q + t * (2.0 * b + t);
+        vec3 rho = densities(m, sample_height(q_t, m.R_p));
+        vec3 sigma_t = optical_depth(m, rho);
+        vec3 sigma_s = scattering_coefficient(m, rho.x, rho.y);
+        float b_sun = b_sun0 + t * cos_sun_direction;
+        vec3 transmittance = exp(-(tau + 0.5 * dt * sigma_t));
+        tau += dt * sigma_t;
+        vec3 lit = transmittance * sigma_s;
+        second += lit * P_U * table_sun_transmittance(transmittance_table, m, q_t, b_sun) * dt;
+        f += lit * dt;
+      }
+      // The ground's reflection of the sun, for a direction that ends on it.
+      float b_sun_ground = b_sun0 + t_end * cos_sun_direction;
+      float cos_ground = clamp(b_sun_ground / m.R_p, 0.0, 1.0);
+      vec3 ground = atmosphere.surface_albedo / PI * cos_ground
+                    * table_sun_transmittance(transmittance_table, m, 0.0, b_sun_ground);
+      if (hit_ground) second += exp(-tau) * ground;
+      second_sum += weight * second;
+      f_sum += weight * f;
+    }
+  }
+  // f_ms < 1 (scattering never exceeds extinction); the floor keeps an opaque, non-absorbing
+  // atmosphere finite, where the series itself diverges.
+  return (P_U * second_sum) / max(1.0 - P_U * f_sum, vec3(1e-3));
+}
+
+// Psi_ms at height h [km] and sun zenith cosine mu_s, from the table (multiple_lookup).
+vec3 multiple_lookup(sampler2D multiple_table, Medium m, float h, float mu_s) {
+  return table_bilinear(multiple_table, ivec2(MULTIPLE_WIDTH, MULTIPLE_HEIGHT), sqrt(max(h / (m.R_a - m.R_p), 0.0)),
+                        0.5 * (mu_s + 1.0));
+}
+
+// The sky's irradiance of the ground with the sun at mu_s = 2 j / (IRRADIANCE_SIZE - 1) - 1
+// (_irradiance_texel): MS_SKY_DIRECTIONS Gauss-Legendre zenith cosines on (0, 1) x the azimuths.
+vec3 irradiance_texel(AtmosphereParameters atmosphere, sampler2D transmittance_table, sampler2D multiple_table,
+                      ivec2 texel) {
+  Medium m = medium_from(atmosphere);
+  float mu_s = -1.0 + float(texel.x) * (2.0 / float(IRRADIANCE_SIZE - 1));
+  float q = 0.0, r = m.R_p;
+  float sin_s = sqrt(max(1.0 - mu_s * mu_s, 0.0));
+  float b_sun0 = r * mu_s;
+  vec3 total = vec3(0.0);
+  for (int k = 0; k < MS_SKY_DIRECTIONS; ++k) {
+    float node, weight;
+    gauss_legendre_node(MS_SKY_DIRECTIONS, k, node, weight);
+    float mu = 0.5 * (1.0 + node);
+    weight = 0.5 * weight * MS_AZIMUTH_WEIGHT;
+    float b = r * mu;
+    bool hit_ground;
+    float t_end = march_length(m, q, r, mu, hit_ground);
+    for (int a = 0; a < MS_AZIMUTHS; ++a) {
+      float phi = (float(a) + 0.5) * MS_AZIMUTH_STEP;
+      float cos_sun_direction = sin_s * sqrt(max(1.0 - mu * mu, 0.0)) * cos(phi) + mu_s * mu;
+      float nu = clamp(cos_sun_direction, -1.0, 1.0);
+      float F_R = phase_function(nu, 0.0) / FOUR_PI, F_M = phase_function(nu, atmosphere.g) / FOUR_PI;
+      vec3 tau = vec3(0.0), radiance = vec3(0.0);
+      for (int s = 0; s < MS_STEPS; ++s) {
+        float u = (float(s) + 0.5) / float(MS_STEPS);
+        float t = t_end * u * u, dt = t_end * 2.0 * u / float(MS_STEPS);
+        float q_t = q + t * (2.0 * b + t);
+        float h_t = sample_height(q_t, m.R_p);
+        vec3 rho = densities(m, h_t);
+        vec3 sigma_t = optical_depth(m, rho);
+        vec3 sigma_s = scattering_coefficient(m, rho.x, rho.y);
+        float b_sun = b_sun0 + t * cos_sun_direction;
+        vec3 transmittance = exp(-(tau + 0.5 * dt * sigma_t));
+        tau += dt * sigma_t;
+        vec3 single = (m.beta_R * rho.x * F_R + m.beta_M * rho.y * F_M)
+                      * table_sun_transmittance(transmittance_table, m, q_t, b_sun);
+        vec3 multiple = sigma_s * multiple_lookup(multiple_table, m, h_t, b_sun / sqrt(m.R_p * m.R_p + q_t));
+        radiance += transmittance * (single + multiple) * dt;
+      }
+      total += weight * (radiance * mu);
+    }
+  }
+  return total;
+}
+
+/*
+ * The view ray's orders above the first (multiple_scattering_view): view_steps midpoint
+ * cells, each adding I_s T(o, y) sigma_s(y) Psi_ms(h_y, mu_s,y) Delta t, and a ray that ends
+ * on the ground adds the sky's light on it, T(o, z) (a / pi) I_s E(mu_s,z) (E interpolated
+ * linearly in (mu_s + 1) / 2, as jnp.interp). Whatever the quadrature, this march is the
+ * midpoint rule.
+ */
+vec3 multiple_scattering_view(AtmosphereParameters atmosphere, vec3 origin, vec3 direction, vec3 sun, int view_steps,
+                              sampler2D multiple_table, sampler2D irradiance_table) {
+  view_steps = clamp(view_steps, 1, MAX_VIEW_STEPS);
+  Medium m = medium_from(atmosphere);
+  RayGeometry g;
+  if (!ray_setup(m.R_p, m.R_a, origin, direction, sun, g)) return vec3(0.0);
+  float ds = g.L / float(view_steps);
+  vec3 tau = vec3(0.0), total = vec3(0.0);
+  for (int i = 0; i < MAX_VIEW_STEPS; ++i) {
+    if (i >= view_steps) break;
+    float t = (float(i) + 0.5) * ds;
+    float q = g.q0 + t * (2.0 * g.b0 + t);
+    float h = sample_height(q, m.R_p);
+    vec3 rho = densities(m, h);
+    vec3 sigma_t = optical_depth(m, rho);
+    vec3 sigma_s = scattering_coefficient(m, rho.x, rho.y);
+    float mu_s = (g.b_sun0 + t * g.mu) / sqrt(m.R_p * m.R_p + max(q, 0.0));
+    vec3 transmittance = exp(-(tau + 0.5 * ds * sigma_t));
+    tau += ds * sigma_t;
+    total += transmittance * sigma_s * multiple_lookup(multiple_table, m, h, mu_s) * ds;
+  }
+  if (g.hit_planet) {
+    float q_end = g.q0 + g.L * (2.0 * g.b0 + g.L);
+    float cos_sun = clamp((g.b_sun0 + g.L * g.mu) / sqrt(m.R_p * m.R_p + max(q_end, 0.0)), -1.0, 1.0);
+    float x = 0.5 * (cos_sun + 1.0) * float(IRRADIANCE_SIZE - 1);
+    int j = clamp(int(floor(x)), 0, IRRADIANCE_SIZE - 2);
+    float a = x - float(j);
+    vec3 sky = texelFetch(irradiance_table, ivec2(j, 0), 0).rgb * (1.0 - a)
+               + texelFetch(irradiance_table, ivec2(j + 1, 0), 0).rgb * a;
+    total += atmosphere.surface_albedo / PI * sky * exp(-tau);
+  }
+  return atmosphere.sun_intensity * total;
 }
