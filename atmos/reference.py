@@ -473,14 +473,13 @@ def _interp_S(S, grids, r, theta_s, theta, phi):
     xp = jnp.clip(phi / math.pi, 0.0, 1.0) * (n_p - 1)
     m = jnp.clip(jnp.floor(xp).astype(jnp.int32), 0, n_p - 2)
     fm = xp - m
-    out = 0.0
-    for di, wi in ((0, 1 - fi), (1, fi)):
-        for dj, wj in ((0, 1 - fj), (1, fj)):
-            for dk, wk in ((0, 1 - fk), (1, fk)):
-                for dm, wm in ((0, 1 - fm), (1, fm)):
-                    wgt = (wi * wj * wk * wm)[..., None, None]
-                    out = out + wgt * S[i + di, j + dj, k + dk, m + dm]
-    return out  # (..., 2, 3)
+    shape = i.shape
+    # One gather of the 2×2×2×2 block around each point (much faster on CPU than 16 gathers).
+    block = jax.vmap(lambda a, b, c, d: jax.lax.dynamic_slice(S, (a, b, c, d) + (jnp.int32(0),) * (S.ndim - 4), (2, 2, 2, 2) + S.shape[4:]))(
+        i.ravel(), j.ravel(), k.ravel(), m.ravel())
+    pair = lambda f: jnp.stack([1.0 - f.ravel(), f.ravel()], axis=-1)  # noqa: E731
+    out = jnp.einsum("na,nb,nc,nd,nabcdxy->nxy", pair(fi), pair(fj), pair(fk), pair(fm), block)
+    return out.reshape(shape + S.shape[4:])
 
 
 def _interp_1d(values, grid, x):
@@ -611,9 +610,9 @@ def radiance_by_order(atmosphere, origins, directions, sun_direction, *, orders:
     >>> import atmos, atmos.reference, numpy as np
     >>> atm = atmos.preset("earth_full")
     >>> L = atmos.reference.radiance_by_order(atm, [[0, 0, 6360.5]], [[0, 0.6, 0.8]], [0, 0, 1],
-    ...                                       orders=4, resolution="coarse")
-    >>> L.shape, bool(L[0, 2, 2] > 0)
-    ((1, 5, 3), True)
+    ...                                       orders=2, resolution="coarse")
+    >>> L.shape, bool(0 < L[0, 2, 2] < L[0, 1, 2])  # order 2 is fainter than single scattering
+    ((1, 3, 3), True)
     """
     if int(orders) != orders or orders < 1:
         raise ValueError(f"orders must be a whole number >= 1, got {orders!r}")

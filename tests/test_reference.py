@@ -125,3 +125,20 @@ def test_white_atmosphere_orders_decrease_geometrically():
     assert np.all(two_step[:, 1:] < 0.5)
     # The last two-step ratios agree to 30% (red, where air and ground alternate most, is slowest).
     np.testing.assert_allclose(two_step[:, -1], two_step[:, -2], rtol=0.3)
+
+
+#: A resolution about 1.5 times "coarse" in every direction, for the convergence check.
+MEDIUM = dict(radii=18, sun_angles=24, sky_nodes=12, ground_nodes=8, azimuths=18, s_zeniths=36, s_azimuths=19,
+              grid_panels=4, view_panels=12, sun_panels=8, table=(128, 512))
+
+
+def test_coarse_resolution_is_converged_to_a_fraction_of_a_percent():
+    """"coarse" and a 1.5× finer grid give the same total radiance of Earth-like views to 0.5% and
+    the same multiple-scattering part to 3%: fails if a grid or quadrature is under-resolved or the
+    interpolation is inconsistent between resolutions (the "fine" error is measured separately)."""
+    atm = atmos.preset("earth_full")
+    origins, directions = views()
+    coarse = reference.radiance_by_order(atm, origins, directions, NOON, orders=5, resolution="coarse")
+    medium = reference.radiance_by_order(atm, origins, directions, NOON, orders=5, resolution=MEDIUM)
+    np.testing.assert_allclose(medium.sum(axis=1), coarse.sum(axis=1), rtol=5e-3)
+    np.testing.assert_allclose(medium[:, 2:].sum(axis=1), coarse[:, 2:].sum(axis=1), rtol=3e-2)
