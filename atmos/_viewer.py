@@ -7,11 +7,14 @@
 ``/shader.frag``
     ``generate_shader("webgl")``: the ``#version 300 es`` shader with one ``u_<key>`` uniform
     per schema row.
+``/transmittance.frag``, ``/multiple.frag``, ``/irradiance.frag``
+    ``generate_table_shader(name, "webgl")``: the table passes of ``scattering="multiple"``,
+    which the page re-runs when a parameter changes (and only then).
 ``/schema.json``
     The controls' specification, one entry per :data:`atmos.PARAMETERS` row.
 ``/params.json``
     ``{"atmosphere": Atmosphere.to_dict(), ...}`` plus ``camera``, ``sun_direction``,
-    ``view_steps``, ``sun_steps`` and ``quadrature`` when the file is a scene.
+    ``view_steps``, ``sun_steps``, ``quadrature`` and ``scattering`` when the file is a scene.
 
 Anything else is 404 (there is no file system behind the paths: no listing, no traversal);
 only GET and HEAD are answered; nothing is written to disk. Every request needs one ``Host``
@@ -43,7 +46,7 @@ from importlib import resources
 from urllib.parse import urlsplit
 
 from ._errors import InputError
-from ._integrator import QUADRATURES
+from ._integrator import QUADRATURES, SCATTERINGS
 
 __all__ = ["HOST", "STATIC_FILES", "ViewerServer", "view_data", "schema_spec", "serve"]
 
@@ -114,20 +117,22 @@ def view_data(path: str | os.PathLike) -> dict:
         scene = Scene.from_dict(data)
         out = scene.to_dict()
         return {key: out[key] for key in ("atmosphere", "camera", "sun_direction", "view_steps", "sun_steps",
-                                          "quadrature")}
+                                          "quadrature", "scattering") if key in out}
     return {"atmosphere": load_atmosphere(path).to_dict()}
 
 
 def _documents(params: dict) -> dict[str, tuple[bytes, str]]:
-    from ._glsl import generate_shader
+    from ._glsl import TABLE_PASSES, generate_shader, generate_table_shader
 
     folder = resources.files("atmos").joinpath("viewer")
     docs = {f"/{name}": (folder.joinpath(name).read_bytes(), kind) for name, kind in STATIC_FILES.items()}
     docs["/"] = docs["/index.html"]
     docs["/shader.frag"] = (generate_shader("webgl").encode("utf-8"), "text/plain; charset=utf-8")
+    for name in TABLE_PASSES:
+        docs[f"/{name}.frag"] = (generate_table_shader(name, "webgl").encode("utf-8"), "text/plain; charset=utf-8")
     docs["/schema.json"] = (json.dumps(schema_spec(), ensure_ascii=False).encode("utf-8"), "application/json")
     # The quadrature names in the shader's ATMOS_QUADRATURE order (the viewer's select lists them).
-    params = {**params, "quadratures": list(QUADRATURES)}
+    params = {**params, "quadratures": list(QUADRATURES), "scatterings": list(SCATTERINGS)}
     docs["/params.json"] = (json.dumps(params, ensure_ascii=False).encode("utf-8"), "application/json")
     return docs
 

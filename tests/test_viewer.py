@@ -41,6 +41,12 @@ FIT_ATMOSPHERE = {
     "g": 0.7123456789012345,
     "H_M": 1.0000000000000002,
     "sun_intensity": [19.999999999999996, 20.25, 21.125],
+    # The absorption and ground rows (the file predates them): values that float32 would round.
+    "K_MA": 2.5000000000000001e-05,
+    "K_O": [6.5e-05, 0.00018810000000000001, 8.5e-06],
+    "ozone_height": 25.000000000000004,
+    "ozone_half_width": 15.0,
+    "surface_albedo": [0.1, 0.2, 0.30000000000000004],
 }
 
 
@@ -233,7 +239,8 @@ def _status(server, path: str, method: str = "GET") -> int:
 
 def test_server_serves_only_its_documents_on_loopback(server):
     """The server answers its fixed documents, 404 for traversal and unknown paths, and binds 127.0.0.1 only."""
-    for path in ("/", "/index.html", "/viewer.js", "/viewer.css", "/shader.frag", "/schema.json", "/params.json"):
+    for path in ("/", "/index.html", "/viewer.js", "/viewer.css", "/shader.frag", "/schema.json", "/params.json",
+                 "/transmittance.frag", "/multiple.frag", "/irradiance.frag"):
         assert _status(server, path) == 200, path
     assert _status(server, "/schema.json", "HEAD") == 200
     for path in ("/..", "/../pyproject.toml", "/viewer/../../pyproject.toml", "/%2e%2e/pyproject.toml",
@@ -403,3 +410,54 @@ def test_view_command_serves_and_stops_on_ctrl_c(fit_file):
             child.kill()
     assert child.returncode in (0, 130)
     assert "Traceback" not in err
+
+
+# -- scattering: single and multiple ---------------------------------------------------------------
+
+
+def test_scattering_control_switches_live_and_rebuilds_tables_only_on_parameter_changes(browser, server):
+    """The scattering select offers single and multiple; multiple builds the table passes once, a sun move reuses them,
+    a parameter change rebuilds them, and the pixels differ between the modes, with no GL or console errors."""
+    page = open_viewer(browser, server.url)
+    assert [o for o in page.eval_on_selector_all("#scattering option", "os => os.map(o => o.value)")] == list(atmos.SCATTERINGS)
+    page.evaluate("() => window.atmos.setView({sunAz: 30, sunEl: 20})")
+    single = canvas_pixels(page)
+    assert page.evaluate("() => window.atmos.tableBuilds()") == 0
+    page.select_option("#scattering", "multiple")
+    multiple = canvas_pixels(page)
+    assert page.evaluate("() => window.atmos.tableBuilds()") == 1
+    assert np.abs(multiple.astype(int) - single.astype(int)).max() > 5
+    page.evaluate("() => window.atmos.setView({sunAz: 40})")
+    canvas_pixels(page)
+    assert page.evaluate("() => window.atmos.tableBuilds()") == 1
+    page.fill('input[name="K_R"]', "0.0004")
+    canvas_pixels(page)
+    assert page.evaluate("() => window.atmos.tableBuilds()") == 2
+    print(f"table passes in Chromium: {page.evaluate('() => window.atmos.tableMs()'):.1f} ms")
+    assert page.evaluate("() => window.atmos.gl.getError()") == 0
+    assert page.errors == []
+    page.close()
+
+
+def test_multiple_scattering_readback_matches_jax_and_is_brighter(browser, server):
+    """renderFloat with scattering multiple of a 64×36 space view of earth matches atmos.render(scattering="multiple")
+    to p99 ≤ 1e-3 and is brighter than the single-scattering image."""
+    page = open_viewer(browser, server.url)
+    earth = atmos.preset("earth")
+    scene = atmos.example_scene("space", width=64, height=36, atmosphere=earth)
+    page.evaluate("p => window.atmos.setParams(p)", earth.to_dict())
+    args = {**scene.camera.to_dict(), "sun_direction": [float(v) for v in scene.sun_direction], "view_steps": 16,
+            "sun_steps": 8}
+    images = {}
+    for mode in atmos.SCATTERINGS:
+        values = page.evaluate("async a => Array.from(await window.atmos.renderFloat(a))", {**args, "scattering": mode})
+        images[mode] = np.asarray(values, dtype=np.float32).reshape(36, 64, 4)[..., :3]
+    expected = np.asarray(atmos.render(earth, scene.camera, scene.sun_direction, view_steps=16, sun_steps=8,
+                                       scattering="multiple"))
+    rel = relative_difference(images["multiple"], expected)
+    p99 = float(np.percentile(rel, 99))
+    print(f"viewer multiple vs JAX: p99 {p99:.2e}, max {rel.max():.2e}")
+    assert p99 <= 1e-3
+    assert images["multiple"].mean() > 1.05 * images["single"].mean()
+    assert page.errors == []
+    page.close()

@@ -1,6 +1,9 @@
 // atmos viewer: runs the generated WebGL2 shader (/shader.frag) on a full-screen triangle.
 // Pass 1 renders linear radiance and transmittance into RGBA32F textures (EXT_color_buffer_float);
 // pass 2 adds a star field and the sun disc times the transmittance, applies exposure and sRGB.
+// With scattering "multiple", three table passes (/transmittance.frag, /multiple.frag,
+// /irradiance.frag) render Hillaire's tables into small RGBA32F textures first; they are
+// re-run only when an atmosphere parameter changes, not when the view or the sun moves.
 // Controls are generated from /schema.json: a scalar's number input is named "<key>", an RGB
 // row has three number inputs named "<key>[0]", "<key>[1]", "<key>[2]".
 "use strict";
@@ -125,23 +128,27 @@ void main() {
   }
 
   async function main() {
-    const [schema, data, shaderSource] = await Promise.all([
+    const TABLES = ["transmittance", "multiple", "irradiance"];  // atmos._glsl.TABLE_PASSES, in order
+    const [schema, data, shaderSource, ...tableSources] = await Promise.all([
       fetchOk("schema.json", "json"), fetchOk("params.json", "json"), fetchOk("shader.frag", "text"),
+      ...TABLES.map((name) => fetchOk(`${name}.frag`, "text")),
     ]);
     const canvas = $("view");
     const gl = canvas.getContext("webgl2", { antialias: false, depth: false, preserveDrawingBuffer: true });
     if (!gl) throw new Error("WebGL2 is not available");
     if (!gl.getExtension("EXT_color_buffer_float")) throw new Error("EXT_color_buffer_float is not available");
-    // One program per quadrature (ATMOS_QUADRATURE is a compile-time choice), linked on first use.
+    // One program per quadrature and scattering mode (ATMOS_QUADRATURE and ATMOS_SCATTERING are
+    // compile-time choices), linked on first use.
     const atmospherePrograms = new Map();
-    function atmosphereProgramFor(quadrature) {
-      if (!atmospherePrograms.has(quadrature)) {
+    function atmosphereProgramFor(quadrature, scattering) {
+      const key = `${quadrature}/${scattering}`;
+      if (!atmospherePrograms.has(key)) {
         const newline = shaderSource.indexOf("\n");
         const source = shaderSource.slice(0, newline + 1) + `#define ATMOS_QUADRATURE ${quadrature}\n` +
-          shaderSource.slice(newline + 1);
-        atmospherePrograms.set(quadrature, link(gl, source, "atmosphere"));
+          `#define ATMOS_SCATTERING ${scattering}\n` + shaderSource.slice(newline + 1);
+        atmospherePrograms.set(key, link(gl, source, "atmosphere"));
       }
-      return atmospherePrograms.get(quadrature);
+      return atmospherePrograms.get(key);
     }
     const displayProgram = link(gl, DISPLAY, "display");
     const vao = gl.createVertexArray();
@@ -149,6 +156,7 @@ void main() {
     // ---- state -------------------------------------------------------------------------
     const byKey = new Map(schema.map((p) => [p.key, p]));
     const quadratures = data.quadratures ?? ["midpoint"];  // ATMOS_QUADRATURE order
+    const scatterings = data.scatterings ?? ["single", "multiple"];  // ATMOS_SCATTERING order
     const params = {};
     for (const p of schema) {
       const v = data.atmosphere[p.key] ?? p.default;
@@ -158,6 +166,7 @@ void main() {
     const state = {
       mode: "space", exposure: 1, viewSteps: data.view_steps ?? 16, sunSteps: data.sun_steps ?? 8,
       quadrature: Math.max(0, quadratures.indexOf(data.quadrature ?? quadratures[0])),
+      scattering: Math.max(0, scatterings.indexOf(data.scattering ?? scatterings[0])),
       space: { az: 0, el: 0, dist: 21896 * radius("planet_radius") / 6360, fov: 45 },
       ground: { yaw: Math.PI / 2, pitch: 0.15, alt: 0.5, fov: 70 },
       sunAz: 0, sunEl: 0,
@@ -224,15 +233,89 @@ void main() {
       gl.uniform3f(program.loc("u_sun_direction"), ...unit(Array.from(new Float32Array(sun))));
     }
 
-    // Pass 1: the generated shader into a target's two RGBA32F attachments.
-    function drawAtmosphere(target, cam, sun, viewSteps, sunSteps, quadrature = state.quadrature) {
-      const basis = cameraBasis(cam);
-      const atmosphereProgram = atmosphereProgramFor(quadrature);
-      gl.useProgram(atmosphereProgram);
+    function setAtmosphere(program) {
       for (const p of schema) {
-        const loc = atmosphereProgram.loc(`u_${p.key}`);
+        const loc = program.loc(`u_${p.key}`);
         const v = params[p.key];
         if (p.size === 1) gl.uniform1f(loc, v); else gl.uniform3f(loc, v[0], v[1], v[2]);
+      }
+    }
+
+    // ---- the tables of scattering "multiple" ----------------------------------------------
+    // Sizes as generated into the shader (atmos._glsl.table_shape): texel (i, j) is table[i, j].
+    function defined(name) {
+      const m = shaderSource.match(new RegExp(`^#define ${name} (\\d+)$`, "m"));
+      if (!m) throw new Error(`shader.frag lacks #define ${name}`);
+      return Number(m[1]);
+    }
+    const tableShapes = {
+      transmittance: [defined("TRANSMITTANCE_WIDTH"), defined("TRANSMITTANCE_HEIGHT")],
+      multiple: [defined("MULTIPLE_WIDTH"), defined("MULTIPLE_HEIGHT")],
+      irradiance: [defined("IRRADIANCE_SIZE"), 1],
+    };
+    let tables = null;  // {name: {texture, fb}}, made and linked on first use
+    let tablesStale = true;  // an atmosphere parameter changed since the last build
+    let tableBuilds = 0;
+    let lastTableMs = 0;
+    function buildTables() {
+      if (!tables) {
+        tables = {};
+        TABLES.forEach((name, k) => {
+          const [w, h] = tableShapes[name];
+          const texture = gl.createTexture();
+          gl.bindTexture(gl.TEXTURE_2D, texture);
+          gl.texStorage2D(gl.TEXTURE_2D, 1, gl.RGBA32F, w, h);
+          gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
+          gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
+          const fb = gl.createFramebuffer();
+          gl.bindFramebuffer(gl.FRAMEBUFFER, fb);
+          gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, texture, 0);
+          if (gl.checkFramebufferStatus(gl.FRAMEBUFFER) !== gl.FRAMEBUFFER_COMPLETE) {
+            throw new Error(`RGBA32F ${name} table framebuffer is incomplete`);
+          }
+          tables[name] = { texture, fb, w, h, program: link(gl, tableSources[k], `${name} table`) };
+        });
+        gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+      }
+      const t0 = performance.now();
+      TABLES.forEach((name, k) => {
+        const t = tables[name];
+        gl.useProgram(t.program);
+        setAtmosphere(t.program);
+        // Earlier tables are read through texture units 2, 3 (0 and 1 are the display's).
+        TABLES.slice(0, k).forEach((earlier, unit) => {
+          gl.activeTexture(gl.TEXTURE2 + unit);
+          gl.bindTexture(gl.TEXTURE_2D, tables[earlier].texture);
+          gl.uniform1i(t.program.loc(`u_${earlier}_table`), 2 + unit);
+        });
+        gl.bindFramebuffer(gl.FRAMEBUFFER, t.fb);
+        gl.drawBuffers([gl.COLOR_ATTACHMENT0]);
+        gl.viewport(0, 0, t.w, t.h);
+        gl.bindVertexArray(vao);
+        gl.drawArrays(gl.TRIANGLES, 0, 3);
+      });
+      // Wait for the passes (a one-texel read) so that the timing is honest; they run rarely.
+      gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.FLOAT, new Float32Array(4));
+      gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+      lastTableMs = performance.now() - t0;
+      tablesStale = false;
+      tableBuilds += 1;
+    }
+
+    // Pass 1: the generated shader into a target's two RGBA32F attachments.
+    function drawAtmosphere(target, cam, sun, viewSteps, sunSteps, quadrature = state.quadrature,
+                            scattering = state.scattering) {
+      const basis = cameraBasis(cam);
+      if (scattering === 1 && tablesStale) buildTables();
+      const atmosphereProgram = atmosphereProgramFor(quadrature, scattering);
+      gl.useProgram(atmosphereProgram);
+      setAtmosphere(atmosphereProgram);
+      if (scattering === 1) {
+        [["multiple", 2], ["irradiance", 3]].forEach(([name, unit]) => {
+          gl.activeTexture(gl.TEXTURE0 + unit);
+          gl.bindTexture(gl.TEXTURE_2D, tables[name].texture);
+          gl.uniform1i(atmosphereProgram.loc(`u_${name}_table`), unit);
+        });
       }
       setCamera(atmosphereProgram, basis, target.width, target.height, sun);
       gl.uniform1i(atmosphereProgram.loc("u_view_steps"), viewSteps);
@@ -315,6 +398,7 @@ void main() {
       if (problem) { c.number.classList.add("invalid"); status(`${p.key}: ${problem}`); return; }
       c.number.classList.remove("invalid");
       if (p.size === 1) params[p.key] = x; else params[p.key][i] = x;
+      tablesStale = true;
       if (source === "slider") c.number.value = String(x); else if (c.slider) c.slider.value = String(x);
       status(crossCheck() || "");
       invalidate();
@@ -367,6 +451,10 @@ void main() {
     for (const name of quadratures) quadrature.append(new Option(name, name));
     quadrature.value = quadratures[state.quadrature];
     quadrature.addEventListener("change", () => { state.quadrature = quadratures.indexOf(quadrature.value); invalidate(); });
+    const scattering = $("scattering");
+    for (const name of scatterings) scattering.append(new Option(name, name));
+    scattering.value = scatterings[state.scattering];
+    scattering.addEventListener("change", () => { state.scattering = scatterings.indexOf(scattering.value); invalidate(); });
     mode.value = state.mode;
     sunAz.value = String(state.sunAz);
     sunEl.value = String(state.sunEl);
@@ -442,6 +530,7 @@ void main() {
         params[key] = p.size === 1 ? value : (Array.isArray(value) ? value.slice() : [value, value, value]);
         showValue(key);
       }
+      tablesStale = true;
       status(crossCheck() || "");
       invalidate();
     }
@@ -451,7 +540,8 @@ void main() {
       try {
         drawAtmosphere(target, { position: o.position, look_at: o.look_at, up: o.up ?? [0, 0, 1], fov_deg: o.fov_deg ?? 45 },
           o.sun_direction, o.view_steps ?? 16, o.sun_steps ?? 8,
-          Math.max(0, quadratures.indexOf(o.quadrature ?? quadratures[0])));
+          Math.max(0, quadratures.indexOf(o.quadrature ?? quadratures[0])),
+          Math.max(0, scatterings.indexOf(o.scattering ?? scatterings[0])));
         const raw = new Float32Array(width * height * 4);
         gl.readBuffer(gl.COLOR_ATTACHMENT0);
         gl.readPixels(0, 0, width, height, gl.RGBA, gl.FLOAT, raw);
@@ -476,7 +566,8 @@ void main() {
         gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, pixel);
       }
       return { fps: frames * 1000 / (performance.now() - t0), width: canvas.width, height: canvas.height,
-        view_steps: state.viewSteps, sun_steps: state.sunSteps, quadrature: quadratures[state.quadrature] };
+        view_steps: state.viewSteps, sun_steps: state.sunSteps, quadrature: quadratures[state.quadrature],
+        scattering: scatterings[state.scattering], table_ms: lastTableMs };
     }
     function save() {
       const blob = new Blob([JSON.stringify(getParams(), null, 2) + "\n"], { type: "application/json" });
@@ -492,7 +583,8 @@ void main() {
     $("save").addEventListener("click", save);
 
     Object.assign(window.atmos, { getParams, setParams, renderFloat, benchmark, save, schema, gl,
-      draw: drawFrame, frameCount: () => frameCount, setView(v) { Object.assign(state, v); invalidate(); } });
+      draw: drawFrame, frameCount: () => frameCount, setView(v) { Object.assign(state, v); invalidate(); },
+      tableBuilds: () => tableBuilds, tableMs: () => lastTableMs });
     requestAnimationFrame(loop);
   }
 
