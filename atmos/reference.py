@@ -68,8 +68,13 @@ in :math:`\varsigma` follow the exponential densities on vertical and grazing ra
 Optical depths to each node are cumulative panel sums plus the integral of the panel's
 interpolating polynomial up to the node.
 
-Accuracy and cost: see :data:`RESOLUTIONS`; the error is estimated by comparing a resolution
-with a finer one (``benchmarks`` or the tests' convergence check), not claimed.
+Accuracy and cost (measured, 24 rays a scene, 8 orders; no finer-than-"fine" run yet, so
+"fine"'s own error is bounded only by these): ``"fine"`` takes 2.5–5 minutes per atmosphere
+and sun direction on 2 busy cores, ``"coarse"`` 3–20 s. |fine − coarse| / total, median / p95:
+space view of Earth 7e-4 / 4.5e-3, ground at noon 1.3e-3 / 3e-3, hazy (K_M × 10) 3.9e-3 /
+9e-3, Mars-like thin 1.7e-3 / 1.6e-2. **Twilight (sun below the horizon) is not converged**:
+0.42 / 1.7 — the field varies by orders of magnitude across the terminator and is
+interpolated linearly in θ_s; do not use this module for twilight until that is fixed.
 
 References
 ----------
