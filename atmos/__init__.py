@@ -19,7 +19,7 @@ from ._camera import Camera, camera_rays  # noqa: E402
 from ._errors import ImageFileError, InputError, ParameterError, SceneError  # noqa: E402
 from ._glsl import generate_shader  # noqa: E402
 from ._image import read_image, write_image  # noqa: E402
-from ._integrator import QUADRATURES, phase_function  # noqa: E402
+from ._integrator import QUADRATURES, SCATTERINGS, phase_function  # noqa: E402
 from ._render import render, render_rays  # noqa: E402
 from ._scene import Scene, example_scene, load_scene  # noqa: E402
 from ._schema import PARAMETER_KEYS, PARAMETERS, PRESETS, Parameter, json_schema, markdown_table, parameter  # noqa: E402
@@ -48,6 +48,7 @@ __all__ = [
     "parameter",
     "phase_function",
     "QUADRATURES",
+    "SCATTERINGS",
     "preset",
     "read_image",
     "render",

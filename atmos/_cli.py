@@ -89,6 +89,8 @@ def _cmd_render(args) -> int:
         changes["sun_steps"] = args.sun_steps
     if args.quadrature is not None:
         changes["quadrature"] = args.quadrature
+    if args.scattering is not None:
+        changes["scattering"] = args.scattering
     scene = scene.replace(**changes) if changes else scene
     if args.backend == "glsl":
         from ._gl import render_scene_glsl
@@ -100,7 +102,7 @@ def _cmd_render(args) -> int:
         radiance, seconds = _render_scene(scene, "render")
     write_image(output, radiance, scene=scene, exposure=args.exposure, field="--output")
     cam = scene.camera
-    print(f"wrote {output} ({cam.width}×{cam.height}, {scene.view_steps}×{scene.sun_steps} steps, {scene.quadrature} quadrature, {seconds:.2f} s)")
+    print(f"wrote {output} ({cam.width}×{cam.height}, {scene.view_steps}×{scene.sun_steps} steps, {scene.quadrature} quadrature, {scene.scattering} scattering, {seconds:.2f} s)")
     return 0
 
 
@@ -160,7 +162,7 @@ def _cmd_demo(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
-    from ._integrator import QUADRATURES
+    from ._integrator import QUADRATURES, SCATTERINGS
 
     parser = _Parser(prog="atmos", description="Differentiable rendering of planetary atmospheres (O'Neil / Nishita single scattering).")
     parser.add_argument("--version", action="version", version=f"atmos {__version__}")
@@ -175,6 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--view-steps", type=int, help="samples on each view ray (default: the scene's, 16)")
     render.add_argument("--sun-steps", type=int, help="samples on each sun ray (default: the scene's, 8)")
     render.add_argument("--quadrature", help=f"{' or '.join(QUADRATURES)} (default: the scene's, midpoint)")
+    render.add_argument("--scattering", help=f"{' or '.join(SCATTERINGS)} (default: the scene's, single)")
     render.add_argument("--exposure", type=positive_float, default=1.0, help="radiance multiplier before sRGB encoding (default 1)")
     render.add_argument("--backend", choices=("jax", "glsl"), default="jax",
                         help="jax (default), or glsl: the generated shader, headless through moderngl/EGL")

@@ -21,7 +21,7 @@ from ._resources import check_memory
 from ._schema import PARAMETER_KEYS, is_real_array
 
 __all__ = ["render_rays", "render", "check_steps", "check_quadrature", "check_scattering", "physics_of",
-           "atmosphere_tables", "tables_for", "check_sun_direction", "scaled_sun_direction",
+           "atmosphere_tables", "tables_for", "tables_from_params", "check_sun_direction", "scaled_sun_direction",
            "check_rays", "check_outside_planet", "DEFAULT_TILE_SIZE", "MAX_STEPS", "MAX_GAUSS_STEPS"]
 
 #: Rays per compiled tile in :func:`render`; bounds the working set (about
@@ -131,12 +131,17 @@ def physics_of(atmosphere: Atmosphere, free=()) -> Physics:
     return Physics(absorbing=needed("K_MA", "K_O"), lit_ground=needed("surface_albedo"))
 
 
+def tables_from_params(params, physics: Physics = FULL_PHYSICS) -> ScatteringTables:
+    """The multiple-scattering tables (:mod:`atmos._integrator._multiple`) of an atmosphere
+    given as a dict of arrays (differentiable)."""
+    return scattering_tables(params, Medium.from_params(params, physics.absorbing))
+
+
 @functools.partial(jax.jit, static_argnames=("physics",))
 def atmosphere_tables(atmosphere: Atmosphere, physics: Physics = FULL_PHYSICS) -> ScatteringTables:
-    """The atmosphere's multiple-scattering tables (:mod:`atmos._integrator._multiple`), in the
-    working precision; built once per render and once per fit step."""
-    params = _params(atmosphere, float_dtype())
-    return scattering_tables(params, Medium.from_params(params, physics.absorbing))
+    """The atmosphere's multiple-scattering tables in the working precision; built once per
+    render and once per fit step."""
+    return tables_from_params(_params(atmosphere, float_dtype()), physics)
 
 
 def tables_for(atmosphere: Atmosphere, scattering: str, physics: Physics):

@@ -5,9 +5,11 @@ A scene file looks like::
     {"atmosphere": "earth" | {"K_R": ..., ...} | {"preset": "earth", "g": 0.8},
      "camera": {"position": [...], "look_at": [...], "up": [...], "fov_deg": 45,
                 "width": 640, "height": 480},
-     "sun_direction": [1, 0.3, 0.5], "view_steps": 16, "sun_steps": 8, "quadrature": "midpoint"}
+     "sun_direction": [1, 0.3, 0.5], "view_steps": 16, "sun_steps": 8, "quadrature": "midpoint",
+     "scattering": "single"}
 
-``view_steps``, ``sun_steps`` and ``quadrature`` are optional (16, 8 and ``"midpoint"``). Unknown keys are errors. An EXR
+``view_steps``, ``sun_steps``, ``quadrature`` and ``scattering`` are optional (16, 8, ``"midpoint"`` and
+``"single"``). Unknown keys are errors. An EXR
 written by ``atmos render`` carries its scene in its header and can stand in for the file.
 """
 
@@ -24,14 +26,14 @@ from ._atmosphere import Atmosphere
 from ._camera import Camera
 from ._errors import SceneError
 from ._files import dumps_json, read_json, write_text_atomic
-from ._render import check_outside_planet, check_quadrature, check_steps, check_sun_direction, render
+from ._render import check_outside_planet, check_quadrature, check_scattering, check_steps, check_sun_direction, render
 
 __all__ = ["Scene", "load_scene", "SCENE_FORMAT_VERSION"]
 
 SCENE_FORMAT_VERSION = 1
-_SCENE_KEYS = ("atmosphere", "camera", "sun_direction", "view_steps", "sun_steps", "quadrature", "version",
-               "atmos_version")
-_REQUIRED_AND_RENDER_KEYS = 6  # _SCENE_KEYS[:6] are what a user writes
+_SCENE_KEYS = ("atmosphere", "camera", "sun_direction", "view_steps", "sun_steps", "quadrature", "scattering",
+               "version", "atmos_version")
+_REQUIRED_AND_RENDER_KEYS = 7  # _SCENE_KEYS[:7] are what a user writes
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,10 +57,12 @@ class Scene:
     view_steps: int = 16
     sun_steps: int = 8
     quadrature: str = "midpoint"
+    scattering: str = "single"
 
     def __post_init__(self):
         object.__setattr__(self, "sun_direction", check_sun_direction(self.sun_direction))
         check_quadrature(self.quadrature)
+        check_scattering(self.scattering)
         view_steps, sun_steps = check_steps(self.view_steps, self.sun_steps, self.quadrature)
         object.__setattr__(self, "view_steps", view_steps)  # plain ints (NumPy ones are not JSON)
         object.__setattr__(self, "sun_steps", sun_steps)
@@ -66,7 +70,8 @@ class Scene:
 
     def render(self, **kwargs):
         """:func:`atmos.render` of this scene (keyword arguments are passed on)."""
-        kwargs = {"view_steps": self.view_steps, "sun_steps": self.sun_steps, "quadrature": self.quadrature, **kwargs}
+        kwargs = {"view_steps": self.view_steps, "sun_steps": self.sun_steps, "quadrature": self.quadrature,
+                  "scattering": self.scattering, **kwargs}
         return render(self.atmosphere, self.camera, self.sun_direction, **kwargs)
 
     def replace(self, **changes) -> Scene:
@@ -84,6 +89,7 @@ class Scene:
             "view_steps": self.view_steps,
             "sun_steps": self.sun_steps,
             "quadrature": self.quadrature,
+            "scattering": self.scattering,
             "version": SCENE_FORMAT_VERSION,
             "atmos_version": __version__,
         }
@@ -116,6 +122,7 @@ class Scene:
             view_steps=data.get("view_steps", 16),
             sun_steps=data.get("sun_steps", 8),
             quadrature=data.get("quadrature", "midpoint"),
+            scattering=data.get("scattering", "single"),
         )
 
 

@@ -8,21 +8,31 @@ beyond this repository.
 from ._cli import positive_float
 from ._files import atomic_path, check_output_folder, check_output_path, dumps_json, finite_or_none, write_text_atomic
 from ._image import encode_srgb, read_image_header
-from ._integrator import integrate_ray
+from ._integrator import FULL_PHYSICS, Physics, integrate_ray
 from ._render import (
     DEFAULT_TILE_SIZE,
+    atmosphere_tables,
     check_outside_planet,
     check_quadrature,
+    check_scattering,
     check_steps,
     check_sun_direction,
     float_dtype,
+    physics_of,
     ray_bucket,
     rays_meet_sphere,
+    tables_from_params,
 )
 from ._resources import check_memory
 
 __all__ = [
     "DEFAULT_TILE_SIZE",
+    "FULL_PHYSICS",
+    "Physics",
+    "atmosphere_tables",
+    "check_scattering",
+    "physics_of",
+    "tables_from_params",
     "atomic_path",
     "check_memory",
     "check_output_folder",

@@ -55,6 +55,7 @@ def add_fit_command(commands) -> None:
     p.add_argument("--view-steps", type=int, help="model quadrature on view rays (default: the scene's)")
     p.add_argument("--sun-steps", type=int, help="model quadrature on sun rays (default: the scene's)")
     p.add_argument("--quadrature", help=f"model quadrature: {' or '.join(atmos.QUADRATURES)} (default: the scene's)")
+    p.add_argument("--scattering", help=f"model scattering: {' or '.join(atmos.SCATTERINGS)} (default: the scene's)")
     p.add_argument("--max-steps", type=_step_budget, default=100, help=f"Levenberg–Marquardt iteration limit, 1 to {MAX_FIT_STEPS} (default 100)")
     p.add_argument("--exposure", type=positive_float, default=1.0, help="display exposure for the report and for PNG targets (default 1)")
     p.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
@@ -119,6 +120,7 @@ def cmd_fit(args) -> int:
     view_steps = args.view_steps if args.view_steps is not None else scene.view_steps
     sun_steps = args.sun_steps if args.sun_steps is not None else scene.sun_steps
     quadrature = args.quadrature if args.quadrature is not None else scene.quadrature
+    scattering = args.scattering if args.scattering is not None else scene.scattering
     free = fitting.FreeParameters(args.free)
 
     def progress(step):
@@ -127,14 +129,14 @@ def cmd_fit(args) -> int:
 
     result = fitting.fit(
         target, scene.camera, scene.sun_direction, scene.atmosphere, free=free, view_steps=view_steps,
-        sun_steps=sun_steps, quadrature=quadrature, mask=keep, max_steps=args.max_steps, progress=progress,
+        sun_steps=sun_steps, quadrature=quadrature, scattering=scattering, mask=keep, max_steps=args.max_steps, progress=progress,
     )
     result.to_json(output, field="--output")
     print(result.table())
     if args.report is not None:
         from fitting._report import write_report
 
-        fit_scene = scene.replace(view_steps=view_steps, sun_steps=sun_steps, quadrature=quadrature)
+        fit_scene = scene.replace(view_steps=view_steps, sun_steps=sun_steps, quadrature=quadrature, scattering=scattering)
         summary = write_report(args.report, result, fit_scene, target, exposure=args.exposure, mask=keep)
         de = summary["delta_e_2000"]
         print(f"report: {Path(args.report) / 'report.png'} (ΔE2000 mean {de['mean']:.3g}, p95 {de['p95']:.3g})")

@@ -33,13 +33,18 @@ from atmos.internal import (
     check_memory,
     check_outside_planet,
     check_quadrature,
+    check_scattering,
     check_steps,
     check_sun_direction,
     dumps_json,
     finite_or_none,
     float_dtype,
+    FULL_PHYSICS,
+    Physics,
     integrate_ray,
+    physics_of,
     ray_bucket,
+    tables_from_params,
     rays_meet_sphere,
     write_text_atomic,
 )
@@ -73,14 +78,20 @@ class FitProblem(eqx.Module):
     view_steps: int = eqx.field(static=True)
     sun_steps: int = eqx.field(static=True)
     quadrature: str = eqx.field(static=True, default="midpoint")
+    scattering: str = eqx.field(static=True, default="single")
+    physics: Physics = eqx.field(static=True, default=FULL_PHYSICS)
 
 
 def _radiance(problem: FitProblem, u):
     atmosphere, exposure = problem.free.from_unconstrained(u, problem.base)
     params = {k: jnp.asarray(getattr(atmosphere, k), dtype=u.dtype) for k in atmos.PARAMETER_KEYS}
+    # The multiple-scattering tables depend on the parameters: built once per evaluation
+    # (and differentiated with them), shared by every ray.
+    tables = tables_from_params(params, problem.physics) if problem.scattering == "multiple" else None
 
     def one(o, d):
-        return integrate_ray(params, o, d, problem.sun, problem.view_steps, problem.sun_steps, problem.quadrature)[0]
+        return integrate_ray(params, o, d, problem.sun, problem.view_steps, problem.sun_steps, problem.quadrature,
+                             problem.physics, tables)[0]
 
     # In tiles (the ray count is a power of two), so that the Jacobian's intermediates stay
     # bounded: tile × steps × free parameters, not rays × steps × free parameters.
@@ -269,6 +280,7 @@ def fit(
     view_steps: int = 16,
     sun_steps: int = 8,
     quadrature: str = "midpoint",
+    scattering: str = "single",
     mask=None,
     weights=None,
     exposure: float = 1.0,
@@ -296,6 +308,10 @@ def fit(
     view_steps, sun_steps, quadrature
         Quadrature of the model renders (as for :func:`atmos.render`; ``"gauss"`` models
         real or finely rendered images far better at the same step counts).
+    scattering
+        ``"single"`` or ``"multiple"`` (as for :func:`atmos.render`): the model's scattering
+        orders. Fit images that contain multiple scattering (photographs, other engines'
+        renders) with ``"multiple"``, or the deficit biases K_R, K_M and g.
     mask
         (H, W) booleans, True where a pixel counts.
     weights
@@ -323,6 +339,7 @@ def fit(
     """
     free = free if isinstance(free, FreeParameters) else FreeParameters(free)
     quadrature = check_quadrature(quadrature)
+    scattering = check_scattering(scattering)
     view_steps, sun_steps = check_steps(view_steps, sun_steps, quadrature)
     sun = check_sun_direction(sun_direction)
     sun = sun / np.linalg.norm(sun)
@@ -336,7 +353,7 @@ def fit(
 
     with jax.enable_x64(float64):
         solve = functools.partial(_solve, target, camera, sun, free=free, view_steps=view_steps, sun_steps=sun_steps,
-                                  quadrature=quadrature, keep=keep, w=w, max_steps=max_steps, rtol=rtol, atol=atol, progress=progress)
+                                  quadrature=quadrature, scattering=scattering, keep=keep, w=w, max_steps=max_steps, rtol=rtol, atol=atol, progress=progress)
         first = solve(initial, exposure)
         if not (reflect_g and "g" in free.names):
             return first
@@ -352,7 +369,8 @@ def fit(
     )
 
 
-def _solve(target, camera, sun, initial, exposure, *, free, view_steps, sun_steps, quadrature, keep, w, max_steps, rtol, atol,
+def _solve(target, camera, sun, initial, exposure, *, free, view_steps, sun_steps, quadrature, scattering, keep, w,
+           max_steps, rtol, atol,
            progress, give_up=None):
     """One Levenberg–Marquardt solve. ``give_up = (k, loss)`` stops it after step k unless
     its loss is below ``loss`` by then."""
@@ -390,6 +408,8 @@ def _solve(target, camera, sun, initial, exposure, *, free, view_steps, sun_step
         view_steps=view_steps,
         sun_steps=sun_steps,
         quadrature=quadrature,
+        scattering=scattering,
+        physics=physics_of(initial, free.names),
     )
     u0 = jnp.asarray(free.to_unconstrained(initial, exposure), dtype)
 

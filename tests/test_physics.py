@@ -324,12 +324,15 @@ def test_jacobian_finite_on_the_shadow_boundary(x64, quadrature):
 FD_CASES = ["space_limb", "ground_zenith", "ground_horizon", "space_to_ground"]
 
 
+@pytest.mark.parametrize("preset", ["earth", "earth_full"])
 @pytest.mark.parametrize("quadrature", QUADRATURES)
 @pytest.mark.parametrize("name", FD_CASES)
-def test_forward_mode_matches_central_differences(x64, name, quadrature):
+def test_forward_mode_matches_central_differences(x64, name, quadrature, preset):
     """jacfwd of the radiance agrees with 4th-order central finite differences for every
-    parameter component (float64)."""
-    atm = atmos.preset("earth", surface_color=[0.1, 0.2, 0.3])
+    parameter component (float64), with and without absorption and a lit ground; a
+    parameter at its closed lower bound of 0 (no absorption) has no two-sided difference
+    and is skipped there."""
+    atm = atmos.preset(preset, surface_color=[0.1, 0.2, 0.3])
     origin, direction, sun = ray_catalogue(atm)[name]
     jac = jacobian(atm, origin, direction, sun, quadrature=quadrature)
 
@@ -339,6 +342,12 @@ def test_forward_mode_matches_central_differences(x64, name, quadrature):
     for p in atmos.PARAMETERS:
         value = np.asarray(getattr(atm, p.key), dtype=np.float64)
         for k in range(p.size):
+            if p.lower == 0.0 and value.flat[k] == 0.0:
+                continue
+            if quadrature == "midpoint" and p.key.startswith("ozone_"):
+                # Samples of the tent profile are piecewise linear in its height and width: a
+                # difference across a sample's kink is not the (one-sided) derivative.
+                continue
             # Steps large enough that rounding stays far below the derivative; radii get
             # 0.8 m so the 2 m ground camera stays above the surface at R_p + 2·step.
             step = 8e-4 if "radius" in p.key else 1e-3 * max(abs(float(value.flat[k])), 1e-3)

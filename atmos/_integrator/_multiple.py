@@ -20,7 +20,9 @@ and the fraction of isotropic light at :math:`x` that is scattered back to it on
 Assuming every further order has the same distribution, the orders sum as a geometric
 series, :math:`\Psi_{ms} = L_2 / (1 - f_{ms})`. The table holds :math:`\Psi_{ms}` on
 :math:`x_h = \sqrt{h/(R_a - R_p)}` (rows denser near the ground, where Mie air lives) ×
-:math:`x_\mu = (\mu_s + 1)/2`. Directions are a product rule: Gauss–Legendre in the zenith
+:math:`x_\mu = \sqrt{(\mu_s - \mu_{min})/(1 - \mu_{min})}` (columns denser about the
+terminator; below :math:`\mu_{min} = -2\sqrt{1 - (R_p/R_a)^2}` all air in sight is in the
+planet's shadow). Directions are a product rule: Gauss–Legendre in the zenith
 cosine, split at the local horizon (the ground below it, the sky above: the integrand jumps
 there) × equal azimuths over a half turn (the field is mirror-symmetric about the plane of
 the zenith and the sun). Along each direction ``MULTIPLE_STEPS`` midpoint cells in
@@ -121,8 +123,11 @@ def _march(medium, q, r, mu, cos_sun_direction, b_sun0, steps, sample, init):
     ray that ends on the ground, (ground hit, transmittance to it, z·s there)."""
     R_p, R_a = medium.R_p, medium.R_a
     b = r * mu
+    # Both roots are ahead when the line meets the planet heading down; from a point on the
+    # surface (q = 0) the near one is 0: the ground is right there.
     hit_ground, t_ground, _ = ray_sphere(b, q)
-    hit_ground = hit_ground & (t_ground > 0)
+    hit_ground = hit_ground & (b < 0)
+    t_ground = jnp.maximum(t_ground, 0.0)
     _, _, t_top = ray_sphere(b, q - (R_a - R_p) * (R_a + R_p))
     t_end = jnp.maximum(jnp.where(hit_ground, t_ground, t_top), 0.0)
 
@@ -176,9 +181,29 @@ def _multiple_texel(medium, tables_T, albedo, h, mu_s, sizes: TableSizes):
     return second / jnp.maximum(1.0 - f_ms, 1e-3)
 
 
+def _lowest_sun(medium):
+    """The table's smallest sun zenith cosine: twice the depression of the horizon seen from
+    the top of the atmosphere, −2·sqrt(1 − (R_p/R_a)²) (−0.27 for Earth), at least −1. With
+    the sun lower still, all the air within sight of a point is in the planet's shadow."""
+    return jnp.maximum(-2.0 * jnp.sqrt((medium.R_a - medium.R_p) * (medium.R_a + medium.R_p)) / medium.R_a, -1.0)
+
+
+def _sun_coordinate(medium, mu_s):
+    """x_μs = sqrt((μ_s − μ_min)/(1 − μ_min)): texels crowd about the terminator, where the
+    light of higher orders falls from day to night."""
+    lowest = _lowest_sun(medium)
+    return safe_sqrt((mu_s - lowest) / (1.0 - lowest))
+
+
+def _table_suns(medium, n):
+    """The sun zenith cosines of the table's columns (the inverse of :func:`_sun_coordinate`)."""
+    lowest = _lowest_sun(medium)
+    return lowest + (1.0 - lowest) * jnp.linspace(0.0, 1.0, n, dtype=medium.R_p.dtype) ** 2
+
+
 def multiple_lookup(table, medium, h, mu_s):
     """Ψ_ms (3,) at height h [km] and sun zenith cosine mu_s, from the table."""
-    return bilinear(table, safe_sqrt(h / (medium.R_a - medium.R_p)), 0.5 * (mu_s + 1.0))
+    return bilinear(table, safe_sqrt(h / (medium.R_a - medium.R_p)), _sun_coordinate(medium, mu_s))
 
 
 def _irradiance_texel(medium, tables_T, table_ms, g, mu_s, sizes: TableSizes):
@@ -215,7 +240,7 @@ def scattering_tables(params, medium, sizes: TableSizes = DEFAULT_TABLE_SIZES) -
     n_h, n_mus = sizes.multiple
     dtype = medium.R_p.dtype
     heights = (medium.R_a - medium.R_p) * jnp.linspace(0.0, 1.0, n_h, dtype=dtype) ** 2
-    mu_s = jnp.linspace(-1.0, 1.0, n_mus, dtype=dtype)
+    mu_s = _table_suns(medium, n_mus)
     albedo = params["surface_albedo"]
     table_ms = jax.vmap(lambda h: jax.vmap(lambda m: _multiple_texel(medium, tables_T, albedo, h, m, sizes))(mu_s))(
         heights)
@@ -248,9 +273,7 @@ def multiple_scattering_view(params, medium, tables: ScatteringTables, geometry,
     if lit_ground:
         q_end = q0 + length * (2.0 * b0 + length)
         cos_sun = jnp.clip((b_sun0 + length * mu) / jnp.sqrt(R_p * R_p + jnp.maximum(q_end, 0.0)), -1.0, 1.0)
-        n_mus = tables.irradiance.shape[0]
-        sky = jnp.stack([jnp.interp(0.5 * (cos_sun + 1.0), jnp.linspace(0.0, 1.0, n_mus, dtype=cos_sun.dtype),
-                                    tables.irradiance[:, c]) for c in range(3)])
+        sky = bilinear(tables.irradiance[:, None], _sun_coordinate(medium, cos_sun), 0.0)
         ground = params["surface_albedo"] / math.pi * sky * jnp.exp(-tau)
         radiance = radiance + jnp.where(hit_planet, ground, 0.0)
     return params["sun_intensity"] * radiance
