@@ -66,9 +66,9 @@ class TableSizes(NamedTuple):
     transmittance: tuple[int, int] = TRANSMITTANCE_SIZE
     multiple: tuple[int, int] = (32, 32)  # (height, sun zenith cosine)
     ground_directions: int = 4  # zenith-cosine nodes below the horizon
-    sky_directions: int = 8  # zenith-cosine nodes above it
-    azimuths: int = 6  # over a half turn
-    steps: int = 16  # midpoint cells along each direction
+    sky_directions: int = 6  # zenith-cosine nodes above it
+    azimuths: int = 4  # over a half turn
+    steps: int = 12  # midpoint cells along each direction
 
 
 DEFAULT_TABLE_SIZES = TableSizes()
