@@ -105,9 +105,9 @@ __all__ = ["radiance_by_order", "RESOLUTIONS"]
 #: ``table`` ((radii, cosines) of the sun's optical-depth table). A dict with some of these
 #: keys overrides ``"fine"``.
 RESOLUTIONS: dict[str, dict[str, object]] = {
-    "coarse": dict(radii=12, sun_angles=16, sky_nodes=8, ground_nodes=6, azimuths=12, s_zeniths=24,
+    "coarse": dict(radii=12, sun_angles=32, sky_nodes=8, ground_nodes=6, azimuths=12, s_zeniths=24,
                    s_azimuths=13, grid_panels=3, view_panels=8, sun_panels=6, table=(96, 384)),
-    "fine": dict(radii=28, sun_angles=44, sky_nodes=16, ground_nodes=10, azimuths=28, s_zeniths=48,
+    "fine": dict(radii=28, sun_angles=72, sky_nodes=16, ground_nodes=10, azimuths=28, s_zeniths=48,
                  s_azimuths=25, grid_panels=5, view_panels=16, sun_panels=12, table=(256, 1024)),
 }
 #: Gauss–Legendre nodes per panel of every line integral.
@@ -324,10 +324,19 @@ def _radius_grid(med, n):
 
 
 def _sun_angle_grid(n):
-    """Sun zenith angles [rad] on [0, π], three times denser about 90° than at the poles."""
-    y = np.linspace(-1.0, 1.0, n)
-    a = 0.35
-    return math.pi / 2 + math.pi / 2 * y * (a + (1 - a) * y * y)
+    """n sun zenith angles [rad] on [0, π], densest (7.5 times the poles') about 97°.
+
+    Twilight needs them most: there the field falls by orders of magnitude within a few
+    degrees of θ_s (the sun 0–15° below the horizon of points up to the top of the
+    atmosphere), while on the day side it changes slowly. The nodes are equally spaced in
+    the integral of the density 0.4 + 2.6 exp(−((θ − 97°)/15°)²).
+    """
+    theta = np.linspace(0.0, 180.0, 4001)
+    density = 0.4 + 2.6 * np.exp(-(((theta - 97.0) / 15.0) ** 2))
+    cdf = np.concatenate([[0.0], np.cumsum(0.5 * (density[1:] + density[:-1]))])
+    grid = np.radians(np.interp(np.linspace(0.0, 1.0, n), cdf / cdf[-1], theta))
+    grid[0], grid[-1] = 0.0, math.pi
+    return grid
 
 
 def _fractional_index(value, grid):
@@ -493,22 +502,44 @@ def _interp_1d(values, grid, x):
     return (1 - f) * values[i] + f * values[i + 1]
 
 
+#: The offset of the log-radiance that grid fields are interpolated in, relative to the
+#: field's largest value (per channel): values far above it are interpolated geometrically,
+#: values far below it linearly (and exact zeros stay finite).
+LOG_FLOOR = 1e-9
+
+
+def _to_log(values):
+    """(log(values + c), c) with c = LOG_FLOOR × the largest value per channel (last axis).
+
+    Across the terminator the field falls by orders of magnitude within a few degrees of
+    θ_s and kilometres of r, roughly exponentially; linear interpolation of such a field
+    overestimates it between nodes (by 2.5× at twilight on the "coarse" grid), while the
+    interpolation of its logarithm is exact for an exponential.
+    """
+    c = LOG_FLOOR * jnp.max(values.reshape(-1, values.shape[-1]), axis=0) + 1e-300
+    return jnp.log(values + c), c
+
+
+def _from_log(log_values, c):
+    return jnp.exp(log_values) - c
+
+
 @functools.partial(jax.jit, static_argnames=("panels",))
 def _grid_order_n(med, S, E, grids, r0, mu0, mu_s0, nu, panels):
     """L_n (..., 3) on grid rays from the in-scattering S of L_{n−1} and the ground
-    irradiance E (n_s, 3) of L_{n−1}."""
+    irradiance E (n_s, 3) of L_{n−1}, both as :func:`_to_log` pairs."""
     t0, t1, ground = _segment(med, r0, mu0)
     nodes = _line_nodes(med, r0, mu0, jnp.stack([t0, t1], axis=-1), panels)
     r, t = nodes["r"], nodes["t"]
     ex = lambda a: a[..., None, None, None]  # noqa: E731
     mu, mu_s = _along(ex(r0), ex(mu0), ex(mu_s0), ex(nu), t, r)
     phi = jnp.arccos(_cos_azimuth(mu, mu_s, ex(nu)))
-    S_here = _interp_S(S, grids, r, jnp.arccos(mu_s), jnp.arccos(mu), phi)
+    S_here = _from_log(_interp_S(S[0], grids, r, jnp.arccos(mu_s), jnp.arccos(mu), phi), S[1])
     sigma_R, sigma_M = _scattering(med, r - med["R_p"])
     J = sigma_R * S_here[..., 0, :] + sigma_M[..., None] * S_here[..., 1, :]
     L = jnp.sum(J * jnp.exp(-nodes["tau"]) * nodes["w"][..., None], axis=(-4, -3, -2))
     mu_s_ground = jnp.clip((r0 * mu_s0 + t1 * nu) / med["R_p"], -1.0, 1.0)
-    E_ground = _interp_1d(E, grids[1], jnp.arccos(mu_s_ground))
+    E_ground = _from_log(_interp_1d(E[0], grids[1], jnp.arccos(mu_s_ground)), E[1])
     return L + jnp.where(ground[..., None], jnp.exp(-nodes["tau_end"]) * med["albedo"] / math.pi * E_ground, 0.0)
 
 
@@ -555,20 +586,22 @@ def _gather_setup(med, r0, mu0, mu_s0, nu, panels, sky, ground, azimuths):
 
 @functools.partial(jax.jit, static_argnames=("azimuths",))
 def _gather_order_n(setup, L, E, grids, azimuths):
-    """Order n (n, 3) at the requested rays from the grid's L_{n−1} and its ground irradiance."""
+    """Order n (n, 3) at the requested rays from the grid's L_{n−1} and its ground irradiance
+    (both as :func:`_to_log` pairs)."""
     r_grid, ts_grid = grids
     i, fi = _fractional_index(setup["r"], r_grid)
     j, fj = _fractional_index(setup["theta_s"], ts_grid)
     _, fold, _ = _azimuths(azimuths)
-    Lf = L[..., jnp.asarray(fold), :]  # (n_r, n_s, k, l, 3)
+    Lf = L[0][..., jnp.asarray(fold), :]  # (n_r, n_s, k, l, 3)
     here = 0.0
     for di, wi in ((0, 1 - fi), (1, fi)):
         for dj, wj in ((0, 1 - fj), (1, fj)):
             here = here + (wi * wj)[..., None, None, None] * Lf[i + di, j + dj]
+    here = _from_log(here, L[1])
     S_R = jnp.einsum("...kl,...klc->...c", setup["P_R"], here)
     S_M = jnp.einsum("...kl,...klc->...c", setup["P_M"], here)
     inscatter = jnp.sum(setup["sigma_R"] * S_R + setup["sigma_M"] * S_M, axis=(-3, -2))
-    return inscatter + setup["ground_weight"] * _interp_1d(E, ts_grid, setup["theta_ground"])
+    return inscatter + setup["ground_weight"] * _from_log(_interp_1d(E[0], ts_grid, setup["theta_ground"]), E[1])
 
 
 # -- the public function ---------------------------------------------------------------------
@@ -638,6 +671,7 @@ def radiance_by_order(atmosphere, origins, directions, sun_direction, *, orders:
         out = np.zeros((len(origins), orders + 1, 3))
         if orders >= 2:
             Ls, Es, grids = _grid_orders(med, res, orders - 1)
+            Ls, Es = [_to_log(L) for L in Ls], [_to_log(E) for E in Es]
         for start in range(0, len(origins), chunk):
             part = {k: v[start:start + chunk] for k, v in inv.items()}
             n = part["r0"].shape[0]
@@ -683,7 +717,8 @@ def _grid_orders(med, res, highest):
     for _ in range(highest - 1):
         S = jnp.stack([_inscatter(med, jnp.asarray(r), L[i], sky, ground, azimuths, res["s_zeniths"],
                                   res["s_azimuths"]) for i, r in enumerate(r_grid)])
-        L = jnp.stack([_grid_order_n(med, S, Es[-1], grids, *rays(r), res["grid_panels"]) for r in r_grid])
+        S, E = _to_log(S), _to_log(Es[-1])
+        L = jnp.stack([_grid_order_n(med, S, E, grids, *rays(r), res["grid_panels"]) for r in r_grid])
         Ls.append(L)
         Es.append(_irradiance(med, L[0], sky, ground, azimuths))
     return Ls, Es, grids
