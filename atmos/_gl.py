@@ -383,5 +383,6 @@ def render_shadertoy(source: str, width: int, height: int, time: float = 0.0) ->
 
 def render_scene_glsl(scene, **kwargs):
     """:func:`render_glsl` of an :class:`atmos.Scene` (keyword arguments are passed on)."""
-    kwargs = {"view_steps": scene.view_steps, "sun_steps": scene.sun_steps, "quadrature": scene.quadrature, **kwargs}
+    kwargs = {"view_steps": scene.view_steps, "sun_steps": scene.sun_steps, "quadrature": scene.quadrature,
+              "scattering": scene.scattering, **kwargs}
     return render_glsl(scene.atmosphere, scene.camera, scene.sun_direction, **kwargs)

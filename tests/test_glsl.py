@@ -3,17 +3,21 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import re
 import shutil
 import subprocess
 import sys
 from pathlib import Path
+from unittest import mock
 
+import jax
 import numpy as np
 import pytest
 
 import atmos
+import atmos._render
 from atmos import _glsl, _schema
 from atmos._camera import camera_rays
 from atmos._cli import main
@@ -22,8 +26,15 @@ from atmos._glsl import TARGETS, generate_shader, shadertoy_harness, uniform_nam
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "data_synthetic"
 DOCS = ROOT / "docs" / "glsl.md"
-WIDTH, HEIGHT = 192, 108
+# One image size for every render here, one tile size and one device for the JAX renders: every
+# scene's rays then go in tiles of TILE rays (the fewest rays that meet the atmosphere in any of
+# these views at 96 x 54 is 1264, padded to 2048) on the first CPU device, and each combination
+# of physics, quadrature and scattering compiles once (XLA compiles a program per tile shape and
+# per device, 2-5 s each; the renders themselves cost little).
+WIDTH, HEIGHT = 96, 54
+TILE = 2048
 RELATIVE_P99 = 1e-4
+NEW_PHYSICS_P99 = 1e-3
 
 
 # -- helpers ---------------------------------------------------------------------------------
@@ -64,13 +75,16 @@ def relative_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return difference[non_black]
 
 
-def parity_scenes() -> dict[str, atmos.Scene]:
-    """The scenes of the parity tests, all at WIDTH × HEIGHT, 16×8 steps."""
+@functools.cache
+def scenes() -> dict[str, atmos.Scene]:
+    """Every scene rendered here, at WIDTH × HEIGHT with 16×8 steps: the single-scattering parity views (the
+    first six), the earth_full space and ground views (absorption, a lit ground) and the CLI's oneil scene."""
 
     def synthetic(name):
         scene = atmos.load_scene(DATA / f"{name}.scene.json")
         return scene.replace(camera=scene.camera.resized(WIDTH, HEIGHT))
 
+    full = atmos.preset("earth_full")
     return {
         "space": atmos.example_scene("space", width=WIDTH, height=HEIGHT),
         "ground": atmos.example_scene("ground", width=WIDTH, height=HEIGHT),
@@ -78,7 +92,13 @@ def parity_scenes() -> dict[str, atmos.Scene]:
         "twilight_from_space": synthetic("terminator_dusk"),
         "oneil_space": atmos.example_scene("space", width=WIDTH, height=HEIGHT, atmosphere=atmos.preset("oneil")),
         "mars_thin": synthetic("mars_thin"),
+        "full_space": atmos.example_scene("space", width=WIDTH, height=HEIGHT, atmosphere=full),
+        "full_ground": atmos.example_scene("ground", width=WIDTH, height=HEIGHT, atmosphere=full),
+        "oneil_cli": synthetic("oneil"),
     }
+
+
+PARITY_SCENES = ("space", "ground", "sunset", "twilight_from_space", "oneil_space", "mars_thin")
 
 
 @pytest.fixture(scope="module")
@@ -94,9 +114,34 @@ def gl():
 
 
 @pytest.fixture(scope="module")
-def jax_renders():
-    """JAX float32 renders (radiance, transmittance) of every parity scene, computed once."""
-    return {name: tuple(np.asarray(x) for x in scene.render(return_transmittance=True)) for name, scene in parity_scenes().items()}
+def jax_reference():
+    """``reference(name, quadrature, scattering)``: JAX float32 (radiance, transmittance) of ``scenes()[name]``,
+    rendered once per module (on one device, in tiles of TILE rays) and shared by every test that compares with it."""
+    cache = {}
+
+    def reference(name, quadrature="midpoint", scattering="single"):
+        key = (name, quadrature, scattering)
+        if key not in cache:
+            scene = scenes()[name].replace(quadrature=quadrature, scattering=scattering)
+            with mock.patch.object(atmos._render, "render_devices", lambda: jax.devices()[:1]):
+                cache[key] = tuple(np.asarray(x) for x in scene.render(return_transmittance=True, tile_size=TILE))
+        return cache[key]
+
+    return reference
+
+
+def same_rays(gl, name, quadrature="midpoint", scattering="single", **kwargs):
+    """The GLSL render (radiance, transmittance) of ``scenes()[name]`` fed JAX's own rays."""
+    scene = scenes()[name].replace(quadrature=quadrature, scattering=scattering)
+    directions = np.asarray(camera_rays(scene.camera)[1])
+    return gl.render_scene_glsl(scene, directions=directions, return_transmittance=True, **kwargs)
+
+
+def p99_and_max(got: np.ndarray, expected: np.ndarray) -> tuple[float, float]:
+    """The 99th percentile and the maximum of relative_difference over the non-black pixels (at least 5 % of them)."""
+    rel = relative_difference(got, expected)
+    assert rel.size > 0.05 * WIDTH * HEIGHT
+    return float(np.percentile(rel, 99)), float(rel.max())
 
 
 # -- generation and validation -----------------------------------------------------------------
@@ -222,30 +267,27 @@ def test_atmos_works_without_moderngl(tmp_path):
 # -- headless rendering: parity with JAX -------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", list(parity_scenes()))
-def test_glsl_matches_jax_on_the_same_rays(gl, jax_renders, name):
-    """Fed the JAX rays, the GLSL shader's radiance has p99 relative difference ≤ 1e-4 over non-black pixels,
-    where per pixel rel = max_c |a − b| / max(max_c b, floor), floor = 1e-6 · max radiance; transmittance agrees to 1e-4."""
-    scene = parity_scenes()[name]
-    radiance, transmittance = jax_renders[name]
-    _, directions = camera_rays(scene.camera)
-    got, got_transmittance = gl.render_scene_glsl(scene, directions=np.asarray(directions), return_transmittance=True)
+@pytest.mark.parametrize("quadrature", atmos.QUADRATURES)
+@pytest.mark.parametrize("name", PARITY_SCENES)
+def test_glsl_matches_jax_on_the_same_rays(gl, jax_reference, name, quadrature):
+    """Fed the JAX rays, the GLSL shader's radiance (either quadrature; the gauss nodes by Newton's method in the shader,
+    from numpy in Python) has p99 relative difference ≤ 1e-4 over non-black pixels, where per pixel
+    rel = max_c |a − b| / max(max_c b, floor), floor = 1e-6 · max radiance; transmittance agrees to 1e-4."""
+    radiance, transmittance = jax_reference(name, quadrature)
+    got, got_transmittance = same_rays(gl, name, quadrature)
     assert got.shape == radiance.shape == (HEIGHT, WIDTH, 3) and got.dtype == np.float32
-    rel = relative_difference(got, radiance)
-    assert rel.size > 0.05 * WIDTH * HEIGHT
-    p99 = float(np.percentile(rel, 99))
-    print(f"{name}: p99 {p99:.2e}, max {rel.max():.2e}, |ΔT| max {np.abs(got_transmittance - transmittance).max():.2e}")
-    assert p99 <= RELATIVE_P99
+    p99, worst = p99_and_max(got, radiance)
     trans_difference = np.abs(got_transmittance - transmittance).max(axis=-1)
+    print(f"{name} {quadrature}: p99 {p99:.2e}, max {worst:.2e}, |ΔT| max {trans_difference.max():.2e}")
+    assert p99 <= RELATIVE_P99
     assert np.percentile(trans_difference, 99.9) <= 1e-4 and trans_difference.max() <= 1e-3
 
 
 @pytest.mark.parametrize("name", ["space", "oneil_space", "mars_thin"])
-def test_rays_computed_in_the_shader_match_camera_rays(gl, jax_renders, name):
+def test_rays_computed_in_the_shader_match_camera_rays(gl, jax_reference, name):
     """From space, the shader's own camera rays (row 0 at the top) give JAX's image to p99 ≤ 1e-3 and the same transmittance."""
-    scene = parity_scenes()[name]
-    radiance, transmittance = jax_renders[name]
-    got, got_transmittance = gl.render_scene_glsl(scene, return_transmittance=True)
+    radiance, transmittance = jax_reference(name)
+    got, got_transmittance = gl.render_scene_glsl(scenes()[name], return_transmittance=True)
     assert np.percentile(relative_difference(got, radiance), 99) <= 1e-3
     assert np.percentile(np.abs(got_transmittance - transmittance), 99.9) <= 1e-3
     assert np.array_equal(got_transmittance == 0, transmittance == 0)  # the same pixels hit the planet
@@ -253,31 +295,27 @@ def test_rays_computed_in_the_shader_match_camera_rays(gl, jax_renders, name):
 
 def test_webgl_target_computes_what_the_glsl_target_does(gl):
     """The #version 300 es shader renders the same image as the 330 core one (same code, same compiler)."""
-    scene = parity_scenes()["oneil_space"]
+    scene = scenes()["oneil_space"]
     glsl = gl.render_scene_glsl(scene, target="glsl", exact_fma=False)
     webgl = gl.render_scene_glsl(scene, target="webgl")
     assert np.max(relative_difference(webgl, glsl)) <= 1e-6
 
 
-def test_exact_fma_is_what_brings_the_space_view_to_parity(gl, jax_renders):
+def test_exact_fma_is_what_brings_the_space_view_to_parity(gl, jax_reference):
     """Without fused multiply-adds llvmpipe's space view differs from XLA's more than with them (and they agree otherwise)."""
-    scene = parity_scenes()["space"]
-    radiance, _ = jax_renders["space"]
-    rays = np.asarray(camera_rays(scene.camera)[1])
-    fused = np.percentile(relative_difference(gl.render_scene_glsl(scene, directions=rays), radiance), 99)
-    plain = np.percentile(relative_difference(gl.render_scene_glsl(scene, directions=rays, exact_fma=False), radiance), 99)
+    radiance, _ = jax_reference("space")
+    fused = np.percentile(relative_difference(same_rays(gl, "space")[0], radiance), 99)
+    plain = np.percentile(relative_difference(same_rays(gl, "space", exact_fma=False)[0], radiance), 99)
     print(f"space p99: exact FMA {fused:.2e}, plain {plain:.2e}")
     assert fused < plain <= 1e-3
 
 
-def test_shadertoy_export_renders_the_space_view_at_time_zero(gl):
+def test_shadertoy_export_renders_the_space_view_at_time_zero(gl, jax_reference):
     """The Shadertoy shader at iTime 0 is the space view's sRGB image to 1/255; later the camera has moved."""
     from atmos._image import encode_srgb
 
-    atmosphere = atmos.preset("oneil")
-    source = generate_shader("shadertoy", atmosphere)
-    scene = atmos.example_scene("space", width=WIDTH, height=HEIGHT, atmosphere=atmosphere)
-    expected = encode_srgb(np.asarray(scene.render())).astype(np.float64)
+    source = generate_shader("shadertoy", atmos.preset("oneil"))
+    expected = encode_srgb(jax_reference("oneil_space")[0]).astype(np.float64)  # the same view, 16×8 steps
     frame = gl.render_shadertoy(source, WIDTH, HEIGHT, time=0.0)
     assert np.all(frame[..., 3] == 1.0)
     assert np.abs(np.round(frame[..., :3] * 255.0) - expected).max() <= 1.0
@@ -331,39 +369,26 @@ def test_cli_export_bad_input_writes_nothing(tmp_path, capsys):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_cli_render_backend_glsl_writes_the_same_exr(gl, tmp_path, capsys):
-    """atmos render --backend glsl writes an EXR with the scene in its header, matching the JAX backend's image."""
-    scene_path = DATA / "oneil.scene.json"
-    jax_out, glsl_out = tmp_path / "jax.exr", tmp_path / "glsl.exr"
-    assert main(["render", str(scene_path), "-o", str(jax_out)]) == 0
-    assert main(["render", str(scene_path), "-o", str(glsl_out), "--backend", "glsl"]) == 0
-    assert f"wrote {glsl_out}" in capsys.readouterr().out
-    reference, scene_a = atmos.read_image(jax_out)
-    image, scene_b = atmos.read_image(glsl_out)
-    assert scene_a.to_dict() == scene_b.to_dict() == atmos.load_scene(scene_path).to_dict()
-    assert image.shape == reference.shape == (64, 64, 3)
-    assert np.percentile(relative_difference(image, reference), 99) <= 1e-3
-
-
-@pytest.mark.parametrize("name", list(parity_scenes()))
-def test_glsl_gauss_quadrature_matches_jax(gl, name):
-    """The shader's gauss quadrature (ATMOS_QUADRATURE 1; Gauss–Legendre nodes by Newton's method
-    in the shader, from numpy in Python) agrees with JAX's to the same p99 as the midpoint scheme."""
-    scene = parity_scenes()[name].replace(quadrature="gauss")
-    radiance, transmittance = (np.asarray(a) for a in scene.render(return_transmittance=True))
-    _, directions = camera_rays(scene.camera)
-    got, got_transmittance = gl.render_scene_glsl(scene, directions=np.asarray(directions), return_transmittance=True)
-    rel = relative_difference(got, radiance)
-    p99 = float(np.percentile(rel, 99))
-    print(f"{name} gauss: p99 {p99:.2e}, max {rel.max():.2e}, |ΔT| max {np.abs(got_transmittance - transmittance).max():.2e}")
-    assert p99 <= RELATIVE_P99
-    assert np.percentile(np.abs(got_transmittance - transmittance).max(axis=-1), 99.9) <= 1e-4
+def test_cli_render_backend_glsl_with_multiple_scattering_writes_jaxs_image(gl, jax_reference, tmp_path, capsys):
+    """atmos render --backend glsl --scattering multiple writes an EXR with that scene in its header whose image matches
+    JAX's multiple-scattering render to p99 ≤ 1e-3 (so render_scene_glsl follows the scene's scattering)."""
+    scene = scenes()["oneil_cli"]
+    scene_path, out = tmp_path / "oneil.scene.json", tmp_path / "glsl.exr"
+    scene_path.write_text(json.dumps(scene.to_dict()), encoding="utf-8")
+    assert main(["render", str(scene_path), "-o", str(out), "--backend", "glsl", "--scattering", "multiple"]) == 0
+    assert f"wrote {out}" in capsys.readouterr().out
+    image, written = atmos.read_image(out)
+    assert written.to_dict() == scene.replace(scattering="multiple").to_dict()
+    expected, _ = jax_reference("oneil_cli", scattering="multiple")
+    single, _ = jax_reference("oneil_cli")
+    assert image.shape == expected.shape == (HEIGHT, WIDTH, 3)
+    p99, worst = p99_and_max(image, expected)
+    print(f"CLI oneil multiple: p99 {p99:.2e}, max {worst:.2e}")
+    assert p99 <= NEW_PHYSICS_P99
+    assert np.percentile(relative_difference(image, single), 99) > 10 * NEW_PHYSICS_P99  # it is not the single image
 
 
 # -- absorption, the lit ground and multiple scattering ---------------------------------------
-
-SMALL_WIDTH, SMALL_HEIGHT = 32, 24
-NEW_PHYSICS_P99 = 1e-3
 
 
 @pytest.mark.parametrize("target", ["glsl", "webgl"])
@@ -377,21 +402,33 @@ def test_table_passes_and_the_multiple_variant_validate(tmp_path, target):
 
 
 def test_table_sizes_are_generated_from_the_integrators():
-    """The shader's table-size defines are DEFAULT_TABLE_SIZES' (a change there must reach the GLSL)."""
+    """The shader's table-size and direction-rule defines are DEFAULT_TABLE_SIZES' (a change there must reach the GLSL)."""
+    import math
+
     from atmos._integrator import DEFAULT_TABLE_SIZES
 
     source = generate_shader("glsl")
     sizes = DEFAULT_TABLE_SIZES
     for name, value in (("TRANSMITTANCE_WIDTH", sizes.transmittance[0]), ("TRANSMITTANCE_HEIGHT", sizes.transmittance[1]),
                         ("MULTIPLE_WIDTH", sizes.multiple[0]), ("MULTIPLE_HEIGHT", sizes.multiple[1]),
-                        ("MS_AZIMUTHS", sizes.azimuths), ("MS_STEPS", sizes.steps)):
-        assert re.search(rf"^#define {name} {value}$", source, re.M), name
+                        ("IRRADIANCE_SIZE", sizes.multiple[1]), ("MS_GROUND_DIRECTIONS", sizes.ground_directions),
+                        ("MS_SKY_DIRECTIONS", sizes.sky_directions), ("MS_AZIMUTHS", sizes.azimuths),
+                        ("MS_STEPS", sizes.steps), ("MS_AZIMUTH_STEP", _glsl.float_literal(math.pi / sizes.azimuths))):
+        assert re.search(rf"^#define {name} {re.escape(str(value))}$", source, re.M), name
+
+
+def test_the_librarys_fallback_table_defines_are_the_generated_ones():
+    """atmos/glsl/atmosphere.glsl's own #define block (for a reader compiling the library alone) matches what
+    _glsl generates, so that a changed TableSizes cannot leave the file's comments and fallbacks behind."""
+    library = _glsl.library_source()
+    for line in _glsl._table_defines().splitlines():
+        assert re.search(rf"^{re.escape(line)}$", library, re.M), line
 
 
 @pytest.fixture(scope="module")
 def table_pair():
     """The JAX float32 tables of earth_full and earth, and the atmospheres, computed once."""
-    from atmos._render import atmosphere_tables, physics_of
+    from atmos.internal import atmosphere_tables, physics_of
 
     pairs = {}
     for name in ("earth_full", "earth"):
@@ -404,7 +441,8 @@ def table_pair():
 @pytest.mark.parametrize("preset", ["earth_full", "earth"])
 def test_table_texels_match_atmosphere_tables(gl, table_pair, preset):
     """Every texel of the three GLSL table passes equals JAX's to 1e-4 relative (floor 1e-6 of the table's largest value):
-    they mirror transmittance_table, _multiple_texel and _irradiance_texel formula for formula."""
+    they mirror transmittance_table, _multiple_texel and _irradiance_texel (the sun columns on x_μs, crowded about the
+    terminator) formula for formula."""
     reference, atmosphere = table_pair[preset]
     times = []
     got = gl.glsl_tables(atmosphere, times=times)
@@ -418,38 +456,27 @@ def test_table_texels_match_atmosphere_tables(gl, table_pair, preset):
         assert np.all(error <= allowed), name
 
 
-# earth in single scattering is test_glsl_matches_jax's (to 1e-4); each combination here costs a JAX compile (10-30 s).
-@pytest.mark.parametrize("preset, quadrature, scattering", [
-    ("earth_full", "midpoint", "single"), ("earth_full", "gauss", "single"), ("earth_full", "midpoint", "multiple"),
-    ("earth_full", "gauss", "multiple"), ("earth", "midpoint", "multiple"), ("earth", "gauss", "multiple")])
-def test_absorption_lit_ground_and_multiple_scattering_match_jax(gl, preset, quadrature, scattering):
-    """On the space view (lit ground, limb) and the ground view (sky, horizon, lit ground below), the shader with absorption,
-    a lit ground and (multiple) the table passes has p99 relative difference ≤ 1e-3 from JAX float32 on the same rays."""
-    atmosphere = atmos.preset(preset)
-    for scene_name in ("space", "ground"):
-        scene = atmos.example_scene(scene_name, width=SMALL_WIDTH, height=SMALL_HEIGHT, atmosphere=atmosphere)
-        expected, expected_T = (np.asarray(a) for a in atmos.render(
-            atmosphere, scene.camera, scene.sun_direction, view_steps=16, sun_steps=8, quadrature=quadrature,
-            scattering=scattering, return_transmittance=True))
-        _, directions = camera_rays(scene.camera)
-        got, got_T = gl.render_glsl(atmosphere, scene.camera, scene.sun_direction, view_steps=16, sun_steps=8,
-                                    quadrature=quadrature, scattering=scattering, directions=np.asarray(directions),
-                                    return_transmittance=True)
-        rel = relative_difference(got, expected)
-        p99 = float(np.percentile(rel, 99))
-        print(f"{preset} {scene_name} {quadrature} {scattering}: p99 {p99:.2e}, max {rel.max():.2e}")
-        assert rel.size > 0.05 * SMALL_WIDTH * SMALL_HEIGHT
-        assert p99 <= NEW_PHYSICS_P99
-        assert np.percentile(np.abs(got_T - expected_T).max(axis=-1), 99.9) <= 1e-4
+# earth_full's single scattering is inside these images (the multiple variant adds to it); earth's (non-absorbing,
+# black ground) single scattering is test_glsl_matches_jax's and its multiple scattering the CLI test's.
+@pytest.mark.parametrize("quadrature", atmos.QUADRATURES)
+@pytest.mark.parametrize("name", ["full_space", "full_ground"])
+def test_absorption_lit_ground_and_multiple_scattering_match_jax(gl, jax_reference, name, quadrature):
+    """On earth_full's space view (lit ground, limb) and ground view (sky, horizon, lit ground below), the shader with
+    absorption, a lit ground and the table passes has p99 relative difference ≤ 1e-3 from JAX float32 on the same rays."""
+    expected, expected_T = jax_reference(name, quadrature, "multiple")
+    got, got_T = same_rays(gl, name, quadrature, "multiple")
+    p99, worst = p99_and_max(got, expected)
+    print(f"{name} {quadrature} multiple: p99 {p99:.2e}, max {worst:.2e}")
+    assert p99 <= NEW_PHYSICS_P99
+    assert np.percentile(np.abs(got_T - expected_T).max(axis=-1), 99.9) <= 1e-4
 
 
 def test_multiple_scattering_brightens_and_the_ground_is_lit(gl):
     """On earth_full the multiple-scattering image is brighter than the single one, and a grey albedo brightens the ground."""
-    atmosphere = atmos.preset("earth_full")
-    scene = atmos.example_scene("space", width=SMALL_WIDTH, height=SMALL_HEIGHT, atmosphere=atmosphere)
-    single, transmittance = gl.render_glsl(atmosphere, scene.camera, scene.sun_direction, return_transmittance=True)
-    multiple = gl.render_glsl(atmosphere, scene.camera, scene.sun_direction, scattering="multiple")
-    black = gl.render_glsl(atmos.preset("earth_full", surface_albedo=0.0), scene.camera, scene.sun_direction)
+    scene = scenes()["full_space"]
+    single, transmittance = gl.render_scene_glsl(scene, return_transmittance=True)
+    multiple = gl.render_scene_glsl(scene.replace(scattering="multiple"))
+    black = gl.render_scene_glsl(scene.replace(atmosphere=atmos.preset("earth_full", surface_albedo=0.0)))
     ground = transmittance.max(axis=-1) == 0
     assert ground.any()
     assert multiple.mean() > 1.05 * single.mean()

@@ -94,11 +94,11 @@
 #define MULTIPLE_HEIGHT 32
 #define IRRADIANCE_SIZE 32
 #define MS_GROUND_DIRECTIONS 4
-#define MS_SKY_DIRECTIONS 8
-#define MS_AZIMUTHS 6
-#define MS_STEPS 16
-#define MS_AZIMUTH_STEP 0.5235987755982988
-#define MS_AZIMUTH_WEIGHT 1.0471975511965976
+#define MS_SKY_DIRECTIONS 6
+#define MS_AZIMUTHS 4
+#define MS_STEPS 12
+#define MS_AZIMUTH_STEP 0.7853982
+#define MS_AZIMUTH_WEIGHT 1.5707964
 #endif
 
 /*
@@ -844,8 +844,10 @@ vec3 optical_depth_lookup(sampler2D transmittance_table, Medium m, float q, floa
  * the second-order light per unit sun irradiance (z the ground point where a ray ends on the
  * planet) and the fraction of isotropic light at x scattered back to it once more. The
  * orders sum as a geometric series, Psi_ms = L_2 / (1 - f_ms), tabulated on
- * x_h = sqrt(h / (R_a - R_p)) x x_mu = (mu_s + 1) / 2 (texel (i, j) of a
- * MULTIPLE_WIDTH x MULTIPLE_HEIGHT texture). Directions are a product rule: Gauss-Legendre in
+ * x_h = sqrt(h / (R_a - R_p)) (rows denser near the ground, where Mie air lives) x
+ * x_mu = sqrt((mu_s - mu_min) / (1 - mu_min)) (columns denser about the terminator; below
+ * mu_min = -2 sqrt(1 - (R_p / R_a)^2) all air in sight is in the planet's shadow), texel (i, j)
+ * of a MULTIPLE_WIDTH x MULTIPLE_HEIGHT texture. Directions are a product rule: Gauss-Legendre in
  * the zenith cosine split at the local horizon (MS_GROUND_DIRECTIONS below it,
  * MS_SKY_DIRECTIONS above) x MS_AZIMUTHS equal azimuths over a half turn (the field is
  * mirror-symmetric about the plane of the zenith and the sun). Along each direction
@@ -853,7 +855,7 @@ vec3 optical_depth_lookup(sampler2D transmittance_table, Medium m, float q, floa
  * transmittance falls; the sun transmittance comes from the transmittance table.
  *
  * The sky's irradiance of the ground, E(mu_s) = int_{mu > 0} L_sky mu domega at h = 0
- * (texel j of an IRRADIANCE_SIZE x 1 texture), integrates single scattering with the true
+ * (texel j of an IRRADIANCE_SIZE x 1 texture, on the same x_mu), integrates single scattering with the true
  * phase functions plus sigma_s Psi_ms over the upper hemisphere.
  */
 
@@ -892,18 +894,44 @@ void direction_node(float q, float r, int k, out float mu, out float weight) {
 float march_length(Medium m, float q, float r, float mu, out bool hit_ground) {
   float b = r * mu;
   float t_ground, t_far_unused, t_near_unused, t_top;
+  // Both roots are ahead when the line meets the planet heading down; from a point on the
+  // surface (q = 0) the near one is 0: the ground is right there.
   hit_ground = ray_sphere(b, q, t_ground, t_far_unused);
-  hit_ground = hit_ground && t_ground > 0.0;
+  hit_ground = hit_ground && b < 0.0;
+  t_ground = max(t_ground, 0.0);
   ray_sphere(b, q - (m.R_a - m.R_p) * (m.R_a + m.R_p), t_near_unused, t_top);
   return max(hit_ground ? t_ground : t_top, 0.0);
 }
 
-// Psi_ms at table texel (i, j): h = (R_a - R_p) x_h^2, mu_s = 2 x_mu - 1 (_multiple_texel).
+/*
+ * The tables' sun coordinate (_lowest_sun, _sun_coordinate, _table_suns). The smallest sun
+ * zenith cosine is twice the depression of the horizon seen from the top of the atmosphere,
+ * mu_min = -2 sqrt(1 - (R_p / R_a)^2) (-0.27 for Earth), at least -1: with the sun lower still,
+ * all the air within sight of a point is in the planet's shadow. x_mu = sqrt((mu_s - mu_min) /
+ * (1 - mu_min)) crowds the texels about the terminator, where the light of higher orders falls
+ * from day to night; column j of n stands for mu_s = mu_min + (1 - mu_min) (j / (n - 1))^2.
+ */
+float lowest_sun(Medium m) {
+  return max(-2.0 * sqrt((m.R_a - m.R_p) * (m.R_a + m.R_p)) / m.R_a, -1.0);
+}
+
+float sun_coordinate(Medium m, float mu_s) {
+  float lowest = lowest_sun(m);
+  return sqrt(max((mu_s - lowest) / (1.0 - lowest), 0.0));
+}
+
+float table_sun(Medium m, int j, int n) {
+  float lowest = lowest_sun(m);
+  float x = float(j) * (1.0 / float(n - 1));
+  return lowest + (1.0 - lowest) * (x * x);
+}
+
+// Psi_ms at table texel (i, j): h = (R_a - R_p) x_h^2, mu_s = table_sun(j) (_multiple_texel).
 vec3 multiple_texel(AtmosphereParameters atmosphere, sampler2D transmittance_table, ivec2 texel) {
   Medium m = medium_from(atmosphere);
   float x_h = float(texel.x) * (1.0 / float(MULTIPLE_WIDTH - 1));
   float h = (m.R_a - m.R_p) * (x_h * x_h);
-  float mu_s = -1.0 + float(texel.y) * (2.0 / float(MULTIPLE_HEIGHT - 1));
+  float mu_s = table_sun(m, texel.y, MULTIPLE_HEIGHT);
   float r = m.R_p + h;
   float q = h * (2.0 * m.R_p + h);
   float sin_s = sqrt(max(1.0 - mu_s * mu_s, 0.0));
@@ -952,15 +980,14 @@ vec3 multiple_texel(AtmosphereParameters atmosphere, sampler2D transmittance_tab
 // Psi_ms at height h [km] and sun zenith cosine mu_s, from the table (multiple_lookup).
 vec3 multiple_lookup(sampler2D multiple_table, Medium m, float h, float mu_s) {
   return table_bilinear(multiple_table, ivec2(MULTIPLE_WIDTH, MULTIPLE_HEIGHT), sqrt(max(h / (m.R_a - m.R_p), 0.0)),
-                        0.5 * (mu_s + 1.0));
+                        sun_coordinate(m, mu_s));
 }
 
-// The sky's irradiance of the ground with the sun at mu_s = 2 j / (IRRADIANCE_SIZE - 1) - 1
-// (_irradiance_texel): MS_SKY_DIRECTIONS Gauss-Legendre zenith cosines on (0, 1) x the azimuths.
+// The sky's irradiance of the ground with the sun at mu_s = table_sun(j) (_irradiance_texel): MS_SKY_DIRECTIONS Gauss-Legendre zenith cosines on (0, 1) x the azimuths.
 vec3 irradiance_texel(AtmosphereParameters atmosphere, sampler2D transmittance_table, sampler2D multiple_table,
                       ivec2 texel) {
   Medium m = medium_from(atmosphere);
-  float mu_s = -1.0 + float(texel.x) * (2.0 / float(IRRADIANCE_SIZE - 1));
+  float mu_s = table_sun(m, texel.x, IRRADIANCE_SIZE);
   float q = 0.0, r = m.R_p;
   float sin_s = sqrt(max(1.0 - mu_s * mu_s, 0.0));
   float b_sun0 = r * mu_s;
@@ -1005,7 +1032,7 @@ vec3 irradiance_texel(AtmosphereParameters atmosphere, sampler2D transmittance_t
  * The view ray's orders above the first (multiple_scattering_view): view_steps midpoint
  * cells, each adding I_s T(o, y) sigma_s(y) Psi_ms(h_y, mu_s,y) Delta t, and a ray that ends
  * on the ground adds the sky's light on it, T(o, z) (a / pi) I_s E(mu_s,z) (E interpolated
- * linearly in (mu_s + 1) / 2, as jnp.interp). Whatever the quadrature, this march is the
+ * linearly in x_mu = sun_coordinate(mu_s), as bilinear(table[:, None], x_mu, 0)). Whatever the quadrature, this march is the
  * midpoint rule.
  */
 vec3 multiple_scattering_view(AtmosphereParameters atmosphere, vec3 origin, vec3 direction, vec3 sun, int view_steps,
@@ -1032,7 +1059,7 @@ vec3 multiple_scattering_view(AtmosphereParameters atmosphere, vec3 origin, vec3
   if (g.hit_planet) {
     float q_end = g.q0 + g.L * (2.0 * g.b0 + g.L);
     float cos_sun = clamp((g.b_sun0 + g.L * g.mu) / sqrt(m.R_p * m.R_p + max(q_end, 0.0)), -1.0, 1.0);
-    float x = 0.5 * (cos_sun + 1.0) * float(IRRADIANCE_SIZE - 1);
+    float x = clamp(sun_coordinate(m, cos_sun), 0.0, 1.0) * float(IRRADIANCE_SIZE - 1);
     int j = clamp(int(floor(x)), 0, IRRADIANCE_SIZE - 2);
     float a = x - float(j);
     vec3 sky = texelFetch(irradiance_table, ivec2(j, 0), 0).rgb * (1.0 - a)
