@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import OpenImageIO as oiio
@@ -155,8 +156,9 @@ def test_each_control_shows_the_files_exact_value(browser, server):
 
 
 def test_changing_a_control_changes_the_pixels(browser, server):
-    """Typing a new K_R into its control, then switching to the ground view, each re-render different pixels."""
-    page = open_viewer(browser, server.url)
+    """Typing a new K_R into its control, then switching to the ground view, each re-render different pixels
+    (on a 240×135 page, where a SwiftShader frame costs a quarter of one at 480×270)."""
+    page = open_viewer(browser, server.url, width=240, height=135)
     page.evaluate("() => window.atmos.setView({sunAz: 30, sunEl: 20})")
     before = canvas_pixels(page)
     frames = page.evaluate("() => window.atmos.frameCount()")
@@ -172,31 +174,64 @@ def test_changing_a_control_changes_the_pixels(browser, server):
     page.close()
 
 
-@pytest.mark.parametrize("quadrature", atmos.QUADRATURES)
-def test_float_readback_matches_jax(browser, server, quadrature):
-    """renderFloat of a 64×36 space view of earth matches atmos.render (float32, 16×8 steps, the
-    same quadrature) to p99 ≤ 1e-3."""
-    page = open_viewer(browser, server.url)
+# The readback view: 64×36 (556 rays meet the atmosphere: one tile of 1024 on one device, so each
+# configuration compiles once in JAX; the page's draws at this size cost little).
+READBACK_WIDTH, READBACK_HEIGHT = 64, 36
+READBACK_CONFIGURATIONS = [("midpoint", "single"), ("gauss", "single"), ("midpoint", "multiple")]
+
+
+@pytest.fixture(scope="module")
+def readback(browser, server):
+    """``readback(quadrature, scattering)``: (the viewer's renderFloat (36, 64, 4), JAX's (radiance, transmittance))
+    of the 64×36 space view of earth, 16×8 steps, each computed once per module on one small page."""
+    import jax
+
+    import atmos._render
+
+    page = open_viewer(browser, server.url, width=160, height=90)
     earth = atmos.preset("earth")
-    scene = atmos.example_scene("space", width=64, height=36, atmosphere=earth)
+    scene = atmos.example_scene("space", width=READBACK_WIDTH, height=READBACK_HEIGHT, atmosphere=earth)
     page.evaluate("p => window.atmos.setParams(p)", earth.to_dict())
-    camera = scene.camera.to_dict()
-    args = {**camera, "sun_direction": [float(v) for v in scene.sun_direction], "view_steps": 16, "sun_steps": 8,
-            "quadrature": quadrature}
-    values = page.evaluate("async a => Array.from(await window.atmos.renderFloat(a))", args)
-    got = np.asarray(values, dtype=np.float32).reshape(36, 64, 4)
-    radiance, transmittance = atmos.render(earth, scene.camera, scene.sun_direction, view_steps=16, sun_steps=8,
-                                           quadrature=quadrature, return_transmittance=True)
-    radiance, transmittance = np.asarray(radiance), np.asarray(transmittance)
+    args = {**scene.camera.to_dict(), "sun_direction": [float(v) for v in scene.sun_direction], "view_steps": 16,
+            "sun_steps": 8}
+    cache = {}
+
+    def get(quadrature, scattering):
+        if (quadrature, scattering) not in cache:
+            values = page.evaluate("async a => Array.from(await window.atmos.renderFloat(a))",
+                                   {**args, "quadrature": quadrature, "scattering": scattering})
+            got = np.asarray(values, dtype=np.float32).reshape(READBACK_HEIGHT, READBACK_WIDTH, 4)
+            with mock.patch.object(atmos._render, "render_devices", lambda: jax.devices()[:1]):
+                expected = atmos.render(earth, scene.camera, scene.sun_direction, view_steps=16, sun_steps=8,
+                                        quadrature=quadrature, scattering=scattering, return_transmittance=True)
+            cache[quadrature, scattering] = got, tuple(np.asarray(x) for x in expected)
+        return cache[quadrature, scattering]
+
+    get.page = page
+    yield get
+    page.close()
+
+
+@pytest.mark.parametrize("quadrature, scattering", READBACK_CONFIGURATIONS)
+def test_float_readback_matches_jax(readback, quadrature, scattering):
+    """renderFloat of a 64×36 space view of earth matches atmos.render (float32, 16×8 steps, the same quadrature and
+    scattering; multiple through the page's table passes) to p99 ≤ 1e-3, and its alpha is the mean transmittance."""
+    got, (radiance, transmittance) = readback(quadrature, scattering)
     assert radiance.dtype == np.float32
     rel = relative_difference(got[..., :3], radiance)
     p99 = float(np.percentile(rel, 99))
-    print(f"viewer readback vs JAX: p99 {p99:.2e}, max {rel.max():.2e} over {rel.size} pixels")
-    assert rel.size > 0.05 * 64 * 36
+    print(f"viewer {quadrature} {scattering} vs JAX: p99 {p99:.2e}, max {rel.max():.2e} over {rel.size} pixels")
+    assert rel.size > 0.05 * READBACK_WIDTH * READBACK_HEIGHT
     assert p99 <= 1e-3
     assert np.percentile(np.abs(got[..., 3] - transmittance.mean(axis=-1)), 99) <= 1e-3
-    assert page.errors == []
-    page.close()
+    assert readback.page.errors == []
+
+
+def test_multiple_scattering_readback_is_brighter(readback):
+    """The viewer's multiple-scattering image is brighter than its single one (the tables add light, not nothing)."""
+    multiple, _ = readback("midpoint", "multiple")
+    single, _ = readback("midpoint", "single")
+    assert multiple[..., :3].mean() > 1.05 * single[..., :3].mean()
 
 
 def test_save_and_reload_round_trip_is_exact(browser, server, tmp_path):
@@ -417,8 +452,9 @@ def test_view_command_serves_and_stops_on_ctrl_c(fit_file):
 
 def test_scattering_control_switches_live_and_rebuilds_tables_only_on_parameter_changes(browser, server):
     """The scattering select offers single and multiple; multiple builds the table passes once, a sun move reuses them,
-    a parameter change rebuilds them, and the pixels differ between the modes, with no GL or console errors."""
-    page = open_viewer(browser, server.url)
+    a parameter change rebuilds them, and the pixels differ between the modes, with no GL or console errors
+    (on a 240×135 page: a SwiftShader frame costs about 2 s at 480×270)."""
+    page = open_viewer(browser, server.url, width=240, height=135)
     assert [o for o in page.eval_on_selector_all("#scattering option", "os => os.map(o => o.value)")] == list(atmos.SCATTERINGS)
     page.evaluate("() => window.atmos.setView({sunAz: 30, sunEl: 20})")
     single = canvas_pixels(page)
@@ -435,29 +471,5 @@ def test_scattering_control_switches_live_and_rebuilds_tables_only_on_parameter_
     assert page.evaluate("() => window.atmos.tableBuilds()") == 2
     print(f"table passes in Chromium: {page.evaluate('() => window.atmos.tableMs()'):.1f} ms")
     assert page.evaluate("() => window.atmos.gl.getError()") == 0
-    assert page.errors == []
-    page.close()
-
-
-def test_multiple_scattering_readback_matches_jax_and_is_brighter(browser, server):
-    """renderFloat with scattering multiple of a 64×36 space view of earth matches atmos.render(scattering="multiple")
-    to p99 ≤ 1e-3 and is brighter than the single-scattering image."""
-    page = open_viewer(browser, server.url)
-    earth = atmos.preset("earth")
-    scene = atmos.example_scene("space", width=64, height=36, atmosphere=earth)
-    page.evaluate("p => window.atmos.setParams(p)", earth.to_dict())
-    args = {**scene.camera.to_dict(), "sun_direction": [float(v) for v in scene.sun_direction], "view_steps": 16,
-            "sun_steps": 8}
-    images = {}
-    for mode in atmos.SCATTERINGS:
-        values = page.evaluate("async a => Array.from(await window.atmos.renderFloat(a))", {**args, "scattering": mode})
-        images[mode] = np.asarray(values, dtype=np.float32).reshape(36, 64, 4)[..., :3]
-    expected = np.asarray(atmos.render(earth, scene.camera, scene.sun_direction, view_steps=16, sun_steps=8,
-                                       scattering="multiple"))
-    rel = relative_difference(images["multiple"], expected)
-    p99 = float(np.percentile(rel, 99))
-    print(f"viewer multiple vs JAX: p99 {p99:.2e}, max {rel.max():.2e}")
-    assert p99 <= 1e-3
-    assert images["multiple"].mean() > 1.05 * images["single"].mean()
     assert page.errors == []
     page.close()
