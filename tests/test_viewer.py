@@ -473,3 +473,18 @@ def test_scattering_control_switches_live_and_rebuilds_tables_only_on_parameter_
     assert page.evaluate("() => window.atmos.gl.getError()") == 0
     assert page.errors == []
     page.close()
+
+
+def test_a_scenes_scattering_is_the_initial_choice(browser, tmp_path):
+    """A scene file with "scattering": "multiple" opens with that choice selected and the tables built for the first
+    frame (params.json carries the Scene's scattering field)."""
+    scene = atmos.example_scene("space", width=64, height=36).replace(scattering="multiple")
+    path = tmp_path / "multiple.scene.json"
+    path.write_text(json.dumps(scene.to_dict()), encoding="utf-8")
+    assert view_data(path)["scattering"] == "multiple"
+    with ViewerServer(view_data(path)).start() as srv:
+        page = open_viewer(browser, srv.url, width=160, height=90)
+        assert page.input_value("#scattering") == "multiple"
+        assert page.evaluate("() => window.atmos.tableBuilds()") == 1
+        assert page.errors == []
+        page.close()
