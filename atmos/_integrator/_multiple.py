@@ -1,42 +1,51 @@
-r"""Every order of scattering above the first (``scattering="multiple"``): Hillaire's (2020)
-multiple-scattering table, the sky's irradiance of the ground, and their lookup along a
-view ray.
+r"""Every order of scattering above the first (``scattering="multiple"``): a table of the
+light of orders ≥ 2 after Hillaire (2020), extended with its directional moments, the sky's
+irradiance of the ground, and their lookup along a view ray.
 
 **Precomputation.** At a point :math:`x` at height :math:`h` with the sun at zenith cosine
-:math:`\mu_s`, Hillaire approximates the light of orders ≥ 2 arriving at :math:`x` by two
-integrals over the sphere of directions :math:`\omega`, each along the ray from :math:`x` to
-the ground or the top of the atmosphere, with the isotropic phase :math:`p_u = 1/4\pi`:
+:math:`\mu_s`, the light of second order arriving from a direction :math:`\omega` is the
+single scattering along the ray from :math:`x` to the ground or the top of the atmosphere,
+with the true phase functions, plus the sunlit ground where the ray ends on it (at
+:math:`z`; per unit sun irradiance, :math:`T_\odot` the transmittance to the sun, 0 in the
+planet's shadow):
 
 .. math::
 
-    L_2(x) = \oint p_u \Big[\int_0^{t_1} T(x, y)\,\sigma_s(y)\,p_u\,T_\odot(y)\,dt
-             + T(x, z)\,\tfrac{a}{\pi}\,\max(n_z\cdot s, 0)\,T_\odot(z)\Big]\,d\omega,
-    \qquad
-    f_{ms}(x) = \oint p_u \int_0^{t_1} T(x, y)\,\sigma_s(y)\,dt\,d\omega,
+    L_1(x, \omega) = \int_0^{t_1} T(x, y) \sum_c \sigma_c(y)\,p_c(\omega\cdot s)\,T_\odot(y)\,dt
+             + T(x, z)\,\tfrac{a}{\pi}\,\max(n_z\cdot s, 0)\,T_\odot(z).
 
-the second-order light (per unit sun irradiance; :math:`z` the ground point where the ray
-ends on the planet, :math:`T_\odot` the transmittance to the sun, 0 in the planet's shadow)
-and the fraction of isotropic light at :math:`x` that is scattered back to it once more.
-Assuming every further order has the same distribution, the orders sum as a geometric
-series, :math:`\Psi_{ms} = L_2 / (1 - f_{ms})`. The table holds :math:`\Psi_{ms}` on
-:math:`x_h = \sqrt{h/(R_a - R_p)}` (rows denser near the ground, where Mie air lives) ×
-:math:`x_\mu = \sqrt{(\mu_s - \mu_{min})/(1 - \mu_{min})}` (columns denser about the
-terminator; below :math:`\mu_{min} = -2\sqrt{1 - (R_p/R_a)^2}` all air in sight is in the
-planet's shadow). Directions are a product rule: Gauss–Legendre in the zenith
-cosine, split at the local horizon (the ground below it, the sky above: the integrand jumps
-there) × equal azimuths over a half turn (the field is mirror-symmetric about the plane of
-the zenith and the sun). Along each direction ``MULTIPLE_STEPS`` midpoint cells in
-:math:`u`, :math:`t = t_1 u^2`, crowd the samples near :math:`x`, where the transmittance
-falls; the sun transmittance comes from :mod:`._transmittance`'s table.
+Hillaire keeps only its mean, :math:`\oint L_1\,d\omega/4\pi`, which treats the last
+scattering towards the camera as isotropic; against :mod:`atmos.reference` that misses the
+phase functions' shape by 10–20% of the multiple-scattering light (Rayleigh's
+:math:`1 + \cos^2` and Mie's forward peak). The table keeps instead its moments on the six
+real spherical harmonics of degree ≤ 2 that are even about the plane of the zenith and the
+sun (:data:`HARMONICS`), :math:`L_{lm} = \oint L_1 Y_{lm}\,d\omega`, so that by Funk–Hecke
+the light scattered towards any direction :math:`\omega` is
+:math:`J(\omega) = \sum_c \sigma_c \sum_{lm} \lambda^c_l L_{lm} Y_{lm}(\omega)`,
+:math:`\lambda_l = 2\pi\int p(t) P_l(t)\,dt` (Rayleigh 1, 0, 1/10). Higher orders follow
+Hillaire's series: with :math:`f_{ms}(x) = \oint \tfrac{1}{4\pi}\big[\int_0^{t_1} T\sigma_s\,dt
++ T(x, z)\,a\big]\,d\omega` the fraction of uniform isotropic light at :math:`x` that comes
+back to it after one more scattering (in the air or, here added, on the ground), every order
+is assumed to share the second's distribution and
+:math:`\Psi_{lm} = L_{lm}/(1 - f_{ms})`.
+
+The table holds :math:`\Psi_{lm}` on :math:`x_h = \sqrt{h/(R_a - R_p)}` (rows denser near
+the ground, where Mie air lives) × :math:`x_\mu = \sqrt{(\mu_s - \mu_{min})/(1 - \mu_{min})}`
+(columns denser about the terminator; below :math:`\mu_{min} = -2\sqrt{1 - (R_p/R_a)^2}` all
+air in sight is in the planet's shadow). Directions are a product rule: Gauss–Legendre in the
+zenith cosine, split at the local horizon (the ground below it, the sky above: the integrand
+jumps there) × equal azimuths over a half turn (the field is mirror-symmetric). Along each
+direction :attr:`TableSizes.steps` midpoint cells in :math:`u`, :math:`t = t_1 u^2`, crowd
+the samples near :math:`x`, where the transmittance falls; the sun transmittance comes from
+:mod:`._transmittance`'s table.
 
 The ground's irradiance by the sky, :math:`E(\mu_s) = \int_{\mu > 0} L_{sky}(\omega)\,\mu\,d\omega`
-at :math:`h = 0`, integrates single scattering with the true phase functions plus
-:math:`\sigma_s\Psi_{ms}` over the upper hemisphere; it lights the ground with
-:math:`\tfrac{a}{\pi}E`.
+at :math:`h = 0`, integrates single scattering with the true phase functions plus :math:`J`
+over the upper hemisphere; it lights the ground with :math:`\tfrac{a}{\pi}E`.
 
 **Lookup.** Along a view ray, each of ``view_steps`` midpoint cells adds
-:math:`I_s\,T(o, y)\,\sigma_s(y)\,\Psi_{ms}(h_y, \mu_{s,y})\,\Delta t`, and a ray that ends on
-the ground adds :math:`T(o, z)\,\tfrac{a}{\pi}\,I_s\,E(\mu_{s,z})`.
+:math:`I_s\,T(o, y)\,J(y, d)\,\Delta t` (:func:`multiple_source`), and a ray that ends on the
+ground adds :math:`T(o, z)\,\tfrac{a}{\pi}\,I_s\,E(\mu_{s,z})`.
 
 References: S. Hillaire, *A Scalable and Production Ready Sky and Atmosphere Rendering
 Technique*, Computer Graphics Forum 39(4), 2020; E. Bruneton, precomputed_atmospheric_scattering
@@ -55,7 +64,7 @@ from jaxtyping import Array, Float
 
 from ._density import _height
 from ._gauss import gauss_legendre
-from ._geometry import _sunlit, ray_sphere, safe_sqrt
+from ._geometry import _safe_div, _sunlit, ray_sphere, safe_sqrt
 from ._phase import phase_function
 from ._transmittance import TRANSMITTANCE_SIZE, bilinear, optical_depth_lookup, transmittance_table
 
@@ -82,15 +91,61 @@ class ScatteringTables(eqx.Module):
     transmittance
         (n_r, n_μ, 3) optical depth to the top of the atmosphere (:mod:`._transmittance`).
     multiple
-        (n_h, n_μs, 3) :math:`\\Psi_{ms}` [km⁻¹·sr⁻¹ per km⁻¹ of scattering: radiance per unit
-        scattering coefficient and unit sun irradiance].
+        (n_h, n_μs, 6, 3) the moments :math:`\Psi_{lm}` of the light of orders ≥ 2 arriving at a
+        point, on the real spherical harmonics :data:`HARMONICS` in the point's frame
+        (radiance per unit sun irradiance).
     irradiance
         (n_μs, 3) the sky's irradiance of the ground per unit sun irradiance.
+    mie_moments
+        (3,) :math:`\lambda_l = 2\pi\int_{-1}^{1} p_M(t) P_l(t)\,dt`, l = 0, 1, 2, of the Mie phase.
     """
 
     transmittance: Float[Array, "n_r n_mu 3"]
-    multiple: Float[Array, "n_h n_mus 3"]
+    multiple: Float[Array, "n_h n_mus 6 3"]
     irradiance: Float[Array, "n_mus 3"]
+    mie_moments: Float[Array, "3"]
+
+
+#: The real spherical harmonics kept, (l, m), each even in the azimuth from the sun: in a
+#: frame with z up and x towards the sun's azimuth, Y₀₀ = 1/√(4π), Y₁₀ ∝ z, Y₁₁ ∝ x,
+#: Y₂₀ ∝ 3z² − 1, Y₂₁ ∝ xz, Y₂₂ ∝ x² − y².
+HARMONICS = ((0, 0), (1, 0), (1, 1), (2, 0), (2, 1), (2, 2))
+#: Funk–Hecke factors λ_l of the Rayleigh phase 3(1 + t²)/16π: 1, 0, 1/10.
+RAYLEIGH_MOMENTS = (1.0, 0.0, 0.1)
+_PHASE_NODES = 128
+
+
+def harmonics(z, x):
+    """The six :data:`HARMONICS` of a unit direction with up-component ``z`` and component
+    ``x`` towards the sun's azimuth (``x² + y² = 1 − z²``), stacked on the first axis."""
+    c0, c1 = 1.0 / math.sqrt(4.0 * math.pi), math.sqrt(3.0 / (4.0 * math.pi))
+    c20, c21, c22 = math.sqrt(5.0 / (16.0 * math.pi)), math.sqrt(15.0 / (4.0 * math.pi)), math.sqrt(15.0 / (16.0 * math.pi))
+    return jnp.stack([c0 + 0.0 * z, c1 * z, c1 * x, c20 * (3.0 * z * z - 1.0), c21 * x * z,
+                      c22 * (2.0 * x * x - (1.0 - z * z))])
+
+
+def mie_moments(g, dtype):
+    """λ_l, l = 0, 1, 2, of the Mie phase function (Gauss–Legendre in the cosine)."""
+    t, w = (jnp.asarray(a, dtype) for a in gauss_legendre(_PHASE_NODES))
+    p = phase_function(t, g) / (4.0 * math.pi)
+    legendre = jnp.stack([jnp.ones_like(t), t, 0.5 * (3.0 * t * t - 1.0)])
+    return 2.0 * math.pi * legendre @ (w * p)
+
+
+def multiple_source(tables, medium, rho, h, mu_view, mu_s, nu):
+    """In-scattered light of orders ≥ 2, J = Σ_c σ_c Σ_lm λ_l^c Ψ_lm Y_lm(ω) (3,) per unit sun
+    irradiance, at height ``h`` with densities ``rho``, towards a view direction with zenith
+    cosine ``mu_view`` and cosine ``nu`` to the sun, the sun at zenith cosine ``mu_s``.
+    Truncated expansions can dip below zero: J is clipped at 0."""
+    psi = bilinear(tables.multiple, safe_sqrt(h / (medium.R_a - medium.R_p)), _sun_coordinate(medium, mu_s))
+    # x = sinθ cosφ of the view direction, from ν = d·s = μ_v μ_s + sinθ_v sinθ_s cosφ.
+    x = _safe_div(nu - mu_view * mu_s, safe_sqrt(1.0 - mu_s * mu_s))
+    basis = harmonics(mu_view, jnp.clip(x, -1.0, 1.0))  # (6,)
+    band = jnp.asarray([0, 1, 1, 2, 2, 2])
+    rayleigh = jnp.asarray(RAYLEIGH_MOMENTS, h.dtype)[band] * basis
+    mie = tables.mie_moments[band] * basis
+    source = medium.beta_R * rho[0] * (rayleigh @ psi) + medium.beta_M * rho[1] * (mie @ psi)
+    return jnp.maximum(source, 0.0)
 
 
 def _sun_transmittance(tables_T, medium, q, b_sun):
@@ -117,7 +172,7 @@ def _direction_rule(medium, q, r, sizes: TableSizes):
 
 
 def _march(medium, q, r, mu, cos_sun_direction, b_sun0, steps, sample, init):
-    """Integrate ``sample(h, b_sun, transmittance, σ_s, σ_t)`` times dt along the ray from a
+    """Integrate ``sample(t, h, q, b_sun, transmittance, σ_s, densities)`` times dt along the ray from a
     point (``q = r² − R_p²``) with zenith cosine ``mu`` to the ground or the top of the
     atmosphere, in ``steps`` midpoint cells of u, t = t₁u². Returns the integral and, for a
     ray that ends on the ground, (ground hit, transmittance to it, z·s there)."""
@@ -143,14 +198,15 @@ def _march(medium, q, r, mu, cos_sun_direction, b_sun0, steps, sample, init):
         b_sun = b_sun0 + t * cos_sun_direction
         transmittance = jnp.exp(-(tau + 0.5 * dt * sigma_t))
         return tau + dt * sigma_t, jax.tree.map(lambda a, v: a + v * dt, total,
-                                                 sample(h, q_t, b_sun, transmittance, sigma_s, rho))
+                                                 sample(t, h, q_t, b_sun, transmittance, sigma_s, rho))
 
     tau, total = jax.lax.fori_loop(0, steps, cell, (jnp.zeros_like(medium.beta_R), init), unroll=min(steps, 2))
     return total, hit_ground, jnp.exp(-tau), b_sun0 + t_end * cos_sun_direction
 
 
-def _multiple_texel(medium, tables_T, albedo, h, mu_s, sizes: TableSizes):
-    """Ψ_ms (3,) at height h with the sun at zenith cosine mu_s (the module docstring)."""
+def _multiple_texel(medium, tables_T, albedo, g, h, mu_s, sizes: TableSizes):
+    """The moments Ψ_lm (6, 3) at height h with the sun at zenith cosine mu_s (the module
+    docstring): the second order's incoming light on :data:`HARMONICS`, over 1 − f_ms."""
     R_p = medium.R_p
     r = R_p + h
     q = h * (2.0 * R_p + h)
@@ -159,11 +215,15 @@ def _multiple_texel(medium, tables_T, albedo, h, mu_s, sizes: TableSizes):
     p_u = 1.0 / (4.0 * math.pi)
 
     def one_direction(mu, phi):
-        cos_sun_direction = sin_s * safe_sqrt(1.0 - mu * mu) * jnp.cos(phi) + mu_s * mu  # ω·s
+        x = safe_sqrt(1.0 - mu * mu) * jnp.cos(phi)
+        cos_sun_direction = sin_s * x + mu_s * mu  # ω·s
+        nu = jnp.clip(cos_sun_direction, -1.0, 1.0)
+        F_R, F_M = phase_function(nu, 0.0) / (4.0 * math.pi), phase_function(nu, g) / (4.0 * math.pi)
 
-        def sample(h_t, q_t, b_sun, transmittance, sigma_s, rho):
-            lit = transmittance * sigma_s
-            return lit * p_u * _sun_transmittance(tables_T, medium, q_t, b_sun), lit
+        def sample(t, h_t, q_t, b_sun, transmittance, sigma_s, rho):
+            sun = _sun_transmittance(tables_T, medium, q_t, b_sun)
+            first = (medium.beta_R * rho[0] * F_R + medium.beta_M * rho[1] * F_M) * sun
+            return transmittance * first, transmittance * sigma_s
 
         zero3 = jnp.zeros_like(medium.beta_R)
         (second, f), hit_ground, T_ground, b_sun_ground = _march(
@@ -171,14 +231,17 @@ def _multiple_texel(medium, tables_T, albedo, h, mu_s, sizes: TableSizes):
         cos_ground = jnp.clip(b_sun_ground / R_p, 0.0, 1.0)
         ground = albedo / math.pi * cos_ground * _sun_transmittance(tables_T, medium, jnp.zeros_like(q), b_sun_ground)
         second = second + jnp.where(hit_ground, T_ground * ground, 0.0)
-        return second, f
+        # Unit isotropic light everywhere gives the ground an irradiance π, which it
+        # reflects as radiance a: the ground's share of the light scattered back to x.
+        f = f + jnp.where(hit_ground, T_ground * albedo, 0.0)
+        return harmonics(mu, x)[:, None] * second, f
 
-    per_mu = jax.vmap(lambda mu: jax.vmap(lambda phi: one_direction(mu, phi))(phis))(mus)
-    second = p_u * jnp.einsum("m,mpc->c", weights, per_mu[0])
-    f_ms = p_u * jnp.einsum("m,mpc->c", weights, per_mu[1])
+    moments, f = jax.vmap(lambda mu: jax.vmap(lambda phi: one_direction(mu, phi))(phis))(mus)
+    moments = jnp.einsum("m,mplc->lc", weights, moments)
+    f_ms = p_u * jnp.einsum("m,mpc->c", weights, f)
     # f_ms < 1 (scattering never exceeds extinction); the floor keeps an opaque,
     # non-absorbing atmosphere finite, where the series itself diverges.
-    return second / jnp.maximum(1.0 - f_ms, 1e-3)
+    return moments / jnp.maximum(1.0 - f_ms, 1e-3)
 
 
 def _lowest_sun(medium):
@@ -201,12 +264,7 @@ def _table_suns(medium, n):
     return lowest + (1.0 - lowest) * jnp.linspace(0.0, 1.0, n, dtype=medium.R_p.dtype) ** 2
 
 
-def multiple_lookup(table, medium, h, mu_s):
-    """Ψ_ms (3,) at height h [km] and sun zenith cosine mu_s, from the table."""
-    return bilinear(table, safe_sqrt(h / (medium.R_a - medium.R_p)), _sun_coordinate(medium, mu_s))
-
-
-def _irradiance_texel(medium, tables_T, table_ms, g, mu_s, sizes: TableSizes):
+def _irradiance_texel(medium, tables, g, mu_s, sizes: TableSizes):
     """The sky's irradiance (3,) of the ground with the sun at zenith cosine mu_s."""
     q, r = jnp.zeros_like(mu_s), medium.R_p + jnp.zeros_like(mu_s)
     sin_s = safe_sqrt(1.0 - mu_s * mu_s)
@@ -220,10 +278,12 @@ def _irradiance_texel(medium, tables_T, table_ms, g, mu_s, sizes: TableSizes):
         nu = jnp.clip(cos_sun_direction, -1.0, 1.0)
         F_R, F_M = phase_function(nu, 0.0) / (4.0 * math.pi), phase_function(nu, g) / (4.0 * math.pi)
 
-        def sample(h_t, q_t, b_sun, transmittance, sigma_s, rho):
+        def sample(t, h_t, q_t, b_sun, transmittance, sigma_s, rho):
             single = (medium.beta_R * rho[0] * F_R + medium.beta_M * rho[1] * F_M) * _sun_transmittance(
-                tables_T, medium, q_t, b_sun)
-            multiple = sigma_s * multiple_lookup(table_ms, medium, h_t, b_sun / jnp.sqrt(medium.R_p ** 2 + q_t))
+                tables.transmittance, medium, q_t, b_sun)
+            r_t = jnp.sqrt(medium.R_p ** 2 + q_t)
+            mu_t = (r * mu + t) / r_t  # the direction's zenith cosine at the sample
+            multiple = multiple_source(tables, medium, rho, h_t, mu_t, b_sun / r_t, nu)
             return transmittance * (single + multiple)
 
         radiance, *_ = _march(medium, q, r, mu, cos_sun_direction, r * mu_s, sizes.steps, sample,
@@ -241,11 +301,12 @@ def scattering_tables(params, medium, sizes: TableSizes = DEFAULT_TABLE_SIZES) -
     dtype = medium.R_p.dtype
     heights = (medium.R_a - medium.R_p) * jnp.linspace(0.0, 1.0, n_h, dtype=dtype) ** 2
     mu_s = _table_suns(medium, n_mus)
-    albedo = params["surface_albedo"]
-    table_ms = jax.vmap(lambda h: jax.vmap(lambda m: _multiple_texel(medium, tables_T, albedo, h, m, sizes))(mu_s))(
+    albedo, g = params["surface_albedo"], params["g"]
+    table_ms = jax.vmap(lambda h: jax.vmap(lambda m: _multiple_texel(medium, tables_T, albedo, g, h, m, sizes))(mu_s))(
         heights)
-    irradiance = jax.vmap(lambda m: _irradiance_texel(medium, tables_T, table_ms, params["g"], m, sizes))(mu_s)
-    return ScatteringTables(tables_T, table_ms, irradiance)
+    tables = ScatteringTables(tables_T, table_ms, jnp.zeros((n_mus, 3), dtype), mie_moments(g, dtype))
+    irradiance = jax.vmap(lambda m: _irradiance_texel(medium, tables, g, m, sizes))(mu_s)
+    return ScatteringTables(tables_T, table_ms, irradiance, tables.mie_moments)
 
 
 def multiple_scattering_view(params, medium, tables: ScatteringTables, geometry, length, hit_planet, view_steps,
@@ -263,9 +324,11 @@ def multiple_scattering_view(params, medium, tables: ScatteringTables, geometry,
         rho = medium.densities(h)
         sigma_t = medium.optical_depth(*rho)
         sigma_s = medium.scattering(rho[0], rho[1])
-        mu_s = (b_sun0 + t * mu) / jnp.sqrt(R_p * R_p + jnp.maximum(q, 0.0))
+        r = jnp.sqrt(R_p * R_p + jnp.maximum(q, 0.0))
+        # The view direction's zenith cosine and the sun's, at the sample: x·d / r, x·s / r.
+        source = multiple_source(tables, medium, rho, h, (b0 + t) / r, (b_sun0 + t * mu) / r, mu)
         transmittance = jnp.exp(-(tau + 0.5 * ds * sigma_t))
-        return tau + ds * sigma_t, total + transmittance * sigma_s * multiple_lookup(tables.multiple, medium, h, mu_s) * ds
+        return tau + ds * sigma_t, total + transmittance * source * ds
 
     zero3 = jnp.zeros_like(medium.beta_R)
     tau, total = jax.lax.fori_loop(0, view_steps, cell, (zero3, zero3), unroll=min(view_steps, 2))

@@ -1,0 +1,213 @@
+"""``scattering="multiple"`` against the brute-force reference, per view type, and its cost.
+
+Accuracy. For each view type, rays with a fixed seed (``--rays`` per sun direction):
+
+* ``space``: earth seen from the ``example_scene("space")`` camera, three quarters of the rays
+  drawn from the disc and a quarter from the limb, sun (1, 0.3, 0.5);
+* ``ground``: earth from 2 m, sun at the zenith and at mid-morning (44°); directions three
+  quarters over the sky, a quarter within [−2°, 8°] of the horizon (rays that end on the
+  ground included);
+* ``twilight``: the same camera with the sun 2°, 0° and −3° high;
+* ``hazy``: ``data_synthetic/hazy.truth.json`` (Mie ×8, g = 0.9, H_M = 2 km) from the ground,
+  mid-morning;
+* ``mars_thin``: ``data_synthetic/mars_thin.scene.json``'s atmosphere from its camera;
+* ``earth_full``: Bruneton's Earth (absorption, ozone, ground albedo 0.1) from the ground,
+  mid-morning — the lit ground and absorption in the same comparison.
+
+The reference is :func:`atmos.reference.radiance_by_order` (``--resolution``, default
+``fine``; all orders, float64); its total is compared with ``render_rays(...,
+scattering="multiple")``. The fast method's own error is isolated with a converged single
+scattering (``gauss`` 64×32, float64); the default settings (``midpoint`` 16×8, float32) add
+the midpoint sums' error. Relative error of one ray (RGB radiance I, reference R)::
+
+    err = max_c |I_c − R_c| / max(max_c R_c, floor),   floor = 1e-3 · max over the view type
+
+(rays deep in the planet's shadow, R ≈ 0, are measured against the floor). ``single`` shows
+the deficit that multiple scattering removes (the same error for ``scattering="single"``).
+
+Cost. ``render`` of images of 128², 256² and 512² (earth, a ground and a space camera) with
+``scattering="single"`` and ``"multiple"``, float32, best of ``--repeat`` after a warm-up,
+and the tables' share of the multiple-scattering time.
+
+    python benchmarks/multiple_scattering.py [--rays 24 --resolution fine --cache ms_reference.npz]
+    python benchmarks/multiple_scattering.py --smoke
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import atmos  # noqa: E402
+import atmos.reference  # noqa: E402
+from _machine import cpu_model, git_revision, load_avg  # noqa: E402 (benchmarks/_machine.py)
+from atmos import example_scene  # noqa: E402
+from atmos.internal import atmosphere_tables, physics_of  # noqa: E402
+
+DATA = Path(__file__).resolve().parents[1] / "data_synthetic"
+
+
+def sun_at(elevation_deg: float, azimuth: float = np.arctan2(0.6, 0.4)) -> np.ndarray:
+    e = np.radians(elevation_deg)
+    return np.array([np.cos(e) * np.cos(azimuth), np.cos(e) * np.sin(azimuth), np.sin(e)])
+
+
+def ground_directions(rng, n: int) -> np.ndarray:
+    sky = n * 3 // 4
+    sin_el = np.concatenate([rng.uniform(0.0, 1.0, sky), np.sin(np.radians(rng.uniform(-2.0, 8.0, n - sky)))])
+    azimuth = rng.uniform(0.0, 2 * np.pi, n)
+    cos_el = np.sqrt(1.0 - sin_el**2)
+    return np.stack([cos_el * np.cos(azimuth), cos_el * np.sin(azimuth), sin_el], axis=1)
+
+
+def camera_pick(rng, camera, atmosphere, n: int):
+    """n rays of a camera that meet the atmosphere: three quarters from the disc, a quarter
+    from the limb (closest approach between R_p − 30 km and R_a)."""
+    R_p, R_a = float(atmosphere.planet_radius), float(atmosphere.atmosphere_radius)
+    origins, directions = (np.asarray(a, np.float64).reshape(-1, 3) for a in atmos.camera_rays(camera))
+    b = np.einsum("ij,ij->i", origins, directions)
+    impact = np.sqrt(np.maximum(np.einsum("ij,ij->i", origins, origins) - b * b, 0.0))
+    disc = np.flatnonzero((b < 0) & (impact < R_a))
+    limb = np.flatnonzero((b < 0) & (impact > R_p - 0.5 * (R_a - R_p)) & (impact < R_a))
+    pick = np.concatenate([rng.choice(disc, n - n // 4, replace=False), rng.choice(limb, n // 4, replace=False)])
+    return origins[pick], directions[pick]
+
+
+def view_types(n: int, seed: int):
+    """[(view type, atmosphere, [(origins, directions, sun), ...]), ...]"""
+    rng = np.random.default_rng(seed)
+    earth = atmos.preset("earth")
+    eye = np.array([0.0, 0.0, float(earth.planet_radius) + 0.002])
+
+    def ground(atmosphere, suns):
+        return [(np.tile(eye, (n, 1)), ground_directions(rng, n), sun) for sun in suns]
+
+    space = example_scene("space", width=480, height=270)
+    mars = atmos.load_scene(DATA / "mars_thin.scene.json")
+    hazy = atmos.load_atmosphere(DATA / "hazy.truth.json")
+    return [
+        ("space", earth, [camera_pick(rng, space.camera, earth, n) + (space.sun_direction,)]),
+        ("ground", earth, ground(earth, [sun_at(90.0), np.array([0.4, 0.6, 0.7])])),
+        ("twilight", earth, ground(earth, [sun_at(e) for e in (2.0, 0.0, -3.0)])),
+        ("hazy", hazy, ground(hazy, [np.array([0.4, 0.6, 0.7])])),
+        ("mars_thin", mars.atmosphere, [camera_pick(rng, mars.camera, mars.atmosphere, n) + (mars.sun_direction,)]),
+        ("earth_full", atmos.preset("earth_full"), ground(earth, [np.array([0.4, 0.6, 0.7])])),
+    ]
+
+
+def reference(atmosphere, origins, directions, sun, resolution, cache: dict) -> np.ndarray:
+    """(N, orders + 1, 3) radiance by order, from the cache when the same job ran before."""
+    key = hashlib.sha256(json.dumps([atmosphere.to_dict(), origins.tolist(), directions.tolist(),
+                                     np.asarray(sun).tolist(), resolution]).encode()).hexdigest()[:24]
+    if key not in cache:
+        cache[key] = np.asarray(atmos.reference.radiance_by_order(atmosphere, origins, directions, sun,
+                                                                  resolution=resolution))
+    return cache[key]
+
+
+def fast(atmosphere, origins, directions, sun, scattering, quadrature, view_steps, sun_steps, x64) -> np.ndarray:
+    with jax.enable_x64(x64):
+        return np.asarray(atmos.render_rays(atmosphere, origins, directions, sun, scattering=scattering,
+                                            quadrature=quadrature, view_steps=view_steps, sun_steps=sun_steps),
+                          np.float64)
+
+
+def errors(radiance: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    floor = 1e-3 * ref.max()
+    return np.abs(radiance - ref).max(axis=1) / np.maximum(ref.max(axis=1), floor)
+
+
+def accuracy_table(n: int, seed: int, resolution, cache_path: str | None) -> list[str]:
+    cache = {}
+    if cache_path and os.path.exists(cache_path):
+        with np.load(cache_path) as stored:
+            cache = {k: stored[k] for k in stored.files}
+    rows = ["| view type | rays | multiple-scattering share (median) | single: median / p95 "
+            "| multiple, gauss 64×32 float64: median / p95 | multiple, midpoint 16×8 float32: median / p95 | "
+            "reference s |",
+            "|---|---|---|---|---|---|---|"]
+    for name, atmosphere, batches in view_types(n, seed):
+        refs, share, single, converged, default = [], [], [], [], []
+        start = time.perf_counter()
+        for origins, directions, sun in batches:
+            by_order = reference(atmosphere, origins, directions, sun, resolution, cache)
+            total = by_order.sum(axis=1)
+            refs.append(total)
+            share.append(by_order[:, 2:].sum(axis=(1, 2)) / np.maximum(total.sum(axis=1), 1e-300))
+            single.append(fast(atmosphere, origins, directions, sun, "single", "gauss", 64, 32, True))
+            converged.append(fast(atmosphere, origins, directions, sun, "multiple", "gauss", 64, 32, True))
+            default.append(fast(atmosphere, origins, directions, sun, "multiple", "midpoint", 16, 8, False))
+        seconds = time.perf_counter() - start
+        ref = np.concatenate(refs)
+        cells = [f"{np.median(np.concatenate(share)):.3f}"]
+        for candidate in (single, converged, default):
+            err = errors(np.concatenate(candidate), ref)
+            cells.append(f"{100 * np.median(err):.2f}% / {100 * np.percentile(err, 95):.2f}%")
+        rows.append(f"| {name} | {len(ref)} | " + " | ".join(cells) + f" | {seconds:.0f} |")
+        print(rows[-1], file=sys.stderr, flush=True)
+    if cache_path:
+        np.savez(cache_path, **cache)
+    return rows
+
+
+def best_time(fn, repeat: int) -> float:
+    jax.block_until_ready(fn())
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def cost_table(sizes, repeat: int) -> list[str]:
+    earth = atmos.preset("earth")
+    rows = ["| view | image | quadrature | single s | multiple s | ratio | tables s |", "|---|---|---|---|---|---|---|"]
+    tables = best_time(lambda: atmosphere_tables(earth, physics_of(earth)), repeat)
+    for view in ("ground", "space"):
+        for size in sizes:
+            scene = example_scene(view, width=size, height=size)
+            for quadrature in atmos.QUADRATURES:
+                single = best_time(lambda: atmos.render(earth, scene.camera, scene.sun_direction, quadrature=quadrature), repeat)
+                multiple = best_time(lambda: atmos.render(earth, scene.camera, scene.sun_direction, quadrature=quadrature,
+                                                          scattering="multiple"), repeat)
+                rows.append(f"| {view} | {size}² | {quadrature} 16×8 | {single:.3f} | {multiple:.3f} | "
+                            f"{multiple / single:.2f}× | {tables:.3f} |")
+                print(rows[-1], file=sys.stderr, flush=True)
+    return rows
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rays", type=int, default=24, help="rays per sun direction and view type")
+    parser.add_argument("--resolution", default="fine", help="the reference's resolution")
+    parser.add_argument("--cache", help="an .npz of reference results to reuse and extend")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--sizes", default="128,256,512")
+    parser.add_argument("--skip-accuracy", action="store_true")
+    parser.add_argument("--smoke", action="store_true", help="a tiny run (coarse reference, 4 rays, 32² images)")
+    args = parser.parse_args(argv)
+    if args.smoke:
+        args.rays, args.resolution, args.sizes, args.repeat = 4, "coarse", "32", 1
+    print(f"# multiple scattering: accuracy against atmos.reference and cost — {cpu_model()}, "
+          f"{os.cpu_count()} CPUs, load {load_avg()}, atmos {git_revision()}, jax {jax.__version__}")
+    if not args.skip_accuracy:
+        print(f"\nAccuracy (reference resolution {args.resolution!r}, error relative to the reference's total):\n")
+        print("\n".join(accuracy_table(args.rays, args.seed, args.resolution, args.cache)))
+    print("\nCost (render, earth, float32, best of %d):\n" % args.repeat)
+    print("\n".join(cost_table([int(s) for s in args.sizes.split(",")], args.repeat)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
