@@ -7,10 +7,11 @@ Debian packages ``libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri``). The ``glsl`` (
 into two RGBA32F colour attachments, radiance and transmittance, which are read back and
 flipped so that row 0 is the top of the image, as in :func:`atmos.render`.
 
-``scattering="multiple"`` first runs the three table passes
-(:func:`atmos._glsl.generate_table_shader`: transmittance, Ψ_ms, the sky's irradiance of the
-ground), each into an RGBA32F texture one fragment per texel, and binds the last two to the
-main shader (:func:`render_tables`; :func:`glsl_tables` reads them back for comparison with
+``scattering="multiple"`` first runs the four table passes
+(:func:`atmos._glsl.generate_table_shader`: transmittance, the Mie phase's moments λ_l, the
+moments Ψ_lm of the light of orders ≥ 2, the sky's irradiance of the ground), each into an
+RGBA32F texture one fragment per texel, and binds the last three to the main shader
+(:func:`render_tables`; :func:`glsl_tables` reads them back for comparison with
 :func:`atmos._render.atmosphere_tables`).
 
 moderngl is imported only when a context is first needed, so the rest of atmos works
@@ -24,9 +25,9 @@ import numpy as np
 from . import _schema
 from ._camera import Camera
 from ._errors import InputError, SceneError
-from ._glsl import (MAX_GAUSS_SUN_STEPS, MAX_SUN_STEPS, MAX_VIEW_STEPS, TABLE_PASSES, TABLE_UNIFORMS, generate_shader,
-                    generate_table_shader, table_shape, with_defines)
-from ._integrator import QUADRATURES, SCATTERINGS
+from ._glsl import (MAX_GAUSS_SUN_STEPS, MAX_SUN_STEPS, MAX_VIEW_STEPS, TABLE_PASSES, TABLE_UNIFORMS, VIEW_TABLES,
+                    generate_shader, generate_table_shader, table_shape, with_defines)
+from ._integrator import DEFAULT_TABLE_SIZES, QUADRATURES, SCATTERINGS
 from ._render import check_outside_planet, check_quadrature, check_scattering, check_steps, scaled_sun_direction
 
 __all__ = ["GLUnavailableError", "gl_context", "gl_info", "host_has_fma", "render_glsl", "render_scene_glsl",
@@ -209,8 +210,9 @@ def render_tables(atmosphere, *, target: str = "glsl", exact_fma: bool | None = 
 
 def glsl_tables(atmosphere, **kwargs) -> dict[str, np.ndarray]:
     """The table passes' textures read back as arrays shaped like
-    :func:`atmos._render.atmosphere_tables`' fields: transmittance (n_r, n_μ, 3), multiple
-    (n_h, n_μs, 3), irradiance (n_μs, 3). Keyword arguments go to :func:`render_tables`."""
+    :func:`atmos._render.atmosphere_tables`' fields: transmittance (n_r, n_μ, 3), mie_moments
+    (3,), multiple (n_h, n_μs, 6, 3), irradiance (n_μs, 3). Keyword arguments go to
+    :func:`render_tables`."""
     textures = render_tables(atmosphere, **kwargs)
     try:
         out = {}
@@ -219,7 +221,15 @@ def glsl_tables(atmosphere, **kwargs) -> dict[str, np.ndarray]:
             texels = np.frombuffer(texture.read(), dtype=np.float32).reshape(height, width, 4)[..., :3]
             # Texture rows are the second index j: table[i, j] = texel (i, j) = texels[j, i].
             table = np.ascontiguousarray(texels.transpose(1, 0, 2))
-            out[name] = table[:, 0] if name == "irradiance" else table
+            if name == "multiple":
+                # Texel (l n_h + i, j) is [i, j, l]: split the columns into the moments' blocks.
+                moments = width // DEFAULT_TABLE_SIZES.multiple[0]
+                table = np.ascontiguousarray(table.reshape(moments, -1, height, 3).transpose(1, 2, 0, 3))
+            elif name == "irradiance":
+                table = table[:, 0]
+            elif name == "mie_moments":
+                table = table[0, 0]  # channel l is λ_l
+            out[name] = table
         return out
     finally:
         for texture in textures.values():
@@ -311,8 +321,8 @@ def render_glsl(
         if scattering == "multiple":
             tables = render_tables(atmosphere, target=target, exact_fma=exact_fma)
             resources += list(tables.values())
-            # Units 1 and 2 (unit 0 is the ray texture's).
-            for unit, name in ((1, "multiple"), (2, "irradiance")):
+            # Units 1, 2, 3 (unit 0 is the ray texture's).
+            for unit, name in enumerate(VIEW_TABLES, start=1):
                 tables[name].use(location=unit)
                 _set(program, TABLE_UNIFORMS[name], np.int32(unit))
         # After the passes, which use the same uniform names in their own programs.

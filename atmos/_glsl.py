@@ -54,6 +54,7 @@ from . import _schema
 from ._atmosphere import Atmosphere, preset  # noqa: F401 (preset: the doctest)
 from ._errors import InputError, ParameterError
 from ._integrator import DEFAULT_TABLE_SIZES, QUADRATURES, SCATTERINGS
+from ._integrator._multiple import HARMONICS
 
 __all__ = [
     "TARGETS",
@@ -85,8 +86,17 @@ MAX_GAUSS_SUN_STEPS = 64
 
 #: The passes that build the tables of ``scattering="multiple"``, in the order they run: each
 #: renders one texel per fragment into an RGBA32F texture that the later passes (and the
-#: main shader) read with ``texelFetch``.
-TABLE_PASSES = ("transmittance", "multiple", "irradiance")
+#: main shader) read with ``texelFetch``. Each is named after its field of
+#: :class:`atmos._integrator.ScatteringTables`.
+TABLE_PASSES = ("transmittance", "mie_moments", "multiple", "irradiance")
+
+#: The earlier tables each pass reads, in the order its ``<name>_texel`` function takes them.
+TABLE_READS = {"transmittance": (), "mie_moments": (), "multiple": ("transmittance",),
+               "irradiance": ("transmittance", "multiple", "mie_moments")}
+
+#: The tables the main shader reads (with ``ATMOS_SCATTERING 1``), in the order
+#: ``multiple_scattering_view`` takes them.
+VIEW_TABLES = ("multiple", "irradiance", "mie_moments")
 
 #: The sampler uniform through which later passes and the main shader read each table.
 TABLE_UNIFORMS = {name: f"u_{name}_table" for name in TABLE_PASSES}
@@ -94,21 +104,26 @@ TABLE_UNIFORMS = {name: f"u_{name}_table" for name in TABLE_PASSES}
 
 def table_shape(name: str) -> tuple[int, int]:
     """(width, height) in texels of a table's texture: texel (i, j) is the JAX table's
-    ``[i, j]`` (``[j]`` for the irradiance, one row)."""
+    ``[i, j]``, except the multiple-scattering moments (``[i, j, l]`` is texel
+    ``(l · n_h + i, j)``: one block per harmonic, side by side), the irradiance (``[j]``, one
+    row) and the Mie moments (``[l]`` is channel l of the one texel)."""
     sizes = DEFAULT_TABLE_SIZES
-    return {"transmittance": sizes.transmittance, "multiple": sizes.multiple,
+    return {"transmittance": sizes.transmittance, "mie_moments": (1, 1),
+            "multiple": (len(HARMONICS) * sizes.multiple[0], sizes.multiple[1]),
             "irradiance": (sizes.multiple[1], 1)}[name]
 
 
 def _table_defines() -> str:
     """The table sizes and direction rules as ``#define`` lines (from DEFAULT_TABLE_SIZES)."""
+    from ._integrator._multiple import _PHASE_NODES as PHASE_NODES
     from ._integrator._transmittance import TRANSMITTANCE_NODES
 
     sizes = DEFAULT_TABLE_SIZES
     values = {
         "TRANSMITTANCE_WIDTH": sizes.transmittance[0], "TRANSMITTANCE_HEIGHT": sizes.transmittance[1],
         "TRANSMITTANCE_NODES": TRANSMITTANCE_NODES,
-        "MULTIPLE_WIDTH": sizes.multiple[0], "MULTIPLE_HEIGHT": sizes.multiple[1], "IRRADIANCE_SIZE": sizes.multiple[1],
+        "MULTIPLE_WIDTH": sizes.multiple[0], "MULTIPLE_HEIGHT": sizes.multiple[1], "MULTIPLE_MOMENTS": len(HARMONICS),
+        "MIE_PHASE_NODES": PHASE_NODES, "IRRADIANCE_SIZE": sizes.multiple[1],
         "MS_GROUND_DIRECTIONS": sizes.ground_directions, "MS_SKY_DIRECTIONS": sizes.sky_directions,
         "MS_AZIMUTHS": sizes.azimuths, "MS_STEPS": sizes.steps,
         # As Python forms them: float64 products rounded once to float32.
@@ -300,7 +315,8 @@ def _header(target: str, baked: bool) -> str:
             "// Composite: colour = radiance + transmittance * background (1 for space, 0 on the planet).",
             "// Define ATMOS_RAY_TEXTURE after #version to read view directions from u_ray_directions.",
             "// Define ATMOS_SCATTERING 1 after #version for multiple scattering: then bind the tables that",
-            "// generate_table_shader's passes render to u_multiple_table and u_irradiance_table.",
+            "// generate_table_shader's passes render to u_multiple_table, u_irradiance_table and",
+            "// u_mie_moments_table.",
         ]
     return "\n".join(lines) + "\n"
 
@@ -321,6 +337,7 @@ uniform sampler2D u_ray_directions;
 // The tables of scattering = "multiple", rendered by the table passes (texelFetch only).
 uniform sampler2D u_multiple_table;
 uniform sampler2D u_irradiance_table;
+uniform sampler2D u_mie_moments_table;
 #endif
 
 layout(location = 0) out vec4 frag_color;
@@ -352,7 +369,7 @@ void main() {{
                                      u_sun_direction, u_view_steps, u_sun_steps, transmittance);
 #if ATMOS_SCATTERING == 1
   radiance += multiple_scattering_view(atmosphere_parameters(), u_camera_position, direction, u_sun_direction,
-                                       u_view_steps, u_multiple_table, u_irradiance_table);
+                                       u_view_steps, u_multiple_table, u_irradiance_table, u_mie_moments_table);
 #endif
   frag_color = vec4(radiance, (transmittance.r + transmittance.g + transmittance.b) / 3.0);
   frag_transmittance = vec4(transmittance, 1.0);
@@ -446,8 +463,8 @@ def generate_shader(target: str = "glsl", atmosphere: Atmosphere | None = None, 
     return _assemble(target, atmosphere, baked, _shadertoy_main(atmosphere) if target == "shadertoy" else _camera_main())
 
 
-def _assemble(target: str, atmosphere: Atmosphere | None, baked: bool, entry: str) -> str:
-    """``#version``, header, defines, parameter block, the library, then ``entry``."""
+def _assemble(target: str, atmosphere: Atmosphere | None, baked: bool, entry: str, prelude: str = "") -> str:
+    """``#version``, header, defines, ``prelude``, parameter block, the library, then ``entry``."""
     parts = []
     if target in _VERSION:
         version = _VERSION[target]
@@ -464,7 +481,7 @@ def _assemble(target: str, atmosphere: Atmosphere | None, baked: bool, entry: st
                  "// Scattering: " + ", ".join(f"{i} {name}" for i, name in enumerate(SCATTERINGS))
                  + " (multiple needs the table passes' textures; Shadertoy has none: single only).\n"
                  "#ifndef ATMOS_SCATTERING\n#define ATMOS_SCATTERING 0\n#endif\n"
-                 + _table_defines() + "\n")
+                 + _table_defines() + "\n" + prelude)
     parts.append(_parameter_block(atmosphere, baked))
     parts.append("\n" + library_source())
     parts.append(entry)
@@ -472,7 +489,7 @@ def _assemble(target: str, atmosphere: Atmosphere | None, baked: bool, entry: st
 
 
 def _table_main(name: str) -> str:
-    reads = TABLE_PASSES[:TABLE_PASSES.index(name)]
+    reads = TABLE_READS[name]
     samplers = "".join(f"uniform sampler2D {TABLE_UNIFORMS[r]};  // rendered by the {r} pass\n" for r in reads)
     arguments = "".join(f", {TABLE_UNIFORMS[r]}" for r in reads)
     width, height = table_shape(name)
@@ -496,8 +513,10 @@ def generate_table_shader(name: str, target: str = "glsl", atmosphere: Atmospher
     ----------
     name
         One of :data:`TABLE_PASSES`: ``"transmittance"`` (optical depths to the top of the
-        atmosphere), ``"multiple"`` (Hillaire's Ψ_ms; reads ``u_transmittance_table``) or
-        ``"irradiance"`` (the sky's light on the ground; reads both). Run them in that order.
+        atmosphere), ``"mie_moments"`` (λ_0..2 of the Mie phase, one texel), ``"multiple"``
+        (the moments Ψ_lm of the light of orders ≥ 2; reads ``u_transmittance_table``) or
+        ``"irradiance"`` (the sky's light on the ground; reads the three others,
+        :data:`TABLE_READS`). Run them in that order.
     target
         ``"glsl"`` or ``"webgl"``.
     atmosphere
@@ -512,15 +531,33 @@ def generate_table_shader(name: str, target: str = "glsl", atmosphere: Atmospher
 
     Examples
     --------
-    >>> "irradiance_texel(atmosphere_parameters(), u_transmittance_table, u_multiple_table, texel)" in (
-    ...     generate_table_shader("irradiance"))
+    >>> ("irradiance_texel(atmosphere_parameters(), u_transmittance_table, u_multiple_table, u_mie_moments_table, "
+    ...  "texel)") in generate_table_shader("irradiance")
     True
     """
     if name not in TABLE_PASSES:
         raise InputError("table", f"unknown table pass {name!r} (known: {', '.join(TABLE_PASSES)})")
     if target not in _VERSION:
         raise InputError("--target", f"table passes exist for the glsl and webgl targets, not {target!r}")
-    return _assemble(target, atmosphere, False, _table_main(name))
+    return _assemble(target, atmosphere, False, _table_main(name), _mie_phase_rule() if name == "mie_moments" else "")
+
+
+def _mie_phase_rule() -> str:
+    """The Mie moments pass's Gauss–Legendre rule in the cosine as constant arrays, numpy's
+    float64 nodes rounded to float32 as :func:`atmos._integrator._multiple.mie_moments` rounds
+    them. Not computed in the shader: Newton's method for 128 nodes takes ~10⁵ loop
+    iterations, past llvmpipe's limit of 65 535 per loop (it silently stops there)."""
+    from ._integrator._gauss import gauss_legendre
+    from ._integrator._multiple import _PHASE_NODES
+
+    nodes, weights = gauss_legendre(_PHASE_NODES)
+
+    def array(name, values):
+        body = ",\n  ".join(", ".join(float_literal(v) for v in values[k:k + 8]) for k in range(0, len(values), 8))
+        return f"const float {name}[MIE_PHASE_NODES] = float[MIE_PHASE_NODES](\n  {body});\n"
+
+    return ("// The Mie moments' rule (numpy's Gauss-Legendre nodes and weights on [-1, 1], rounded to float32).\n"
+            "#define ATMOS_MIE_PHASE_RULE\n" + array("MIE_PHASE_COSINES", nodes) + array("MIE_PHASE_WEIGHTS", weights))
 
 
 def shadertoy_harness(source: str) -> str:

@@ -406,11 +406,13 @@ def test_table_sizes_are_generated_from_the_integrators():
     import math
 
     from atmos._integrator import DEFAULT_TABLE_SIZES
+    from atmos._integrator._multiple import _PHASE_NODES, HARMONICS
 
     source = generate_shader("glsl")
     sizes = DEFAULT_TABLE_SIZES
     for name, value in (("TRANSMITTANCE_WIDTH", sizes.transmittance[0]), ("TRANSMITTANCE_HEIGHT", sizes.transmittance[1]),
                         ("MULTIPLE_WIDTH", sizes.multiple[0]), ("MULTIPLE_HEIGHT", sizes.multiple[1]),
+                        ("MULTIPLE_MOMENTS", len(HARMONICS)), ("MIE_PHASE_NODES", _PHASE_NODES),
                         ("IRRADIANCE_SIZE", sizes.multiple[1]), ("MS_GROUND_DIRECTIONS", sizes.ground_directions),
                         ("MS_SKY_DIRECTIONS", sizes.sky_directions), ("MS_AZIMUTHS", sizes.azimuths),
                         ("MS_STEPS", sizes.steps), ("MS_AZIMUTH_STEP", _glsl.float_literal(math.pi / sizes.azimuths))):
@@ -427,7 +429,8 @@ def test_the_librarys_fallback_table_defines_are_the_generated_ones():
 
 @pytest.fixture(scope="module")
 def table_pair():
-    """The JAX float32 tables of earth_full and earth, and the atmospheres, computed once."""
+    """The JAX float32 tables of earth_full and earth (every field: transmittance, mie_moments, multiple, irradiance),
+    and the atmospheres, computed once."""
     from atmos.internal import atmosphere_tables, physics_of
 
     pairs = {}
@@ -440,9 +443,11 @@ def table_pair():
 
 @pytest.mark.parametrize("preset", ["earth_full", "earth"])
 def test_table_texels_match_atmosphere_tables(gl, table_pair, preset):
-    """Every texel of the three GLSL table passes equals JAX's to 1e-4 relative (floor 1e-6 of the table's largest value):
-    they mirror transmittance_table, _multiple_texel and _irradiance_texel (the sun columns on x_μs, crowded about the
-    terminator) formula for formula."""
+    """Every texel of the four GLSL table passes equals JAX's to 1e-4 relative (floor 1e-6 of the table's largest value):
+    they mirror transmittance_table, mie_moments, _multiple_texel (six moments) and _irradiance_texel (the sun columns on
+    x_μs, crowded about the terminator) formula for formula. A moment of degree ≥ 1 is a sum of signed terms that can
+    cancel (Ψ_10 with the sun at the zenith: sky above against ground below), so its 1e-4 is of the larger of itself
+    and the same texel's Ψ_00, the light arriving there: float32 leaves it ~1e-5 of Ψ_00 off."""
     reference, atmosphere = table_pair[preset]
     times = []
     got = gl.glsl_tables(atmosphere, times=times)
@@ -451,7 +456,10 @@ def test_table_texels_match_atmosphere_tables(gl, table_pair, preset):
         expected = reference[name]
         assert got[name].shape == expected.shape, name
         error = np.abs(got[name] - expected)
-        allowed = 1e-4 * np.abs(expected) + 1e-6 * np.abs(expected).max()
+        scale = np.abs(expected)
+        if name == "multiple":
+            scale = np.maximum(scale, scale[:, :, :1])  # (n_h, n_μs, 6, 3): at least |Ψ_00|
+        allowed = 1e-4 * scale + 1e-6 * np.abs(expected).max()
         print(f"  {name}: max |Δ|/allowed {float((error / allowed).max()):.2f}")
         assert np.all(error <= allowed), name
 

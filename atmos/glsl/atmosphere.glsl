@@ -27,7 +27,7 @@
  *   The "gauss" quadrature           _gauss (nodes, line depths, the ozone line depth, view sums)
  *   One ray end to end               _ray (the lit ground, the radiance, integrate_ray)
  *   Transmittance table              _transmittance (its texels, bilinear lookup)
- *   Multiple scattering              _multiple (Psi_ms and irradiance texels, the view march)
+ *   Multiple scattering              _multiple (Psi_lm, Mie moments and irradiance texels, J, the view march)
  *
  * Notation (as in the Python package docstring). The view ray is x(t) = o + t d with unit
  * d, the sun direction s is a unit vector towards the sun. The planet is the sphere of
@@ -92,6 +92,8 @@
 #define TRANSMITTANCE_NODES 12
 #define MULTIPLE_WIDTH 32
 #define MULTIPLE_HEIGHT 32
+#define MULTIPLE_MOMENTS 6
+#define MIE_PHASE_NODES 128
 #define IRRADIANCE_SIZE 32
 #define MS_GROUND_DIRECTIONS 4
 #define MS_SKY_DIRECTIONS 6
@@ -797,20 +799,27 @@ vec3 transmittance_texel(AtmosphereParameters atmosphere, ivec2 texel) {
 }
 
 /*
- * Bilinear interpolation (_transmittance.bilinear) of table[i, j] (texel (i, j) of a
- * size.x x size.y texture) sampled at (i / (size.x - 1), j / (size.y - 1)), at (x, y) clamped
- * to [0, 1]. By texelFetch and arithmetic rather than the hardware's filtering, whose
- * weights have 8 bits on many GPUs: the same rule and the same rounding as JAX.
+ * Bilinear interpolation (_transmittance.bilinear) of table[i, j] (texel (column0 + i, j) of a
+ * texture whose block of size.x x size.y texels from column column0 holds the table) sampled at
+ * (i / (size.x - 1), j / (size.y - 1)), at (x, y) clamped to [0, 1]. By texelFetch and
+ * arithmetic rather than the hardware's filtering, whose weights have 8 bits on many GPUs: the
+ * same rule and the same rounding as JAX. The multiple-scattering table keeps one block per
+ * moment side by side (column0 = l MULTIPLE_WIDTH); the others are one block (column0 = 0).
  */
-vec3 table_bilinear(sampler2D table, ivec2 size, float x, float y) {
+vec3 table_bilinear_block(sampler2D table, ivec2 size, int column0, float x, float y) {
   float fx = clamp(x, 0.0, 1.0) * float(size.x - 1);
   float fy = clamp(y, 0.0, 1.0) * float(size.y - 1);
   int i = clamp(int(floor(fx)), 0, size.x - 2);
   int j = clamp(int(floor(fy)), 0, size.y - 2);
   float ax = fx - float(i), ay = fy - float(j);
-  vec3 top = texelFetch(table, ivec2(i, j), 0).rgb * (1.0 - ay) + texelFetch(table, ivec2(i, j + 1), 0).rgb * ay;
-  vec3 bottom = texelFetch(table, ivec2(i + 1, j), 0).rgb * (1.0 - ay) + texelFetch(table, ivec2(i + 1, j + 1), 0).rgb * ay;
+  int c = column0 + i;
+  vec3 top = texelFetch(table, ivec2(c, j), 0).rgb * (1.0 - ay) + texelFetch(table, ivec2(c, j + 1), 0).rgb * ay;
+  vec3 bottom = texelFetch(table, ivec2(c + 1, j), 0).rgb * (1.0 - ay) + texelFetch(table, ivec2(c + 1, j + 1), 0).rgb * ay;
   return top * (1.0 - ax) + bottom * ax;
+}
+
+vec3 table_bilinear(sampler2D table, ivec2 size, float x, float y) {
+  return table_bilinear_block(table, size, 0, x, y);
 }
 
 // Optical depth to the top of the atmosphere from a point (q = r^2 - R_p^2) along a ray with
@@ -832,31 +841,41 @@ vec3 optical_depth_lookup(sampler2D transmittance_table, Medium m, float q, floa
  * Every order of scattering above the first (_integrator._multiple)
  * ================================================================
  *
- * Hillaire (2020). At a point x at height h with the sun at zenith cosine mu_s, the light of
- * orders >= 2 is approximated by two integrals over the sphere of directions omega, each
- * along the ray from x to the ground or the top of the atmosphere, with the isotropic phase
- * p_u = 1 / (4 pi):
+ * After Hillaire (2020), extended with directional moments. At a point x at height h with the
+ * sun at zenith cosine mu_s, the light of second order arriving from a direction omega is the
+ * single scattering along the ray from x to the ground or the top of the atmosphere, with the
+ * true phase functions, plus the sunlit ground where the ray ends on it (at z; per unit sun
+ * irradiance, T_sun the transmittance to the sun, 0 in the planet's shadow):
  *
- *   L_2(x)  = oint p_u [ int_0^t1 T(x, y) sigma_s(y) p_u T_sun(y) dt
- *                        + T(x, z) (a / pi) max(n_z.s, 0) T_sun(z) ] domega,
- *   f_ms(x) = oint p_u int_0^t1 T(x, y) sigma_s(y) dt domega,
+ *   L_1(x, omega) = int_0^t1 T(x, y) sum_c sigma_c(y) p_c(omega.s) T_sun(y) dt
+ *                   + T(x, z) (a / pi) max(n_z.s, 0) T_sun(z).
  *
- * the second-order light per unit sun irradiance (z the ground point where a ray ends on the
- * planet) and the fraction of isotropic light at x scattered back to it once more. The
- * orders sum as a geometric series, Psi_ms = L_2 / (1 - f_ms), tabulated on
- * x_h = sqrt(h / (R_a - R_p)) (rows denser near the ground, where Mie air lives) x
- * x_mu = sqrt((mu_s - mu_min) / (1 - mu_min)) (columns denser about the terminator; below
- * mu_min = -2 sqrt(1 - (R_p / R_a)^2) all air in sight is in the planet's shadow), texel (i, j)
- * of a MULTIPLE_WIDTH x MULTIPLE_HEIGHT texture. Directions are a product rule: Gauss-Legendre in
- * the zenith cosine split at the local horizon (MS_GROUND_DIRECTIONS below it,
- * MS_SKY_DIRECTIONS above) x MS_AZIMUTHS equal azimuths over a half turn (the field is
- * mirror-symmetric about the plane of the zenith and the sun). Along each direction
- * MS_STEPS midpoint cells in u, t = t_1 u^2, crowd the samples near x, where the
+ * The table keeps its moments on the six real spherical harmonics of degree <= 2 that are even
+ * about the plane of the zenith and the sun (HARMONICS; harmonic() below),
+ * L_lm = oint L_1 Y_lm domega, so that by Funk-Hecke the light scattered towards a direction
+ * omega is J(omega) = sum_c sigma_c sum_lm lambda_l^c L_lm Y_lm(omega), with
+ * lambda_l = 2 pi int p(t) P_l(t) dt (Rayleigh 1, 0, 1/10; Mie's from its own pass,
+ * mie_moments_texel). Higher orders follow Hillaire's series: with
+ * f_ms(x) = oint (1 / 4 pi) [int_0^t1 T sigma_s dt + T(x, z) a] domega the fraction of uniform
+ * isotropic light at x that comes back to it after one more scattering (in the air or on the
+ * ground), Psi_lm = L_lm / (1 - f_ms).
+ *
+ * Psi_lm is tabulated on x_h = sqrt(h / (R_a - R_p)) (rows denser near the ground, where Mie
+ * air lives) x x_mu = sqrt((mu_s - mu_min) / (1 - mu_min)) (columns denser about the
+ * terminator; below mu_min = -2 sqrt(1 - (R_p / R_a)^2) all air in sight is in the planet's
+ * shadow): the JAX table's [i, j, l] is texel (l MULTIPLE_WIDTH + i, j) of a
+ * (MULTIPLE_MOMENTS MULTIPLE_WIDTH) x MULTIPLE_HEIGHT texture, six blocks side by side, one
+ * fragment per moment (the six fragments of a point march the same rays: a single RGBA target
+ * cannot hold 18 numbers, and WebGL2 promises only four colour attachments). Directions are a
+ * product rule: Gauss-Legendre in the zenith cosine split at the local horizon
+ * (MS_GROUND_DIRECTIONS below it, MS_SKY_DIRECTIONS above) x MS_AZIMUTHS equal azimuths over a
+ * half turn (the field is mirror-symmetric about the plane of the zenith and the sun). Along
+ * each direction MS_STEPS midpoint cells in u, t = t_1 u^2, crowd the samples near x, where the
  * transmittance falls; the sun transmittance comes from the transmittance table.
  *
  * The sky's irradiance of the ground, E(mu_s) = int_{mu > 0} L_sky mu domega at h = 0
- * (texel j of an IRRADIANCE_SIZE x 1 texture, on the same x_mu), integrates single scattering with the true
- * phase functions plus sigma_s Psi_ms over the upper hemisphere.
+ * (texel j of an IRRADIANCE_SIZE x 1 texture, on the same x_mu), integrates single scattering
+ * with the true phase functions plus J over the upper hemisphere.
  */
 
 // Transmittance to the sun from a point (q, b_sun = x.s): the table's, 0 in the planet's
@@ -926,10 +945,54 @@ float table_sun(Medium m, int j, int n) {
   return lowest + (1.0 - lowest) * (x * x);
 }
 
-// Psi_ms at table texel (i, j): h = (R_a - R_p) x_h^2, mu_s = table_sun(j) (_multiple_texel).
+/*
+ * The six real spherical harmonics kept (HARMONICS, harmonics(z, x)), of a unit direction with
+ * up-component z and component x towards the sun's azimuth (x^2 + y^2 = 1 - z^2), in the
+ * order (l, m) = (0, 0), (1, 0), (1, 1), (2, 0), (2, 1), (2, 2): 1 / sqrt(4 pi),
+ * sqrt(3 / 4 pi) z, sqrt(3 / 4 pi) x, sqrt(5 / 16 pi) (3 z^2 - 1), sqrt(15 / 4 pi) x z,
+ * sqrt(15 / 16 pi) (x^2 - y^2) (the constants as Python's float64 values, rounded once).
+ */
+float harmonic(int l, float z, float x) {
+  if (l == 0) return 0.28209479177387814;
+  if (l == 1) return 0.4886025119029199 * z;
+  if (l == 2) return 0.4886025119029199 * x;
+  if (l == 3) return 0.31539156525252005 * (3.0 * z * z - 1.0);
+  if (l == 4) return 1.0925484305920792 * x * z;
+  return 0.5462742152960396 * (2.0 * x * x - (1.0 - z * z));
+}
+
+// The degree l of harmonic k (the band of Funk-Hecke's lambda_l): 0, 1, 1, 2, 2, 2.
+int harmonic_degree(int k) {
+  return k == 0 ? 0 : (k < 3 ? 1 : 2);
+}
+
+/*
+ * lambda_l = 2 pi int_{-1}^{1} p_M(t) P_l(t) dt, l = 0, 1, 2, of the Mie phase (mie_moments),
+ * by MIE_PHASE_NODES-node Gauss-Legendre in the cosine: the one texel (rgb = lambda_0..2) of
+ * its own pass, so that it follows g live like the tables (128 phase evaluations per pixel
+ * would cost the main shader more than its march). The nodes and weights are constant arrays
+ * that atmos/_glsl.py generates into this pass only (numpy's, rounded to float32, as JAX's):
+ * Newton's method for 128 nodes (gauss_legendre_node) would run ~1e5 loop iterations, and
+ * llvmpipe silently ends a loop after 65 535.
+ */
+#ifdef ATMOS_MIE_PHASE_RULE
+vec3 mie_moments_texel(AtmosphereParameters atmosphere, ivec2 texel) {
+  vec3 total = vec3(0.0);
+  for (int k = 0; k < MIE_PHASE_NODES; ++k) {
+    float t = MIE_PHASE_COSINES[k], w = MIE_PHASE_WEIGHTS[k];
+    float p = phase_function(t, atmosphere.g) / FOUR_PI;
+    total += vec3(1.0, t, 0.5 * (3.0 * t * t - 1.0)) * (w * p);
+  }
+  return 2.0 * PI * total;
+}
+#endif
+
+// Psi_lm at table texel (l MULTIPLE_WIDTH + i, j): h = (R_a - R_p) x_h^2, mu_s = table_sun(j)
+// (_multiple_texel): moment l of the second order's incoming light, over 1 - f_ms.
 vec3 multiple_texel(AtmosphereParameters atmosphere, sampler2D transmittance_table, ivec2 texel) {
   Medium m = medium_from(atmosphere);
-  float x_h = float(texel.x) * (1.0 / float(MULTIPLE_WIDTH - 1));
+  int l = texel.x / MULTIPLE_WIDTH;
+  float x_h = float(texel.x - l * MULTIPLE_WIDTH) * (1.0 / float(MULTIPLE_WIDTH - 1));
   float h = (m.R_a - m.R_p) * (x_h * x_h);
   float mu_s = table_sun(m, texel.y, MULTIPLE_HEIGHT);
   float r = m.R_p + h;
@@ -937,7 +1000,7 @@ vec3 multiple_texel(AtmosphereParameters atmosphere, sampler2D transmittance_tab
   float sin_s = sqrt(max(1.0 - mu_s * mu_s, 0.0));
   float b_sun0 = r * mu_s;
   const float P_U = 0.07957747154594767;  // 1 / (4 pi)
-  vec3 second_sum = vec3(0.0), f_sum = vec3(0.0);
+  vec3 moment = vec3(0.0), f_sum = vec3(0.0);
   for (int k = 0; k < MS_GROUND_DIRECTIONS + MS_SKY_DIRECTIONS; ++k) {
     float mu, weight;
     direction_node(q, r, k, mu, weight);
@@ -946,7 +1009,10 @@ vec3 multiple_texel(AtmosphereParameters atmosphere, sampler2D transmittance_tab
     float t_end = march_length(m, q, r, mu, hit_ground);
     for (int a = 0; a < MS_AZIMUTHS; ++a) {
       float phi = (float(a) + 0.5) * MS_AZIMUTH_STEP;
-      float cos_sun_direction = sin_s * sqrt(max(1.0 - mu * mu, 0.0)) * cos(phi) + mu_s * mu;  // omega.s
+      float x = sqrt(max(1.0 - mu * mu, 0.0)) * cos(phi);
+      float cos_sun_direction = sin_s * x + mu_s * mu;  // omega.s
+      float nu = clamp(cos_sun_direction, -1.0, 1.0);
+      float F_R = phase_function(nu, 0.0) / FOUR_PI, F_M = phase_function(nu, atmosphere.g) / FOUR_PI;
       vec3 tau = vec3(0.0), second = vec3(0.0), f = vec3(0.0);
       for (int s = 0; s < MS_STEPS; ++s) {
         float u = (float(s) + 0.5) / float(MS_STEPS);
@@ -958,35 +1024,64 @@ vec3 multiple_texel(AtmosphereParameters atmosphere, sampler2D transmittance_tab
         float b_sun = b_sun0 + t * cos_sun_direction;
         vec3 transmittance = exp(-(tau + 0.5 * dt * sigma_t));
         tau += dt * sigma_t;
-        vec3 lit = transmittance * sigma_s;
-        second += lit * P_U * table_sun_transmittance(transmittance_table, m, q_t, b_sun) * dt;
-        f += lit * dt;
+        vec3 sun = table_sun_transmittance(transmittance_table, m, q_t, b_sun);
+        vec3 first = (m.beta_R * rho.x * F_R + m.beta_M * rho.y * F_M) * sun;
+        second += transmittance * first * dt;
+        f += transmittance * sigma_s * dt;
       }
-      // The ground's reflection of the sun, for a direction that ends on it.
+      // The ground's reflection of the sun, for a direction that ends on it; and, in f_ms, the
+      // ground's share of uniform isotropic light scattered back (irradiance pi, radiance a).
       float b_sun_ground = b_sun0 + t_end * cos_sun_direction;
       float cos_ground = clamp(b_sun_ground / m.R_p, 0.0, 1.0);
       vec3 ground = atmosphere.surface_albedo / PI * cos_ground
                     * table_sun_transmittance(transmittance_table, m, 0.0, b_sun_ground);
-      if (hit_ground) second += exp(-tau) * ground;
-      second_sum += weight * second;
+      if (hit_ground) {
+        second += exp(-tau) * ground;
+        f += exp(-tau) * atmosphere.surface_albedo;
+      }
+      moment += weight * (harmonic(l, mu, x) * second);
       f_sum += weight * f;
     }
   }
   // f_ms < 1 (scattering never exceeds extinction); the floor keeps an opaque, non-absorbing
   // atmosphere finite, where the series itself diverges.
-  return (P_U * second_sum) / max(1.0 - P_U * f_sum, vec3(1e-3));
+  return moment / max(1.0 - P_U * f_sum, vec3(1e-3));
 }
 
-// Psi_ms at height h [km] and sun zenith cosine mu_s, from the table (multiple_lookup).
-vec3 multiple_lookup(sampler2D multiple_table, Medium m, float h, float mu_s) {
-  return table_bilinear(multiple_table, ivec2(MULTIPLE_WIDTH, MULTIPLE_HEIGHT), sqrt(max(h / (m.R_a - m.R_p), 0.0)),
-                        sun_coordinate(m, mu_s));
+/*
+ * The in-scattered light of orders >= 2 (multiple_source), per unit sun irradiance, at height h
+ * with densities rho, towards a view direction with zenith cosine mu_view and cosine nu to the
+ * sun, the sun at zenith cosine mu_s: J = sum_c sigma_c sum_lm lambda_l^c Psi_lm Y_lm, with
+ * Psi_lm interpolated in the table and the direction's x = sin(theta) cos(phi) towards the
+ * sun's azimuth from nu = mu_v mu_s + sin(theta_v) sin(theta_s) cos(phi) (0 with the sun at the
+ * zenith, clamped to [-1, 1]). Truncated expansions can dip below zero: J is clipped at 0.
+ */
+vec3 multiple_source(sampler2D multiple_table, vec3 mie_moments, Medium m, vec3 rho, float h, float mu_view,
+                     float mu_s, float nu) {
+  float x_h = sqrt(max(h / (m.R_a - m.R_p), 0.0));
+  float x_mu = sun_coordinate(m, mu_s);
+  float sin_s = sqrt(max(1.0 - mu_s * mu_s, 0.0));
+  float x = sin_s != 0.0 ? mad(-mu_view, mu_s, nu) / sin_s : 0.0;
+  x = clamp(x, -1.0, 1.0);
+  const vec3 RAYLEIGH_MOMENTS = vec3(1.0, 0.0, 0.1);
+  vec3 rayleigh = vec3(0.0), mie = vec3(0.0);
+  for (int k = 0; k < MULTIPLE_MOMENTS; ++k) {
+    vec3 psi = table_bilinear_block(multiple_table, ivec2(MULTIPLE_WIDTH, MULTIPLE_HEIGHT), k * MULTIPLE_WIDTH, x_h,
+                                    x_mu);
+    float basis = harmonic(k, mu_view, x);
+    int band = harmonic_degree(k);
+    rayleigh += (RAYLEIGH_MOMENTS[band] * basis) * psi;
+    mie += (mie_moments[band] * basis) * psi;
+  }
+  return max(m.beta_R * rho.x * rayleigh + m.beta_M * rho.y * mie, vec3(0.0));
 }
 
-// The sky's irradiance of the ground with the sun at mu_s = table_sun(j) (_irradiance_texel): MS_SKY_DIRECTIONS Gauss-Legendre zenith cosines on (0, 1) x the azimuths.
+// The sky's irradiance of the ground with the sun at mu_s = table_sun(j) (_irradiance_texel):
+// MS_SKY_DIRECTIONS Gauss-Legendre zenith cosines on (0, 1) x the azimuths.
 vec3 irradiance_texel(AtmosphereParameters atmosphere, sampler2D transmittance_table, sampler2D multiple_table,
-                      ivec2 texel) {
+                      sampler2D mie_moments_table, ivec2 texel) {
   Medium m = medium_from(atmosphere);
+  vec3 mie_moments = texelFetch(mie_moments_table, ivec2(0, 0), 0).rgb;
   float mu_s = table_sun(m, texel.x, IRRADIANCE_SIZE);
   float q = 0.0, r = m.R_p;
   float sin_s = sqrt(max(1.0 - mu_s * mu_s, 0.0));
@@ -1013,13 +1108,14 @@ vec3 irradiance_texel(AtmosphereParameters atmosphere, sampler2D transmittance_t
         float h_t = sample_height(q_t, m.R_p);
         vec3 rho = densities(m, h_t);
         vec3 sigma_t = optical_depth(m, rho);
-        vec3 sigma_s = scattering_coefficient(m, rho.x, rho.y);
         float b_sun = b_sun0 + t * cos_sun_direction;
         vec3 transmittance = exp(-(tau + 0.5 * dt * sigma_t));
         tau += dt * sigma_t;
         vec3 single = (m.beta_R * rho.x * F_R + m.beta_M * rho.y * F_M)
                       * table_sun_transmittance(transmittance_table, m, q_t, b_sun);
-        vec3 multiple = sigma_s * multiple_lookup(multiple_table, m, h_t, b_sun / sqrt(m.R_p * m.R_p + q_t));
+        float r_t = sqrt(m.R_p * m.R_p + q_t);
+        float mu_t = (b + t) / r_t;  // the direction's zenith cosine at the sample
+        vec3 multiple = multiple_source(multiple_table, mie_moments, m, rho, h_t, mu_t, b_sun / r_t, nu);
         radiance += transmittance * (single + multiple) * dt;
       }
       total += weight * (radiance * mu);
@@ -1030,17 +1126,19 @@ vec3 irradiance_texel(AtmosphereParameters atmosphere, sampler2D transmittance_t
 
 /*
  * The view ray's orders above the first (multiple_scattering_view): view_steps midpoint
- * cells, each adding I_s T(o, y) sigma_s(y) Psi_ms(h_y, mu_s,y) Delta t, and a ray that ends
+ * cells, each adding I_s T(o, y) J(y, d) Delta t (multiple_source, with the view direction's
+ * zenith cosine x.d / r and the sun's x.s / r at the sample, and nu = d.s), and a ray that ends
  * on the ground adds the sky's light on it, T(o, z) (a / pi) I_s E(mu_s,z) (E interpolated
- * linearly in x_mu = sun_coordinate(mu_s), as bilinear(table[:, None], x_mu, 0)). Whatever the quadrature, this march is the
- * midpoint rule.
+ * linearly in x_mu = sun_coordinate(mu_s), as bilinear(table[:, None], x_mu, 0)). Whatever the
+ * quadrature, this march is the midpoint rule.
  */
 vec3 multiple_scattering_view(AtmosphereParameters atmosphere, vec3 origin, vec3 direction, vec3 sun, int view_steps,
-                              sampler2D multiple_table, sampler2D irradiance_table) {
+                              sampler2D multiple_table, sampler2D irradiance_table, sampler2D mie_moments_table) {
   view_steps = clamp(view_steps, 1, MAX_VIEW_STEPS);
   Medium m = medium_from(atmosphere);
   RayGeometry g;
   if (!ray_setup(m.R_p, m.R_a, origin, direction, sun, g)) return vec3(0.0);
+  vec3 mie_moments = texelFetch(mie_moments_table, ivec2(0, 0), 0).rgb;
   float ds = g.L / float(view_steps);
   vec3 tau = vec3(0.0), total = vec3(0.0);
   for (int i = 0; i < MAX_VIEW_STEPS; ++i) {
@@ -1050,11 +1148,12 @@ vec3 multiple_scattering_view(AtmosphereParameters atmosphere, vec3 origin, vec3
     float h = sample_height(q, m.R_p);
     vec3 rho = densities(m, h);
     vec3 sigma_t = optical_depth(m, rho);
-    vec3 sigma_s = scattering_coefficient(m, rho.x, rho.y);
-    float mu_s = (g.b_sun0 + t * g.mu) / sqrt(m.R_p * m.R_p + max(q, 0.0));
+    float r = sqrt(m.R_p * m.R_p + max(q, 0.0));
+    vec3 source = multiple_source(multiple_table, mie_moments, m, rho, h, (g.b0 + t) / r, (g.b_sun0 + t * g.mu) / r,
+                                  g.mu);
     vec3 transmittance = exp(-(tau + 0.5 * ds * sigma_t));
     tau += ds * sigma_t;
-    total += transmittance * sigma_s * multiple_lookup(multiple_table, m, h, mu_s) * ds;
+    total += transmittance * source * ds;
   }
   if (g.hit_planet) {
     float q_end = g.q0 + g.L * (2.0 * g.b0 + g.L);
