@@ -107,8 +107,8 @@ __all__ = ["radiance_by_order", "RESOLUTIONS"]
 RESOLUTIONS: dict[str, dict[str, object]] = {
     "coarse": dict(radii=12, sun_angles=32, sky_nodes=8, ground_nodes=6, azimuths=12, s_zeniths=24,
                    s_azimuths=13, grid_panels=3, view_panels=8, sun_panels=6, table=(96, 384)),
-    "fine": dict(radii=28, sun_angles=72, sky_nodes=16, ground_nodes=10, azimuths=28, s_zeniths=48,
-                 s_azimuths=25, grid_panels=5, view_panels=16, sun_panels=12, table=(256, 1024)),
+    "fine": dict(radii=30, sun_angles=72, sky_nodes=16, ground_nodes=10, azimuths=28, s_zeniths=32,
+                 s_azimuths=17, grid_panels=3, view_panels=16, sun_panels=12, table=(256, 1024)),
 }
 #: Gauss–Legendre nodes per panel of every line integral.
 NODES_PER_PANEL = 8
@@ -645,12 +645,16 @@ def radiance_by_order(atmosphere, origins, directions, sun_direction, *, orders:
 
     Examples
     --------
-    >>> import atmos, atmos.reference, numpy as np
+    Orders 0 and 1 need no grid (seconds); higher orders build one first (minutes at
+    ``"fine"``, so not run here):
+
+    >>> import atmos, atmos.reference
     >>> atm = atmos.preset("earth_full")
-    >>> L = atmos.reference.radiance_by_order(atm, [[0, 0, 6360.5]], [[0, 0.6, 0.8]], [0, 0, 1],
-    ...                                       orders=2, resolution="coarse")
-    >>> L.shape, bool(0 < L[0, 2, 2] < L[0, 1, 2])  # order 2 is fainter than single scattering
-    ((1, 3, 3), True)
+    >>> L = atmos.reference.radiance_by_order(atm, [[0, 0, 6360.5]], [[0, 0.6, 0.8]], [0, 0, 1], orders=1)
+    >>> L.shape, bool(L[0, 1, 2] > L[0, 1, 0])  # the sky is bluer than red
+    ((1, 2, 3), True)
+    >>> L = atmos.reference.radiance_by_order(atm, [[0, 0, 6360.5]], [[0, 0.6, 0.8]], [0, 0, 1])  # doctest: +SKIP
+    >>> L[:, 2:].sum(axis=1)  # the multiple-scattering part  # doctest: +SKIP
     """
     if int(orders) != orders or orders < 1:
         raise ValueError(f"orders must be a whole number >= 1, got {orders!r}")

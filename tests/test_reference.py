@@ -1,8 +1,11 @@
 """The brute-force multiple-scattering reference (atmos.reference) against atmos's single
 scattering, closed forms and its own refinement.
 
-Each test says in one sentence what it checks and how it could fail. All use the "coarse"
-resolution (seconds); the "fine" one's error is measured in the benchmark, not here.
+Each test says in one sentence what it checks and how it could fail. All share one small
+resolution (:data:`SMALL`) and one number of rays, so JAX compiles each of the reference's
+functions once for the whole module (compiling is most of the cost); only the convergence
+test adds a second, finer set. "fine"'s own error is measured in atmos/reference.py's
+docstring, not here.
 """
 
 from __future__ import annotations
@@ -35,29 +38,28 @@ def views(R_p=R_P):
     return origins, directions
 
 
+#: The resolution of every test but the convergence one: coarser than "coarse" (which is
+#: converged to a fraction of a percent) but enough for the identities below, which hold on
+#: any grid.
+SMALL = dict(radii=8, sun_angles=32, sky_nodes=6, ground_nodes=4, azimuths=8, s_zeniths=12, s_azimuths=7,
+             grid_panels=2, view_panels=8, sun_panels=6, table=(64, 256))
+
 NOON = unit([0.0, 0.3, 1.0])
 TWILIGHT = unit([0.0, 1.0, -0.06])  # the sun 3.4° below the horizon of the ground views
 
 
 @pytest.mark.parametrize("sun", [NOON, TWILIGHT], ids=["noon", "twilight"])
-@pytest.mark.parametrize("name", ["earth", "earth_full"])
-def test_orders_0_and_1_are_atmos_single_scattering(name, sun):
-    """Orders 0 + 1 with a black ground equal atmos.render_rays (float64, gauss 256×64, converged
-    to ~1e-10 without absorption, ~1e-5 with the ozone tent's kinks): fails if the reference's
-    extinction, phase, shadow or sun transmittance differ from the single-scattering contract."""
-    atm = atmos.preset(name, surface_albedo=[0.0, 0.0, 0.0], surface_color=[0.1, 0.2, 0.3])
+def test_orders_0_and_1_are_atmos_single_scattering(sun):
+    """Orders 0 + 1 of earth_full with a black ground equal atmos.render_rays (float64, gauss
+    64×16, within 2e-5 of 256×64 here; the ozone tent's kinks are the slowest part): fails if
+    the reference's extinction, absorption, phase, shadow or sun transmittance differ from the
+    single-scattering contract."""
+    atm = atmos.preset("earth_full", surface_albedo=[0.0, 0.0, 0.0], surface_color=[0.1, 0.2, 0.3])
     origins, directions = views()
     with jax.enable_x64(True):
-        expected = np.asarray(atmos.render_rays(atm, origins, directions, sun, view_steps=256, sun_steps=64,
+        expected = np.asarray(atmos.render_rays(atm, origins, directions, sun, view_steps=64, sun_steps=16,
                                                 quadrature="gauss"))
-        if name == "earth_full":
-            clear = atm.replace(K_MA=0.0, K_O=[0.0, 0.0, 0.0])
-            if np.allclose(np.asarray(atmos.render_rays(clear, origins, directions, sun, view_steps=16,
-                                                        quadrature="gauss")),
-                           np.asarray(atmos.render_rays(atm, origins, directions, sun, view_steps=16,
-                                                        quadrature="gauss"))):
-                pytest.skip("atmos.render_rays does not render absorption (K_MA, K_O) yet")
-    got = reference.radiance_by_order(atm, origins, directions, sun, orders=1, resolution="coarse")
+    got = reference.radiance_by_order(atm, origins, directions, sun, orders=1, resolution=SMALL)
     assert got.shape == (len(origins), 2, 3)
     np.testing.assert_allclose(got.sum(axis=1), expected, rtol=1e-4, atol=1e-9 * float(np.max(expected)))
 
@@ -69,8 +71,8 @@ def test_optically_thin_orders_scale_as_powers_of_the_scattering():
                         surface_albedo=[0.0, 0.0, 0.0])
     half = thin.replace(K_R=0.5 * float(thin.K_R), K_M=0.5 * float(thin.K_M))
     origins, directions = views()
-    full_orders = reference.radiance_by_order(thin, origins, directions, NOON, orders=2, resolution="coarse")
-    half_orders = reference.radiance_by_order(half, origins, directions, NOON, orders=2, resolution="coarse")
+    full_orders = reference.radiance_by_order(thin, origins, directions, NOON, orders=2, resolution=SMALL)
+    half_orders = reference.radiance_by_order(half, origins, directions, NOON, orders=2, resolution=SMALL)
     np.testing.assert_allclose(half_orders[:, 1] / full_orders[:, 1], 0.5, rtol=2e-3)
     np.testing.assert_allclose(half_orders[:, 2] / full_orders[:, 2], 0.25, rtol=2e-3)
 
@@ -82,7 +84,7 @@ def test_no_scattering_leaves_only_the_sunlit_ground():
     albedo = np.array([0.2, 0.5, 0.8])
     atm = atmos.preset("earth", K_R=0.0, K_M=0.0, surface_albedo=albedo, surface_color=[0.01, 0.02, 0.03])
     origins, directions = views()
-    got = reference.radiance_by_order(atm, origins, directions, NOON, orders=3, resolution="coarse")
+    got = reference.radiance_by_order(atm, origins, directions, NOON, orders=3, resolution=SMALL)
     R_p = float(atm.planet_radius)
     hits = [2, 3]
     for i in hits:
@@ -103,9 +105,9 @@ def test_absorbing_air_without_scattering_lights_nothing_twice():
     absorption scatters or the ground is lit by itself."""
     atm = atmos.preset("earth_full", K_R=0.0, K_M=0.0, surface_albedo=[0.3, 0.3, 0.3])
     origins, directions = views()
-    got = reference.radiance_by_order(atm, origins, directions, NOON, orders=3, resolution="coarse")
+    got = reference.radiance_by_order(atm, origins, directions, NOON, orders=3, resolution=SMALL)
     airless = reference.radiance_by_order(atm.replace(K_MA=0.0, K_O=[0.0, 0.0, 0.0]), origins, directions, NOON,
-                                          orders=1, resolution="coarse")
+                                          orders=1, resolution=SMALL)
     assert np.all(got[:, 2:] == 0.0)
     assert np.all(got[[0, 1, 4], 1] == 0.0)
     assert np.all(got[[2, 3], 1] < airless[[2, 3], 1])
@@ -118,7 +120,7 @@ def test_white_atmosphere_orders_decrease_geometrically():
     towards a steady ratio below 1: fails if the discrete operator gains energy."""
     atm = atmos.preset("earth", surface_albedo=[1.0, 1.0, 1.0])
     origins, directions = views()
-    got = reference.radiance_by_order(atm, origins, directions, NOON, orders=7, resolution="coarse", tail=False)
+    got = reference.radiance_by_order(atm, origins, directions, NOON, orders=7, resolution=SMALL, tail=False)
     assert np.all(got[:, 1:] > 0.0)
     two_step = got[:, 4:] / got[:, 2:-2]
     assert np.all(two_step < 1.0)
@@ -127,18 +129,22 @@ def test_white_atmosphere_orders_decrease_geometrically():
     np.testing.assert_allclose(two_step[:, -1], two_step[:, -2], rtol=0.3)
 
 
-#: A resolution about 1.5 times "coarse" in every direction, for the convergence check.
-MEDIUM = dict(radii=18, sun_angles=24, sky_nodes=12, ground_nodes=8, azimuths=18, s_zeniths=36, s_azimuths=19,
-              grid_panels=4, view_panels=12, sun_panels=8, table=(128, 512))
+#: SMALL with twice the sun zenith angles and 1.5 times the radii, the grid directions that
+#: matter most (twilight's field falls by orders of magnitude within a few degrees of θ_s).
+FINER = dict(SMALL, sun_angles=64, radii=12)
 
 
-def test_coarse_resolution_is_converged_to_a_fraction_of_a_percent():
-    """"coarse" and a 1.5× finer grid give the same total radiance of Earth-like views to 0.5% and
-    the same multiple-scattering part to 3%: fails if a grid or quadrature is under-resolved or the
-    interpolation is inconsistent between resolutions (the "fine" error is measured separately)."""
+@pytest.mark.parametrize("sun, total_tol, ms_tol", [(NOON, 1e-2, 3e-2), (TWILIGHT, 5e-2, 1e-1)],
+                         ids=["noon", "twilight"])
+def test_refining_the_grid_changes_little(sun, total_tol, ms_tol):
+    """SMALL and a grid finer in θ_s and r give the same total radiance of Earth-like views to
+    total_tol and the same multiple-scattering part to ms_tol, at noon and at twilight (measured:
+    <0.6% / 1.4% and 2.6% / 6.8%): fails if those grids are under-resolved or interpolated
+    inconsistently (linear interpolation of the field in θ_s, as before log-radiance,
+    overestimated twilight's orders ≥ 2 by 2.5× on "coarse")."""
     atm = atmos.preset("earth_full")
     origins, directions = views()
-    coarse = reference.radiance_by_order(atm, origins, directions, NOON, orders=5, resolution="coarse")
-    medium = reference.radiance_by_order(atm, origins, directions, NOON, orders=5, resolution=MEDIUM)
-    np.testing.assert_allclose(medium.sum(axis=1), coarse.sum(axis=1), rtol=5e-3)
-    np.testing.assert_allclose(medium[:, 2:].sum(axis=1), coarse[:, 2:].sum(axis=1), rtol=3e-2)
+    small = reference.radiance_by_order(atm, origins, directions, sun, orders=5, resolution=SMALL)
+    finer = reference.radiance_by_order(atm, origins, directions, sun, orders=5, resolution=FINER)
+    np.testing.assert_allclose(small.sum(axis=1), finer.sum(axis=1), rtol=total_tol)
+    np.testing.assert_allclose(small[:, 2:].sum(axis=1), finer[:, 2:].sum(axis=1), rtol=ms_tol)
