@@ -7,9 +7,10 @@
 ``/shader.frag``
     ``generate_shader("webgl")``: the ``#version 300 es`` shader with one ``u_<key>`` uniform
     per schema row.
-``/transmittance.frag``, ``/multiple.frag``, ``/irradiance.frag``
-    ``generate_table_shader(name, "webgl")``: the table passes of ``scattering="multiple"``,
-    which the page re-runs when a parameter changes (and only then).
+``/transmittance.frag``, ``/mie_moments.frag``, ``/multiple.frag``, ``/irradiance.frag``
+    ``generate_table_shader(name, "webgl")``: the table passes of ``scattering="multiple"``
+    (:data:`atmos._glsl.TABLE_PASSES`, listed in ``params.json`` as ``table_passes``), which
+    the page re-runs when a parameter changes (and only then).
 ``/schema.json``
     The controls' specification, one entry per :data:`atmos.PARAMETERS` row.
 ``/params.json``
@@ -132,7 +133,8 @@ def _documents(params: dict) -> dict[str, tuple[bytes, str]]:
         docs[f"/{name}.frag"] = (generate_table_shader(name, "webgl").encode("utf-8"), "text/plain; charset=utf-8")
     docs["/schema.json"] = (json.dumps(schema_spec(), ensure_ascii=False).encode("utf-8"), "application/json")
     # The quadrature names in the shader's ATMOS_QUADRATURE order (the viewer's select lists them).
-    params = {**params, "quadratures": list(QUADRATURES), "scatterings": list(SCATTERINGS)}
+    params = {**params, "quadratures": list(QUADRATURES), "scatterings": list(SCATTERINGS),
+              "table_passes": list(TABLE_PASSES)}
     docs["/params.json"] = (json.dumps(params, ensure_ascii=False).encode("utf-8"), "application/json")
     return docs
 

@@ -274,8 +274,10 @@ def _status(server, path: str, method: str = "GET") -> int:
 
 def test_server_serves_only_its_documents_on_loopback(server):
     """The server answers its fixed documents, 404 for traversal and unknown paths, and binds 127.0.0.1 only."""
+    from atmos._glsl import TABLE_PASSES
+
     for path in ("/", "/index.html", "/viewer.js", "/viewer.css", "/shader.frag", "/schema.json", "/params.json",
-                 "/transmittance.frag", "/multiple.frag", "/irradiance.frag"):
+                 *(f"/{name}.frag" for name in TABLE_PASSES)):
         assert _status(server, path) == 200, path
     assert _status(server, "/schema.json", "HEAD") == 200
     for path in ("/..", "/../pyproject.toml", "/viewer/../../pyproject.toml", "/%2e%2e/pyproject.toml",

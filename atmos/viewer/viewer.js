@@ -1,9 +1,10 @@
 // atmos viewer: runs the generated WebGL2 shader (/shader.frag) on a full-screen triangle.
 // Pass 1 renders linear radiance and transmittance into RGBA32F textures (EXT_color_buffer_float);
 // pass 2 adds a star field and the sun disc times the transmittance, applies exposure and sRGB.
-// With scattering "multiple", three table passes (/transmittance.frag, /multiple.frag,
-// /irradiance.frag) render Hillaire's tables into small RGBA32F textures first; they are
-// re-run only when an atmosphere parameter changes, not when the view or the sun moves.
+// With scattering "multiple", four table passes (/transmittance.frag, /mie_moments.frag,
+// /multiple.frag, /irradiance.frag) render the tables (Hillaire's, with directional moments)
+// into small RGBA32F textures first; they are re-run only when an atmosphere parameter
+// changes, not when the view or the sun moves.
 // Controls are generated from /schema.json: a scalar's number input is named "<key>", an RGB
 // row has three number inputs named "<key>[0]", "<key>[1]", "<key>[2]".
 "use strict";
@@ -128,11 +129,12 @@ void main() {
   }
 
   async function main() {
-    const TABLES = ["transmittance", "multiple", "irradiance"];  // atmos._glsl.TABLE_PASSES, in order
-    const [schema, data, shaderSource, ...tableSources] = await Promise.all([
+    const [schema, data, shaderSource] = await Promise.all([
       fetchOk("schema.json", "json"), fetchOk("params.json", "json"), fetchOk("shader.frag", "text"),
-      ...TABLES.map((name) => fetchOk(`${name}.frag`, "text")),
     ]);
+    // atmos._glsl.TABLE_PASSES, in the order they run (params.json lists them).
+    const TABLES = data.table_passes ?? ["transmittance", "mie_moments", "multiple", "irradiance"];
+    const tableSources = await Promise.all(TABLES.map((name) => fetchOk(`${name}.frag`, "text")));
     const canvas = $("view");
     const gl = canvas.getContext("webgl2", { antialias: false, depth: false, preserveDrawingBuffer: true });
     if (!gl) throw new Error("WebGL2 is not available");
@@ -250,7 +252,9 @@ void main() {
     }
     const tableShapes = {
       transmittance: [defined("TRANSMITTANCE_WIDTH"), defined("TRANSMITTANCE_HEIGHT")],
-      multiple: [defined("MULTIPLE_WIDTH"), defined("MULTIPLE_HEIGHT")],
+      mie_moments: [1, 1],  // rgb = the Mie phase's lambda_0..2
+      // One block of MULTIPLE_WIDTH columns per harmonic, side by side.
+      multiple: [defined("MULTIPLE_MOMENTS") * defined("MULTIPLE_WIDTH"), defined("MULTIPLE_HEIGHT")],
       irradiance: [defined("IRRADIANCE_SIZE"), 1],
     };
     let tables = null;  // {name: {texture, fb}}, made and linked on first use
@@ -282,7 +286,7 @@ void main() {
         const t = tables[name];
         gl.useProgram(t.program);
         setAtmosphere(t.program);
-        // Earlier tables are read through texture units 2, 3 (0 and 1 are the display's).
+        // Earlier tables are read through texture units 2, 3, 4 (0 and 1 are the display's).
         TABLES.slice(0, k).forEach((earlier, unit) => {
           gl.activeTexture(gl.TEXTURE2 + unit);
           gl.bindTexture(gl.TEXTURE_2D, tables[earlier].texture);
@@ -311,7 +315,7 @@ void main() {
       gl.useProgram(atmosphereProgram);
       setAtmosphere(atmosphereProgram);
       if (scattering === 1) {
-        [["multiple", 2], ["irradiance", 3]].forEach(([name, unit]) => {
+        [["multiple", 2], ["irradiance", 3], ["mie_moments", 4]].forEach(([name, unit]) => {
           gl.activeTexture(gl.TEXTURE0 + unit);
           gl.bindTexture(gl.TEXTURE_2D, tables[name].texture);
           gl.uniform1i(atmosphereProgram.loc(`u_${name}_table`), unit);
