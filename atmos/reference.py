@@ -37,7 +37,9 @@ cosine :math:`\mu` and azimuth :math:`\varphi` from the sun's azimuth (the field
 symmetric in :math:`\varphi`). All geometry below uses these invariants.
 
 1. *Grids.* Radii :math:`h = (R_a - R_p)x^2` (dense near the ground, for Mie's scale height);
-   sun zenith angles :math:`\theta_s` denser around 90° (twilight, the shadow's edge); at
+   sun zenith angles :math:`\theta_s` 7.5 times denser about 97° than at the poles (twilight:
+   the shadow's edge sweeps through the atmosphere while the sun is 0–15° below the ground's
+   horizon, and the field falls by orders of magnitude within a few degrees); at
    each radius a direction quadrature: Gauss–Legendre in :math:`\mu` on the sky
    :math:`[\mu_h, 1]` and, separately, on the ground :math:`[-1, \mu_h]`
    (:math:`\mu_h = -\sqrt{1 - R_p^2/r^2}`, so the radiance's jump at the horizon falls
@@ -52,13 +54,19 @@ symmetric in :math:`\varphi`). All geometry below uses these invariants.
    on a regular grid of output directions (:math:`S` is smooth in direction, unlike
    :math:`L`); then every grid ray is marched again with
    :math:`J = \sum_c \sigma_c(y)S_c(y, \omega)`, :math:`\sigma_c` exact and :math:`S_c`
-   interpolated (linearly in :math:`r, \theta_s, \theta, \varphi`), plus the ground lit by the
-   irradiance of :math:`L_n`.
+   interpolated (multilinearly in :math:`r, \theta_s, \theta, \varphi`), plus the ground lit by
+   the irradiance of :math:`L_n`.
 4. *The gather,* for the requested rays: order 0 and 1 exactly (as in 2, but the sun's
    optical depth integrated for every sample, not tabulated); order :math:`n \ge 2` by
    integrating :math:`T J_n` along the ray, :math:`J_n` at each sample for the exact view
    direction from the direction quadrature of :math:`L_{n-1}` (interpolated in
    :math:`r, \theta_s` only), plus the ground lit by :math:`L_{n-1}`.
+5. *Interpolation in log-radiance.* Every interpolation of a grid field (:math:`S_c`,
+   :math:`L_n`, the ground irradiance) is of :math:`\log(f + c)`, :math:`c = 10^{-9}\max f`
+   per channel: geometric where the field is bright, so exact for the exponential fall of
+   the field across the terminator (linear interpolation overestimated twilight's orders
+   ≥ 2 by 2.5× at 16 sun angles), and linear where it is below :math:`c` (exact zeros stay
+   finite).
 
 Every line integral uses Gauss–Legendre panels (8 nodes) in the variable
 :math:`\varsigma = \operatorname{sign}(u)\sqrt{r - p}` (:math:`p` the line's closest approach
@@ -521,7 +529,8 @@ def _to_log(values):
 
 
 def _from_log(log_values, c):
-    return jnp.exp(log_values) - c
+    """The inverse of :func:`_to_log` (clamped at 0 against rounding where values ≈ 0)."""
+    return jnp.maximum(jnp.exp(log_values) - c, 0.0)
 
 
 @functools.partial(jax.jit, static_argnames=("panels",))

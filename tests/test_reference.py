@@ -148,3 +148,22 @@ def test_refining_the_grid_changes_little(sun, total_tol, ms_tol):
     finer = reference.radiance_by_order(atm, origins, directions, sun, orders=5, resolution=FINER)
     np.testing.assert_allclose(small.sum(axis=1), finer.sum(axis=1), rtol=total_tol)
     np.testing.assert_allclose(small[:, 2:].sum(axis=1), finer[:, 2:].sum(axis=1), rtol=ms_tol)
+
+
+def test_grid_fields_are_interpolated_exactly_when_exponential():
+    """Between grid nodes an exponentially falling field (as across the terminator) is
+    interpolated to 1e-6 where it is far above the log offset, and a field with exact zeros
+    stays finite and non-negative: fails if interpolation is linear in the field (up to 12% off here)
+    or the log offset is lost (the field here spans a factor 150)."""
+    with jax.enable_x64(True):
+        grid = jax.numpy.linspace(1.5, 2.0, 6)
+        field = jax.numpy.exp(-10.0 * grid)[:, None] * jax.numpy.asarray([1.0, 2.0, 3.0])
+        x = jax.numpy.asarray([1.53, 1.77, 1.99])
+        got = reference._from_log(reference._interp_1d(*(reference._to_log(field)[0], grid, x)),
+                                  reference._to_log(field)[1])
+        np.testing.assert_allclose(np.asarray(got), np.exp(-10.0 * np.asarray(x))[:, None] * [1.0, 2.0, 3.0],
+                                   rtol=1e-6)
+        zeros = field.at[3:].set(0.0)
+        log_zeros, offset = reference._to_log(zeros)
+        got = np.asarray(reference._from_log(reference._interp_1d(log_zeros, grid, x), offset))
+        assert np.all(np.isfinite(got)) and np.all(got >= 0.0) and got[2].max() < 1e-9 * float(zeros.max())
