@@ -113,9 +113,9 @@ __all__ = ["radiance_by_order", "RESOLUTIONS"]
 #: ``table`` ((radii, cosines) of the sun's optical-depth table). A dict with some of these
 #: keys overrides ``"fine"``.
 RESOLUTIONS: dict[str, dict[str, object]] = {
-    "coarse": dict(radii=12, sun_angles=32, sky_nodes=8, ground_nodes=6, azimuths=12, s_zeniths=24,
+    "coarse": dict(radii=12, sun_angles=48, sky_nodes=8, ground_nodes=6, azimuths=12, s_zeniths=24,
                    s_azimuths=13, grid_panels=3, view_panels=8, sun_panels=6, table=(96, 384)),
-    "fine": dict(radii=30, sun_angles=72, sky_nodes=16, ground_nodes=10, azimuths=28, s_zeniths=32,
+    "fine": dict(radii=30, sun_angles=96, sky_nodes=16, ground_nodes=10, azimuths=28, s_zeniths=32,
                  s_azimuths=17, grid_panels=3, view_panels=16, sun_panels=12, table=(256, 1024)),
 }
 #: Gauss–Legendre nodes per panel of every line integral.
@@ -634,7 +634,7 @@ def radiance_by_order(atmosphere, origins, directions, sun_direction, *, orders:
     orders
         The highest order computed, ≥ 1.
     resolution
-        ``"fine"`` (the reference; a minute or two per atmosphere and sun direction),
+        ``"fine"`` (the reference; about 4 minutes per atmosphere and sun direction on two busy cores),
         ``"coarse"`` (seconds; for tests) or a dict overriding some of ``"fine"``'s
         :data:`RESOLUTIONS`.
     tail
