@@ -365,14 +365,16 @@ def test_forward_mode_matches_central_differences(x64, name, quadrature, preset)
             np.testing.assert_allclose(exact, fd, rtol=1e-6, atol=atol, err_msg=f"{name}: {p.key}[{k}]")
 
 
+@pytest.mark.parametrize("preset", ["earth", "earth_full"])
 @pytest.mark.parametrize("name", list(ray_catalogue()))
-def test_midpoint_hand_written_derivative_equals_autodiff(x64, name):
+def test_midpoint_hand_written_derivative_equals_autodiff(x64, name, preset):
     """The midpoint scheme's one-pass derivative (custom_jvp) equals JAX differentiating the
-    loop itself, forward and reverse, for every parameter it carries."""
+    loop itself, forward and reverse, for every parameter it carries (with absorption and a
+    lit ground too)."""
     from atmos._integrator import _CARRIED, _integrate, integrate_ray
     from atmos._render import _params
 
-    atm = atmos.preset("earth", surface_color=[0.1, 0.2, 0.3])
+    atm = atmos.preset(preset, surface_color=[0.1, 0.2, 0.3])
     params = _params(atm, jnp.float64)
     carried = {k: params[k] for k in _CARRIED}
     o, d, s = (jnp.asarray(x) for x in ray_catalogue(atm)[name])

@@ -9,6 +9,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from ._geometry import safe_sqrt
+
 
 def _sum_samples(n: int, sample, init):
     """``sum(sample(k) for k in range(n))`` for a pytree-valued ``sample``, as a loop unrolled
@@ -20,7 +22,9 @@ def _sum_samples(n: int, sample, init):
 def _altitude(q, R_p):
     """Height :math:`r - R_p` from :math:`q = r^2 - R_p^2`, without the cancellation of
     ``sqrt(r²) − R_p`` (float32 resolves r at Earth radius only to 0.5 m)."""
-    return q / (jnp.sqrt(jnp.maximum(R_p * R_p + q, 0.0)) + R_p)
+    # safe_sqrt: r = 0 (a line through the centre, at its closest approach) has a finite
+    # derivative too.
+    return q / (safe_sqrt(R_p * R_p + q) + R_p)
 
 
 def _height(q, R_p):

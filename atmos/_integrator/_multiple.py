@@ -84,7 +84,7 @@ DEFAULT_TABLE_SIZES = TableSizes()
 
 
 class ScatteringTables(eqx.Module):
-    """The tables of one atmosphere, per unit sun irradiance (a pytree of arrays).
+    r"""The tables of one atmosphere, per unit sun irradiance (a pytree of arrays).
 
     Attributes
     ----------
