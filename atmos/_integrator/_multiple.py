@@ -141,9 +141,9 @@ def multiple_source(tables, medium, rho, h, mu_view, mu_s, nu):
     # x = sinθ cosφ of the view direction, from ν = d·s = μ_v μ_s + sinθ_v sinθ_s cosφ.
     x = _safe_div(nu - mu_view * mu_s, safe_sqrt(1.0 - mu_s * mu_s))
     basis = harmonics(mu_view, jnp.clip(x, -1.0, 1.0))  # (6,)
-    band = jnp.asarray([0, 1, 1, 2, 2, 2])
-    rayleigh = jnp.asarray(RAYLEIGH_MOMENTS, h.dtype)[band] * basis
-    mie = tables.mie_moments[band] * basis
+    rayleigh = jnp.asarray([RAYLEIGH_MOMENTS[l] for l, _ in HARMONICS], h.dtype) * basis
+    lam = tables.mie_moments
+    mie = jnp.stack([lam[0], lam[1], lam[1], lam[2], lam[2], lam[2]]) * basis
     source = medium.beta_R * rho[0] * (rayleigh @ psi) + medium.beta_M * rho[1] * (mie @ psi)
     return jnp.maximum(source, 0.0)
 

@@ -75,12 +75,18 @@ def bilinear(table, x, y):
     at ``x, y`` clamped to [0, 1]."""
     n_i, n_j = table.shape[:2]
     fx = jnp.clip(x, 0.0, 1.0) * (n_i - 1)
-    fy = jnp.clip(y, 0.0, 1.0) * (n_j - 1)
+    fy = jnp.clip(y, 0.0, 1.0) * (max(n_j, 2) - 1)
     i = jnp.clip(jnp.floor(fx), 0, n_i - 2).astype(jnp.int32)
-    j = jnp.clip(jnp.floor(fy), 0, n_j - 2).astype(jnp.int32)
+    j = jnp.clip(jnp.floor(fy), 0, max(n_j - 2, 0)).astype(jnp.int32)
     ax, ay = fx - i, fy - j
-    top = table[i, j] * (1.0 - ay) + table[i, j + 1] * ay
-    bottom = table[i + 1, j] * (1.0 - ay) + table[i + 1, j + 1] * ay
+    # The four corners in one gather from the flattened table (one gather is several
+    # times cheaper than four on CPU).
+    flat = table.reshape((n_i * n_j,) + table.shape[2:])
+    k = i * n_j + j
+    step_j = 1 if n_j > 1 else 0
+    corners = flat[jnp.stack([k, k + step_j, k + n_j, k + n_j + step_j])]
+    top = corners[0] * (1.0 - ay) + corners[1] * ay
+    bottom = corners[2] * (1.0 - ay) + corners[3] * ay
     return top * (1.0 - ax) + bottom * ax
 
 
