@@ -76,13 +76,31 @@ in :math:`\varsigma` follow the exponential densities on vertical and grazing ra
 Optical depths to each node are cumulative panel sums plus the integral of the panel's
 interpolating polynomial up to the node.
 
-Accuracy and cost (measured, 24 rays a scene, 8 orders; no finer-than-"fine" run yet, so
-"fine"'s own error is bounded only by these): ``"fine"`` takes 2.5–5 minutes per atmosphere
-and sun direction on 2 busy cores, ``"coarse"`` 3–20 s. |fine − coarse| / total, median / p95:
-space view of Earth 7e-4 / 4.5e-3, ground at noon 1.3e-3 / 3e-3, hazy (K_M × 10) 3.9e-3 /
-9e-3, Mars-like thin 1.7e-3 / 1.6e-2. **Twilight (sun below the horizon) is not converged**:
-0.42 / 1.7 — the field varies by orders of magnitude across the terminator and is
-interpolated linearly in θ_s; do not use this module for twilight until that is fixed.
+Accuracy and cost
+-----------------
+Measured on 24 rays per view type (camera 200 m up with random sky and 4 ground directions,
+or from space at random points of the disc), |a − b| / total radiance, median / p95, with
+``orders=4`` (the tail estimate on top) for "fine" against "finest" — ``"fine"`` in every
+direction about 1.5 times finer (radii 44, sun angles 108, 20 + 14 μ nodes, 36 azimuths,
+4 grid panels; not in :data:`RESOLUTIONS`, it takes 5 minutes at 4 orders):
+
+=====================================  ==================  ==================
+view                                   fine vs finest      coarse vs fine
+=====================================  ==================  ==================
+ground, twilight (sun 4° below)        7.7e-4 / 4.0e-3     8.6e-3 / 3.0e-2
+ground, hazy (K_M × 10, sun 30° up)    1.7e-4 / 6.7e-4     2.7e-3 / 9.0e-3
+ground, noon (sun 70° up)              1.4e-4 / 3.0e-4     6.4e-4 / 3.0e-3
+space view of Earth                    (not yet)           (not yet)
+Mars-like thin (mars_thin.scene.json)  (not yet)           (not yet)
+=====================================  ==================  ==================
+
+The twilight p95 is the 4 rays that look down at the shadowed ground (pure multiple
+scattering, about 0.4% low). At twilight only the sun angles mattered: from a 16-angle
+"coarse", doubling them changed the radiance by 7%, doubling the radii, the directions,
+the in-scattering table or the panels far less. Before the log-radiance interpolation and
+the twilight-dense θ_s grid, coarse and fine disagreed at twilight by 42% / 170%.
+``"fine"`` takes 1.2–2.7 minutes at 4 orders and about twice that at 8, per atmosphere and
+sun direction on 2 busy cores; ``"coarse"`` 20–40 s.
 
 References
 ----------
