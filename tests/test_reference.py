@@ -138,8 +138,8 @@ FINER = dict(SMALL, sun_angles=64, radii=12)
                          ids=["noon", "twilight"])
 def test_refining_the_grid_changes_little(sun, total_tol, ms_tol):
     """SMALL and a grid finer in θ_s and r give the same total radiance of Earth-like views to
-    total_tol and the same multiple-scattering part to ms_tol, at noon and at twilight (measured:
-    <0.6% / 1.4% and 2.6% / 6.8%): fails if those grids are under-resolved or interpolated
+    total_tol and the same multiple-scattering part to ms_tol, at noon and at twilight (measured,
+    worst ray: 0.5% / 1.2% and 3.9% / 7.1%): fails if those grids are under-resolved or interpolated
     inconsistently (linear interpolation of the field in θ_s, as before log-radiance,
     overestimated twilight's orders ≥ 2 by 2.5× on "coarse")."""
     atm = atmos.preset("earth_full")
