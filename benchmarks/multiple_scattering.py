@@ -25,6 +25,10 @@ the midpoint sums' error. Relative error of one ray (RGB radiance I, reference R
 (rays deep in the planet's shadow, R ≈ 0, are measured against the floor). ``single`` shows
 the deficit that multiple scattering removes (the same error for ``scattering="single"``).
 
+Fits. Multiple-scattering renders (32×24) of earth_full from the ground and earth from space,
+fitted for the five default parameters from a start 20–30% off with either model: the
+multiple-scattering model recovers them; the single-scattering one shows the bias.
+
 Cost. ``render`` of images of 128², 256² and 512² (earth, a ground and a space camera) with
 ``scattering="single"`` and ``"multiple"``, float32, best of ``--repeat`` after a warm-up,
 and the tables' share of the multiple-scattering time.
@@ -126,7 +130,7 @@ def errors(radiance: np.ndarray, ref: np.ndarray) -> np.ndarray:
     return np.abs(radiance - ref).max(axis=1) / np.maximum(ref.max(axis=1), floor)
 
 
-def accuracy_table(n: int, seed: int, resolution, cache_path: str | None) -> list[str]:
+def accuracy_table(n: int, seed: int, resolution, cache_path: str | None, only: int | None = None) -> list[str]:
     cache = {}
     if cache_path and os.path.exists(cache_path):
         with np.load(cache_path) as stored:
@@ -135,7 +139,7 @@ def accuracy_table(n: int, seed: int, resolution, cache_path: str | None) -> lis
             "| multiple, gauss 64×32 float64: median / p95 | multiple, midpoint 16×8 float32: median / p95 | "
             "reference s |",
             "|---|---|---|---|---|---|---|"]
-    for name, atmosphere, batches in view_types(n, seed):
+    for name, atmosphere, batches in view_types(n, seed)[:only]:
         refs, share, single, converged, default = [], [], [], [], []
         start = time.perf_counter()
         for origins, directions, sun in batches:
@@ -186,6 +190,33 @@ def cost_table(sizes, repeat: int) -> list[str]:
     return rows
 
 
+def fit_table(size: tuple[int, int]) -> list[str]:
+    """Fits of multiple-scattering renders (the five default parameters from a start 20–30%
+    off), with either model: the relative error of each fitted parameter."""
+    import fitting
+
+    rows = ["| target | model | converged | steps | s | " + " | ".join(fitting.DEFAULT_FREE) + " |",
+            "|---|---|---|---|---|" + "---|" * len(fitting.DEFAULT_FREE)]
+    width, height = size
+    views = {
+        "earth_full, ground": (atmos.preset("earth_full"),
+                               atmos.Camera(position=[0, 0, 6360.5], look_at=[0, 1, 6360.75], up=[0, 0, 1],
+                                            width=width, height=height, fov_deg=80), [0.2, 0.6, 0.4]),
+        "earth, space": (atmos.preset("earth"), example_scene("space", width=width, height=height).camera,
+                         example_scene("space").sun_direction),
+    }
+    for name, (truth, camera, sun) in views.items():
+        target = np.asarray(atmos.render(truth, camera, sun, scattering="multiple"))
+        start = truth.replace(K_R=float(truth.K_R) * 1.3, K_M=float(truth.K_M) * 0.7, g=0.7, H_R=7.0, H_M=1.5)
+        for model in ("multiple", "single"):
+            result = fitting.fit(target, camera, sun, start, scattering=model, max_steps=100)
+            errors = [float(getattr(result.atmosphere, k)) / float(getattr(truth, k)) - 1 for k in fitting.DEFAULT_FREE]
+            rows.append(f"| {name} | {model} | {result.success} | {result.steps} | {result.seconds:.1f} | "
+                        + " | ".join(f"{100 * e:+.3f}%" for e in errors) + " |")
+            print(rows[-1], file=sys.stderr, flush=True)
+    return rows
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rays", type=int, default=24, help="rays per sun direction and view type")
@@ -195,17 +226,23 @@ def main(argv=None) -> int:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--sizes", default="128,256,512")
     parser.add_argument("--skip-accuracy", action="store_true")
+    parser.add_argument("--skip-fits", action="store_true")
+    parser.add_argument("--fit-size", default="32x24", help="fit targets' width×height")
     parser.add_argument("--smoke", action="store_true", help="a tiny run (coarse reference, 4 rays, 32² images)")
     args = parser.parse_args(argv)
-    if args.smoke:
-        args.rays, args.resolution, args.sizes, args.repeat = 4, "coarse", "32", 1
+    if args.smoke:  # CI's check that the script runs: one view type, no fits
+        args.rays, args.resolution, args.sizes, args.repeat, args.skip_fits = 4, "coarse", "32", 1, True
     print(f"# multiple scattering: accuracy against atmos.reference and cost — {cpu_model()}, "
           f"{os.cpu_count()} CPUs, load {load_avg()}, atmos {git_revision()}, jax {jax.__version__}")
     if not args.skip_accuracy:
         print(f"\nAccuracy (reference resolution {args.resolution!r}, error relative to the reference's total):\n")
-        print("\n".join(accuracy_table(args.rays, args.seed, args.resolution, args.cache)))
+        print("\n".join(accuracy_table(args.rays, args.seed, args.resolution, args.cache, 1 if args.smoke else None)))
     print("\nCost (render, earth, float32, best of %d):\n" % args.repeat)
     print("\n".join(cost_table([int(s) for s in args.sizes.split(",")], args.repeat)))
+    if not args.skip_fits:
+        size = tuple(int(v) for v in args.fit_size.split("x"))
+        print(f"\nFits of {size[0]}×{size[1]} multiple-scattering renders (float64, seconds include compilation):\n")
+        print("\n".join(fit_table(size)))
     return 0
 
 

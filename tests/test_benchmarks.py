@@ -23,6 +23,7 @@ pytestmark = pytest.mark.slow
         ["native_vs_jax.py", "--smoke"],
         ["cost.py", "--smoke"],
         ["viewer_load.py", "--smoke"],
+        ["multiple_scattering.py", "--smoke"],
     ],
     ids=lambda c: c[0],
 )

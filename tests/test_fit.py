@@ -215,3 +215,23 @@ def test_a_fit_that_needs_more_memory_than_is_available_is_refused_up_front(monk
         fitting.fit(target, scene.camera, scene.sun_direction, truth, max_steps=1)
     monkeypatch.setattr(atmos._resources, "available_memory", lambda: None)
     assert np.isfinite(fitting.fit(target, scene.camera, scene.sun_direction, truth, max_steps=1, reflect_g=False).loss)
+
+
+def test_multiple_scattering_fit_recovers_earth_full():
+    """A fit with scattering="multiple" of a multiple-scattering render of earth_full
+    (absorption, ozone, a lit ground) recovers the five default parameters within 1% from a
+    start 20–30% off, the tables' derivatives included; the same target fitted with the
+    single-scattering model comes out biased by more than 1% (what the mode removes)."""
+    truth = atmos.preset("earth_full")
+    eye = [0.0, 0.0, 6360.5]
+    camera = atmos.Camera(position=eye, look_at=[0.0, 1.0, 6360.75], up=[0, 0, 1], width=16, height=12, fov_deg=80)
+    sun = [0.2, 0.6, 0.4]
+    target = np.asarray(atmos.render(truth, camera, sun, scattering="multiple"))
+    start = truth.replace(K_R=float(truth.K_R) * 1.3, K_M=float(truth.K_M) * 0.7, g=0.7, H_R=7.0, H_M=1.5)
+    result = fitting.fit(target, camera, sun, start, scattering="multiple", reflect_g=False, max_steps=60)
+    assert result.success
+    for key in fitting.DEFAULT_FREE:
+        assert float(getattr(result.atmosphere, key)) == pytest.approx(float(getattr(truth, key)), rel=1e-2), key
+    biased = fitting.fit(target, camera, sun, start, reflect_g=False, max_steps=60)
+    worst = max(abs(float(getattr(biased.atmosphere, k)) / float(getattr(truth, k)) - 1) for k in fitting.DEFAULT_FREE)
+    assert worst > 0.01
