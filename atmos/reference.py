@@ -90,7 +90,7 @@ view                                   fine vs finest      coarse vs fine
 ground, twilight (sun 4° below)        7.7e-4 / 4.0e-3     8.6e-3 / 3.0e-2
 ground, hazy (K_M × 10, sun 30° up)    1.7e-4 / 6.7e-4     2.7e-3 / 9.0e-3
 ground, noon (sun 70° up)              1.4e-4 / 3.0e-4     6.4e-4 / 3.0e-3
-space view of Earth                    (not yet)           (not yet)
+space view of Earth                    1.1e-4 / 3.7e-4     5.0e-4 / 3.3e-3
 Mars-like thin (mars_thin.scene.json)  (not yet)           (not yet)
 =====================================  ==================  ==================
 
