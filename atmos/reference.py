@@ -91,7 +91,7 @@ ground, twilight (sun 4° below)        7.7e-4 / 4.0e-3     8.6e-3 / 3.0e-2
 ground, hazy (K_M × 10, sun 30° up)    1.7e-4 / 6.7e-4     2.7e-3 / 9.0e-3
 ground, noon (sun 70° up)              1.4e-4 / 3.0e-4     6.4e-4 / 3.0e-3
 space view of Earth                    1.1e-4 / 3.7e-4     5.0e-4 / 3.3e-3
-Mars-like thin (mars_thin.scene.json)  (not yet)           (not yet)
+Mars-like thin (mars_thin.scene.json)  2.5e-4 / 1.1e-3     2.2e-3 / 6.8e-3
 =====================================  ==================  ==================
 
 The twilight p95 is the 4 rays that look down at the shadowed ground (pure multiple
