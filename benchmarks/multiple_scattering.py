@@ -54,23 +54,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import atmos  # noqa: E402
 import atmos.reference  # noqa: E402
 from _machine import cpu_model, git_revision, load_avg  # noqa: E402 (benchmarks/_machine.py)
+from accuracy import ground_directions, sun_at  # noqa: E402 (the same ray sets as benchmarks/accuracy.py)
 from atmos import example_scene  # noqa: E402
 from atmos.internal import atmosphere_tables, physics_of  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1] / "data_synthetic"
 
 
-def sun_at(elevation_deg: float, azimuth: float = np.arctan2(0.6, 0.4)) -> np.ndarray:
-    e = np.radians(elevation_deg)
-    return np.array([np.cos(e) * np.cos(azimuth), np.cos(e) * np.sin(azimuth), np.sin(e)])
-
-
-def ground_directions(rng, n: int) -> np.ndarray:
-    sky = n * 3 // 4
-    sin_el = np.concatenate([rng.uniform(0.0, 1.0, sky), np.sin(np.radians(rng.uniform(-2.0, 8.0, n - sky)))])
-    azimuth = rng.uniform(0.0, 2 * np.pi, n)
-    cos_el = np.sqrt(1.0 - sin_el**2)
-    return np.stack([cos_el * np.cos(azimuth), cos_el * np.sin(azimuth), sin_el], axis=1)
+MORNING = np.arctan2(0.6, 0.4)  # the mid-morning sun's azimuth
 
 
 def camera_pick(rng, camera, atmosphere, n: int):
@@ -100,8 +91,8 @@ def view_types(n: int, seed: int):
     hazy = atmos.load_atmosphere(DATA / "hazy.truth.json")
     return [
         ("space", earth, [camera_pick(rng, space.camera, earth, n) + (space.sun_direction,)]),
-        ("ground", earth, ground(earth, [sun_at(90.0), np.array([0.4, 0.6, 0.7])])),
-        ("twilight", earth, ground(earth, [sun_at(e) for e in (2.0, 0.0, -3.0)])),
+        ("ground", earth, ground(earth, [sun_at(90.0, MORNING), np.array([0.4, 0.6, 0.7])])),
+        ("twilight", earth, ground(earth, [sun_at(e, MORNING) for e in (2.0, 0.0, -3.0)])),
         ("hazy", hazy, ground(hazy, [np.array([0.4, 0.6, 0.7])])),
         ("mars_thin", mars.atmosphere, [camera_pick(rng, mars.camera, mars.atmosphere, n) + (mars.sun_direction,)]),
         ("earth_full", atmos.preset("earth_full"), ground(earth, [np.array([0.4, 0.6, 0.7])])),
