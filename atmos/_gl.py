@@ -25,8 +25,18 @@ import numpy as np
 from . import _schema
 from ._camera import Camera
 from ._errors import InputError, SceneError
-from ._glsl import (MAX_GAUSS_SUN_STEPS, MAX_SUN_STEPS, MAX_VIEW_STEPS, TABLE_PASSES, TABLE_UNIFORMS, VIEW_TABLES,
-                    generate_shader, generate_table_shader, table_shape, with_defines)
+from ._glsl import (
+    MAX_GAUSS_SUN_STEPS,
+    MAX_SUN_STEPS,
+    MAX_VIEW_STEPS,
+    TABLE_PASSES,
+    TABLE_UNIFORMS,
+    VIEW_TABLES,
+    generate_shader,
+    generate_table_shader,
+    table_shape,
+    with_defines,
+)
 from ._integrator import DEFAULT_TABLE_SIZES, QUADRATURES, SCATTERINGS
 from ._render import check_outside_planet, check_quadrature, check_scattering, check_steps, scaled_sun_direction
 

@@ -15,8 +15,16 @@ from ._atmosphere import Atmosphere, _is_traced
 from ._camera import BYTES_PER_PIXEL, MAX_COORDINATE, Camera, camera_rays
 from ._devices import render_devices
 from ._errors import SceneError
-from ._integrator import FULL_PHYSICS, QUADRATURES, SCATTERINGS, Medium, Physics, ScatteringTables, integrate_ray
-from ._integrator import scattering_tables
+from ._integrator import (
+    FULL_PHYSICS,
+    QUADRATURES,
+    SCATTERINGS,
+    Medium,
+    Physics,
+    ScatteringTables,
+    integrate_ray,
+    scattering_tables,
+)
 from ._resources import check_memory
 from ._schema import PARAMETER_KEYS, is_real_array
 

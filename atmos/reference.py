@@ -254,7 +254,7 @@ def _shadow(med, r0, mu0, mu_s0, nu, t0, t1):
     return jnp.where(empty, t1, ta), jnp.where(empty, t1, tb)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _panel_rule(q: int):
     """q-point Gauss–Legendre nodes x, weights w on [-1, 1] and the matrix
     A[j, m] = ∫_{-1}^{x_j} ℓ_m(x) dx of the Lagrange basis (integrals up to each node)."""

@@ -51,10 +51,11 @@ import jax
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import atmos  # noqa: E402
-import atmos.reference  # noqa: E402
 from _machine import cpu_model, git_revision, load_avg  # noqa: E402 (benchmarks/_machine.py)
 from accuracy import ground_directions, sun_at  # noqa: E402 (the same ray sets as benchmarks/accuracy.py)
+
+import atmos  # noqa: E402
+import atmos.reference  # noqa: E402
 from atmos import example_scene  # noqa: E402
 from atmos.internal import atmosphere_tables, physics_of  # noqa: E402
 
@@ -172,9 +173,12 @@ def cost_table(sizes, repeat: int) -> list[str]:
         for size in sizes:
             scene = example_scene(view, width=size, height=size)
             for quadrature in atmos.QUADRATURES:
-                single = best_time(lambda: atmos.render(earth, scene.camera, scene.sun_direction, quadrature=quadrature), repeat)
-                multiple = best_time(lambda: atmos.render(earth, scene.camera, scene.sun_direction, quadrature=quadrature,
-                                                          scattering="multiple"), repeat)
+                def run(scattering, scene=scene, quadrature=quadrature):
+                    return atmos.render(earth, scene.camera, scene.sun_direction, quadrature=quadrature,
+                                        scattering=scattering)
+
+                single = best_time(lambda: run("single"), repeat)
+                multiple = best_time(lambda: run("multiple"), repeat)
                 rows.append(f"| {view} | {size}² | {quadrature} 16×8 | {single:.3f} | {multiple:.3f} | "
                             f"{multiple / single:.2f}× | {tables:.3f} |")
                 print(rows[-1], file=sys.stderr, flush=True)
@@ -228,7 +232,7 @@ def main(argv=None) -> int:
     if not args.skip_accuracy:
         print(f"\nAccuracy (reference resolution {args.resolution!r}, error relative to the reference's total):\n")
         print("\n".join(accuracy_table(args.rays, args.seed, args.resolution, args.cache, 1 if args.smoke else None)))
-    print("\nCost (render, earth, float32, best of %d):\n" % args.repeat)
+    print(f"\nCost (render, earth, float32, best of {args.repeat}):\n")
     print("\n".join(cost_table([int(s) for s in args.sizes.split(",")], args.repeat)))
     if not args.skip_fits:
         size = tuple(int(v) for v in args.fit_size.split("x"))

@@ -30,6 +30,8 @@ import optimistix as optx
 import atmos
 from atmos import InputError
 from atmos.internal import (
+    FULL_PHYSICS,
+    Physics,
     check_memory,
     check_outside_planet,
     check_quadrature,
@@ -39,13 +41,11 @@ from atmos.internal import (
     dumps_json,
     finite_or_none,
     float_dtype,
-    FULL_PHYSICS,
-    Physics,
     integrate_ray,
     physics_of,
     ray_bucket,
-    tables_from_params,
     rays_meet_sphere,
+    tables_from_params,
     write_text_atomic,
 )
 

@@ -130,8 +130,8 @@ def test_sunlit_ground_through_air_is_dimmed_by_both_paths(x64, quadrature):
 def test_switched_off_terms_change_nothing(x64, name, quadrature):
     """An atmosphere without absorption and with a black ground renders the same with every
     optional term integrated (its zeros add nothing): the switches only save work."""
-    from atmos.internal import integrate_ray
     from atmos._render import _params
+    from atmos.internal import integrate_ray
 
     atm = atmos.preset("earth", surface_color=[0.1, 0.2, 0.3])
     assert physics_of(atm) == (False, False)

@@ -75,23 +75,27 @@ from __future__ import annotations
 #   _phase      the Cornette–Shanks phase function
 #   _density    heights for densities, and the unrolled sum over samples both schemes use
 #   _midpoint   the "midpoint" view and sun sums, with the sums its derivative needs
-#   _gauss      Gauss–Legendre tables, line depths and the "gauss" view sums
-#   _ray        the view segment, either scheme's sums combined into radiance, the midpoint
-#               scheme's custom_jvp, and integrate_ray
+#   _gauss      Gauss–Legendre tables, line depths (Rayleigh, Mie, ozone) and the "gauss" view sums
+#   _transmittance  the transmittance table: computation, precomputation, lookup
+#   _multiple   the multiple-scattering tables (Ψ_lm moments, sky irradiance) and their lookup
+#               along a view ray
+#   _ray        the view segment, either scheme's sums combined into radiance (with the lit
+#               ground and, given tables, multiple scattering), the midpoint scheme's
+#               custom_jvp, and integrate_ray
 #
 # Names other modules import from here; the private ones are semi-public for tests.
+from ._density import Medium
 from ._gauss import gauss_legendre
 from ._geometry import _shadow_interval as _shadow_interval
 from ._geometry import ray_sphere, safe_sqrt
-from ._phase import phase_function
-from ._density import Medium
 from ._multiple import DEFAULT_TABLE_SIZES, ScatteringTables, TableSizes, scattering_tables
+from ._phase import phase_function
 from ._ray import _CARRIED as _CARRIED
 from ._ray import FULL_PHYSICS, QUADRATURES, Physics, integrate_ray
+from ._ray import _integrate as _integrate
 
 #: Scattering modes accepted by ``scattering=``; the first is the default.
 SCATTERINGS = ("single", "multiple")
-from ._ray import _integrate as _integrate
 
 __all__ = ["phase_function", "integrate_ray", "ray_sphere", "safe_sqrt", "QUADRATURES", "SCATTERINGS", "gauss_legendre",
            "Physics", "FULL_PHYSICS", "Medium", "ScatteringTables", "TableSizes", "DEFAULT_TABLE_SIZES",

@@ -67,7 +67,7 @@ class Medium(NamedTuple):
     absorbing: bool
 
     @classmethod
-    def from_params(cls, params, absorbing: bool = True) -> "Medium":
+    def from_params(cls, params, absorbing: bool = True) -> Medium:
         beta_R = 4.0 * math.pi * (params["K_R"] * params["wavelengths"] ** -4.0)
         beta_M = 4.0 * math.pi * params["K_M"]
         beta_M_extinction = 4.0 * math.pi * (params["K_M"] + params["K_MA"]) if absorbing else beta_M

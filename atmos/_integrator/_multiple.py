@@ -103,7 +103,7 @@ class ScatteringTables(eqx.Module):
     transmittance: Float[Array, "n_r n_mu 3"]
     multiple: Float[Array, "n_h n_mus 6 3"]
     irradiance: Float[Array, "n_mus 3"]
-    mie_moments: Float[Array, "3"]
+    mie_moments: Float[Array, 3]
 
 
 #: The real spherical harmonics kept, (l, m), each even in the azimuth from the sun: in a
@@ -141,7 +141,7 @@ def multiple_source(tables, medium, rho, h, mu_view, mu_s, nu):
     # x = sinθ cosφ of the view direction, from ν = d·s = μ_v μ_s + sinθ_v sinθ_s cosφ.
     x = _safe_div(nu - mu_view * mu_s, safe_sqrt(1.0 - mu_s * mu_s))
     basis = harmonics(mu_view, jnp.clip(x, -1.0, 1.0))  # (6,)
-    rayleigh = jnp.asarray([RAYLEIGH_MOMENTS[l] for l, _ in HARMONICS], h.dtype) * basis
+    rayleigh = jnp.asarray([RAYLEIGH_MOMENTS[degree] for degree, _ in HARMONICS], h.dtype) * basis
     lam = tables.mie_moments
     mie = jnp.stack([lam[0], lam[1], lam[1], lam[2], lam[2], lam[2]]) * basis
     source = medium.beta_R * rho[0] * (rayleigh @ psi) + medium.beta_M * rho[1] * (mie @ psi)
@@ -323,7 +323,6 @@ def multiple_scattering_view(params, medium, tables: ScatteringTables, geometry,
         h = _height(q, R_p)
         rho = medium.densities(h)
         sigma_t = medium.optical_depth(*rho)
-        sigma_s = medium.scattering(rho[0], rho[1])
         r = jnp.sqrt(R_p * R_p + jnp.maximum(q, 0.0))
         # The view direction's zenith cosine and the sun's, at the sample: x·d / r, x·s / r.
         source = multiple_source(tables, medium, rho, h, (b0 + t) / r, (b_sun0 + t * mu) / r, mu)
