@@ -37,6 +37,7 @@ import numpy as np
 from _machine import cpu_model, git_revision, load_avg  # benchmarks/_machine.py
 
 import atmos
+import atmos.internal
 
 SOURCE = Path(__file__).resolve().parent / "native" / "atmos_native.c"
 VIEW_STEPS, SUN_STEPS = 16, 8
@@ -221,6 +222,8 @@ def main() -> None:
     camera = scene.camera
     sun = scene.sun_direction
     params = pack_params(atmosphere)
+    if atmos.internal.physics_of(atmosphere) != (False, False):
+        raise SystemExit("the C version is O'Neil's single scattering: K_MA, K_O and surface_albedo must be 0")
 
     with tempfile.TemporaryDirectory(prefix="atmos_native_") as tmp:
         tmp = Path(tmp)
