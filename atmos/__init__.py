@@ -15,7 +15,7 @@ from ._devices import request_cpu_devices
 request_cpu_devices()  # before anything runs on JAX's backend (see atmos._devices)
 
 from ._atmosphere import Atmosphere, load_atmosphere, preset  # noqa: E402
-from ._camera import Camera, camera_rays  # noqa: E402
+from ._camera import PROJECTIONS, Camera, camera_rays, pixel_mask  # noqa: E402
 from ._errors import ImageFileError, InputError, ParameterError, SceneError  # noqa: E402
 from ._glsl import generate_shader  # noqa: E402
 from ._image import read_image, write_image  # noqa: E402
@@ -39,6 +39,8 @@ __all__ = [
     "Scene",
     "SceneError",
     "camera_rays",
+    "pixel_mask",
+    "PROJECTIONS",
     "example_scene",
     "generate_shader",
     "json_schema",

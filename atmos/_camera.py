@@ -1,4 +1,5 @@
-"""A pinhole camera and the rays through its pixel centres."""
+"""Cameras (pinhole, equidistant fisheye, equirectangular) and the rays through their pixel
+centres; docs/cameras.md gives the formulas."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from jaxtyping import Array, Float
 from ._errors import SceneError
 from ._schema import is_real_array
 
-__all__ = ["Camera", "camera_rays", "camera_frame", "MAX_IMAGE_SIDE", "MAX_PIXELS", "BYTES_PER_PIXEL", "MAX_COORDINATE"]
+__all__ = ["Camera", "PROJECTIONS", "camera_rays", "camera_frame", "pixel_mask", "projection_basis", "MAX_IMAGE_SIDE", "MAX_PIXELS", "BYTES_PER_PIXEL", "MAX_COORDINATE"]
 
 #: Most pixels on either side of an image.
 MAX_IMAGE_SIDE = 32768
@@ -35,7 +36,15 @@ MAX_COORDINATE = 1e12
 #: Largest angle [rad] between the look direction in float32 (the renderer's precision:
 #: look_at − position of the rounded points) and in float64.
 MAX_LOOK_ERROR = 1e-3
-_CAMERA_KEYS = ("position", "look_at", "up", "fov_deg", "width", "height")
+_CAMERA_KEYS = ("position", "look_at", "up", "fov_deg", "width", "height", "projection")
+#: Camera projections, in the order of the GLSL uniform ``u_projection`` (0, 1, 2):
+#: ``"pinhole"`` (perspective), ``"fisheye"`` (equidistant: the angle from the view direction
+#: grows linearly with the radius from the image centre) and ``"equirectangular"`` (the full
+#: sphere, longitude across and polar angle down: an HDR environment map).
+PROJECTIONS = ("pinhole", "fisheye", "equirectangular")
+#: Largest fov_deg of each projection, and whether it is included (the equirectangular one
+#: ignores fov_deg but still checks it is a sane angle).
+_FOV_LIMITS = {"pinhole": (180.0, False), "fisheye": (360.0, True), "equirectangular": (360.0, True)}
 
 
 def _vector(value, field: str) -> np.ndarray:
@@ -77,7 +86,7 @@ def _image_side(value, field: str) -> int:
 
 
 class Camera(eqx.Module):
-    """Pinhole camera.
+    """A camera: pinhole (perspective), equidistant fisheye or equirectangular.
 
     Parameters
     ----------
@@ -86,17 +95,33 @@ class Camera(eqx.Module):
     look_at
         A point the camera looks at [km].
     up
-        Approximate up direction; must not be parallel to the view direction.
+        Approximate up direction; must not be parallel to the view direction. For
+        ``"equirectangular"`` it is the zenith (the top row of the image).
     fov_deg
-        Vertical field of view in degrees, in (0, 180).
+        Field of view [°]: ``"pinhole"``, vertical, in (0, 180); ``"fisheye"``, across the
+        image circle (inscribed in the shorter side), in (0, 360] (180: an all-sky camera);
+        ``"equirectangular"``, ignored (the image is always the full sphere) but checked to be
+        in (0, 360].
     width, height
         Image size in pixels (static: part of the compiled shape), 1 to 32768 a side and
         at most ``MAX_PIXELS`` (2^25) in all.
+    projection
+        One of :data:`PROJECTIONS` (static); ``"pinhole"`` by default.
 
     Notes
     -----
     Pixel (0, 0) is the top-left; rays go through pixel centres;
     ``right = normalize(forward × up)`` and the image's up is ``right × forward``.
+
+    ``"fisheye"``: a pixel centre at distance r [px] from the image centre, R = min(width,
+    height)/2, looks θ = (r / R) · fov/2 away from forward, towards its offset along right
+    and the image's up; pixels with r > R are not rays (:func:`pixel_mask`).
+
+    ``"equirectangular"``: zenith z = normalize(up); column x has longitude
+    φ = 2π ((x + ½)/width − ½) (0 at the centre column: the azimuth of forward; positive
+    towards right), row y polar angle θ = π (y + ½)/height (zenith at the top, nadir at the
+    bottom); the ray is sin θ (cos φ h + sin φ right) + cos θ z with h = z × right, the
+    horizontal forward. width = 2·height gives square pixels.
 
     Examples
     --------
@@ -112,17 +137,28 @@ class Camera(eqx.Module):
     fov_deg: Float[Array, ""]
     width: int = eqx.field(static=True)
     height: int = eqx.field(static=True)
+    projection: str = eqx.field(static=True)
 
-    def __init__(self, position, look_at, up=(0.0, 0.0, 1.0), fov_deg=45.0, width=640, height=480):
+    def __init__(self, position, look_at, up=(0.0, 0.0, 1.0), fov_deg=45.0, width=640, height=480, projection="pinhole"):
         self.position = _point(position, "camera.position")
         self.look_at = _point(look_at, "camera.look_at")
         self.up = _vector(up, "camera.up")
+        if not isinstance(projection, str) or projection not in PROJECTIONS:
+            raise SceneError("camera.projection", f"must be one of {', '.join(PROJECTIONS)}, got {projection!r}")
+        self.projection = projection
         if isinstance(fov_deg, bool) or not isinstance(fov_deg, (int, float, np.floating, np.integer)):
             raise SceneError("camera.fov_deg", f"must be a number, got {fov_deg!r}")
-        if not 0 < float(fov_deg) < 180:
-            raise SceneError("camera.fov_deg", f"must be in (0, 180) degrees, got {fov_deg:g}")
-        if not 0 < np.float32(fov_deg) < 180:
-            raise SceneError("camera.fov_deg", f"must be in (0, 180) degrees in float32 (the renderer's precision), got {fov_deg!r}")
+        limit, closed = _FOV_LIMITS[projection]
+        interval = f"(0, {limit:g}{']' if closed else ')'}"
+        where = "" if projection == "pinhole" else f" for the {projection} projection"
+
+        def inside(x) -> bool:
+            return bool(0 < x <= limit) if closed else bool(0 < x < limit)
+
+        if not inside(float(fov_deg)):
+            raise SceneError("camera.fov_deg", f"must be in {interval} degrees{where}, got {fov_deg:g}")
+        if not inside(np.float32(fov_deg)):
+            raise SceneError("camera.fov_deg", f"must be in {interval} degrees{where} in float32 (the renderer's precision), got {fov_deg!r}")
         self.fov_deg = np.float64(fov_deg)
         self.width = _image_side(width, "camera.width")
         self.height = _image_side(height, "camera.height")
@@ -162,6 +198,9 @@ class Camera(eqx.Module):
             "fov_deg": float(self.fov_deg),
             "width": self.width,
             "height": self.height,
+            # Only where it is not the default, so that pinhole scenes (and image headers)
+            # read exactly as before projections existed.
+            **({} if self.projection == "pinhole" else {"projection": self.projection}),
         }
 
     @classmethod
@@ -178,7 +217,7 @@ class Camera(eqx.Module):
         return cls(**data)
 
     def resized(self, width: int | None = None, height: int | None = None) -> Camera:
-        """The same camera with another image size (the vertical fov is kept)."""
+        """The same camera with another image size (the fov and the projection are kept)."""
         data = self.to_dict()
         data["width"] = data["width"] if width is None else width
         data["height"] = data["height"] if height is None else height
@@ -200,21 +239,101 @@ def camera_frame(camera: Camera):
     return position, forward, right, true_up, tan_half
 
 
+def pixel_mask(camera: Camera) -> np.ndarray:
+    """Which pixels are rays: all of them, except outside a fisheye's image circle.
+
+    A fisheye pixel (column x, row y) is a ray when its centre is within R = min(width,
+    height)/2 pixels of the image centre: (2x + 1 − width)² + (2y + 1 − height)² ≤
+    min(width, height)², evaluated in integers (exactly, as the GLSL shader does).
+
+    Returns
+    -------
+    (height, width) bool array.
+
+    Examples
+    --------
+    >>> cam = Camera([0, 0, 6361], [0, 0, 6362], up=[0, 1, 0], fov_deg=180, width=4, height=4, projection="fisheye")
+    >>> pixel_mask(cam).astype(int)
+    array([[0, 1, 1, 0],
+           [1, 1, 1, 1],
+           [1, 1, 1, 1],
+           [0, 1, 1, 0]])
+    """
+    if camera.projection != "fisheye":
+        return np.ones((camera.height, camera.width), dtype=bool)
+    dx = 2 * np.arange(camera.width, dtype=np.int64) + 1 - camera.width
+    dy = 2 * np.arange(camera.height, dtype=np.int64) + 1 - camera.height
+    side = min(camera.width, camera.height)
+    return dx[None, :] ** 2 + dy[:, None] ** 2 <= side * side
+
+
+def projection_basis(camera: Camera):
+    """The orthonormal (forward, right, up) that :func:`camera_rays` builds directions from,
+    in the working precision: :func:`camera_frame`'s for pinhole and fisheye; for
+    equirectangular the horizontal forward ``zenith × right``, right and the zenith
+    ``normalize(up)``. These are the GLSL shader's ``u_camera_forward``, ``u_camera_right``
+    and ``u_camera_up``."""
+    _, forward, right, true_up, _ = camera_frame(camera)
+    if camera.projection != "equirectangular":
+        return forward, right, true_up
+    zenith = _normalize(jnp.asarray(_scaled(camera.up), dtype=forward.dtype))
+    # right ⟂ zenith already (right ∝ forward × up), so zenith × right is unit and horizontal.
+    horizontal = jnp.cross(zenith, right)
+    return horizontal, right, zenith
+
+
 def camera_rays(camera: Camera) -> tuple[Float[Array, "H W 3"], Float[Array, "H W 3"]]:
     """Origins and unit directions of the rays through every pixel centre.
+
+    Directions are finite unit vectors everywhere: pixels that are not rays
+    (:func:`pixel_mask`) get the forward direction.
 
     Returns
     -------
     origins, directions
         Arrays of shape (height, width, 3) in the working precision.
     """
-    position, forward, right, true_up, tan_half = camera_frame(camera)
-    aspect = camera.width / camera.height
-    dtype = forward.dtype
-    u = ((jnp.arange(camera.width, dtype=dtype) + 0.5) / camera.width * 2.0 - 1.0) * tan_half * aspect
-    v = (1.0 - (jnp.arange(camera.height, dtype=dtype) + 0.5) / camera.height * 2.0) * tan_half
-    directions = _normalize(
-        forward + u[None, :, None] * right + v[:, None, None] * true_up
-    )
+    if camera.projection == "pinhole":
+        position, forward, right, true_up, tan_half = camera_frame(camera)
+        aspect = camera.width / camera.height
+        dtype = forward.dtype
+        u = ((jnp.arange(camera.width, dtype=dtype) + 0.5) / camera.width * 2.0 - 1.0) * tan_half * aspect
+        v = (1.0 - (jnp.arange(camera.height, dtype=dtype) + 0.5) / camera.height * 2.0) * tan_half
+        directions = _normalize(
+            forward + u[None, :, None] * right + v[:, None, None] * true_up
+        )
+    elif camera.projection == "fisheye":
+        directions = _fisheye_directions(camera)
+    else:
+        directions = _equirectangular_directions(camera)
+    position = jnp.asarray(camera.position)
     origins = jnp.broadcast_to(position, directions.shape)
     return origins, directions
+
+
+def _fisheye_directions(camera: Camera):
+    forward, right, up = projection_basis(camera)
+    dtype = forward.dtype
+    # Twice the pixel centre's offset from the image centre, in whole numbers (exact).
+    dx = jnp.asarray(2 * np.arange(camera.width) + 1 - camera.width, dtype=dtype)[None, :]
+    dy = jnp.asarray(camera.height - 2 * np.arange(camera.height) - 1, dtype=dtype)[:, None]
+    r2 = dx * dx + dy * dy
+    centre = r2 == 0
+    r = jnp.sqrt(jnp.where(centre, 1.0, r2))  # "double where": no 0/0 at an odd image's centre
+    theta = r / min(camera.width, camera.height) * (jnp.asarray(camera.fov_deg, dtype=dtype) * (math.pi / 360.0))
+    cos_a = jnp.where(centre, 0.0, dx / r)
+    sin_a = jnp.where(centre, 0.0, dy / r)
+    sin_t = jnp.sin(theta)[..., None]
+    directions = jnp.cos(theta)[..., None] * forward + sin_t * (cos_a[..., None] * right + sin_a[..., None] * up)
+    directions = jnp.where(jnp.asarray(pixel_mask(camera))[..., None], directions, forward)
+    return _normalize(directions)
+
+
+def _equirectangular_directions(camera: Camera):
+    horizontal, right, zenith = projection_basis(camera)
+    dtype = horizontal.dtype
+    phi = ((jnp.arange(camera.width, dtype=dtype) + 0.5) / camera.width - 0.5) * (2.0 * math.pi)
+    theta = (jnp.arange(camera.height, dtype=dtype) + 0.5) / camera.height * math.pi
+    sin_t = jnp.sin(theta)[:, None, None]
+    around = jnp.cos(phi)[None, :, None] * horizontal + jnp.sin(phi)[None, :, None] * right
+    return _normalize(sin_t * around + jnp.cos(theta)[:, None, None] * zenith)

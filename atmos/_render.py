@@ -12,7 +12,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._atmosphere import Atmosphere, _is_traced
-from ._camera import BYTES_PER_PIXEL, MAX_COORDINATE, Camera, camera_rays
+from ._camera import BYTES_PER_PIXEL, MAX_COORDINATE, Camera, camera_rays, pixel_mask
 from ._devices import render_devices
 from ._errors import SceneError
 from ._integrator import (
@@ -301,13 +301,16 @@ def render(
     With a concrete atmosphere only the rays that meet the atmosphere are integrated (the
     rest are black with transmittance 1). Under ``jax.jit``/``jax.grad`` every ray is
     integrated, in tiles through :func:`jax.lax.map`, so the result is differentiable.
+    Pixels that are not rays (outside a fisheye's image circle, :func:`atmos.pixel_mask`)
+    are black with transmittance 0, so that a composite over any background stays black
+    there; the concrete path does not integrate them.
 
     Parameters
     ----------
     atmosphere, sun_direction, view_steps, sun_steps, quadrature, scattering, return_transmittance
         As for :func:`render_rays`; the multiple-scattering tables are built once per image.
     camera
-        The pinhole camera; fixes the image size.
+        The camera (any of :data:`atmos.PROJECTIONS`); fixes the image size.
     tile_size
         Rays per compiled tile, a whole number >= 1.
     progress
@@ -338,6 +341,7 @@ def render(
     steps = dict(view_steps=view_steps, sun_steps=sun_steps, quadrature=quadrature, scattering=scattering,
                  return_transmittance=True, tables=tables)
     n = origins.shape[0]
+    mask = pixel_mask(camera).reshape(-1)
 
     if _is_traced(atmosphere) or _is_traced(sun_direction):
         tile_size = min(tile_size, n)  # a small image is one tile of its own size
@@ -348,15 +352,23 @@ def render(
         radiance, transmittance = jax.lax.map(
             lambda od: render_rays(atmosphere, od[0], od[1], sun_direction, **steps), (o, d)
         )
-        radiance = radiance.reshape(-1, 3)[:n].reshape(shape)
-        transmittance = transmittance.reshape(-1, 3)[:n].reshape(shape)
+        radiance = radiance.reshape(-1, 3)[:n]
+        transmittance = transmittance.reshape(-1, 3)[:n]
+        if not mask.all():
+            # Masked pixels were integrated along the forward direction (finite): drop them.
+            ray = jnp.asarray(mask)[:, None]
+            radiance = jnp.where(ray, radiance, 0.0)
+            transmittance = jnp.where(ray, transmittance, 0.0)
+        radiance = radiance.reshape(shape)
+        transmittance = transmittance.reshape(shape)
     else:
         np_dtype = np.dtype(float_dtype())
-        active = np.flatnonzero(np.asarray(rays_meet_sphere(origins, directions, float(atmosphere.atmosphere_radius))))
+        active = np.flatnonzero(np.asarray(rays_meet_sphere(origins, directions, float(atmosphere.atmosphere_radius)))
+                                & mask)
         o_np = np.asarray(origins)
         d_np = np.asarray(directions)
         radiance = np.zeros((n, 3), np_dtype)
-        transmittance = np.ones((n, 3), np_dtype)
+        transmittance = np.where(mask[:, None], np.ones((n, 3), np_dtype), np_dtype.type(0))
         devices = render_devices()
         # Small jobs get smaller tiles, at least one per device (powers of two, so that
         # programs are still shared).
