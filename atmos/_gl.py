@@ -41,7 +41,7 @@ from ._integrator import DEFAULT_TABLE_SIZES, QUADRATURES, SCATTERINGS
 from ._render import check_outside_planet, check_quadrature, check_scattering, check_steps, scaled_sun_direction
 
 __all__ = ["GLUnavailableError", "gl_context", "gl_info", "host_has_fma", "render_glsl", "render_scene_glsl",
-           "render_shadertoy", "render_tables", "glsl_tables", "camera_uniforms"]
+           "render_shadertoy", "render_tables", "glsl_tables", "camera_uniforms", "glsl_camera_rays"]
 
 _VERTEX_SHADER = """
 // One triangle that covers the viewport: vertices (-1, -1), (3, -1), (-1, 3).
@@ -117,14 +117,55 @@ def _program(target: str, ray_texture: bool, exact_fma: bool, quadrature: str = 
 
 
 def camera_uniforms(camera: Camera) -> dict[str, np.ndarray]:
-    """``u_camera_*`` and ``u_tan_half_fov`` computed as :func:`atmos.camera_rays` does
-    (in JAX, in its working precision), so the shader's rays match the JAX renderer's."""
-    from ._camera import camera_frame
+    """``u_camera_*``, ``u_tan_half_fov``, ``u_projection`` and ``u_half_fov`` computed as
+    :func:`atmos.camera_rays` does (in JAX, in its working precision), so the shader's rays
+    match the JAX renderer's. The basis is :func:`atmos._camera.projection_basis`'s (for
+    equirectangular: the horizontal forward, right and the zenith)."""
+    import math
 
-    position, forward, right, true_up, tan_half = camera_frame(camera)
+    import jax.numpy as jnp
+
+    from ._camera import PROJECTIONS, camera_frame, projection_basis
+
+    position, _, _, _, tan_half = camera_frame(camera)
+    forward, right, up = projection_basis(camera)
+    half_fov = jnp.asarray(camera.fov_deg, dtype=forward.dtype) * (math.pi / 360.0)
     values = {"u_camera_position": position, "u_camera_forward": forward, "u_camera_right": right,
-              "u_camera_up": true_up, "u_tan_half_fov": tan_half}
-    return {k: np.asarray(v, dtype=np.float32) for k, v in values.items()}
+              "u_camera_up": up, "u_tan_half_fov": tan_half, "u_half_fov": half_fov}
+    out = {k: np.asarray(v, dtype=np.float32) for k, v in values.items()}
+    out["u_projection"] = np.int32(PROJECTIONS.index(camera.projection))
+    return out
+
+
+def glsl_camera_rays(camera: Camera, *, target: str = "glsl") -> tuple[np.ndarray, np.ndarray]:
+    """The view directions the shader computes from the camera uniforms (``ATMOS_CAMERA_RAYS``),
+    row 0 the top: (height, width, 3) float32 directions and the (height, width) bool mask of
+    the pixels that are rays, to compare with :func:`atmos.camera_rays` and
+    :func:`atmos.pixel_mask`."""
+    if target not in _VERTEX_VERSION:
+        raise InputError("target", f"the GL backend renders the glsl and webgl targets, not {target!r}")
+    ctx = gl_context()
+    width, height = camera.width, camera.height
+    fragment = with_defines(generate_shader(target), "ATMOS_CAMERA_RAYS")
+    program = ctx.program(vertex_shader=_VERTEX_VERSION[target] + _VERTEX_SHADER, fragment_shader=fragment)
+    resources = [program]
+    try:
+        vao = ctx.vertex_array(program, [])
+        colour = ctx.texture((width, height), 4, dtype="f4")
+        framebuffer = ctx.framebuffer(color_attachments=[colour])
+        resources += [vao, colour, framebuffer]
+        for name, value in camera_uniforms(camera).items():
+            _set(program, name, value)
+        _set(program, "u_resolution", np.array([width, height], dtype=np.float32))
+        framebuffer.use()
+        ctx.viewport = (0, 0, width, height)
+        vao.render(vertices=3)
+        ctx.finish()
+        texels = np.ascontiguousarray(_read(framebuffer, 0, width, height)[::-1])
+    finally:
+        for resource in reversed(resources):
+            resource.release()
+    return np.ascontiguousarray(texels[..., :3]), texels[..., 3] > 0.5
 
 
 def _set(program, name: str, value) -> None:

@@ -30,6 +30,12 @@ Defining ``ATMOS_RAY_TEXTURE`` (right after ``#version``) makes the ``glsl`` and
 shaders read each pixel's view direction from ``u_ray_directions`` (an RGB float texture,
 texel (x, y) = pixel column x, row y counted from the *top*) instead of computing it from
 the camera uniforms; the headless parity tests use it to feed the JAX renderer's rays.
+Defining ``ATMOS_CAMERA_RAYS`` makes ``main`` write ``vec4(camera_ray(), is a ray)`` instead
+of radiance (the parity tests compare the shader's own rays with :func:`atmos.camera_rays`).
+
+The camera's projection is the uniform ``u_projection`` (0, 1, 2: the order of
+:data:`atmos.PROJECTIONS`); pixels outside a fisheye's image circle are black with
+transmittance 0, as :func:`atmos.render` returns them.
 
 Examples
 --------
@@ -135,10 +141,12 @@ def _table_defines() -> str:
 #: Camera, sun and step uniforms of the ``glsl`` and ``webgl`` targets: (type, name, meaning).
 CAMERA_UNIFORMS: tuple[tuple[str, str, str], ...] = (
     ("vec3", "u_camera_position", "camera centre [km], planet-centred"),
-    ("vec3", "u_camera_forward", "unit view direction through the image centre"),
+    ("vec3", "u_camera_forward", "unit view direction through the image centre (equirectangular: its horizontal part)"),
     ("vec3", "u_camera_right", "unit image right: normalize(forward x up)"),
-    ("vec3", "u_camera_up", "unit image up: right x forward"),
-    ("float", "u_tan_half_fov", "tan(vertical field of view / 2)"),
+    ("vec3", "u_camera_up", "unit image up: right x forward (equirectangular: the zenith, normalize(up))"),
+    ("float", "u_tan_half_fov", "pinhole: tan(vertical field of view / 2)"),
+    ("int", "u_projection", "0 pinhole, 1 fisheye, 2 equirectangular (atmos.PROJECTIONS; docs/cameras.md)"),
+    ("float", "u_half_fov", "fisheye: half the field of view across the image circle [rad]"),
     ("vec2", "u_resolution", "viewport size in pixels (width, height)"),
     ("vec3", "u_sun_direction", "unit direction towards the sun"),
     ("int", "u_view_steps", f"samples on each view ray, 1 to {MAX_VIEW_STEPS}"),
@@ -344,25 +352,76 @@ layout(location = 0) out vec4 frag_color;
 layout(location = 1) out vec4 frag_transmittance;
 
 /*
+ * Whether this pixel is a ray (atmos.pixel_mask): all pixels but those outside a fisheye's
+ * image circle, the circle of radius R = min(width, height) / 2 pixels about the image
+ * centre. In integers, as atmos.pixel_mask: (2x + 1 - width)^2 + (2y + 1 - height)^2 <=
+ * min(width, height)^2 (symmetric, so y may count rows from the bottom; at most 2 * 32767^2,
+ * inside int's range).
+ */
+bool camera_pixel_is_ray() {{
+  if (u_projection != 1) return true;
+  ivec2 size = ivec2(u_resolution);
+  ivec2 pixel = ivec2(gl_FragCoord.xy);
+  int dx = 2 * pixel.x + 1 - size.x;
+  int dy = 2 * pixel.y + 1 - size.y;
+  int side = min(size.x, size.y);
+  return dx * dx + dy * dy <= side * side;
+}}
+
+/*
  * The view direction through this pixel's centre, as atmos.camera_rays computes it: pixel
  * (0, 0) is the top-left, gl_FragCoord is (column + 1/2, rows from the bottom + 1/2), so the
- * pixel centre counted from the top is u_resolution.y - gl_FragCoord.y. The vertical field of
- * view spans v in [-1, 1] tan(fov/2); u is scaled by the aspect ratio.
+ * pixel centre counted from the top is u_resolution.y - gl_FragCoord.y.
+ *   pinhole: the vertical field of view spans v in [-1, 1] tan(fov/2); u is scaled by the
+ *     aspect ratio; direction = normalize(forward + u right + v up).
+ *   fisheye (equidistant): (dx, dy) = twice the offset from the image centre in pixels (whole
+ *     numbers, exact), r = |(dx, dy)|; the ray is theta = r / min(width, height) * fov/2 from
+ *     forward, towards (dx right + dy up) / r. Pixels outside the circle (and the centre of
+ *     an odd-sized image, r = 0) look forward.
+ *   equirectangular: longitude phi = 2 pi (x / width - 1/2) from forward (the horizontal
+ *     look direction), turning right; polar angle theta = pi (rows from the top) / height from
+ *     the zenith u_camera_up: sin(theta) (cos(phi) forward + sin(phi) right) + cos(theta) up.
  */
 vec3 camera_ray() {{
 #ifdef ATMOS_RAY_TEXTURE
   ivec2 pixel = ivec2(int(gl_FragCoord.x), int(u_resolution.y - gl_FragCoord.y));
   return texelFetch(u_ray_directions, pixel, 0).xyz;
 #else
-  float aspect = u_resolution.x / u_resolution.y;
-  float u = (gl_FragCoord.x / u_resolution.x * 2.0 - 1.0) * u_tan_half_fov * aspect;
-  float v = (1.0 - (u_resolution.y - gl_FragCoord.y) / u_resolution.y * 2.0) * u_tan_half_fov;
-  vec3 direction = u_camera_forward + u * u_camera_right + v * u_camera_up;
+  vec3 direction;
+  if (u_projection == 1) {{
+    float dx = gl_FragCoord.x * 2.0 - u_resolution.x;
+    float dy = gl_FragCoord.y * 2.0 - u_resolution.y;
+    float r2 = dx * dx + dy * dy;
+    if (r2 == 0.0 || !camera_pixel_is_ray()) return u_camera_forward;
+    float r = sqrt(r2);
+    float theta = r / min(u_resolution.x, u_resolution.y) * u_half_fov;
+    direction = cos(theta) * u_camera_forward + sin(theta) * ((dx / r) * u_camera_right + (dy / r) * u_camera_up);
+  }} else if (u_projection == 2) {{
+    float phi = (gl_FragCoord.x / u_resolution.x - 0.5) * 6.28318531;
+    float theta = (u_resolution.y - gl_FragCoord.y) / u_resolution.y * 3.14159265;
+    direction = sin(theta) * (cos(phi) * u_camera_forward + sin(phi) * u_camera_right) + cos(theta) * u_camera_up;
+  }} else {{
+    float aspect = u_resolution.x / u_resolution.y;
+    float u = (gl_FragCoord.x / u_resolution.x * 2.0 - 1.0) * u_tan_half_fov * aspect;
+    float v = (1.0 - (u_resolution.y - gl_FragCoord.y) / u_resolution.y * 2.0) * u_tan_half_fov;
+    direction = u_camera_forward + u * u_camera_right + v * u_camera_up;
+  }}
   return direction / sqrt(dot(direction, direction));
 #endif
 }}
 
 void main() {{
+#ifdef ATMOS_CAMERA_RAYS
+  frag_color = vec4(camera_ray(), camera_pixel_is_ray() ? 1.0 : 0.0);
+  frag_transmittance = vec4(0.0);
+  return;
+#endif
+  if (!camera_pixel_is_ray()) {{
+    // Not a ray (outside a fisheye's circle): black, and nothing of the background shows.
+    frag_color = vec4(0.0);
+    frag_transmittance = vec4(0.0, 0.0, 0.0, 1.0);
+    return;
+  }}
   vec3 transmittance;
   vec3 direction = camera_ray();
   vec3 radiance = integrate_ray_with(ATMOS_QUADRATURE, atmosphere_parameters(), u_camera_position, direction,

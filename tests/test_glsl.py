@@ -95,6 +95,16 @@ def scenes() -> dict[str, atmos.Scene]:
         "full_space": atmos.example_scene("space", width=WIDTH, height=HEIGHT, atmosphere=full),
         "full_ground": atmos.example_scene("ground", width=WIDTH, height=HEIGHT, atmosphere=full),
         "oneil_cli": synthetic("oneil"),
+        # The other projections (docs/cameras.md): an all-sky fisheye on the ground (the image circle, 54 pixels
+        # across, then black) and an equirectangular environment map from 1 km up, the sun low in the east.
+        "fisheye_sky": atmos.Scene(
+            atmosphere=atmos.preset("earth"), sun_direction=[0.8, 0.1, 0.3],
+            camera=atmos.Camera([0, 0, 6360.01], [0, 0, 6370.0], up=[0, 1, 0], fov_deg=180, width=WIDTH, height=HEIGHT,
+                                projection="fisheye")),
+        "equirect_env": atmos.Scene(
+            atmosphere=atmos.preset("earth"), sun_direction=[0.8, 0.1, 0.3],
+            camera=atmos.Camera([0, 0, 6361.0], [0, 1000.0, 6361.0], up=[0, 0, 1], width=WIDTH, height=HEIGHT,
+                                projection="equirectangular")),
     }
 
 
@@ -291,6 +301,39 @@ def test_rays_computed_in_the_shader_match_camera_rays(gl, jax_reference, name):
     assert np.percentile(relative_difference(got, radiance), 99) <= 1e-3
     assert np.percentile(np.abs(got_transmittance - transmittance), 99.9) <= 1e-3
     assert np.array_equal(got_transmittance == 0, transmittance == 0)  # the same pixels hit the planet
+
+
+@pytest.mark.parametrize("fov_deg", [60.0, 180.0, 330.0])
+@pytest.mark.parametrize("projection", atmos.PROJECTIONS)
+def test_shader_camera_rays_match_camera_rays(gl, projection, fov_deg):
+    """The shader's own rays (ATMOS_CAMERA_RAYS) for each projection equal atmos.camera_rays to 1e-5 (float32 sin/cos
+    and rounding: measured ≤ 6e-7) and its mask of ray pixels is atmos.pixel_mask exactly, on an odd×even image with a
+    tilted up vector (a wrong row order, axis or longitude origin would fail it)."""
+    if projection == "pinhole" and fov_deg >= 180:
+        pytest.skip("pinhole fov must be below 180")
+    camera = atmos.Camera([0, 0, 6361.0], [300.0, 900.0, 6400.0], up=[0.1, 0.2, 1.0], fov_deg=fov_deg, width=97,
+                          height=54, projection=projection)
+    directions, mask = gl.glsl_camera_rays(camera)
+    expected = np.asarray(camera_rays(camera)[1])
+    assert np.abs(directions - expected).max() <= 1e-5
+    assert np.array_equal(mask, atmos.pixel_mask(camera))
+    assert (projection == "fisheye") == (not mask.all())
+
+
+@pytest.mark.parametrize("name", ["fisheye_sky", "equirect_env"])
+def test_fisheye_and_equirectangular_renders_match_jax(gl, jax_reference, name):
+    """A fisheye all-sky view and an equirectangular environment map, with the rays computed in the shader, give JAX's
+    image to p99 ≤ 1e-3 and its transmittance; outside the fisheye's circle both are black with transmittance 0."""
+    radiance, transmittance = jax_reference(name)
+    got, got_transmittance = gl.render_scene_glsl(scenes()[name], return_transmittance=True)
+    p99, worst = p99_and_max(got, radiance)
+    print(f"{name}: p99 {p99:.2e}, max {worst:.2e}")
+    assert p99 <= 1e-3
+    assert np.percentile(np.abs(got_transmittance - transmittance), 99.9) <= 1e-3
+    mask = atmos.pixel_mask(scenes()[name].camera)
+    assert np.all(got[~mask] == 0) and np.all(got_transmittance[~mask] == 0)
+    assert np.all(radiance[~mask] == 0) and np.all(transmittance[~mask] == 0)
+    assert np.all(got[mask].max(axis=-1) > 0)
 
 
 def test_webgl_target_computes_what_the_glsl_target_does(gl):

@@ -490,3 +490,59 @@ def test_a_scenes_scattering_is_the_initial_choice(browser, tmp_path):
         assert page.evaluate("() => window.atmos.tableBuilds()") == 1
         assert page.errors == []
         page.close()
+
+
+# -- camera projections -------------------------------------------------------------------------
+
+
+def test_projection_control_switches_to_different_finite_images(browser, server):
+    """The projection select offers atmos.PROJECTIONS; fisheye and equirectangular each render an image unlike the
+    pinhole one, the fisheye's corners (outside its image circle) are black, and nothing raises a GL or console error
+    (on a 240×135 page, the ground view: every projection sees sky)."""
+    page = open_viewer(browser, server.url, width=240, height=135)
+    assert page.eval_on_selector_all("#projection option", "os => os.map(o => o.value)") == list(atmos.PROJECTIONS)
+    page.select_option("#mode", "ground")
+    page.evaluate("() => window.atmos.setView({sunAz: 30, sunEl: 20})")
+    images = {"pinhole": canvas_pixels(page)}
+    for name in ("fisheye", "equirectangular"):
+        page.select_option("#projection", name)
+        images[name] = canvas_pixels(page)
+    for name in ("fisheye", "equirectangular"):
+        assert np.abs(images[name].astype(int) - images["pinhole"].astype(int)).max() > 10, name
+        assert images[name][..., :3].max() > 40, name
+    assert np.abs(images["fisheye"].astype(int) - images["equirectangular"].astype(int)).max() > 10
+    fisheye = images["fisheye"]
+    for corner in (fisheye[0, 0], fisheye[0, -1], fisheye[-1, 0], fisheye[-1, -1]):
+        assert list(corner) == [0, 0, 0, 255]
+    assert images["equirectangular"][[0, -1]][..., :3].max() > 0  # the zenith and nadir rows are not blank
+    assert page.evaluate("() => window.atmos.gl.getError()") == 0
+    assert page.errors == []
+    page.close()
+
+
+@pytest.mark.parametrize("projection", ["fisheye", "equirectangular"])
+def test_float_readback_of_other_projections_matches_jax(readback, projection):
+    """renderFloat of the 64×36 earth ground view as a 200° fisheye or an equirectangular map is finite, 0 outside
+    atmos.pixel_mask (alpha too) and matches atmos.render to p99 ≤ 1e-3 (so the page's cameraBasis and the shader's
+    projections are atmos.camera_rays')."""
+    import jax
+
+    import atmos._render
+
+    page = readback.page
+    earth = atmos.preset("earth")
+    scene = atmos.example_scene("ground", width=READBACK_WIDTH, height=READBACK_HEIGHT, atmosphere=earth)
+    camera = atmos.Camera(**scene.camera.to_dict() | {"projection": projection, "fov_deg": 200.0})
+    args = {**camera.to_dict(), "sun_direction": [float(v) for v in scene.sun_direction], "view_steps": 16, "sun_steps": 8}
+    values = page.evaluate("async a => Array.from(await window.atmos.renderFloat(a))", args)
+    got = np.asarray(values, dtype=np.float32).reshape(READBACK_HEIGHT, READBACK_WIDTH, 4)
+    with mock.patch.object(atmos._render, "render_devices", lambda: jax.devices()[:1]):
+        radiance = np.asarray(atmos.render(earth, camera, scene.sun_direction, view_steps=16, sun_steps=8))
+    mask = atmos.pixel_mask(camera)
+    assert np.all(np.isfinite(got))
+    assert np.all(got[~mask] == 0)
+    rel = relative_difference(got[..., :3], radiance)
+    p99 = float(np.percentile(rel, 99))
+    print(f"viewer {projection} vs JAX: p99 {p99:.2e}, max {rel.max():.2e} over {rel.size} pixels")
+    assert rel.size > 0.05 * READBACK_WIDTH * READBACK_HEIGHT and p99 <= 1e-3
+    assert page.errors == []

@@ -26,6 +26,8 @@ uniform vec3 u_camera_forward;
 uniform vec3 u_camera_right;
 uniform vec3 u_camera_up;
 uniform float u_tan_half_fov;
+uniform int u_projection;
+uniform float u_half_fov;
 uniform vec2 u_resolution;
 uniform vec3 u_sun_direction;
 uniform vec3 u_sun_intensity;
@@ -56,14 +58,37 @@ vec3 srgb_encode(vec3 linear) {
   return mix(12.92 * x, 1.055 * pow(x, vec3(1.0 / 2.4)) - 0.055, step(vec3(0.0031308), x));
 }
 
+// The view direction as the generated shader's camera_ray() (docs/cameras.md); false where
+// the pixel is not a ray (outside a fisheye's image circle).
+bool view_direction(out vec3 d) {
+  if (u_projection == 1) {
+    float dx = gl_FragCoord.x * 2.0 - u_resolution.x;
+    float dy = gl_FragCoord.y * 2.0 - u_resolution.y;
+    float side = min(u_resolution.x, u_resolution.y);
+    float r = sqrt(dx * dx + dy * dy);
+    if (r > side) return false;
+    float theta = r / side * u_half_fov;
+    vec2 along = r > 0.0 ? vec2(dx, dy) / r : vec2(0.0);
+    d = normalize(cos(theta) * u_camera_forward + sin(theta) * (along.x * u_camera_right + along.y * u_camera_up));
+  } else if (u_projection == 2) {
+    float phi = (gl_FragCoord.x / u_resolution.x - 0.5) * 6.28318531;
+    float theta = (u_resolution.y - gl_FragCoord.y) / u_resolution.y * 3.14159265;
+    d = normalize(sin(theta) * (cos(phi) * u_camera_forward + sin(phi) * u_camera_right) + cos(theta) * u_camera_up);
+  } else {
+    float aspect = u_resolution.x / u_resolution.y;
+    float u = (gl_FragCoord.x / u_resolution.x * 2.0 - 1.0) * u_tan_half_fov * aspect;
+    float v = (1.0 - (u_resolution.y - gl_FragCoord.y) / u_resolution.y * 2.0) * u_tan_half_fov;
+    d = normalize(u_camera_forward + u * u_camera_right + v * u_camera_up);
+  }
+  return true;
+}
+
 void main() {
   ivec2 pixel = ivec2(gl_FragCoord.xy);
   vec3 radiance = texelFetch(u_radiance, pixel, 0).rgb;
   vec3 transmittance = texelFetch(u_transmittance, pixel, 0).rgb;
-  float aspect = u_resolution.x / u_resolution.y;
-  float u = (gl_FragCoord.x / u_resolution.x * 2.0 - 1.0) * u_tan_half_fov * aspect;
-  float v = (1.0 - (u_resolution.y - gl_FragCoord.y) / u_resolution.y * 2.0) * u_tan_half_fov;
-  vec3 d = normalize(u_camera_forward + u * u_camera_right + v * u_camera_up);
+  vec3 d;
+  if (!view_direction(d)) { out_color = vec4(0.0, 0.0, 0.0, 1.0); return; }
   // The sun disc: twice the real angular radius (0.265 deg), with a soft edge.
   float c = dot(d, u_sun_direction);
   float disc = smoothstep(cos(0.0093), cos(0.0080), c);
@@ -80,12 +105,22 @@ void main() {
   function norm(a) { return Math.hypot(a[0], a[1], a[2]); }
   function unit(a) { const n = norm(a); return [a[0] / n, a[1] / n, a[2] / n]; }
 
-  // As atmos._gl.camera_uniforms / atmos.camera_rays.
+  // atmos.PROJECTIONS, in the order of the shader's u_projection.
+  const PROJECTIONS = ["pinhole", "fisheye", "equirectangular"];
+
+  // As atmos._gl.camera_uniforms / atmos.camera_rays (equirectangular: the horizontal
+  // forward, right and the zenith normalize(up)).
   function cameraBasis(cam) {
-    const forward = unit(sub(cam.look_at, cam.position));
+    const projection = Math.max(0, PROJECTIONS.indexOf(cam.projection ?? "pinhole"));
+    let forward = unit(sub(cam.look_at, cam.position));
     const right = unit(cross(forward, cam.up));
-    const up = cross(right, forward);
-    return { position: cam.position, forward, right, up, tanHalf: Math.tan(cam.fov_deg * Math.PI / 360) };
+    let up = cross(right, forward);
+    if (projection === 2) {
+      up = unit(cam.up);
+      forward = cross(up, right);
+    }
+    return { position: cam.position, forward, right, up, tanHalf: Math.tan(cam.fov_deg * Math.PI / 360),
+      projection, halfFov: cam.fov_deg * Math.PI / 360 };
   }
 
   function compile(gl, type, source, label) {
@@ -172,12 +207,16 @@ void main() {
       space: { az: 0, el: 0, dist: 21896 * radius("planet_radius") / 6360, fov: 45 },
       ground: { yaw: Math.PI / 2, pitch: 0.15, alt: 0.5, fov: 70 },
       sunAz: 0, sunEl: 0,
+      // An index into PROJECTIONS; a fisheye has its own field of view (180: all-sky).
+      projection: 0, fisheyeFov: 180,
     };
     const sun0 = unit(data.sun_direction ?? [1, 0.3, 0.5]);
     state.sunAz = Math.atan2(sun0[0], sun0[2]) / DEG;
     state.sunEl = Math.asin(Math.max(-1, Math.min(1, sun0[1]))) / DEG;
     if (data.camera) {
       const c = data.camera;
+      state.projection = Math.max(0, PROJECTIONS.indexOf(c.projection ?? "pinhole"));
+      if (state.projection === 1) state.fisheyeFov = c.fov_deg;
       const r = norm(c.position);
       if (r < radius("atmosphere_radius")) {
         const f = unit(sub(c.look_at, c.position));
@@ -192,13 +231,15 @@ void main() {
       if (state.mode === "space") {
         const s = state.space;
         const position = [s.dist * Math.cos(s.el) * Math.sin(s.az), s.dist * Math.sin(s.el), s.dist * Math.cos(s.el) * Math.cos(s.az)];
-        return { position, look_at: [0, 0, 0], up: [0, 1, 0], fov_deg: s.fov };
+        return { position, look_at: [0, 0, 0], up: [0, 1, 0], fov_deg: viewFov(s.fov), projection: PROJECTIONS[state.projection] };
       }
       const g = state.ground;
       const position = [0, 0, radius("planet_radius") + g.alt];
       const f = [Math.cos(g.pitch) * Math.cos(g.yaw), Math.cos(g.pitch) * Math.sin(g.yaw), Math.sin(g.pitch)];
-      return { position, look_at: [position[0] + f[0], position[1] + f[1], position[2] + f[2]], up: [0, 0, 1], fov_deg: g.fov };
+      return { position, look_at: [position[0] + f[0], position[1] + f[1], position[2] + f[2]], up: [0, 0, 1],
+        fov_deg: viewFov(g.fov), projection: PROJECTIONS[state.projection] };
     }
+    function viewFov(pinholeFov) { return state.projection === 1 ? state.fisheyeFov : pinholeFov; }
 
     function sunDirection() {
       const a = state.sunAz * DEG, e = state.sunEl * DEG;
@@ -231,6 +272,8 @@ void main() {
       gl.uniform3f(program.loc("u_camera_right"), ...basis.right);
       gl.uniform3f(program.loc("u_camera_up"), ...basis.up);
       gl.uniform1f(program.loc("u_tan_half_fov"), basis.tanHalf);
+      gl.uniform1i(program.loc("u_projection"), basis.projection);
+      gl.uniform1f(program.loc("u_half_fov"), basis.halfFov);
       gl.uniform2f(program.loc("u_resolution"), width, height);
       gl.uniform3f(program.loc("u_sun_direction"), ...unit(Array.from(new Float32Array(sun))));
     }
@@ -459,6 +502,10 @@ void main() {
     for (const name of scatterings) scattering.append(new Option(name, name));
     scattering.value = scatterings[state.scattering];
     scattering.addEventListener("change", () => { state.scattering = scatterings.indexOf(scattering.value); invalidate(); });
+    const projection = $("projection");
+    for (const name of PROJECTIONS) projection.append(new Option(name, name));
+    projection.value = PROJECTIONS[state.projection];
+    projection.addEventListener("change", () => { state.projection = PROJECTIONS.indexOf(projection.value); invalidate(); });
     mode.value = state.mode;
     sunAz.value = String(state.sunAz);
     sunEl.value = String(state.sunEl);
@@ -505,7 +552,9 @@ void main() {
     canvas.addEventListener("wheel", (e) => {
       e.preventDefault();
       const k = Math.exp(e.deltaY * 0.001);
-      if (state.mode === "space") {
+      if (state.projection === 1) {
+        state.fisheyeFov = Math.max(10, Math.min(360, state.fisheyeFov * k));
+      } else if (state.mode === "space") {
         const lo = radius("planet_radius") * 1.0002, hi = radius("atmosphere_radius") * 50;
         state.space.dist = Math.max(lo, Math.min(hi, state.space.dist * k));
       } else {
@@ -542,7 +591,8 @@ void main() {
       const width = o.width | 0, height = o.height | 0;
       const target = makeTarget(width, height);
       try {
-        drawAtmosphere(target, { position: o.position, look_at: o.look_at, up: o.up ?? [0, 0, 1], fov_deg: o.fov_deg ?? 45 },
+        drawAtmosphere(target, { position: o.position, look_at: o.look_at, up: o.up ?? [0, 0, 1], fov_deg: o.fov_deg ?? 45,
+          projection: o.projection ?? "pinhole" },
           o.sun_direction, o.view_steps ?? 16, o.sun_steps ?? 8,
           Math.max(0, quadratures.indexOf(o.quadrature ?? quadratures[0])),
           Math.max(0, scatterings.indexOf(o.scattering ?? scatterings[0])));
