@@ -23,6 +23,16 @@ from ._integrator import QUADRATURES, SCATTERINGS, phase_function  # noqa: E402
 from ._render import render, render_rays  # noqa: E402
 from ._scene import Scene, example_scene, load_scene  # noqa: E402
 from ._schema import PARAMETER_KEYS, PARAMETERS, PRESETS, Parameter, json_schema, markdown_table, parameter  # noqa: E402
+from ._sun import (  # noqa: E402
+    PhotoMetadata,
+    SunSpec,
+    apply_photo_metadata,
+    photo_metadata,
+    solar_position,
+    solar_spectrum,
+    sun_direction_at,
+    sun_direction_from_angles,
+)
 
 __version__ = "0.1.0"
 
@@ -56,4 +66,13 @@ __all__ = [
     "render",
     "render_rays",
     "write_image",
+    # the sun from a time and a place, its spectrum, a photo's metadata (atmos._sun)
+    "PhotoMetadata",
+    "SunSpec",
+    "apply_photo_metadata",
+    "photo_metadata",
+    "solar_position",
+    "solar_spectrum",
+    "sun_direction_at",
+    "sun_direction_from_angles",
 ]

@@ -1,4 +1,4 @@
-"""Scenes: an atmosphere, a camera, a sun direction and step counts, as one JSON document.
+"""Scenes: an atmosphere, a camera, a sun and step counts, as one JSON document.
 
 A scene file looks like::
 
@@ -11,6 +11,22 @@ A scene file looks like::
 ``view_steps``, ``sun_steps``, ``quadrature`` and ``scattering`` are optional (16, 8, ``"midpoint"`` and
 ``"single"``). Unknown keys are errors. An EXR
 written by ``atmos render`` carries its scene in its header and can stand in for the file.
+
+Instead of ``sun_direction`` (exactly one of the two), the sun may be given by a time and a
+place on Earth::
+
+    "sun": {"time": "2024-06-21T19:30:00+02:00", "latitude": 48.85, "longitude": 2.35,
+            "altitude": 35}
+
+``time`` is ISO-8601 with a UTC offset or ``Z``; ``latitude`` [°] in [−90, 90] (north
+positive), ``longitude`` [°] in [−180, 180] (east positive); ``altitude`` [m] above sea level
+is optional (0), as is ``north``, a direction whose horizontal part is north at the camera
+(default the scene's +y axis; needed when the camera is on the y axis). The direction is
+then NREL's solar position (:func:`atmos.solar_position`) turned into the camera's local
+frame: up is ``camera.position``'s direction, north the horizontal part of +y, east
+north × up; for a camera on the +z axis x is east, y north, z up. A sun below the horizon is
+allowed (twilight). The scene keeps the ``sun`` object (it is what :meth:`Scene.to_dict`
+writes, and what an EXR header carries) and derives ``sun_direction`` from it.
 """
 
 from __future__ import annotations
@@ -27,18 +43,23 @@ from ._camera import Camera
 from ._errors import SceneError
 from ._files import dumps_json, read_json, write_text_atomic
 from ._render import check_outside_planet, check_quadrature, check_scattering, check_steps, check_sun_direction, render
+from ._sun import SunSpec
 
 __all__ = ["Scene", "load_scene", "SCENE_FORMAT_VERSION"]
 
 SCENE_FORMAT_VERSION = 1
-_SCENE_KEYS = ("atmosphere", "camera", "sun_direction", "view_steps", "sun_steps", "quadrature", "scattering",
+_SCENE_KEYS = ("atmosphere", "camera", "sun_direction", "sun", "view_steps", "sun_steps", "quadrature", "scattering",
                "version", "atmos_version")
-_REQUIRED_AND_RENDER_KEYS = 7  # _SCENE_KEYS[:7] are what a user writes
+_REQUIRED_AND_RENDER_KEYS = 8  # _SCENE_KEYS[:8] are what a user writes
 
 
 @dataclasses.dataclass(frozen=True)
 class Scene:
     """Everything needed to render an image.
+
+    Give ``sun_direction`` or ``sun`` (a :class:`atmos.SunSpec`, or its dict: a time and a
+    place), not both; with ``sun``, ``sun_direction`` is derived from it at the camera's
+    position (and derived again by :meth:`replace`).
 
     Examples
     --------
@@ -53,13 +74,22 @@ class Scene:
 
     atmosphere: Atmosphere
     camera: Camera
-    sun_direction: np.ndarray
+    sun_direction: np.ndarray | None = None
     view_steps: int = 16
     sun_steps: int = 8
     quadrature: str = "midpoint"
     scattering: str = "single"
+    sun: SunSpec | None = None
 
     def __post_init__(self):
+        if self.sun is not None:
+            if self.sun_direction is not None:
+                raise SceneError("sun", "give either sun or sun_direction, not both")
+            sun = self.sun if isinstance(self.sun, SunSpec) else SunSpec.from_dict(self.sun)
+            object.__setattr__(self, "sun", sun)
+            object.__setattr__(self, "sun_direction", sun.direction(self.camera.position))
+        elif self.sun_direction is None:
+            raise SceneError("sun_direction", "is required (or sun: a time and a place)")
         object.__setattr__(self, "sun_direction", check_sun_direction(self.sun_direction))
         check_quadrature(self.quadrature)
         check_scattering(self.scattering)
@@ -75,17 +105,27 @@ class Scene:
         return render(self.atmosphere, self.camera, self.sun_direction, **kwargs)
 
     def replace(self, **changes) -> Scene:
-        """A copy with some fields changed (validated again)."""
+        """A copy with some fields changed (validated again).
+
+        A new ``sun_direction`` replaces a ``sun`` spec; a scene with a ``sun`` spec derives its
+        direction again (for a new camera position, say).
+        """
+        if "sun_direction" in changes and "sun" not in changes:
+            changes["sun"] = None
+        elif changes.get("sun", self.sun) is not None and "sun_direction" not in changes:
+            changes["sun_direction"] = None
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON values, including the format and package versions."""
         from . import __version__
 
+        sun = ({"sun": self.sun.to_dict()} if self.sun is not None
+               else {"sun_direction": [float(v) for v in self.sun_direction]})
         return {
             "atmosphere": self.atmosphere.to_dict(),
             "camera": self.camera.to_dict(),
-            "sun_direction": [float(v) for v in self.sun_direction],
+            **sun,
             "view_steps": self.view_steps,
             "sun_steps": self.sun_steps,
             "quadrature": self.quadrature,
@@ -109,20 +149,27 @@ class Scene:
         unknown = sorted(set(data) - set(_SCENE_KEYS))
         if unknown:
             raise SceneError(unknown[0], f"is not a scene field (known: {', '.join(_SCENE_KEYS[:_REQUIRED_AND_RENDER_KEYS])})")
-        for key in ("atmosphere", "camera", "sun_direction"):
+        for key in ("atmosphere", "camera"):
             if key not in data:
                 raise SceneError(key, "is required")
+        if "sun" in data and "sun_direction" in data:
+            raise SceneError("sun", "give either sun or sun_direction, not both")
+        if "sun" not in data and "sun_direction" not in data:
+            raise SceneError("sun_direction", "is required (or sun: a time and a place)")
         version = data.get("version", SCENE_FORMAT_VERSION)
         if version != SCENE_FORMAT_VERSION:
             raise SceneError("version", f"must be {SCENE_FORMAT_VERSION}, got {version!r}")
         return cls(
             atmosphere=Atmosphere.from_dict(data["atmosphere"]),
             camera=Camera.from_dict(data["camera"]),
-            sun_direction=data["sun_direction"],
+            # Checked here: a null sun_direction is an error, not "absent" (after the
+            # atmosphere and camera, so errors come in the file's order).
+            sun_direction=None if "sun" in data else check_sun_direction(data["sun_direction"]),
             view_steps=data.get("view_steps", 16),
             sun_steps=data.get("sun_steps", 8),
             quadrature=data.get("quadrature", "midpoint"),
             scattering=data.get("scattering", "single"),
+            sun=SunSpec.from_dict(data["sun"]) if "sun" in data else None,
         )
 
 
