@@ -1,4 +1,9 @@
-"""A fit report: target | fit | residual | loss curve | parameter table, and ΔE2000.
+"""A fit report: target | fit | residual | loss curve | parameter table, the mask, and ΔE2000.
+
+When the fit was masked, a panel shows the target with every masked pixel painted in its
+reason's colour (a :class:`~fitting.MaskReport`'s first rule, or one colour for a plain bool
+mask) and a legend with the pixel counts; parameters that ended at a fit bound are marked in
+the table and named in the title.
 
 ΔE2000 (CIE 2000, colour-science) compares target and fit as a viewer sees them: both are
 exposed, clipped and sRGB-encoded exactly as ``atmos render -o X.png`` would write them, then
@@ -15,7 +20,21 @@ import numpy as np
 
 from atmos.internal import atomic_path, dumps_json, encode_srgb, finite_or_none, write_text_atomic
 
-__all__ = ["delta_e_2000", "write_report"]
+from ._masks import MASK_REASONS, MaskReport
+
+__all__ = ["MASK_COLOURS", "delta_e_2000", "mask_overlay", "write_report"]
+
+#: Overlay colours (sRGB in [0, 1]) of the mask reasons, and of a plain bool mask's "masked".
+MASK_COLOURS = {
+    "outside_image": (0.35, 0.35, 0.35),
+    "below_horizon": (0.55, 0.35, 0.15),
+    "sun_disc": (1.0, 0.85, 0.0),
+    "saturated": (0.9, 0.1, 0.6),
+    "masked": (0.1, 0.6, 0.9),
+}
+
+#: How much of a masked pixel's colour is the reason's (the rest is the target, dimmed).
+_OVERLAY_OPACITY = 0.75
 
 
 def delta_e_2000(target, fitted, exposure: float = 1.0) -> np.ndarray:
@@ -30,11 +49,73 @@ def delta_e_2000(target, fitted, exposure: float = 1.0) -> np.ndarray:
     return np.asarray(colour.delta_E(labs[0], labs[1], method="CIE 2000"))
 
 
-def write_report(folder, result, scene, target, *, exposure: float = 1.0, mask=None) -> dict:
+def _mask_reasons(mask, shape) -> tuple[np.ndarray, np.ndarray, list[tuple[str, int]]]:
+    """Kept pixels, the (H, W) index into the legend's rows (0 = kept), and the legend rows
+    ``(name, count)`` (the per-rule count: overlapping rules count a pixel in each)."""
+    if isinstance(mask, MaskReport):
+        counts = mask.counts
+        return mask.mask, mask.reason_index(), [(name, counts[name]) for name in MASK_REASONS]
+    keep = np.ones(shape, bool) if mask is None else np.asarray(mask, bool)
+    return keep, (~keep).astype(np.int64), [("masked", int((~keep).sum()))]
+
+
+def mask_overlay(target, mask, exposure: float = 1.0) -> np.ndarray:
+    """The target as sRGB in [0, 1] with masked pixels painted in their reason's colour.
+
+    Parameters
+    ----------
+    target
+        (H, W, ≥3) linear image.
+    mask
+        A :class:`~fitting.MaskReport` (pixels coloured by their first rule, see
+        :meth:`~fitting.MaskReport.reason_index`), an (H, W) bool array (True = kept), or None.
+    exposure
+        Display exposure, as for ``atmos render -o X.png``.
+
+    Returns
+    -------
+    (H, W, 3) float array in [0, 1]: kept pixels exactly the sRGB-encoded target.
+    """
+    target = np.asarray(target, dtype=np.float64)[..., :3]
+    _, index, legend = _mask_reasons(mask, target.shape[:2])
+    image = encode_srgb(target, exposure) / 255.0
+    for k, (name, _) in enumerate(legend, start=1):
+        where = index == k
+        image[where] = (1 - _OVERLAY_OPACITY) * 0.5 * image[where] + _OVERLAY_OPACITY * np.asarray(MASK_COLOURS[name])
+    return image
+
+
+def write_report(folder, result, scene, target, *, exposure: float = 1.0, mask=None, at_bounds=None) -> dict:
     """Write ``report.png`` and ``report.json`` into ``folder``; returns the summary dict.
 
-    ``scene`` is the fit's scene (camera, sun, step counts); the fitted image is rendered
-    from it with the fitted atmosphere and exposure.
+    Parameters
+    ----------
+    folder
+        Output folder (created).
+    result
+        The :class:`~fitting.FitResult`. Its ``prediction`` (the fitted image with the
+        nuisances applied) is shown as the fit where it has one; otherwise the image is
+        rendered from ``scene`` with the fitted atmosphere and exposure.
+    scene
+        The fit's scene (camera, sun, step counts).
+    target
+        (H, W, ≥3) linear image that was fitted.
+    exposure
+        Display exposure for the images and ΔE2000.
+    mask
+        The pixels fitted: a :class:`~fitting.MaskReport` (the report gains a panel with
+        the masked pixels coloured by reason and their counts), an (H, W) bool array (True
+        = fitted; a panel when any pixel is masked), or None (all pixels).
+    at_bounds
+        Labels of parameters that ended at a fit bound, marked in the table and named in the
+        title; default ``result.at_bounds`` where the result has it, else none.
+
+    Returns
+    -------
+    dict
+        ``delta_e_2000`` (mean, p95, max over the fitted pixels), ``rms_residual``,
+        ``success``, ``steps``, ``loss``, ``at_bounds`` and ``mask`` (kept, removed, the
+        per-rule counts for a MaskReport) — also written as ``report.json``.
     """
     import matplotlib
 
@@ -44,9 +125,17 @@ def write_report(folder, result, scene, target, *, exposure: float = 1.0, mask=N
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     target = np.asarray(target, dtype=np.float64)[..., :3]
-    with jax.enable_x64(True):  # the fit's own precision: float32 noise (~1e-5) would show as residual
-        fitted = result.exposure * np.asarray(scene.replace(atmosphere=result.atmosphere).render(), dtype=np.float64)
-    keep = np.ones(target.shape[:2], bool) if mask is None else np.asarray(mask, bool)
+    prediction = getattr(result, "prediction", None)
+    if prediction is not None and np.shape(prediction)[:2] == target.shape[:2]:
+        fitted = np.asarray(prediction, dtype=np.float64)[..., :3]
+    else:
+        with jax.enable_x64(True):  # the fit's own precision: float32 noise (~1e-5) would show as residual
+            fitted = result.exposure * np.asarray(scene.replace(atmosphere=result.atmosphere).render(), dtype=np.float64)
+    keep, _, legend = _mask_reasons(mask, target.shape[:2])
+    if not keep.any():
+        keep = np.ones_like(keep)  # nothing was fitted: the statistics describe the whole image instead
+    at_bounds = tuple(getattr(result, "at_bounds", ()) if at_bounds is None else at_bounds)
+    show_mask = isinstance(mask, MaskReport) or not keep.all()
     de = delta_e_2000(target, fitted, exposure)
     residual = np.linalg.norm(fitted - target, axis=-1)
     summary = {
@@ -55,6 +144,8 @@ def write_report(folder, result, scene, target, *, exposure: float = 1.0, mask=N
         "success": result.success,
         "steps": result.steps,
         "loss": result.loss,
+        "at_bounds": list(at_bounds),
+        "mask": mask.to_dict() if isinstance(mask, MaskReport) else {"kept": int(keep.sum()), "removed": int((~keep).sum())},
     }
 
     fig = plt.figure(figsize=(15, 6.5), layout="constrained")
@@ -82,15 +173,29 @@ def write_report(folder, result, scene, target, *, exposure: float = 1.0, mask=N
     ax.set_ylabel("loss ½Σr²")
     ax.set_title("convergence")
     ax.legend()
-    ax = fig.add_subplot(grid[1, :])
+    if show_mask:
+        from matplotlib.patches import Patch
+
+        ax = fig.add_subplot(grid[1, 0])
+        ax.imshow(mask_overlay(target, mask, exposure))
+        ax.set_title(f"mask: {int(keep.sum())} of {keep.size} pixels fitted")
+        ax.axis("off")
+        handles = [Patch(facecolor="none", edgecolor="0.3", label=f"fitted {int(keep.sum())}")]
+        handles += [Patch(color=MASK_COLOURS[name], label=f"{name.replace('_', ' ')} {count}") for name, count in legend]
+        # Below the image, so the legend never hides masked pixels.
+        ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.02), fontsize=8, ncol=2, frameon=False)
+    ax = fig.add_subplot(grid[1, 1:] if show_mask else grid[1, :])
     ax.axis("off")
-    rows = [[label, f"{v:.6g}", f"{s:.3g}", f"{s / abs(v):.2e}" if v else "–"] for label, v, s in zip(result.labels, result.values, result.uncertainty)]
+    rows = [[label + (" (at bound)" if label in at_bounds else ""), f"{v:.6g}", f"{s:.3g}", f"{s / abs(v):.2e}" if v else "–"]
+            for label, v, s in zip(result.labels, result.values, result.uncertainty)]
     table = ax.table(cellText=rows, colLabels=["parameter", "value", "1σ", "1σ / value"], loc="upper center", cellLoc="right")
     table.scale(1, 1.4)
     de_text = summary["delta_e_2000"]
+    bounds_text = f" · at a bound: {', '.join(at_bounds)}" if at_bounds else ""
     ax.set_title(
         f"{'converged' if result.success else 'NOT converged: ' + result.message} in {result.steps} steps · "
         f"loss {result.loss:.3g} · ΔE2000 mean {de_text['mean']:.3g}, p95 {de_text['p95']:.3g}, max {de_text['max']:.3g}"
+        + bounds_text
     )
     with atomic_path(folder / "report.png", "--report") as tmp:
         fig.savefig(tmp, dpi=100, format="png")

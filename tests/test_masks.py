@@ -4,12 +4,14 @@ and the report's mask panel (fitting._report.write_report)."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
 import pytest
 
 import atmos
+from atmos.internal import encode_srgb
 from fitting import MASK_REASONS, MaskReport, auto_mask
 
 EARTH = atmos.preset("earth")
@@ -218,3 +220,70 @@ def test_bad_settings_raise_input_errors_naming_the_field(kwargs, field):
     with pytest.raises(atmos.InputError) as info:
         auto_mask(args["target"], camera, args["sun_direction"], EARTH, **kwargs)
     assert info.value.field == field
+
+
+def _fake_result(prediction, at_bounds=()):
+    """The fields of a FitResult that write_report reads, without running a fit (the fit
+    itself is tested in test_fit.py; this isolates the report's drawing and counting)."""
+    from types import SimpleNamespace
+
+    history = [SimpleNamespace(loss=10.0 / (k + 1), accepted=k % 3 != 1) for k in range(6)]
+    return SimpleNamespace(
+        atmosphere=EARTH, exposure=1.0, success=True, message="", steps=6, loss=1.0, history=history, restarts=(),
+        labels=("K_R", "H_M"), values=np.array([0.0025, 1.2]), uncertainty=np.array([1e-5, 0.01]),
+        prediction=prediction, at_bounds=at_bounds)
+
+
+def _pixels_near(png, colour, tolerance=0.04) -> int:
+    import matplotlib.image
+
+    rgb = matplotlib.image.imread(png)[..., :3]
+    return int(np.sum(np.all(np.abs(rgb - np.asarray(colour)) < tolerance, axis=-1)))
+
+
+def test_report_shows_the_mask_by_reason_with_counts(tmp_path):
+    """With a MaskReport the report's PNG gains the overlay (the saturated patch's magenta
+    blend appears, absent without a mask), report.json carries the per-rule counts and
+    at_bounds, and the statistics cover only the fitted pixels (a wrong prediction on the
+    masked patch alone leaves ΔE2000 and the RMS at 0)."""
+    from fitting._report import MASK_COLOURS, mask_overlay, write_report
+
+    camera = horizontal_camera(height_km=1.0, fov_deg=60.0, width=48, height=32)
+    target = sky(camera, level=0.05)
+    target[2:12, 30:42] = 3.0  # a clipped cloud in the sky
+    report = auto_mask(target, camera, [1, 0, 0.3], EARTH)
+    assert report.counts["saturated"] == 120 and report.counts["below_horizon"] > 0
+    prediction = np.where(report.mask[..., None], target, 0.0)  # perfect on the fitted pixels only
+
+    overlay = mask_overlay(target, report)
+    assert np.array_equal(overlay[report.mask], encode_srgb(target)[report.mask] / 255.0)
+    blend = overlay[5, 35]
+    assert np.allclose(blend, 0.125 * 1.0 + 0.75 * np.asarray(MASK_COLOURS["saturated"]))  # clipped white, dimmed
+
+    summary = write_report(tmp_path / "masked", _fake_result(prediction, ("H_M",)), None, target, mask=report)
+    assert summary["delta_e_2000"]["max"] == 0.0 and summary["rms_residual"] == 0.0
+    assert summary["mask"]["counts"] == report.counts and summary["mask"]["kept"] == report.kept
+    assert summary["at_bounds"] == ["H_M"]
+    written = json.loads((tmp_path / "masked" / "report.json").read_text())
+    assert written["mask"]["first_reason_counts"] == report.first_reason_counts
+    assert _pixels_near(tmp_path / "masked" / "report.png", blend) > 50
+
+    plain = write_report(tmp_path / "plain", _fake_result(target), None, target)
+    assert plain["mask"] == {"kept": 48 * 32, "removed": 0} and plain["at_bounds"] == []
+    assert _pixels_near(tmp_path / "plain" / "report.png", blend) == 0
+
+
+def test_report_with_a_plain_bool_mask_paints_the_masked_pixels_one_colour(tmp_path):
+    """A bool mask (what the CLI's --mask gives) is drawn in the single "masked" colour and
+    counted; at_bounds given explicitly overrides the result's."""
+    from fitting._report import MASK_COLOURS, mask_overlay, write_report
+
+    camera = horizontal_camera(width=24, height=16)
+    target = sky(camera)
+    keep = np.ones((16, 24), bool)
+    keep[:, :6] = False
+    overlay = mask_overlay(target, keep)
+    expected = 0.125 * encode_srgb(target)[:, :6] / 255.0
+    assert np.allclose(overlay[:, :6], expected + 0.75 * np.asarray(MASK_COLOURS["masked"]))
+    summary = write_report(tmp_path, _fake_result(target, ("K_R",)), None, target, mask=keep, at_bounds=())
+    assert summary["mask"] == {"kept": 16 * 18, "removed": 16 * 6} and summary["at_bounds"] == []
