@@ -44,6 +44,7 @@ __all__ = [
     "SunSpec",
     "solar_spectrum",
     "SOLAR_SPECTRUM_RANGE_NM",
+    "ALTITUDE_RANGE_M",
     "PhotoMetadata",
     "photo_metadata",
     "apply_photo_metadata",
@@ -52,6 +53,9 @@ __all__ = [
 #: Years a time may be in: pandas' nanosecond timestamps (which pvlib takes) span
 #: 1677-09-21 to 2262-04-11; NREL's SPA itself is valid for −2000 to 6000.
 MIN_YEAR, MAX_YEAR = 1678, 2261
+#: Heights above sea level a place may have [m]: from the deepest ocean floor to 100 km (the
+#: Kármán line; the time and place give the sun for a camera on or near the ground).
+ALTITUDE_RANGE_M = (-11000.0, 100000.0)
 _SUN_KEYS = ("time", "latitude", "longitude", "altitude", "north")
 #: The width and height of a 35 mm film frame [mm]; a "35 mm equivalent" focal length gives
 #: the field of view across the frame's diagonal.
@@ -93,7 +97,7 @@ def _number(value, field: str, lower: float | None = None, upper: float | None =
 def _place(latitude, longitude, altitude, prefix: str) -> tuple[float, float, float]:
     return (_number(latitude, f"{prefix}latitude", -90.0, 90.0),
             _number(longitude, f"{prefix}longitude", -180.0, 180.0),
-            _number(altitude, f"{prefix}altitude"))
+            _number(altitude, f"{prefix}altitude", *ALTITUDE_RANGE_M))
 
 
 def _solar_position(time: _dt.datetime, latitude: float, longitude: float, altitude: float) -> tuple[float, float]:
@@ -102,9 +106,11 @@ def _solar_position(time: _dt.datetime, latitude: float, longitude: float, altit
     import pvlib
 
     index = pd.DatetimeIndex([pd.Timestamp(time)])
-    # delta_t=None: TT − UT from the date (pvlib's polynomial), not a fixed 67 s.
+    # delta_t=None: TT − UT from the date (pvlib's polynomial), not a fixed 67 s. The pressure
+    # only enters the refraction, which is not used: fixed, rather than pvlib's barometric
+    # formula of the altitude (complex above 44 km).
     position = pvlib.solarposition.get_solarposition(index, latitude, longitude, altitude=altitude,
-                                                     method="nrel_numpy", delta_t=None)
+                                                     pressure=101325.0, method="nrel_numpy", delta_t=None)
     return float(position["zenith"].iloc[0]), float(position["azimuth"].iloc[0])
 
 
@@ -124,8 +130,8 @@ def solar_position(time, latitude, longitude, altitude=0.0) -> tuple[float, floa
     longitude
         Longitude [°], in [−180, 180], east positive.
     altitude
-        Height above sea level [m] (metres, as in GPS and EXIF; it only moves the sun by
-        parallax, less than 0.003°).
+        Height above sea level [m] (metres, as in GPS and EXIF), in [−11 000, 100 000]; it
+        only moves the sun by parallax, less than 0.003°.
 
     Returns
     -------
@@ -266,7 +272,7 @@ class SunSpec:
     latitude, longitude
         Where on Earth the camera stands [°]: [−90, 90] north positive, [−180, 180] east positive.
     altitude
-        Height above sea level [m] (metres, as in GPS; default 0).
+        Height above sea level [m] (metres, as in GPS; default 0), in [−11 000, 100 000].
     north
         Optional direction whose horizontal part is north at the camera [scene frame]; default
         the scene's +y axis (it must be given for a camera on the y axis).
@@ -575,10 +581,12 @@ def photo_metadata(path: str | os.PathLike) -> PhotoMetadata:
             altitude = float(altitude) if altitude is not None else None
         except (TypeError, ValueError):
             altitude = None
-        if altitude is not None and not math.isfinite(altitude):
-            altitude = None
         if altitude is not None and spec.getattribute("GPS:AltitudeRef") == 1:  # 1: below sea level
             altitude = -altitude
+        if altitude is not None and not ALTITUDE_RANGE_M[0] <= altitude <= ALTITUDE_RANGE_M[1]:
+            notes.append(f"altitude: GPS:Altitude {altitude:g} m is outside [{ALTITUDE_RANGE_M[0]:g}, "
+                         f"{ALTITUDE_RANGE_M[1]:g}] m")
+            altitude = None
         focal = _positive(spec, "Exif:FocalLength")
         focal_35 = _positive(spec, "Exif:FocalLengthIn35mmFilm")
         fov = None

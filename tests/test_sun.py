@@ -111,6 +111,7 @@ def test_aware_datetime_equals_iso_string():
         (("2024-06-21T12:00:00Z", 10, -181), "longitude", "must be in [-180, 180]"),
         (("2024-06-21T12:00:00Z", True, 10), "latitude", "must be a number"),
         (("2024-06-21T12:00:00Z", 10, 10, math.nan), "altitude", "finite"),
+        (("2024-06-21T12:00:00Z", 10, 10, 2e5), "altitude", "must be in [-11000, 100000]"),
     ],
 )
 def test_solar_position_errors(args, field, words):
@@ -380,6 +381,8 @@ def test_photo_metadata_time_fallbacks(tmp_path):
                                  GPS__Latitude=(95.0, 0.0, 0.0), GPS__LatitudeRef="N"))
     assert west.longitude == pytest.approx(-70.5)
     assert west.latitude is None and any("latitude" in note for note in west.notes)  # 95° is no latitude
+    high = photo_metadata(_photo(tmp_path / "high.jpg", GPS__Altitude=4e5))
+    assert high.altitude is None and any("altitude" in note for note in high.notes)  # not a place on Earth
 
 
 def test_photo_metadata_missing_file(tmp_path):
