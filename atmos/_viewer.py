@@ -117,6 +117,8 @@ def view_data(path: str | os.PathLike) -> dict:
     if isinstance(data, dict) and "camera" in data:
         scene = Scene.from_dict(data)
         out = scene.to_dict()
+        # A scene may give its sun as a time and place: the viewer wants the direction.
+        out["sun_direction"] = [float(v) for v in scene.sun_direction]
         return {key: out[key] for key in ("atmosphere", "camera", "sun_direction", "view_steps", "sun_steps",
                                           "quadrature", "scattering") if key in out}
     return {"atmosphere": load_atmosphere(path).to_dict()}
