@@ -546,3 +546,20 @@ def test_float_readback_of_other_projections_matches_jax(readback, projection):
     print(f"viewer {projection} vs JAX: p99 {p99:.2e}, max {rel.max():.2e} over {rel.size} pixels")
     assert rel.size > 0.05 * READBACK_WIDTH * READBACK_HEIGHT and p99 <= 1e-3
     assert page.errors == []
+
+
+def test_a_scenes_projection_is_the_initial_choice(browser, tmp_path):
+    """A scene whose camera is a 200° fisheye opens with that projection selected (params.json carries the camera's
+    projection) and draws black corners outside the image circle, with no console errors."""
+    scene = atmos.example_scene("ground", width=64, height=36)
+    scene = scene.replace(camera=atmos.Camera(**scene.camera.to_dict() | {"projection": "fisheye", "fov_deg": 200.0}))
+    path = tmp_path / "fisheye.scene.json"
+    path.write_text(json.dumps(scene.to_dict()), encoding="utf-8")
+    assert view_data(path)["camera"]["projection"] == "fisheye"
+    with ViewerServer(view_data(path)).start() as srv:
+        page = open_viewer(browser, srv.url, width=160, height=90)
+        assert page.input_value("#projection") == "fisheye"
+        pixels = canvas_pixels(page)
+        assert list(pixels[0, 0]) == [0, 0, 0, 255] and pixels[pixels.shape[0] // 2, pixels.shape[1] // 2, :3].max() > 0
+        assert page.errors == []
+        page.close()
