@@ -106,6 +106,43 @@ def test_equirectangular_landmarks():
     assert np.array_equal(directions_of(equirect(fov_deg=300.0)), directions_of(equirect()))
 
 
+def blender_uv(d):
+    """Cycles' direction_to_equirectangular (range (−2π, π, −π, π)): u = ½ − atan2(y, x)/2π, v = 1 − acos(z)/π, with
+    v = 1 the image's top row."""
+    return 0.5 - np.arctan2(d[..., 1], d[..., 0]) / (2 * np.pi), 1 - np.arccos(np.clip(d[..., 2], -1, 1)) / np.pi
+
+
+def unity_uv(d):
+    """Unity's Skybox/Panoramic ToRadialCoords: u = ½ − atan2(z, x)/2π, v = 1 − acos(y)/π (v = 1 the top row)."""
+    return 0.5 - np.arctan2(d[..., 2], d[..., 0]) / (2 * np.pi), 1 - np.arccos(np.clip(d[..., 1], -1, 1)) / np.pi
+
+
+@pytest.mark.parametrize("tool, uv, axes", [
+    # Our (forward, right, up) → the tool's axes, as docs/cameras.md states them.
+    ("blender", blender_uv, ([1, 0, 0], [0, -1, 0], [0, 0, 1])),
+    ("unity", unity_uv, ([1, 0, 0], [0, 0, -1], [0, 1, 0])),
+])
+def test_environment_map_axes_in_blender_and_unity(tool, uv, axes):
+    """With our forward, right and up sent to the axes docs/cameras.md gives, each pixel's ray looks up, by the tool's
+    own equirectangular formula, that same pixel's centre (so the map is neither mirrored nor turned there); a mirror or
+    a quarter turn would put the rays a whole image width or a quarter of it away."""
+    camera = equirect(width=36, height=18, look_at=[300.0, 900.0, R_P + 50.0], up=(0.1, -0.2, 1.0))
+    d = directions_of(camera)
+    forward = np.array([300.0, 900.0, 49.0])
+    zenith = np.array([0.1, -0.2, 1.0]) / np.linalg.norm([0.1, -0.2, 1.0])
+    right = np.cross(forward, zenith)
+    right /= np.linalg.norm(right)
+    horizontal = np.cross(zenith, right)
+    local = np.stack([d @ horizontal, d @ right, d @ zenith], axis=-1)  # our (forward, right, up) components
+    tool_d = local @ np.asarray(axes, dtype=np.float64)
+    u, v = uv(tool_d)
+    x = (np.arange(36) + 0.5) / 36
+    y = 1 - (np.arange(18) + 0.5) / 18
+    du = (u - x[None, :] + 0.5) % 1.0 - 0.5  # longitude wraps around
+    assert np.abs(du).max() <= 1e-5, tool
+    assert np.abs(v - y[:, None]).max() <= 1e-5, tool
+
+
 @pytest.mark.parametrize("projection", atmos.PROJECTIONS)
 @pytest.mark.parametrize("size", [(1, 1), (2, 3), (7, 5), (40, 17)])
 def test_every_direction_is_a_finite_unit_vector(projection, size):
