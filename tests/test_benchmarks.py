@@ -20,6 +20,7 @@ pytestmark = pytest.mark.slow
         ["accuracy.py", "--rays", "8", "--workers", "1"],
         ["fit_speed.py", "--smoke"],
         ["fit_compare.py", "--smoke"],
+        ["fit_reference_images.py", "--smoke"],
         ["native_vs_jax.py", "--smoke"],
         ["cost.py", "--smoke"],
         ["viewer_load.py", "--smoke"],
