@@ -175,6 +175,52 @@ def test_any_valid_atmosphere_renders_finite(atmosphere, height, where, view, su
         assert np.all((transmittance >= 0) & (transmittance <= 1)), (quadrature, transmittance)
 
 
+def multiple_radiance_and_jacobian(atmosphere, origin, direction, sun):
+    """Radiance and transmittance of one ray with ``scattering="multiple"`` (float32, midpoint
+    16×8) and the Jacobian of the radiance w.r.t. every field of the atmosphere (the tables'
+    dependence included), from one ``jax.jacfwd``.
+
+    The call is the one ``test_multiple_jacobian_finite_everywhere`` (test_multiple.py)
+    differentiates: the same jitted tables and view march, traced with the same shapes, so a
+    session that runs both compiles them once. Under the trace the atmosphere's optional
+    terms (absorption, the lit ground) are all integrated, zero or not."""
+
+    def radiance_with_aux(a):
+        radiance, transmittance = atmos.render_rays(a, origin[None], direction[None], sun, scattering="multiple",
+                                                    return_transmittance=True)
+        return radiance, (radiance, transmittance)
+
+    jacobian, (radiance, transmittance) = jax.jacfwd(radiance_with_aux, has_aux=True)(atmosphere)
+    return np.asarray(radiance), np.asarray(transmittance), jacobian
+
+
+@settings(max_examples=fuzz_examples(8))  # deadline and health checks: the profile (conftest)
+@given(atmosphere=any_valid_atmosphere(), height=st.one_of(st.floats(1e-9, 1e6), st.sampled_from([1e-9, 1.0])),
+       where=angles, view=angles, sun=angles, sun_scale=st.sampled_from([1e-300, 1.0, 1e300]))
+# The 1 m planet under a 3 km atmosphere of test_any_valid_atmosphere_renders_finite, from
+# the top through the centre: the tables' heights and sun angles span a shell 3000× the
+# planet, where rounding of q dwarfs R_p².
+@example(atmosphere=atmos.Atmosphere(planet_radius=1e-6, atmosphere_radius=3.1622776601683795, K_R=1.0, K_M=1.0, g=0.0,
+                                     H_R=1.0, H_M=1.0, wavelengths=[1, 1, 1], sun_intensity=[1, 1, 1],
+                                     surface_color=[1, 1, 1]),
+         height=1.0, where=(math.pi, 0.0), view=(0.0, 0.0), sun=(1.0, 0.0), sun_scale=1e-300)
+def test_any_valid_atmosphere_renders_finite_with_multiple_scattering(atmosphere, height, where, view, sun,
+                                                                     sun_scale):
+    """Over the schema's whole valid range (absorption, ozone and the ground's albedo
+    included), from just above the ground to far out: ``scattering="multiple"`` gives
+    radiance finite and ≥ 0, transmittance in [0, 1] and a finite Jacobian w.r.t. every
+    parameter (tables included; float32). Fails where the tables' precomputation (its
+    height and sun-angle grids, 1 − f_ms, the ground's irradiance) or their lookup divides
+    by zero, overflows or takes the square root of a rounding-negative number."""
+    R_p, R_a = float(atmosphere.planet_radius), float(atmosphere.atmosphere_radius)
+    r = min(R_p * (1.0 + 1e-7) + height * (R_a - R_p), 0.999e12)  # within MAX_COORDINATE
+    radiance, transmittance, jacobian = multiple_radiance_and_jacobian(
+        atmosphere, r * unit_vector(*where), unit_vector(*view), sun_scale * unit_vector(*sun))
+    assert np.all(np.isfinite(radiance)) and np.all(radiance >= 0), radiance
+    assert np.all((transmittance >= 0) & (transmittance <= 1)), transmittance
+    assert tree_isfinite(jacobian), [p.key for p in atmos.PARAMETERS if not tree_isfinite(getattr(jacobian, p.key))]
+
+
 @settings(max_examples=fuzz_examples(60))  # deadline and health checks: the profile (conftest)
 @given(spec=atmospheres, sphere=st.sampled_from(["planet", "atmosphere"]), distance=st.floats(1.0, 10.0),
        sun=angles)
