@@ -13,6 +13,13 @@ loss history, convergence test and compiled program are the linear fit's own. It
 semi-definite always (where the true ρ'' is 0 for Huber beyond s, or negative for Cauchy
 beyond s, it keeps a positive weight), so every LM step is a descent direction of Σρ.
 
+Why not IRLS: on y = A·exp(−x/H) with σ = 0.01, 20% one-sided outliers of 0.3–1.5, s = 0.03,
+400 points, five seeds, float64, both started from (1, 1) and run to rtol = atol = 1e-10, the
+two reach the same minimum (errors agree to 3 digits) but the square-rooted residuals take
+12–25 LM steps (Huber) and 18–27 (Cauchy), IRLS (weights ψ(r)/r, each weighted problem solved
+by LM, until the iterate moves < 1e-9) 58–79 and 100–583 steps in 8–12 reweightings. Every LM
+step costs one Jacobian of the renderer, so the single solve is the cheaper one.
+
 ======  ==========================================  ==========================
 loss    ρ(r) for a scale s > 0                      influence ρ'(r)
 ======  ==========================================  ==========================
