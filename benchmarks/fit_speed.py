@@ -1,6 +1,6 @@
 """Speed, robustness and honesty of ``fitting.fit`` on the synthetic targets.
 
-Four measurements of the five-parameter fit (K_R, K_M, g, H_R, H_M), all in float64:
+Five measurements of the five-parameter fit (K_R, K_M, g, H_R, H_M), all in float64:
 
 a. **Speed at 128×128.** The ``earth_limb_noon`` scene with its camera resized to 128×128,
    the target rendered from the truth at the fit's own 16×8 steps, fitted from the scene's
@@ -28,12 +28,19 @@ d. **Model-mismatch bias.** The same three scenes at 64×64, rendered from the t
    valley of the disc view LM can crawl for more than the default 100 steps): the relative
    bias value/truth − 1 of each parameter. This is the error a fit of a real image inherits
    from the renderer's quadrature.
+e. **Jacobian against forward pass, per quadrature.** The rays of a's 128×128
+   ``earth_limb_noon`` camera that meet the atmosphere (padded to the fit's power of two),
+   float64, 16×8 steps, as a function of the five-vector: the warm median of
+   ``jax.jit(f)`` (the radiances) and of ``jax.jit(jax.jacfwd(f))`` (what each LM step
+   computes), their ratio and the first calls (compilation included); then the 128×128
+   fit with ``quadrature="gauss"`` (``reflect_g=True``), first call after
+   ``jax.clear_caches()`` and second call.
 
     python benchmarks/fit_speed.py [--starts 30 --noise-fits 50] [--smoke]
 
-About 7–9 minutes on two CPU cores (b is most of it); ``--smoke`` (a at 32×32, 1 start
-per target, 3 noise fits, d at 16×16) takes one to two minutes. ``--only ac`` runs some
-parts. Timings are wall-clock and suffer
+About 8–10 minutes on two CPU cores (b is most of it); ``--smoke`` (a and e at 32×32, 1
+start per target, 3 noise fits, d at 16×16) takes one to two minutes. ``--only ac`` runs
+some parts. Timings are wall-clock and suffer
 from whatever else runs on the machine: the header prints the load average.
 """
 
@@ -46,6 +53,7 @@ import time
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 from _machine import cpu_model, git_revision, load_avg  # benchmarks/_machine.py
@@ -53,6 +61,7 @@ from _machine import cpu_model, git_revision, load_avg  # benchmarks/_machine.py
 import atmos
 import fitting
 from atmos import read_image
+from atmos.internal import integrate_ray, physics_of, ray_bucket, rays_meet_sphere
 
 DATA = Path(__file__).resolve().parents[1] / "data_synthetic"
 FIVE = fitting.DEFAULT_FREE
@@ -196,13 +205,76 @@ def part_d(size: int | None) -> None:
     print()
 
 
+REPEATS = 3
+
+
+def timed(fn, *args) -> float:
+    """Wall seconds of one call, waiting for its result."""
+    t = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    return time.perf_counter() - t
+
+
+def fit_rays_function(size: int, quadrature: str):
+    """f(x): the float64 radiances of the fit's rays of a's size×size ``earth_limb_noon``
+    camera (those meeting the atmosphere, padded to a power of two as ``fit`` does), with
+    the five parameters x, as ``fitting.fit`` models them at 16×8 steps; and x at the start."""
+    _, scene, _ = load("earth_limb_noon")
+    camera = scene.camera.resized(size, size)
+    origins, directions = (np.asarray(a, np.float64).reshape(-1, 3) for a in atmos.camera_rays(camera))
+    index = np.flatnonzero(rays_meet_sphere(origins, directions, float(scene.atmosphere.atmosphere_radius)))
+    index = np.pad(index, (0, ray_bucket(index.size) - index.size), mode="edge")
+    origins, directions = jnp.asarray(origins[index]), jnp.asarray(directions[index])
+    sun = np.asarray(scene.sun_direction, np.float64)
+    sun = jnp.asarray(sun / np.linalg.norm(sun))
+    start = scene.atmosphere
+    params = {k: jnp.asarray(getattr(start, k), jnp.float64) for k in atmos.PARAMETER_KEYS}
+    physics = physics_of(start, FIVE)
+
+    def f(x):
+        p = {**params, **{k: x[i] for i, k in enumerate(FIVE)}}
+        return jax.vmap(lambda o, d: integrate_ray(p, o, d, sun, 16, 8, quadrature, physics)[0])(origins, directions)
+
+    return f, jnp.asarray([params[k] for k in FIVE]), origins.shape[0]
+
+
+def part_e(size: int) -> None:
+    print(f"## e. Jacobian vs forward: the fit's rays of earth_limb_noon at {size}×{size} (float64, 16×8 steps),")
+    print("##    f = radiances of the five-vector; forward = jax.jit(f), jacobian = jax.jit(jax.jacfwd(f))")
+    print(f"{'quadrature':<10} {'rays':>6} {'fwd first s':>11} {'fwd warm s':>10} {'jac first s':>11} "
+          f"{'jac warm s':>10} {'jac/fwd':>8}")
+    with jax.enable_x64(True):
+        for quadrature in atmos.QUADRATURES:
+            f, x0, rays = fit_rays_function(size, quadrature)
+            forward, jacobian = jax.jit(f), jax.jit(jax.jacfwd(f))
+            f_first = timed(forward, x0)
+            f_warm = statistics.median(timed(forward, x0) for _ in range(REPEATS))
+            j_first = timed(jacobian, x0)
+            j_warm = statistics.median(timed(jacobian, x0) for _ in range(REPEATS))
+            print(f"{quadrature:<10} {rays:>6} {f_first:>11.2f} {f_warm:>10.3f} {j_first:>11.2f} {j_warm:>10.3f} "
+                  f"{j_warm / f_warm:>8.2f}")
+    print(f"# warm: median of {REPEATS} calls; first: includes compilation")
+    _, scene, truth = load("earth_limb_noon")
+    camera = scene.camera.resized(size, size)
+    target = render64(scene.replace(quadrature="gauss"), truth, camera)
+    print(f"{'quadrature':<10} {'call':<7} {'wall s':>8} {'solve s':>8} {'steps':>6} {'success':>8} {'max rel err':>12}")
+    jax.clear_caches()
+    for call in ("first", "second"):
+        result, wall = timed_fit(target, camera, scene.sun_direction, scene.atmosphere, quadrature="gauss")
+        print(f"{'gauss':<10} {call:<7} {wall:>8.2f} {result.seconds:>8.2f} {result.steps:>6} "
+              f"{result.success!s:>8} {max_rel_error(result.atmosphere, truth):>12.2e}")
+    print(f"# the gauss 16×8 fit of a {size}×{size} target rendered by gauss 16×8 from the truth, from the "
+          "scene's start (reflect_g=True); 'first' after jax.clear_caches()")
+    print()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--starts", type=int, default=30, help="random starts per target in b")
     parser.add_argument("--noise-fits", type=int, default=50, help="noise draws in c")
-    parser.add_argument("--only", default="abcd", help="which parts to run, e.g. 'ac'")
+    parser.add_argument("--only", default="abcde", help="which parts to run, e.g. 'ac'")
     parser.add_argument("--smoke", action="store_true",
-                        help="a tiny run: a at 32×32, 1 start per target, 3 noise fits, d at 16×16")
+                        help="a tiny run: a and e at 32×32, 1 start per target, 3 noise fits, d at 16×16")
     args = parser.parse_args()
     size_a, size_d = 128, None
     if args.smoke:
@@ -216,7 +288,7 @@ def main() -> None:
     print()
     t0 = time.perf_counter()
     for part, fn, arg in (("a", part_a, size_a), ("b", part_b, args.starts), ("c", part_c, args.noise_fits),
-                          ("d", part_d, size_d)):
+                          ("d", part_d, size_d), ("e", part_e, size_a)):
         if part in args.only:
             fn(arg)
     print(f"# total {time.perf_counter() - t0:.0f} s; load average at the end {load_avg()}")

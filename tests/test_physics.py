@@ -365,12 +365,14 @@ def test_forward_mode_matches_central_differences(x64, name, quadrature, preset)
             np.testing.assert_allclose(exact, fd, rtol=1e-6, atol=atol, err_msg=f"{name}: {p.key}[{k}]")
 
 
+@pytest.mark.parametrize("quadrature", QUADRATURES)
 @pytest.mark.parametrize("preset", ["earth", "earth_full"])
 @pytest.mark.parametrize("name", list(ray_catalogue()))
-def test_midpoint_hand_written_derivative_equals_autodiff(x64, name, preset):
-    """The midpoint scheme's one-pass derivative (custom_jvp) equals JAX differentiating the
-    loop itself, forward and reverse, for every parameter it carries (with absorption and a
-    lit ground too)."""
+def test_hand_written_derivative_equals_autodiff(x64, name, preset, quadrature):
+    """Either scheme's one-pass derivative (custom_jvp) equals JAX differentiating the loop
+    itself, forward and reverse, for every parameter it carries (with absorption and a lit
+    ground too); a wrong carried sum, or gauss line-depth nodes that move with H and were
+    not differentiated, would show here."""
     from atmos._integrator import _CARRIED, _integrate, integrate_ray
     from atmos._render import _params
 
@@ -380,14 +382,61 @@ def test_midpoint_hand_written_derivative_equals_autodiff(x64, name, preset):
     o, d, s = (jnp.asarray(x) for x in ray_catalogue(atm)[name])
 
     def hand(c):
-        return integrate_ray({**params, **c}, o, d, s, 16, 8)
+        return integrate_ray({**params, **c}, o, d, s, 16, 8, quadrature)
 
     def generic(c):
-        return _integrate({**params, **c}, o, d, s, 16, 8, "midpoint")
+        return _integrate({**params, **c}, o, d, s, 16, 8, quadrature)
 
     assert tree_allclose(jax.jacfwd(hand)(carried), jax.jacfwd(generic)(carried), rtol=1e-10, atol=1e-300)
     assert tree_allclose(jax.grad(lambda c: hand(c)[0].sum())(carried),
                          jax.grad(lambda c: generic(c)[0].sum())(carried), rtol=1e-10, atol=1e-300)
+
+
+#: Small multiple-scattering tables: the derivative's plumbing, not the tables' accuracy.
+SMALL_TABLES = dict(transmittance=(8, 16), multiple=(6, 6), ground_directions=2, sky_directions=3, azimuths=2,
+                    steps=4)
+
+
+def catalogue_arrays(atm):
+    """The ray catalogue as three stacked (n, 3) arrays."""
+    cases = list(ray_catalogue(atm).values())
+    return tuple(jnp.asarray(np.stack([case[i] for case in cases])) for i in range(3))
+
+
+@pytest.mark.parametrize("quadrature", QUADRATURES)
+@pytest.mark.parametrize("physics", [(True, True), (False, False), (True, False), (False, True)])
+@pytest.mark.parametrize(("preset", "scattering"), [("earth", "single"), ("earth_full", "single"),
+                                                    ("earth_full", "multiple")])
+def test_hand_written_derivative_equals_autodiff_for_every_switch(x64, quadrature, physics, preset, scattering):
+    """On the whole ray catalogue at once, the one-pass derivative equals JAX's for every
+    physics switch (absorption, lit ground) and with multiple-scattering tables built from
+    the same parameters (their tangents go through the generic lookup): a switch whose
+    partial sums were dropped, or a lookup that lost the tables' tangents, would differ."""
+    from atmos._integrator import _CARRIED, Medium, Physics, TableSizes, _integrate, integrate_ray, scattering_tables
+    from atmos._render import _params
+
+    atm = atmos.preset(preset, surface_color=[0.1, 0.2, 0.3])
+    params = _params(atm, jnp.float64)
+    carried = {k: params[k] for k in _CARRIED}
+    switches = Physics(*physics)
+    origins, directions, suns = catalogue_arrays(atm)
+
+    def rays(integrator):
+        def f(c):
+            p = {**params, **c}
+            tables = (scattering_tables(p, Medium.from_params(p, switches.absorbing), TableSizes(**SMALL_TABLES))
+                      if scattering == "multiple" else None)
+            return jax.vmap(lambda o, d, s: integrator(p, o, d, s, tables))(origins, directions, suns)
+        return f
+
+    hand = rays(lambda p, o, d, s, t: integrate_ray(p, o, d, s, 16, 8, quadrature, switches, t))
+    generic = rays(lambda p, o, d, s, t: _integrate(p, o, d, s, 16, 8, quadrature, switches, t))
+    jac_hand, jac_generic = jax.jacfwd(hand)(carried), jax.jacfwd(generic)(carried)
+    assert tree_isfinite(jac_hand)
+    assert tree_allclose(jac_hand, jac_generic, rtol=1e-10, atol=1e-300)
+    # The values are the forward pass's, bit for bit.
+    assert tree_allclose(jax.jvp(hand, (carried,), (jax.tree.map(jnp.ones_like, carried),))[0], generic(carried),
+                         rtol=0.0, atol=0.0)
 
 
 # -- the edges of the valid range (issue 11) --------------------------------------------------

@@ -118,6 +118,35 @@ def _line_depth_ozone(q, b, lit, medium):
     return jnp.where(lit, depth, 0.0)
 
 
+def line_depths(medium, q, b, lit, nodes: int, partials: bool = False) -> tuple:
+    r"""Each component's density length from a point (``q = r² − R_p²``) along a ray with
+    ``b = x·u`` to the top of the atmosphere: Rayleigh and Mie by :func:`_line_depth_gauss`
+    with ``nodes`` Gauss–Legendre points, and ozone by :func:`_line_depth_ozone` when
+    ``medium.absorbing``; 0 where not ``lit``. The sun rays of the ``"gauss"`` scheme, its
+    view line across the shadow, the ground's sun ray and the transmittance table's texels
+    all use it.
+
+    With ``partials``, also :math:`\partial D_R/\partial H_R` and
+    :math:`\partial D_M/\partial H_M` after the density lengths: the derivatives of the
+    discrete sums (whose nodes move with H), by forward-mode differentiation of this
+    function alone. One tangent serves both: each density length depends on its own scale
+    height only, so the tangent (1, 1) on (H_R, H_M) gives each its own derivative.
+    """
+    x, w = gauss_legendre(nodes)
+
+    def rayleigh_and_mie(H_R, H_M):
+        return tuple(_line_depth_gauss(q, b, lit, H, medium.R_p, medium.R_a, x, w) for H in (H_R, H_M))
+
+    if partials:
+        one = jnp.ones_like(medium.H_R)
+        depths, derivatives = jax.jvp(rayleigh_and_mie, (medium.H_R, medium.H_M), (one, one))
+    else:
+        depths, derivatives = rayleigh_and_mie(medium.H_R, medium.H_M), ()
+    if medium.absorbing:
+        depths += (_line_depth_ozone(q, b, lit, medium),)
+    return depths + tuple(derivatives)
+
+
 @functools.lru_cache(maxsize=16)
 def _gauss_legendre_table(n_max: int) -> tuple[np.ndarray, np.ndarray]:
     """Row ``n`` holds the ``n`` Gauss–Legendre nodes and weights on [-1, 1], zero-padded to
@@ -136,14 +165,21 @@ def _gauss_legendre_table(n_max: int) -> tuple[np.ndarray, np.ndarray]:
 _GAP_NODES = 4
 
 
-def _view_gauss(geometry, medium, length, view_steps, sun_steps, ends_on_ground):
+def _view_gauss(geometry, medium, length, view_steps, sun_steps, ends_on_ground, partials=False):
     """Density lengths of the whole view segment and the in-scattering integrals, by the
-    ``"gauss"`` scheme (:mod:`atmos._integrator` docstring, items 1–3)."""
+    ``"gauss"`` scheme (:mod:`atmos._integrator` docstring, items 1–3).
+
+    With ``partials`` the loop also carries the sums that the hand-written derivative needs,
+    in the order and meaning of :func:`atmos._integrator._midpoint._view_midpoint`'s: the
+    view nodes and the gaps' nodes sit where the geometry puts them (the shadow interval
+    does not depend on the parameters), so ∂ρ/∂H = ρh/H² there; only the line depths'
+    nodes move with H, and :func:`line_depths` differentiates those.
+    """
     b0, q0, b_sun0, mu, hit_atmosphere = geometry
-    R_p, R_a, H_R, H_M = medium.R_p, medium.R_a, medium.H_R, medium.H_M
+    R_p, H_R, H_M = medium.R_p, medium.H_R, medium.H_M
+    beta_R, beta_M = medium.beta_R, medium.beta_M_extinction
     V = view_steps
     dtype = length.dtype
-    sun_nodes, sun_weights = gauss_legendre(sun_steps)
     table_x, table_w = (jnp.asarray(a, dtype) for a in _gauss_legendre_table(V))
     gap_x, gap_w = (jnp.asarray(a, dtype) for a in gauss_legendre(_GAP_NODES))
 
@@ -162,18 +198,20 @@ def _view_gauss(geometry, medium, length, view_steps, sun_steps, ends_on_ground)
 
     def gap(a, b):
         """Density lengths from a to b on the view ray, by _GAP_NODES-point Gauss–Legendre
-        (the gaps between neighbouring nodes are short: the nodes resolve the density)."""
+        (the gaps between neighbouring nodes are short: the nodes resolve the density);
+        with ``partials`` also the Rayleigh and Mie ones' H derivatives."""
         def sample(k):
-            densities = medium.densities(_height(q_at(0.5 * (a + b) + 0.5 * (b - a) * gap_x[k]), R_p))
+            h = _height(q_at(0.5 * (a + b) + 0.5 * (b - a) * gap_x[k]), R_p)
+            densities = medium.densities(h)
+            if partials:
+                densities += (densities[0] * h, densities[1] * h)
             return tuple(gap_w[k] * rho for rho in densities)
 
-        totals = _sum_samples(_GAP_NODES, sample, (jnp.zeros_like(length),) * n_c)
-        return tuple(0.5 * (b - a) * total for total in totals)
-
-    def line_depths(q, b, lit):
-        """Each component's density length from a point to the top of the atmosphere."""
-        depths = [_line_depth_gauss(q, b, lit, H, R_p, R_a, sun_nodes, sun_weights) for H in (H_R, H_M)]
-        return depths + [_line_depth_ozone(q, b, lit, medium)] if medium.absorbing else depths
+        totals = _sum_samples(_GAP_NODES, sample, (jnp.zeros_like(length),) * (n_c + 2 if partials else n_c))
+        lengths = tuple(0.5 * (b - a) * total for total in totals)
+        if not partials:
+            return lengths
+        return lengths[:n_c] + (lengths[n_c] / (H_R * H_R), lengths[n_c + 1] / (H_M * H_M))
 
     # Across the shadowed stretch, which may be long and dip into dense air, the view density
     # lengths come from differences of line depths to the top of the atmosphere, along a
@@ -181,17 +219,30 @@ def _view_gauss(geometry, medium, length, view_steps, sun_steps, ends_on_ground)
     # that end on the planet, away from it otherwise. depth(t) = ±(D(x_0) − D(x(t))).
     sign = jnp.where(ends_on_ground, -1.0, 1.0).astype(dtype)
 
-    def view_line_depths(t):
-        return line_depths(q_at(t), sign * (b0 + t), hit_atmosphere)
+    def shadow_depths(medium):
+        def view_line_depths(t):
+            return line_depths(medium, q_at(t), sign * (b0 + t), hit_atmosphere, sun_steps)
 
-    start, before_shadow, after_shadow = view_line_depths(0.0), view_line_depths(t_a), view_line_depths(t_b)
-    # Differences of two line depths; rounding may make a short one negative, which a large
-    # β would turn into an overflowing exp(−τ): density lengths are ≥ 0.
-    depth_at_t_b = [jnp.maximum(sign * (a - b), 0.0) for a, b in zip(start, after_shadow)]
-    shadow = [jnp.maximum(sign * (a - b), 0.0) for a, b in zip(before_shadow, after_shadow)]
+        start, before_shadow, after_shadow = view_line_depths(0.0), view_line_depths(t_a), view_line_depths(t_b)
+        # Differences of two line depths; rounding may make a short one negative, which a
+        # large β would turn into an overflowing exp(−τ): density lengths are ≥ 0.
+        depth_at_t_b = tuple(jnp.maximum(sign * (a - b), 0.0) for a, b in zip(start, after_shadow))
+        shadow = tuple(jnp.maximum(sign * (a - b), 0.0) for a, b in zip(before_shadow, after_shadow))
+        return depth_at_t_b, shadow
+
+    if partials:
+        # With their H derivatives: the tangent (1, 1) on (H_R, H_M), as in line_depths
+        # (each length depends on its own H only; ozone's on neither).
+        def of_scale_heights(H_R, H_M):
+            return shadow_depths(medium._replace(H_R=H_R, H_M=H_M))
+
+        one = jnp.ones_like(H_R)
+        (depth_at_t_b, shadow), (d_depth_at_t_b, d_shadow) = jax.jvp(of_scale_heights, (H_R, H_M), (one, one))
+    else:
+        depth_at_t_b, shadow = shadow_depths(medium)
 
     def view_node(i, carry):
-        t_prev, depths, (scattered_R, scattered_M) = carry[0], carry[1:1 + n_c], carry[1 + n_c:]
+        t_prev, depths, (scattered_R, scattered_M) = carry[0], carry[1:1 + n_c], carry[1 + n_c:3 + n_c]
         after = i >= n_before
         k = jnp.where(after, i - n_before, i)
         n = jnp.where(after, V - n_before, n_before)
@@ -210,15 +261,39 @@ def _view_gauss(geometry, medium, length, view_steps, sun_steps, ends_on_ground)
         rho_R, rho_M = jnp.exp(-h / H_R), jnp.exp(-h / H_M)
         b_sun = b_sun0 + t * mu
         lit = hit_atmosphere & _sunlit(q, b_sun)
-        sun = line_depths(q, b_sun, lit)
-        tau = medium.optical_depth(*(depth + sun_c for depth, sun_c in zip(depths, sun)))
-        attenuation = jnp.where(lit, jnp.exp(-tau), 0.0)  # (3,)
-        return (t,) + depths + (scattered_R + (weight * rho_R) * attenuation, scattered_M + (weight * rho_M) * attenuation)
+        sun = line_depths(medium, q, b_sun, lit, sun_steps, partials)
+        total = [depth + sun_c for depth, sun_c in zip(depths, sun)]
+        attenuation = jnp.where(lit, jnp.exp(-medium.optical_depth(*total)), 0.0)  # (3,)
+        w_R, w_M = (weight * rho_R) * attenuation, (weight * rho_M) * attenuation
+        out = (t,) + depths + (scattered_R + w_R, scattered_M + w_M)
+        if not partials:
+            return out
+        # The sums of _view_midpoint's partials, with A, B the Rayleigh and Mie density
+        # lengths camera → node → sun.
+        (SA_R, SA_M, SB_R, SB_M, dS_R_dHR, dS_M_dHR, dS_R_dHM, dS_M_dHM, d_depth_R, d_depth_M) = carry[3 + n_c:]
+        d_depth_R = jnp.where(crossing, d_depth_at_t_b[0], d_depth_R) + gaps[n_c]
+        d_depth_M = jnp.where(crossing, d_depth_at_t_b[1], d_depth_M) + gaps[n_c + 1]
+        A, B = total[0], total[1]
+        d_rho_R, d_rho_M = rho_R * h / (H_R * H_R), rho_M * h / (H_M * H_M)
+        dA = d_depth_R + sun[n_c]  # ∂A/∂H_R
+        dB = d_depth_M + sun[n_c + 1]  # ∂B/∂H_M
+        return out + (
+            SA_R + w_R * A, SA_M + w_M * A, SB_R + w_R * B, SB_M + w_M * B,
+            dS_R_dHR + (weight * d_rho_R) * attenuation - w_R * beta_R * dA, dS_M_dHR - w_M * beta_R * dA,
+            dS_R_dHM - w_R * beta_M * dB, dS_M_dHM + (weight * d_rho_M) * attenuation - w_M * beta_M * dB,
+            d_depth_R, d_depth_M,
+        )
 
     zero, zero3 = jnp.zeros_like(length), jnp.zeros_like(medium.beta_R)
-    out = jax.lax.fori_loop(0, V, view_node, (zero,) * (1 + n_c) + (zero3, zero3))
-    t_last, depths, scattered = out[0], out[1:1 + n_c], out[1 + n_c:]
+    init = (zero,) * (1 + n_c) + (zero3, zero3) + ((zero3,) * 8 + (zero, zero) if partials else ())
+    out = jax.lax.fori_loop(0, V, view_node, init)
+    t_last, depths, scattered = out[0], out[1:1 + n_c], out[1 + n_c:3 + n_c]
     # The rest of the last piece, and the shadowed stretch if it runs to the end.
     tail = gap(t_last, jnp.where(n_before < V, length, t_a))
-    depths = tuple(depth + extra + jnp.where(n_before >= V, dark, 0.0) for depth, extra, dark in zip(depths, tail, shadow))
-    return depths + scattered
+    dark_to_the_end = n_before >= V
+    depths = tuple(depth + extra + jnp.where(dark_to_the_end, dark, 0.0) for depth, extra, dark in zip(depths, tail, shadow))
+    if not partials:
+        return depths + scattered
+    d_depths = tuple(d_depth + extra + jnp.where(dark_to_the_end, dark, 0.0)
+                     for d_depth, extra, dark in zip(out[-2:], tail[n_c:], d_shadow))
+    return depths + scattered + out[3 + n_c:-2] + d_depths

@@ -156,12 +156,18 @@ def _sun_transmittance(tables_T, medium, q, b_sun):
     return jnp.where(lit, jnp.exp(-tau), 0.0)
 
 
-def _direction_rule(medium, q, r, sizes: TableSizes):
+def _direction_rule(medium, q, r, sizes: TableSizes, hemisphere: bool = False):
     """Zenith cosines and solid-angle weights of the product rule at a point: Gauss–Legendre
-    below and above the horizon cosine, times ``sizes.azimuths`` equal azimuths on [0, π]."""
-    mu_horizon = -safe_sqrt(q) / r  # cos of the horizon's zenith angle: −sqrt(1 − (R_p/r)²)
+    below and above the horizon cosine, times ``sizes.azimuths`` equal azimuths on [0, π].
+    With ``hemisphere`` (static), only the upper hemisphere μ ∈ [0, 1], by
+    ``sizes.sky_directions`` nodes: the sky seen from the ground."""
+    if hemisphere:
+        intervals = ((sizes.sky_directions, 0.0, 1.0),)
+    else:
+        mu_horizon = -safe_sqrt(q) / r  # cos of the horizon's zenith angle: −sqrt(1 − (R_p/r)²)
+        intervals = ((sizes.ground_directions, -1.0, mu_horizon), (sizes.sky_directions, mu_horizon, 1.0))
     pieces = []
-    for n, lo, hi in ((sizes.ground_directions, -1.0, mu_horizon), (sizes.sky_directions, mu_horizon, 1.0)):
+    for n, lo, hi in intervals:
         x, w = (jnp.asarray(a, r.dtype) for a in gauss_legendre(n))
         half = 0.5 * (hi - lo)
         pieces.append((lo + half * (1.0 + x), half * w))
@@ -268,10 +274,7 @@ def _irradiance_texel(medium, tables, g, mu_s, sizes: TableSizes):
     """The sky's irradiance (3,) of the ground with the sun at zenith cosine mu_s."""
     q, r = jnp.zeros_like(mu_s), medium.R_p + jnp.zeros_like(mu_s)
     sin_s = safe_sqrt(1.0 - mu_s * mu_s)
-    n = sizes.sky_directions
-    x, w = (jnp.asarray(a, mu_s.dtype) for a in gauss_legendre(n))
-    mus, weights = 0.5 * (1.0 + x), 0.5 * w * (2.0 * math.pi / sizes.azimuths)
-    phis = (jnp.arange(sizes.azimuths, dtype=mu_s.dtype) + 0.5) * (math.pi / sizes.azimuths)
+    mus, weights, phis = _direction_rule(medium, q, r, sizes, hemisphere=True)
 
     def one_direction(mu, phi):
         cos_sun_direction = sin_s * safe_sqrt(1.0 - mu * mu) * jnp.cos(phi) + mu_s * mu

@@ -1,5 +1,6 @@
 """One ray end to end: the view segment, either quadrature's sums combined into radiance and
-transmittance, and the midpoint scheme's hand-written forward derivative (``custom_jvp``)."""
+transmittance (plus, given tables, multiple scattering), and both schemes' hand-written
+forward derivative (``custom_jvp``)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._density import Medium
-from ._gauss import _line_depth_gauss, _line_depth_ozone, _view_gauss, gauss_legendre
+from ._gauss import _view_gauss, line_depths
 from ._geometry import _sunlit, norm2_minus_square, ray_sphere
 from ._midpoint import _sun_depths_midpoint, _view_midpoint
 from ._multiple import multiple_scattering_view
@@ -76,16 +77,7 @@ def integrate_ray(
     """
     if quadrature not in QUADRATURES:
         raise ValueError(f"quadrature must be one of {QUADRATURES}, got {quadrature!r}")
-    if quadrature == "midpoint":
-        radiance, transmittance = _integrate_midpoint(params, origin, direction, sun, view_steps, sun_steps, physics)
-    else:
-        radiance, transmittance = _integrate(params, origin, direction, sun, view_steps, sun_steps, quadrature,
-                                             physics)[:2]
-    if tables is not None:
-        geometry, medium, length, hit_planet = _ray_setup(params, origin, direction, sun, physics.absorbing)
-        radiance = radiance + multiple_scattering_view(params, medium, tables, geometry, length, hit_planet, view_steps,
-                                                       physics.lit_ground)
-    return radiance, transmittance
+    return _integrate_with_jvp(params, origin, direction, sun, tables, view_steps, sun_steps, quadrature, physics)
 
 
 def _ray_setup(params, origin, direction, sun, absorbing=True):
@@ -129,18 +121,14 @@ def _ray_setup(params, origin, direction, sun, absorbing=True):
 def _ground_sun(geometry, medium, length, hit_planet, sun_steps, quadrature, partials=False):
     """Where the view ray ends on the planet: the cosine of the sun's zenith angle there
     (0 at night) and the density lengths of the sun ray from it (each quadrature's own; with
-    ``partials``, the midpoint ones' H derivatives too)."""
+    ``partials``, the Rayleigh and Mie ones' H derivatives too)."""
     b0, q0, b_sun0, mu, _ = geometry
     q = q0 + length * (2.0 * b0 + length)
     b_sun = b_sun0 + length * mu  # z·s, and |z| = R_p
     lit = hit_planet & _sunlit(q, b_sun)
     cos_sun = jnp.where(lit, jnp.clip(b_sun / medium.R_p, 0.0, 1.0), 0.0)
     if quadrature == "gauss":
-        nodes, weights = gauss_legendre(sun_steps)
-        depths = tuple(_line_depth_gauss(q, b_sun, lit, H, medium.R_p, medium.R_a, nodes, weights)
-                       for H in (medium.H_R, medium.H_M))
-        if medium.absorbing:
-            depths += (_line_depth_ozone(q, b_sun, lit, medium),)
+        depths = line_depths(medium, q, b_sun, lit, sun_steps, partials)
     else:
         depths = _sun_depths_midpoint(q, b_sun, lit, medium, sun_steps, partials)
     sun_transmittance = jnp.where(lit, jnp.exp(-medium.optical_depth(*depths[:medium.components])), 0.0)
@@ -148,13 +136,31 @@ def _ground_sun(geometry, medium, length, hit_planet, sun_steps, quadrature, par
 
 
 def _integrate(params, origin, direction, sun, view_steps, sun_steps, quadrature, physics=FULL_PHYSICS,
-               partials=False):
-    """Radiance, transmittance and (``partials=True``, midpoint only) the partial
-    derivatives of both with respect to the parameters that the loop can carry."""
-    geometry, medium, length, hit_planet = _ray_setup(params, origin, direction, sun, physics.absorbing)
+               tables=None):
+    """Radiance and transmittance of one ray (:func:`integrate_ray` without its custom
+    derivative: what JAX differentiates generically)."""
+    setup = _ray_setup(params, origin, direction, sun, physics.absorbing)
+    radiance, transmittance = _single(setup, params, view_steps, sun_steps, quadrature, physics)
+    if tables is not None:
+        radiance = radiance + _multiple(setup, params, tables, view_steps, physics)
+    return radiance, transmittance
+
+
+def _multiple(setup, params, tables, view_steps, physics):
+    """Radiance of every order above the first along the ray of ``setup`` (``_ray_setup``)."""
+    geometry, medium, length, hit_planet = setup
+    return multiple_scattering_view(params, medium, tables, geometry, length, hit_planet, view_steps,
+                                    physics.lit_ground)
+
+
+def _single(setup, params, view_steps, sun_steps, quadrature, physics=FULL_PHYSICS, partials=False):
+    """Single-scattered radiance and transmittance along the ray of ``setup``
+    (``_ray_setup``) and, with ``partials``, their partial derivatives with respect to the
+    parameters that the loop carries (:data:`_CARRIED`)."""
+    geometry, medium, length, hit_planet = setup
     mu = geometry[3]
     if quadrature == "gauss":
-        sums = _view_gauss(geometry, medium, length, view_steps, sun_steps, hit_planet)
+        sums = _view_gauss(geometry, medium, length, view_steps, sun_steps, hit_planet, partials)
     else:
         sums = _view_midpoint(geometry, medium, length, view_steps, sun_steps, partials)
     n = medium.components
@@ -185,7 +191,8 @@ def _integrate(params, origin, direction, sun, view_steps, sun_steps, quadrature
 
     # ∂/∂β of the in-scattering sums is −Σ ω ρ_c att × (density length), so the loop's
     # SA (Rayleigh lengths) and SB (Mie lengths) sums give the K derivatives; its dS sums
-    # are the H derivatives (see _view_midpoint). The reflected sunlight adds its sun ray's
+    # are the H derivatives (see _view_midpoint; _view_gauss carries the same sums). The
+    # reflected sunlight adds its sun ray's
     # density lengths to the view ray's.
     (SA_R, SA_M, SB_R, SB_M, dS_R_dHR, dS_M_dHR, dS_R_dHM, dS_M_dHM, d_depth_R, d_depth_M) = sums[n + 2:]
     four_pi = 4.0 * math.pi
@@ -233,50 +240,68 @@ def _integrate(params, origin, direction, sun, view_steps, sun_steps, quadrature
     return in_scattered + surface, transmittance, d_rad, d_trans
 
 
-#: Parameters whose derivatives the midpoint loop carries; tangents of the others (radii)
+#: Parameters whose derivatives either scheme's loop carries; tangents of the others (radii)
 #: or of the rays themselves fall back to differentiating the loop.
 _CARRIED = ("K_R", "K_M", "g", "H_R", "H_M", "wavelengths", "sun_intensity", "surface_color", "surface_albedo")
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(4, 5, 6))
-def _integrate_midpoint(params, origin, direction, sun, view_steps, sun_steps, physics):
-    return _integrate(params, origin, direction, sun, view_steps, sun_steps, "midpoint", physics)
+@functools.partial(jax.custom_jvp, nondiff_argnums=(5, 6, 7, 8))
+def _integrate_with_jvp(params, origin, direction, sun, tables, view_steps, sun_steps, quadrature, physics):
+    return _integrate(params, origin, direction, sun, view_steps, sun_steps, quadrature, physics, tables)
 
 
-@functools.partial(_integrate_midpoint.defjvp, symbolic_zeros=True)
-def _integrate_midpoint_jvp(view_steps, sun_steps, physics, primals, tangents):
-    r"""Forward-mode derivative of the midpoint scheme in one pass: the loop carries, next to
+def _is_zero(t):
+    return isinstance(t, jax.custom_derivatives.SymbolicZero)
+
+
+def _instantiate(tangents, primals):
+    """Tangents with their symbolic zeros made arrays (for :func:`jax.jvp`)."""
+    return jax.tree.map(lambda t, x: jnp.zeros_like(x) if _is_zero(t) else t, tangents, primals, is_leaf=_is_zero)
+
+
+@functools.partial(_integrate_with_jvp.defjvp, symbolic_zeros=True)
+def _integrate_jvp(view_steps, sun_steps, quadrature, physics, primals, tangents):
+    r"""Forward-mode derivative of either scheme in one pass: the loop carries, next to
     its sums, the sums whose combinations are the partial derivatives with respect to the
     scattering constants, g, the scale heights, the wavelengths and the two intensities
-    (exact derivatives of the discrete sums: the sample positions do not depend on them).
+    (exact derivatives of the discrete sums: the view samples do not move with them, and
+    the ``"gauss"`` line depths' nodes, which do, are differentiated on their own).
     That costs a few multiply-adds per sample where differentiating the loop generically
     costs several times the forward pass. Any other tangent (radii, rays, sun) takes the
-    generic path."""
-    params, origin, direction, sun = primals
-    t_params, t_origin, t_direction, t_sun = tangents
+    generic path; the multiple-scattering lookup (tables and parameters) is differentiated
+    generically on the same ray set-up."""
+    params, origin, direction, sun, tables = primals
+    t_params, t_origin, t_direction, t_sun, t_tables = tangents
 
-    def is_zero(t):
-        return isinstance(t, jax.custom_derivatives.SymbolicZero)
-
-    generic = not all(is_zero(t) for t in (t_origin, t_direction, t_sun)) or any(
-        not is_zero(t) for k, t in t_params.items() if k not in _CARRIED)
+    generic = not all(_is_zero(t) for t in (t_origin, t_direction, t_sun)) or any(
+        not _is_zero(t) for k, t in t_params.items() if k not in _CARRIED)
     if generic:
-        def instantiate(t, x):
-            return jnp.zeros_like(x) if is_zero(t) else t
+        return jax.jvp(lambda *a: _integrate(*a[:4], view_steps, sun_steps, quadrature, physics, a[4]), primals,
+                       _instantiate(tangents, primals))
 
-        tangents = jax.tree.map(instantiate, tangents, primals, is_leaf=is_zero)
-        return jax.jvp(lambda *a: _integrate(*a, view_steps, sun_steps, "midpoint", physics), primals, tangents)
-
-    radiance, transmittance, d_rad, d_trans = _integrate(
-        params, origin, direction, sun, view_steps, sun_steps, "midpoint", physics, partials=True)
+    # The ray's geometry depends on the parameters only through the radii, which are not
+    # carried: on this path it has no tangent, and is set up once for both parts.
+    setup = _ray_setup(params, origin, direction, sun, physics.absorbing)
+    radiance, transmittance, d_rad, d_trans = _single(setup, params, view_steps, sun_steps, quadrature, physics,
+                                                      partials=True)
     t_rad = jnp.zeros_like(radiance)
     t_trans = jnp.zeros_like(transmittance)
     for key in _CARRIED:
         t = t_params[key]
-        if is_zero(t):
+        if _is_zero(t):
             continue
         # Vector parameters act channel by channel (their derivative is diagonal).
         t_rad = t_rad + d_rad[key] * t
         if key in d_trans:
             t_trans = t_trans + d_trans[key] * t
+    if tables is not None:
+        geometry, _, length, hit_planet = setup
+
+        def multiple(params, tables):
+            medium = Medium.from_params(params, physics.absorbing)
+            return _multiple((geometry, medium, length, hit_planet), params, tables, view_steps, physics)
+
+        radiance_ms, t_ms = jax.jvp(multiple, (params, tables),
+                                    _instantiate((t_params, t_tables), (params, tables)))
+        radiance, t_rad = radiance + radiance_ms, t_rad + t_ms
     return (radiance, transmittance), (t_rad, t_trans)

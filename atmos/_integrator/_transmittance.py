@@ -15,7 +15,7 @@ to the top of the atmosphere,
 
 both in [0, 1], sampled at ``i/(n - 1)`` and interpolated bilinearly. Each texel's optical
 depth is the ``"gauss"`` quadrature's line integral of each density profile
-(:func:`atmos._integrator._gauss._line_depth_gauss`, accurate to ~1e-4 with 8 nodes), so the
+(:func:`atmos._integrator._gauss.line_depths`, accurate to ~1e-4 with 8 nodes), so the
 table is exact at its texels and differentiable with respect to every parameter.
 """
 
@@ -24,7 +24,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ._gauss import _line_depth_gauss, _line_depth_ozone, gauss_legendre
+from ._gauss import line_depths
 from ._geometry import ray_sphere, safe_sqrt
 
 #: Texels of the transmittance table, (radius, zenith cosine).
@@ -47,16 +47,6 @@ def _texel_ray(medium, x_r, x_mu):
     return rho * rho, r * jnp.clip(mu, -1.0, 1.0)
 
 
-def optical_depths_to_top(medium, q, b, lit, nodes: int = TRANSMITTANCE_NODES):
-    """Each component's density length from a point (``q = r² − R_p²``) along a ray with
-    ``b = x·u`` to the top of the atmosphere (0 where not ``lit``)."""
-    x, w = gauss_legendre(nodes)
-    depths = [_line_depth_gauss(q, b, lit, H, medium.R_p, medium.R_a, x, w) for H in (medium.H_R, medium.H_M)]
-    if medium.absorbing:
-        depths.append(_line_depth_ozone(q, b, lit, medium))
-    return depths
-
-
 def transmittance_table(medium, size: tuple[int, int] = TRANSMITTANCE_SIZE):
     """(n_r, n_μ, 3) optical depths to the top of the atmosphere at the table's texels."""
     n_r, n_mu = size
@@ -65,7 +55,7 @@ def transmittance_table(medium, size: tuple[int, int] = TRANSMITTANCE_SIZE):
 
     def texel(a, b_):
         q, b = _texel_ray(medium, a, b_)
-        return medium.optical_depth(*optical_depths_to_top(medium, q, b, jnp.asarray(True)))
+        return medium.optical_depth(*line_depths(medium, q, b, jnp.asarray(True), TRANSMITTANCE_NODES))
 
     return jax.vmap(lambda a: jax.vmap(lambda c: texel(a, c))(x_mu))(x_r)
 
