@@ -28,6 +28,11 @@ up. Candidates are evaluated in float32 (the default) and in float64 (``jax.enab
 The reference runs in ``--workers`` processes (XLA on CPU uses one core per call).
 
     python benchmarks/accuracy.py [--rays 1000 --workers 2 --seed 0 --plot docs/accuracy.png]
+    python benchmarks/accuracy.py --smoke
+
+``--smoke`` (CI's check that the script runs) evaluates the two cheapest candidates on 4 rays
+per group against a gauss 32×16 reference and a midpoint 512×256 check, timing chunks of 256
+rays: every code path, a few compilations; its numbers mean nothing.
 """
 
 from __future__ import annotations
@@ -53,6 +58,9 @@ CANDIDATES = (
 )
 #: The converged reference, and an independent check of it by the other scheme.
 REFERENCE, CHECK = ("gauss", 256, 64), ("midpoint", 4096, 2048)
+#: ``--smoke``: (candidates, reference, check, timed chunk); the timed chunk is the evaluation
+#: chunk, so timing compiles nothing more.
+SMOKE = ((("midpoint", 8, 4), ("gauss", 8, 4)), ("gauss", 32, 16), ("midpoint", 512, 256), 256)
 GROUPS = ("space", "ground", "twilight")
 
 
@@ -150,7 +158,12 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--plot", help="write the error-against-cost figure here (PNG)")
+    parser.add_argument("--smoke", action="store_true", help="a tiny run to check the script (see above)")
     args = parser.parse_args()
+    candidates, reference_steps, check_steps, timed_chunk = CANDIDATES, REFERENCE, CHECK, 1024
+    if args.smoke:
+        args.rays, args.workers = 4, 1
+        candidates, reference_steps, check_steps, timed_chunk = SMOKE
     start, load = time.perf_counter(), os.getloadavg()[0]
 
     batches = ray_sets(args.rays, args.seed)
@@ -164,18 +177,18 @@ def main() -> None:
         return np.concatenate([render(o, d, s, steps, x64, chunk) for _, o, d, s in batches])
 
     results, seconds = {}, {}
-    for steps in CANDIDATES:
+    for steps in candidates:
         for x64 in (False, True):
             results[steps, x64] = evaluate(steps, x64)
-        evaluate(steps, False, chunk=1024)  # compile the timed chunk size
+        evaluate(steps, False, chunk=timed_chunk)  # compile the timed chunk size
         t0 = time.perf_counter()
-        evaluate(steps, False, chunk=1024)
+        evaluate(steps, False, chunk=timed_chunk)
         seconds[steps] = time.perf_counter() - t0
-    reference = evaluate(REFERENCE, True)
+    reference = evaluate(reference_steps, True)
     t_candidates = time.perf_counter() - start
     print(f"# candidates and reference done after {t_candidates:.0f} s", file=sys.stderr)
 
-    jobs = [(o[i], d[i], s, CHECK) for _, o, d, s in batches for i in np.array_split(np.arange(len(o)), max(1, len(o) // 25))]
+    jobs = [(o[i], d[i], s, check_steps) for _, o, d, s in batches for i in np.array_split(np.arange(len(o)), max(1, len(o) // 25))]
     with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
         check = np.concatenate(list(pool.map(reference_job, jobs)))
     print(f"# check done after {time.perf_counter() - start:.0f} s", file=sys.stderr)
@@ -192,17 +205,17 @@ def main() -> None:
           f"{jax.default_backend()}, nproc {os.cpu_count()}, load average at start {load:.2f}, seed {args.seed}")
     counts = ", ".join(f"{g} {np.sum(group == g)}" for g in GROUPS)
     print(f"# {len(group)} rays ({counts}; {below.sum()} of the ground and twilight rays end on the ground)")
-    print(f"# reference: {label(REFERENCE)} float64; {label(CHECK)} float64 differs from it by p99 "
+    print(f"# reference: {label(reference_steps)} float64; {label(check_steps)} float64 differs from it by p99 "
           f"{np.percentile(check_error, 99):.1e}, max {check_error.max():.1e}; floor {floor:.3g}")
     print("# relative error per ray = max_c |I_c − I_ref,c| / max(max_c I_ref,c, floor); cost = float32 "
-          "render_rays time over all rays (chunks of 1024)")
+          f"render_rays time over all rays (chunks of {timed_chunk})" + (" — --smoke: numbers mean nothing" if args.smoke else ""))
     print()
     subsets = [(g, group == g) for g in GROUPS] + [("all", group == group), ("ends on ground", below)]
     print("| quadrature | steps | µs/ray | " + " | ".join(f"p99 {n} f32" for n, _ in subsets)
           + " | p99 all f64 | max all f32 |")
     print("|:---|---:|---:|" + "---:|" * (len(subsets) + 2))
     rows = []
-    for steps in CANDIDATES:
+    for steps in candidates:
         us = 1e6 * seconds[steps] / len(group)
         e32, e64 = errors[steps, False], errors[steps, True]
         cells = [f"{np.percentile(e32[m], 99):.1e}" for _, m in subsets]
