@@ -23,7 +23,7 @@ scattering the convergence rate and the median residual.
 
 About an hour on two busy CPU cores for the 24 fits (a gauss 96×64 step is 1–3 s there);
 ``--smoke`` fits two images (a ground frame and the fisheye, re-evaluated from the model on
-24×16 and 16×16 cameras), single scattering, 3 steps: a minute or two. Timings are
+24×16 and 24×24 cameras), single scattering, 3 steps: a minute or two. Timings are
 wall-clock and suffer from whatever else runs on the machine: the header prints the load
 average.
 """
@@ -53,7 +53,8 @@ DATA = Path(__file__).resolve().parents[1] / "data_synthetic"
 REFERENCE = DATA / "reference_images"
 PHYSICAL = ("K_R", "K_M", "g", "H_M")
 QUADRATURE, VIEW_STEPS, SUN_STEPS = "gauss", 16, 8
-SMOKE_IMAGES = {"pinhole_T3_sun30_toward": (24, 16), "fisheye_T3_sun30_allsky": (16, 16)}
+# Both land in the 512-ray bucket (288 and 448 sky pixels), so the smoke run compiles once.
+SMOKE_IMAGES = {"pinhole_T3_sun30_toward": (24, 16), "fisheye_T3_sun30_allsky": (24, 24)}
 
 
 def _module(name: str):
