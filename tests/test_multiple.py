@@ -197,19 +197,35 @@ def test_multiple_jacobian_finite_everywhere(name):
         assert tree_isfinite(jac)
 
 
+def multiple_part(atmosphere, ray):
+    """The multiple-scattering part alone (multiple − single) of one ray's radiance."""
+    o, d, s = ray
+    return (atmos.render_rays(atmosphere, o[None], d[None], s, scattering="multiple")
+            - atmos.render_rays(atmosphere, o[None], d[None], s))[0]
+
+
+@pytest.fixture(scope="module")
+def multiple_part_jacobian():
+    """earth_full, its ground_horizon ray and jacfwd of the multiple-scattering part w.r.t.
+    every field (float64): one forward-mode pass serves every key of the test below."""
+    with jax.enable_x64(True):
+        atm = atmos.preset("earth_full")
+        ray = ray_catalogue(atm)["ground_horizon"]
+        jacobian = jax.jacfwd(multiple_part)(atm, ray)
+    return atm, ray, jacobian
+
+
 @pytest.mark.parametrize("key", ["K_R", "K_M", "g", "H_R", "H_M", "K_O", "surface_albedo"])
-def test_multiple_jacobian_matches_central_differences(x64, key):
+def test_multiple_jacobian_matches_central_differences(x64, multiple_part_jacobian, key):
     """jacfwd through the tables and the view march agrees with central differences of the
     multiple-scattering part alone (no stop_gradient anywhere: the tables' dependence on
     the parameters is in the derivative)."""
-    atm = atmos.preset("earth_full")
-    o, d, s = ray_catalogue(atm)["ground_horizon"]
+    atm, ray, jacobian = multiple_part_jacobian
 
     def ms(a):
-        return (atmos.render_rays(a, o[None], d[None], s, scattering="multiple")
-                - atmos.render_rays(a, o[None], d[None], s))[0]
+        return multiple_part(a, ray)
 
-    exact = np.asarray(getattr(jax.jacfwd(ms)(atm), key))
+    exact = np.asarray(getattr(jacobian, key))
     value = np.asarray(getattr(atm, key), np.float64)
     k = 1 if value.shape else None  # one component of an RGB parameter
     step = 1e-4 * abs(float(value.flat[k or 0]))
