@@ -34,6 +34,8 @@ import atmos
 from atmos.internal import DEFAULT_TILE_SIZE
 
 STEPS = (("midpoint", 16, 8), ("midpoint", 32, 16), ("gauss", 10, 5), ("gauss", 16, 8))
+#: ``--smoke``: one row per quadrature (each row compiles three programs).
+SMOKE_STEPS = (("midpoint", 16, 8), ("gauss", 10, 5))
 
 
 def timed(fn):
@@ -48,10 +50,13 @@ def main() -> None:
     parser.add_argument("--width", type=int, default=1920)
     parser.add_argument("--height", type=int, default=1080)
     parser.add_argument("--repeats", type=int, default=5, help="warm calls per measurement (>= 1)")
-    parser.add_argument("--smoke", action="store_true", help="a tiny run (192×108, 2 repeats) to check the script")
+    parser.add_argument("--smoke", action="store_true",
+                        help="a tiny run (192×108, 2 repeats, one step count per quadrature) to check the script")
     args = parser.parse_args()
+    steps_rows = STEPS
     if args.smoke:
         args.width, args.height, args.repeats = 192, 108, 2
+        steps_rows = SMOKE_STEPS
 
     atmosphere = atmos.preset("earth")
     # The reference report's framing (disc ~800 px across at 1080p): atmos.example_scene("space").
@@ -88,7 +93,7 @@ def main() -> None:
               "render_rays(hit) s", "tiled s", "share")
     print("| " + " | ".join(header) + " |")
     print("|:---|" + "|".join("---:" for _ in header[1:]) + "|")
-    for quadrature, view_steps, sun_steps in STEPS:
+    for quadrature, view_steps, sun_steps in steps_rows:
         steps = dict(view_steps=view_steps, sun_steps=sun_steps, quadrature=quadrature)
 
         def full(steps=steps):
