@@ -35,6 +35,10 @@ and the tables' share of the multiple-scattering time.
 
     python benchmarks/multiple_scattering.py [--rays 24 --resolution fine --cache ms_reference.npz]
     python benchmarks/multiple_scattering.py --smoke
+
+``--smoke`` (CI's check that the script runs): the space view type's 4 rays against a reference
+on :data:`SMOKE_RESOLUTION`, the converged column at gauss 16×8, and the cost of 32² ground
+views with the midpoint scheme only; no fits. Its numbers mean nothing.
 """
 
 from __future__ import annotations
@@ -63,6 +67,11 @@ DATA = Path(__file__).resolve().parents[1] / "data_synthetic"
 
 
 MORNING = np.arctan2(0.6, 0.4)  # the mid-morning sun's azimuth
+#: The converged fast method that isolates the multiple-scattering method's own error.
+CONVERGED = ("gauss", 64, 32)
+#: ``--smoke``'s reference grid: tests/test_reference.py's small one (cheap to compile).
+SMOKE_RESOLUTION = dict(radii=8, sun_angles=32, sky_nodes=6, ground_nodes=4, azimuths=8, s_zeniths=12, s_azimuths=7,
+                        grid_panels=2, view_panels=8, sun_panels=6, table=(64, 256))
 
 
 def camera_pick(rng, camera, atmosphere, n: int):
@@ -122,30 +131,31 @@ def errors(radiance: np.ndarray, ref: np.ndarray) -> np.ndarray:
     return np.abs(radiance - ref).max(axis=1) / np.maximum(ref.max(axis=1), floor)
 
 
-def accuracy_table(n: int, seed: int, resolution, cache_path: str | None, only: int | None = None) -> list[str]:
+def accuracy_table(n: int, seed: int, resolution, cache_path: str | None, only: int | None = None,
+                   converged=CONVERGED) -> list[str]:
     cache = {}
     if cache_path and os.path.exists(cache_path):
         with np.load(cache_path) as stored:
             cache = {k: stored[k] for k in stored.files}
     rows = ["| view type | rays | multiple-scattering share (median) | single: median / p95 "
-            "| multiple, gauss 64×32 float64: median / p95 | multiple, midpoint 16×8 float32: median / p95 | "
-            "reference s |",
+            f"| multiple, {converged[0]} {converged[1]}×{converged[2]} float64: median / p95 "
+            "| multiple, midpoint 16×8 float32: median / p95 | reference s |",
             "|---|---|---|---|---|---|---|"]
     for name, atmosphere, batches in view_types(n, seed)[:only]:
-        refs, share, single, converged, default = [], [], [], [], []
+        refs, share, single, exact, default = [], [], [], [], []
         start = time.perf_counter()
         for origins, directions, sun in batches:
             by_order = reference(atmosphere, origins, directions, sun, resolution, cache)
             total = by_order.sum(axis=1)
             refs.append(total)
             share.append(by_order[:, 2:].sum(axis=(1, 2)) / np.maximum(total.sum(axis=1), 1e-300))
-            single.append(fast(atmosphere, origins, directions, sun, "single", "gauss", 64, 32, True))
-            converged.append(fast(atmosphere, origins, directions, sun, "multiple", "gauss", 64, 32, True))
+            single.append(fast(atmosphere, origins, directions, sun, "single", *converged, True))
+            exact.append(fast(atmosphere, origins, directions, sun, "multiple", *converged, True))
             default.append(fast(atmosphere, origins, directions, sun, "multiple", "midpoint", 16, 8, False))
         seconds = time.perf_counter() - start
         ref = np.concatenate(refs)
         cells = [f"{np.median(np.concatenate(share)):.3f}"]
-        for candidate in (single, converged, default):
+        for candidate in (single, exact, default):
             err = errors(np.concatenate(candidate), ref)
             cells.append(f"{100 * np.median(err):.2f}% / {100 * np.percentile(err, 95):.2f}%")
         rows.append(f"| {name} | {len(ref)} | " + " | ".join(cells) + f" | {seconds:.0f} |")
@@ -165,14 +175,14 @@ def best_time(fn, repeat: int) -> float:
     return min(times)
 
 
-def cost_table(sizes, repeat: int) -> list[str]:
+def cost_table(sizes, repeat: int, views=("ground", "space"), quadratures=atmos.QUADRATURES) -> list[str]:
     earth = atmos.preset("earth")
     rows = ["| view | image | quadrature | single s | multiple s | ratio | tables s |", "|---|---|---|---|---|---|---|"]
     tables = best_time(lambda: atmosphere_tables(earth, physics_of(earth)), repeat)
-    for view in ("ground", "space"):
+    for view in views:
         for size in sizes:
             scene = example_scene(view, width=size, height=size)
-            for quadrature in atmos.QUADRATURES:
+            for quadrature in quadratures:
                 def run(scattering, scene=scene, quadrature=quadrature):
                     return atmos.render(earth, scene.camera, scene.sun_direction, quadrature=quadrature,
                                         scattering=scattering)
@@ -223,17 +233,21 @@ def main(argv=None) -> int:
     parser.add_argument("--skip-accuracy", action="store_true")
     parser.add_argument("--skip-fits", action="store_true")
     parser.add_argument("--fit-size", default="32x24", help="fit targets' width×height")
-    parser.add_argument("--smoke", action="store_true", help="a tiny run (coarse reference, 4 rays, 32² images)")
+    parser.add_argument("--smoke", action="store_true", help="a tiny run to check the script (see above)")
     args = parser.parse_args(argv)
+    converged, cost_options = CONVERGED, {}
     if args.smoke:  # CI's check that the script runs: one view type, no fits
-        args.rays, args.resolution, args.sizes, args.repeat, args.skip_fits = 4, "coarse", "32", 1, True
+        args.rays, args.resolution, args.sizes, args.repeat, args.skip_fits = 4, SMOKE_RESOLUTION, "32", 1, True
+        converged, cost_options = ("gauss", 16, 8), dict(views=("ground",), quadratures=("midpoint",))
     print(f"# multiple scattering: accuracy against atmos.reference and cost — {cpu_model()}, "
           f"{os.cpu_count()} CPUs, load {load_avg()}, atmos {git_revision()}, jax {jax.__version__}")
     if not args.skip_accuracy:
-        print(f"\nAccuracy (reference resolution {args.resolution!r}, error relative to the reference's total):\n")
-        print("\n".join(accuracy_table(args.rays, args.seed, args.resolution, args.cache, 1 if args.smoke else None)))
+        resolution = "smoke (tests/test_reference.py's SMALL)" if args.smoke else repr(args.resolution)
+        print(f"\nAccuracy (reference resolution {resolution}, error relative to the reference's total):\n")
+        print("\n".join(accuracy_table(args.rays, args.seed, args.resolution, args.cache, 1 if args.smoke else None,
+                                       converged)))
     print(f"\nCost (render, earth, float32, best of {args.repeat}):\n")
-    print("\n".join(cost_table([int(s) for s in args.sizes.split(",")], args.repeat)))
+    print("\n".join(cost_table([int(s) for s in args.sizes.split(",")], args.repeat, **cost_options)))
     if not args.skip_fits:
         size = tuple(int(v) for v in args.fit_size.split("x"))
         print(f"\nFits of {size[0]}×{size[1]} multiple-scattering renders (float64, seconds include compilation):\n")
