@@ -39,7 +39,8 @@ e. **Jacobian against forward pass, per quadrature.** The rays of a's 128×128
     python benchmarks/fit_speed.py [--starts 30 --noise-fits 50] [--smoke]
 
 About 8–10 minutes on two CPU cores (b is most of it); ``--smoke`` (a and e at 32×32, 1
-start per target, 3 noise fits, d at 16×16) takes one to two minutes. ``--only ac`` runs
+start per target, 3 noise fits, d at 16×16, e's fit at 16×16 with d's compiled solver) takes
+two to three minutes. ``--only ac`` runs
 some parts. Timings are wall-clock and suffer
 from whatever else runs on the machine: the header prints the load average.
 """
@@ -238,7 +239,7 @@ def fit_rays_function(size: int, quadrature: str):
     return f, jnp.asarray([params[k] for k in FIVE]), origins.shape[0]
 
 
-def part_e(size: int) -> None:
+def part_e(size: int, smoke: bool = False) -> None:
     print(f"## e. Jacobian vs forward: the fit's rays of earth_limb_noon at {size}×{size} (float64, 16×8 steps),")
     print("##    f = radiances of the five-vector; forward = jax.jit(f), jacobian = jax.jit(jax.jacfwd(f))")
     print(f"{'quadrature':<10} {'rays':>6} {'fwd first s':>11} {'fwd warm s':>10} {'jac first s':>11} "
@@ -254,17 +255,22 @@ def part_e(size: int) -> None:
             print(f"{quadrature:<10} {rays:>6} {f_first:>11.2f} {f_warm:>10.3f} {j_first:>11.2f} {j_warm:>10.3f} "
                   f"{j_warm / f_warm:>8.2f}")
     print(f"# warm: median of {REPEATS} calls; first: includes compilation")
+    # The smoke run fits at d's 16×16 and keeps JAX's caches: d has compiled that solver
+    # already, and a second compilation would double the smoke run's time.
+    fit_size = 16 if smoke else size
     _, scene, truth = load("earth_limb_noon")
-    camera = scene.camera.resized(size, size)
+    camera = scene.camera.resized(fit_size, fit_size)
     target = render64(scene.replace(quadrature="gauss"), truth, camera)
     print(f"{'quadrature':<10} {'call':<7} {'wall s':>8} {'solve s':>8} {'steps':>6} {'success':>8} {'max rel err':>12}")
-    jax.clear_caches()
+    if not smoke:
+        jax.clear_caches()
     for call in ("first", "second"):
         result, wall = timed_fit(target, camera, scene.sun_direction, scene.atmosphere, quadrature="gauss")
         print(f"{'gauss':<10} {call:<7} {wall:>8.2f} {result.seconds:>8.2f} {result.steps:>6} "
               f"{result.success!s:>8} {max_rel_error(result.atmosphere, truth):>12.2e}")
-    print(f"# the gauss 16×8 fit of a {size}×{size} target rendered by gauss 16×8 from the truth, from the "
-          "scene's start (reflect_g=True); 'first' after jax.clear_caches()")
+    print(f"# the gauss 16×8 fit of a {fit_size}×{fit_size} target rendered by gauss 16×8 from the truth, from the "
+          "scene's start (reflect_g=True); 'first' " + ("with d's caches kept (smoke)" if smoke else
+                                                         "after jax.clear_caches()"))
     print()
 
 
@@ -288,9 +294,11 @@ def main() -> None:
     print()
     t0 = time.perf_counter()
     for part, fn, arg in (("a", part_a, size_a), ("b", part_b, args.starts), ("c", part_c, args.noise_fits),
-                          ("d", part_d, size_d), ("e", part_e, size_a)):
+                          ("d", part_d, size_d)):
         if part in args.only:
             fn(arg)
+    if "e" in args.only:
+        part_e(size_a, smoke=args.smoke)
     print(f"# total {time.perf_counter() - t0:.0f} s; load average at the end {load_avg()}")
 
 

@@ -62,9 +62,13 @@ The code is written for one ray with scalar arithmetic — a :func:`jax.lax.fori
 view cells carrying the running sums, with a short unrolled loop over each sun ray inside —
 and vectorised with :func:`jax.vmap`: XLA then fuses each view cell into one loop body over a
 batch of rays, which on CPU is several times faster than materialising (rays, view, sun)
-arrays. The midpoint scheme's derivative with respect to the atmosphere's optical
-parameters is written by hand and carried in the same loop (:func:`_integrate_midpoint_jvp`):
-a 5-parameter Jacobian costs about twice the forward pass instead of ten times.
+arrays. Either scheme's derivative with respect to the atmosphere's optical parameters is
+written by hand and carried in the same loop (:func:`atmos._integrator._ray._integrate_jvp`):
+the view samples do not move with them, so the loop carries exact derivatives of its sums;
+only the ``"gauss"`` line depths' nodes move with the scale heights, and each is
+differentiated on its own (one forward-mode tangent serves both). A 5-parameter Jacobian
+costs about twice the forward pass (midpoint) and three times (gauss) instead of five to
+eleven times (``benchmarks/fit_speed.py``, part e).
 """
 
 from __future__ import annotations
@@ -75,13 +79,14 @@ from __future__ import annotations
 #   _phase      the Cornette–Shanks phase function
 #   _density    heights for densities, and the unrolled sum over samples both schemes use
 #   _midpoint   the "midpoint" view and sun sums, with the sums its derivative needs
-#   _gauss      Gauss–Legendre tables, line depths (Rayleigh, Mie, ozone) and the "gauss" view sums
+#   _gauss      Gauss–Legendre tables, line depths (Rayleigh, Mie, ozone) and the "gauss" view sums,
+#               with the same sums for its derivative
 #   _transmittance  the transmittance table: computation, precomputation, lookup
 #   _multiple   the multiple-scattering tables (Ψ_lm moments, sky irradiance) and their lookup
 #               along a view ray
 #   _ray        the view segment, either scheme's sums combined into radiance (with the lit
-#               ground and, given tables, multiple scattering), the midpoint scheme's
-#               custom_jvp, and integrate_ray
+#               ground and, given tables, multiple scattering), both schemes' custom_jvp,
+#               and integrate_ray
 #
 # Names other modules import from here; the private ones are semi-public for tests.
 from ._density import Medium
