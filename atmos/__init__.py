@@ -23,6 +23,7 @@ from ._integrator import QUADRATURES, SCATTERINGS, phase_function  # noqa: E402
 from ._render import render, render_rays  # noqa: E402
 from ._scene import Scene, example_scene, load_scene  # noqa: E402
 from ._schema import PARAMETER_KEYS, PARAMETERS, PRESETS, Parameter, json_schema, markdown_table, parameter  # noqa: E402
+from ._schema import FitBounds  # noqa: E402
 from ._sun import (  # noqa: E402
     PhotoMetadata,
     SunSpec,
@@ -39,6 +40,7 @@ __version__ = "0.1.0"
 __all__ = [
     "Atmosphere",
     "Camera",
+    "FitBounds",
     "ImageFileError",
     "InputError",
     "PARAMETERS",

@@ -19,6 +19,7 @@ import numpy as np
 from ._errors import ParameterError
 
 __all__ = [
+    "FitBounds",
     "Parameter",
     "PARAMETERS",
     "PARAMETER_KEYS",
@@ -29,6 +30,41 @@ __all__ = [
 ]
 
 Transform = Literal["log", "tanh", "identity"]
+
+
+@dataclasses.dataclass(frozen=True)
+class FitBounds:
+    """Default bounds of a parameter in a fit: ``lower·ref ≤ x ≤ upper·ref``.
+
+    Attributes
+    ----------
+    lower, upper
+        The bounds as multiples of the reference ``ref``.
+    relative_to
+        ``"absolute"`` (ref = 1), ``"start"`` (ref = the fit's starting value, per channel:
+        a few decades around it, whatever the unit system) or ``"shell"`` (ref = the
+        thickness R_a − R_p of the fit's base atmosphere [km]: a scale height above the
+        shell is unphysical).
+
+    Examples
+    --------
+    >>> FitBounds(1 / 300, 1.0, "shell").resolve(start=1.2, shell=60.0)
+    (0.2, 60.0)
+    """
+
+    lower: float
+    upper: float
+    relative_to: Literal["absolute", "start", "shell"] = "absolute"
+
+    def resolve(self, start, shell: float):
+        """``(lower, upper)`` in physical units for a start value (scalar or per channel) and a shell thickness [km]."""
+        if self.relative_to == "absolute":
+            return self.lower, self.upper
+        ref = start if self.relative_to == "start" else shell
+        ref = np.asarray(ref, dtype=np.float64)
+        if ref.shape == ():
+            return float(self.lower * ref), float(self.upper * ref)
+        return self.lower * ref, self.upper * ref
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,6 +93,10 @@ class Parameter:
         bounded open interval) or ``"identity"``.
     slider
         A sensible (min, max) range for interactive controls; the bounds where finite.
+    fit_bounds
+        Default bounds of the parameter in a fit (:class:`FitBounds`), inside the valid
+        range: the fit's reparameterisation cannot leave them (``fitting.fit(bounds=...)``
+        overrides them per fit).
     """
 
     key: str
@@ -70,6 +110,7 @@ class Parameter:
     description: str
     transform: Transform
     slider: tuple[float, float]
+    fit_bounds: FitBounds = FitBounds(1e-3, 1e3, "start")
 
     @property
     def size(self) -> int:
@@ -225,13 +266,25 @@ MAX_ABS_G = 0.999
 MAX_INTENSITY = 1e20
 
 
-def _length(key, unit, default, description, slider, shape=(), lower=MIN_LENGTH, upper=MAX_LENGTH):
-    return Parameter(key, shape, unit, lower, upper, False, False, default, description, "log", slider)
+# -- fit bounds ------------------------------------------------------------------------
+# What a fit may reach (issue 13: unbounded fits of foreign sky images ran off to
+# H_M = 1.7e5 km and g = ±0.999): scale heights within the shell R_a − R_p (Mie down to
+# 1/300 of it, 0.2 km on Earth; Rayleigh down to 1/600, 0.1 km: the hazy target's path from
+# the Earth start passes below 1 km on its way to 8 km, and a floor there stopped it),
+# |g| ≤ 0.98 (0.999 is a phase function spike no aerosol has), and constants, intensities
+# and radii within a few decades of the start, so the bound holds in any unit system.
+DECADES = FitBounds(1e-3, 1e3, "start")
+RADIUS_FIT = FitBounds(0.5, 2.0, "start")
+MAX_FIT_ABS_G = 0.98
 
 
-def _non_negative(key, unit, default, description, slider, shape=(), upper=MAX_INTENSITY):
+def _length(key, unit, default, description, slider, shape=(), lower=MIN_LENGTH, upper=MAX_LENGTH, fit_bounds=RADIUS_FIT):
+    return Parameter(key, shape, unit, lower, upper, False, False, default, description, "log", slider, fit_bounds)
+
+
+def _non_negative(key, unit, default, description, slider, shape=(), upper=MAX_INTENSITY, fit_bounds=DECADES):
     # Zero is valid (it switches a term off); a log reparameterisation approaches it.
-    return Parameter(key, shape, unit, 0.0, upper, False, False, default, description, "log", slider)
+    return Parameter(key, shape, unit, 0.0, upper, False, False, default, description, "log", slider, fit_bounds)
 
 
 # Earth: Rayleigh β_R(550 nm) = 13.558e-3 km⁻¹ and Mie β_M = 3.996e-3 km⁻¹ (Bruneton &
@@ -246,9 +299,11 @@ PARAMETERS: tuple[Parameter, ...] = (
     _non_negative("K_R", "km⁻¹·µm⁴", EARTH_K_R, "Rayleigh constant: β_R(λ) = 4π·K_R/λ⁴", (0.0, 1e-3), upper=MAX_K),
     _non_negative("K_M", "km⁻¹", EARTH_K_M, "Mie constant: β_M = 4π·K_M (no λ dependence)", (0.0, 5e-3), upper=MAX_K),
     Parameter("g", (), "–", -MAX_ABS_G, MAX_ABS_G, True, True, 0.76, "Mie asymmetry; g > 0 scatters forward", "tanh",
-              (-0.99, 0.99)),
-    _length("H_R", "km", 8.0, "Rayleigh scale height: density exp(−h/H_R)", (0.1, 30.0)),
-    _length("H_M", "km", 1.2, "Mie scale height: density exp(−h/H_M)", (0.1, 10.0)),
+              (-0.99, 0.99), FitBounds(-MAX_FIT_ABS_G, MAX_FIT_ABS_G)),
+    _length("H_R", "km", 8.0, "Rayleigh scale height: density exp(−h/H_R)", (0.1, 30.0),
+            fit_bounds=FitBounds(1 / 600, 1.0, "shell")),
+    _length("H_M", "km", 1.2, "Mie scale height: density exp(−h/H_M)", (0.1, 10.0),
+            fit_bounds=FitBounds(1 / 300, 1.0, "shell")),
     _length("wavelengths", "µm", (0.680, 0.550, 0.440), "wavelength of each RGB channel", (0.38, 0.78), (3,),
             lower=MIN_WAVELENGTH, upper=MAX_WAVELENGTH),
     _non_negative("sun_intensity", "–", (20.0, 20.0, 20.0), "sun radiance scale I_s per channel", (0.0, 100.0), (3,)),
@@ -257,12 +312,13 @@ PARAMETERS: tuple[Parameter, ...] = (
                   upper=MAX_K),
     _non_negative("K_O", "km⁻¹", (0.0, 0.0, 0.0), "ozone absorption constant per channel: β_O = 4π·K_O·ρ_O", (0.0, 5e-4),
                   (3,), upper=MAX_K),
-    _non_negative("ozone_height", "km", 25.0, "height of the ozone layer's peak density", (0.0, 60.0), upper=MAX_LENGTH),
+    _non_negative("ozone_height", "km", 25.0, "height of the ozone layer's peak density", (0.0, 60.0), upper=MAX_LENGTH,
+                  fit_bounds=FitBounds(0.0, 1.0, "shell")),
     _length("ozone_half_width", "km", 15.0, "ozone layer half-width: density ρ_O = max(0, 1 − abs(h − ozone_height)/half-width)",
-            (1.0, 30.0)),
+            (1.0, 30.0), fit_bounds=FitBounds(0.01, 1.0, "shell")),
     Parameter("surface_albedo", (3,), "–", 0.0, 1.0, False, False, (0.0, 0.0, 0.0),
               "Lambertian ground albedo per channel, lit by the sun (and the sky, with multiple scattering)", "tanh",
-              (0.0, 1.0)),
+              (0.0, 1.0), FitBounds(0.0, 1.0)),
 )
 
 PARAMETER_KEYS: tuple[str, ...] = tuple(p.key for p in PARAMETERS)

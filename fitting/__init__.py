@@ -1,16 +1,44 @@
 """Fitting atmosphere parameters to images: least squares through the JAX renderer.
 
 ``fitting.fit(target, camera, sun_direction, initial, free=...)`` runs optimistix's
-Levenberg–Marquardt on the schema's unconstrained reparameterisation and returns a
+Levenberg–Marquardt on the schema's bounded reparameterisation and returns a
 :class:`FitResult` with the fitted atmosphere, convergence as data, 1σ uncertainties and the
-correlation matrix of the free parameters.
+correlation matrix of the free parameters; ``fitting.fit_many([FitImage(...), ...], initial)``
+fits one atmosphere to several images, each with its own exposure and white balance.
 """
 
-from ._fit import FitProblem, FitResult, FitStep, fit
+from ._fit import (
+    RESTART_CONDITION_FACTOR,
+    RESULTS,
+    FitImage,
+    FitProblem,
+    FitResult,
+    FitStep,
+    fit,
+    fit_many,
+    prefer_restart,
+)
 from ._loss import LOSSES, check_loss, default_loss_scale, rho, robust_residuals
 from ._masks import MASK_REASONS, MaskReport, auto_mask
-from ._parameters import DEFAULT_FREE, EXPOSURE, FreeParameters
+from ._parameters import AT_BOUND, DEFAULT_FREE, EXPOSURE, NUISANCE_BOUNDS, NUISANCES, WHITE_BALANCE, FreeParameters
 
-__all__ = ["DEFAULT_FREE", "EXPOSURE", "FitProblem", "FitResult", "FitStep", "FreeParameters", "fit"]
+__all__ = [
+    "AT_BOUND",
+    "DEFAULT_FREE",
+    "EXPOSURE",
+    "FitImage",
+    "FitProblem",
+    "FitResult",
+    "FitStep",
+    "FreeParameters",
+    "NUISANCES",
+    "NUISANCE_BOUNDS",
+    "RESTART_CONDITION_FACTOR",
+    "RESULTS",
+    "WHITE_BALANCE",
+    "fit",
+    "fit_many",
+    "prefer_restart",
+]
 __all__ += ["LOSSES", "check_loss", "default_loss_scale", "rho", "robust_residuals"]
 __all__ += ["MASK_REASONS", "MaskReport", "auto_mask"]

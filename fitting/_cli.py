@@ -45,13 +45,24 @@ def add_fit_command(commands) -> None:
     from atmos.internal import positive_float
 
     p = commands.add_parser("fit", help="fit atmosphere parameters to a target image (Levenberg–Marquardt)")
-    p.add_argument("target", help="target image: EXR/HDR (linear) or PNG/JPEG/TIFF (sRGB, decoded to linear)")
-    p.add_argument("--scene", help="scene JSON giving camera, sun and the starting atmosphere (default: the target EXR's own scene)")
+    p.add_argument("target", nargs="+", help="target image(s): EXR/HDR (linear) or PNG/JPEG/TIFF (sRGB, decoded to linear); "
+                   "several are fitted jointly: one atmosphere, each image its own exposure and white balance")
+    p.add_argument("--scene", help="scene JSON giving camera, sun and the starting atmosphere of every target "
+                   "(default: each target EXR's own scene; the start and step counts are then the first target's)")
     p.add_argument("--initial", help="starting atmosphere: a parameter file (an existing file, or any name ending in .json) or a preset name (overrides the scene's)")
-    p.add_argument("--free", default="K_R,K_M,g,H_R,H_M", help="comma-separated parameters to fit; 'exposure' adds a free image scale")
+    p.add_argument("--free", default="K_R,K_M,g,H_R,H_M",
+                   help="comma-separated parameters to fit; 'exposure' adds a free image scale, 'white_balance' free R and B gains")
+    p.add_argument("--bound", action="append", default=[], metavar="NAME=LO,HI",
+                   help="fit bounds of a free parameter in its unit (repeatable), e.g. H_M=0.1,20 (default: the schema's fit bounds)")
+    p.add_argument("--prior", action="append", default=[], metavar="NAME=MEAN,SIGMA",
+                   help="Gaussian prior on a free parameter in its unit (repeatable), e.g. H_M=1.2,0.5")
     p.add_argument("-o", "--output", required=True, help="FITTED.json: fitted atmosphere, uncertainties, convergence")
     p.add_argument("--report", help="folder for report.png (target | fit | residual | loss | table) and report.json (ΔE2000)")
-    p.add_argument("--mask", help="mask image: pixels with value > 0.5 in the first channel are fitted")
+    p.add_argument("--mask", help="mask image: pixels with value > 0.5 in the first channel are fitted (in every target)")
+    p.add_argument("--auto-mask", action="store_true",
+                   help="also leave out saturated pixels, the sun disc, rays below the horizon and outside a fisheye's circle")
+    p.add_argument("--loss", default="linear", help="linear (least squares), huber or cauchy (robust to clouds, buildings, flare)")
+    p.add_argument("--loss-scale", type=float, help="residual size where a robust loss turns robust (default: 1.4826 × MAD of the start's residuals)")
     p.add_argument("--view-steps", type=int, help="model quadrature on view rays (default: the scene's)")
     p.add_argument("--sun-steps", type=int, help="model quadrature on sun rays (default: the scene's)")
     p.add_argument("--quadrature", help=f"model quadrature: {' or '.join(atmos.QUADRATURES)} (default: the scene's)")
@@ -69,46 +80,79 @@ def _initial_atmosphere(name: str):
     return atmos.preset(name)
 
 
+def _pairs(items, flag: str, what: str) -> dict:
+    """``--bound``/``--prior`` items ``NAME=A,B`` as ``{NAME: (A, B)}``."""
+    out = {}
+    for item in items:
+        name, sep, rest = item.partition("=")
+        values = rest.split(",")
+        try:
+            pair = tuple(float(v) for v in values)
+        except ValueError:
+            pair = ()
+        if not sep or not name.strip() or len(pair) != 2:
+            raise InputError(flag, f"must be NAME={what}, got {item!r}")
+        if name.strip() in out:
+            raise InputError(flag, f"names {name.strip()} twice")
+        out[name.strip()] = pair
+    return out
+
+
 def _load_inputs(args):
-    """Target, scene and the mask of fitted pixels. Every image's header is read and checked
-    against the scene's camera before any pixels are decoded."""
+    """Targets, scenes and the masks of fitted pixels. Every image's header is read and
+    checked against its scene's camera before any pixels are decoded."""
     from atmos import read_image
     from atmos.internal import read_image_header
 
-    header = read_image_header(args.target, "target")
-    if args.scene is not None:
-        scene = atmos.load_scene(args.scene)
-    elif header.scene is not None:
-        scene = header.scene
-    else:
-        raise InputError("--scene", "is required: the target carries no atmos scene in its header")
+    several = len(args.target) > 1
+    headers = []
+    for k, path in enumerate(args.target):
+        field = f"target[{k}]" if several else "target"
+        headers.append((field, read_image_header(path, field)))
+    shared = atmos.load_scene(args.scene) if args.scene is not None else None
+    scenes = []
+    for field, header in headers:
+        if shared is not None:
+            scenes.append(shared)
+        elif header.scene is not None:
+            scenes.append(header.scene)
+        else:
+            raise InputError("--scene", f"is required: {field} carries no atmos scene in its header")
     if args.initial is not None:
-        scene = scene.replace(atmosphere=_initial_atmosphere(args.initial))
-    camera = scene.camera
+        scenes = [scene.replace(atmosphere=_initial_atmosphere(args.initial)) for scene in scenes]
 
-    def check_size(field, image):
+    def check_size(field, image, camera):
         if (image.width, image.height) != (camera.width, camera.height):
             raise InputError(field, f"must be {camera.width}×{camera.height} like the scene's camera, got {image.width}×{image.height}")
 
-    check_size("target", header)
+    for (field, header), scene in zip(headers, scenes):
+        check_size(field, header, scene.camera)
+        if header.channels < 3:
+            raise InputError(field, f"must have 3 colour channels, got {header.channels}")
     if args.mask is not None:
-        check_size("--mask", read_image_header(args.mask, "--mask"))
-    if header.channels < 3:
-        raise InputError("target", f"must have 3 colour channels, got {header.channels}")
-    target, _ = read_image(args.target, "target")
-    target = target[..., :3]
-    keep = np.ones(target.shape[:2], bool)
-    if header.integer:
-        # Saturated 8-bit pixels only bound the radiance from below: leave them out.
-        keep &= np.all(target < 1.0, axis=-1)
-        target = target / args.exposure
-    if args.mask is not None:
-        mask, _ = read_image(args.mask, "--mask")
-        keep &= mask[..., 0] > 0.5
-    return target, scene, keep
+        mask_header = read_image_header(args.mask, "--mask")
+        for scene in scenes:
+            check_size("--mask", mask_header, scene.camera)
+    mask = None if args.mask is None else read_image(args.mask, "--mask")[0][..., 0] > 0.5
+    targets, keeps = [], []
+    for (field, header), path in zip(headers, args.target):
+        target, _ = read_image(path, field)
+        target = target[..., :3]
+        keep = np.ones(target.shape[:2], bool)
+        if header.integer:
+            # Saturated 8-bit pixels only bound the radiance from below: leave them out.
+            keep &= np.all(target < 1.0, axis=-1)
+            target = target / args.exposure
+        if mask is not None:
+            keep &= mask
+        targets.append(target)
+        keeps.append(keep)
+    return targets, scenes, keeps
 
 
 def cmd_fit(args) -> int:
+    import dataclasses
+
     import fitting
     from atmos.internal import check_output_folder, check_output_path
 
@@ -116,7 +160,10 @@ def cmd_fit(args) -> int:
     output = check_output_path(args.output, "--output")
     if args.report is not None:
         check_output_folder(args.report, "--report")
-    target, scene, keep = _load_inputs(args)
+    bounds = _pairs(args.bound, "--bound", "LO,HI")
+    priors = _pairs(args.prior, "--prior", "MEAN,SIGMA")
+    targets, scenes, keeps = _load_inputs(args)
+    scene = scenes[0]
     view_steps = args.view_steps if args.view_steps is not None else scene.view_steps
     sun_steps = args.sun_steps if args.sun_steps is not None else scene.sun_steps
     quadrature = args.quadrature if args.quadrature is not None else scene.quadrature
@@ -127,19 +174,39 @@ def cmd_fit(args) -> int:
         if not args.quiet:
             print(f"step {step.step:3d}  loss {step.loss:.6e}  {'accepted' if step.accepted else 'rejected'}", file=sys.stderr, flush=True)
 
-    result = fitting.fit(
-        target, scene.camera, scene.sun_direction, scene.atmosphere, free=free, view_steps=view_steps,
-        sun_steps=sun_steps, quadrature=quadrature, scattering=scattering, mask=keep, max_steps=args.max_steps, progress=progress,
-    )
+    images = [fitting.FitImage(t, s.camera, s.sun_direction, mask=k) for t, s, k in zip(targets, scenes, keeps)]
+    options = dict(free=free.names, view_steps=view_steps, sun_steps=sun_steps, quadrature=quadrature, scattering=scattering,
+                   bounds=bounds, priors=priors, loss=args.loss, loss_scale=args.loss_scale, auto_mask=args.auto_mask,
+                   max_steps=args.max_steps, progress=progress)
+    if len(images) == 1:  # fitting.fit is fit_many of one image, with its results unwrapped
+        one = images[0]
+        result = fitting.fit(one.target, one.camera, one.sun_direction, scene.atmosphere, mask=one.mask, **options)
+    else:
+        result = fitting.fit_many(images, scene.atmosphere, **options)
+    reports = result.mask_report if len(images) > 1 else [result.mask_report]
+    for report in reports:
+        if report is not None and not args.quiet:
+            print(report.summary(), file=sys.stderr)
+    if result.mask_report is not None and len(images) == 1:
+        keeps = [keeps[0] & result.mask_report.mask]
+    elif len(images) > 1:
+        keeps = [k if r is None else k & r.mask for k, r in zip(keeps, result.mask_report)]
     result.to_json(output, field="--output")
     print(result.table())
+    for note in result.bound_notes():
+        print(f"note: {note}", file=sys.stderr)
     if args.report is not None:
         from fitting._report import write_report
 
-        fit_scene = scene.replace(view_steps=view_steps, sun_steps=sun_steps, quadrature=quadrature, scattering=scattering)
-        summary = write_report(args.report, result, fit_scene, target, exposure=args.exposure, mask=keep)
-        de = summary["delta_e_2000"]
-        print(f"report: {Path(args.report) / 'report.png'} (ΔE2000 mean {de['mean']:.3g}, p95 {de['p95']:.3g})")
+        for k, (target, image_scene, keep) in enumerate(zip(targets, scenes, keeps)):
+            folder = Path(args.report) if len(images) == 1 else Path(args.report) / f"image_{k}"
+            one = result if len(images) == 1 else dataclasses.replace(
+                result, exposure=result.exposure[k], white_balance=result.white_balance[k], prediction=result.prediction[k],
+                mask_report=result.mask_report[k])
+            fit_scene = image_scene.replace(view_steps=view_steps, sun_steps=sun_steps, quadrature=quadrature, scattering=scattering)
+            summary = write_report(folder, one, fit_scene, target, exposure=args.exposure, mask=keep)
+            de = summary["delta_e_2000"]
+            print(f"report: {folder / 'report.png'} (ΔE2000 mean {de['mean']:.3g}, p95 {de['p95']:.3g})")
     if not result.success:
         print(f"atmos fit: did not converge after {result.steps} steps: {result.message}", file=sys.stderr)
         return EXIT_NOT_CONVERGED
