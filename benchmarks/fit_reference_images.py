@@ -21,11 +21,12 @@ scattering the convergence rate and the median residual.
     python benchmarks/fit_reference_images.py [--scattering single,multiple] [--max-steps 50]
         [--images NAME,...] [--smoke]
 
-About an hour on two busy CPU cores for the 24 fits (a gauss 96×64 step is 1–3 s there);
+Measured on two shared CPU cores (load average 7–13 from other jobs): 28 min for the 24
+fits (median warm fit 6.5 s single, 92 s multiple scattering; first fits 1.5–4.5 min, compiling);
 ``--smoke`` fits two images (a ground frame and the fisheye, re-evaluated from the model on
-24×16 and 24×24 cameras), single scattering, 3 steps: a minute or two. Timings are
-wall-clock and suffer from whatever else runs on the machine: the header prints the load
-average.
+24×16 and 24×24 cameras: one ray bucket, one compile), single scattering, 3 steps: 55 s.
+Timings are wall-clock and suffer from whatever else runs on the machine: the header prints
+the load average.
 """
 
 from __future__ import annotations
