@@ -82,14 +82,15 @@ def test_recovers_parameters_from_far_starts(name, factor, dg):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["earth_limb_noon", "sunset_ground"])
 def test_random_starts_success_rate(name):
-    """Over 30 random starts (log-uniform 0.5×–2×, g ± 0.2) at least 95% recover the truth."""
+    """Over 30 random starts (log-uniform 0.5×–2×, g ± 0.2 within ±0.95) at least 95% recover the truth."""
     target, scene, truth = small_target(name)
     rng = np.random.default_rng(1)
     successes = 0
     for _ in range(30):
         start = truth.replace(
             **{k: float(getattr(truth, k)) * 2 ** rng.uniform(-1, 1) for k in ("K_R", "K_M", "H_R", "H_M")},
-            g=float(truth.g) + rng.uniform(-0.2, 0.2),
+            # inside the default fit bounds |g| ≤ 0.98, like scaled_start
+            g=float(np.clip(float(truth.g) + rng.uniform(-0.2, 0.2), -0.95, 0.95)),
         )
         result = fitting.fit(target, scene.camera, scene.sun_direction, start)
         successes += bool(result.success and max_relative_error(result.atmosphere, truth) <= 1e-4)
