@@ -440,9 +440,10 @@ def test_hand_written_derivative_equals_autodiff_for_every_switch(x64, quadratur
     assert tree_isfinite(jac_hand)
     assert tree_allclose(jac_hand, jac_generic, rtol=1e-10, atol=1e-300)
     # The values returned with the derivative are the forward pass's: bit for bit for
-    # midpoint; for gauss to a few ulps (measured ≤ 4e-15), since XLA compiles each line
-    # depth together with its H tangent there and may round its primal differently.
-    rtol = 0.0 if quadrature == "midpoint" else 1e-13
+    # midpoint single scattering; otherwise to a few ulps (measured ≤ 4e-15), since XLA
+    # compiles each gauss line depth, and the tables, together with their tangents and may
+    # round their primals differently.
+    rtol = 0.0 if (quadrature, scattering) == ("midpoint", "single") else 1e-13
     assert tree_allclose(jax.jvp(hand, (carried,), (jax.tree.map(jnp.ones_like, carried),))[0], generic(carried),
                          rtol=rtol, atol=0.0)
 
