@@ -8,25 +8,50 @@ the sun), a 180° all-sky fisheye and an equirectangular panorama, below-horizon
 There is no true atmosphere to recover: what is measured is whether the fit converges, how
 well the best atmos image explains the target, and where the parameters go.
 
-Each image is fitted as a user would fit a photograph: ``fitting.fit`` from the ``earth``
-preset, free K_R, K_M, g, H_M and the exposure (plus the white balance where ``fitting``
-has it), gauss 16×8 quadrature, the image's mask, ``max_steps`` 50, with single and with
-multiple scattering, the library's defaults for everything else (the exposure's start, the
-parameter bounds, the mirrored-g restart). Printed per fit: converged, LM steps, wall
-seconds of the ``fit`` call (the first fit of each ray bucket and scattering compiles: marked
-``*``), the relative RMS residual over the unmasked pixels
-``sqrt(mean((prediction − target)²) / mean(target²))`` and the fitted values; then per
-scattering the convergence rate and the median residual.
+Every fit starts as a user would fit a photograph: from the ``earth`` preset, free K_R, K_M,
+g, H_M and the exposure (plus the white balance where ``fitting`` has it), gauss 16×8
+quadrature, the image's mask, ``max_steps`` 50, the library's defaults for everything else
+(the exposure's start, the parameter bounds, the mirrored-g restart). Three variants:
 
-    python benchmarks/fit_reference_images.py [--scattering single,multiple] [--max-steps 50]
-        [--images NAME,...] [--smoke]
+``free``
+    ``fitting.fit`` on each image alone, unit pixel weights, no priors.
+``priors``
+    The same with weak Gaussian priors of the kind a user would give for a real photograph,
+    :data:`PRIORS`: H_M 1.2 ± 1.0 km (aerosol scale heights of a daytime boundary layer are
+    0.5–2 km; the σ allows anything from a shallow haze to a 3 km layer, and rules out the
+    60 km shell thickness where the free fits end) and g 0.75 ± 0.15 (the asymmetry of
+    continental aerosol at 550 nm is 0.6–0.8; the σ keeps g forward-scattering, which the
+    away-from-the-sun frames cannot decide alone). K_R and K_M get none: K_R absorbs the
+    tristimulus-vs-spectral colour mismatch here and K_M spans decades with turbidity, so a
+    Gaussian on either would be a strong, not a weak, statement. A prior only means something
+    against a noise level of the pixels: the fit's ``weights`` are ``1/σ_pix²`` with
+    σ_pix = :data:`PIXEL_NOISE` × the RMS sky radiance of the image (the 5–10 % residual
+    floor of the free fits is model error, and that is what a prior competes with).
+``joint``
+    ``fitting.fit_many`` over the toward- and away-from-the-sun frames of the same turbidity
+    and sun (5 pairs): one shared atmosphere, a per-image exposure and white balance, unit
+    weights, no priors — the second view is the remedy for the single-view K_M–H_M and g
+    degeneracies. Per pair: converged, steps, seconds; per image its relative RMS.
 
-Measured on two shared CPU cores (load average 7–13 from other jobs): 28 min for the 24
-fits (median warm fit 6.5 s single, 92 s multiple scattering; first fits 1.5–4.5 min, compiling);
-``--smoke`` fits two images (a ground frame and the fisheye, re-evaluated from the model on
-24×16 and 24×24 cameras: one ray bucket, one compile), single scattering, 3 steps: 55 s.
-Timings are wall-clock and suffer from whatever else runs on the machine: the header prints
-the load average.
+Printed per fit: converged, LM steps, wall seconds of the ``fit`` / ``fit_many`` call (the
+first fit of each ray bucket, scattering and image count compiles: marked ``*``), the
+relative RMS residual over the unmasked pixels ``sqrt(mean((prediction − target)²) /
+mean(target²))`` and the fitted values; then per variant and scattering the convergence rate,
+the median residual and how many fits end at a bound (``FitResult.at_bounds``; H_M also
+counted within 1 km of its upper bound, the shell thickness).
+
+    python benchmarks/fit_reference_images.py [--variant free,priors,joint] [--scattering single]
+        [--max-steps 50] [--images NAME,...] [--pairs T3_sun30,...] [--smoke]
+
+Single scattering by default; ``--scattering multiple`` (or ``single,multiple``) opts in to
+multiple scattering (~92 s per warm single-image fit on two shared CPU cores, 2× that for a
+pair). Measured on two shared CPU cores (load average 7–13 from other jobs), before the
+variants existed: 28 min for 24 free fits (median warm fit 6.5 s single, 92 s multiple
+scattering; first fits 1.5–4.5 min, compiling). ``--smoke`` runs each variant once on tiny
+cameras re-evaluated from the model (free and priors on a 24×16 ground frame, one compile;
+joint on that frame and its away-from-the-sun twin, a second compile), single
+scattering, 3 steps. Timings are wall-clock and suffer from whatever else runs on the
+machine: the header prints the load average.
 """
 
 from __future__ import annotations
@@ -54,8 +79,16 @@ DATA = Path(__file__).resolve().parents[1] / "data_synthetic"
 REFERENCE = DATA / "reference_images"
 PHYSICAL = ("K_R", "K_M", "g", "H_M")
 QUADRATURE, VIEW_STEPS, SUN_STEPS = "gauss", 16, 8
-# Both land in the 512-ray bucket (288 and 448 sky pixels), so the smoke run compiles once.
-SMOKE_IMAGES = {"pinhole_T3_sun30_toward": (24, 16), "fisheye_T3_sun30_allsky": (24, 24)}
+VARIANTS = ("free", "priors", "joint")
+#: The ``priors`` variant's Gaussian priors {name: (mean, sigma)} [km for H_M] (see the module
+#: docstring for why these and why only these).
+PRIORS = {"H_M": (1.2, 1.0), "g": (0.75, 0.15)}
+#: σ_pix of the ``priors`` variant as a fraction of the image's RMS sky radiance.
+PIXEL_NOISE = 0.05
+#: Smoke run: the single-image variants on one 24×16 frame, the joint one on it and its
+#: away-from-the-sun twin (the same camera size, so the prediction render compiles once).
+SMOKE_IMAGES = {"pinhole_T3_sun30_toward": (24, 16)}
+SMOKE_PAIR = {"pinhole_T3_sun30_toward": (24, 16), "pinhole_T3_sun30_away": (24, 16)}
 
 
 def _module(name: str):
@@ -102,28 +135,30 @@ def closed_form_exposure(target, mask, scene, scattering) -> float:
     return float(np.sum(model[mask] * target[mask]) / np.sum(model[mask] ** 2))
 
 
-def relative_rms(result, target, mask) -> float:
-    """sqrt(mean((prediction − target)²) / mean(target²)) over the unmasked pixels: from
-    the result's prediction where ``fitting`` returns one, else from its loss
-    (½ Σ r², unit weights, no priors)."""
-    prediction = getattr(result, "prediction", None)
-    if prediction is not None:
-        squared = np.mean((np.asarray(prediction, np.float64)[mask] - target[mask]) ** 2)
-    else:
-        squared = 2.0 * result.loss / (3 * int(mask.sum()))
+def relative_rms(prediction, target, mask) -> float:
+    """sqrt(mean((prediction − target)²) / mean(target²)) over the unmasked pixels."""
+    squared = np.mean((np.asarray(prediction, np.float64)[mask] - target[mask]) ** 2)
     return float(np.sqrt(squared / np.mean(target[mask] ** 2)))
 
 
-def white_balance_ratios(result):
-    """(R/G, B/G) of the fitted white balance, or ``None`` where it was not fitted."""
+def noise_weights(target, mask) -> np.ndarray:
+    """(H, W) weights 1/σ_pix² on the mask (0 off it), σ_pix = PIXEL_NOISE × the RMS sky
+    radiance of ``target``: the noise level the ``priors`` variant's priors compete with."""
+    sigma = PIXEL_NOISE * float(np.sqrt(np.mean(target[mask] ** 2)))
+    return np.where(mask, 1.0 / sigma**2, 0.0)
+
+
+def white_balance_text(result, gains) -> str:
+    """"R/G,B/G" of one image's fitted white balance, or "—" where it was not fitted."""
     if not any(label.startswith("white_balance") for label in result.labels):
-        return None
-    gains = np.ravel(np.asarray(result.white_balance, np.float64))
-    return gains[0] / gains[1], gains[2] / gains[1]
+        return "—"
+    gains = np.ravel(np.asarray(gains, np.float64))
+    return f"{gains[0] / gains[1]:.3f},{gains[2] / gains[1]:.3f}"
 
 
 def short_note(result) -> str:
-    """Why a fit did not converge (first clause) and any bounds it ended at."""
+    """Why a fit did not converge (first clause) and any bounds it ended at (shared
+    parameters only: a per-image nuisance at a bound is rare and named by its label)."""
     parts = result.message.split("; ")
     reason = ""
     if not result.success:
@@ -131,10 +166,29 @@ def short_note(result) -> str:
     return "; ".join([*filter(None, [reason]), *(part for part in parts[1:] if "bound" in part)])
 
 
-def fit_one(target, mask, scene, scattering, free, max_steps):
+def pairs_of(names) -> dict[str, tuple[str, str]]:
+    """{"T3_sun30": (toward, away)}: the ground frames of one turbidity and sun in both
+    directions, among ``names``."""
+    pairs = {}
+    for name in names:
+        if name.startswith("pinhole_") and name.endswith("_toward"):
+            key = name[len("pinhole_") : -len("_toward")]
+            away = f"pinhole_{key}_away"
+            if away in names:
+                pairs[key] = (name, away)
+    return pairs
+
+
+
+
+def fit_one(target, mask, scene, scattering, free, max_steps, priors=None):
+    """``fitting.fit`` of one image (with the ``priors`` variant's weights where ``priors``)
+    and the wall seconds of the call."""
     kwargs = {}
     if not exposure_is_automatic():
         kwargs["exposure"] = closed_form_exposure(target, mask, scene, scattering)
+    if priors:
+        kwargs.update(priors=priors, weights=noise_weights(target, mask))
     start = time.perf_counter()
     result = fitting.fit(target, scene.camera, scene.sun_direction, atmos.preset("earth"), free=free,
                          quadrature=QUADRATURE, view_steps=VIEW_STEPS, sun_steps=SUN_STEPS, scattering=scattering,
@@ -142,21 +196,89 @@ def fit_one(target, mask, scene, scattering, free, max_steps):
     return result, time.perf_counter() - start
 
 
+def fit_pair(loaded, scattering, free, max_steps):
+    """``fitting.fit_many`` of several (target, mask, scene, info) with one shared atmosphere
+    and per-image nuisances (fit_many's default ``per_image``), and the wall seconds."""
+    images = [fitting.FitImage(target, scene.camera, scene.sun_direction, mask) for target, mask, scene, _ in loaded]
+    start = time.perf_counter()
+    result = fitting.fit_many(images, atmos.preset("earth"), free=free, quadrature=QUADRATURE, view_steps=VIEW_STEPS,
+                              sun_steps=SUN_STEPS, scattering=scattering, max_steps=max_steps)
+    return result, time.perf_counter() - start
+
+
+HEADER = (f"| {'image':<26} | {'T':>3} | {'sun':>4} | {'scattering':<8} | {'conv':<4} | {'steps':>5} | {'s':>7} "
+          f"| {'rel RMS':>7} | {'K_R':>8} | {'K_M':>8} | {'g':>6} | {'H_M km':>7} | {'exposure':>8} | "
+          f"{'wb R/G, B/G':>11} | note |")
+
+
+def print_header(title: str) -> None:
+    print(f"## {title}")
+    print()
+    print(HEADER)
+    print("|" + "|".join("-" * len(cell) for cell in HEADER.split("|")[1:-1]) + "|")
+
+
+def print_row(name, info, scattering, result, wall, first, rms, exposure, wb_text, shared_mark="") -> None:
+    values = {k: float(getattr(result.atmosphere, k)) for k in PHYSICAL}
+    print(f"| {name:<26} | {info['turbidity']:>3g} | {info['sun_elevation_deg']:>3g}° | {scattering:<10} "
+          f"| {'yes' if result.success else 'no':<4} | {result.steps:>5} | {wall:>6.1f}{'*' if first else ' '} "
+          f"| {rms:>7.2%} | {values['K_R']:>8.2e} | {values['K_M']:>8.2e} | {values['g']:>+6.3f} "
+          f"| {values['H_M']:>7.3g} | {float(exposure):>8.3g} | {wb_text:>11} | {shared_mark}{short_note(result)} |",
+          flush=True)
+
+
+def summary_line(variant, scattering, fits, unit="fits") -> str:
+    """One line per variant and scattering: fits is a list of (result, wall, first, [rel RMS])."""
+    converged = sum(result.success for result, *_ in fits)
+    rms = [r for *_, per_image in fits for r in per_image]
+    warm = [wall for _, wall, first, _ in fits if not first]
+    bounded = sum(bool(result.at_bounds) for result, *_ in fits)
+    by_label = {}
+    for result, *_ in fits:
+        for label in result.at_bounds:
+            by_label[label] = by_label.get(label, 0) + 1
+    shell = float(atmos.preset("earth").atmosphere_radius - atmos.preset("earth").planet_radius)
+    high_h = sum(float(result.atmosphere.H_M) >= shell - 1.0 for result, *_ in fits)
+    labels = ", ".join(f"{label} {count}" for label, count in sorted(by_label.items())) or "none"
+    n = len(fits)
+    return (f"# {variant}, {scattering}: converged {converged}/{n} {unit} ({converged / n:.0%}), median rel RMS "
+            f"{statistics.median(rms):.2%} (min {min(rms):.2%}, max {max(rms):.2%}; {len(rms)} images), median steps "
+            f"{statistics.median(result.steps for result, *_ in fits):.0f}, median s per fit "
+            f"{statistics.median(warm) if warm else float('nan'):.1f} (fits that did not compile); at a bound: "
+            f"{bounded}/{n} ({labels}); H_M within 1 km of {shell:g} km: {high_h}/{n}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scattering", default="single,multiple", help="comma-separated: single, multiple")
+    parser.add_argument("--variant", action="append",
+                        help="comma-separated, may repeat: free, priors, joint (default: all three)")
+    parser.add_argument("--scattering", default="single", help="comma-separated: single, multiple")
     parser.add_argument("--max-steps", type=int, default=50, help="LM step limit per solve")
-    parser.add_argument("--images", help="comma-separated image names (default: all in reference_images/)")
+    parser.add_argument("--images", help="comma-separated image names for free/priors "
+                        "(default: all in reference_images/)")
+    parser.add_argument("--pairs", help="comma-separated pairs for joint, e.g. T3_sun30 (default: all five)")
     parser.add_argument("--smoke", action="store_true",
-                        help="two images on tiny cameras, single scattering, 3 steps")
+                        help="tiny cameras (one frame; one pair for joint), single scattering, 3 steps")
     args = parser.parse_args()
-    names = sorted(p.name[: -len(".preetham.json")] for p in REFERENCE.glob("*.preetham.json"))
-    sizes: dict[str, tuple[int, int] | None] = dict.fromkeys(names)
+    variants = [v.strip() for arg in (args.variant or [",".join(VARIANTS)]) for v in arg.split(",") if v.strip()]
+    unknown = sorted(set(variants) - set(VARIANTS))
+    if unknown:
+        parser.error(f"--variant: unknown {', '.join(unknown)} (choose from {', '.join(VARIANTS)})")
+    all_names = sorted(p.name[: -len(".preetham.json")] for p in REFERENCE.glob("*.preetham.json"))
+    sizes: dict[str, tuple[int, int] | None] = dict.fromkeys(all_names)
     scatterings = [s.strip() for s in args.scattering.split(",") if s.strip()]
-    if args.images:
-        names = [n.strip() for n in args.images.split(",") if n.strip()]
+    names = [n.strip() for n in args.images.split(",") if n.strip()] if args.images else all_names
+    pairs = pairs_of(all_names)
+    if args.pairs:
+        wanted = [p.strip() for p in args.pairs.split(",") if p.strip()]
+        missing = [p for p in wanted if p not in pairs]
+        if missing:
+            parser.error(f"--pairs: no toward/away frames for {', '.join(missing)} (have {', '.join(pairs)})")
+        pairs = {p: pairs[p] for p in wanted}
+    pair_sizes = sizes
     if args.smoke:
         sizes, names, scatterings, args.max_steps = dict(SMOKE_IMAGES), list(SMOKE_IMAGES), ["single"], 3
+        pair_sizes, pairs = dict(SMOKE_PAIR), {"T3_sun30": tuple(SMOKE_PAIR)}
     free = (*PHYSICAL, "exposure", *(("white_balance",) if has_white_balance() else ()))
 
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
@@ -167,45 +289,51 @@ def main() -> None:
           f"optimistix {optx.__version__}; float64; {QUADRATURE} {VIEW_STEPS}×{SUN_STEPS}, max_steps {args.max_steps}")
     print(f"# start: the earth preset; free: {', '.join(free)}; exposure start: "
           f"{'fitting.fit auto' if exposure_is_automatic() else 'closed-form best scale of the start render'}")
+    print(f"# variants: {', '.join(variants)}; priors: "
+          + ", ".join(f"{k} {m:g} ± {s:g}" for k, (m, s) in PRIORS.items())
+          + f" with weights 1/σ_pix², σ_pix = {PIXEL_NOISE:g} × RMS sky radiance")
     print()
-    header = (f"| {'image':<26} | {'T':>3} | {'sun':>4} | {'scattering':<8} | {'conv':<4} | {'steps':>5} | {'s':>7} "
-              f"| {'rel RMS':>7} | {'K_R':>8} | {'K_M':>8} | {'g':>6} | {'H_M km':>7} | {'exposure':>8} | "
-              f"{'wb R/G, B/G':>11} | note |")
-    print(header)
-    print("|" + "|".join("-" * len(cell) for cell in header.split("|")[1:-1]) + "|")
-    summary: dict[str, list] = {s: [] for s in scatterings}
     compiled = set()
+    summaries = []
     t0 = time.perf_counter()
-    for scattering in scatterings:
-        for name in names:
-            target, mask, scene, info = load(name, sizes.get(name))
-            result, wall = fit_one(target, mask, scene, scattering, free, args.max_steps)
-            bucket = (ray_bucket(int(mask.sum())), scattering)
-            first = bucket not in compiled
-            compiled.add(bucket)
-            rms = relative_rms(result, target, mask)
-            summary[scattering].append((result.success, rms, wall, result.steps, first))
-            wb = white_balance_ratios(result)
-            wb_text = "—" if wb is None else f"{wb[0]:.3f},{wb[1]:.3f}"
-            values = {k: float(getattr(result.atmosphere, k)) for k in PHYSICAL}
-            note = short_note(result)
-            print(f"| {name:<26} | {info['turbidity']:>3g} | {info['sun_elevation_deg']:>3g}° | {scattering:<10} "
-                  f"| {'yes' if result.success else 'no':<4} | {result.steps:>5} | {wall:>6.1f}{'*' if first else ' '} "
-                  f"| {rms:>7.2%} | {values['K_R']:>8.2e} | {values['K_M']:>8.2e} | {values['g']:>+6.3f} "
-                  f"| {values['H_M']:>7.3g} | {float(np.ravel(result.exposure)[0]):>8.3g} | {wb_text:>11} | {note} |",
-                  flush=True)
-    print()
-    for scattering, rows in summary.items():
-        if not rows:
-            continue
-        converged = sum(r[0] for r in rows)
-        warm = [r[2] for r in rows if not r[4]]
-        print(f"# {scattering}: converged {converged}/{len(rows)} ({converged / len(rows):.0%}), median rel RMS "
-              f"{statistics.median(r[1] for r in rows):.2%} (min {min(r[1] for r in rows):.2%}, max "
-              f"{max(r[1] for r in rows):.2%}), median steps {statistics.median(r[3] for r in rows):.0f}, "
-              f"median s per fit {statistics.median(warm) if warm else float('nan'):.1f} (fits that did not compile)")
-    print("# s: wall time of the fitting.fit call; * the first fit of its ray bucket and scattering (includes"
-          " compilation)")
+    for variant in variants:
+        for scattering in scatterings:
+            fits = []
+            if variant in ("free", "priors"):
+                print_header(f"{variant}, {scattering} scattering: fitting.fit per image")
+                for name in names:
+                    target, mask, scene, info = load(name, sizes.get(name))
+                    priors = PRIORS if variant == "priors" else None
+                    result, wall = fit_one(target, mask, scene, scattering, free, args.max_steps, priors)
+                    # free and priors share a compiled solver (weights and priors are data).
+                    key = (1, ray_bucket(int(mask.sum())), scattering)
+                    first = key not in compiled
+                    compiled.add(key)
+                    rms = relative_rms(result.prediction, target, mask)
+                    fits.append((result, wall, first, [rms]))
+                    print_row(name, info, scattering, result, wall, first, rms, result.exposure,
+                              white_balance_text(result, result.white_balance))
+                summaries.append(summary_line(variant, scattering, fits))
+            else:
+                print_header(f"joint, {scattering} scattering: fitting.fit_many per toward/away pair "
+                             "(one atmosphere; conv, steps, s and the atmosphere are the pair's)")
+                for images in pairs.values():
+                    loaded = [load(name, pair_sizes.get(name)) for name in images]
+                    result, wall = fit_pair(loaded, scattering, free, args.max_steps)
+                    key = (len(loaded), ray_bucket(sum(int(mask.sum()) for _, mask, _, _ in loaded)), scattering)
+                    first = key not in compiled
+                    compiled.add(key)
+                    rms = [relative_rms(p, target, mask) for p, (target, mask, _, _) in zip(result.prediction, loaded)]
+                    fits.append((result, wall, first, rms))
+                    for k, (name, (_, _, _, info)) in enumerate(zip(images, loaded)):
+                        print_row(name, info, scattering, result, wall, first, rms[k], result.exposure[k],
+                                  white_balance_text(result, result.white_balance[k]), "" if k == 0 else "″ ")
+                summaries.append(summary_line(variant, scattering, fits, unit="pairs"))
+            print()
+    for line in summaries:
+        print(line)
+    print("# s: wall time of the fitting.fit / fit_many call; * the first fit of its ray bucket, image count and "
+          "scattering (includes compilation); ″ the pair's second image (same fit)")
     print(f"# total {time.perf_counter() - t0:.0f} s; load average at the end {load_avg()}")
 
 
