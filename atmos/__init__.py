@@ -22,8 +22,16 @@ from ._image import read_image, write_image  # noqa: E402
 from ._integrator import QUADRATURES, SCATTERINGS, phase_function  # noqa: E402
 from ._render import render, render_rays  # noqa: E402
 from ._scene import Scene, example_scene, load_scene  # noqa: E402
-from ._schema import PARAMETER_KEYS, PARAMETERS, PRESETS, Parameter, json_schema, markdown_table, parameter  # noqa: E402
-from ._schema import FitBounds  # noqa: E402
+from ._schema import (  # noqa: E402
+    PARAMETER_KEYS,
+    PARAMETERS,
+    PRESETS,
+    FitBounds,
+    Parameter,
+    json_schema,
+    markdown_table,
+    parameter,
+)
 from ._sun import (  # noqa: E402
     PhotoMetadata,
     SunSpec,

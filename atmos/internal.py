@@ -6,7 +6,15 @@ beyond this repository.
 """
 
 from ._cli import positive_float
-from ._files import atomic_path, check_output_folder, check_output_path, dumps_json, finite_or_none, write_text_atomic
+from ._files import (
+    atomic_path,
+    check_output_folder,
+    check_output_path,
+    dumps_json,
+    finite_or_none,
+    read_json,
+    write_text_atomic,
+)
 from ._image import encode_srgb, read_image_header
 from ._integrator import FULL_PHYSICS, Physics, integrate_ray
 from ._render import (
@@ -44,6 +52,7 @@ __all__ = [
     "dumps_json",
     "encode_srgb",
     "finite_or_none",
+    "read_json",
     "float_dtype",
     "integrate_ray",
     "positive_float",

@@ -56,7 +56,7 @@ from _machine import cpu_model, git_revision  # noqa: E402 (benchmarks/_machine.
 import atmos  # noqa: E402
 import fitting  # noqa: E402
 from atmos import read_image  # noqa: E402
-from fitting._fit import FitProblem, _residuals  # noqa: E402
+from fitting._fit import FitProblem, _residuals, build_problem  # noqa: E402
 
 try:
     import optax
@@ -87,32 +87,10 @@ def header(title: str) -> None:
 
 
 def make_problem(target, camera, sun, base, view_steps=16, sun_steps=8) -> FitProblem:
-    """The ``FitProblem`` that ``fitting.fit`` builds: the rays that can meet the atmosphere,
-    padded with weight-0 copies to a power of two (at least 256), unit weights."""
-    sun = np.asarray(sun, np.float64)
-    sun = sun / np.linalg.norm(sun)
-    origins, directions = (np.asarray(a, np.float64).reshape(-1, 3) for a in atmos.camera_rays(camera))
-    radius = float(base.atmosphere_radius)
-    b = np.einsum("ij,ij->i", origins, directions)
-    disc = b * b - (np.einsum("ij,ij->i", origins, origins) - radius * radius)
-    modelled = (disc > -1e-6 * radius**2) & (-b + np.sqrt(np.maximum(disc, 0.0)) > -1e-6 * radius)
-    index = np.flatnonzero(modelled)
-    bucket = max(256, 1 << max(index.size - 1, 1).bit_length())
-    padded = np.pad(index, (0, bucket - index.size), mode="edge")
-    sqrt_w = np.ones(padded.size)
-    sqrt_w[index.size:] = 0.0
-    f64 = jnp.float64
-    return FitProblem(
-        free=fitting.FreeParameters(FIVE),
-        base=base,
-        origins=jnp.asarray(origins[padded], f64),
-        directions=jnp.asarray(directions[padded], f64),
-        sun=jnp.asarray(sun, f64),
-        target=jnp.asarray(np.asarray(target, np.float64)[..., :3].reshape(-1, 3)[padded], f64),
-        sqrt_weights=jnp.asarray(sqrt_w, f64),
-        view_steps=view_steps,
-        sun_steps=sun_steps,
-    )
+    """The ``FitProblem`` that ``fitting.fit`` builds (``fitting._fit.build_problem``): the
+    rays that can meet the atmosphere, padded with weight-0 copies to a power of two."""
+    return build_problem([fitting.FitImage(target, camera, sun)], base, free=FIVE,
+                         view_steps=view_steps, sun_steps=sun_steps).problem
 
 
 class Trace:
@@ -172,9 +150,9 @@ def main() -> None:
     start = truth.replace(**{k: 1.5 * float(getattr(truth, k)) for k in ("K_R", "K_M", "H_R", "H_M")},
                           g=float(truth.g) - 0.1)
 
-    free = fitting.FreeParameters(FIVE)
     truth_x = np.array([float(getattr(truth, k)) for k in FIVE])
     problem = make_problem(target, camera, scene.sun_direction, start)
+    free = problem.free  # the free set with its bounds resolved
     u0 = jnp.asarray(free.to_unconstrained(start), jnp.float64)
     m = int(np.count_nonzero(np.asarray(problem.sqrt_weights))) * 3
 
@@ -218,7 +196,7 @@ def main() -> None:
     def verbose(**kw):
         jax.debug.callback(on_step, kw["y_last_accepted_step"][1], kw["loss_this_step"][1], ordered=True)
 
-    defaults = inspect.signature(fitting.fit).parameters
+    defaults = inspect.signature(fitting.fit_many).parameters  # fit passes its options on to fit_many
     rtol, atol = defaults["rtol"].default, defaults["atol"].default
     solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, verbose=verbose)
 

@@ -98,6 +98,29 @@ def _pairs(items, flag: str, what: str) -> dict:
     return out
 
 
+def _with_photo_metadata(scene_path, target_path, field):
+    """The scene of a photo whose scene file leaves out the sun or the camera's fov: those
+    from the photo's EXIF (time and GPS position, 35 mm equivalent focal length), the notes
+    printed; None when the scene file gives both or the target is not such a photo."""
+    from atmos.internal import read_json
+
+    if Path(scene_path).suffix.lower() == ".exr":
+        return None
+    data = read_json(scene_path)
+    camera = data.get("camera") if isinstance(data, dict) else None
+    if not isinstance(camera, dict) or ("sun" in data or "sun_direction" in data) and "fov_deg" in camera:
+        return None
+    info = atmos.photo_metadata(target_path)
+    filled = atmos.apply_photo_metadata(data, info)
+    taken = [what for what, key in (("the sun from its time and GPS position", "sun"),) if key in filled and key not in data]
+    taken += ["the fov from its 35 mm focal length"] if "fov_deg" in filled["camera"] and "fov_deg" not in camera else []
+    if taken:
+        print(f"atmos fit: {field}: {' and '.join(taken)} (EXIF)", file=sys.stderr)
+    elif info.notes:
+        print(f"atmos fit: {field}: no EXIF sun or fov ({'; '.join(info.notes)})", file=sys.stderr)
+    return atmos.Scene.from_dict(filled)
+
+
 def _load_inputs(args):
     """Targets, scenes and the masks of fitted pixels. Every image's header is read and
     checked against its scene's camera before any pixels are decoded."""
@@ -109,11 +132,15 @@ def _load_inputs(args):
     for k, path in enumerate(args.target):
         field = f"target[{k}]" if several else "target"
         headers.append((field, read_image_header(path, field)))
-    shared = atmos.load_scene(args.scene) if args.scene is not None else None
     scenes = []
-    for field, header in headers:
-        if shared is not None:
-            scenes.append(shared)
+    shared = None
+    for (field, header), path in zip(headers, args.target):
+        if args.scene is not None:
+            # An sRGB photo may leave its sun and fov to its EXIF header.
+            photo = _with_photo_metadata(args.scene, path, field) if header.integer else None
+            if photo is None and shared is None:
+                shared = atmos.load_scene(args.scene)
+            scenes.append(photo if photo is not None else shared)
         elif header.scene is not None:
             scenes.append(header.scene)
         else:

@@ -12,6 +12,7 @@ converted to CIE L*a*b* (D65).
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import colour
@@ -85,7 +86,7 @@ def mask_overlay(target, mask, exposure: float = 1.0) -> np.ndarray:
     return image
 
 
-def write_report(folder, result, scene, target, *, exposure: float = 1.0, mask=None, at_bounds=None) -> dict:
+def write_report(folder, result, scene, target, *, exposure: float | None = None, mask=None, at_bounds=None) -> dict:
     """Write ``report.png`` and ``report.json`` into ``folder``; returns the summary dict.
 
     Parameters
@@ -101,7 +102,9 @@ def write_report(folder, result, scene, target, *, exposure: float = 1.0, mask=N
     target
         (H, W, ≥3) linear image that was fitted.
     exposure
-        Display exposure for the images and ΔE2000.
+        Display exposure for the images and ΔE2000. None (the default): 1 when the 99th
+        percentile of the fitted pixels is at most 1 (a display-referred image), else one
+        over it (a photograph's or sky model's absolute units would show white).
     mask
         The pixels fitted: a :class:`~fitting.MaskReport` (the report gains a panel with
         the masked pixels coloured by reason and their counts), an (H, W) bool array (True
@@ -136,6 +139,9 @@ def write_report(folder, result, scene, target, *, exposure: float = 1.0, mask=N
         keep = np.ones_like(keep)  # nothing was fitted: the statistics describe the whole image instead
     at_bounds = tuple(getattr(result, "at_bounds", ()) if at_bounds is None else at_bounds)
     show_mask = isinstance(mask, MaskReport) or not keep.all()
+    if exposure is None:
+        p99 = float(np.percentile(target[keep], 99))
+        exposure = 1.0 / p99 if np.isfinite(p99) and p99 > 1.0 else 1.0
     de = delta_e_2000(target, fitted, exposure)
     residual = np.linalg.norm(fitted - target, axis=-1)
     summary = {
@@ -192,11 +198,12 @@ def write_report(folder, result, scene, target, *, exposure: float = 1.0, mask=N
     table.scale(1, 1.4)
     de_text = summary["delta_e_2000"]
     bounds_text = f" · at a bound: {', '.join(at_bounds)}" if at_bounds else ""
-    ax.set_title(
-        f"{'converged' if result.success else 'NOT converged: ' + result.message} in {result.steps} steps · "
+    # optimistix's messages run to several sentences: the first one, wrapped, fits the figure.
+    status = "converged" if result.success else "NOT converged: " + result.message.split(". ")[0].rstrip(".")
+    ax.set_title(textwrap.fill(
+        f"{status} in {result.steps} steps · "
         f"loss {result.loss:.3g} · ΔE2000 mean {de_text['mean']:.3g}, p95 {de_text['p95']:.3g}, max {de_text['max']:.3g}"
-        + bounds_text
-    )
+        + bounds_text, width=120))
     with atomic_path(folder / "report.png", "--report") as tmp:
         fig.savefig(tmp, dpi=100, format="png")
     plt.close(fig)

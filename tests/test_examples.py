@@ -99,3 +99,33 @@ def test_fit_pipeline_recovers_truth_and_writes_report(tmp_path):
     assert abs(float(fitted.H_M) / float(truth.H_M) - 1) < 1e-4
     assert (tmp_path / "fit" / "report" / "report.png").stat().st_size > 10_000
     assert "#version 300 es" in (tmp_path / "fit" / "fitted.frag").read_text()
+
+
+def test_fit_photo_reads_exif_and_fits_the_demo_photo(tmp_path):
+    """fit_photo.py makes a JPEG with EXIF time, GPS and focal length, takes the sun and the fov
+    from it (NREL SPA via pvlib: Paris on a June afternoon has the sun ~40° up in the west),
+    masks the clipped cloud and the ground, and writes a finite fit and its report."""
+    stdout = run_example("fit_photo.py", "--width", "32", "--height", "24", "--max-steps", "3",
+                         "--out", str(tmp_path / "photo"), cwd=tmp_path)
+    match = re.search(r"sun: elevation ([0-9.]+)°, azimuth ([0-9.]+)°", stdout)
+    assert match and 35 < float(match.group(1)) < 46 and 240 < float(match.group(2)) < 280
+    assert re.search(r"vertical fov [0-9.]+°", stdout) and "saturated" in stdout
+    fitted = atmos.load_atmosphere(tmp_path / "photo" / "fitted.json")
+    assert np.isfinite(float(fitted.K_M)) and (tmp_path / "photo" / "report" / "report.png").is_file()
+
+
+@pytest.mark.parametrize("name", ["fit_allsky.py", "fit_panorama.py"])
+def test_fit_wide_angle_examples_run_on_the_reference_images(tmp_path, name):
+    """The all-sky (fisheye) and panorama (equirectangular) examples mask what is not sky, fit
+    the Preetham reference frame and write a finite result; the panorama one also writes an
+    environment map (2:1, its equirectangular scene in the header, sky brighter than black)."""
+    extra = ("--env-width", "32") if name == "fit_panorama.py" else ()
+    stdout = run_example(name, "--max-steps", "2", "--quadrature", "midpoint", *extra,
+                         "--out", str(tmp_path / "out"), cwd=tmp_path)
+    assert re.search(r"mask: \d+ of \d+ pixels fitted", stdout) and "relative RMS residual" in stdout
+    fitted = atmos.load_atmosphere(tmp_path / "out" / "fitted.json")
+    assert np.isfinite(float(fitted.H_M))
+    if name == "fit_panorama.py":
+        env, scene = atmos.read_image(tmp_path / "out" / "environment.exr")
+        assert env.shape == (16, 32, 3) and scene.camera.projection == "equirectangular"
+        assert np.all(np.isfinite(env)) and env[:8].mean() > 0

@@ -292,13 +292,17 @@ def test_degenerate_targets_give_finite_results(kind):
     assert isinstance(result.success, bool) and (result.success or result.message)
 
 
-@pytest.mark.parametrize("start", [{"g": 0.9989}, {"g": -0.9989}, {"K_M": 1e-9}, {"H_M": 1e-3}, {"H_R": 1e3}])
-def test_starts_at_the_bounds_give_finite_results(start):
-    """Starts at (or next to) the bounds of the reparameterisation still end with finite
-    parameters."""
+@pytest.mark.parametrize(("start", "bounds"), [
+    ({"g": 0.9989}, {"g": (-0.99895, 0.99895)}), ({"g": -0.9989}, {"g": (-0.99895, 0.99895)}),
+    ({"K_M": 1e-9}, None), ({"H_M": 1e-3}, {"H_M": (9e-4, 60.0)}), ({"H_R": 1e3}, {"H_R": (0.1, 1001.0)}),
+    ({"g": 0.9799}, None), ({"H_M": 0.2001}, None)])
+def test_starts_at_the_bounds_give_finite_results(start, bounds):
+    """Starts at (or next to) the bounds of the reparameterisation — the schema's default fit
+    bounds, or wider ones given per fit — still end with finite parameters."""
     scene = small_scene()
     target = np.asarray(scene.render())
-    result = fitting.fit(target, scene.camera, scene.sun_direction, scene.atmosphere.replace(**start), max_steps=30)
+    result = fitting.fit(target, scene.camera, scene.sun_direction, scene.atmosphere.replace(**start), max_steps=30,
+                         bounds=bounds)
     values = np.asarray([float(getattr(result.atmosphere, k)) for k in FIVE])
     assert np.all(np.isfinite(values)) and np.isfinite(result.loss)
 

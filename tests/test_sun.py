@@ -410,3 +410,21 @@ def test_apply_photo_metadata_fills_only_what_is_missing(tmp_path):
     assert "sun" not in kept and kept["camera"]["fov_deg"] == 30
     no_time = PhotoMetadata(None, 1.0, 2.0, None, None, None, None, 4, 3)
     assert apply_photo_metadata(bare, no_time) == bare
+
+
+def test_cli_fit_takes_the_sun_and_fov_of_a_photo_from_its_exif(tmp_path, capsys):
+    """`atmos fit PHOTO.jpg --scene S.json` with a scene that gives neither sun nor fov fits
+    with the sun from the photo's EXIF time and GPS position and the fov from its 35 mm
+    focal length, and says so on stderr (a wrong wiring would fail on the missing sun)."""
+    from atmos._cli import main
+
+    photo = _photo(tmp_path / "sky.jpg", width=12, height=8, **FULL_EXIF)
+    scene = {"atmosphere": "earth", "camera": {"position": [0, 0, 6360.002], "look_at": [0, 1000, 6360.002],
+                                               "up": [0, 0, 1], "width": 12, "height": 8}}
+    (tmp_path / "scene.json").write_text(json.dumps(scene))
+    code = main(["fit", str(photo), "--scene", str(tmp_path / "scene.json"), "--free", "K_R", "--max-steps", "1",
+                 "--quiet", "-o", str(tmp_path / "fitted.json")])
+    err = capsys.readouterr().err
+    assert code in (0, 1), err
+    assert "the sun from its time and GPS position and the fov from its 35 mm focal length (EXIF)" in err
+    assert (tmp_path / "fitted.json").is_file()
