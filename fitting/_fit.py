@@ -162,8 +162,15 @@ def _residuals(u, problem: FitProblem):
     return jnp.concatenate([data, prior])
 
 
-_residuals_jit = jax.jit(_residuals)
-_jacobian_jit = jax.jit(jax.jacfwd(_residuals))
+def _jacobian_and_residuals(u, problem: FitProblem):
+    """``(J, r)`` at ``u`` from one forward-mode pass: the statistics after a solve need
+    both, and one compiled program instead of two halves the compile time they add to a
+    first fit."""
+    r_twice = lambda v: (_residuals(v, problem),) * 2  # noqa: E731
+    return jax.jacfwd(r_twice, has_aux=True)(u)
+
+
+_jacobian_and_residuals_jit = jax.jit(_jacobian_and_residuals)
 _atmosphere_radiance_jit = jax.jit(_atmosphere_radiance)
 
 
@@ -807,12 +814,11 @@ def _solve(problem, u0, *, max_steps, rtol, atol, progress, constant_loss, fitte
 def _statistics(problem: FitProblem, u, constant_loss: float, fitted: int) -> dict:
     """Loss, values, covariance, bounds and conditioning at ``u``."""
     free = problem.free
-    residuals = np.asarray(_residuals_jit(u, problem), np.float64)
+    jac_u, residuals = (np.asarray(a, np.float64) for a in _jacobian_and_residuals_jit(u, problem))
     n = free.size
     data_r, prior_r = residuals[:-n], residuals[-n:]
     data_loss = 0.5 * float(data_r @ data_r) + constant_loss
     loss = data_loss + 0.5 * float(prior_r @ prior_r)
-    jac_u = np.asarray(_jacobian_jit(u, problem), np.float64)
     atmosphere, exposures, gains = free.from_unconstrained(u, problem.base, problem.exposures, problem.gains)
     atmosphere = atmos.Atmosphere(**{k: np.asarray(getattr(atmosphere, k), np.float64) for k in atmos.PARAMETER_KEYS})
     values = np.asarray(free.values(u), np.float64)
