@@ -57,6 +57,7 @@ machine: the header prints the load average.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib.util
 import inspect
 import json
@@ -141,10 +142,10 @@ def relative_rms(prediction, target, mask) -> float:
     return float(np.sqrt(squared / np.mean(target[mask] ** 2)))
 
 
-def noise_weights(target, mask) -> np.ndarray:
-    """(H, W) weights 1/σ_pix² on the mask (0 off it), σ_pix = PIXEL_NOISE × the RMS sky
+def noise_weights(target, mask, pixel_noise: float = PIXEL_NOISE) -> np.ndarray:
+    """(H, W) weights 1/σ_pix² on the mask (0 off it), σ_pix = ``pixel_noise`` × the RMS sky
     radiance of ``target``: the noise level the ``priors`` variant's priors compete with."""
-    sigma = PIXEL_NOISE * float(np.sqrt(np.mean(target[mask] ** 2)))
+    sigma = pixel_noise * float(np.sqrt(np.mean(target[mask] ** 2)))
     return np.where(mask, 1.0 / sigma**2, 0.0)
 
 
@@ -160,10 +161,11 @@ def short_note(result) -> str:
     """Why a fit did not converge (first clause) and any bounds it ended at (shared
     parameters only: a per-image nuisance at a bound is rare and named by its label)."""
     parts = result.message.split("; ")
-    reason = ""
+    notes = [part for part in parts if "(it raised)" in part]
+    parts = [part for part in parts if part not in notes]
     if not result.success:
-        reason = "max_steps reached" if "maximum number of steps" in parts[0] else parts[0].split(".")[0][:48]
-    return "; ".join([*filter(None, [reason]), *(part for part in parts[1:] if "bound" in part)])
+        notes.append("max_steps reached" if "maximum number of steps" in parts[0] else parts[0].split(".")[0][:48])
+    return "; ".join([*notes, *(part for part in parts[1:] if "bound" in part)])
 
 
 def pairs_of(names) -> dict[str, tuple[str, str]]:
@@ -181,18 +183,28 @@ def pairs_of(names) -> dict[str, tuple[str, str]]:
 
 
 
-def fit_one(target, mask, scene, scattering, free, max_steps, priors=None):
+def fit_one(target, mask, scene, scattering, free, max_steps, priors=None, pixel_noise=PIXEL_NOISE):
     """``fitting.fit`` of one image (with the ``priors`` variant's weights where ``priors``)
     and the wall seconds of the call."""
     kwargs = {}
     if not exposure_is_automatic():
         kwargs["exposure"] = closed_form_exposure(target, mask, scene, scattering)
     if priors:
-        kwargs.update(priors=priors, weights=noise_weights(target, mask))
+        kwargs.update(priors=priors, weights=noise_weights(target, mask, pixel_noise))
     start = time.perf_counter()
-    result = fitting.fit(target, scene.camera, scene.sun_direction, atmos.preset("earth"), free=free,
-                         quadrature=QUADRATURE, view_steps=VIEW_STEPS, sun_steps=SUN_STEPS, scattering=scattering,
-                         mask=mask, max_steps=max_steps, **kwargs)
+    try:
+        result = fitting.fit(target, scene.camera, scene.sun_direction, atmos.preset("earth"), free=free,
+                             quadrature=QUADRATURE, view_steps=VIEW_STEPS, sun_steps=SUN_STEPS, scattering=scattering,
+                             mask=mask, max_steps=max_steps, **kwargs)
+    except atmos.ParameterError as error:
+        # Seen with priors: the mirrored-g restart of a solution at H_M's bound started from a
+        # non-finite u (fitting's _mirrored_start), and the fit raised instead of returning.
+        # The benchmark goes on without the restart and says so in the row's note.
+        print(f"# fitting.fit raised {type(error).__name__}: {error}; refitted with reflect_g=False", flush=True)
+        result = fitting.fit(target, scene.camera, scene.sun_direction, atmos.preset("earth"), free=free,
+                             quadrature=QUADRATURE, view_steps=VIEW_STEPS, sun_steps=SUN_STEPS, scattering=scattering,
+                             mask=mask, max_steps=max_steps, reflect_g=False, **kwargs)
+        result = dataclasses.replace(result, message="; ".join(["no g restart (it raised)", result.message]))
     return result, time.perf_counter() - start
 
 
@@ -257,6 +269,8 @@ def main() -> None:
     parser.add_argument("--images", help="comma-separated image names for free/priors "
                         "(default: all in reference_images/)")
     parser.add_argument("--pairs", help="comma-separated pairs for joint, e.g. T3_sun30 (default: all five)")
+    parser.add_argument("--pixel-noise", type=float, default=PIXEL_NOISE,
+                        help="priors variant: σ_pix as a fraction of the RMS sky radiance (larger: stronger priors)")
     parser.add_argument("--smoke", action="store_true",
                         help="tiny cameras (one frame; one pair for joint), single scattering, 3 steps")
     args = parser.parse_args()
@@ -291,7 +305,7 @@ def main() -> None:
           f"{'fitting.fit auto' if exposure_is_automatic() else 'closed-form best scale of the start render'}")
     print(f"# variants: {', '.join(variants)}; priors: "
           + ", ".join(f"{k} {m:g} ± {s:g}" for k, (m, s) in PRIORS.items())
-          + f" with weights 1/σ_pix², σ_pix = {PIXEL_NOISE:g} × RMS sky radiance")
+          + f" with weights 1/σ_pix², σ_pix = {args.pixel_noise:g} × RMS sky radiance")
     print()
     compiled = set()
     summaries = []
@@ -304,7 +318,7 @@ def main() -> None:
                 for name in names:
                     target, mask, scene, info = load(name, sizes.get(name))
                     priors = PRIORS if variant == "priors" else None
-                    result, wall = fit_one(target, mask, scene, scattering, free, args.max_steps, priors)
+                    result, wall = fit_one(target, mask, scene, scattering, free, args.max_steps, priors, args.pixel_noise)
                     # free and priors share a compiled solver (weights and priors are data).
                     key = (1, ray_bucket(int(mask.sum())), scattering)
                     first = key not in compiled
