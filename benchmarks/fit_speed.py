@@ -10,7 +10,7 @@ a. **Speed at 128×128.** The ``earth_limb_noon`` scene with its camera resized 
    second solve from the mirrored g) and ``reflect_g=False``.
 b. **Random starts.** For the committed 64×64 ``earth_limb_noon``, ``sunset_ground`` and
    ``terminator_dusk`` targets, ``--starts`` (30) random starts each (K_R, K_M, H_R, H_M
-   log-uniform in 0.5×–2× of the truth, g = truth + U(−0.2, 0.2)), default ``fit`` options;
+   log-uniform in 0.5×–2× of the truth, g = truth + U(−0.2, 0.2) clipped to ±0.95), default ``fit`` options;
    success = ``result.success`` and max relative error ≤ 1e-4. Prints the rate, the median
    wall time and steps per fit (one untimed warm-up fit per target first, so no time in the
    median includes compilation) and how the failures failed.
@@ -120,7 +120,8 @@ def part_a(size: int) -> None:
 def random_start(truth, rng):
     return truth.replace(
         **{k: float(getattr(truth, k)) * 2 ** rng.uniform(-1, 1) for k in ("K_R", "K_M", "H_R", "H_M")},
-        g=float(truth.g) + rng.uniform(-0.2, 0.2),
+        # Clipped to ±0.95: inside the default fit bounds (|g| ≤ 0.98) with room to move.
+        g=float(np.clip(float(truth.g) + rng.uniform(-0.2, 0.2), -0.95, 0.95)),
     )
 
 
