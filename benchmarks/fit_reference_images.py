@@ -41,17 +41,22 @@ the median residual and how many fits end at a bound (``FitResult.at_bounds``; H
 counted within 1 km of its upper bound, the shell thickness).
 
     python benchmarks/fit_reference_images.py [--variant free,priors,joint] [--scattering single]
-        [--max-steps 50] [--images NAME,...] [--pairs T3_sun30,...] [--smoke]
+        [--max-steps 50] [--images NAME,...] [--pairs T3_sun30,...] [--pixel-noise 0.05] [--smoke]
+
+``--pixel-noise`` sets the ``priors`` variant's σ_pix (a fraction of the RMS sky radiance):
+against ~14 000 residuals of 5 % noise the priors above barely move a fit (the data count as
+independent measurements, which model error is not); at 1 they hold H_M to 1–7 km.
 
 Single scattering by default; ``--scattering multiple`` (or ``single,multiple``) opts in to
-multiple scattering (~92 s per warm single-image fit on two shared CPU cores, 2× that for a
-pair). Measured on two shared CPU cores (load average 7–13 from other jobs), before the
-variants existed: 28 min for 24 free fits (median warm fit 6.5 s single, 92 s multiple
-scattering; first fits 1.5–4.5 min, compiling). ``--smoke`` runs each variant once on tiny
-cameras re-evaluated from the model (free and priors on a 24×16 ground frame, one compile;
-joint on that frame and its away-from-the-sun twin, a second compile), single
-scattering, 3 steps. Timings are wall-clock and suffer from whatever else runs on the
-machine: the header prints the load average.
+multiple scattering. Measured on two shared CPU cores (Intel Xeon, load average 2–6 from other
+jobs), git 8184f72: the default run (12 free, 12 priors and 5 joint fits) 232 s, median warm
+fit 4.7 s for one image and 9.0 s for a pair, first fits (compiling) 27–34 s; ``--variant
+joint --scattering multiple`` 92 s per warm pair fit, 275 s for the first. ``--smoke`` runs
+each variant once on tiny cameras re-evaluated from the model (free and priors on a 24×16
+ground frame, one compile; joint on that frame and its away-from-the-sun twin, a second
+compile), single scattering, 3 steps: 52 s under ``tests/test_benchmarks.py``. Timings are
+wall-clock and suffer from whatever else runs on the machine: the header prints the load
+average.
 """
 
 from __future__ import annotations
