@@ -359,6 +359,9 @@ def _inverse_coordinate(t: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarr
     """``u`` with ``t(u) = t`` for ``a < t < b`` (float64): closed form from the nearer end
     (exact but for the far end's ``e^(−SOFTNESS)`` term), then Newton steps for that term."""
     s = (b - a) / SOFTNESS
+    # A value inside its bounds can still round onto an end in the coordinate (log x of a
+    # fit that ended at its bound, say): keep it 1e-12 of the interval inside, where u is finite.
+    t = np.clip(t, a + 1e-12 * (b - a), b - 1e-12 * (b - a))
     near_a = (t - a) <= (b - t)
     with np.errstate(over="ignore", divide="ignore"):
         u = np.where(near_a, a + s * np.log(np.expm1((t - a) / s)), b - s * np.log(np.expm1((b - t) / s)))

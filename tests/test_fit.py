@@ -333,6 +333,23 @@ def test_default_bounds_come_from_the_schema():
         _check_default_bounds()
 
 
+def test_a_solution_on_its_bound_maps_back_to_a_finite_start():
+    """A fit that ended on a bound (its value rounds onto the end of the interval in the log
+    coordinate) gives a finite ``u`` again: the mirrored-g restart starts from there, and a
+    NaN start once ended a reference-image fit with "H_M: must be finite"."""
+    import jax
+
+    with jax.enable_x64(True):
+        base = atmos.preset("earth")
+        free = fitting.FreeParameters(("H_M", "g")).bind(base, [1.0], [[1.0, 1.0, 1.0]])
+        far = np.array([1e3, -1e3])  # deep in the saturated ends of both maps
+        ended = np.asarray(free.values(far))
+        assert ended[0] == pytest.approx(60.0, rel=1e-9) and ended[1] == pytest.approx(-0.98, rel=1e-9)
+        u = free.to_unconstrained(base.replace(H_M=float(np.nextafter(60.0, 0)), g=0.98 - 1e-15))
+        assert np.all(np.isfinite(u))
+        np.testing.assert_allclose(free.values(np.asarray(u)), [60.0, 0.98], rtol=1e-9)
+
+
 def _check_default_bounds():
     for base, shell in ((atmos.preset("earth"), 60.0), (atmos.preset("oneil").replace(g=0.9), 0.25)):
         free = fitting.FreeParameters(("H_M", "H_R", "g", "K_R")).bind(base, [1.0], [[1.0, 1.0, 1.0]])
