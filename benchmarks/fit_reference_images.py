@@ -51,7 +51,7 @@ Single scattering by default; ``--scattering multiple`` (or ``single,multiple``)
 multiple scattering. Measured on two shared CPU cores (Intel Xeon, load average 2–6 from other
 jobs), git 8184f72: the default run (12 free, 12 priors and 5 joint fits) 232 s, median warm
 fit 4.7 s for one image and 9.0 s for a pair, first fits (compiling) 27–34 s; ``--variant
-joint --scattering multiple`` 92 s per warm pair fit, 275 s for the first. ``--smoke`` runs
+joint --scattering multiple`` 92–114 s per warm pair fit, 177 s for the first. ``--smoke`` runs
 each variant once on tiny cameras re-evaluated from the model (free and priors on a 24×16
 ground frame, one compile; joint on that frame and its away-from-the-sun twin, a second
 compile), single scattering, 3 steps: 52 s under ``tests/test_benchmarks.py``. Timings are
