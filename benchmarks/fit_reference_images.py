@@ -10,8 +10,11 @@ well the best atmos image explains the target, and where the parameters go.
 
 Every fit starts as a user would fit a photograph: from the ``earth`` preset, free K_R, K_M,
 g, H_M and the exposure (plus the white balance where ``fitting`` has it), gauss 16×8
-quadrature, the image's mask, ``max_steps`` 50, the library's defaults for everything else
-(the exposure's start, the parameter bounds, the mirrored-g restart). Three variants:
+quadrature, the image's mask, ``max_steps`` 50, convergence tolerances ``rtol = atol =``
+:data:`TOLERANCE` (1e-6: with a model that cannot match the image, Gauss–Newton converges only
+linearly in the tail and the library's 1e-8 would crawl on to ``max_steps`` with the loss
+unchanged to six digits), the library's defaults for everything else (the exposure's start,
+the parameter bounds, the mirrored-g restart). Three variants:
 
 ``free``
     ``fitting.fit`` on each image alone, unit pixel weights, no priors.
@@ -62,7 +65,6 @@ average.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import importlib.util
 import inspect
 import json
@@ -166,8 +168,7 @@ def short_note(result) -> str:
     """Why a fit did not converge (first clause) and any bounds it ended at (shared
     parameters only: a per-image nuisance at a bound is rare and named by its label)."""
     parts = result.message.split("; ")
-    notes = [part for part in parts if "(it raised)" in part]
-    parts = [part for part in parts if part not in notes]
+    notes = []
     if not result.success:
         notes.append("max_steps reached" if "maximum number of steps" in parts[0] else parts[0].split(".")[0][:48])
     return "; ".join([*notes, *(part for part in parts[1:] if "bound" in part)])
@@ -188,6 +189,10 @@ def pairs_of(names) -> dict[str, tuple[str, str]]:
 
 
 
+#: Levenberg–Marquardt ``rtol`` and ``atol`` of every fit (see the module docstring).
+TOLERANCE = 1e-6
+
+
 def fit_one(target, mask, scene, scattering, free, max_steps, priors=None, pixel_noise=PIXEL_NOISE):
     """``fitting.fit`` of one image (with the ``priors`` variant's weights where ``priors``)
     and the wall seconds of the call."""
@@ -197,19 +202,9 @@ def fit_one(target, mask, scene, scattering, free, max_steps, priors=None, pixel
     if priors:
         kwargs.update(priors=priors, weights=noise_weights(target, mask, pixel_noise))
     start = time.perf_counter()
-    try:
-        result = fitting.fit(target, scene.camera, scene.sun_direction, atmos.preset("earth"), free=free,
-                             quadrature=QUADRATURE, view_steps=VIEW_STEPS, sun_steps=SUN_STEPS, scattering=scattering,
-                             mask=mask, max_steps=max_steps, **kwargs)
-    except atmos.ParameterError as error:
-        # Seen with priors: the mirrored-g restart of a solution at H_M's bound started from a
-        # non-finite u (fitting's _mirrored_start), and the fit raised instead of returning.
-        # The benchmark goes on without the restart and says so in the row's note.
-        print(f"# fitting.fit raised {type(error).__name__}: {error}; refitted with reflect_g=False", flush=True)
-        result = fitting.fit(target, scene.camera, scene.sun_direction, atmos.preset("earth"), free=free,
-                             quadrature=QUADRATURE, view_steps=VIEW_STEPS, sun_steps=SUN_STEPS, scattering=scattering,
-                             mask=mask, max_steps=max_steps, reflect_g=False, **kwargs)
-        result = dataclasses.replace(result, message="; ".join(["no g restart (it raised)", result.message]))
+    result = fitting.fit(target, scene.camera, scene.sun_direction, atmos.preset("earth"), free=free,
+                         quadrature=QUADRATURE, view_steps=VIEW_STEPS, sun_steps=SUN_STEPS, scattering=scattering,
+                         mask=mask, max_steps=max_steps, rtol=TOLERANCE, atol=TOLERANCE, **kwargs)
     return result, time.perf_counter() - start
 
 
@@ -219,7 +214,8 @@ def fit_pair(loaded, scattering, free, max_steps):
     images = [fitting.FitImage(target, scene.camera, scene.sun_direction, mask) for target, mask, scene, _ in loaded]
     start = time.perf_counter()
     result = fitting.fit_many(images, atmos.preset("earth"), free=free, quadrature=QUADRATURE, view_steps=VIEW_STEPS,
-                              sun_steps=SUN_STEPS, scattering=scattering, max_steps=max_steps)
+                              sun_steps=SUN_STEPS, scattering=scattering, max_steps=max_steps,
+                              rtol=TOLERANCE, atol=TOLERANCE)
     return result, time.perf_counter() - start
 
 
@@ -305,7 +301,8 @@ def main() -> None:
           f"git {git_revision()}")
     print(f"# machine: {cpu_model()}, nproc {cores}, load average {load_avg()} (1/5/15 min)")
     print(f"# jax {jax.__version__}, backend {jax.default_backend()} ({jax.devices()[0].device_kind}), "
-          f"optimistix {optx.__version__}; float64; {QUADRATURE} {VIEW_STEPS}×{SUN_STEPS}, max_steps {args.max_steps}")
+          f"optimistix {optx.__version__}; float64; {QUADRATURE} {VIEW_STEPS}×{SUN_STEPS}, max_steps {args.max_steps}, "
+          f"rtol = atol = {TOLERANCE:g}")
     print(f"# start: the earth preset; free: {', '.join(free)}; exposure start: "
           f"{'fitting.fit auto' if exposure_is_automatic() else 'closed-form best scale of the start render'}")
     print(f"# variants: {', '.join(variants)}; priors: "
