@@ -387,9 +387,13 @@ def test_hand_written_derivative_equals_autodiff(x64, name, preset, quadrature):
     def generic(c):
         return _integrate({**params, **c}, o, d, s, 16, 8, quadrature)
 
-    assert tree_allclose(jax.jacfwd(hand)(carried), jax.jacfwd(generic)(carried), rtol=1e-10, atol=1e-300)
-    assert tree_allclose(jax.grad(lambda c: hand(c)[0].sum())(carried),
-                         jax.grad(lambda c: generic(c)[0].sum())(carried), rtol=1e-10, atol=1e-300)
+    # Compiled, as users differentiate: eagerly, reverse mode through the gauss rule compiles
+    # each primitive of the loops' partial evaluation on its own (hundreds of programs, and one
+    # CI run crashed inside XLA's compiler there).
+    assert tree_allclose(jax.jit(jax.jacfwd(hand))(carried), jax.jit(jax.jacfwd(generic))(carried),
+                         rtol=1e-10, atol=1e-300)
+    assert tree_allclose(jax.jit(jax.grad(lambda c: hand(c)[0].sum()))(carried),
+                         jax.jit(jax.grad(lambda c: generic(c)[0].sum()))(carried), rtol=1e-10, atol=1e-300)
 
 
 #: Small multiple-scattering tables: the derivative's plumbing, not the tables' accuracy.
