@@ -367,33 +367,35 @@ def test_forward_mode_matches_central_differences(x64, name, quadrature, preset)
 
 @pytest.mark.parametrize("quadrature", QUADRATURES)
 @pytest.mark.parametrize("preset", ["earth", "earth_full"])
-@pytest.mark.parametrize("name", list(ray_catalogue()))
-def test_hand_written_derivative_equals_autodiff(x64, name, preset, quadrature):
+def test_hand_written_derivative_equals_autodiff(x64, preset, quadrature):
     """Either scheme's one-pass derivative (custom_jvp) equals JAX differentiating the loop
-    itself, forward and reverse, for every parameter it carries (with absorption and a lit
-    ground too); a wrong carried sum, or gauss line-depth nodes that move with H and were
-    not differentiated, would show here."""
+    itself, forward and reverse, ray by ray over the whole catalogue, for every parameter it
+    carries (with absorption and a lit ground too); a wrong carried sum, or gauss line-depth
+    nodes that move with H and were not differentiated, would show here."""
     from atmos._integrator import _CARRIED, _integrate, integrate_ray
     from atmos._render import _params
 
     atm = atmos.preset(preset, surface_color=[0.1, 0.2, 0.3])
     params = _params(atm, jnp.float64)
     carried = {k: params[k] for k in _CARRIED}
-    o, d, s = (jnp.asarray(x) for x in ray_catalogue(atm)[name])
+    rays = catalogue_arrays(atm)
 
-    def hand(c):
-        return integrate_ray({**params, **c}, o, d, s, 16, 8, quadrature)
+    def per_ray(derivative, integrator):
+        # One compiled program for the catalogue (vmapped), each ray differentiated on its
+        # own: eagerly, reverse mode through the gauss rule compiles each primitive of the
+        # loops' partial evaluation separately (slow, and one CI run crashed inside XLA there).
+        def one(o, d, s):
+            return derivative(lambda c: integrator({**params, **c}, o, d, s, 16, 8, quadrature))
+        return jax.jit(jax.vmap(one))(*rays)
 
-    def generic(c):
-        return _integrate({**params, **c}, o, d, s, 16, 8, quadrature)
+    def forward(f):  # the Jacobian of radiance and transmittance
+        return jax.jacfwd(f)(carried)
 
-    # Compiled, as users differentiate: eagerly, reverse mode through the gauss rule compiles
-    # each primitive of the loops' partial evaluation on its own (hundreds of programs, and one
-    # CI run crashed inside XLA's compiler there).
-    assert tree_allclose(jax.jit(jax.jacfwd(hand))(carried), jax.jit(jax.jacfwd(generic))(carried),
-                         rtol=1e-10, atol=1e-300)
-    assert tree_allclose(jax.jit(jax.grad(lambda c: hand(c)[0].sum()))(carried),
-                         jax.jit(jax.grad(lambda c: generic(c)[0].sum()))(carried), rtol=1e-10, atol=1e-300)
+    def reverse(f):  # the gradient of the summed radiance
+        return jax.grad(lambda c: f(c)[0].sum())(carried)
+
+    for derivative in (forward, reverse):
+        assert tree_allclose(per_ray(derivative, integrate_ray), per_ray(derivative, _integrate), rtol=1e-10, atol=1e-300)
 
 
 #: Small multiple-scattering tables: the derivative's plumbing, not the tables' accuracy.
