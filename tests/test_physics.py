@@ -442,7 +442,9 @@ def test_hand_written_derivative_equals_autodiff_for_every_switch(x64, quadratur
 
     hand = rays(lambda p, o, d, s, t: integrate_ray(p, o, d, s, 16, 8, quadrature, switches, t))
     generic = rays(lambda p, o, d, s, t: _integrate(p, o, d, s, 16, 8, quadrature, switches, t))
-    jac_hand, jac_generic = jax.jacfwd(hand)(carried), jax.jacfwd(generic)(carried)
+    # Compiled: eager differentiation of the loops compiles each scan primitive on its own,
+    # and two CI runs crashed inside XLA's compiler there.
+    jac_hand, jac_generic = jax.jit(jax.jacfwd(hand))(carried), jax.jit(jax.jacfwd(generic))(carried)
     assert tree_isfinite(jac_hand)
     assert tree_allclose(jac_hand, jac_generic, rtol=1e-10, atol=1e-300)
     # The values returned with the derivative are the forward pass's: bit for bit for
@@ -450,8 +452,8 @@ def test_hand_written_derivative_equals_autodiff_for_every_switch(x64, quadratur
     # compiles each gauss line depth, and the tables, together with their tangents and may
     # round their primals differently.
     rtol = 0.0 if (quadrature, scattering) == ("midpoint", "single") else 1e-13
-    assert tree_allclose(jax.jvp(hand, (carried,), (jax.tree.map(jnp.ones_like, carried),))[0], generic(carried),
-                         rtol=rtol, atol=0.0)
+    primal = jax.jit(lambda c: jax.jvp(hand, (c,), (jax.tree.map(jnp.ones_like, c),))[0])(carried)
+    assert tree_allclose(primal, jax.jit(generic)(carried), rtol=rtol, atol=0.0)
 
 
 # -- the edges of the valid range (issue 11) --------------------------------------------------
