@@ -1,0 +1,185 @@
+r"""An atmosphere in the physical quantities that engines take, and back: written once.
+
+Every engine we export to (Unreal's SkyAtmosphere, Unity HDRP's Physically Based Sky,
+Bruneton's ``AtmosphereParameters``, three.js ports of it) describes the same medium as
+atmos does, in coefficients rather than O'Neil's constants:
+
+=====================  =============================================  ======================
+quantity               from the schema                                unit
+=====================  =============================================  ======================
+Rayleigh scattering    :math:`\beta_R(\lambda_i) = 4\pi K_R/\lambda_i^4`  km⁻¹ at the ground
+Mie scattering         :math:`\beta_M = 4\pi K_M` (the same in R, G, B)   km⁻¹ at the ground
+Mie absorption         :math:`4\pi K_{MA}`                              km⁻¹ at the ground
+ozone absorption       :math:`\beta_O = 4\pi K_O` per channel            km⁻¹ at the tent's peak
+=====================  =============================================  ======================
+
+with exponential scale heights ``H_R``, ``H_M``, the ozone tent (peak ``ozone_height``,
+half-width ``ozone_half_width``), the Mie asymmetry ``g`` (Cornette–Shanks in atmos,
+Henyey–Greenstein or Cornette–Shanks in the engines), radii and the ground's albedo. The
+conversion is the renderer's own (:class:`atmos._integrator._density.Medium`), in float64.
+
+Lengths are taken to be kilometres, the unit of every preset but ``oneil`` (whose unit is
+its own; its numbers convert all the same).
+
+What no engine holds — the three wavelengths the channels are sampled at, the sun's
+radiance scale ``sun_intensity`` and the ground's emission ``surface_color`` — travels in
+an ``atmos:`` comment line of each export (:func:`carried_parameters`), so that importing an
+export gives back the atmosphere it came from.
+
+Examples
+--------
+>>> from atmos import preset
+>>> p = physical_atmosphere(preset("earth_full"))
+>>> [round(1e3 * b, 3) for b in p.rayleigh_scattering]  # Unreal's default, 1e-3 km⁻¹
+[5.802, 13.558, 33.1]
+>>> round(1e3 * p.mie_scattering[0], 3), round(1e3 * p.mie_absorption[0], 3)
+(3.996, 0.444)
+>>> back, start = atmosphere_from_physical(p).to_dict(), preset("earth_full").to_dict()
+>>> all(np.allclose(back[key], start[key], rtol=1e-14, atol=0) for key in start)
+True
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+
+from .._atmosphere import Atmosphere
+from .._errors import ParameterError
+from .._schema import PARAMETERS
+
+__all__ = ["PhysicalAtmosphere", "physical_atmosphere", "atmosphere_from_physical", "rayleigh_constant", "CARRIED",
+           "carried_parameters", "parse_carried"]
+
+#: Schema keys that no engine represents: they ride along in an ``atmos:`` comment.
+CARRIED = ("wavelengths", "sun_intensity", "surface_color")
+
+_FOUR_PI = 4.0 * math.pi
+
+
+@dataclasses.dataclass(frozen=True)
+class PhysicalAtmosphere:
+    """The medium in engine terms (float64; lengths in km, coefficients in km⁻¹; RGB tuples
+    are (R, G, B) at ``wavelengths`` [µm])."""
+
+    bottom_radius: float
+    top_radius: float
+    rayleigh_scattering: tuple[float, float, float]
+    rayleigh_scale_height: float
+    mie_scattering: tuple[float, float, float]
+    mie_absorption: tuple[float, float, float]
+    mie_scale_height: float
+    mie_g: float
+    ozone_absorption: tuple[float, float, float]
+    ozone_peak_height: float
+    ozone_half_width: float
+    ground_albedo: tuple[float, float, float]
+    wavelengths: tuple[float, float, float]
+    sun_intensity: tuple[float, float, float]
+    surface_color: tuple[float, float, float]
+
+    @property
+    def atmosphere_height(self) -> float:
+        """Thickness of the shell, top − bottom radius [km]."""
+        return self.top_radius - self.bottom_radius
+
+    @property
+    def mie_extinction(self) -> tuple[float, float, float]:
+        """Mie scattering + absorption [km⁻¹]."""
+        return tuple(s + a for s, a in zip(self.mie_scattering, self.mie_absorption))
+
+
+def _rgb(value) -> tuple[float, float, float]:
+    array = np.asarray(value, dtype=np.float64)
+    return tuple(float(v) for v in np.broadcast_to(array, (3,)))
+
+
+def physical_atmosphere(atmosphere: Atmosphere) -> PhysicalAtmosphere:
+    """The engine-facing coefficients of ``atmosphere`` (see the module's table)."""
+    a = {p.key: np.asarray(getattr(atmosphere, p.key), dtype=np.float64) for p in PARAMETERS}
+    wavelengths = _rgb(a["wavelengths"])
+    return PhysicalAtmosphere(
+        bottom_radius=float(a["planet_radius"]),
+        top_radius=float(a["atmosphere_radius"]),
+        rayleigh_scattering=tuple(_FOUR_PI * float(a["K_R"]) / w**4 for w in wavelengths),
+        rayleigh_scale_height=float(a["H_R"]),
+        mie_scattering=_rgb(_FOUR_PI * a["K_M"]),
+        mie_absorption=_rgb(_FOUR_PI * a["K_MA"]),
+        mie_scale_height=float(a["H_M"]),
+        mie_g=float(a["g"]),
+        ozone_absorption=_rgb(_FOUR_PI * a["K_O"]),
+        ozone_peak_height=float(a["ozone_height"]),
+        ozone_half_width=float(a["ozone_half_width"]),
+        ground_albedo=_rgb(a["surface_albedo"]),
+        wavelengths=wavelengths,
+        sun_intensity=_rgb(a["sun_intensity"]),
+        surface_color=_rgb(a["surface_color"]),
+    )
+
+
+def rayleigh_constant(scattering, wavelengths) -> float:
+    r"""O'Neil's :math:`K_R` from per-channel Rayleigh scattering :math:`\beta_i` [km⁻¹].
+
+    The least-squares :math:`K_R` of :math:`\beta_i \lambda_i^4 = 4\pi K_R` in the log
+    (the geometric mean of :math:`\beta_i\lambda_i^4/4\pi`), which is exact when the three
+    values follow :math:`\lambda^{-4}` — as every engine's Earth default does at 680, 550 and
+    440 nm — and otherwise the λ⁻⁴ curve closest to them in ratio."""
+    products = [b * w**4 / _FOUR_PI for b, w in zip(scattering, wavelengths)]
+    if min(products) <= 0:  # no ratio to fit: the mean, at least 0
+        return max(0.0, float(np.mean(products)))
+    return float(np.exp(np.mean(np.log(products))))
+
+
+def atmosphere_from_physical(p: PhysicalAtmosphere) -> Atmosphere:
+    """The :class:`atmos.Atmosphere` of engine coefficients ``p``.
+
+    Channel-dependent Mie coefficients (which atmos holds as one grey value) become their
+    mean, Rayleigh scattering its λ⁻⁴ fit (:func:`rayleigh_constant`); out-of-range values
+    raise :class:`atmos.ParameterError` naming the schema key."""
+    values = {
+        "planet_radius": p.bottom_radius,
+        "atmosphere_radius": p.top_radius,
+        "K_R": rayleigh_constant(p.rayleigh_scattering, p.wavelengths),
+        "K_M": float(np.mean(p.mie_scattering)) / _FOUR_PI,
+        "K_MA": float(np.mean(p.mie_absorption)) / _FOUR_PI,
+        "g": p.mie_g,
+        "H_R": p.rayleigh_scale_height,
+        "H_M": p.mie_scale_height,
+        "wavelengths": list(p.wavelengths),
+        "sun_intensity": list(p.sun_intensity),
+        "surface_color": list(p.surface_color),
+        "K_O": [b / _FOUR_PI for b in p.ozone_absorption],
+        "ozone_height": p.ozone_peak_height,
+        "ozone_half_width": p.ozone_half_width,
+        "surface_albedo": list(p.ground_albedo),
+    }
+    return Atmosphere(**values)
+
+
+def carried_parameters(atmosphere: Atmosphere) -> str:
+    """The ``atmos: {...}`` comment text holding the :data:`CARRIED` values (no comment marker).
+
+    >>> from atmos import preset
+    >>> carried_parameters(preset("earth"))
+    'atmos: {"wavelengths": [0.68, 0.55, 0.44], "sun_intensity": [20.0, 20.0, 20.0], "surface_color": [0.0, 0.0, 0.0]}'
+    """
+    values = atmosphere.to_dict()
+    return "atmos: " + json.dumps({key: values[key] for key in CARRIED})
+
+
+def parse_carried(text: str) -> dict:
+    """The :data:`CARRIED` values of the first ``atmos: {...}`` line in ``text`` (after any
+    comment marker), or ``{}`` where there is none (a file the engine wrote itself: the
+    schema defaults then apply)."""
+    for line in text.splitlines():
+        _, marker, rest = line.partition("atmos: {")
+        if marker:
+            try:
+                values = json.loads("{" + rest)
+            except json.JSONDecodeError as e:
+                raise ParameterError("atmos", f"the 'atmos: {{...}}' comment is not JSON ({e.msg})") from None
+            return {key: values[key] for key in CARRIED if key in values}
+    return {}
