@@ -68,6 +68,8 @@ __all__ = [
     "MAX_VIEW_STEPS",
     "MAX_SUN_STEPS",
     "MAX_GAUSS_SUN_STEPS",
+    "GAUSS_RULE_STEPS",
+    "gauss_rule_table",
     "TABLE_PASSES",
     "TABLE_UNIFORMS",
     "table_shape",
@@ -89,6 +91,11 @@ TARGETS = ("glsl", "webgl", "shadertoy")
 MAX_VIEW_STEPS = 512
 MAX_SUN_STEPS = 256
 MAX_GAUSS_SUN_STEPS = 64
+
+#: Largest node count whose Gauss–Legendre rule the generated shaders carry as constant arrays
+#: (every sun ray, the transmittance texels, the multiple-scattering directions, and gauss view
+#: sums of up to this many nodes); the shader finds the nodes of larger rules by Newton's method.
+GAUSS_RULE_STEPS = MAX_GAUSS_SUN_STEPS
 
 #: The passes that build the tables of ``scattering="multiple"``, in the order they run: each
 #: renders one texel per fragment into an RGBA32F texture that the later passes (and the
@@ -540,7 +547,7 @@ def _assemble(target: str, atmosphere: Atmosphere | None, baked: bool, entry: st
                  "// Scattering: " + ", ".join(f"{i} {name}" for i, name in enumerate(SCATTERINGS))
                  + " (multiple needs the table passes' textures; Shadertoy has none: single only).\n"
                  "#ifndef ATMOS_SCATTERING\n#define ATMOS_SCATTERING 0\n#endif\n"
-                 + _table_defines() + "\n" + prelude)
+                 + _table_defines() + _gauss_rules() + "\n" + prelude)
     parts.append(_parameter_block(atmosphere, baked))
     parts.append("\n" + library_source())
     parts.append(entry)
@@ -617,6 +624,52 @@ def _mie_phase_rule() -> str:
 
     return ("// The Mie moments' rule (numpy's Gauss-Legendre nodes and weights on [-1, 1], rounded to float32).\n"
             "#define ATMOS_MIE_PHASE_RULE\n" + array("MIE_PHASE_COSINES", nodes) + array("MIE_PHASE_WEIGHTS", weights))
+
+
+def gauss_rule_table(n_max: int = GAUSS_RULE_STEPS) -> tuple[np.ndarray, np.ndarray]:
+    """The Gauss–Legendre rules of 1 to ``n_max`` nodes on [-1, 1] as the shaders carry them:
+    float32 nodes and weights, numpy's float64 values rounded once, as JAX's
+    ``jnp.asarray(gauss_legendre(n), float32)`` rounds them.
+
+    numpy symmetrises its rules (``x = (x - x[::-1]) / 2``), so node ``n - 1 - k`` is exactly
+    ``-x_k`` and has node k's weight: only the first ``ceil(n / 2)`` nodes of each rule (the
+    negative ones and, for odd n, the 0 in the middle) are stored. Rule n starts at
+    ``n * n // 4`` (the sum of ``ceil(m / 2)`` over m < n), so the arrays hold
+    ``(n_max + 1)² // 4`` entries: 1 056 for 64 nodes instead of 2 080.
+
+    Examples
+    --------
+    >>> nodes, weights = gauss_rule_table(3)
+    >>> nodes.dtype, len(nodes), [round(float(v), 6) for v in nodes[3 * 3 // 4:]]
+    (dtype('float32'), 4, [-0.774597, 0.0])
+    """
+    from ._integrator._gauss import gauss_legendre
+
+    nodes, weights = [], []
+    for n in range(1, n_max + 1):
+        x, w = gauss_legendre(n)
+        half = (n + 1) // 2
+        nodes.append(x[:half])
+        weights.append(w[:half])
+    return np.concatenate(nodes).astype(np.float32), np.concatenate(weights).astype(np.float32)
+
+
+def _gauss_rules() -> str:
+    """``GAUSS_RULE_STEPS`` and the arrays ``GAUSS_NODES`` / ``GAUSS_WEIGHTS`` of
+    :func:`gauss_rule_table`, which ``gauss_legendre_node`` in ``atmosphere.glsl`` reads
+    (``ATMOS_GAUSS_RULES`` tells it they are there)."""
+    nodes, weights = gauss_rule_table()
+    size = len(nodes)
+
+    def array(name, values):
+        body = ",\n  ".join(", ".join(float_literal(v) for v in values[k:k + 8]) for k in range(0, size, 8))
+        return f"const float {name}[{size}] = float[{size}](\n  {body});\n"
+
+    return ("// Gauss-Legendre rules of 1 to GAUSS_RULE_STEPS nodes on [-1, 1] (numpy's, rounded to float32 as\n"
+            "// JAX rounds them): the first ceil(n/2) nodes and weights of rule n from index n*n/4; node\n"
+            "// n-1-k is -node k with node k's weight (gauss_legendre_node in the library reads them).\n"
+            f"#define ATMOS_GAUSS_RULES\n#define GAUSS_RULE_STEPS {GAUSS_RULE_STEPS}\n"
+            + array("GAUSS_NODES", nodes) + array("GAUSS_WEIGHTS", weights))
 
 
 def shadertoy_harness(source: str) -> str:

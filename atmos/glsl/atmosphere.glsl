@@ -427,13 +427,30 @@ void view_midpoint(Medium m, RayGeometry g, int view_steps, int sun_steps, out v
  * variable w where the height above the line's closest approach p is exactly H w^2 (see
  * the Python package docstring, items 1-3).
  *
- * Gauss-Legendre nodes (gauss_legendre). Python takes them from numpy (leggauss, float64);
- * here node k of n is found by Newton's method on the Legendre polynomial P_n from the
- * classical first guess cos(pi (k + 3/4) / (n + 1/2)), which converges to float32 precision
- * in a few steps; the weight is 2 / ((1 - x^2) P_n'(x)^2). Nodes come in increasing order,
- * as numpy's.
+ * Gauss-Legendre nodes (gauss_legendre). Python takes them from numpy (leggauss, float64)
+ * and rounds them to float32. The generated shaders carry the same float32 values for rules
+ * of up to GAUSS_RULE_STEPS nodes as constant arrays (atmos/_glsl.py, gauss_rule_table),
+ * which makes them bit for bit JAX's and costs one array read per node instead of a Newton
+ * iteration per pixel. numpy's rules are symmetric (node n-1-k is -node k, with the same
+ * weight), so the arrays hold the first ceil(n/2) nodes of rule n, from index n*n/4 (the sum
+ * of ceil(m/2) over the rules m < n before it).
+ *
+ * Beyond the arrays (gauss view sums of more nodes, or the library compiled alone) node k of
+ * n is found by Newton's method on the Legendre polynomial P_n from the classical first guess
+ * cos(pi (k + 3/4) / (n + 1/2)), which converges to float32 precision in a few steps; the
+ * weight is 2 / ((1 - x^2) P_n'(x)^2). Nodes come in increasing order, as numpy's.
  */
 void gauss_legendre_node(int n, int k, out float node, out float weight) {
+#ifdef ATMOS_GAUSS_RULES
+  if (n <= GAUSS_RULE_STEPS) {
+    // Nodes k >= ceil(n/2), i.e. 2k >= n, are the mirror images of nodes n - 1 - k.
+    bool mirrored = 2 * k >= n;
+    int index = n * n / 4 + (mirrored ? n - 1 - k : k);
+    node = mirrored ? -GAUSS_NODES[index] : GAUSS_NODES[index];
+    weight = GAUSS_WEIGHTS[index];
+    return;
+  }
+#endif
   // Node n - 1 - k of the decreasing cosines is node k of the increasing order.
   float x = cos(PI * (float(n - 1 - k) + 0.75) / (float(n) + 0.5));
   float derivative = 1.0;
