@@ -50,6 +50,7 @@ from __future__ import annotations
 import importlib
 import logging
 import os
+import sys
 import tempfile
 from collections.abc import Iterable, Iterator
 
@@ -152,6 +153,7 @@ class RayEngine:
         self.in_flight = in_flight
         self._owns_ray = False
         self._task = None
+        self.gpus: float | None = None  # GPUs per task, once connected
 
     # -- connection ------------------------------------------------------------------------
     def _connect(self):
@@ -183,6 +185,9 @@ class RayEngine:
             # A CPU task on a GPU node must not take a device it did not reserve.
             environment["JAX_PLATFORMS"] = "cpu"
             options["max_calls"] = 0
+        if self.address == "local":
+            # Like multiprocessing's spawn: what the driver imports, a local worker imports.
+            environment["PYTHONPATH"] = os.pathsep.join(_driver_path())
         self._task = ray.remote(runtime_env={"env_vars": environment}, **options)(_run_job)
         self.gpus = gpus
         return ray, self._task
@@ -247,6 +252,17 @@ class RayEngine:
 
     def __exit__(self, *exc_info):
         self.close()
+
+
+def _driver_path() -> list[str]:
+    """This process's import path less the interpreter's own folders (a worker has those)."""
+    own = {os.path.realpath(p) for p in (sys.prefix, sys.base_prefix, sys.exec_prefix)}
+    folders = []
+    for entry in sys.path:
+        folder = os.path.realpath(entry or os.getcwd())
+        if os.path.isdir(folder) and not any(folder == p or folder.startswith(p + os.sep) for p in own):
+            folders.append(folder)
+    return list(dict.fromkeys(folders))
 
 
 def _error_line(error: BaseException) -> str:
