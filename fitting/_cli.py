@@ -42,11 +42,22 @@ def fit_limits() -> list[tuple[str, str, str]]:
 
 def add_fit_command(commands) -> None:
     """Register ``atmos fit`` on the CLI's subparsers."""
-    from atmos.internal import positive_float
-
     p = commands.add_parser("fit", help="fit atmosphere parameters to a target image (Levenberg–Marquardt)")
     p.add_argument("target", nargs="+", help="target image(s): EXR/HDR (linear) or PNG/JPEG/TIFF (sRGB, decoded to linear); "
                    "several are fitted jointly: one atmosphere, each image its own exposure and white balance")
+    add_fit_options(p)
+    p.add_argument("-o", "--output", required=True, help="FITTED.json: fitted atmosphere, uncertainties, convergence")
+    p.add_argument("--report", help="folder for report.png (target | fit | residual | loss | table) and report.json (ΔE2000)")
+    p.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
+    p.set_defaults(run=cmd_fit)
+
+
+def add_fit_options(p) -> None:
+    """Add the options of ``atmos fit`` that say how one target is fitted (scene, start, free
+    parameters, bounds, mask, loss, quadrature, step budget) to the parser ``p``; ``atmos
+    fit-batch`` takes the same ones, as manifest columns and their defaults."""
+    from atmos.internal import positive_float
+
     p.add_argument("--scene", help="scene JSON giving camera, sun and the starting atmosphere of every target "
                    "(default: each target EXR's own scene; the start and step counts are then the first target's)")
     p.add_argument("--initial", help="starting atmosphere: a parameter file (an existing file, or any name ending in .json) or a preset name (overrides the scene's)")
@@ -56,8 +67,6 @@ def add_fit_command(commands) -> None:
                    help="fit bounds of a free parameter in its unit (repeatable), e.g. H_M=0.1,20 (default: the schema's fit bounds)")
     p.add_argument("--prior", action="append", default=[], metavar="NAME=MEAN,SIGMA",
                    help="Gaussian prior on a free parameter in its unit (repeatable), e.g. H_M=1.2,0.5")
-    p.add_argument("-o", "--output", required=True, help="FITTED.json: fitted atmosphere, uncertainties, convergence")
-    p.add_argument("--report", help="folder for report.png (target | fit | residual | loss | table) and report.json (ΔE2000)")
     p.add_argument("--mask", help="mask image: pixels with value > 0.5 in the first channel are fitted (in every target)")
     p.add_argument("--auto-mask", action="store_true",
                    help="also leave out saturated pixels, the sun disc, rays below the horizon and outside a fisheye's circle")
@@ -69,8 +78,6 @@ def add_fit_command(commands) -> None:
     p.add_argument("--scattering", help=f"model scattering: {' or '.join(atmos.SCATTERINGS)} (default: the scene's)")
     p.add_argument("--max-steps", type=_step_budget, default=100, help=f"Levenberg–Marquardt iteration limit, 1 to {MAX_FIT_STEPS} (default 100)")
     p.add_argument("--exposure", type=positive_float, default=1.0, help="display exposure for the report and for PNG targets (default 1)")
-    p.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
-    p.set_defaults(run=cmd_fit)
 
 
 def _initial_atmosphere(name: str):
@@ -177,16 +184,27 @@ def _load_inputs(args):
     return targets, scenes, keeps
 
 
-def cmd_fit(args) -> int:
-    import dataclasses
+def run_fit(args, progress=None):
+    """Load the targets named by the ``atmos fit`` options in ``args`` and fit them.
 
+    Parameters
+    ----------
+    args
+        An :class:`argparse.Namespace` with the attributes :func:`add_fit_options` defines
+        and ``target``, a list of image paths (several: a joint fit).
+    progress
+        Called with each :class:`fitting.FitStep`, or None.
+
+    Returns
+    -------
+    result : fitting.FitResult
+    inputs : tuple
+        ``(targets, scenes, keeps)`` as :func:`_load_inputs` gives them.
+    model : tuple
+        ``(view_steps, sun_steps, quadrature, scattering)`` of the fit's model.
+    """
     import fitting
-    from atmos.internal import check_output_folder, check_output_path
 
-    # Every output is checked before any work, so that nothing is written when one is bad.
-    output = check_output_path(args.output, "--output")
-    if args.report is not None:
-        check_output_folder(args.report, "--report")
     bounds = _pairs(args.bound, "--bound", "LO,HI")
     priors = _pairs(args.prior, "--prior", "MEAN,SIGMA")
     targets, scenes, keeps = _load_inputs(args)
@@ -196,11 +214,6 @@ def cmd_fit(args) -> int:
     quadrature = args.quadrature if args.quadrature is not None else scene.quadrature
     scattering = args.scattering if args.scattering is not None else scene.scattering
     free = fitting.FreeParameters(args.free)
-
-    def progress(step):
-        if not args.quiet:
-            print(f"step {step.step:3d}  loss {step.loss:.6e}  {'accepted' if step.accepted else 'rejected'}", file=sys.stderr, flush=True)
-
     images = [fitting.FitImage(t, s.camera, s.sun_direction, mask=k) for t, s, k in zip(targets, scenes, keeps)]
     options = dict(free=free.names, view_steps=view_steps, sun_steps=sun_steps, quadrature=quadrature, scattering=scattering,
                    bounds=bounds, priors=priors, loss=args.loss, loss_scale=args.loss_scale, auto_mask=args.auto_mask,
@@ -210,6 +223,25 @@ def cmd_fit(args) -> int:
         result = fitting.fit(one.target, one.camera, one.sun_direction, scene.atmosphere, mask=one.mask, **options)
     else:
         result = fitting.fit_many(images, scene.atmosphere, **options)
+    return result, (targets, scenes, keeps), (view_steps, sun_steps, quadrature, scattering)
+
+
+def cmd_fit(args) -> int:
+    import dataclasses
+
+    from atmos.internal import check_output_folder, check_output_path
+
+    # Every output is checked before any work, so that nothing is written when one is bad.
+    output = check_output_path(args.output, "--output")
+    if args.report is not None:
+        check_output_folder(args.report, "--report")
+
+    def progress(step):
+        if not args.quiet:
+            print(f"step {step.step:3d}  loss {step.loss:.6e}  {'accepted' if step.accepted else 'rejected'}", file=sys.stderr, flush=True)
+
+    result, (targets, scenes, keeps), (view_steps, sun_steps, quadrature, scattering) = run_fit(args, progress)
+    images = targets
     reports = result.mask_report if len(images) > 1 else [result.mask_report]
     for report in reports:
         if report is not None and not args.quiet:

@@ -13,8 +13,8 @@ manifest of 10⁶ jobs does not become 10⁶ task specifications at once.
 Compiled programs are reused: Ray keeps a task's worker process alive for later tasks of
 the same job with the same runtime environment (``max_calls=0``, Ray's default for CPU
 tasks), so the second fit of a given image size on a worker skips XLA's compilation like
-the local pool's workers do. Each worker gets the same XLA thread limit as the pool's
-(:data:`WORKER_ENVIRONMENT`, through ``runtime_env["env_vars"]``, set before the worker
+the local pool's workers do. Each worker gets the thread limits of a one-thread pool worker
+(:func:`task_environment`, through ``runtime_env["env_vars"]``, set before the worker
 imports JAX), so N tasks on N cores do not oversubscribe them.
 
 GPU tasks are the exception: Ray gives each task its GPU through ``CUDA_VISIBLE_DEVICES``
@@ -47,7 +47,6 @@ nodes and use; ``ray stop`` on each node ends it.
 
 from __future__ import annotations
 
-import importlib
 import logging
 import os
 import sys
@@ -55,21 +54,21 @@ import tempfile
 from collections.abc import Iterable, Iterator
 
 from .._errors import InputError
-
-#: Environment of every worker process: one XLA intra-op thread and one BLAS/OpenMP thread
-#: per task (a task holds one CPU slot), set before the worker imports JAX.
-WORKER_ENVIRONMENT = {
-    "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
-    "OMP_NUM_THREADS": "1",
-    "OPENBLAS_NUM_THREADS": "1",
-    "MKL_NUM_THREADS": "1",
-}
+from ._pool import WORKER_ID_VARIABLE, _worker_environment, import_function
 
 #: JAX's persistent compilation cache for GPU tasks, one folder per node (under its temp dir).
 GPU_COMPILATION_CACHE = os.path.join(tempfile.gettempdir(), "atmos-jax-cache")
 
 #: Default number of retries Ray makes of a task whose worker died (not of one that raised).
 DEFAULT_MAX_RETRIES = 2
+
+
+def task_environment() -> dict[str, str]:
+    """Environment of every task's worker: the local pool's for a worker of one thread (one
+    XLA/OpenMP/BLAS thread, one JAX CPU device; a task holds one CPU slot), without its worker id."""
+    environment = _worker_environment(0, 1)
+    environment.pop(WORKER_ID_VARIABLE)
+    return environment
 
 
 def _ray():
@@ -81,23 +80,15 @@ def _ray():
     return ray
 
 
-def import_function(path: str):
-    """The top-level function that ``"module:name"`` names (imported in the worker)."""
-    module, _, name = path.partition(":")
-    if not module or not name:
-        raise InputError("function", f"must be 'module:name', got {path!r}")
-    return getattr(importlib.import_module(module), name)
-
-
 def _run_job(function: str, spec: dict) -> dict:
     """Body of one Ray task: import ``function`` by path and apply it to ``spec``.
 
-    The job function never raises (its own failures are rows); the worker's id goes in
-    ``ATMOS_BATCH_WORKER_ID`` as the local pool's workers have it.
+    The job function never raises (its own failures are rows); the worker's id (the first
+    12 hex digits of Ray's) goes in ``ATMOS_BATCH_WORKER_ID`` as the local pool's workers have it.
     """
     import ray
 
-    os.environ["ATMOS_BATCH_WORKER_ID"] = ray.get_runtime_context().get_worker_id()[:12]
+    os.environ[WORKER_ID_VARIABLE] = ray.get_runtime_context().get_worker_id()[:12]
     return import_function(function)(spec)
 
 
@@ -175,7 +166,7 @@ class RayEngine:
         gpus = self.gpus_per_job
         if gpus is None:
             gpus = 1 if ray.cluster_resources().get("GPU", 0) > 0 else 0
-        environment = dict(WORKER_ENVIRONMENT)
+        environment = task_environment()
         options = dict(num_cpus=1, num_gpus=gpus, max_retries=self.max_retries, retry_exceptions=False)
         if gpus:
             # A fresh worker per GPU task (Ray's default for GPUs); compiled programs from disk.
