@@ -211,6 +211,10 @@ def build_parser() -> argparse.ArgumentParser:
     from ._viewer import add_view_command
 
     add_view_command(commands)
+
+    from ._batch._cli import add_batch_commands
+
+    add_batch_commands(commands)
     return parser
 
 
