@@ -183,3 +183,79 @@ def parse_carried(text: str) -> dict:
                 raise ParameterError("atmos", f"the 'atmos: {{...}}' comment is not JSON ({e.msg})") from None
             return {key: values[key] for key in CARRIED if key in values}
     return {}
+
+
+# -- what one engine cannot hold, carried for that engine (added for the engine exports) ----------------
+
+def carried_defaults() -> dict:
+    """The schema defaults of the :data:`CARRIED` keys: what an engine's own file, which has no
+    ``atmos:`` line, stands for (its lights and channels are its own)."""
+    return {p.key: list(np.broadcast_to(np.asarray(p.default, dtype=np.float64), p.shape).tolist())
+            for p in PARAMETERS if p.key in CARRIED}
+
+
+def parse_carried_values(text: str) -> dict:
+    """Every schema value in the first ``atmos: {...}`` line of ``text`` (the :data:`CARRIED`
+    keys and whatever else an export carried because its engine cannot hold it), or ``{}``."""
+    for line in text.splitlines():
+        _, marker, rest = line.partition("atmos: {")
+        if marker:
+            try:
+                values = json.loads("{" + rest)
+            except json.JSONDecodeError as e:
+                raise ParameterError("atmos", f"the 'atmos: {{...}}' comment is not JSON ({e.msg})") from None
+            if not isinstance(values, dict):
+                raise ParameterError("atmos", "the 'atmos: {...}' comment must be a JSON object")
+            return {p.key: values[p.key] for p in PARAMETERS if p.key in values}
+    return {}
+
+
+def atmosphere_with_carried(p: PhysicalAtmosphere, carried: dict) -> Atmosphere:
+    """The :class:`atmos.Atmosphere` of engine coefficients ``p`` with carried schema values
+    applied: the :data:`CARRIED` ones before the conversion (``K_R`` follows from the
+    wavelengths), every other one in place of what the engine's file gave."""
+    channels = {key: tuple(np.broadcast_to(np.asarray(carried[key], dtype=np.float64), (3,)).tolist())
+                for key in CARRIED if key in carried}
+    atmosphere = atmosphere_from_physical(dataclasses.replace(p, **channels) if channels else p)
+    rest = {key: value for key, value in carried.items() if key not in CARRIED}
+    return atmosphere.replace(**rest) if rest else atmosphere
+
+
+def unrepresented_keys(atmosphere: Atmosphere, back: PhysicalAtmosphere, rtol: float = 1e-9) -> tuple[str, ...]:
+    """Schema keys (beyond :data:`CARRIED`) whose value in ``atmosphere`` does not come back
+    from an engine's file, whose coefficients read back are ``back``: those an export carries
+    in its ``atmos:`` line so that importing it is the identity. ``rtol`` is the rounding an
+    engine's text may add (its numbers are written with 17 significant digits)."""
+    start = atmosphere.to_dict()
+    try:
+        again = atmosphere_with_carried(back, {key: start[key] for key in CARRIED}).to_dict()
+    except ParameterError:  # nothing valid comes back: carry everything
+        return tuple(key for key in start if key not in CARRIED)
+    return tuple(key for key in start if key not in CARRIED
+                 and not np.allclose(again[key], start[key], rtol=rtol, atol=0.0))
+
+
+def carried_parameters_with(atmosphere: Atmosphere, keys) -> str:
+    """Like :func:`carried_parameters`, with the schema ``keys`` an engine cannot hold as well."""
+    values = atmosphere.to_dict()
+    return "atmos: " + json.dumps({key: values[key] for key in (*CARRIED, *(k for k in keys if k not in CARRIED))})
+
+
+__all__ += ["carried_defaults", "parse_carried_values", "atmosphere_with_carried", "unrepresented_keys",
+            "carried_parameters_with"]
+
+
+def schema_value_lines(atmosphere: Atmosphere) -> list[str]:
+    """One ``key = value unit`` line per schema parameter of ``atmosphere`` (no comment
+    marker), in schema order: the values an export was made from, for its header."""
+    values = atmosphere.to_dict()
+    lines = []
+    for p in PARAMETERS:
+        value = values[p.key]
+        text = ", ".join(f"{v:.6g}" for v in value) if isinstance(value, list) else f"{value:.6g}"
+        unit = "" if p.unit == "–" else f" {p.unit}"
+        lines.append(f"{p.key} = {'[' + text + ']' if isinstance(value, list) else text}{unit}")
+    return lines
+
+
+__all__ += ["schema_value_lines"]
