@@ -21,7 +21,7 @@ from __future__ import annotations
 from types import ModuleType
 
 from .._errors import InputError
-from . import _unity, _unreal
+from . import _bruneton, _three, _unity, _unreal
 from ._units import (
     CARRIED,
     PhysicalAtmosphere,
@@ -39,7 +39,7 @@ __all__ = ["CARRIED", "PhysicalAtmosphere", "atmosphere_from_physical", "carried
            "import_engine"]
 
 #: Engine name → its module (see the package docstring), in the order help texts list them.
-ENGINES: dict[str, ModuleType] = {module.NAME: module for module in (_unreal, _unity)}
+ENGINES: dict[str, ModuleType] = {module.NAME: module for module in (_unreal, _unity, _bruneton, _three)}
 
 
 def _importable() -> tuple[str, ...]:
