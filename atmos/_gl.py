@@ -29,10 +29,15 @@ from ._glsl import (
     MAX_GAUSS_SUN_STEPS,
     MAX_SUN_STEPS,
     MAX_VIEW_STEPS,
+    REALTIME_TABLES,
+    SHADER_MODES,
+    SKY_VIEW_SIZE,
+    SKY_VIEW_TEXTURES,
     TABLE_PASSES,
     TABLE_UNIFORMS,
     VIEW_TABLES,
     generate_shader,
+    generate_sky_view_shader,
     generate_table_shader,
     table_shape,
     with_defines,
@@ -41,7 +46,12 @@ from ._integrator import DEFAULT_TABLE_SIZES, QUADRATURES, SCATTERINGS
 from ._render import check_outside_planet, check_quadrature, check_scattering, check_steps, scaled_sun_direction
 
 __all__ = ["GLUnavailableError", "gl_context", "gl_info", "host_has_fma", "render_glsl", "render_scene_glsl",
-           "render_shadertoy", "render_tables", "glsl_tables", "camera_uniforms", "glsl_camera_rays"]
+           "render_shadertoy", "render_tables", "glsl_tables", "camera_uniforms", "glsl_camera_rays", "frame_times"]
+
+#: Texture units of the tables mode: unit 0 is the ray texture's, then the sky-view table's three
+#: textures (read by the image shader), then the tables its pass reads.
+_SKY_VIEW_UNITS = {name: 1 + k for k, name in enumerate(SKY_VIEW_TEXTURES)}
+_TABLE_UNITS = {name: 1 + len(SKY_VIEW_TEXTURES) + k for k, name in enumerate(TABLE_PASSES)}
 
 _VERTEX_SHADER = """
 // One triangle that covers the viewport: vertices (-1, -1), (3, -1), (-1, 3).
@@ -96,15 +106,17 @@ def gl_info() -> dict[str, str]:
 
 
 def _program(target: str, ray_texture: bool, exact_fma: bool, quadrature: str = "midpoint", scattering: str = "single",
-             table: str | None = None):
-    key = (target, ray_texture, exact_fma, quadrature, scattering, table)
+             table: str | None = None, mode: str = "direct"):
+    key = (target, ray_texture, exact_fma, quadrature, scattering, table, mode)
     if key not in _programs:
         if target not in _VERTEX_VERSION:
             raise InputError("target", f"the GL backend renders the glsl and webgl targets, not {target!r}")
-        if table is not None:
+        if table == "sky_view":
+            fragment = with_defines(generate_sky_view_shader(target), f"ATMOS_SCATTERING {SCATTERINGS.index(scattering)}")
+        elif table is not None:
             fragment = generate_table_shader(table, target)
         else:
-            fragment = with_defines(generate_shader(target), f"ATMOS_QUADRATURE {QUADRATURES.index(quadrature)}",
+            fragment = with_defines(generate_shader(target, mode=mode), f"ATMOS_QUADRATURE {QUADRATURES.index(quadrature)}",
                                     f"ATMOS_SCATTERING {SCATTERINGS.index(scattering)}")
         if ray_texture:
             fragment = with_defines(fragment, "ATMOS_RAY_TEXTURE")
@@ -204,7 +216,8 @@ def _exact_fma_default(target: str, exact_fma: bool | None) -> bool:
     return bool(exact_fma)
 
 
-def render_tables(atmosphere, *, target: str = "glsl", exact_fma: bool | None = None, times: list | None = None) -> dict:
+def render_tables(atmosphere, *, target: str = "glsl", exact_fma: bool | None = None, times: list | None = None,
+                  names: tuple[str, ...] = TABLE_PASSES) -> dict:
     """Run the table passes of ``scattering="multiple"`` for ``atmosphere``.
 
     Each pass draws a full-screen triangle into an RGBA32F texture of
@@ -219,19 +232,23 @@ def render_tables(atmosphere, *, target: str = "glsl", exact_fma: bool | None = 
         As for :func:`render_glsl`.
     times
         If a list, each pass's wall-clock seconds (ended by ``ctx.finish()``) are appended.
+    names
+        The passes to run, a prefix of :data:`atmos._glsl.TABLE_PASSES` (the tables mode of
+        single scattering needs only ``("transmittance",)``).
 
     Returns
     -------
-    ``{name: moderngl.Texture}`` for every pass in :data:`atmos._glsl.TABLE_PASSES`; the caller
-    releases them.
+    ``{name: moderngl.Texture}`` for every pass in ``names``; the caller releases them.
     """
+    if tuple(names) != TABLE_PASSES[:len(names)]:
+        raise InputError("names", f"must be a prefix of {TABLE_PASSES}, got {tuple(names)}")
     import time
 
     ctx = gl_context()
     exact_fma = _exact_fma_default(target, exact_fma)
     textures: dict = {}
     try:
-        for name in TABLE_PASSES:
+        for name in names:
             program, vao = _program(target, False, exact_fma, table=name)
             _set_atmosphere(program, atmosphere)
             for unit, earlier in enumerate(textures):
@@ -301,6 +318,7 @@ def render_glsl(
     target: str = "glsl",
     exact_fma: bool | None = None,
     timed_frames: int = 0,
+    mode: str = "direct",
 ):
     """Render an image through the generated GLSL shader, headlessly (float32).
 
@@ -326,7 +344,15 @@ def render_glsl(
         Draw this many more frames after the first, each ended by ``ctx.finish()``, and
         return their wall-clock seconds as a third value (for benchmarks; the table passes
         run once, before the first frame, and are not counted: time them with
-        :func:`render_tables`).
+        :func:`render_tables`). In the tables mode a frame is the sky-view pass and the image.
+    mode
+        ``"direct"`` (the default; the reference): the shader marches each pixel's ray with
+        the quadrature and steps given. ``"tables"``: the table passes of
+        :data:`atmos._glsl.REALTIME_TABLES` run once, then each frame the sky-view pass
+        (:func:`atmos._glsl.generate_sky_view_shader`, :data:`atmos._glsl.SKY_VIEW_SIZE`
+        texels into three RGBA32F textures) and the image shader of
+        ``generate_shader(mode="tables")``, which looks every pixel up in it;
+        ``view_steps``, ``sun_steps`` and ``quadrature`` are then checked but not used.
 
     Returns
     -------
@@ -337,6 +363,8 @@ def render_glsl(
 
     quadrature = check_quadrature(quadrature)
     scattering = check_scattering(scattering)
+    if mode not in SHADER_MODES:
+        raise InputError("mode", f"unknown shader mode {mode!r} (known: {', '.join(SHADER_MODES)})")
     view_steps, sun_steps = check_steps(view_steps, sun_steps, quadrature)
     max_sun = MAX_GAUSS_SUN_STEPS if quadrature == "gauss" else MAX_SUN_STEPS
     if view_steps > MAX_VIEW_STEPS or sun_steps > max_sun:
@@ -353,7 +381,7 @@ def render_glsl(
     if max(width, height) > limit:
         raise SceneError("camera.width", f"the GLSL backend renders at most {limit} pixels a side, got {width}×{height}")
     exact_fma = _exact_fma_default(target, exact_fma)
-    program, vao = _program(target, directions is not None, exact_fma, quadrature, scattering)
+    program, vao = _program(target, directions is not None, exact_fma, quadrature, scattering, mode=mode)
 
     import jax.numpy as jnp
 
@@ -368,8 +396,11 @@ def render_glsl(
 
     resources = []
     times = []
+    sky_view = None  # the tables mode's (program, vao, framebuffer)
     try:
-        if scattering == "multiple":
+        if mode == "tables":
+            sky_view = _sky_view_setup(atmosphere, camera, sun32, target, exact_fma, scattering, program, resources)
+        elif scattering == "multiple":
             tables = render_tables(atmosphere, target=target, exact_fma=exact_fma)
             resources += list(tables.values())
             # Units 1, 2, 3 (unit 0 is the ray texture's).
@@ -395,6 +426,13 @@ def render_glsl(
         ctx.viewport = (0, 0, width, height)
         for frame in range(1 + timed_frames):
             start = time.perf_counter()
+            if sky_view is not None:
+                _, sky_vao, sky_framebuffer = sky_view
+                sky_framebuffer.use()
+                ctx.viewport = (0, 0, *SKY_VIEW_SIZE)
+                sky_vao.render(vertices=3)
+                framebuffer.use()
+                ctx.viewport = (0, 0, width, height)
             framebuffer.clear(0.0, 0.0, 0.0, 0.0)
             vao.render(vertices=3)
             ctx.finish()
@@ -409,6 +447,46 @@ def render_glsl(
     radiance, trans = np.ascontiguousarray(radiance), np.ascontiguousarray(trans)
     result = (radiance, trans) if return_transmittance else radiance
     return (result, times) if timed_frames else result
+
+
+def _sky_view_setup(atmosphere, camera: Camera, sun32, target: str, exact_fma: bool, scattering: str, image_program,
+                    resources: list):
+    """The tables mode's one-off work: the table passes, the sky-view program with its uniforms and
+    inputs bound, its three RGBA32F textures (bound for the image program); returns (program, vao,
+    framebuffer). Everything it makes is appended to ``resources``."""
+    ctx = gl_context()
+    tables = render_tables(atmosphere, target=target, exact_fma=exact_fma, names=REALTIME_TABLES[scattering])
+    resources += list(tables.values())
+    program, vao = _program(target, False, exact_fma, scattering=scattering, table="sky_view")
+    _set_atmosphere(program, atmosphere)
+    _set(program, "u_camera_position", np.asarray(camera_uniforms(camera)["u_camera_position"], dtype=np.float32))
+    _set(program, "u_sun_direction", np.asarray(sun32, dtype=np.float32))
+    for name, texture in tables.items():
+        texture.use(location=_TABLE_UNITS[name])
+        _set(program, TABLE_UNIFORMS[name], np.int32(_TABLE_UNITS[name]))
+    textures = []
+    for name in SKY_VIEW_TEXTURES:
+        texture = ctx.texture(SKY_VIEW_SIZE, 4, dtype="f4")
+        texture.filter = (ctx.NEAREST, ctx.NEAREST)
+        resources.append(texture)
+        textures.append(texture)
+        texture.use(location=_SKY_VIEW_UNITS[name])
+        _set(image_program, name, np.int32(_SKY_VIEW_UNITS[name]))
+    framebuffer = ctx.framebuffer(color_attachments=textures)
+    resources.append(framebuffer)
+    return program, vao, framebuffer
+
+
+def frame_times(atmosphere, camera: Camera, sun_direction, *, mode: str = "direct", frames: int = 5,
+                **kwargs) -> list[float]:
+    """Wall-clock seconds of ``frames`` frames of :func:`render_glsl` after a first, untimed one
+    (each ended by ``ctx.finish()``; in the tables mode the sky-view pass and the image, the
+    per-frame cost; the table passes run once before). Keyword arguments go to :func:`render_glsl`
+    (``view_steps``, ``sun_steps``, ``scattering``, ``exact_fma``, ...). For benchmarks."""
+    if frames < 1:
+        raise InputError("frames", f"must be at least 1, got {frames}")
+    _, times = render_glsl(atmosphere, camera, sun_direction, mode=mode, timed_frames=frames, **kwargs)
+    return times
 
 
 def _read(framebuffer, attachment: int, width: int, height: int) -> np.ndarray:

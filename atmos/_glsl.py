@@ -75,6 +75,12 @@ __all__ = [
     "table_shape",
     "generate_shader",
     "generate_table_shader",
+    "SHADER_MODES",
+    "SKY_VIEW_SIZE",
+    "SKY_VIEW_STEPS",
+    "SKY_VIEW_TEXTURES",
+    "REALTIME_TABLES",
+    "generate_sky_view_shader",
     "parameter_uniforms",
     "uniform_names",
     "library_source",
@@ -113,6 +119,31 @@ VIEW_TABLES = ("multiple", "irradiance", "mie_moments")
 
 #: The sampler uniform through which later passes and the main shader read each table.
 TABLE_UNIFORMS = {name: f"u_{name}_table" for name in TABLE_PASSES}
+
+#: The modes of :func:`generate_shader`: ``"direct"`` marches every pixel's view ray (and a sun
+#: ray at each sample; the reference), ``"tables"`` looks every pixel up in the sky-view table
+#: that :func:`generate_sky_view_shader`'s pass renders once per frame (real time).
+SHADER_MODES = ("direct", "tables")
+
+#: (width, height) of the sky-view table in texels: width azimuths over a half turn (the light
+#: is mirror-symmetric about the plane of the zenith and the sun), height zenith angles, half of
+#: them above the horizon or limb and half below. Independent of the image's size. 128 azimuths
+#: are 1.4 degrees apart (the phases are applied per pixel, so the table holds only the slowly
+#: varying integrals; the planet's shadow is the sharpest feature left), 64 rows per half put
+#: the row next to the horizon 4e-4 of the half's span from it.
+SKY_VIEW_SIZE = (128, 128)
+
+#: Cells on each sky-view texel's ray (exponential cells crowded at the ray's lowest point:
+#: atmos/glsl/realtime.glsl).
+SKY_VIEW_STEPS = 32
+
+#: The sky-view pass's three RGBA colour attachments, as the image shader's samplers name them:
+#: (S_R, T red), (S_M, T green), (orders >= 2 + the ground, T blue).
+SKY_VIEW_TEXTURES = ("u_sky_view_rayleigh", "u_sky_view_mie", "u_sky_view_rest")
+
+#: The table passes that the sky-view pass reads, by scattering (run once per atmosphere, not per
+#: frame): the transmittance table for the sun's light, and the multiple-scattering tables.
+REALTIME_TABLES = {"single": ("transmittance",), "multiple": TABLE_PASSES}
 
 
 def table_shape(name: str) -> tuple[int, int]:
@@ -336,8 +367,34 @@ def _header(target: str, baked: bool) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _camera_main() -> str:
+_DIRECT_TABLES = """#if ATMOS_SCATTERING == 1
+// The tables of scattering = "multiple", rendered by the table passes (texelFetch only).
+uniform sampler2D u_multiple_table;
+uniform sampler2D u_irradiance_table;
+uniform sampler2D u_mie_moments_table;
+#endif
+"""
+_DIRECT_INTEGRATE = """  vec3 radiance = integrate_ray_with(ATMOS_QUADRATURE, atmosphere_parameters(), u_camera_position, direction,
+                                     u_sun_direction, u_view_steps, u_sun_steps, transmittance);
+#if ATMOS_SCATTERING == 1
+  radiance += multiple_scattering_view(atmosphere_parameters(), u_camera_position, direction, u_sun_direction,
+                                       u_view_steps, u_multiple_table, u_irradiance_table, u_mie_moments_table);
+#endif"""
+_REALTIME_TABLES_SOURCE = """// The sky-view table of this frame, rendered by generate_sky_view_shader's pass from the same
+// camera position, sun and atmosphere (texelFetch only): (S_R, T red), (S_M, T green),
+// (orders >= 2 + the ground, T blue); see atmos/glsl/realtime.glsl. u_view_steps, u_sun_steps and
+// ATMOS_QUADRATURE do not apply: the pass's march has SKY_VIEW_STEPS cells.
+""" + "".join(f"uniform sampler2D {name};\n" for name in SKY_VIEW_TEXTURES)
+_REALTIME_INTEGRATE = ("  vec3 radiance = sky_view_radiance(atmosphere_parameters(), u_camera_position, direction, "
+                       "u_sun_direction,\n                                    "
+                       + ", ".join(SKY_VIEW_TEXTURES) + ", transmittance);")
+
+
+def _camera_main(mode: str = "direct") -> str:
     uniforms = "\n".join(f"uniform {kind} {name};  // {meaning}" for kind, name, meaning in CAMERA_UNIFORMS)
+    tables, integrate = _DIRECT_TABLES, _DIRECT_INTEGRATE
+    if mode == "tables":
+        tables, integrate = _REALTIME_TABLES_SOURCE, _REALTIME_INTEGRATE
     return f"""
 // ---- Camera, sun and steps ----
 
@@ -348,13 +405,7 @@ def _camera_main() -> str:
 uniform sampler2D u_ray_directions;
 #endif
 
-#if ATMOS_SCATTERING == 1
-// The tables of scattering = "multiple", rendered by the table passes (texelFetch only).
-uniform sampler2D u_multiple_table;
-uniform sampler2D u_irradiance_table;
-uniform sampler2D u_mie_moments_table;
-#endif
-
+{tables}
 layout(location = 0) out vec4 frag_color;
 layout(location = 1) out vec4 frag_transmittance;
 
@@ -431,12 +482,7 @@ void main() {{
   }}
   vec3 transmittance;
   vec3 direction = camera_ray();
-  vec3 radiance = integrate_ray_with(ATMOS_QUADRATURE, atmosphere_parameters(), u_camera_position, direction,
-                                     u_sun_direction, u_view_steps, u_sun_steps, transmittance);
-#if ATMOS_SCATTERING == 1
-  radiance += multiple_scattering_view(atmosphere_parameters(), u_camera_position, direction, u_sun_direction,
-                                       u_view_steps, u_multiple_table, u_irradiance_table, u_mie_moments_table);
-#endif
+{integrate}
   frag_color = vec4(radiance, (transmittance.r + transmittance.g + transmittance.b) / 3.0);
   frag_transmittance = vec4(transmittance, 1.0);
 }}
@@ -504,7 +550,8 @@ def _check_target(target: str) -> None:
         raise InputError("--target", f"unknown target {target!r} (known: {', '.join(TARGETS)})")
 
 
-def generate_shader(target: str = "glsl", atmosphere: Atmosphere | None = None, baked: bool = False) -> str:
+def generate_shader(target: str = "glsl", atmosphere: Atmosphere | None = None, baked: bool = False,
+                    mode: str = "direct") -> str:
     """GLSL source of the single-scattering shader for ``target``.
 
     Parameters
@@ -518,19 +565,112 @@ def generate_shader(target: str = "glsl", atmosphere: Atmosphere | None = None, 
     baked
         Write the atmosphere's values as ``const`` instead of uniforms (always for
         ``shadertoy``).
+    mode
+        ``"direct"`` (the default, the reference): each pixel marches its ray. ``"tables"``
+        (``glsl`` and ``webgl``): each pixel looks its ray up in the sky-view table that
+        :func:`generate_sky_view_shader`'s pass renders each frame, bound to the samplers
+        :data:`SKY_VIEW_TEXTURES` (``#define ATMOS_REALTIME 1``; atmos/glsl/realtime.glsl).
 
     Raises
     ------
     InputError
-        For an unknown target.
+        For an unknown target or mode, or ``"tables"`` for Shadertoy (it has no passes).
+
+    Examples
+    --------
+    >>> "sky_view_radiance(" in generate_shader("webgl", mode="tables")
+    True
     """
     _check_target(target)
+    _check_mode(target, mode)
     baked = baked or target == "shadertoy"
+    if mode == "tables":
+        return _assemble(target, atmosphere, baked, _camera_main("tables"), _realtime_defines(), realtime=True)
     return _assemble(target, atmosphere, baked, _shadertoy_main(atmosphere) if target == "shadertoy" else _camera_main())
 
 
-def _assemble(target: str, atmosphere: Atmosphere | None, baked: bool, entry: str, prelude: str = "") -> str:
-    """``#version``, header, defines, ``prelude``, parameter block, the library, then ``entry``."""
+def _check_mode(target: str, mode: str) -> None:
+    if mode not in SHADER_MODES:
+        raise InputError("mode", f"unknown shader mode {mode!r} (known: {', '.join(SHADER_MODES)})")
+    if mode == "tables" and target not in _VERSION:
+        raise InputError("mode", f"the tables mode needs render passes: targets glsl and webgl, not {target!r}")
+
+
+def realtime_library_source() -> str:
+    """The text of ``atmos/glsl/realtime.glsl`` (the sky-view table: its pass and its lookup)."""
+    return resources.files("atmos").joinpath("glsl/realtime.glsl").read_text(encoding="utf-8")
+
+
+def _realtime_defines() -> str:
+    width, height = SKY_VIEW_SIZE
+    return ("// The table-driven path (atmos/glsl/realtime.glsl): the sky-view table's size and its march.\n"
+            f"#define ATMOS_REALTIME 1\n#define SKY_VIEW_WIDTH {width}\n#define SKY_VIEW_HEIGHT {height}\n"
+            f"#define SKY_VIEW_STEPS {SKY_VIEW_STEPS}\n")
+
+
+def _sky_view_main() -> str:
+    reads = "".join(f"uniform sampler2D {TABLE_UNIFORMS[name]};\n" for name in VIEW_TABLES)
+    width, height = SKY_VIEW_SIZE
+    outputs = "".join(f"layout(location = {k}) out vec4 {name[2:]};\n" for k, name in enumerate(SKY_VIEW_TEXTURES))
+    out_names = ", ".join(name[2:] for name in SKY_VIEW_TEXTURES)
+    ms_arguments = ", ".join(TABLE_UNIFORMS[name] for name in VIEW_TABLES)
+    return f"""
+// ---- Sky-view pass ({width} x {height} texels, one per fragment, three colour attachments) ----
+
+uniform vec3 u_camera_position;  // camera centre [km], planet-centred (the image's)
+uniform vec3 u_sun_direction;  // unit direction towards the sun
+uniform sampler2D u_transmittance_table;  // rendered by the transmittance pass
+#if ATMOS_SCATTERING == 1
+// Rendered by the multiple-scattering passes.
+{reads}#endif
+
+{outputs}
+void main() {{
+  // Fragment (i + 1/2, j + 1/2) of a {width} x {height} viewport computes texel (i, j).
+  ivec2 texel = ivec2(gl_FragCoord.xy);
+  sky_view_texel(atmosphere_parameters(), u_camera_position, u_sun_direction, u_transmittance_table,
+#if ATMOS_SCATTERING == 1
+                 {ms_arguments},
+#endif
+                 texel, {out_names});
+}}
+"""
+
+
+def generate_sky_view_shader(target: str = "glsl", atmosphere: Atmosphere | None = None, baked: bool = False) -> str:
+    """GLSL source of the sky-view pass of the ``"tables"`` mode (run once per frame).
+
+    Drawn over a full-screen triangle into a viewport of :data:`SKY_VIEW_SIZE` texels with three
+    RGBA32F (or RGBA16F) colour attachments, it writes the sky-view table around the camera at
+    ``u_camera_position`` for the sun ``u_sun_direction``: location 0 (S_R, T red), 1 (S_M,
+    T green), 2 (orders ≥ 2 and the ground, T blue), which the image shader of
+    ``generate_shader(target, mode="tables")`` reads as :data:`SKY_VIEW_TEXTURES`. It reads
+    ``u_transmittance_table``; with ``#define ATMOS_SCATTERING 1`` also ``u_multiple_table``,
+    ``u_irradiance_table`` and ``u_mie_moments_table`` (the passes of
+    :data:`REALTIME_TABLES`, run when the atmosphere changes).
+
+    Parameters
+    ----------
+    target
+        ``"glsl"`` or ``"webgl"``.
+    atmosphere, baked
+        As for :func:`generate_shader` (the pass reads the same ``u_<key>`` uniforms).
+
+    Examples
+    --------
+    >>> src = generate_sky_view_shader("webgl")
+    >>> "layout(location = 2) out vec4 sky_view_rest;" in src
+    True
+    """
+    if target not in _VERSION:
+        raise InputError("--target", f"the sky-view pass exists for the glsl and webgl targets, not {target!r}")
+    return _assemble(target, atmosphere, baked, _sky_view_main(), _realtime_defines(), realtime=True)
+
+
+def _assemble(target: str, atmosphere: Atmosphere | None, baked: bool, entry: str, prelude: str = "",
+              realtime: bool = False) -> str:
+    """``#version``, header, defines, ``prelude``, parameter block, the library (and with
+    ``realtime`` atmos/glsl/realtime.glsl after it), then ``entry``."""
     parts = []
     if target in _VERSION:
         version = _VERSION[target]
@@ -550,6 +690,8 @@ def _assemble(target: str, atmosphere: Atmosphere | None, baked: bool, entry: st
                  + _table_defines() + _gauss_rules() + "\n" + prelude)
     parts.append(_parameter_block(atmosphere, baked))
     parts.append("\n" + library_source())
+    if realtime:
+        parts.append("\n" + realtime_library_source())
     parts.append(entry)
     return "".join(parts)
 
