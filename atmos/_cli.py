@@ -106,18 +106,43 @@ def _cmd_render(args) -> int:
     return 0
 
 
+def _export_targets() -> tuple[str, ...]:
+    """Every ``atmos export --target``: the generated shaders', then the engines'."""
+    from ._engines import ENGINES
+    from ._glsl import TARGETS
+
+    return (*TARGETS, *ENGINES)
+
+
 def _cmd_export(args) -> int:
     from ._atmosphere import load_atmosphere
+    from ._engines import ENGINES, export_engine
     from ._files import check_output_path, write_text_atomic
     from ._glsl import TARGETS, generate_shader
 
-    if args.target not in TARGETS:
-        raise InputError("--target", f"unknown target {args.target!r} (known: {', '.join(TARGETS)})")
+    if args.target not in TARGETS and args.target not in ENGINES:
+        raise InputError("--target", f"unknown target {args.target!r} (known: {', '.join(_export_targets())})")
     output = check_output_path(args.output, "--output")
     atmosphere = load_atmosphere(args.fitted)
+    if args.target in ENGINES:
+        write_text_atomic(output, export_engine(atmosphere, args.target), field="--output")
+        print(f"wrote {output} ({args.target}: {ENGINES[args.target].DESCRIPTION})")
+        return 0
     baked = args.baked or args.target == "shadertoy"
     write_text_atomic(output, generate_shader(args.target, atmosphere, baked=baked), field="--output")
     print(f"wrote {output} ({args.target}, {'baked constants' if baked else 'uniforms'})")
+    return 0
+
+
+def _cmd_import(args) -> int:
+    from ._engines import engine, import_engine, read_engine_file
+    from ._files import check_output_path
+
+    engine(args.source, field="--from", importing=True)
+    output = check_output_path(args.output, "--output")
+    atmosphere = import_engine(args.source, read_engine_file(args.file, field=str(args.file)))
+    atmosphere.to_json(output, field="--output")
+    print(f"wrote {output} (atmosphere parameters from the {args.source} file {args.file})")
     return 0
 
 
@@ -183,12 +208,26 @@ def build_parser() -> argparse.ArgumentParser:
                         help="jax (default), or glsl: the generated shader, headless through moderngl/EGL")
     render.set_defaults(run=_cmd_render)
 
-    export = commands.add_parser("export", help="write a GLSL shader of an atmosphere (glsl, webgl or shadertoy)")
+    from ._engines import ENGINES, IMPORTABLE
+    from ._glsl import TARGETS
+
+    targets = _export_targets()
+    export = commands.add_parser(
+        "export", help=f"write an atmosphere as a GLSL shader ({', '.join(TARGETS)}) or for an engine ({', '.join(ENGINES)})")
     export.add_argument("fitted", help="atmosphere JSON: bare parameters, a scene, or a fit result")
-    export.add_argument("--target", required=True, help="glsl (#version 330 core), webgl (#version 300 es) or shadertoy")
-    export.add_argument("-o", "--output", required=True, help="output shader file")
-    export.add_argument("--baked", action="store_true", help="values as constants instead of uniforms (always for shadertoy)")
+    export.add_argument("--target", required=True,
+                        help="; ".join([f"{', '.join(TARGETS)}: a GLSL shader (glsl #version 330 core, webgl #version 300 es)",
+                                        *(f"{name}: {module.DESCRIPTION}" for name, module in ENGINES.items())])
+                        + f" (one of {', '.join(targets)})")
+    export.add_argument("-o", "--output", required=True, help="output file (shader, script or source)")
+    export.add_argument("--baked", action="store_true", help="GLSL targets: values as constants instead of uniforms (always for shadertoy)")
     export.set_defaults(run=_cmd_export)
+
+    importer = commands.add_parser("import", help=f"read an engine's sky ({', '.join(IMPORTABLE)}) into an atmosphere parameter file")
+    importer.add_argument("--from", dest="source", required=True, help=f"the engine whose file it is: {', '.join(IMPORTABLE)}")
+    importer.add_argument("file", help="the engine's file (an atmos export, or one written for that engine)")
+    importer.add_argument("-o", "--output", required=True, help="output atmosphere parameter JSON")
+    importer.set_defaults(run=_cmd_import)
 
     schema = commands.add_parser("schema", help="print the JSON Schema of atmosphere parameter files")
     schema.add_argument("--markdown", action="store_true", help="print the parameter table (as in the README) instead")

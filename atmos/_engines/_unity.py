@@ -353,8 +353,10 @@ def parse(text: str) -> PhysicalAtmosphere:
                                              "(no sky.airDensityR.Override(...) and the like)")
     v = {**HDRP_DEFAULTS, **given}
     for name, value in v.items():
-        if name != "PlanetRadiusKm" and not isinstance(value, tuple) and value < 0:
+        if name not in ("PlanetRadiusKm", "aerosolAnisotropy") and not isinstance(value, tuple) and value < 0:
             raise ParameterError(name, f"must be >= 0, got {value:g}")
+    if not -1.0 <= v["aerosolAnisotropy"] <= 1.0:  # HDRP's ClampedFloatParameter(0.8f, -1, 1)
+        raise ParameterError("aerosolAnisotropy", f"must be in [-1, 1], got {v['aerosolAnisotropy']:g}")
     air_height = v["airMaximumAltitude"] / LAYER_DEPTH_PER_SCALE_HEIGHT / 1e3
     aerosol_height = v["aerosolMaximumAltitude"] / LAYER_DEPTH_PER_SCALE_HEIGHT / 1e3
     if not (air_height > 0 and aerosol_height > 0):
