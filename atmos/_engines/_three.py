@@ -97,7 +97,7 @@ def export(atmosphere: Atmosphere) -> str:
     --------
     >>> from atmos import preset
     >>> [line.strip() for line in export(preset("earth_full")).splitlines() if "bottomRadius" in line]
-    ['bottomRadius: 6360000.0,']
+    ['bottomRadius: 6360000.0,  // m']
     """
     from .. import __version__
 
