@@ -558,12 +558,19 @@ def fit_many(
             # same compiled solver); it must beat the first solve within a few steps or it
             # is abandoned, and is kept only under prefer_restart's rule.
             second = _solve(problem, mirrored, give_up=(RESTART_BUDGET, first.loss), **options)
-            chosen = second if prefer_restart(first, second) else first
-            restarts, steps = (len(first.history),), first.steps + second.steps
-            history, seconds = first.history + second.history, first.seconds + second.seconds
+            chosen, restarts, steps, history, seconds = _after_restart(first, second)
         predictions = _predictions(chosen, images, view_steps, sun_steps, quadrature, scattering)
     return dataclasses.replace(chosen, steps=steps, history=history, seconds=seconds, restarts=restarts,
                                prediction=predictions, mask_report=reports)
+
+
+def _after_restart(first: FitResult, second: FitResult):
+    """``(chosen, restarts, steps, history, seconds)`` of a solve and its mirrored-g restart:
+    the result :func:`prefer_restart` keeps, with both solves' steps, history and time."""
+    chosen = second if prefer_restart(first, second) else first
+    restarts, steps = (len(first.history),), first.steps + second.steps
+    history, seconds = first.history + second.history, first.seconds + second.seconds
+    return chosen, restarts, steps, history, seconds
 
 
 @dataclasses.dataclass(frozen=True)
@@ -788,13 +795,22 @@ def _solve(problem, u0, *, max_steps, rtol, atol, progress, constant_loss, fitte
         if give_up is not None and step + 1 == give_up[0] and record.loss >= give_up[1]:
             abandoned = True
             break
-    if not bool(done) and bool(result == optx.RESULTS.successful):
-        result = optx.RESULTS.nonlinear_max_steps_reached
     u = jax.block_until_ready(u)
     seconds = time.perf_counter() - start
+    return _finish_solve(problem, u0, u, done=bool(done), result=result, abandoned=abandoned, history=tuple(history),
+                         seconds=seconds, constant_loss=constant_loss, fitted=fitted)
 
+
+def _finish_solve(problem, u0, u, *, done: bool, result, abandoned: bool, history: tuple, seconds: float,
+                  constant_loss: float, fitted: int) -> FitResult:
+    """The :class:`FitResult` of a solve that stopped at ``u`` (``done``: its convergence test
+    passed; ``result``: the solver's last result; ``abandoned``: stopped by its step budget)
+    — shared by :func:`_solve` and the batched solves of :mod:`fitting._batched`."""
+    dtype = problem.origins.dtype
+    if not done and bool(result == optx.RESULTS.successful):
+        result = optx.RESULTS.nonlinear_max_steps_reached
     result = RESULTS.promote(result)
-    success = bool(done) and bool(result == RESULTS.successful)
+    success = done and bool(result == RESULTS.successful)
     if abandoned:
         result = RESULTS.restart_abandoned
     u = np.asarray(u)

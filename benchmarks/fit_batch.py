@@ -1,0 +1,174 @@
+"""Many same-size fits in one compiled program: does optimistix batch under ``jax.vmap``, and
+what does batching buy?
+
+N targets of one camera (32×24, earth preset scene, the sun 17° up ahead), each rendered in
+float64 at the fit's 16×8 steps from its own truth (K_M × 0.7–1.4, H_M 1.0–1.6 km) with 0.5%
+Gaussian noise (seed 0), fitted for the five parameters from its own start (K_M × 1.5, H_M × 1.4
+of its truth), float64, ``rtol = atol = 1e-8``:
+
+a. **optimistix.least_squares under vmap.** ``optx.least_squares`` with
+   ``LevenbergMarquardt`` on ``fitting``'s residuals (forward-mode Jacobian, ``throw=False``),
+   jitted once for one problem and called N times (the compiled program reused), against
+   ``jax.jit(jax.vmap(...))`` of the same over the N problems stacked: whether every batch
+   element's solution, result and step count equal its own solve's, and the warm wall times
+   (each program run once first; its first-call time, compilation included, is printed too).
+b. **fitting.fit_batch against fitting.fit.** The same N targets through
+   ``fitting.fit_batch`` (one vmapped while-loop) and N calls of ``fitting.fit``
+   (``reflect_g=False`` in both, so one solve each): equality of values, 1σ, steps and results,
+   and warm wall times (statistics and predictions included in both).
+
+    python benchmarks/fit_batch.py [--sizes 1,4,16] [--smoke]
+
+A few minutes on two CPU cores; ``--smoke`` (16×12, N = 1, 2, 30 steps at most) well under
+one. Timings are wall-clock and suffer from whatever else runs on the machine: the header
+prints the load average.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import optimistix as optx  # noqa: E402
+from _machine import cpu_model, git_revision, load_avg  # noqa: E402 (benchmarks/_machine.py)
+
+import atmos  # noqa: E402
+import fitting  # noqa: E402
+from fitting._fit import _OPTIONS, _residuals, build_problem  # noqa: E402
+
+SUN = (0.0, 1.0, 0.3)
+RTOL = ATOL = 1e-8
+
+
+def header() -> None:
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    print("# fit_batch: N same-size five-parameter fits, vmapped in one program against N sequential solves")
+    print(f"# machine: {cpu_model()}, nproc {cores}, load average {load_avg()} (1/5/15 min)")
+    print(f"# jax {jax.__version__} ({jax.default_backend()}, {jax.devices()[0].device_kind}), "
+          f"optimistix {optx.__version__}, atmos {atmos.__version__} at git {git_revision()}")
+
+
+def scenes(count: int, width: int, height: int):
+    """``count`` (target, start, truth) triples for one camera (see the module docstring)."""
+    camera = atmos.Camera([0, 0, 6360.5], [0, 1, 6360.6], up=[0, 0, 1], fov_deg=60, width=width, height=height)
+    earth = atmos.preset("earth")
+    rng = np.random.default_rng(0)
+    out = []
+    for k in range(count):
+        f = k / max(count - 1, 1)
+        truth = earth.replace(K_M=float(earth.K_M) * (0.7 + 0.7 * f), H_M=1.0 + 0.6 * f)
+        clean = np.asarray(atmos.render(truth, camera, SUN), np.float64)
+        target = clean + 0.005 * float(clean.mean()) * rng.standard_normal(clean.shape)
+        start = truth.replace(K_M=1.5 * float(truth.K_M), H_M=1.4 * float(truth.H_M))
+        out.append((target, start, truth))
+    return camera, out
+
+
+def timed(f, *args, **kwargs):
+    start = time.perf_counter()
+    out = f(*args, **kwargs)
+    if not isinstance(out, list):
+        out = jax.block_until_ready(out)
+    return out, time.perf_counter() - start
+
+
+def part_a(camera, triples, sizes, max_steps):
+    """optimistix.least_squares: N sequential calls of one compiled solve against one vmapped call."""
+    prepared = [build_problem([fitting.FitImage(t, camera, SUN)], s) for t, s, _ in triples]
+
+    def lsq(u0, problem):
+        solution = optx.least_squares(_residuals, optx.LevenbergMarquardt(rtol=RTOL, atol=ATOL), u0, args=problem,
+                                      options=_OPTIONS, max_steps=max_steps, throw=False)
+        return solution.value, solution.result._value, solution.stats["num_steps"]
+
+    one, many = jax.jit(lsq), jax.jit(jax.vmap(lsq))
+    print()
+    print("## a. optimistix.least_squares(LevenbergMarquardt) under jax.vmap")
+    print()
+    print(f"{'N':>3} {'vmapped s':>10} {'sequential s':>13} {'speed-up':>9} {'1st vmapped s':>14} "
+          f"{'steps (each)':<28} {'Δsteps':>6} {'results':<7} {'max |Δx/x|':>10}")
+    print("-" * 108)
+    _, first_one = timed(one, jnp.asarray(prepared[0].u0), prepared[0].problem)
+    for n in sizes:
+        items = prepared[:n]
+        stacked = jax.tree.map(lambda *leaves: jnp.stack(leaves), *[p.problem for p in items])
+        u0 = jnp.stack([jnp.asarray(p.u0) for p in items])
+        _, first_many = timed(many, u0, stacked)
+        (value_b, result_b, steps_b), t_many = timed(many, u0, stacked)
+        start = time.perf_counter()
+        singles = [jax.block_until_ready(one(jnp.asarray(p.u0), p.problem)) for p in items]
+        t_seq = time.perf_counter() - start
+        diffs, dsteps, same = [], [], True
+        for k, (p, (value, result, steps)) in enumerate(zip(items, singles)):
+            x, xb = (np.asarray(p.problem.free.values(v)) for v in (value, value_b[k]))
+            diffs.append(float(np.max(np.abs(xb / x - 1))))
+            dsteps.append(abs(int(steps) - int(steps_b[k])))
+            same &= int(result) == int(result_b[k])
+        steps_text = ",".join(str(int(s)) for s in steps_b)
+        print(f"{n:>3} {t_many:>10.3f} {t_seq:>13.3f} {t_seq / t_many:>9.2f} {first_many:>14.2f} "
+              f"{steps_text[:28]:<28} {max(dsteps):>6} {'same' if same else 'DIFFER':<7} {max(diffs):>10.1e}")
+    print(f"# first call of the unbatched solve (compilation included): {first_one:.2f} s")
+
+
+def part_b(camera, triples, sizes, max_steps):
+    """fitting.fit_batch against N calls of fitting.fit."""
+    options = dict(max_steps=max_steps, reflect_g=False)
+    print()
+    print("## b. fitting.fit_batch against N calls of fitting.fit (reflect_g=False)")
+    print()
+    print(f"{'N':>3} {'fit_batch s':>11} {'N × fit s':>10} {'speed-up':>9} {'1st batch s':>12} {'steps (each)':<28} "
+          f"{'Δsteps':>6} {'results':<7} {'max |Δx/x|':>10} {'max |Δσ/σ|':>10}")
+    print("-" * 118)
+    fitting.fit(triples[0][0], camera, SUN, triples[0][1], **options)  # compiles fit's programs
+    for n in sizes:
+        items = triples[:n]
+        targets = np.stack([t for t, _, _ in items])
+        starts = [s for _, s, _ in items]
+        _, first = timed(fitting.fit_batch, targets, camera, SUN, starts, **options)
+        batch, t_batch = timed(fitting.fit_batch, targets, camera, SUN, starts, **options)
+        start = time.perf_counter()
+        singles = [fitting.fit(t, camera, SUN, s, **options) for t, s, _ in items]
+        t_seq = time.perf_counter() - start
+        dx = max(float(np.max(np.abs(b.values / s.values - 1))) for b, s in zip(batch, singles))
+        ds = max(float(np.max(np.abs(b.uncertainty / s.uncertainty - 1))) for b, s in zip(batch, singles))
+        same = all(b.result == s.result and b.success == s.success for b, s in zip(batch, singles))
+        dsteps = max(abs(b.steps - s.steps) for b, s in zip(batch, singles))
+        steps_text = ",".join(str(b.steps) for b in batch)
+        print(f"{n:>3} {t_batch:>11.3f} {t_seq:>10.3f} {t_seq / t_batch:>9.2f} {first:>12.2f} {steps_text[:28]:<28} "
+              f"{dsteps:>6} {'same' if same else 'DIFFER':<7} {dx:>10.1e} {ds:>10.1e}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--sizes", default="1,4,16", help="batch sizes N, comma-separated")
+    parser.add_argument("--only", default="ab", help="parts to run (a, b)")
+    parser.add_argument("--smoke", action="store_true", help="16×12, N = 1, 2, 30 steps at most")
+    args = parser.parse_args()
+    sizes = [1, 2] if args.smoke else [int(s) for s in args.sizes.split(",")]
+    width, height, max_steps = (16, 12, 30) if args.smoke else (32, 24, 200)
+    header()
+    camera, triples = scenes(max(sizes), width, height)
+    print(f"# {width}×{height} targets, free {','.join(fitting.DEFAULT_FREE)}, float64, max_steps {max_steps}; "
+          "times are warm (each program run once first) unless marked 1st")
+    if "a" in args.only:
+        part_a(camera, triples, sizes, max_steps)
+    if "b" in args.only:
+        part_b(camera, triples, sizes, max_steps)
+    print()
+    print("# steps: LM iterations (accepted and rejected) of each batch element; Δsteps: the most any element's count")
+    print("# differs from its own solve's; results: the same optimistix / fitting result codes; Δx, Δσ: relative")
+    print("# differences of the values and 1σ. A vmapped loop runs as long as its slowest element, every element")
+    print("# computing each iteration (the finished ones' results are discarded). The last iterations' accept and stop")
+    print("# tests compare loss changes at rounding level, and the batched program rounds differently (other")
+    print("# reduction order), so a count can differ by one or two while the values agree to ~1e-11.")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,329 @@
+"""Many same-size images fitted independently, in one compiled program.
+
+:func:`fit_batch` fits N targets taken with one camera (a time-lapse, a stack of renders):
+each image gets its own atmosphere, exactly as N calls of :func:`fitting.fit` would give,
+but the N Levenberg–Marquardt solves run together as one ``jax.vmap`` of one compiled
+while-loop, so the renderer's per-step work is batched (one program launch per batch, not
+one per step per image).
+
+Batching is correct per image: JAX batches a ``while_loop`` whose predicate differs per
+element by running the body until every element is done and selecting, element by element,
+the old carry for those already done, so a converged image's iterate, state and step count
+stop where its own solve stops (``tests/test_fit_batch.py`` checks values, σ, steps and
+results against :func:`fitting.fit`; ``benchmarks/fit_batch.py`` measures the same for
+``optimistix.least_squares`` itself under ``jax.vmap``). The cost of that rule: a batch
+takes as many iterations as its slowest image, and every element computes each iteration
+(the finished ones' results are discarded), so batch images whose solves need similar step
+counts.
+
+The loop is the one of :func:`fitting._fit._solve` (optimistix's init / step / terminate,
+the step that leaves non-finite parameters ending the solve, the mirrored-g restart's step
+budget) written as a ``lax.while_loop`` that records every step's loss and acceptance, so
+the history is the same; a solve's statistics, bounds and messages come from the same code
+as :func:`fitting.fit`'s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+import atmos
+from atmos import InputError
+from atmos.internal import check_memory
+
+from ._fit import (
+    _OPTIONS,
+    FIT_BYTES_PER_RAY,
+    RESTART_BUDGET,
+    FitImage,
+    FitResult,
+    FitStep,
+    _after_restart,
+    _finish_solve,
+    _mirrored_start,
+    _predictions,
+    _residuals,
+    _residuals_and_aux,
+    build_problem,
+)
+from ._parameters import DEFAULT_FREE
+
+__all__ = ["fit_batch"]
+
+#: The fields of :class:`fitting.FitProblem` that hold one row per modelled ray.
+_RAY_FIELDS = ("origins", "directions", "suns", "image", "target", "sqrt_weights")
+
+
+def _solve_loop(solver, u0, problem, active, give_up_step, give_up_loss, max_steps: int):
+    """One Levenberg–Marquardt solve from ``u0`` as a ``while_loop`` (vmapped by the caller).
+
+    ``active`` False: no step is taken. The solve stops when the solver's convergence test
+    passes, its result is not ``successful``, the iterate is non-finite, ``max_steps`` is
+    reached, or after step ``give_up_step`` (1-based) unless its loss ``½Σr²`` is below
+    ``give_up_loss`` (the loss without the constant of rays that miss the atmosphere).
+    Returns ``(u, done, result, abandoned, steps, losses, accepted)``, the last two with one
+    row per step (``max_steps`` rows, those past ``steps`` zero).
+    """
+    dtype = u0.dtype
+    f_struct = jax.eval_shape(_residuals, u0, problem)
+    state = solver.init(_residuals_and_aux, u0, problem, _OPTIONS, f_struct, None, frozenset())
+    # The loop carries the state's arrays; the rest (the linearised operator's jaxpr) is
+    # static across steps, as in optimistix's own loop.
+    dynamic_state, static_state = eqx.partition(state, eqx.is_array)
+    carry = dict(
+        step=jnp.asarray(0), u=u0, state=dynamic_state, done=jnp.asarray(False), result=optx.RESULTS.successful,
+        stopped=~active, abandoned=jnp.asarray(False), losses=jnp.zeros(max_steps, dtype),
+        accepted=jnp.zeros(max_steps, bool),
+    )
+
+    def cond(c):
+        return ~c["stopped"] & (c["step"] < max_steps)
+
+    def body(c):
+        before = eqx.combine(c["state"], static_state)
+        u, state, _ = solver.step(_residuals_and_aux, c["u"], problem, _OPTIONS, before, frozenset())
+        done, result = solver.terminate(_residuals_and_aux, u, problem, _OPTIONS, state, frozenset())
+        result = optx.RESULTS.where(jnp.all(jnp.isfinite(u)), result, optx.RESULTS.nonfinite)
+        loss = 0.5 * jnp.sum(state.f_info.residual**2)
+        accepted = state.num_accepted_steps > before.num_accepted_steps
+        stopped = done | (result != optx.RESULTS.successful)
+        abandoned = ~stopped & (c["step"] + 1 == give_up_step) & (loss >= give_up_loss)
+        return dict(
+            step=c["step"] + 1, u=u, state=eqx.filter(state, eqx.is_array), done=done, result=result, stopped=stopped | abandoned,
+            abandoned=abandoned, losses=c["losses"].at[c["step"]].set(loss),
+            accepted=c["accepted"].at[c["step"]].set(accepted),
+        )
+
+    c = jax.lax.while_loop(cond, body, carry)
+    return c["u"], c["done"], c["result"], c["abandoned"], c["step"], c["losses"], c["accepted"]
+
+
+@eqx.filter_jit
+def _batched_solve(solver, u0, problems, active, give_up_step, give_up_loss, max_steps):
+    """:func:`_solve_loop` vmapped over the leading axis of everything but the solver."""
+    one = functools.partial(_solve_loop, solver, max_steps=max_steps)
+    return jax.vmap(one)(u0, problems, active, give_up_step, give_up_loss)
+
+
+def _pad_rays(problem, rays: int):
+    """``problem`` with its ray rows padded to ``rays`` (copies of the last row at weight 0,
+    as :func:`fitting._fit.build_problem` pads to its power of two: residuals of exactly 0)."""
+    extra = rays - problem.origins.shape[0]
+    if extra == 0:
+        return problem
+
+    def pad(name):
+        a = getattr(problem, name)
+        if name == "sqrt_weights":
+            return jnp.pad(a, (0, extra))
+        return jnp.pad(a, [(0, extra)] + [(0, 0)] * (a.ndim - 1), mode="edge")
+
+    return eqx.tree_at(lambda p: tuple(getattr(p, n) for n in _RAY_FIELDS), problem, tuple(pad(n) for n in _RAY_FIELDS))
+
+
+def _per_image(value, count: int, name: str, item_ndim: int) -> list:
+    """``value`` as a list of ``count`` items: one item for all (an array of ``item_ndim``
+    dimensions, None or a string), a list or tuple of ``count`` items, or an array with a
+    leading axis of ``count``."""
+    if value is None or isinstance(value, str):
+        return [value] * count
+    if isinstance(value, (list, tuple)) and value:
+        first = value[0]
+        if first is None or isinstance(first, str) or np.ndim(first) == item_ndim:
+            if len(value) != count:
+                raise InputError(name, f"must be one value for all targets or one per target ({count}), got {len(value)}")
+            return list(value)
+    array = np.asarray(value)
+    if array.ndim == item_ndim:
+        return [value] * count
+    if array.ndim == item_ndim + 1 and array.shape[0] == count:
+        return list(array)
+    raise InputError(name, f"must be one value for all targets or one per target ({count}), got shape {array.shape}")
+
+
+def _blank_dropped(target, mask, weights):
+    """``target`` with non-finite values set to 0 where an array ``mask`` or zero ``weights``
+    drop the pixel (a dead region of a real image; those pixels never count), unchanged
+    elsewhere (a non-finite pixel that counts is refused as by :func:`fitting.fit`)."""
+    target = np.asarray(target)
+    if np.all(np.isfinite(target)) or target.ndim != 3:
+        return target
+    dropped = np.zeros(target.shape[:2], bool)
+    if mask is not None and not isinstance(mask, str) and np.shape(mask) == target.shape[:2]:
+        dropped |= ~np.asarray(mask, bool)
+    if weights is not None and np.shape(weights) == target.shape[:2]:
+        dropped |= np.asarray(weights) == 0
+    return np.where(dropped[..., None] & ~np.isfinite(target), 0.0, target)
+
+
+def fit_batch(
+    targets,
+    camera: atmos.Camera,
+    sun_direction,
+    initial,
+    *,
+    free=DEFAULT_FREE,
+    mask=None,
+    weights=None,
+    exposure=None,
+    max_steps: int = 200,
+    rtol: float = 1e-8,
+    atol: float = 1e-8,
+    float64: bool = True,
+    reflect_g: bool = True,
+    **options,
+) -> list[FitResult]:
+    """Fit each of many same-size images on its own, all in one compiled program.
+
+    The result for image ``k`` is :func:`fitting.fit`'s for ``targets[k]`` (to rounding:
+    the batch pads every image's modelled rays to the largest count with zero-weight rows),
+    with the same values, 1σ uncertainties, correlation, steps, history, ``success`` and
+    ``result``; failure is data per image, as there. The solves run as one ``jax.vmap`` of a
+    compiled while-loop (see :mod:`fitting._batched`): compiled once per batch size, ray
+    bucket and free set, and a batch takes as many iterations as its slowest image.
+
+    Parameters
+    ----------
+    targets
+        (N, H, W, 3) linear radiance, or a sequence of N (H, W, 3) images, all matching
+        ``camera``'s size (extra channels are ignored).
+    camera
+        The camera every target was taken with.
+    sun_direction
+        (3,) for all targets, or (N, 3): one per target (need not be unit vectors).
+    initial
+        The starting :class:`atmos.Atmosphere`, or a sequence of N (one per target; they
+        must agree in which physics they switch on, as one compiled program serves all).
+    free
+        As for :func:`fitting.fit`.
+    mask, weights
+        As for :func:`fitting.fit`, one (H, W) for all targets or (N, H, W) / a sequence of
+        N (a mask item may be None or ``"auto"``). Unlike :func:`fitting.fit`, a target may
+        hold non-finite values (NaN, inf) where its array mask is False or its weight 0.
+    exposure
+        As for :func:`fitting.fit`: None, a number, or N numbers (one per target).
+    max_steps, rtol, atol, float64, reflect_g
+        As for :func:`fitting.fit_many`; the mirrored-g restart runs as a second batched
+        solve of the images whose start can be mirrored.
+    **options
+        ``view_steps``, ``sun_steps``, ``quadrature``, ``scattering``, ``bounds``,
+        ``priors``, ``loss``, ``loss_scale``, ``auto_mask``: as for :func:`fitting.fit_many`,
+        the same for every target. (No ``progress``: the steps run inside one program.)
+
+    Returns
+    -------
+    list of FitResult
+        One per target, in order; ``seconds`` is each image's share of the batch's wall
+        time (the batch's solve time over N, compilation included on a first call).
+
+    Raises
+    ------
+    InputError
+        As :func:`fitting.fit` for each target (the field suffixed ``[k]``), or for
+        per-target arguments of the wrong length, or initial atmospheres whose physics differ.
+
+    Examples
+    --------
+    >>> import numpy as np, atmos, fitting
+    >>> truth = atmos.preset("earth")
+    >>> camera = atmos.Camera([0, 0, 6360.5], [0, 1, 6360.6], up=[0, 0, 1], fov_deg=60, width=8, height=8)
+    >>> targets = np.stack([e * np.asarray(atmos.render(truth, camera, [0, 1, 0.3])) for e in (0.5, 2.0)])
+    >>> results = fitting.fit_batch(targets, camera, [0, 1, 0.3], truth.replace(H_M=2.0), free="H_M,exposure")
+    >>> [(r.success, round(float(r.atmosphere.H_M), 2), round(r.exposure, 2)) for r in results]
+    [(True, 1.2, 0.5), (True, 1.2, 2.0)]
+    """
+    if "progress" in options:
+        raise InputError("progress", "is not available in fit_batch: the solves' steps run inside one compiled program")
+    if isinstance(targets, np.ndarray) or hasattr(targets, "shape"):
+        targets = np.asarray(targets)
+        if targets.ndim != 4:
+            raise InputError("targets", f"must be (N, H, W, 3) or a sequence of (H, W, 3) images, got shape {targets.shape}")
+        targets = list(targets)
+    else:
+        targets = list(targets)
+    count = len(targets)
+    if count == 0:
+        raise InputError("targets", "must hold at least one image")
+    suns = _per_image(sun_direction, count, "sun_direction", 1)
+    masks = _per_image(mask, count, "mask", 2)
+    weight_list = _per_image(weights, count, "weights", 2)
+    exposures = _per_image(exposure, count, "exposure", 0)
+    initials = list(initial) if isinstance(initial, (list, tuple)) else [initial] * count
+    if len(initials) != count:
+        raise InputError("initial", f"must be one atmosphere or one per target ({count}), got {len(initials)}")
+
+    targets = [_blank_dropped(t, m, w) for t, m, w in zip(targets, masks, weight_list)]
+
+    with jax.enable_x64(float64):
+        prepared = []
+        for k in range(count):
+            try:
+                prepared.append(build_problem([FitImage(targets[k], camera, suns[k], masks[k], weight_list[k])],
+                                              initials[k], free=free, exposure=exposures[k], **options))
+            except InputError as error:
+                field = error.field if count == 1 or error.field.endswith("]") else f"{error.field}[{k}]"
+                raise type(error)(field, error.rule) from None
+        rays = max(p.problem.origins.shape[0] for p in prepared)
+        check_memory(count * rays * FIT_BYTES_PER_RAY, "targets",
+                     f"a batch of {count} fits of {rays} rays each (fit fewer targets per call)")
+        padded = [_pad_rays(p.problem, rays) for p in prepared]
+        structure = jax.tree.structure(padded[0])
+        for k, problem in enumerate(padded):
+            if jax.tree.structure(problem) != structure:
+                raise InputError(f"initial[{k}]", "must switch on the same physics and bounds kinds as initial[0] "
+                                 "(one compiled program serves the batch)")
+        problems = jax.tree.map(lambda *leaves: jnp.stack(leaves), *padded)
+        dtype = padded[0].origins.dtype
+        solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+
+        def solve(starts, active, give_up_step, give_up_loss):
+            start = time.perf_counter()
+            out = _batched_solve(solver, jnp.asarray(np.stack(starts), dtype), problems, jnp.asarray(active),
+                                 jnp.asarray(give_up_step), jnp.asarray(give_up_loss, dtype), max_steps)
+            u, done, result, abandoned, steps, losses, accepted = jax.block_until_ready(out)
+            seconds = (time.perf_counter() - start) / count
+            results = []
+            for k, p in enumerate(prepared):
+                if not active[k]:
+                    results.append(None)
+                    continue
+                n = int(steps[k])
+                history = tuple(FitStep(i, float(losses[k, i]) + p.constant_loss, bool(accepted[k, i])) for i in range(n))
+                result_k = jax.tree.map(lambda r, k=k: r[k], result)  # an optx.RESULTS item of image k
+                results.append(_finish_solve(
+                    p.problem, starts[k], u[k], done=bool(done[k]), result=result_k, abandoned=bool(abandoned[k]),
+                    history=history, seconds=seconds, constant_loss=p.constant_loss, fitted=p.fitted))
+            return results
+
+        never = max_steps + 1
+        starts = [np.asarray(p.u0, np.float64) for p in prepared]
+        firsts = solve(starts, np.ones(count, bool), np.full(count, never), np.full(count, np.inf))
+        mirrored = [_mirrored_start(first, p.problem.free) if reflect_g else None for first, p in zip(firsts, prepared)]
+        restarted = [None] * count
+        if any(m is not None for m in mirrored):
+            active = np.asarray([m is not None for m in mirrored])
+            restart_starts = [m if m is not None else s for m, s in zip(mirrored, starts)]
+            thresholds = [first.loss - p.constant_loss for first, p in zip(firsts, prepared)]
+            restarted = solve(restart_starts, active, np.full(count, RESTART_BUDGET), thresholds)
+
+        results = []
+        for first, second, p in zip(firsts, restarted, prepared):
+            chosen, restarts, steps, history, seconds = first, (), first.steps, first.history, first.seconds
+            if second is not None:
+                chosen, restarts, steps, history, seconds = _after_restart(first, second)
+            problem = p.problem
+            prediction = _predictions(chosen, p.images, problem.view_steps, problem.sun_steps, problem.quadrature,
+                                      problem.scattering)
+            results.append(dataclasses.replace(
+                chosen, steps=steps, history=history, seconds=seconds, restarts=restarts,
+                exposure=chosen.exposure[0], white_balance=chosen.white_balance[0], prediction=prediction[0],
+                mask_report=p.mask_reports[0]))
+    return results

@@ -1,0 +1,180 @@
+"""fitting.fit_batch: many same-size images in one vmapped program, each fitted as fit() would.
+
+A batch of tiny (16×12) targets, fitted for the five default parameters, is compared image by
+image with fitting.fit: two that converge from near starts, one whose dead (NaN) region is
+masked out, and one from a far start that runs out of steps. The batch's vmapped while-loop
+runs until its slowest element is done, so these cases also check that an element that stops
+early is left exactly as its own solve left it, and that one image's failure spoils no other.
+
+Both precisions: float64 (the default, with the mirrored-g restart, so the restart's second
+batched solve and its step budget are covered) and float32 (two images, no restart).
+
+The convergence tolerances are looser than fit()'s default 1e-8 on purpose. At 1e-8 the last
+steps' accept and stop tests compare float64 loss changes of ~1e-16 relative, i.e. rounding,
+and two programs that round differently (the batched one reduces in another order) then
+disagree by chance on when to stop: measured on these cases, one image took a fourth rejected
+step in the batch where fit() accepted, so at a tight max_steps fit() converged and the batch
+ran out. At 1e-6 (float64) and 1e-4 (float32) every stop decision is far above rounding, and
+steps, restarts and results must be identical.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+import pytest
+
+import atmos
+import fitting
+
+SUN = (0.0, 1.0, 0.3)
+MAX_STEPS = 9
+
+#: Per precision: which of cases() to fit, the solver tolerance, reflect_g, and the relative
+#: tolerances of the comparison with fit() (values, 1σ, loss and prediction; correlation
+#: absolute). Measured differences: float64 ≤ 4e-15 on values, 3e-14 on σ and loss; float32
+#: ≤ 9e-7 on values, 2e-5 on σ, 3e-5 on the loss (float32 rounding of sums over 576 residuals).
+PRECISIONS = {
+    "float64": dict(cases=(0, 1, 2, 3), tol=1e-6, reflect_g=True, values=1e-12, sigma=1e-11, loss=1e-11, corr=1e-12),
+    "float32": dict(cases=(0, 3), tol=1e-4, reflect_g=False, values=1e-5, sigma=2e-4, loss=2e-4, corr=1e-5),
+}
+
+
+def camera():
+    return atmos.Camera([0, 0, 6360.5], [0, 1, 6360.6], up=[0, 0, 1], fov_deg=60, width=16, height=12)
+
+
+def cases():
+    """(target, start, mask) of the four batch images (rendered in float64, 0.5% noise)."""
+    earth = atmos.preset("earth")
+    rng = np.random.default_rng(1)
+    out = []
+    for k, (km, hm) in enumerate([(1.0, 1.2), (1.3, 1.5), (0.8, 1.0), (1.0, 1.2)]):
+        truth = earth.replace(K_M=km * float(earth.K_M), H_M=hm)
+        with jax.enable_x64(True):
+            clean = np.asarray(atmos.render(truth, camera(), SUN), np.float64)
+        target = clean + 0.005 * float(clean.mean()) * rng.standard_normal(clean.shape)
+        start, mask = truth.replace(K_M=1.1 * km * float(earth.K_M), H_M=1.1 * hm), None
+        if k == 2:
+            # A dead sensor region: NaN in the target, masked out.
+            target[3:7, 5:11] = np.nan
+            mask = np.ones((12, 16), bool)
+            mask[3:7, 5:11] = False
+        if k == 3:
+            # Far from the truth: not converged within MAX_STEPS.
+            start = truth.replace(K_R=3 * float(truth.K_R), K_M=8 * km * float(earth.K_M), H_M=6.0, g=0.3)
+        out.append((target, start, mask))
+    return out
+
+
+@pytest.fixture(scope="module", params=sorted(PRECISIONS))
+def batch_and_singles(request):
+    precision = PRECISIONS[request.param]
+    data = [cases()[k] for k in precision["cases"]]
+    options = dict(max_steps=MAX_STEPS, rtol=precision["tol"], atol=precision["tol"],
+                   float64=request.param == "float64", reflect_g=precision["reflect_g"])
+    targets = np.stack([t for t, _, _ in data])
+    batch = fitting.fit_batch(targets, camera(), SUN, [s for _, s, _ in data], mask=[m for _, _, m in data], **options)
+    # fit() refuses non-finite target values even where masked: give it the dead region as 0.
+    singles = [fitting.fit(np.nan_to_num(t), camera(), SUN, s, mask=m, **options) for t, s, m in data]
+    return request.param, precision, batch, singles
+
+
+def test_batch_results_equal_those_of_fit(batch_and_singles):
+    """Each image's success, result, steps, restarts and step-by-step history are fit()'s, and
+    its values, 1σ, correlation, loss and prediction equal fit()'s to the precision's rounding
+    (PRECISIONS): the batch is N independent fits, not an approximation of them."""
+    name, precision, batch, singles = batch_and_singles
+    assert len(batch) == len(singles) == len(precision["cases"])
+    for k, (b, s) in enumerate(zip(batch, singles)):
+        where = f"{name} image {k}"
+        assert b.success == s.success and b.result == s.result and b.message == s.message, where
+        assert (b.steps, b.restarts) == (s.steps, s.restarts), where
+        assert [h.accepted for h in b.history] == [h.accepted for h in s.history], where
+        np.testing.assert_allclose([h.loss for h in b.history], [h.loss for h in s.history], rtol=precision["loss"],
+                                   err_msg=where)
+        np.testing.assert_allclose(b.values, s.values, rtol=precision["values"], err_msg=where)
+        np.testing.assert_allclose(b.uncertainty, s.uncertainty, rtol=precision["sigma"], err_msg=where)
+        np.testing.assert_allclose(b.correlation, s.correlation, rtol=0, atol=precision["corr"], err_msg=where)
+        np.testing.assert_allclose(b.loss, s.loss, rtol=precision["loss"], err_msg=where)
+        scale = float(np.max(np.abs(s.prediction)))
+        np.testing.assert_allclose(b.prediction, s.prediction, rtol=0, atol=precision["values"] * scale, err_msg=where)
+        assert b.labels == s.labels and b.at_bounds == s.at_bounds, where
+        np.testing.assert_allclose(b.exposure, s.exposure, rtol=precision["values"], err_msg=where)
+
+
+def test_the_cases_cover_convergence_a_masked_dead_region_and_running_out_of_steps(batch_and_singles):
+    """The batch holds what the module docstring says, so the comparison above is not vacuous:
+    the far start's image runs out of steps while the others converge in fewer, and the
+    float64 restarts ran (and were abandoned within their budget)."""
+    name, precision, batch, _ = batch_and_singles
+    far = precision["cases"].index(3)
+    assert [r.success for r in batch] == [k != 3 for k in precision["cases"]]
+    assert batch[far].result == fitting.RESULTS.nonlinear_max_steps_reached
+    first_solve = [(r.restarts or (r.steps,))[0] for r in batch]
+    assert first_solve[far] == MAX_STEPS and max(first_solve[:far] + first_solve[far + 1:]) < MAX_STEPS
+    assert all(np.all(np.isfinite(r.values)) for r in batch)
+    if precision["reflect_g"]:
+        assert all(r.restarts and r.steps > r.restarts[0] for r in batch)
+    if 2 in precision["cases"]:
+        assert batch[precision["cases"].index(2)].residual_dof == 3 * (16 * 12 - 24) - 5  # 24 dead pixels
+
+
+def test_optimistix_least_squares_batches_per_element_under_vmap():
+    """optimistix's own loop under jax.vmap: each element stops at its own step count, and a
+    converged element's value stays put while the others go on (a batched while_loop runs
+    until all are done, selecting the old carry of those that are). Rosenbrock's residuals
+    (minimum (1, 1)) from starts needing different numbers of steps."""
+
+    def residuals(y, args):
+        return jnp.stack([10.0 * (y[1] - y[0] ** 2), 1.0 - y[0]])
+
+    def solve(y0):
+        solution = optx.least_squares(residuals, optx.LevenbergMarquardt(rtol=1e-6, atol=1e-6), y0, max_steps=100,
+                                      throw=False)
+        return solution.value, solution.stats["num_steps"], solution.result._value
+
+    starts = jnp.asarray([[0.9, 0.8], [-1.2, 1.0], [3.0, -2.0], [1.0, 1.0]])
+    batched = jax.jit(jax.vmap(solve))(starts)
+    one = jax.jit(solve)
+    singles = [one(y0) for y0 in starts]
+    steps = [int(s) for _, s, _ in singles]
+    assert len(set(steps)) > 2, steps  # the starts do need different step counts
+    for k, (value, step, result) in enumerate(singles):
+        assert int(batched[1][k]) == int(step) and int(batched[2][k]) == int(result) == 0, k
+        np.testing.assert_allclose(batched[0][k], value, rtol=1e-6, err_msg=str(k))
+        np.testing.assert_allclose(value, [1.0, 1.0], rtol=1e-3, err_msg=str(k))
+
+
+def test_a_nonfinite_pixel_that_counts_is_refused_naming_the_image():
+    """A NaN outside the mask is bad input, named by the target's index."""
+    target, start, _ = cases()[0]
+    bad = target.copy()
+    bad[0, 0, 0] = np.nan
+    with pytest.raises(atmos.InputError) as error:
+        fitting.fit_batch([target, bad], camera(), SUN, start, max_steps=1)
+    assert error.value.field == "target[1]"
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(sun_direction=[SUN, SUN, SUN]), "sun_direction"),
+        (dict(initial=[atmos.preset("earth")] * 3), "initial"),
+        (dict(exposure=[1.0, 2.0, 3.0]), "exposure"),
+        (dict(mask=np.ones((2, 12, 15), bool)), "mask[0]"),
+        (dict(progress=print), "progress"),
+        (dict(targets=np.zeros((12, 16, 3))), "targets"),
+        (dict(targets=[]), "targets"),
+    ],
+    ids=["suns", "initials", "exposures", "mask-shape", "progress", "one-image", "none"],
+)
+def test_bad_batch_input_is_a_clear_error(kwargs, field):
+    """Per-target arguments of the wrong length or shape name their field."""
+    args = dict(targets=np.zeros((2, 12, 16, 3)), camera=camera(), sun_direction=SUN, initial=atmos.preset("earth"))
+    args.update(kwargs)
+    with pytest.raises(atmos.InputError) as error:
+        fitting.fit_batch(**args, max_steps=1)
+    assert error.value.field == field
