@@ -488,7 +488,7 @@ def test_progress_line_without_a_terminal_prints_every_tenth_and_the_end(capsys)
 @pytest.mark.parametrize(("argv", "field"), [
     (["fit-batch", "{folder}/cli_bad.csv", "-o", "{tmp}/r.csv"], "{folder}/cli_bad.csv line 2: colour"),
     (["fit-batch", "{folder}/manifest.csv", "-o", "{tmp}/r.xlsx"], "-o"),
-    (["fit-batch", "{folder}/manifest.csv", "-o", "{tmp}/r.csv", "--ray", "local", "--workers", "2"], "--workers"),
+    (["fit-batch", "{folder}/manifest.csv", "-o", "{tmp}/r.csv", "--ray", "127.0.0.1:1", "--workers", "2"], "--workers"),
     (["render-batch", "{folder}/missing.json", "-o", "{tmp}/out"], "{folder}/missing.json"),
 ], ids=["bad-column", "table-suffix", "workers-with-ray", "missing-manifest"])
 def test_cli_bad_input_exits_2_with_one_line_naming_the_field(frames, tmp_path, capsys, argv, field):

@@ -30,7 +30,7 @@ def _workers(text: str) -> int:
 
 
 def _add_engine_options(p) -> None:
-    p.add_argument("--workers", type=_workers, help="local worker processes (default: one per core)")
+    p.add_argument("--workers", type=_workers, help="local worker processes, or CPU slots of --ray local (default: one per core)")
     p.add_argument("--ray", metavar="ADDRESS",
                    help="run the jobs as Ray tasks on the cluster at ADDRESS ('auto', 'ray://HOST:10001', or 'local' to start one here)")
     p.add_argument("--retry-failed", action="store_true", help="run again the jobs whose row in the table failed (default: skip every job in the table)")
@@ -42,12 +42,12 @@ def _engine(args):
         from ._pool import LocalPool
 
         return LocalPool(args.workers)
-    if args.workers is not None:
-        raise InputError("--workers", "is for the local pool: with --ray, Ray places the jobs")
+    if args.workers is not None and args.ray.strip() != "local":
+        raise InputError("--workers", "is for the local pool and --ray local: on a cluster, Ray places the jobs")
     try:
         from ._ray import RayEngine
 
-        return RayEngine(args.ray)
+        return RayEngine(args.ray, workers=args.workers)
     except ImportError:
         raise InputError("--ray", "needs the ray extra: pip install 'atmos[ray]'") from None
 

@@ -7,7 +7,9 @@ Each worker gets ``cores // workers`` CPU threads (at least 1): ``ATMOS_CPU_DEVI
 JAX CPU devices atmos asks for), ``--xla_cpu_multi_thread_eigen=false`` in ``XLA_FLAGS``
 when that is 1, and the OpenMP/BLAS thread counts, all set before the worker imports JAX, so
 that N workers do not oversubscribe the cores. ``ATMOS_BATCH_WORKER_ID`` names each worker
-(0, 1, …; a replacement gets the next number).
+(0, 1, …; a replacement gets the next number). Otherwise a worker inherits this process's
+environment: with JAX's persistent compilation cache set (``JAX_COMPILATION_CACHE_DIR``), a
+worker's first job of a shape loads the program another worker (or an earlier batch) compiled.
 
 A worker that dies (killed, out of memory, a segmentation fault in XLA) does not end the
 batch: its job is given once more to a fresh worker, and if that one dies too, the job's row

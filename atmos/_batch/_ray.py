@@ -59,6 +59,10 @@ from ._pool import WORKER_ID_VARIABLE, _worker_environment, import_function
 #: JAX's persistent compilation cache for GPU tasks, one folder per node (under its temp dir).
 GPU_COMPILATION_CACHE = os.path.join(tempfile.gettempdir(), "atmos-jax-cache")
 
+#: Environment variables of JAX's persistent compilation cache (its folder, its thresholds):
+#: a local instance's tasks get the driver's, so that they share compiled programs with it.
+JAX_CACHE_VARIABLES = ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_")
+
 #: Default number of retries Ray makes of a task whose worker died (not of one that raised).
 DEFAULT_MAX_RETRIES = 2
 
@@ -179,6 +183,8 @@ class RayEngine:
         if self.address == "local":
             # Like multiprocessing's spawn: what the driver imports, a local worker imports.
             environment["PYTHONPATH"] = os.pathsep.join(_driver_path())
+            # ... and, as a pool worker would, the driver's persistent compilation cache.
+            environment.update({name: value for name, value in os.environ.items() if name.startswith(JAX_CACHE_VARIABLES)})
         self._task = ray.remote(runtime_env={"env_vars": environment}, **options)(_run_job)
         self.gpus = gpus
         return ray, self._task
