@@ -78,6 +78,7 @@ __all__ = [
     "SHADER_MODES",
     "SKY_VIEW_SIZE",
     "SKY_VIEW_STEPS",
+    "SKY_VIEW_SUN_STEPS",
     "SKY_VIEW_TEXTURES",
     "REALTIME_TABLES",
     "generate_sky_view_shader",
@@ -133,17 +134,20 @@ SHADER_MODES = ("direct", "tables")
 #: the row next to the horizon 4e-4 of the half's span from it.
 SKY_VIEW_SIZE = (128, 128)
 
-#: Cells on each sky-view texel's ray (exponential cells crowded at the ray's lowest point:
-#: atmos/glsl/realtime.glsl).
-SKY_VIEW_STEPS = 32
+#: Gauss-Legendre nodes on each sky-view texel's view ray, and on each sun ray from them: the
+#: pass integrates every texel's ray as the direct path's ``quadrature="gauss"`` does
+#: (atmos/glsl/realtime.glsl), so that the tables mode's only error is the lookup's.
+SKY_VIEW_STEPS = 16
+SKY_VIEW_SUN_STEPS = 8
 
 #: The sky-view pass's three RGBA colour attachments, as the image shader's samplers name them:
 #: (S_R, T red), (S_M, T green), (orders >= 2 + the ground, T blue).
 SKY_VIEW_TEXTURES = ("u_sky_view_rayleigh", "u_sky_view_mie", "u_sky_view_rest")
 
-#: The table passes that the sky-view pass reads, by scattering (run once per atmosphere, not per
-#: frame): the transmittance table for the sun's light, and the multiple-scattering tables.
-REALTIME_TABLES = {"single": ("transmittance",), "multiple": TABLE_PASSES}
+#: The table passes that the sky-view pass needs, by scattering (run once per atmosphere, not per
+#: frame): none for single scattering (its sun rays are integrated), the multiple-scattering
+#: tables (and the transmittance table they are built from) for the orders >= 2.
+REALTIME_TABLES = {"single": (), "multiple": TABLE_PASSES}
 
 
 def table_shape(name: str) -> tuple[int, int]:
@@ -383,7 +387,7 @@ _DIRECT_INTEGRATE = """  vec3 radiance = integrate_ray_with(ATMOS_QUADRATURE, at
 _REALTIME_TABLES_SOURCE = """// The sky-view table of this frame, rendered by generate_sky_view_shader's pass from the same
 // camera position, sun and atmosphere (texelFetch only): (S_R, T red), (S_M, T green),
 // (orders >= 2 + the ground, T blue); see atmos/glsl/realtime.glsl. u_view_steps, u_sun_steps and
-// ATMOS_QUADRATURE do not apply: the pass's march has SKY_VIEW_STEPS cells.
+// ATMOS_QUADRATURE do not apply: the pass integrates with SKY_VIEW_STEPS x SKY_VIEW_SUN_STEPS nodes.
 """ + "".join(f"uniform sampler2D {name};\n" for name in SKY_VIEW_TEXTURES)
 _REALTIME_INTEGRATE = ("  vec3 radiance = sky_view_radiance(atmosphere_parameters(), u_camera_position, direction, "
                        "u_sun_direction,\n                                    "
@@ -605,7 +609,7 @@ def _realtime_defines() -> str:
     width, height = SKY_VIEW_SIZE
     return ("// The table-driven path (atmos/glsl/realtime.glsl): the sky-view table's size and its march.\n"
             f"#define ATMOS_REALTIME 1\n#define SKY_VIEW_WIDTH {width}\n#define SKY_VIEW_HEIGHT {height}\n"
-            f"#define SKY_VIEW_STEPS {SKY_VIEW_STEPS}\n")
+            f"#define SKY_VIEW_STEPS {SKY_VIEW_STEPS}\n#define SKY_VIEW_SUN_STEPS {SKY_VIEW_SUN_STEPS}\n")
 
 
 def _sky_view_main() -> str:
@@ -619,7 +623,6 @@ def _sky_view_main() -> str:
 
 uniform vec3 u_camera_position;  // camera centre [km], planet-centred (the image's)
 uniform vec3 u_sun_direction;  // unit direction towards the sun
-uniform sampler2D u_transmittance_table;  // rendered by the transmittance pass
 #if ATMOS_SCATTERING == 1
 // Rendered by the multiple-scattering passes.
 {reads}#endif
@@ -628,7 +631,7 @@ uniform sampler2D u_transmittance_table;  // rendered by the transmittance pass
 void main() {{
   // Fragment (i + 1/2, j + 1/2) of a {width} x {height} viewport computes texel (i, j).
   ivec2 texel = ivec2(gl_FragCoord.xy);
-  sky_view_texel(atmosphere_parameters(), u_camera_position, u_sun_direction, u_transmittance_table,
+  sky_view_texel(atmosphere_parameters(), u_camera_position, u_sun_direction,
 #if ATMOS_SCATTERING == 1
                  {ms_arguments},
 #endif
@@ -644,10 +647,10 @@ def generate_sky_view_shader(target: str = "glsl", atmosphere: Atmosphere | None
     RGBA32F (or RGBA16F) colour attachments, it writes the sky-view table around the camera at
     ``u_camera_position`` for the sun ``u_sun_direction``: location 0 (S_R, T red), 1 (S_M,
     T green), 2 (orders ≥ 2 and the ground, T blue), which the image shader of
-    ``generate_shader(target, mode="tables")`` reads as :data:`SKY_VIEW_TEXTURES`. It reads
-    ``u_transmittance_table``; with ``#define ATMOS_SCATTERING 1`` also ``u_multiple_table``,
-    ``u_irradiance_table`` and ``u_mie_moments_table`` (the passes of
-    :data:`REALTIME_TABLES`, run when the atmosphere changes).
+    ``generate_shader(target, mode="tables")`` reads as :data:`SKY_VIEW_TEXTURES`. With
+    ``#define ATMOS_SCATTERING 1`` it reads ``u_multiple_table``, ``u_irradiance_table`` and
+    ``u_mie_moments_table`` (the passes of :data:`REALTIME_TABLES`, run when the atmosphere
+    changes); single scattering needs no table.
 
     Parameters
     ----------

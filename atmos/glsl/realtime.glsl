@@ -61,10 +61,12 @@
 #ifndef SKY_VIEW_WIDTH
 #define SKY_VIEW_WIDTH 128
 #define SKY_VIEW_HEIGHT 128
-#define SKY_VIEW_STEPS 32
+#define SKY_VIEW_STEPS 16
 #endif
 // Rows per half (the upper: sky, or the atmosphere's ring from space; the lower: the planet).
 #define SKY_VIEW_HALF (SKY_VIEW_HEIGHT / 2)
+// How far the boundary rows are nudged into their half, in units of its span (sky_view_texel).
+const float SKY_VIEW_NUDGE = 1e-4;
 
 struct SkyViewFrame {
   vec3 up;               // unit zenith at the camera, o / |o|
@@ -106,74 +108,44 @@ vec3 sky_view_direction(SkyViewFrame f, ivec2 texel, out bool ground) {
   float phi = PI * float(texel.x) / float(SKY_VIEW_WIDTH - 1);
   ground = texel.y >= SKY_VIEW_HALF;
   float theta;
+  // The squares kept within [SKY_VIEW_NUDGE, 1 - SKY_VIEW_NUDGE] (see sky_view_texel); theta_top = 0
+  // (the zenith) needs no nudge, but a ray straight up has no azimuth to interpolate either way.
   if (ground) {
     float s = float(texel.y - SKY_VIEW_HALF) / float(SKY_VIEW_HALF - 1);
-    theta = f.theta_boundary + s * s * (PI - f.theta_boundary);
+    theta = f.theta_boundary + max(s * s, SKY_VIEW_NUDGE) * (PI - f.theta_boundary);
   } else {
     float s = 1.0 - float(texel.y) / float(SKY_VIEW_HALF - 1);
-    theta = f.theta_boundary - s * s * (f.theta_boundary - f.theta_top);
+    theta = f.theta_boundary - clamp(s * s, SKY_VIEW_NUDGE, 1.0 - SKY_VIEW_NUDGE) * (f.theta_boundary - f.theta_top);
   }
   float sin_theta = sin(theta);
   return cos(theta) * f.up + sin_theta * (cos(phi) * f.toward_sun + sin(phi) * f.side);
 }
 
 /*
- * The march of one texel's ray
- * ----------------------------
+ * The integrals of one texel's ray
+ * --------------------------------
  *
- * The segment runs from where the ray enters the atmosphere (the camera, if inside) to where it
- * leaves it, or to the ground for a lower-half texel (the near root of the planet; the tangent
- * point -b for the boundary row, whose ray grazes it). The half decides, not a ray-sphere test:
- * the boundary rows are the limits from either side.
+ * Each texel's ray is integrated exactly as the direct path integrates a pixel's with
+ * quadrature = "gauss" (view_gauss: SKY_VIEW_STEPS Gauss-Legendre nodes on the lit pieces of the
+ * segment, the planet's shadow found in closed form, SKY_VIEW_SUN_STEPS nodes on each sun ray;
+ * ground_sun for a lit ground), and, with ATMOS_SCATTERING 1, by multiple_scattering_view with
+ * SKY_VIEW_STEPS cells. So a texel holds the reference's own integrals for its direction, and
+ * the only error of the tables mode is the interpolation between texels. A sun transmittance
+ * table would be cheaper per sample, but its bilinear optical depths are off by a few 1e-3 near
+ * the horizon, which exp(-tau) turns into percent errors where the sunlight grazes the planet
+ * (the terminator seen from space): per frame the pass costs SKY_VIEW_WIDTH x SKY_VIEW_HEIGHT x
+ * SKY_VIEW_STEPS x (SKY_VIEW_SUN_STEPS + 4) density evaluations, a few percent of the direct
+ * path's at 1280 x 720.
  *
- * Samples. The heights along a ray grow fastest away from its lowest point t* (the closest
- * approach to the planet's centre, clamped to the segment), where the density peaks, so the
- * SKY_VIEW_STEPS + 1 sample points crowd there: in u = k / SKY_VIEW_STEPS, the points on
- * [0, t*] and [t*, L] are t* -/+ (distance) (u-distance)^2, the u-share of each side its share of L.
- *
- * Cells. Between two samples a and b every integrand here is close to an exponential in t (the
- * density exp(-h / H) with h nearly linear in t, times transmittances), so each cell is integrated
- * as one: int_a^b f dt = dt (f_a - f_b) / x with x = ln(f_a / f_b), which is exact for an
- * exponential and needs no logarithm where x is known: for rho_c, x = (h_b - h_a) / H_c; for
- * rho_c T T_sun, x adds the optical depths' differences. A cell with one end in the planet's shadow
- * (T_sun = 0) is a trapezoid. The ozone density (a tent, linear in h) is a trapezoid too. With 32
- * cells, a ray's sums are within ~1e-3 of the converged integral where a midpoint rule of as many
- * cells is several percent off (a cell is up to 2 km at the Mie scale height of 1.2 km).
+ * The boundary rows. The half decides whether a texel's ray ends on the planet; the row on
+ * theta_b itself (the ray that grazes the planet) stands for the limit from its side, so it is
+ * nudged by SKY_VIEW_NUDGE of its half's span into that side, where ray_setup's ray-sphere test
+ * classifies it as the half does. Likewise row 0 from space (the ray that grazes the top of the
+ * atmosphere) is nudged inwards.
  */
-
-// (1 - exp(-x)) / x given decay = exp(-x), and its series near x = 0 (to x^2: 1e-10 relative below 1e-3).
-vec3 exponential_mean(vec3 x, vec3 decay) {
-  vec3 series = 1.0 - x * (0.5 - x * (1.0 / 6.0));
-  vec3 exact = (1.0 - decay) / x;
-  return mix(exact, series, lessThan(abs(x), vec3(1e-3)));
-}
-
-// The sample point k of SKY_VIEW_STEPS on [0, L], crowded about t_low (see above).
-float sky_view_sample(int k, float L, float t_low) {
-  float u = float(k) / float(SKY_VIEW_STEPS);
-  float u_low = L > 0.0 ? t_low / L : 0.0;
-  if (u <= u_low) {
-    float a = (u_low - u) / u_low;
-    return t_low - t_low * (a * a);
-  }
-  float a = (u - u_low) / (1.0 - u_low);
-  return t_low + (L - t_low) * (a * a);
-}
-
-#if ATMOS_SCATTERING == 1
-/*
- * The sky's irradiance of the ground at sun zenith cosine cos_sun, per unit I_s (the lookup of
- * multiple_scattering_view: linear in x_mu = sun_coordinate(mu_s)).
- */
-vec3 sky_view_ground_irradiance(sampler2D irradiance_table, Medium m, float cos_sun) {
-  float x = clamp(sun_coordinate(m, cos_sun), 0.0, 1.0) * float(IRRADIANCE_SIZE - 1);
-  int j = clamp(int(floor(x)), 0, IRRADIANCE_SIZE - 2);
-  float a = x - float(j);
-  return texelFetch(irradiance_table, ivec2(j, 0), 0).rgb * (1.0 - a)
-         + texelFetch(irradiance_table, ivec2(j + 1, 0), 0).rgb * a;
-}
+#ifndef SKY_VIEW_SUN_STEPS
+#define SKY_VIEW_SUN_STEPS 8
 #endif
-
 /*
  * The light values are stored as logarithms. Across the planet's shadow (the terminator seen from
  * space, the Earth's shadow at twilight) and towards the horizon they fall off nearly
@@ -208,7 +180,7 @@ vec3 sky_view_decode(vec3 stored) {
  * One texel of the sky-view table: the three RGBA values of the table above (the pass writes
  * them to three colour attachments).
  */
-void sky_view_texel(AtmosphereParameters atmosphere, vec3 camera, vec3 sun, sampler2D transmittance_table,
+void sky_view_texel(AtmosphereParameters atmosphere, vec3 camera, vec3 sun,
 #if ATMOS_SCATTERING == 1
                     sampler2D multiple_table, sampler2D irradiance_table, sampler2D mie_moments_table,
 #endif
@@ -217,109 +189,39 @@ void sky_view_texel(AtmosphereParameters atmosphere, vec3 camera, vec3 sun, samp
   SkyViewFrame f = sky_view_frame(m, camera, sun);
   bool ground;
   vec3 direction = sky_view_direction(f, texel, ground);
-
-  // The segment [t_near, t_end] (see above; ray_setup's geometry with the half's classification).
-  float b = dot3(camera, direction);
-  float t_in, t_out;
-  ray_sphere(b, norm2_minus_square(camera, m.R_a), t_in, t_out);
-  float t_near = max(t_in, 0.0);
-  float t_end = t_out;
-  if (ground) {
-    float c_planet = norm2_minus_square(camera, m.R_p);
-    float t_ground, t_ground_far;
-    bool hits = ray_sphere(b, c_planet, t_ground, t_ground_far);
-    t_end = c_planet <= 0.0 ? 0.0 : (hits ? max(t_ground, 0.0) : max(-b, 0.0));
+  RayGeometry g;
+  if (!ray_setup(m.R_p, m.R_a, camera, direction, sun, g)) {
+    // Only a texel outside the cone of the atmosphere (none after the nudges): no light.
+    rayleigh = vec4(sky_view_encode(vec3(0.0)), 1.0);
+    mie = vec4(sky_view_encode(vec3(0.0)), 1.0);
+    rest = vec4(sky_view_encode(vec3(0.0)), 1.0);
+    return;
   }
-  float L = max(t_end - t_near, 0.0);
-  vec3 x0 = camera + t_near * direction;
-  float b0 = dot3(x0, direction);
-  float q0 = norm2_minus_square(x0, m.R_p);
-  float b_sun0 = dot3(x0, sun);
-  float mu = dot3(direction, sun);
-  float t_low = clamp(-b0, 0.0, L);  // the lowest point of the segment
-#if ATMOS_SCATTERING == 1
-  vec3 mie_moments = texelFetch(mie_moments_table, ivec2(0, 0), 0).rgb;
-#endif
+  // The single-scattering integrals S_R, S_M and the segment's density lengths (integrate_ray_by's
+  // gauss branch without the phases, which the image shader applies per pixel).
+  vec3 S_R, S_M, segment_depths;
+  set_line_nodes(SKY_VIEW_SUN_STEPS);
+  view_gauss(m, g, SKY_VIEW_STEPS, SKY_VIEW_SUN_STEPS, S_R, S_M, segment_depths);
+  vec3 transmittance = exp(-optical_depth(m, segment_depths));
 
-  // Running values at the previous sample a: optical depth from x_0 (RGB), the sun's optical depth,
-  // whether it is lit, the densities and height.
-  vec3 tau = vec3(0.0);
-  vec3 S_R = vec3(0.0), S_M = vec3(0.0), multiple = vec3(0.0);
-  float t_a = 0.0;
-  float q_a = q0;
-  float h_a = sample_height(q_a, m.R_p);
-  vec3 rho_a = densities(m, h_a);
-  bool lit_a = sunlit(q_a, b_sun0);
-  vec3 tau_sun_a = lit_a ? optical_depth_lookup(transmittance_table, m, q_a, b_sun0) : vec3(0.0);
-#if ATMOS_SCATTERING == 1
-  float r_a = sqrt(m.R_p * m.R_p + max(q_a, 0.0));
-  vec3 J_a = multiple_source(multiple_table, mie_moments, m, rho_a, h_a, b0 / r_a, b_sun0 / r_a, mu);
-#endif
-  for (int k = 1; k <= SKY_VIEW_STEPS; ++k) {
-    float t_b = sky_view_sample(k, L, t_low);
-    float dt = t_b - t_a;
-    float q_b = q0 + t_b * (2.0 * b0 + t_b);
-    float h_b = sample_height(q_b, m.R_p);
-    vec3 rho_b = densities(m, h_b);
-    float b_sun = b_sun0 + t_b * mu;
-    bool lit_b = sunlit(q_b, b_sun);
-    vec3 tau_sun_b = lit_b ? optical_depth_lookup(transmittance_table, m, q_b, b_sun) : vec3(0.0);
-
-    // The cell's density lengths: exponentials in t for Rayleigh and Mie, a trapezoid for ozone.
-    vec3 x_R = vec3((h_b - h_a) / m.H_R), x_M = vec3((h_b - h_a) / m.H_M);
-    vec3 cell_depths = dt * vec3(rho_a.x * exponential_mean(x_R, exp(-x_R)).x,
-                                 rho_a.y * exponential_mean(x_M, exp(-x_M)).x, 0.5 * (rho_a.z + rho_b.z));
-    vec3 tau_b = tau + optical_depth(m, cell_depths);
-
-    // In-scattering rho_c T T_sun: one exponential per channel when both ends are lit.
-    vec3 T_a = exp(-(tau + tau_sun_a)), T_b = exp(-(tau_b + tau_sun_b));
-    if (lit_a && lit_b) {
-      vec3 x_T = (tau_b - tau) + (tau_sun_b - tau_sun_a);
-      S_R += dt * rho_a.x * T_a * exponential_mean(x_R + x_T, exp(-(x_R + x_T)));
-      S_M += dt * rho_a.y * T_a * exponential_mean(x_M + x_T, exp(-(x_M + x_T)));
-    } else if (lit_a || lit_b) {
-      // A shadow edge inside the cell: the trapezoid of the lit end and zero.
-      S_R += 0.5 * dt * (lit_a ? rho_a.x * T_a : rho_b.x * T_b);
-      S_M += 0.5 * dt * (lit_a ? rho_a.y * T_a : rho_b.y * T_b);
-    }
-#if ATMOS_SCATTERING == 1
-    // The orders >= 2: J T, exponential per channel where both ends are positive (J is clipped at 0).
-    float r_b = sqrt(m.R_p * m.R_p + max(q_b, 0.0));
-    vec3 J_b = multiple_source(multiple_table, mie_moments, m, rho_b, h_b, (b0 + t_b) / r_b, b_sun / r_b, mu);
-    vec3 f_a = J_a * exp(-tau), f_b = J_b * exp(-tau_b);
-    bvec3 positive = greaterThan(min(f_a, f_b), vec3(1e-30));
-    vec3 ratio = mix(vec3(1.0), f_b / max(f_a, vec3(1e-30)), positive);
-    vec3 x_J = -log(ratio);
-    multiple += mix(0.5 * dt * (f_a + f_b), dt * f_a * exponential_mean(x_J, ratio), positive);
-    J_a = J_b;
-#endif
-    tau = tau_b;
-    t_a = t_b;
-    h_a = h_b;
-    rho_a = rho_b;
-    lit_a = lit_b;
-    tau_sun_a = tau_sun_b;
-  }
-  vec3 transmittance = exp(-tau);
-
-  // The ground at z = x(L): its own radiance and the sunlight (and, with ATMOS_SCATTERING 1, the
-  // skylight) it reflects, attenuated on the way to the camera.
-  vec3 surface = vec3(0.0);
-  if (ground) {
-    float b_sun_ground = b_sun0 + L * mu;  // z.s
-    float cos_sun = clamp(b_sun_ground / m.R_p, 0.0, 1.0);
-    vec3 sun_transmittance = table_sun_transmittance(transmittance_table, m, 0.0, b_sun_ground);
-    vec3 reflected = atmosphere.surface_albedo / PI * cos_sun * sun_transmittance;
-#if ATMOS_SCATTERING == 1
-    reflected += atmosphere.surface_albedo / PI
-                 * sky_view_ground_irradiance(irradiance_table, m, clamp(b_sun_ground / m.R_p, -1.0, 1.0));
-#endif
-    surface = (atmosphere.surface_color + atmosphere.sun_intensity * reflected) * transmittance;
+  // The ground at the ray's end: its own radiance and the sunlight it reflects (finish_ray's),
+  // attenuated on the way to the camera; it hides what lies behind.
+  vec3 other = vec3(0.0);
+  if (g.hit_planet) {
+    vec3 ground_sun_transmittance;
+    float cos_sun = ground_sun(m, g, 1, SKY_VIEW_SUN_STEPS, ground_sun_transmittance);
+    vec3 reflected = atmosphere.surface_albedo / PI * cos_sun * ground_sun_transmittance;
+    other = (atmosphere.surface_color + atmosphere.sun_intensity * reflected) * transmittance;
     transmittance = vec3(0.0);
   }
+#if ATMOS_SCATTERING == 1
+  // The orders >= 2, and the skylight the ground reflects.
+  other += multiple_scattering_view(atmosphere, camera, direction, sun, SKY_VIEW_STEPS, multiple_table,
+                                    irradiance_table, mie_moments_table);
+#endif
   rayleigh = vec4(sky_view_encode(S_R), transmittance.r);
   mie = vec4(sky_view_encode(S_M), transmittance.g);
-  rest = vec4(sky_view_encode(atmosphere.sun_intensity * multiple + surface), transmittance.b);
+  rest = vec4(sky_view_encode(other), transmittance.b);
 }
 
 /*
@@ -331,16 +233,35 @@ void sky_view_texel(AtmosphereParameters atmosphere, vec3 camera, vec3 sun, samp
  * arithmetic (RGBA32F is not filterable in WebGL2 without OES_texture_float_linear, and the
  * hardware's weights have 8 bits on many GPUs).
  */
-vec4 sky_view_bilinear(sampler2D table, float x, float y, int row0) {
+vec4 sky_view_bilinear(sampler2D table, float x, float y, int row0, inout float spread) {
   float fx = clamp(x, 0.0, float(SKY_VIEW_WIDTH - 1));
   float fy = clamp(y, 0.0, float(SKY_VIEW_HALF - 1));
   int i = min(int(fx), SKY_VIEW_WIDTH - 2);
   int j = min(int(fy), SKY_VIEW_HALF - 2);
   float ax = fx - float(i), ay = fy - float(j);
-  vec4 low = mix(texelFetch(table, ivec2(i, row0 + j), 0), texelFetch(table, ivec2(i + 1, row0 + j), 0), ax);
-  vec4 high = mix(texelFetch(table, ivec2(i, row0 + j + 1), 0), texelFetch(table, ivec2(i + 1, row0 + j + 1), 0), ax);
-  return mix(low, high, ay);
+  vec4 a = texelFetch(table, ivec2(i, row0 + j), 0), b = texelFetch(table, ivec2(i + 1, row0 + j), 0);
+  vec4 c = texelFetch(table, ivec2(i, row0 + j + 1), 0), d = texelFetch(table, ivec2(i + 1, row0 + j + 1), 0);
+  vec3 highest = max(max(a.rgb, b.rgb), max(c.rgb, d.rgb)), lowest = min(min(a.rgb, b.rgb), min(c.rgb, d.rgb));
+  spread = max(spread, max(highest.r - lowest.r, max(highest.g - lowest.g, highest.b - lowest.b)));
+  return mix(mix(a, b, ax), mix(c, d, ax), ay);
 }
+
+/*
+ * Where the table cannot be interpolated. Across the edge of the planet's shadow the light falls
+ * to exactly 0 (the whole view ray in the shadow), and its logarithm to -infinity, within a texel:
+ * no interpolation follows that, and from space the terminator is a band of such texels across
+ * the planet's disk (dark, but not black: the relative error there is the worst of the image). So
+ * a pixel whose four texels' logarithms differ by more than SKY_VIEW_SPREAD (a factor
+ * e^SKY_VIEW_SPREAD between the brightest and the darkest) is integrated directly instead, by
+ * integrate_ray_by's gauss scheme at the pass's node counts: the same numbers its texels hold.
+ * That is a thin band of the image (the terminator, the planet's shadow at twilight; none on a
+ * daylit sky), so the frame's cost stays the lookup's. With ATMOS_SCATTERING 1 the orders >= 2 and
+ * the ground's light share one texture, which the direct integral cannot split: the lookup is
+ * used everywhere (the orders >= 2 are smooth, the lit ground's edge is not).
+ */
+#ifndef SKY_VIEW_SPREAD
+#define SKY_VIEW_SPREAD 0.5
+#endif
 
 /*
  * sky_view_radiance: radiance and background transmittance along a view ray from the camera, as
@@ -381,9 +302,15 @@ vec3 sky_view_radiance(AtmosphereParameters atmosphere, vec3 camera, vec3 direct
     y = (1.0 - s) * float(SKY_VIEW_HALF - 1);
     row0 = 0;
   }
-  vec4 R = sky_view_bilinear(rayleigh_table, x, y, row0);
-  vec4 M = sky_view_bilinear(mie_table, x, y, row0);
-  vec4 rest = sky_view_bilinear(rest_table, x, y, row0);
+  float spread = 0.0;
+  vec4 R = sky_view_bilinear(rayleigh_table, x, y, row0, spread);
+  vec4 M = sky_view_bilinear(mie_table, x, y, row0, spread);
+  vec4 rest = sky_view_bilinear(rest_table, x, y, row0, spread);
+#if ATMOS_SCATTERING == 0
+  if (spread > SKY_VIEW_SPREAD) {
+    return integrate_ray_by(1, atmosphere, camera, direction, sun, SKY_VIEW_STEPS, SKY_VIEW_SUN_STEPS, transmittance);
+  }
+#endif
   float nu = clamp(dot3(direction, sun), -1.0, 1.0);
   transmittance = ground ? vec3(0.0) : vec3(R.a, M.a, rest.a);
   return atmosphere.sun_intensity * (m.K_R * phase_function(nu, 0.0) * sky_view_decode(R.rgb)

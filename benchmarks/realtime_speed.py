@@ -1,0 +1,94 @@
+"""Frames per second of the GLSL tables mode against the direct mode, on llvmpipe.
+
+The views are ``atmos.example_scene("space")`` (the earth preset from 21 896 km, about a quarter
+of the pixels meeting the atmosphere) and ``atmos.example_scene("ground")`` (2 m above the
+ground, every pixel in the atmosphere) at ``--width`` × ``--height`` (1280×720), single
+scattering. Rows: ``tables`` (``atmos._gl.render_glsl(mode="tables")``: the sky-view pass of
+:data:`atmos._glsl.SKY_VIEW_SIZE` texels, then one lookup per pixel; the table passes, none for
+single scattering, run once and are not counted) and ``direct`` (the reference: midpoint
+quadrature, 16×8 steps, every pixel marched). Each cell is the median of ``--frames`` frames
+after one untimed frame, each ended by ``ctx.finish()`` (:func:`atmos._gl.frame_times`), as
+milliseconds per frame and frames per second. For the tables mode the frame splits into its two
+passes: the sky-view pass is timed alone as the same frame with an 8×8 image (whose lookup costs
+nothing), the image pass is the rest.
+
+Mesa's EGL vendor library and ``LIBGL_ALWAYS_SOFTWARE=1`` are chosen before any context exists,
+so that a machine with a GPU still measures llvmpipe (GL_RENDERER in the header says which).
+
+    python benchmarks/realtime_speed.py [--width 1280 --height 720] [--frames 9] [--smoke]
+
+The default run takes about a minute on two cores (``--smoke``: 160×90, two frames, a few seconds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+
+MESA_EGL = "/usr/share/glvnd/egl_vendor.d/50_mesa.json"
+VIEWS = ("space", "ground")
+DIRECT_STEPS = (16, 8)
+#: The image size at which a tables frame costs its sky-view pass alone.
+PASS_PROBE = 8
+
+
+def median_seconds(atmos_gl, scene, mode: str, frames: int, camera=None) -> float:
+    """The median wall-clock seconds of ``frames`` frames of ``scene`` in ``mode``."""
+    view_steps, sun_steps = DIRECT_STEPS
+    times = atmos_gl.frame_times(scene.atmosphere, camera or scene.camera, scene.sun_direction, mode=mode,
+                                 frames=frames, view_steps=view_steps, sun_steps=sun_steps)
+    return statistics.median(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--width", type=int, default=1280)
+    parser.add_argument("--height", type=int, default=720)
+    parser.add_argument("--frames", type=int, default=9, help="timed frames per cell (median)")
+    parser.add_argument("--smoke", action="store_true", help="160×90, 2 frames: checks that the benchmark runs")
+    args = parser.parse_args()
+    if args.smoke:
+        args.width, args.height, args.frames = 160, 90, 2
+    if args.frames < 1 or args.width < 1 or args.height < 1:
+        parser.error("--width, --height and --frames must be at least 1")
+
+    # llvmpipe in this process: Mesa's EGL alone, in software, before any context exists.
+    if os.path.exists(MESA_EGL):
+        os.environ["__EGL_VENDOR_LIBRARY_FILENAMES"] = MESA_EGL
+    os.environ["LIBGL_ALWAYS_SOFTWARE"] = "1"
+    import atmos
+    from atmos import _gl, _glsl
+
+    from _machine import cpu_model, git_revision, load_avg  # benchmarks/_machine.py
+
+    renderer = _gl.gl_info()["GL_RENDERER"]
+    rows = []
+    for view in VIEWS:
+        scene = atmos.example_scene(view, width=args.width, height=args.height)
+        tables = median_seconds(_gl, scene, "tables", args.frames)
+        sky_view = median_seconds(_gl, scene, "tables", args.frames, scene.camera.resized(PASS_PROBE, PASS_PROBE))
+        direct = median_seconds(_gl, scene, "direct", args.frames)
+        rows.append((view, "tables", tables, sky_view))
+        rows.append((view, f"direct {DIRECT_STEPS[0]}×{DIRECT_STEPS[1]}", direct, None))
+
+    width, height = _glsl.SKY_VIEW_SIZE
+    print(f"# atmos {atmos.__version__} GLSL tables vs direct, {args.width}×{args.height} — {cpu_model()}")
+    print(f"# nproc {os.cpu_count()}, python {platform.python_version()}, git {git_revision()}, "
+          f"load average {load_avg()}")
+    print(f"# GL_RENDERER {renderer}; sky-view table {width}×{height} texels, "
+          f"{_glsl.SKY_VIEW_STEPS}×{_glsl.SKY_VIEW_SUN_STEPS} gauss nodes a texel; median of {args.frames} frames")
+    print()
+    print("| view | mode | ms / frame | fps | sky-view pass ms | image pass ms |")
+    print("|:---|:---|---:|---:|---:|---:|")
+    for view, mode, seconds, sky_view in rows:
+        split = ("—", "—") if sky_view is None else (f"{1e3 * sky_view:.1f}", f"{1e3 * max(seconds - sky_view, 0.0):.1f}")
+        print(f"| {view} | {mode} | {1e3 * seconds:.1f} | {1 / seconds:.1f} | {split[0]} | {split[1]} |")
+    print()
+    print(f"# Sky-view pass: the tables frame at {PASS_PROBE}×{PASS_PROBE} (its lookup costs nothing); "
+          "image pass: the rest.")
+
+
+if __name__ == "__main__":
+    main()
