@@ -6,7 +6,13 @@
     The page (package data in ``atmos/viewer/``; no build step, no CDN).
 ``/shader.frag``
     ``generate_shader("webgl")``: the ``#version 300 es`` shader with one ``u_<key>`` uniform
-    per schema row.
+    per schema row (the reference, "direct" mode: every pixel marches its ray).
+``/realtime.frag``, ``/sky_view.frag``
+    ``generate_shader("webgl", mode="tables")`` and ``generate_sky_view_shader("webgl")``: the
+    real-time ("tables") mode, where each frame the sky-view pass renders
+    :data:`atmos._glsl.SKY_VIEW_SIZE` texels into three textures
+    (:data:`atmos._glsl.SKY_VIEW_TEXTURES`) and the image shader looks every pixel up there; its
+    table passes are :data:`atmos._glsl.REALTIME_TABLES` (``params.json``: ``realtime_tables``).
 ``/transmittance.frag``, ``/mie_moments.frag``, ``/multiple.frag``, ``/irradiance.frag``
     ``generate_table_shader(name, "webgl")``: the table passes of ``scattering="multiple"``
     (:data:`atmos._glsl.TABLE_PASSES`, listed in ``params.json`` as ``table_passes``), which
@@ -125,18 +131,30 @@ def view_data(path: str | os.PathLike) -> dict:
 
 
 def _documents(params: dict) -> dict[str, tuple[bytes, str]]:
-    from ._glsl import TABLE_PASSES, generate_shader, generate_table_shader
+    from ._glsl import (
+        REALTIME_TABLES,
+        SHADER_MODES,
+        SKY_VIEW_TEXTURES,
+        TABLE_PASSES,
+        generate_shader,
+        generate_sky_view_shader,
+        generate_table_shader,
+    )
 
     folder = resources.files("atmos").joinpath("viewer")
     docs = {f"/{name}": (folder.joinpath(name).read_bytes(), kind) for name, kind in STATIC_FILES.items()}
     docs["/"] = docs["/index.html"]
     docs["/shader.frag"] = (generate_shader("webgl").encode("utf-8"), "text/plain; charset=utf-8")
+    docs["/realtime.frag"] = (generate_shader("webgl", mode="tables").encode("utf-8"), "text/plain; charset=utf-8")
+    docs["/sky_view.frag"] = (generate_sky_view_shader("webgl").encode("utf-8"), "text/plain; charset=utf-8")
     for name in TABLE_PASSES:
         docs[f"/{name}.frag"] = (generate_table_shader(name, "webgl").encode("utf-8"), "text/plain; charset=utf-8")
     docs["/schema.json"] = (json.dumps(schema_spec(), ensure_ascii=False).encode("utf-8"), "application/json")
     # The quadrature names in the shader's ATMOS_QUADRATURE order (the viewer's select lists them).
     params = {**params, "quadratures": list(QUADRATURES), "scatterings": list(SCATTERINGS),
-              "table_passes": list(TABLE_PASSES)}
+              "table_passes": list(TABLE_PASSES), "shader_modes": list(SHADER_MODES),
+              "realtime_tables": {name: list(passes) for name, passes in REALTIME_TABLES.items()},
+              "sky_view_textures": list(SKY_VIEW_TEXTURES)}
     docs["/params.json"] = (json.dumps(params, ensure_ascii=False).encode("utf-8"), "application/json")
     return docs
 

@@ -22,6 +22,17 @@ the pool and nothing more, however many connect).
 
 ``--smoke`` runs 20 fast / 10 slow / 20 slow clients to check the script (about 12 s: the
 slow clients must outlive the 5 s deadline).
+
+``--fps`` measures the page instead: frames per second of each render mode (real time: the
+sky-view pass, the image lookup and the display pass; reference: the direct march at the
+viewer's 16×8 midpoint steps and the display pass), single and multiple scattering, in Debian's
+Chromium on SwiftShader (``--use-angle=swiftshader``, headless, through Playwright), at the
+tests' default page of 480×270 and at 1280×720, the earth preset's space and ground views. Each
+number is ``window.atmos.benchmark(frames)``: every frame ends in a one-pixel read (a GPU sync),
+after one untimed frame that links the programs and builds the tables (rebuilt only when a
+parameter changes, so not part of a frame).
+
+    python benchmarks/viewer_load.py --fps [--frames 5] [--sizes 480x270,1280x720]
 """
 
 from __future__ import annotations
@@ -40,6 +51,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]
 SLOW_HEAD = b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Slow: "
 
 
@@ -193,6 +207,74 @@ def _server_threads(pid: int) -> int:
         return next(int(line.split()[1]) for line in f if line.startswith("Threads:"))
 
 
+def viewer_fps(sizes: list[tuple[int, int]], frames: int = 5, views=("space", "ground"),
+               modes=("tables", "direct"), scatterings=("single", "multiple")) -> list[dict]:
+    """Frames per second of the viewer page in Chromium on SwiftShader, one row per combination.
+
+    Parameters
+    ----------
+    sizes : list of (int, int)
+        Page (and so canvas) sizes in CSS pixels, width × height (device scale 1).
+    frames : int
+        Timed frames per row, after one untimed frame.
+    views, modes, scatterings
+        The view ("space": the default 21 896 km orbit; "ground": 0.5 km up, looking at the
+        horizon), render mode and scattering of each row.
+
+    Returns
+    -------
+    list of dict
+        ``window.atmos.benchmark``'s result (``fps``, ``width``, ``height``, ``mode``,
+        ``scattering``, ``view_steps``, ...) plus ``view``.
+    """
+    from playwright.sync_api import sync_playwright
+
+    import atmos
+    from atmos._viewer import ViewerServer
+
+    rows = []
+    with ViewerServer({"atmosphere": atmos.preset("earth").to_dict()}).start() as server, sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        try:
+            for width, height in sizes:
+                page = browser.new_page(viewport={"width": width, "height": height})
+                page.goto(server.url)
+                page.evaluate("() => window.atmos.ready")
+                for view in views:
+                    page.select_option("#mode", view)
+                    for scattering in scatterings:
+                        page.select_option("#scattering", scattering)
+                        for mode in modes:
+                            page.evaluate("m => window.atmos.setMode(m)", mode)
+                            result = page.evaluate("n => window.atmos.benchmark(n)", frames)
+                            if page.evaluate("() => window.atmos.gl.getError()") != 0:
+                                raise RuntimeError(f"GL error in {mode} {scattering} {view} at {width}x{height}")
+                            rows.append({**result, "view": view})
+                page.close()
+        finally:
+            browser.close()
+    return rows
+
+
+def print_fps(rows: list[dict], frames: int) -> None:
+    """The --fps table."""
+    from _machine import cpu_model, git_revision, load_avg
+
+    import atmos
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    print(f"# atmos {atmos.__version__} viewer frame rate, Chromium + SwiftShader — {cpu_model()}")
+    print(f"# nproc {cores}, git {git_revision()}, load average {load_avg()}; {frames} synchronised frames a row; "
+          "direct: 16×8 midpoint steps; real time: the sky-view pass + lookup (tables built before)")
+    print()
+    print("| canvas | view | scattering | mode | fps | ms / frame |")
+    print("|:---|:---|:---|:---|---:|---:|")
+    for r in rows:
+        mode = "real time (tables)" if r["mode"] == "tables" else "reference (direct)"
+        print(f"| {r['width']}×{r['height']} | {r['view']} | {r['scattering']} | {mode} | {r['fps']:.1f} | "
+              f"{1e3 / r['fps']:.0f} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--fast", type=int, default=300, help="fast clients")
@@ -200,7 +282,14 @@ def main() -> None:
     parser.add_argument("--loris", type=int, default=200, help="slow clients alone")
     parser.add_argument("--interval", type=float, default=0.5, help="seconds between a slow client's bytes")
     parser.add_argument("--smoke", action="store_true", help="20 fast, 10 slow, 20 slow alone: checks the script")
+    parser.add_argument("--fps", action="store_true", help="measure the page's frame rate per render mode instead")
+    parser.add_argument("--frames", type=int, default=5, help="--fps: timed frames per row")
+    parser.add_argument("--sizes", default="480x270,1280x720", help="--fps: comma-separated WIDTHxHEIGHT page sizes")
     args = parser.parse_args()
+    if args.fps:
+        sizes = [tuple(int(v) for v in size.split("x")) for size in args.sizes.split(",")]
+        print_fps(viewer_fps(sizes, args.frames), args.frames)
+        return
     if args.smoke:
         args.fast, args.slow, args.loris = 20, 10, 20
 

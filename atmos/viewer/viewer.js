@@ -5,6 +5,13 @@
 // /multiple.frag, /irradiance.frag) render the tables (Hillaire's, with directional moments)
 // into small RGBA32F textures first; they are re-run only when an atmosphere parameter
 // changes, not when the view or the sun moves.
+// Render modes (the "render" select): "tables" (real time, the default) draws each frame in two
+// atmosphere passes, the sky-view pass (/sky_view.frag: a small table of the light around the
+// camera, SKY_VIEW_WIDTH x SKY_VIEW_HEIGHT texels into three float textures) and the image shader
+// (/realtime.frag) that looks every pixel up there; its table passes (the transmittance table, and
+// with "multiple" the other three) run only when an atmosphere parameter changes. "direct" (the
+// reference) marches every pixel's ray with /shader.frag. Float render targets are RGBA32F
+// (EXT_color_buffer_float), else RGBA16F (EXT_color_buffer_half_float).
 // Controls are generated from /schema.json: a scalar's number input is named "<key>", an RGB
 // row has three number inputs named "<key>[0]", "<key>[1]", "<key>[2]".
 "use strict";
@@ -164,8 +171,9 @@ void main() {
   }
 
   async function main() {
-    const [schema, data, shaderSource] = await Promise.all([
+    const [schema, data, shaderSource, realtimeSource, skyViewSource] = await Promise.all([
       fetchOk("schema.json", "json"), fetchOk("params.json", "json"), fetchOk("shader.frag", "text"),
+      fetchOk("realtime.frag", "text"), fetchOk("sky_view.frag", "text"),
     ]);
     // atmos._glsl.TABLE_PASSES, in the order they run (params.json lists them).
     const TABLES = data.table_passes ?? ["transmittance", "mie_moments", "multiple", "irradiance"];
@@ -173,19 +181,50 @@ void main() {
     const canvas = $("view");
     const gl = canvas.getContext("webgl2", { antialias: false, depth: false, preserveDrawingBuffer: true });
     if (!gl) throw new Error("WebGL2 is not available");
-    if (!gl.getExtension("EXT_color_buffer_float")) throw new Error("EXT_color_buffer_float is not available");
-    // One program per quadrature and scattering mode (ATMOS_QUADRATURE and ATMOS_SCATTERING are
-    // compile-time choices), linked on first use.
+    // Float render targets: RGBA32F, else RGBA16F (the passes read them with texelFetch only, so
+    // neither needs to be filterable); 8 bits cannot hold radiances and optical depths.
+    let FLOAT_FORMAT = gl.RGBA32F;
+    if (!gl.getExtension("EXT_color_buffer_float")) {
+      if (!gl.getExtension("EXT_color_buffer_half_float")) {
+        throw new Error("neither EXT_color_buffer_float nor EXT_color_buffer_half_float is available");
+      }
+      FLOAT_FORMAT = gl.RGBA16F;
+    }
+    const FLOAT_NAME = FLOAT_FORMAT === gl.RGBA32F ? "RGBA32F" : "RGBA16F";
+    function floatTexture(width, height) {
+      const t = gl.createTexture();
+      gl.bindTexture(gl.TEXTURE_2D, t);
+      gl.texStorage2D(gl.TEXTURE_2D, 1, FLOAT_FORMAT, width, height);
+      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
+      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
+      return t;
+    }
+    // The sources with the compile-time choices (ATMOS_QUADRATURE, ATMOS_SCATTERING) after #version.
+    function withDefines(source, defines) {
+      const newline = source.indexOf("\n");
+      return source.slice(0, newline + 1) + defines.map((d) => `#define ${d}\n`).join("") + source.slice(newline + 1);
+    }
+    // atmos._glsl.SHADER_MODES: "direct" (/shader.frag) and "tables" (/realtime.frag).
+    const MODES = data.shader_modes ?? ["direct", "tables"];
+    const MODE_LABELS = { tables: "real time (tables)", direct: "reference (direct)" };
+    // One program per render mode, quadrature and scattering, linked on first use.
     const atmospherePrograms = new Map();
-    function atmosphereProgramFor(quadrature, scattering) {
-      const key = `${quadrature}/${scattering}`;
+    function atmosphereProgramFor(quadrature, scattering, mode) {
+      const key = `${mode}/${quadrature}/${scattering}`;
       if (!atmospherePrograms.has(key)) {
-        const newline = shaderSource.indexOf("\n");
-        const source = shaderSource.slice(0, newline + 1) + `#define ATMOS_QUADRATURE ${quadrature}\n` +
-          `#define ATMOS_SCATTERING ${scattering}\n` + shaderSource.slice(newline + 1);
-        atmospherePrograms.set(key, link(gl, source, "atmosphere"));
+        const source = withDefines(mode === "tables" ? realtimeSource : shaderSource,
+          [`ATMOS_QUADRATURE ${quadrature}`, `ATMOS_SCATTERING ${scattering}`]);
+        atmospherePrograms.set(key, link(gl, source, mode === "tables" ? "real-time image" : "atmosphere"));
       }
       return atmospherePrograms.get(key);
+    }
+    // The sky-view pass, one program per scattering.
+    const skyViewPrograms = new Map();
+    function skyViewProgramFor(scattering) {
+      if (!skyViewPrograms.has(scattering)) {
+        skyViewPrograms.set(scattering, link(gl, withDefines(skyViewSource, [`ATMOS_SCATTERING ${scattering}`]), "sky-view"));
+      }
+      return skyViewPrograms.get(scattering);
     }
     const displayProgram = link(gl, DISPLAY, "display");
     const vao = gl.createVertexArray();
@@ -201,6 +240,8 @@ void main() {
     }
     const radius = (key) => params[key];
     const state = {
+      // An index into MODES: real time unless the server offers no tables mode.
+      render: Math.max(0, MODES.indexOf("tables")),
       mode: "space", exposure: 1, viewSteps: data.view_steps ?? 16, sunSteps: data.sun_steps ?? 8,
       quadrature: Math.max(0, quadratures.indexOf(data.quadrature ?? quadratures[0])),
       scattering: Math.max(0, scatterings.indexOf(data.scattering ?? scatterings[0])),
@@ -248,22 +289,21 @@ void main() {
 
     // ---- rendering -----------------------------------------------------------------------
     function makeTarget(width, height) {
-      const textures = [0, 1].map(() => {
-        const t = gl.createTexture();
-        gl.bindTexture(gl.TEXTURE_2D, t);
-        gl.texStorage2D(gl.TEXTURE_2D, 1, gl.RGBA32F, width, height);
-        gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
-        gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
-        return t;
-      });
+      return makeTargets(width, height, 2, "image");
+    }
+    // A framebuffer of `count` float colour attachments of width x height texels.
+    function makeTargets(width, height, count, label) {
+      const textures = Array.from({ length: count }, () => floatTexture(width, height));
       const fb = gl.createFramebuffer();
       gl.bindFramebuffer(gl.FRAMEBUFFER, fb);
       textures.forEach((t, i) => gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0 + i, gl.TEXTURE_2D, t, 0));
-      gl.drawBuffers([gl.COLOR_ATTACHMENT0, gl.COLOR_ATTACHMENT1]);
+      const buffers = textures.map((_, i) => gl.COLOR_ATTACHMENT0 + i);
+      gl.drawBuffers(buffers);
       const complete = gl.checkFramebufferStatus(gl.FRAMEBUFFER) === gl.FRAMEBUFFER_COMPLETE;
       gl.bindFramebuffer(gl.FRAMEBUFFER, null);
-      if (!complete) throw new Error("RGBA32F framebuffer is incomplete");
-      return { width, height, fb, textures, free() { gl.deleteFramebuffer(fb); textures.forEach((t) => gl.deleteTexture(t)); } };
+      if (!complete) throw new Error(`${FLOAT_NAME} ${label} framebuffer is incomplete`);
+      return { width, height, fb, textures, buffers,
+        free() { gl.deleteFramebuffer(fb); textures.forEach((t) => gl.deleteTexture(t)); } };
     }
 
     function setCamera(program, basis, width, height, sun) {
@@ -288,11 +328,12 @@ void main() {
 
     // ---- the tables of scattering "multiple" ----------------------------------------------
     // Sizes as generated into the shader (atmos._glsl.table_shape): texel (i, j) is table[i, j].
-    function defined(name) {
-      const m = shaderSource.match(new RegExp(`^#define ${name} (\\d+)$`, "m"));
-      if (!m) throw new Error(`shader.frag lacks #define ${name}`);
+    function definedIn(source, name, label = "shader.frag") {
+      const m = source.match(new RegExp(`^#define ${name} (\\d+)$`, "m"));
+      if (!m) throw new Error(`${label} lacks #define ${name}`);
       return Number(m[1]);
     }
+    const defined = (name) => definedIn(shaderSource, name);
     const tableShapes = {
       transmittance: [defined("TRANSMITTANCE_WIDTH"), defined("TRANSMITTANCE_HEIGHT")],
       mie_moments: [1, 1],  // rgb = the Mie phase's lambda_0..2
@@ -301,40 +342,45 @@ void main() {
       irradiance: [defined("IRRADIANCE_SIZE"), 1],
     };
     let tables = null;  // {name: {texture, fb}}, made and linked on first use
-    let tablesStale = true;  // an atmosphere parameter changed since the last build
+    // How many of TABLES (a prefix: each pass reads the earlier ones) hold the current
+    // atmosphere; 0 after a parameter change.
+    let tablesCurrent = 0;
     let tableBuilds = 0;
     let lastTableMs = 0;
-    function buildTables() {
+    // Table `name` is read through texture unit 2 + its index in TABLES (0 and 1 are the display's).
+    const tableUnit = (name) => 2 + TABLES.indexOf(name);
+    function bindTables(program, names) {
+      for (const name of names) {
+        gl.activeTexture(gl.TEXTURE0 + tableUnit(name));
+        gl.bindTexture(gl.TEXTURE_2D, tables[name].texture);
+        gl.uniform1i(program.loc(`u_${name}_table`), tableUnit(name));
+      }
+    }
+    // Run the first `count` table passes unless they already hold the current atmosphere.
+    function ensureTables(count) {
+      if (tablesCurrent >= count) return;
       if (!tables) {
         tables = {};
         TABLES.forEach((name, k) => {
           const [w, h] = tableShapes[name];
-          const texture = gl.createTexture();
-          gl.bindTexture(gl.TEXTURE_2D, texture);
-          gl.texStorage2D(gl.TEXTURE_2D, 1, gl.RGBA32F, w, h);
-          gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
-          gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
+          const texture = floatTexture(w, h);
           const fb = gl.createFramebuffer();
           gl.bindFramebuffer(gl.FRAMEBUFFER, fb);
           gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, texture, 0);
           if (gl.checkFramebufferStatus(gl.FRAMEBUFFER) !== gl.FRAMEBUFFER_COMPLETE) {
-            throw new Error(`RGBA32F ${name} table framebuffer is incomplete`);
+            throw new Error(`${FLOAT_NAME} ${name} table framebuffer is incomplete`);
           }
-          tables[name] = { texture, fb, w, h, program: link(gl, tableSources[k], `${name} table`) };
+          tables[name] = { texture, fb, w, h, program: null, source: tableSources[k] };
         });
         gl.bindFramebuffer(gl.FRAMEBUFFER, null);
       }
       const t0 = performance.now();
-      TABLES.forEach((name, k) => {
+      TABLES.slice(tablesCurrent, count).forEach((name) => {
         const t = tables[name];
+        if (!t.program) t.program = link(gl, t.source, `${name} table`);
         gl.useProgram(t.program);
         setAtmosphere(t.program);
-        // Earlier tables are read through texture units 2, 3, 4 (0 and 1 are the display's).
-        TABLES.slice(0, k).forEach((earlier, unit) => {
-          gl.activeTexture(gl.TEXTURE2 + unit);
-          gl.bindTexture(gl.TEXTURE_2D, tables[earlier].texture);
-          gl.uniform1i(t.program.loc(`u_${earlier}_table`), 2 + unit);
-        });
+        bindTables(t.program, TABLES.slice(0, TABLES.indexOf(name)));
         gl.bindFramebuffer(gl.FRAMEBUFFER, t.fb);
         gl.drawBuffers([gl.COLOR_ATTACHMENT0]);
         gl.viewport(0, 0, t.w, t.h);
@@ -345,24 +391,58 @@ void main() {
       gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.FLOAT, new Float32Array(4));
       gl.bindFramebuffer(gl.FRAMEBUFFER, null);
       lastTableMs = performance.now() - t0;
-      tablesStale = false;
+      tablesCurrent = count;
       tableBuilds += 1;
     }
+    function invalidateTables() { tablesCurrent = 0; }
 
-    // Pass 1: the generated shader into a target's two RGBA32F attachments.
+    // ---- the sky-view table of the real-time mode ------------------------------------------
+    // atmos._glsl.SKY_VIEW_SIZE, as generated into /sky_view.frag; the image shader reads its
+    // three textures through SKY_VIEW_TEXTURES on units SKY_VIEW_UNIT, +1, +2.
+    const skyViewSize = ["SKY_VIEW_WIDTH", "SKY_VIEW_HEIGHT"].map((name) => definedIn(skyViewSource, name, "sky_view.frag"));
+    const SKY_VIEW_TEXTURES = data.sky_view_textures ?? ["u_sky_view_rayleigh", "u_sky_view_mie", "u_sky_view_rest"];
+    const SKY_VIEW_UNIT = 2 + TABLES.length;
+    // atmos._glsl.REALTIME_TABLES: the table passes the sky-view pass reads, by scattering.
+    const realtimeTables = data.realtime_tables ?? { single: ["transmittance"], multiple: TABLES };
+    let skyView = null;  // the pass's framebuffer, made on first use
+    let skyViewDraws = 0;
+
+    // The sky-view pass for this camera position and sun, then the image shader's uniforms.
+    function drawSkyView(position, sun, scattering) {
+      const passes = realtimeTables[scatterings[scattering]];
+      ensureTables(passes.length);
+      if (!skyView) skyView = makeTargets(skyViewSize[0], skyViewSize[1], SKY_VIEW_TEXTURES.length, "sky-view");
+      const program = skyViewProgramFor(scattering);
+      gl.useProgram(program);
+      setAtmosphere(program);
+      bindTables(program, passes);
+      gl.uniform3f(program.loc("u_camera_position"), ...position);
+      gl.uniform3f(program.loc("u_sun_direction"), ...unit(Array.from(new Float32Array(sun))));
+      gl.bindFramebuffer(gl.FRAMEBUFFER, skyView.fb);
+      gl.viewport(0, 0, skyView.width, skyView.height);
+      gl.bindVertexArray(vao);
+      gl.drawArrays(gl.TRIANGLES, 0, 3);
+      skyViewDraws += 1;
+    }
+
+    // Pass 1 (and in the real-time mode the sky-view pass before it): the atmosphere into a
+    // target's two float attachments, radiance and transmittance.
     function drawAtmosphere(target, cam, sun, viewSteps, sunSteps, quadrature = state.quadrature,
-                            scattering = state.scattering) {
+                            scattering = state.scattering, mode = MODES[state.render], skyViewPass = true) {
       const basis = cameraBasis(cam);
-      if (scattering === 1 && tablesStale) buildTables();
-      const atmosphereProgram = atmosphereProgramFor(quadrature, scattering);
+      if (mode === "tables" && skyViewPass) drawSkyView(basis.position, sun, scattering);
+      else if (scattering === 1) ensureTables(TABLES.length);
+      const atmosphereProgram = atmosphereProgramFor(quadrature, scattering, mode);
       gl.useProgram(atmosphereProgram);
       setAtmosphere(atmosphereProgram);
-      if (scattering === 1) {
-        [["multiple", 2], ["irradiance", 3], ["mie_moments", 4]].forEach(([name, unit]) => {
-          gl.activeTexture(gl.TEXTURE0 + unit);
-          gl.bindTexture(gl.TEXTURE_2D, tables[name].texture);
-          gl.uniform1i(atmosphereProgram.loc(`u_${name}_table`), unit);
+      if (mode === "tables") {
+        SKY_VIEW_TEXTURES.forEach((name, k) => {
+          gl.activeTexture(gl.TEXTURE0 + SKY_VIEW_UNIT + k);
+          gl.bindTexture(gl.TEXTURE_2D, skyView.textures[k]);
+          gl.uniform1i(atmosphereProgram.loc(name), SKY_VIEW_UNIT + k);
         });
+      } else if (scattering === 1) {
+        bindTables(atmosphereProgram, ["multiple", "irradiance", "mie_moments"]);
       }
       setCamera(atmosphereProgram, basis, target.width, target.height, sun);
       gl.uniform1i(atmosphereProgram.loc("u_view_steps"), viewSteps);
@@ -445,7 +525,7 @@ void main() {
       if (problem) { c.number.classList.add("invalid"); status(`${p.key}: ${problem}`); return; }
       c.number.classList.remove("invalid");
       if (p.size === 1) params[p.key] = x; else params[p.key][i] = x;
-      tablesStale = true;
+      invalidateTables();
       if (source === "slider") c.number.value = String(x); else if (c.slider) c.slider.value = String(x);
       status(crossCheck() || "");
       invalidate();
@@ -494,6 +574,16 @@ void main() {
 
     const mode = $("mode"), sunAz = $("sun_azimuth"), sunEl = $("sun_elevation");
     const exposure = $("exposure"), viewSteps = $("view_steps"), sunSteps = $("sun_steps");
+    // The render mode: real time (tables) or the reference (direct); the step counts and the
+    // quadrature apply to the direct march only, so they are disabled in real time.
+    const render = $("render");
+    for (const name of MODES) render.append(new Option(MODE_LABELS[name] ?? name, name));
+    function showRenderMode() {
+      render.value = MODES[state.render];
+      const direct = MODES[state.render] === "direct";
+      for (const input of [viewSteps, sunSteps, quadrature]) input.disabled = !direct;
+    }
+    render.addEventListener("change", () => { state.render = MODES.indexOf(render.value); showRenderMode(); invalidate(); });
     const quadrature = $("quadrature");
     for (const name of quadratures) quadrature.append(new Option(name, name));
     quadrature.value = quadratures[state.quadrature];
@@ -506,6 +596,7 @@ void main() {
     for (const name of PROJECTIONS) projection.append(new Option(name, name));
     projection.value = PROJECTIONS[state.projection];
     projection.addEventListener("change", () => { state.projection = PROJECTIONS.indexOf(projection.value); invalidate(); });
+    showRenderMode();
     mode.value = state.mode;
     sunAz.value = String(state.sunAz);
     sunEl.value = String(state.sunEl);
@@ -583,7 +674,7 @@ void main() {
         params[key] = p.size === 1 ? value : (Array.isArray(value) ? value.slice() : [value, value, value]);
         showValue(key);
       }
-      tablesStale = true;
+      invalidateTables();
       status(crossCheck() || "");
       invalidate();
     }
@@ -595,7 +686,7 @@ void main() {
           projection: o.projection ?? "pinhole" },
           o.sun_direction, o.view_steps ?? 16, o.sun_steps ?? 8,
           Math.max(0, quadratures.indexOf(o.quadrature ?? quadratures[0])),
-          Math.max(0, scatterings.indexOf(o.scattering ?? scatterings[0])));
+          Math.max(0, scatterings.indexOf(o.scattering ?? scatterings[0])), o.mode ?? "direct");
         const raw = new Float32Array(width * height * 4);
         gl.readBuffer(gl.COLOR_ATTACHMENT0);
         gl.readPixels(0, 0, width, height, gl.RGBA, gl.FLOAT, raw);
@@ -619,9 +710,31 @@ void main() {
         drawFrame();
         gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, pixel);
       }
-      return { fps: frames * 1000 / (performance.now() - t0), width: canvas.width, height: canvas.height,
+      const fps = frames * 1000 / (performance.now() - t0);
+      // Real time: the sky-view pass alone and the image pass alone (the lookup into the
+      // current table), each synchronised: the frame's shares, less the display pass.
+      let skyViewMs = null, imageMs = null;
+      if (MODES[state.render] === "tables") {
+        const sync = new Float32Array(4);
+        const t1 = performance.now();
+        for (let i = 0; i < frames; i++) {
+          drawSkyView(cameraBasis(viewCamera()).position, sunDirection(), state.scattering);
+          gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.FLOAT, sync);
+        }
+        const t2 = performance.now();
+        for (let i = 0; i < frames; i++) {
+          drawAtmosphere(screen, viewCamera(), sunDirection(), state.viewSteps, state.sunSteps, state.quadrature,
+            state.scattering, "tables", false);
+          gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.FLOAT, sync);
+        }
+        gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+        skyViewMs = (t2 - t1) / frames;
+        imageMs = (performance.now() - t2) / frames;
+      }
+      return { fps, sky_view_ms: skyViewMs, image_ms: imageMs, width: canvas.width, height: canvas.height,
         view_steps: state.viewSteps, sun_steps: state.sunSteps, quadrature: quadratures[state.quadrature],
-        scattering: scatterings[state.scattering], table_ms: lastTableMs };
+        scattering: scatterings[state.scattering], mode: MODES[state.render], table_ms: lastTableMs,
+        sky_view: skyViewSize, float_format: FLOAT_NAME };
     }
     function save() {
       const blob = new Blob([JSON.stringify(getParams(), null, 2) + "\n"], { type: "application/json" });
@@ -638,7 +751,11 @@ void main() {
 
     Object.assign(window.atmos, { getParams, setParams, renderFloat, benchmark, save, schema, gl,
       draw: drawFrame, frameCount: () => frameCount, setView(v) { Object.assign(state, v); invalidate(); },
-      tableBuilds: () => tableBuilds, tableMs: () => lastTableMs });
+      tableBuilds: () => tableBuilds, tableMs: () => lastTableMs, skyViewDraws: () => skyViewDraws,
+      modes: MODES, setMode(name) {
+        if (!MODES.includes(name)) throw new Error(`render mode must be one of ${MODES.join(", ")}, got ${name}`);
+        state.render = MODES.indexOf(name); showRenderMode(); invalidate();
+      } });
     requestAnimationFrame(loop);
   }
 
