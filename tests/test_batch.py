@@ -331,10 +331,12 @@ def test_a_fit_row_has_every_fitted_key_with_its_sigma_and_the_outcome_columns(t
     assert row["K_R"] is None and row["steps"] is None
 
 
-def test_rows_are_on_disk_as_each_job_finishes(tmp_path):
+def test_rows_are_on_disk_as_each_job_finishes(tmp_path, monkeypatch):
     """Before the engine hands over job k's row, the journal holds the k rows before it,
-    fsync-ed, and (with a rewrite interval of 0) the table itself holds them too."""
+    and (with a rewrite interval of 0, not stretched by the rewrites' duration) the table
+    itself holds them too."""
     path = tmp_path / "results.csv"
+    monkeypatch.setattr(atmos._batch._table, "REWRITE_FACTOR", 0.0)
     seen = []
 
     def check(k):
@@ -345,6 +347,19 @@ def test_rows_are_on_disk_as_each_job_finishes(tmp_path):
         run_batch(echo_jobs(4), table, ScriptedEngine(check=check), f"{HERE}:echo_job", progress=False)
     assert seen == [(0, 0), (1, 1), (2, 2), (3, 3)]
     assert table_keys(path) == [f"job-{i:02d}" for i in range(4)]
+
+
+def test_table_rewrites_wait_ten_times_the_last_rewrite(tmp_path, monkeypatch):
+    """A large table is not rewritten at every interval: the wait is at least REWRITE_FACTOR
+    times the last rewrite's duration (here made huge), while the journal has every row."""
+    path = tmp_path / "results.csv"
+    monkeypatch.setattr(atmos._batch._table, "REWRITE_FACTOR", 1e9)
+    with ResultsTable(path, interval=0.0) as table:
+        table.append([ROWS[0]])  # the first rewrite: nothing to wait for
+        table.append([ROWS[1]])  # within 1e9 × the first rewrite's duration
+        assert table_keys(path) == ["b"]
+        assert len(table.journal_path.read_text().splitlines()) == 2
+    assert table_keys(path) == ["a", "b"]  # closing writes it
 
 
 def test_rerunning_skips_finished_jobs_and_retry_failed_reruns_failures(tmp_path):

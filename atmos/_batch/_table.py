@@ -1,12 +1,20 @@
 """The results table of a batch: one row per job, appended as jobs finish, crash-consistent.
 
 Each row goes first to a journal beside the table, ``RESULTS.journal.jsonl`` (one JSON object
-a line, flushed and ``fsync``-ed before the next job's row), which is the record of what is
-finished; the table itself (Parquet through pyarrow, or CSV, by the suffix) is rewritten from
-the journal atomically (a temporary file renamed into place) every few seconds and when the
-batch ends. A crash or a kill therefore leaves a complete table of some earlier moment and a
-journal of every finished job; a torn last journal line (a kill during its write) is dropped
+a line, written and flushed to the operating system before the next job's row, so that a
+killed process loses none; ``fsync``-ed once a second and at the end, so that a power loss
+loses at most the last second's rows, whose jobs then run again), which is the record of what
+is finished; the table itself (Parquet through pyarrow, or CSV, by the suffix) is rewritten
+from the journal atomically (a temporary file renamed into place) every few seconds and when
+the batch ends. A crash or a kill therefore leaves a complete table of some earlier moment and
+a journal of every finished job; a torn last journal line (a kill during its write) is dropped
 on the next open, and that job runs again.
+
+A rewrite costs time in the number of rows (about 30 µs a row as Parquet on one core), so the
+interval between rewrites grows to ten times the last rewrite's duration: a table of 10⁶ rows
+is rewritten every few minutes, and rewrites never take more than a tenth of the batch's
+driver. An ``fsync`` per row would cap a batch at a few hundred rows a second (4.6 ms each on
+the development machine, ``benchmarks/batch_scaling.py``).
 
 Table layout: a row per key (the last row of a key wins, e.g. a retried failure), sorted by
 key; the columns of the widest row in its order, then any others. A list value (an RGB
@@ -30,6 +38,10 @@ __all__ = ["ResultsTable", "TABLE_SUFFIXES"]
 
 #: Table formats by suffix.
 TABLE_SUFFIXES = (".parquet", ".csv")
+#: Seconds between ``fsync`` s of the journal [s] (rows are flushed to the OS as they come).
+SYNC_INTERVAL = 1.0
+#: A rewrite of the table waits at least this many times the last rewrite's duration.
+REWRITE_FACTOR = 10.0
 #: Columns that hold a row's key, tried in order (a fit's target, a render's key).
 _KEY_COLUMNS = ("target", "key")
 
@@ -50,7 +62,8 @@ class ResultsTable:
     field
         The option naming it in errors (``-o``).
     interval
-        Seconds between rewrites of the table while rows come in [s].
+        Seconds between rewrites of the table while rows come in [s] (at least
+        :data:`REWRITE_FACTOR` times the last rewrite's duration).
     key_column
         The column holding each row's key (default: ``target`` if the row has one, else ``key``).
 
@@ -75,7 +88,8 @@ class ResultsTable:
         self.journal_path = path.with_name(path.name + ".journal.jsonl")
         self._rows: dict = {}
         self._journal = None
-        self._written = time.monotonic()
+        self._written = self._synced = time.monotonic()
+        self._rewrite_seconds = 0.0
         self._dirty = False
         self._open()
 
@@ -136,7 +150,8 @@ class ResultsTable:
         return [self._rows[key] for key in sorted(self._rows, key=str)]
 
     def append(self, rows) -> None:
-        """Record finished jobs' rows: each is in the journal, on disk, before this returns;
+        """Record finished jobs' rows: each is in the journal, flushed to the operating
+        system, before this returns (``fsync``-ed once :data:`SYNC_INTERVAL` has passed);
         the table is rewritten when ``interval`` seconds have passed since the last time."""
         for row in rows:
             row = finite_or_none(dict(row))
@@ -144,13 +159,22 @@ class ResultsTable:
             try:
                 self._journal.write(line)
                 self._journal.flush()
-                os.fsync(self._journal.fileno())
             except OSError as e:
                 raise InputError(self.field, f"cannot write {self.journal_path}: {e.strerror}") from None
             self._rows[_key_of(row, self.key_column)] = row
             self._dirty = True
-        if time.monotonic() - self._written >= self.interval:
+        now = time.monotonic()
+        if now - self._synced >= SYNC_INTERVAL:
+            self._sync()
+        if now - self._written >= max(self.interval, REWRITE_FACTOR * self._rewrite_seconds):
             self.write()
+
+    def _sync(self) -> None:
+        try:
+            os.fsync(self._journal.fileno())
+        except OSError as e:
+            raise InputError(self.field, f"cannot write {self.journal_path}: {e.strerror}") from None
+        self._synced = time.monotonic()
 
     def columns(self) -> list[str]:
         """The table's columns: the widest row's, in its order, then any others."""
@@ -165,6 +189,7 @@ class ResultsTable:
 
     def write(self) -> None:
         """Rewrite the table from the rows so far, atomically."""
+        start = time.monotonic()
         rows, names = self.rows(), self.columns()
         if self.suffix == ".parquet":
             import pyarrow as pa
@@ -181,6 +206,7 @@ class ResultsTable:
                 writer.writerow([_csv_cell(row.get(name)) for name in names])
             write_text_atomic(self.path, text.getvalue(), self.field)
         self._written = time.monotonic()
+        self._rewrite_seconds = self._written - start
         self._dirty = False
 
     def close(self) -> None:
@@ -188,6 +214,7 @@ class ResultsTable:
         if self._journal is None:
             return
         try:
+            self._sync()
             if self._dirty or not self.path.exists():
                 self.write()
         finally:
