@@ -463,7 +463,9 @@ def _sky_view_setup(atmosphere, camera: Camera, sun32, target: str, exact_fma: b
     _set(program, "u_sun_direction", np.asarray(sun32, dtype=np.float32))
     for name, texture in tables.items():
         texture.use(location=_TABLE_UNITS[name])
-        _set(program, TABLE_UNIFORMS[name], np.int32(_TABLE_UNITS[name]))
+        # The image program reads the multiple-scattering tables too, where it integrates directly.
+        for reader in (program, image_program):
+            _set(reader, TABLE_UNIFORMS[name], np.int32(_TABLE_UNITS[name]))
     textures = []
     for name in SKY_VIEW_TEXTURES:
         texture = ctx.texture(SKY_VIEW_SIZE, 4, dtype="f4")

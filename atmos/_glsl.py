@@ -128,10 +128,10 @@ SHADER_MODES = ("direct", "tables")
 
 #: (width, height) of the sky-view table in texels: width azimuths over a half turn (the light
 #: is mirror-symmetric about the plane of the zenith and the sun), height zenith angles, half of
-#: them above the horizon or limb and half below. Independent of the image's size. 128 azimuths
-#: are 1.4 degrees apart (the phases are applied per pixel, so the table holds only the slowly
-#: varying integrals; the planet's shadow is the sharpest feature left), 64 rows per half put
-#: the row next to the horizon 4e-4 of the half's span from it.
+#: them above the horizon or limb and half below, crowded towards it (Hillaire's square-root
+#: mapping). Independent of the image's size. 128 azimuths are 1.4 degrees apart; the phases are
+#: applied per pixel, so the table holds only the slowly varying integrals, and the pixels whose
+#: texels straddle the planet's shadow are integrated directly (atmos/glsl/realtime.glsl).
 SKY_VIEW_SIZE = (128, 128)
 
 #: Gauss-Legendre nodes on each sky-view texel's view ray, and on each sun ray from them: the
@@ -388,10 +388,14 @@ _REALTIME_TABLES_SOURCE = """// The sky-view table of this frame, rendered by ge
 // camera position, sun and atmosphere (texelFetch only): (S_R, T red), (S_M, T green),
 // (orders >= 2 + the ground, T blue); see atmos/glsl/realtime.glsl. u_view_steps, u_sun_steps and
 // ATMOS_QUADRATURE do not apply: the pass integrates with SKY_VIEW_STEPS x SKY_VIEW_SUN_STEPS nodes.
-""" + "".join(f"uniform sampler2D {name};\n" for name in SKY_VIEW_TEXTURES)
+""" + "".join(f"uniform sampler2D {name};\n" for name in SKY_VIEW_TEXTURES) + """#if ATMOS_SCATTERING == 1
+// The tables of scattering = "multiple", for the pixels integrated directly (realtime.glsl).
+""" + "".join(f"uniform sampler2D {TABLE_UNIFORMS[name]};\n" for name in VIEW_TABLES) + "#endif\n"
 _REALTIME_INTEGRATE = ("  vec3 radiance = sky_view_radiance(atmosphere_parameters(), u_camera_position, direction, "
                        "u_sun_direction,\n                                    "
-                       + ", ".join(SKY_VIEW_TEXTURES) + ", transmittance);")
+                       + ", ".join(SKY_VIEW_TEXTURES) + ",\n#if ATMOS_SCATTERING == 1\n                                    "
+                       + ", ".join(TABLE_UNIFORMS[name] for name in VIEW_TABLES)
+                       + ",\n#endif\n                                    transmittance);")
 
 
 def _camera_main(mode: str = "direct") -> str:

@@ -58,10 +58,10 @@ def main() -> None:
     if os.path.exists(MESA_EGL):
         os.environ["__EGL_VENDOR_LIBRARY_FILENAMES"] = MESA_EGL
     os.environ["LIBGL_ALWAYS_SOFTWARE"] = "1"
+    from _machine import cpu_model, git_revision, load_avg  # benchmarks/_machine.py
+
     import atmos
     from atmos import _gl, _glsl
-
-    from _machine import cpu_model, git_revision, load_avg  # benchmarks/_machine.py
 
     renderer = _gl.gl_info()["GL_RENDERER"]
     rows = []

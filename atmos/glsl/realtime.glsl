@@ -53,15 +53,17 @@
  * mapping): the rows crowd quadratically at the horizon and the limb, where the light changes
  * fastest (path lengths through the air grow like 1 / sqrt(angle) there).
  *
- * The march (sky_view_texel) runs SKY_VIEW_STEPS cells on each texel's ray, uses the
- * transmittance table for the sun's light (no inner sun loop) and, with ATMOS_SCATTERING 1,
- * multiple_source for the orders >= 2 and the irradiance table on the ground; see there.
+ * Each texel's ray is integrated by the direct path's gauss scheme (sky_view_texel), so that the
+ * table's only error is its interpolation; where the interpolation cannot follow the light (the
+ * edge of the planet's shadow) the image shader integrates the pixel's ray itself
+ * (sky_view_radiance).
  */
 
 #ifndef SKY_VIEW_WIDTH
 #define SKY_VIEW_WIDTH 128
 #define SKY_VIEW_HEIGHT 128
 #define SKY_VIEW_STEPS 16
+#define SKY_VIEW_SUN_STEPS 8
 #endif
 // Rows per half (the upper: sky, or the atmosphere's ring from space; the lower: the planet).
 #define SKY_VIEW_HALF (SKY_VIEW_HEIGHT / 2)
@@ -143,9 +145,6 @@ vec3 sky_view_direction(SkyViewFrame f, ivec2 texel, out bool ground) {
  * classifies it as the half does. Likewise row 0 from space (the ray that grazes the top of the
  * atmosphere) is nudged inwards.
  */
-#ifndef SKY_VIEW_SUN_STEPS
-#define SKY_VIEW_SUN_STEPS 8
-#endif
 /*
  * The light values are stored as logarithms. Across the planet's shadow (the terminator seen from
  * space, the Earth's shadow at twilight) and towards the horizon they fall off nearly
@@ -255,9 +254,9 @@ vec4 sky_view_bilinear(sampler2D table, float x, float y, int row0, inout float 
  * e^SKY_VIEW_SPREAD between the brightest and the darkest) is integrated directly instead, by
  * integrate_ray_by's gauss scheme at the pass's node counts: the same numbers its texels hold.
  * That is a thin band of the image (the terminator, the planet's shadow at twilight; none on a
- * daylit sky), so the frame's cost stays the lookup's. With ATMOS_SCATTERING 1 the orders >= 2 and
- * the ground's light share one texture, which the direct integral cannot split: the lookup is
- * used everywhere (the orders >= 2 are smooth, the lit ground's edge is not).
+ * daylit sky), so the frame's cost stays the lookup's. With ATMOS_SCATTERING 1 such a pixel adds
+ * multiple_scattering_view's orders >= 2 at SKY_VIEW_STEPS cells, as its texels do (so the image
+ * shader then reads the multiple-scattering tables too).
  */
 #ifndef SKY_VIEW_SPREAD
 #define SKY_VIEW_SPREAD 0.5
@@ -271,7 +270,11 @@ vec4 sky_view_bilinear(sampler2D table, float x, float y, int row0, inout float 
  * down) puts them in, at the table coordinates of their direction, and the phases at d.s.
  */
 vec3 sky_view_radiance(AtmosphereParameters atmosphere, vec3 camera, vec3 direction, vec3 sun,
-                       sampler2D rayleigh_table, sampler2D mie_table, sampler2D rest_table, out vec3 transmittance) {
+                       sampler2D rayleigh_table, sampler2D mie_table, sampler2D rest_table,
+#if ATMOS_SCATTERING == 1
+                       sampler2D multiple_table, sampler2D irradiance_table, sampler2D mie_moments_table,
+#endif
+                       out vec3 transmittance) {
   Medium m = medium_from(atmosphere);
   float b = dot3(camera, direction);
   float t_in, t_out;
@@ -306,11 +309,15 @@ vec3 sky_view_radiance(AtmosphereParameters atmosphere, vec3 camera, vec3 direct
   vec4 R = sky_view_bilinear(rayleigh_table, x, y, row0, spread);
   vec4 M = sky_view_bilinear(mie_table, x, y, row0, spread);
   vec4 rest = sky_view_bilinear(rest_table, x, y, row0, spread);
-#if ATMOS_SCATTERING == 0
   if (spread > SKY_VIEW_SPREAD) {
-    return integrate_ray_by(1, atmosphere, camera, direction, sun, SKY_VIEW_STEPS, SKY_VIEW_SUN_STEPS, transmittance);
-  }
+    vec3 direct = integrate_ray_by(1, atmosphere, camera, direction, sun, SKY_VIEW_STEPS, SKY_VIEW_SUN_STEPS,
+                                   transmittance);
+#if ATMOS_SCATTERING == 1
+    direct += multiple_scattering_view(atmosphere, camera, direction, sun, SKY_VIEW_STEPS, multiple_table,
+                                       irradiance_table, mie_moments_table);
 #endif
+    return direct;
+  }
   float nu = clamp(dot3(direction, sun), -1.0, 1.0);
   transmittance = ground ? vec3(0.0) : vec3(R.a, M.a, rest.a);
   return atmosphere.sun_intensity * (m.K_R * phase_function(nu, 0.0) * sky_view_decode(R.rgb)

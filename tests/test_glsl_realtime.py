@@ -1,0 +1,105 @@
+"""The table-driven ("tables") GLSL path: validation, its errors, and parity with JAX per parity scene.
+
+The reference is JAX's float32 render of each scene with ``quadrature="gauss"`` at the scene's
+16×8 steps (tests/test_glsl.py's ``jax_reference``, on the same rays): the sky-view pass
+integrates every texel's ray by that scheme, so the difference measured is the table lookup's.
+(The midpoint scheme at 16×8 is itself up to ~13 % off the converged sky on the ground views.)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import test_glsl
+from test_glsl import PARITY_SCENES, p99_and_max, same_rays, validate
+
+import atmos
+from atmos import _glsl
+from atmos._glsl import SHADER_MODES, generate_shader, generate_sky_view_shader, with_defines
+
+# tests/test_glsl.py's fixtures: the headless GL backend, and JAX's renders of its scenes.
+gl = test_glsl.gl
+jax_reference = test_glsl.jax_reference
+
+#: p99 of the per-pixel relative difference (tests/test_glsl.py's relative_difference) that the
+#: tables mode must reach on each parity scene: the real-time goal of issue 14, item 4.
+TABLES_P99 = 1e-2
+
+
+@pytest.mark.parametrize("target", ["glsl", "webgl"])
+@pytest.mark.parametrize("scattering", [0, 1], ids=["single", "multiple"])
+def test_tables_mode_shaders_validate(tmp_path, target, scattering):
+    """Both shaders of the tables mode (the sky-view pass and the image's lookup) compile with glslangValidator
+    for both targets, with single and multiple scattering."""
+    define = f"ATMOS_SCATTERING {scattering}"
+    validate(tmp_path, with_defines(generate_sky_view_shader(target), define), f"sky_view_{target}")
+    validate(tmp_path, with_defines(generate_shader(target, mode="tables"), define, "ATMOS_QUADRATURE 1"),
+             f"tables_{target}")
+
+
+def test_unknown_mode_and_shadertoy_tables_are_input_errors():
+    """An unknown mode, and the tables mode for Shadertoy (which has no render passes), raise InputError naming
+    ``mode``; the sky-view pass likewise refuses Shadertoy."""
+    assert SHADER_MODES == ("direct", "tables")
+    for target, mode in (("glsl", "table"), ("shadertoy", "tables")):
+        with pytest.raises(atmos.InputError) as caught:
+            generate_shader(target, mode=mode)
+        assert caught.value.field == "mode"
+    with pytest.raises(atmos.InputError):
+        generate_sky_view_shader("shadertoy")
+
+
+def test_direct_mode_is_the_default_shader():
+    """``mode="direct"`` is the default and generates the same source as before the tables mode existed (no
+    realtime library in it), so the reference path is untouched."""
+    for target in ("glsl", "webgl", "shadertoy"):
+        source = generate_shader(target)
+        assert generate_shader(target, mode="direct") == source
+        assert "sky_view_radiance" not in source
+
+
+def test_gl_backend_refuses_an_unknown_mode(gl):
+    """render_glsl rejects a mode it does not know with InputError naming ``mode``, before drawing."""
+    scene = atmos.example_scene("space", width=8, height=8)
+    with pytest.raises(atmos.InputError) as caught:
+        gl.render_glsl(scene.atmosphere, scene.camera, scene.sun_direction, mode="fast")
+    assert caught.value.field == "mode"
+
+
+@pytest.mark.parametrize("name", PARITY_SCENES)
+def test_tables_mode_matches_jax(gl, jax_reference, name):
+    """On JAX's own rays the tables mode is within TABLES_P99 (p99 relative difference over non-black pixels) of
+    JAX's gauss render; its background transmittance within 1e-2 at p99.9 (the lookup interpolates it), and the
+    same pixels hit the planet."""
+    radiance, transmittance = jax_reference(name, "gauss")
+    got, got_transmittance = same_rays(gl, name, "gauss", mode="tables")
+    p99, worst = p99_and_max(got, radiance)
+    trans_difference = np.abs(got_transmittance - transmittance).max(axis=-1)
+    print(f"{name} tables: p99 {p99:.2e}, max {worst:.2e}, |ΔT| max {trans_difference.max():.2e}")
+    assert p99 <= TABLES_P99
+    assert np.percentile(trans_difference, 99.9) <= 1e-2
+    assert np.array_equal(got_transmittance.max(axis=-1) == 0, transmittance.max(axis=-1) == 0)
+
+
+@pytest.mark.parametrize("name", ["full_space", "full_ground"])
+def test_tables_mode_with_multiple_scattering_matches_jax(gl, jax_reference, name):
+    """With every order of scattering (earth_full: absorption, a lit ground, the table passes) the tables mode is
+    within TABLES_P99 of JAX's gauss render at p99, as single scattering is: the orders >= 2 come from the same
+    tables in the sky-view pass and in the pixels integrated directly."""
+    radiance, _ = jax_reference(name, "gauss", "multiple")
+    got, _ = same_rays(gl, name, "gauss", "multiple", mode="tables")
+    p99, worst = p99_and_max(got, radiance)
+    print(f"{name} tables multiple: p99 {p99:.2e}, max {worst:.2e}")
+    assert p99 <= TABLES_P99
+
+
+def test_sky_view_constants_are_the_shaders():
+    """The sizes and node counts the Python side exports (for the viewer) are the ones compiled into the pass."""
+    source = generate_sky_view_shader("webgl")
+    width, height = _glsl.SKY_VIEW_SIZE
+    for define in (f"SKY_VIEW_WIDTH {width}", f"SKY_VIEW_HEIGHT {height}", f"SKY_VIEW_STEPS {_glsl.SKY_VIEW_STEPS}",
+                   f"SKY_VIEW_SUN_STEPS {_glsl.SKY_VIEW_SUN_STEPS}"):
+        assert f"#define {define}\n" in source
+    for k, name in enumerate(_glsl.SKY_VIEW_TEXTURES):
+        assert f"layout(location = {k}) out vec4 {name[2:]};" in source
+        assert f"uniform sampler2D {name};" in generate_shader("webgl", mode="tables")
