@@ -53,6 +53,9 @@ TRIVIAL_JOB = "batch_scaling:trivial_job"
 FIT_JOB = "fitting._batch:fit_job"
 #: Frames an all-sky camera takes in a year at one a minute: the issue's example workload.
 YEAR_OF_FRAMES = 525_600
+#: Wall time of one warm five-parameter fit of a 128×128 target on one core [s] (issue 15's "about
+#: a second"; benchmarks/fit_speed.py measures it): the on-paper section's second workload.
+FIT_128_SECONDS = 1.0
 
 
 def trivial_job(spec: dict) -> dict:
@@ -153,13 +156,19 @@ def on_paper(results: list[dict], cores: int, append: float, rewrite_per_row: fl
           f"({rewrite_per_row * YEAR_OF_FRAMES:.1f} s at {YEAR_OF_FRAMES} rows: the table then waits ten times that "
           f"between rewrites). Not modelled: reading targets from a shared file system, the nodes' start")
     print()
-    print("| nodes | cores | fits/s | limited by | a year of frames |")
-    print("|---:|---:|---:|---|---:|")
+    print(f"# the last columns: the same for 128×128 targets, taking a fit {FIT_128_SECONDS:g} s on one core ('about a second', issue 15) "
+          f"instead of this benchmark's tiny fit")
+    print()
+    print(f"| nodes | cores | fits/s ({fit:.2f} s fits) | limited by | a year of frames | fits/s (128², {FIT_128_SECONDS:g} s) | "
+          f"limited by | a year of 128² frames |")
+    print("|---:|---:|---:|---|---:|---:|---|---:|")
     for nodes in (1, 4, 16, 64, 256, 1024):
-        compute = nodes * cores / (fit + overhead)
-        rate = min(compute, cap)
-        print(f"| {nodes} | {nodes * cores} | {rate:.0f} | {'workers' if compute <= cap else 'the driver'} | "
-              f"{duration(YEAR_OF_FRAMES / rate)} |")
+        cells = []
+        for cost in (fit, FIT_128_SECONDS):
+            compute = nodes * cores / (cost + overhead)
+            rate = min(compute, cap)
+            cells.append(f"{rate:.0f} | {'workers' if compute <= cap else 'the driver'} | {duration(YEAR_OF_FRAMES / rate)}")
+        print(f"| {nodes} | {nodes * cores} | {' | '.join(cells)} |")
 
 
 def main() -> None:

@@ -452,9 +452,10 @@ def test_ctrl_c_during_a_pool_batch_stops_its_workers(tmp_path, signals_not_igno
     the table holds the rows finished before (none here) and is a valid table."""
     path = tmp_path / "results.csv"
     jobs = [atmos._batch.BatchJob("job-0", "render", {"value": 0})]
+    before = set(multiprocessing.active_children())
     with pytest.raises(KeyboardInterrupt), ResultsTable(path) as table, LocalPool(1, threads=1) as pool:
         run_batch(jobs, table, pool, f"{HERE}:interrupting_job", progress=False)
-    assert multiprocessing.active_children() == []
+    assert set(multiprocessing.active_children()) <= before
     assert path.read_text() == "\n"  # a table of no rows yet: the interrupted job will run again
 
 

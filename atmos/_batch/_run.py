@@ -36,8 +36,10 @@ class BatchSummary:
 
 
 class _ProgressLine:
-    """``LABEL: 12/100 jobs, 1 failed, 2.5 s/job, ETA 0:03:40`` on stderr: rewritten in place on
-    a terminal, else a line every tenth of the jobs (and at the end)."""
+    """``LABEL: 12/100 jobs (5 done before), 1 failed, 30 s, ETA 0:03:40`` on stderr: the jobs
+    finished of those this run runs, those the table had already, the failures, the time so far
+    and the time left at the mean time per job so far; rewritten in place on a terminal, else a
+    line every tenth of the jobs (and at the end)."""
 
     def __init__(self, label: str, total: int, skipped: int):
         self.label, self.total, self.skipped = label, total, skipped
