@@ -276,8 +276,8 @@ def test_server_serves_only_its_documents_on_loopback(server):
     """The server answers its fixed documents, 404 for traversal and unknown paths, and binds 127.0.0.1 only."""
     from atmos._glsl import TABLE_PASSES
 
-    for path in ("/", "/index.html", "/viewer.js", "/viewer.css", "/shader.frag", "/schema.json", "/params.json",
-                 *(f"/{name}.frag" for name in TABLE_PASSES)):
+    for path in ("/", "/index.html", "/viewer.js", "/viewer.css", "/shader.frag", "/realtime.frag", "/sky_view.frag",
+                 "/schema.json", "/params.json", *(f"/{name}.frag" for name in TABLE_PASSES)):
         assert _status(server, path) == 200, path
     assert _status(server, "/schema.json", "HEAD") == 200
     for path in ("/..", "/../pyproject.toml", "/viewer/../../pyproject.toml", "/%2e%2e/pyproject.toml",
@@ -589,22 +589,53 @@ def _real_time_against_reference(page, view: str, scattering: str) -> tuple[np.n
     return relative_difference(real_time[..., :3], reference[..., :3]), real_time[..., 3], reference[..., 3]
 
 
+# p99 bounds of the real-time ground view against the converged direct march, by scattering. Measured on
+# SwiftShader: 5.2e-3 single; 1.8e-2 multiple, whose orders >= 2 the sky-view pass marches in SKY_VIEW_STEPS = 16
+# cells (it was 5.8e-3 at 32); the default direct 16×8 midpoint march is off by 1.2e-1 (single) there.
+REAL_TIME_P99 = {"single": 1e-2, "multiple": 3e-2}
+
+
 @pytest.mark.parametrize("scattering", atmos.SCATTERINGS)
 def test_real_time_readback_of_the_ground_view_is_close_to_the_reference(readback, scattering):
     """renderFloat in the real-time mode (the sky-view pass, then the lookup) of the 64×36 earth ground view agrees
-    with the page's own direct march converged (gauss 32×16) to p99 ≤ 1e-2 in radiance and 1e-3 in alpha (measured
-    on SwiftShader: p99 5.2e-3 single, 5.8e-3 multiple; the default direct 16×8 midpoint march is off by p99 1.2e-1
-    there), with no GL or console error."""
+    with the page's own direct march converged (gauss 32×16) to p99 ≤ REAL_TIME_P99 in radiance and 1e-3 in alpha,
+    with no GL or console error."""
     page = readback.page  # earth's parameters, set by the fixture
     rel, alpha, reference_alpha = _real_time_against_reference(page, "ground", scattering)
     p50, p99 = np.percentile(rel, [50, 99])
     print(f"viewer real time vs direct gauss 32x16, ground {scattering}: p50 {p50:.1e}, p99 {p99:.1e}, "
           f"max {rel.max():.1e} over {rel.size} pixels")
     assert rel.size > 0.5 * READBACK_WIDTH * READBACK_HEIGHT  # the ground view is sky and ground everywhere
-    assert p99 <= 1e-2
+    assert p99 <= REAL_TIME_P99[scattering]
     assert np.percentile(np.abs(alpha - reference_alpha), 99) <= 1e-3
     assert page.evaluate("() => window.atmos.gl.getError()") == 0
     assert page.errors == []
+
+
+@pytest.mark.parametrize("scattering", atmos.SCATTERINGS)
+def test_real_time_readback_matches_the_gl_backends_tables_mode(readback, scattering):
+    """The page's real-time passes are atmos._gl.render_glsl(mode="tables")'s: the 64×36 earth ground view read back
+    from Chromium (SwiftShader) and rendered headlessly (Mesa llvmpipe) from the same generated shaders agree to
+    p99 ≤ 1e-3 in radiance and alpha (measured: 1.7e-4 and 3e-5), so the page binds the same tables, uniforms and
+    sky-view textures as the Python backend."""
+    from atmos import _gl
+
+    try:
+        _gl.gl_context()
+    except _gl.GLUnavailableError as e:
+        if IN_CI:
+            raise
+        pytest.skip(f"no headless OpenGL: {e}")
+    earth = atmos.preset("earth")
+    scene = atmos.example_scene("ground", width=READBACK_WIDTH, height=READBACK_HEIGHT, atmosphere=earth)
+    radiance, transmittance = _gl.render_glsl(earth, scene.camera, scene.sun_direction, scattering=scattering,
+                                              mode="tables", target="webgl", return_transmittance=True)
+    got = _render_float(readback.page, scene.camera, scene.sun_direction, scattering=scattering, mode="tables")
+    rel = relative_difference(got[..., :3], np.asarray(radiance))
+    p99 = float(np.percentile(rel, 99))
+    print(f"viewer real time vs render_glsl(mode='tables'), ground {scattering}: p99 {p99:.1e}, max {rel.max():.1e}")
+    assert rel.size > 0.5 * READBACK_WIDTH * READBACK_HEIGHT and p99 <= 1e-3
+    assert np.percentile(np.abs(got[..., 3] - np.asarray(transmittance).mean(axis=-1)), 99) <= 1e-3
 
 
 @pytest.mark.xfail(strict=True, reason=(

@@ -431,7 +431,7 @@ void main() {
                             scattering = state.scattering, mode = MODES[state.render], skyViewPass = true) {
       const basis = cameraBasis(cam);
       if (mode === "tables" && skyViewPass) drawSkyView(basis.position, sun, scattering);
-      else if (scattering === 1) ensureTables(TABLES.length);
+      if (scattering === 1) ensureTables(TABLES.length);
       const atmosphereProgram = atmosphereProgramFor(quadrature, scattering, mode);
       gl.useProgram(atmosphereProgram);
       setAtmosphere(atmosphereProgram);
@@ -441,9 +441,11 @@ void main() {
           gl.bindTexture(gl.TEXTURE_2D, skyView.textures[k]);
           gl.uniform1i(atmosphereProgram.loc(name), SKY_VIEW_UNIT + k);
         });
-      } else if (scattering === 1) {
-        bindTables(atmosphereProgram, ["multiple", "irradiance", "mie_moments"]);
       }
+      // The multiple-scattering tables: the direct march reads them, and so does the real-time image
+      // shader where it integrates a pixel itself (the planet's shadow edge). A sampler left unset
+      // would read unit 0, the display's radiance texture.
+      if (scattering === 1) bindTables(atmosphereProgram, ["multiple", "irradiance", "mie_moments"]);
       setCamera(atmosphereProgram, basis, target.width, target.height, sun);
       gl.uniform1i(atmosphereProgram.loc("u_view_steps"), viewSteps);
       gl.uniform1i(atmosphereProgram.loc("u_sun_steps"), sunSteps);
