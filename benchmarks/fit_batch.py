@@ -4,7 +4,7 @@ what does batching buy?
 N targets of one camera (32×24, earth preset scene, the sun 17° up ahead), each rendered in
 float64 at the fit's 16×8 steps from its own truth (K_M × 0.7–1.4, H_M 1.0–1.6 km) with 0.5%
 Gaussian noise (seed 0), fitted for the five parameters from its own start (K_M × 1.5, H_M × 1.4
-of its truth), float64, ``rtol = atol = 1e-8``:
+of its truth), float64, ``rtol = atol = 1e-6`` (``--tol``; see ``TOLERANCE``):
 
 a. **optimistix.least_squares under vmap.** ``optx.least_squares`` with
    ``LevenbergMarquardt`` on ``fitting``'s residuals (forward-mode Jacobian, ``throw=False``),
@@ -19,8 +19,8 @@ b. **fitting.fit_batch against fitting.fit.** The same N targets through
 
     python benchmarks/fit_batch.py [--sizes 1,4,16] [--smoke]
 
-A few minutes on two CPU cores; ``--smoke`` (16×12, N = 1, 2, 30 steps at most) well under
-one. Timings are wall-clock and suffer from whatever else runs on the machine: the header
+A few minutes on two CPU cores; ``--smoke`` (16×12, N = 2, 30 steps at most) about 45 s of
+CPU. Timings are wall-clock and suffer from whatever else runs on the machine: the header
 prints the load average.
 """
 
@@ -44,7 +44,12 @@ import fitting  # noqa: E402
 from fitting._fit import _OPTIONS, _residuals, build_problem  # noqa: E402
 
 SUN = (0.0, 1.0, 0.3)
-RTOL = ATOL = 1e-8
+#: The solver tolerance (rtol = atol) unless --tol says otherwise: at fitting.fit's default
+#: 1e-8 the last accept and stop tests of these noisy fits compare float64 loss changes at
+#: rounding level, so two programs that round differently stop after different numbers of
+#: (mostly rejected) steps — up to 13–17 apart on the 32×24 targets — and the timings would
+#: compare different amounts of work; at 1e-6 every stop is decided above rounding.
+TOLERANCE = 1e-6
 
 
 def header() -> None:
@@ -71,7 +76,12 @@ def scenes(count: int, width: int, height: int):
     return camera, out
 
 
+#: Warm timings are the best of this many runs (other work on the machine only ever adds time).
+REPEATS = 2
+
+
 def timed(f, *args, **kwargs):
+    """``(f(*args, **kwargs), wall seconds)``, JAX arrays waited for."""
     start = time.perf_counter()
     out = f(*args, **kwargs)
     if not isinstance(out, list):
@@ -79,12 +89,18 @@ def timed(f, *args, **kwargs):
     return out, time.perf_counter() - start
 
 
-def part_a(camera, triples, sizes, max_steps):
+def best(f, *args, **kwargs):
+    """``timed``'s output of the last of REPEATS runs, and the least of their times."""
+    runs = [timed(f, *args, **kwargs) for _ in range(REPEATS)]
+    return runs[-1][0], min(t for _, t in runs)
+
+
+def part_a(camera, triples, sizes, max_steps, tol):
     """optimistix.least_squares: N sequential calls of one compiled solve against one vmapped call."""
     prepared = [build_problem([fitting.FitImage(t, camera, SUN)], s) for t, s, _ in triples]
 
     def lsq(u0, problem):
-        solution = optx.least_squares(_residuals, optx.LevenbergMarquardt(rtol=RTOL, atol=ATOL), u0, args=problem,
+        solution = optx.least_squares(_residuals, optx.LevenbergMarquardt(rtol=tol, atol=tol), u0, args=problem,
                                       options=_OPTIONS, max_steps=max_steps, throw=False)
         return solution.value, solution.result._value, solution.stats["num_steps"]
 
@@ -92,19 +108,18 @@ def part_a(camera, triples, sizes, max_steps):
     print()
     print("## a. optimistix.least_squares(LevenbergMarquardt) under jax.vmap")
     print()
-    print(f"{'N':>3} {'vmapped s':>10} {'sequential s':>13} {'speed-up':>9} {'1st vmapped s':>14} "
-          f"{'steps (each)':<28} {'Δsteps':>6} {'results':<7} {'max |Δx/x|':>10}")
-    print("-" * 108)
+    print(f"| {'N':>3} | {'vmapped img/s':>13} | {'sequential img/s':>16} | {'speed-up':>8} | {'1st vmapped s':>13} | "
+          f"{'steps (each)':<28} | {'Σ/(N·max)':>9} | {'Δsteps':>6} | {'results':<7} | {'max Δx/x':>8} |")
+    print("|----:|--------------:|-----------------:|---------:|--------------:|:-----------------------------|----------:|"
+          "-------:|:--------|---------:|")
     _, first_one = timed(one, jnp.asarray(prepared[0].u0), prepared[0].problem)
     for n in sizes:
         items = prepared[:n]
         stacked = jax.tree.map(lambda *leaves: jnp.stack(leaves), *[p.problem for p in items])
         u0 = jnp.stack([jnp.asarray(p.u0) for p in items])
         _, first_many = timed(many, u0, stacked)
-        (value_b, result_b, steps_b), t_many = timed(many, u0, stacked)
-        start = time.perf_counter()
-        singles = [jax.block_until_ready(one(jnp.asarray(p.u0), p.problem)) for p in items]
-        t_seq = time.perf_counter() - start
+        (value_b, result_b, steps_b), t_many = best(many, u0, stacked)
+        singles, t_seq = best(lambda items=items: [jax.block_until_ready(one(jnp.asarray(p.u0), p.problem)) for p in items])
         diffs, dsteps, same = [], [], True
         for k, (p, (value, result, steps)) in enumerate(zip(items, singles)):
             x, xb = (np.asarray(p.problem.free.values(v)) for v in (value, value_b[k]))
@@ -112,62 +127,66 @@ def part_a(camera, triples, sizes, max_steps):
             dsteps.append(abs(int(steps) - int(steps_b[k])))
             same &= int(result) == int(result_b[k])
         steps_text = ",".join(str(int(s)) for s in steps_b)
-        print(f"{n:>3} {t_many:>10.3f} {t_seq:>13.3f} {t_seq / t_many:>9.2f} {first_many:>14.2f} "
-              f"{steps_text[:28]:<28} {max(dsteps):>6} {'same' if same else 'DIFFER':<7} {max(diffs):>10.1e}")
-    print(f"# first call of the unbatched solve (compilation included): {first_one:.2f} s")
+        useful = float(np.sum(steps_b)) / (n * float(np.max(steps_b)))
+        print(f"| {n:>3} | {n / t_many:>13.1f} | {n / t_seq:>16.1f} | {t_seq / t_many:>8.2f} | {first_many:>13.2f} | "
+              f"{steps_text[:28]:<28} | {useful:>9.2f} | {max(dsteps):>6} | {'same' if same else 'DIFFER':<7} | {max(diffs):>8.1e} |")
+    print()
+    print(f"First call of the unbatched solve (compilation included): {first_one:.2f} s.")
 
 
-def part_b(camera, triples, sizes, max_steps):
+def part_b(camera, triples, sizes, max_steps, tol):
     """fitting.fit_batch against N calls of fitting.fit."""
-    options = dict(max_steps=max_steps, reflect_g=False)
+    options = dict(max_steps=max_steps, rtol=tol, atol=tol, reflect_g=False)
     print()
     print("## b. fitting.fit_batch against N calls of fitting.fit (reflect_g=False)")
     print()
-    print(f"{'N':>3} {'fit_batch s':>11} {'N × fit s':>10} {'speed-up':>9} {'1st batch s':>12} {'steps (each)':<28} "
-          f"{'Δsteps':>6} {'results':<7} {'max |Δx/x|':>10} {'max |Δσ/σ|':>10}")
-    print("-" * 118)
+    print(f"| {'N':>3} | {'fit_batch img/s':>15} | {'fit img/s':>9} | {'speed-up':>8} | {'1st batch s':>11} | "
+          f"{'steps (each)':<28} | {'Δsteps':>6} | {'results':<7} | {'max Δx/x':>8} | {'max Δσ/σ':>8} |")
+    print("|----:|----------------:|----------:|---------:|------------:|:-----------------------------|-------:|"
+          ":--------|---------:|---------:|")
     fitting.fit(triples[0][0], camera, SUN, triples[0][1], **options)  # compiles fit's programs
     for n in sizes:
         items = triples[:n]
         targets = np.stack([t for t, _, _ in items])
         starts = [s for _, s, _ in items]
         _, first = timed(fitting.fit_batch, targets, camera, SUN, starts, **options)
-        batch, t_batch = timed(fitting.fit_batch, targets, camera, SUN, starts, **options)
-        start = time.perf_counter()
-        singles = [fitting.fit(t, camera, SUN, s, **options) for t, s, _ in items]
-        t_seq = time.perf_counter() - start
+        batch, t_batch = best(fitting.fit_batch, targets, camera, SUN, starts, **options)
+        singles, t_seq = best(lambda items=items: [fitting.fit(t, camera, SUN, s, **options) for t, s, _ in items])
         dx = max(float(np.max(np.abs(b.values / s.values - 1))) for b, s in zip(batch, singles))
         ds = max(float(np.max(np.abs(b.uncertainty / s.uncertainty - 1))) for b, s in zip(batch, singles))
         same = all(b.result == s.result and b.success == s.success for b, s in zip(batch, singles))
         dsteps = max(abs(b.steps - s.steps) for b, s in zip(batch, singles))
         steps_text = ",".join(str(b.steps) for b in batch)
-        print(f"{n:>3} {t_batch:>11.3f} {t_seq:>10.3f} {t_seq / t_batch:>9.2f} {first:>12.2f} {steps_text[:28]:<28} "
-              f"{dsteps:>6} {'same' if same else 'DIFFER':<7} {dx:>10.1e} {ds:>10.1e}")
+        print(f"| {n:>3} | {n / t_batch:>15.1f} | {n / t_seq:>9.1f} | {t_seq / t_batch:>8.2f} | {first:>11.2f} | "
+              f"{steps_text[:28]:<28} | {dsteps:>6} | {'same' if same else 'DIFFER':<7} | {dx:>8.1e} | {ds:>8.1e} |")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", default="1,4,16", help="batch sizes N, comma-separated")
+    parser.add_argument("--tol", type=float, default=TOLERANCE, help="rtol = atol of the solves")
     parser.add_argument("--only", default="ab", help="parts to run (a, b)")
-    parser.add_argument("--smoke", action="store_true", help="16×12, N = 1, 2, 30 steps at most")
+    parser.add_argument("--smoke", action="store_true", help="16×12, N = 2, 30 steps at most")
     args = parser.parse_args()
-    sizes = [1, 2] if args.smoke else [int(s) for s in args.sizes.split(",")]
+    sizes = [2] if args.smoke else [int(s) for s in args.sizes.split(",")]
     width, height, max_steps = (16, 12, 30) if args.smoke else (32, 24, 200)
     header()
     camera, triples = scenes(max(sizes), width, height)
-    print(f"# {width}×{height} targets, free {','.join(fitting.DEFAULT_FREE)}, float64, max_steps {max_steps}; "
+    print(f"# {width}×{height} targets, free {','.join(fitting.DEFAULT_FREE)}, float64, rtol = atol = {args.tol:g}, "
+          f"max_steps {max_steps}; "
           "times are warm (each program run once first) unless marked 1st")
     if "a" in args.only:
-        part_a(camera, triples, sizes, max_steps)
+        part_a(camera, triples, sizes, max_steps, args.tol)
     if "b" in args.only:
-        part_b(camera, triples, sizes, max_steps)
+        part_b(camera, triples, sizes, max_steps, args.tol)
     print()
+    print("# Σ/(N·max): the share of the vmapped loop's element-iterations that are some element's own steps.")
     print("# steps: LM iterations (accepted and rejected) of each batch element; Δsteps: the most any element's count")
     print("# differs from its own solve's; results: the same optimistix / fitting result codes; Δx, Δσ: relative")
     print("# differences of the values and 1σ. A vmapped loop runs as long as its slowest element, every element")
     print("# computing each iteration (the finished ones' results are discarded). The last iterations' accept and stop")
-    print("# tests compare loss changes at rounding level, and the batched program rounds differently (other")
-    print("# reduction order), so a count can differ by one or two while the values agree to ~1e-11.")
+    print("# tests compare loss changes at rounding level where rtol, atol are that tight (--tol 1e-8), and the")
+    print("# batched program rounds differently (other reduction order): counts then differ, values agree to ~1e-10.")
 
 
 if __name__ == "__main__":

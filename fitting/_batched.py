@@ -186,7 +186,11 @@ def fit_batch(
     The result for image ``k`` is :func:`fitting.fit`'s for ``targets[k]`` (to rounding:
     the batch pads every image's modelled rays to the largest count with zero-weight rows),
     with the same values, 1σ uncertainties, correlation, steps, history, ``success`` and
-    ``result``; failure is data per image, as there. The solves run as one ``jax.vmap`` of a
+    ``result``; failure is data per image, as there, and one image's failure or slow solve
+    changes no other's result. (With ``rtol``, ``atol`` so tight that the last accept and
+    stop tests compare loss changes at rounding level — the default 1e-8 in float64 on
+    noisy targets — the batched program, which rounds differently, may take a step or two
+    more or fewer than :func:`fitting.fit` near the end; the values still agree to ~1e-11.) The solves run as one ``jax.vmap`` of a
     compiled while-loop (see :mod:`fitting._batched`): compiled once per batch size, ray
     bucket and free set, and a batch takes as many iterations as its slowest image.
 
