@@ -27,7 +27,9 @@ the cell is timed at the largest of 1/8, 1/4, 1/2 and the full size whose frame 
 ``--cell-seconds``, one untimed frame and then about ``--cell-seconds`` worth (1 to 20), and
 scaled to the full size by the pixel count (marked ``≈ … @W×H``; frame time is proportional to
 the pixels, as the line "scaling check" under the table shows for the cells timed at both);
-the median milliseconds per frame and frames per second. A second table gives each program's
+the median milliseconds per frame and frames per second. The tables mode's sky-view pass has
+a fixed size: llvmpipe and the GPU time its cells at the full size; the page times the pass
+alone and adds the image pass, timed as a direct cell (:func:`tables_cell`). A second table gives each program's
 first call (compile, link, one untimed draw at the probe size; llvmpipe and GPU: with the
 read-back): the shaders carry the gauss rules as constant arrays, and SwiftShader's compile
 time is what such arrays cost. Mesa's and NVIDIA's shader disk caches are off, so that this
@@ -287,9 +289,9 @@ window.bench = {
     gl.useProgram(this.image);
     gl.uniform2fv(gl.getUniformLocation(this.image, "u_resolution"), [width, height]);
   },
-  frame() {
+  frame(with_sky = true) {
     const gl = this.gl, pixel = new Float32Array(4);
-    if (this.sky) {
+    if (this.sky && with_sky) {
       gl.bindFramebuffer(gl.FRAMEBUFFER, this.sky.framebuffer);
       gl.viewport(0, 0, this.sky.width, this.sky.height);
       gl.useProgram(this.sky.program);
@@ -308,13 +310,28 @@ window.bench = {
     gl.uniform1i(gl.getUniformLocation(this.image, "u_view_steps"), view);
     gl.uniform1i(gl.getUniformLocation(this.image, "u_sun_steps"), sun);
   },
-  // One untimed frame at a size, then `frames` timed ones.
-  time(width, height, frames) {
+  // One untimed frame at a size, then `frames` timed ones (without the sky-view pass: the image
+  // pass alone, reading the sky-view table of the last frame).
+  time(width, height, frames, with_sky = true) {
     this.resize(width, height);
-    this.frame();
+    this.frame(with_sky);
     const times = [];
     for (let i = 0; i < frames; ++i) {
-      const start = performance.now(); this.frame(); times.push((performance.now() - start) / 1000);
+      const start = performance.now(); this.frame(with_sky); times.push((performance.now() - start) / 1000);
+    }
+    return times;
+  },
+  // The sky-view pass alone: `frames` timed draws, each ended by a 1-texel readPixels.
+  time_sky(frames) {
+    const gl = this.gl, pixel = new Float32Array(4), times = [];
+    gl.bindFramebuffer(gl.FRAMEBUFFER, this.sky.framebuffer);
+    gl.viewport(0, 0, this.sky.width, this.sky.height);
+    gl.useProgram(this.sky.program);
+    for (let i = 0; i < frames; ++i) {
+      const start = performance.now();
+      gl.drawArrays(gl.TRIANGLES, 0, 3);
+      gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.FLOAT, pixel);
+      times.push((performance.now() - start) / 1000);
     }
     return times;
   },
@@ -348,6 +365,21 @@ def _webgl_tables_simple() -> bool:
     from atmos import _glsl
 
     return hasattr(_glsl, "generate_sky_view_shader") and not getattr(_glsl, "REALTIME_TABLES", {}).get("single", ())
+
+
+def tables_cell(page, render, width: int, height: int, cell_s: float) -> dict:
+    """A tables-mode cell on the page: the sky-view pass timed alone (a fixed cost, ~1 frame of it and
+    then about ``cell_s`` worth, 1 to MAX_FRAMES) plus the image pass timed as a direct-mode cell
+    (:func:`measure_cell`, scaled by the pixels: at 1920×1080 a frame of both takes ~15 s here)."""
+    first_wall = time.perf_counter()
+    render(ladder(width, height)[0], 0, True)  # the first frame of both passes: their compile
+    first_s = time.perf_counter() - first_wall
+    sky = page.evaluate("n => window.bench.time_sky(n)", 1)
+    frames = int(min(MAX_FRAMES, max(1, round(cell_s / max(sky[0], 1e-4)))))
+    sky_s = statistics.median(sky + (page.evaluate("n => window.bench.time_sky(n)", frames - 1) if frames > 1 else []))
+    image = measure_cell(render, width, height, cell_s, True)
+    return {**image, "times": [t + sky_s for t in image["times"]], "predicted": image["predicted"] + sky_s,
+            "sky_s": sky_s, "first_s": first_s}
 
 
 def swiftshader_cells(row_list: list[dict], width: int, height: int, cell_s: float) -> dict:
@@ -396,12 +428,16 @@ def swiftshader_cells(row_list: list[dict], width: int, height: int, cell_s: flo
                     current = program
                 page.evaluate("([v, s]) => window.bench.steps(v, s)", [row["view_steps"], row["sun_steps"]])
 
-                def render(size, frames):
+                def render(size, frames, with_sky=False):
                     start = time.perf_counter()
-                    times = page.evaluate("([w, h, n]) => window.bench.time(w, h, n)", [size[0], size[1], frames])
+                    times = page.evaluate("([w, h, n, sky]) => window.bench.time(w, h, n, sky)",
+                                          [size[0], size[1], frames, with_sky])
                     return times, time.perf_counter() - start
 
-                result = measure_cell(render, width, height, cell_s, row["mode"] == "direct")
+                if row["mode"] == "direct":
+                    result = measure_cell(render, width, height, cell_s, True)
+                else:
+                    result = tables_cell(page, render, width, height, cell_s)
                 first.setdefault(program, seconds + result.pop("first_s"))
                 results.append(result)
             renderer = page.evaluate("() => window.bench.renderer()")
@@ -510,6 +546,10 @@ def main() -> None:
     print()
     for b in shown:
         print(f"# Scaling check, {BACKEND_TITLES[b]}: {scaling_check(measured[b]['cells'])}.")
+        for row, result in zip(row_list, measured[b]["cells"]):
+            if result and "sky_s" in result:
+                print(f"# {BACKEND_TITLES[b]}, {row['mode']}: the sky-view pass timed alone ({1e3 * result['sky_s']:.1f} ms) "
+                      "plus the image pass timed and scaled as a direct cell.")
     print("# First call: compile, link and one untimed draw at the probe size (llvmpipe/GPU: with the image's "
           "read-back). Each timed frame: clear, one full-screen triangle (tables: after the sky-view pass), then "
           "ctx.finish() (moderngl) or a 1-pixel readPixels (WebGL).")
