@@ -106,8 +106,8 @@ def gl_info() -> dict[str, str]:
 
 
 def _program(target: str, ray_texture: bool, exact_fma: bool, quadrature: str = "midpoint", scattering: str = "single",
-             table: str | None = None, mode: str = "direct", sky_view_pass: int = 0):
-    key = (target, ray_texture, exact_fma, quadrature, scattering, table, mode, sky_view_pass)
+             table: str | None = None, mode: str = "direct", direct_pixels: bool = True):
+    key = (target, ray_texture, exact_fma, quadrature, scattering, table, mode, direct_pixels)
     if key not in _programs:
         if target not in _VERTEX_VERSION:
             raise InputError("target", f"the GL backend renders the glsl and webgl targets, not {target!r}")
@@ -119,7 +119,7 @@ def _program(target: str, ray_texture: bool, exact_fma: bool, quadrature: str = 
             fragment = with_defines(generate_shader(target, mode=mode), f"ATMOS_QUADRATURE {QUADRATURES.index(quadrature)}",
                                     f"ATMOS_SCATTERING {SCATTERINGS.index(scattering)}")
             if mode == "tables":
-                fragment = with_defines(fragment, f"SKY_VIEW_PASS {sky_view_pass}")
+                fragment = with_defines(fragment, f"SKY_VIEW_DIRECT {int(direct_pixels)}")
         if ray_texture:
             fragment = with_defines(fragment, "ATMOS_RAY_TEXTURE")
         if exact_fma:
@@ -321,6 +321,7 @@ def render_glsl(
     exact_fma: bool | None = None,
     timed_frames: int = 0,
     mode: str = "direct",
+    direct_pixels: bool = True,
 ):
     """Render an image through the generated GLSL shader, headlessly (float32).
 
@@ -355,6 +356,10 @@ def render_glsl(
         texels into three RGBA32F textures) and the image shader of
         ``generate_shader(mode="tables")``, which looks every pixel up in it;
         ``view_steps``, ``sun_steps`` and ``quadrature`` are then checked but not used.
+    direct_pixels
+        Tables mode only: integrate directly the pixels whose texels straddle the planet's
+        shadow (the default; p99 ≤ 1 % against JAX), or leave them to the lookup
+        (``#define SKY_VIEW_DIRECT 0``: faster on llvmpipe, up to ~20 % off at p99 from space).
 
     Returns
     -------
@@ -383,42 +388,35 @@ def render_glsl(
     if max(width, height) > limit:
         raise SceneError("camera.width", f"the GLSL backend renders at most {limit} pixels a side, got {width}×{height}")
     exact_fma = _exact_fma_default(target, exact_fma)
-    # The image's draws: one program, or in the tables mode two (SKY_VIEW_PASS 1, the lookup of
-    # every pixel, then 2, the pixels integrated directly: llvmpipe runs both sides of a branch,
-    # so one program would pay the direct integral on every pixel; see atmos/glsl/realtime.glsl).
-    passes = (1, 2) if mode == "tables" else (0,)
-    draws = [_program(target, directions is not None, exact_fma, quadrature, scattering, mode=mode, sky_view_pass=k)
-             for k in passes]
-    programs = [program for program, _ in draws]
+    program, vao = _program(target, directions is not None, exact_fma, quadrature, scattering, mode=mode,
+                            direct_pixels=bool(direct_pixels))
 
     import jax.numpy as jnp
 
     sun32 = jnp.asarray(sun, dtype=jnp.float32)
     sun32 = sun32 / jnp.linalg.norm(sun32)  # as render_rays normalises it
-    for program in programs:
-        for name, value in camera_uniforms(camera).items():
-            _set(program, name, value)
-        _set(program, "u_resolution", np.array([width, height], dtype=np.float32))
-        _set(program, "u_sun_direction", np.asarray(sun32, dtype=np.float32))
-        _set(program, "u_view_steps", np.int32(view_steps))
-        _set(program, "u_sun_steps", np.int32(sun_steps))
+    for name, value in camera_uniforms(camera).items():
+        _set(program, name, value)
+    _set(program, "u_resolution", np.array([width, height], dtype=np.float32))
+    _set(program, "u_sun_direction", np.asarray(sun32, dtype=np.float32))
+    _set(program, "u_view_steps", np.int32(view_steps))
+    _set(program, "u_sun_steps", np.int32(sun_steps))
 
     resources = []
     times = []
     sky_view = None  # the tables mode's (program, vao, framebuffer)
     try:
         if mode == "tables":
-            sky_view = _sky_view_setup(atmosphere, camera, sun32, target, exact_fma, scattering, programs, resources)
+            sky_view = _sky_view_setup(atmosphere, camera, sun32, target, exact_fma, scattering, program, resources)
         elif scattering == "multiple":
             tables = render_tables(atmosphere, target=target, exact_fma=exact_fma)
             resources += list(tables.values())
             # Units 1, 2, 3 (unit 0 is the ray texture's).
             for unit, name in enumerate(VIEW_TABLES, start=1):
                 tables[name].use(location=unit)
-                _set(programs[0], TABLE_UNIFORMS[name], np.int32(unit))
+                _set(program, TABLE_UNIFORMS[name], np.int32(unit))
         # After the passes, which use the same uniform names in their own programs.
-        for program in programs:
-            _set_atmosphere(program, atmosphere)
+        _set_atmosphere(program, atmosphere)
         if directions is not None:
             rays = np.ascontiguousarray(directions, dtype=np.float32)
             if rays.shape != (height, width, 3):
@@ -426,8 +424,7 @@ def render_glsl(
             ray_texture = ctx.texture((width, height), 3, rays.tobytes(), dtype="f4")
             resources.append(ray_texture)
             ray_texture.use(location=0)
-            for program in programs:
-                _set(program, "u_ray_directions", np.int32(0))
+            _set(program, "u_ray_directions", np.int32(0))
         colour = ctx.texture((width, height), 4, dtype="f4")
         transmittance = ctx.texture((width, height), 4, dtype="f4")
         resources += [colour, transmittance]
@@ -445,8 +442,7 @@ def render_glsl(
                 framebuffer.use()
                 ctx.viewport = (0, 0, width, height)
             framebuffer.clear(0.0, 0.0, 0.0, 0.0)
-            for _, vao in draws:
-                vao.render(vertices=3)
+            vao.render(vertices=3)
             ctx.finish()
             if frame:
                 times.append(time.perf_counter() - start)
@@ -461,10 +457,10 @@ def render_glsl(
     return (result, times) if timed_frames else result
 
 
-def _sky_view_setup(atmosphere, camera: Camera, sun32, target: str, exact_fma: bool, scattering: str, image_programs,
+def _sky_view_setup(atmosphere, camera: Camera, sun32, target: str, exact_fma: bool, scattering: str, image_program,
                     resources: list):
     """The tables mode's one-off work: the table passes, the sky-view program with its uniforms and
-    inputs bound, its three RGBA32F textures (bound for the image programs); returns (program, vao,
+    inputs bound, its three RGBA32F textures (bound for the image program); returns (program, vao,
     framebuffer). Everything it makes is appended to ``resources``."""
     ctx = gl_context()
     tables = render_tables(atmosphere, target=target, exact_fma=exact_fma, names=REALTIME_TABLES[scattering])
@@ -476,7 +472,7 @@ def _sky_view_setup(atmosphere, camera: Camera, sun32, target: str, exact_fma: b
     for name, texture in tables.items():
         texture.use(location=_TABLE_UNITS[name])
         # The image program reads the multiple-scattering tables too, where it integrates directly.
-        for reader in (program, *image_programs):
+        for reader in (program, image_program):
             _set(reader, TABLE_UNIFORMS[name], np.int32(_TABLE_UNITS[name]))
     textures = []
     for name in SKY_VIEW_TEXTURES:
@@ -485,8 +481,7 @@ def _sky_view_setup(atmosphere, camera: Camera, sun32, target: str, exact_fma: b
         resources.append(texture)
         textures.append(texture)
         texture.use(location=_SKY_VIEW_UNITS[name])
-        for image_program in image_programs:
-            _set(image_program, name, np.int32(_SKY_VIEW_UNITS[name]))
+        _set(image_program, name, np.int32(_SKY_VIEW_UNITS[name]))
     framebuffer = ctx.framebuffer(color_attachments=textures)
     resources.append(framebuffer)
     return program, vao, framebuffer

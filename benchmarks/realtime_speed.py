@@ -4,9 +4,11 @@ The views are ``atmos.example_scene("space")`` (the earth preset from 21 896 km,
 of the pixels meeting the atmosphere) and ``atmos.example_scene("ground")`` (2 m above the
 ground, every pixel in the atmosphere) at ``--width`` × ``--height`` (1280×720), single
 scattering. Rows: ``tables`` (``atmos._gl.render_glsl(mode="tables")``: the sky-view pass of
-:data:`atmos._glsl.SKY_VIEW_SIZE` texels, then one lookup per pixel; the table passes, none for
-single scattering, run once and are not counted) and ``direct`` (the reference: midpoint
-quadrature, 16×8 steps, every pixel marched). Each cell is the median of ``--frames`` frames
+:data:`atmos._glsl.SKY_VIEW_SIZE` texels, then one lookup per pixel and the direct integral of
+the pixels on the planet's shadow's edge; the table passes, none for single scattering, run once
+and are not counted), ``tables, lookup only`` (``direct_pixels=False``: ``SKY_VIEW_DIRECT 0``,
+less accurate from space) and ``direct`` (the reference: midpoint quadrature, 16×8 steps, every
+pixel marched). Each cell is the median of ``--frames`` frames
 after one untimed frame, each ended by ``ctx.finish()`` (:func:`atmos._gl.frame_times`), as
 milliseconds per frame and frames per second. For the tables mode the frame splits into its two
 passes: the sky-view pass is timed alone as the same frame with an 8×8 image (whose lookup costs
@@ -34,11 +36,12 @@ DIRECT_STEPS = (16, 8)
 PASS_PROBE = 8
 
 
-def median_seconds(atmos_gl, scene, mode: str, frames: int, camera=None) -> float:
+def median_seconds(atmos_gl, scene, mode: str, frames: int, camera=None, direct_pixels: bool = True) -> float:
     """The median wall-clock seconds of ``frames`` frames of ``scene`` in ``mode``."""
     view_steps, sun_steps = DIRECT_STEPS
     times = atmos_gl.frame_times(scene.atmosphere, camera or scene.camera, scene.sun_direction, mode=mode,
-                                 frames=frames, view_steps=view_steps, sun_steps=sun_steps)
+                                 frames=frames, view_steps=view_steps, sun_steps=sun_steps,
+                                 direct_pixels=direct_pixels)
     return statistics.median(times)
 
 
@@ -69,8 +72,10 @@ def main() -> None:
         scene = atmos.example_scene(view, width=args.width, height=args.height)
         tables = median_seconds(_gl, scene, "tables", args.frames)
         sky_view = median_seconds(_gl, scene, "tables", args.frames, scene.camera.resized(PASS_PROBE, PASS_PROBE))
+        lookup = median_seconds(_gl, scene, "tables", args.frames, direct_pixels=False)
         direct = median_seconds(_gl, scene, "direct", args.frames)
         rows.append((view, "tables", tables, sky_view))
+        rows.append((view, "tables, lookup only", lookup, sky_view))
         rows.append((view, f"direct {DIRECT_STEPS[0]}×{DIRECT_STEPS[1]}", direct, None))
 
     width, height = _glsl.SKY_VIEW_SIZE

@@ -29,13 +29,13 @@ TABLES_P99 = 1e-2
 @pytest.mark.parametrize("target", ["glsl", "webgl"])
 @pytest.mark.parametrize("scattering", [0, 1], ids=["single", "multiple"])
 def test_tables_mode_shaders_validate(tmp_path, target, scattering):
-    """Both shaders of the tables mode (the sky-view pass and the image's lookup, as one draw and as the two draws
-    atmos._gl makes) compile with glslangValidator for both targets, with single and multiple scattering."""
+    """Both shaders of the tables mode (the sky-view pass and the image's lookup, with and without its directly
+    integrated pixels) compile with glslangValidator for both targets, with single and multiple scattering."""
     define = f"ATMOS_SCATTERING {scattering}"
     validate(tmp_path, with_defines(generate_sky_view_shader(target), define), f"sky_view_{target}")
-    for sky_view_pass in (0, 1, 2):
-        source = with_defines(generate_shader(target, mode="tables"), define, f"SKY_VIEW_PASS {sky_view_pass}")
-        validate(tmp_path, source, f"tables_{target}_{sky_view_pass}")
+    for direct in (0, 1):
+        source = with_defines(generate_shader(target, mode="tables"), define, f"SKY_VIEW_DIRECT {direct}")
+        validate(tmp_path, source, f"tables_{target}_{direct}")
 
 
 def test_unknown_mode_and_shadertoy_tables_are_input_errors():

@@ -263,17 +263,14 @@ vec4 sky_view_bilinear(sampler2D table, float x, float y, int row0, inout float 
 #endif
 
 /*
- * One draw or two. On a GPU a branch taken by a few pixels costs those pixels; llvmpipe, though,
- * runs both sides of a branch for every pixel of its SIMD groups (with masks), so there the
- * direct integral would cost every pixel as much as the direct mode. It skips the rest of a group
- * only when every pixel of it has been discarded. So the image can be drawn as:
- *   SKY_VIEW_PASS 0   one draw: the lookup, and the direct integral where needed (GPUs; default);
- *   SKY_VIEW_PASS 1   the lookup of every pixel, then
- *   SKY_VIEW_PASS 2   a second draw into the same targets that discards all but the pixels to
- *                     integrate directly, and writes those (atmos._gl does 1 then 2).
+ * SKY_VIEW_DIRECT 0 leaves those pixels to the lookup. On a GPU the branch costs the pixels that
+ * take it; llvmpipe, though, runs a branch's code (masked) for whole SIMD groups, and having it in
+ * the shader at all costs every pixel: at 1280 x 720 the image takes about 3.5x the lookup's time
+ * (benchmarks/realtime_speed.py). Without it the views from space are off by up to ~20 % at p99
+ * along the terminator (ground views are unaffected).
  */
-#ifndef SKY_VIEW_PASS
-#define SKY_VIEW_PASS 0
+#ifndef SKY_VIEW_DIRECT
+#define SKY_VIEW_DIRECT 1
 #endif
 
 /*
@@ -294,9 +291,6 @@ vec3 sky_view_radiance(AtmosphereParameters atmosphere, vec3 camera, vec3 direct
   float t_in, t_out;
   bool hit_atmosphere = ray_sphere(b, norm2_minus_square(camera, m.R_a), t_in, t_out) && t_out > 0.0;
   if (!hit_atmosphere) {
-#if SKY_VIEW_PASS == 2
-    discard;
-#endif
     transmittance = vec3(1.0);
     return vec3(0.0);
   }
@@ -326,10 +320,7 @@ vec3 sky_view_radiance(AtmosphereParameters atmosphere, vec3 camera, vec3 direct
   vec4 R = sky_view_bilinear(rayleigh_table, x, y, row0, spread);
   vec4 M = sky_view_bilinear(mie_table, x, y, row0, spread);
   vec4 rest = sky_view_bilinear(rest_table, x, y, row0, spread);
-#if SKY_VIEW_PASS == 2
-  if (!(spread > SKY_VIEW_SPREAD)) discard;
-#endif
-#if SKY_VIEW_PASS != 1
+#if SKY_VIEW_DIRECT
   if (spread > SKY_VIEW_SPREAD) {
     vec3 direct = integrate_ray_by(1, atmosphere, camera, direction, sun, SKY_VIEW_STEPS, SKY_VIEW_SUN_STEPS,
                                    transmittance);
