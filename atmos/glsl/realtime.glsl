@@ -265,7 +265,7 @@ vec4 sky_view_bilinear(sampler2D table, float x, float y, int row0, inout float 
 /*
  * SKY_VIEW_DIRECT 0 leaves those pixels to the lookup. On a GPU the branch costs the pixels that
  * take it; llvmpipe, though, runs a branch's code (masked) for whole SIMD groups, and having it in
- * the shader at all costs every pixel: at 1280 x 720 the image takes about 3.5x the lookup's time
+ * the shader at all costs every pixel: at 1280 x 720 the image takes 3.5-5x the lookup's time
  * (benchmarks/realtime_speed.py). Without it the views from space are off by up to ~20 % at p99
  * along the terminator (ground views are unaffected).
  */
