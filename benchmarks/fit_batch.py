@@ -17,7 +17,7 @@ b. **fitting.fit_batch against fitting.fit.** The same N targets through
    (``reflect_g=False`` in both, so one solve each): equality of values, 1σ, steps and results,
    and warm wall times (statistics and predictions included in both).
 
-    python benchmarks/fit_batch.py [--sizes 1,4,16] [--smoke]
+    python benchmarks/fit_batch.py [--sizes 1,4,16] [--size 32x24] [--tol 1e-6] [--only ab] [--smoke]
 
 A few minutes on two CPU cores; ``--smoke`` (16×12, N = 2, 30 steps at most) about 45 s of
 CPU. Timings are wall-clock and suffer from whatever else runs on the machine: the header
@@ -164,12 +164,14 @@ def part_b(camera, triples, sizes, max_steps, tol):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", default="1,4,16", help="batch sizes N, comma-separated")
+    parser.add_argument("--size", default="32x24", help="target width x height [px]")
     parser.add_argument("--tol", type=float, default=TOLERANCE, help="rtol = atol of the solves")
     parser.add_argument("--only", default="ab", help="parts to run (a, b)")
     parser.add_argument("--smoke", action="store_true", help="16×12, N = 2, 30 steps at most")
     args = parser.parse_args()
     sizes = [2] if args.smoke else [int(s) for s in args.sizes.split(",")]
-    width, height, max_steps = (16, 12, 30) if args.smoke else (32, 24, 200)
+    width, height = (int(n) for n in args.size.lower().split("x"))
+    width, height, max_steps = (16, 12, 30) if args.smoke else (width, height, 200)
     header()
     camera, triples = scenes(max(sizes), width, height)
     print(f"# {width}×{height} targets, free {','.join(fitting.DEFAULT_FREE)}, float64, rtol = atol = {args.tol:g}, "
