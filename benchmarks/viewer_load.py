@@ -4,9 +4,10 @@ The server runs as it does for a user: ``python -m atmos view PARAMS --no-browse
 process (the earth preset as bare parameters). One client thread here drives every socket
 through a selector, so the client side needs no threads of its own:
 
-* a **fast** client connects, sends ``GET /viewer.js`` (the largest document, about 23 kB)
-  with ``Host: 127.0.0.1:<port>`` in one piece, and reads the reply to EOF; it succeeds when
-  the status is 200 and the body is the whole ``Content-Length``. Its latency runs from the
+* a **fast** client connects, sends ``GET /viewer.js`` (the page's script, about 38 kB; the
+  shaders are larger, up to about 120 kB) with ``Host: 127.0.0.1:<port>`` in one piece, and
+  reads the reply to EOF; it succeeds when the status is 200 and the body is the whole
+  ``Content-Length``. Its latency runs from the
   start of its connect to EOF. All fast clients connect at once.
 * a **slow** (slow-loris) client connects at the same moment and sends one byte of a request
   head every ``--interval`` seconds, never finishing it; the server should close it with 408
@@ -267,12 +268,16 @@ def print_fps(rows: list[dict], frames: int) -> None:
     print(f"# nproc {cores}, git {git_revision()}, load average {load_avg()}; {frames} synchronised frames a row; "
           "direct: 16×8 midpoint steps; real time: the sky-view pass + lookup (tables built before)")
     print()
-    print("| canvas | view | scattering | mode | fps | ms / frame |")
-    print("|:---|:---|:---|:---|---:|---:|")
+    print("| canvas | view | scattering | mode | fps | ms / frame | sky-view pass ms | image pass ms |")
+    print("|:---|:---|:---|:---|---:|---:|---:|---:|")
+
+    def ms(value):
+        return "—" if value is None else f"{value:.0f}"
+
     for r in rows:
         mode = "real time (tables)" if r["mode"] == "tables" else "reference (direct)"
         print(f"| {r['width']}×{r['height']} | {r['view']} | {r['scattering']} | {mode} | {r['fps']:.1f} | "
-              f"{1e3 / r['fps']:.0f} |")
+              f"{1e3 / r['fps']:.0f} | {ms(r.get('sky_view_ms'))} | {ms(r.get('image_ms'))} |")
 
 
 def main() -> None:
