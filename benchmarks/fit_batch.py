@@ -141,9 +141,10 @@ def part_b(camera, triples, sizes, max_steps, tol):
     print("## b. fitting.fit_batch against N calls of fitting.fit (reflect_g=False)")
     print()
     print(f"| {'N':>3} | {'fit_batch img/s':>15} | {'fit img/s':>9} | {'speed-up':>8} | {'1st batch s':>11} | "
-          f"{'steps (each)':<28} | {'Δsteps':>6} | {'results':<7} | {'max Δx/x':>8} | {'max Δσ/σ':>8} |")
-    print("|----:|----------------:|----------:|---------:|------------:|:-----------------------------|-------:|"
-          ":--------|---------:|---------:|")
+          f"{'solve share':>11} | {'steps (each)':<28} | {'Δsteps':>6} | {'results':<7} | {'max Δx/x':>8} | "
+          f"{'max Δσ/σ':>8} |")
+    print("|----:|----------------:|----------:|---------:|------------:|------------:|:-----------------------------|"
+          "-------:|:--------|---------:|---------:|")
     fitting.fit(triples[0][0], camera, SUN, triples[0][1], **options)  # compiles fit's programs
     for n in sizes:
         items = triples[:n]
@@ -157,8 +158,9 @@ def part_b(camera, triples, sizes, max_steps, tol):
         same = all(b.result == s.result and b.success == s.success for b, s in zip(batch, singles))
         dsteps = max(abs(b.steps - s.steps) for b, s in zip(batch, singles))
         steps_text = ",".join(str(b.steps) for b in batch)
+        share = sum(b.seconds for b in batch) / t_batch  # the vmapped solve's part of fit_batch's time
         print(f"| {n:>3} | {n / t_batch:>15.1f} | {n / t_seq:>9.1f} | {t_seq / t_batch:>8.2f} | {first:>11.2f} | "
-              f"{steps_text[:28]:<28} | {dsteps:>6} | {'same' if same else 'DIFFER':<7} | {dx:>8.1e} | {ds:>8.1e} |")
+              f"{share:>11.2f} | {steps_text[:28]:<28} | {dsteps:>6} | {'same' if same else 'DIFFER':<7} | {dx:>8.1e} | {ds:>8.1e} |")
 
 
 def main() -> None:
@@ -183,6 +185,8 @@ def main() -> None:
         part_b(camera, triples, sizes, max_steps, args.tol)
     print()
     print("# Σ/(N·max): the share of the vmapped loop's element-iterations that are some element's own steps.")
+    print("# solve share: the part of fit_batch's time spent in the vmapped solve (the rest: building each image's")
+    print("# problem, its statistics and prediction, one image at a time).")
     print("# steps: LM iterations (accepted and rejected) of each batch element; Δsteps: the most any element's count")
     print("# differs from its own solve's; results: the same optimistix / fitting result codes; Δx, Δσ: relative")
     print("# differences of the values and 1σ. A vmapped loop runs as long as its slowest element, every element")
