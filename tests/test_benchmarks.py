@@ -25,6 +25,9 @@ pytestmark = pytest.mark.slow
         ["cost.py", "--smoke"],
         ["viewer_load.py", "--smoke"],
         ["multiple_scattering.py", "--smoke"],
+        ["realtime_speed.py", "--smoke"],
+        ["fit_batch.py", "--smoke"],
+        ["batch_scaling.py", "--smoke"],
     ],
     ids=lambda c: c[0],
 )
