@@ -106,8 +106,8 @@ def gl_info() -> dict[str, str]:
 
 
 def _program(target: str, ray_texture: bool, exact_fma: bool, quadrature: str = "midpoint", scattering: str = "single",
-             table: str | None = None, mode: str = "direct", direct_pixels: bool = True):
-    key = (target, ray_texture, exact_fma, quadrature, scattering, table, mode, direct_pixels)
+             table: str | None = None, mode: str = "direct", direct_pixels: bool = True, sky_view_pass: int = 0):
+    key = (target, ray_texture, exact_fma, quadrature, scattering, table, mode, direct_pixels, sky_view_pass)
     if key not in _programs:
         if target not in _VERTEX_VERSION:
             raise InputError("target", f"the GL backend renders the glsl and webgl targets, not {target!r}")
@@ -119,7 +119,7 @@ def _program(target: str, ray_texture: bool, exact_fma: bool, quadrature: str = 
             fragment = with_defines(generate_shader(target, mode=mode), f"ATMOS_QUADRATURE {QUADRATURES.index(quadrature)}",
                                     f"ATMOS_SCATTERING {SCATTERINGS.index(scattering)}")
             if mode == "tables":
-                fragment = with_defines(fragment, f"SKY_VIEW_DIRECT {int(direct_pixels)}")
+                fragment = with_defines(fragment, f"SKY_VIEW_DIRECT {int(direct_pixels)}", f"SKY_VIEW_PASS {sky_view_pass}")
         if ray_texture:
             fragment = with_defines(fragment, "ATMOS_RAY_TEXTURE")
         if exact_fma:
@@ -322,6 +322,7 @@ def render_glsl(
     timed_frames: int = 0,
     mode: str = "direct",
     direct_pixels: bool = True,
+    split_draws: bool = True,
 ):
     """Render an image through the generated GLSL shader, headlessly (float32).
 
@@ -360,6 +361,12 @@ def render_glsl(
         Tables mode only: integrate directly the pixels whose texels straddle the planet's
         shadow (the default; p99 ≤ 1 % against JAX), or leave them to the lookup
         (``#define SKY_VIEW_DIRECT 0``: faster on llvmpipe, up to ~20 % off at p99 from space).
+    split_draws
+        Tables mode with ``direct_pixels``: draw the image twice, the lookup of every pixel
+        (``SKY_VIEW_PASS 1``, which flags the pixels to integrate directly in a depth buffer) and
+        then their direct integral (``SKY_VIEW_PASS 2``) under the depth test (the default: llvmpipe
+        skips the unflagged pixels' shading), or once, with the direct integral in a branch
+        (``SKY_VIEW_PASS 0``, what the viewer draws; on llvmpipe every pixel pays for the branch).
 
     Returns
     -------
@@ -388,35 +395,42 @@ def render_glsl(
     if max(width, height) > limit:
         raise SceneError("camera.width", f"the GLSL backend renders at most {limit} pixels a side, got {width}×{height}")
     exact_fma = _exact_fma_default(target, exact_fma)
-    program, vao = _program(target, directions is not None, exact_fma, quadrature, scattering, mode=mode,
-                            direct_pixels=bool(direct_pixels))
+    # The image's draws: one program, or in the tables mode with direct_pixels two (SKY_VIEW_PASS 1, the lookup,
+    # which flags the pixels to integrate directly in the depth buffer, then 2, their direct integral under the
+    # depth test): llvmpipe runs a branch's code for every pixel, but skips the pixels that fail an early depth test.
+    two_draws = mode == "tables" and bool(direct_pixels) and bool(split_draws)
+    draws = [_program(target, directions is not None, exact_fma, quadrature, scattering, mode=mode,
+                      direct_pixels=bool(direct_pixels), sky_view_pass=k) for k in ((1, 2) if two_draws else (0,))]
+    programs = [program for program, _ in draws]
 
     import jax.numpy as jnp
 
     sun32 = jnp.asarray(sun, dtype=jnp.float32)
     sun32 = sun32 / jnp.linalg.norm(sun32)  # as render_rays normalises it
-    for name, value in camera_uniforms(camera).items():
-        _set(program, name, value)
-    _set(program, "u_resolution", np.array([width, height], dtype=np.float32))
-    _set(program, "u_sun_direction", np.asarray(sun32, dtype=np.float32))
-    _set(program, "u_view_steps", np.int32(view_steps))
-    _set(program, "u_sun_steps", np.int32(sun_steps))
+    for program in programs:
+        for name, value in camera_uniforms(camera).items():
+            _set(program, name, value)
+        _set(program, "u_resolution", np.array([width, height], dtype=np.float32))
+        _set(program, "u_sun_direction", np.asarray(sun32, dtype=np.float32))
+        _set(program, "u_view_steps", np.int32(view_steps))
+        _set(program, "u_sun_steps", np.int32(sun_steps))
 
     resources = []
     times = []
     sky_view = None  # the tables mode's (program, vao, framebuffer)
     try:
         if mode == "tables":
-            sky_view = _sky_view_setup(atmosphere, camera, sun32, target, exact_fma, scattering, program, resources)
+            sky_view = _sky_view_setup(atmosphere, camera, sun32, target, exact_fma, scattering, programs, resources)
         elif scattering == "multiple":
             tables = render_tables(atmosphere, target=target, exact_fma=exact_fma)
             resources += list(tables.values())
             # Units 1, 2, 3 (unit 0 is the ray texture's).
             for unit, name in enumerate(VIEW_TABLES, start=1):
                 tables[name].use(location=unit)
-                _set(program, TABLE_UNIFORMS[name], np.int32(unit))
+                _set(programs[0], TABLE_UNIFORMS[name], np.int32(unit))
         # After the passes, which use the same uniform names in their own programs.
-        _set_atmosphere(program, atmosphere)
+        for program in programs:
+            _set_atmosphere(program, atmosphere)
         if directions is not None:
             rays = np.ascontiguousarray(directions, dtype=np.float32)
             if rays.shape != (height, width, 3):
@@ -424,11 +438,16 @@ def render_glsl(
             ray_texture = ctx.texture((width, height), 3, rays.tobytes(), dtype="f4")
             resources.append(ray_texture)
             ray_texture.use(location=0)
-            _set(program, "u_ray_directions", np.int32(0))
+            for program in programs:
+                _set(program, "u_ray_directions", np.int32(0))
         colour = ctx.texture((width, height), 4, dtype="f4")
         transmittance = ctx.texture((width, height), 4, dtype="f4")
         resources += [colour, transmittance]
-        framebuffer = ctx.framebuffer(color_attachments=[colour, transmittance])
+        depth = None
+        if two_draws:  # the flags of the pixels to integrate directly
+            depth = ctx.depth_renderbuffer((width, height))
+            resources.append(depth)
+        framebuffer = ctx.framebuffer(color_attachments=[colour, transmittance], depth_attachment=depth)
         resources.append(framebuffer)
         framebuffer.use()
         ctx.viewport = (0, 0, width, height)
@@ -442,7 +461,16 @@ def render_glsl(
                 framebuffer.use()
                 ctx.viewport = (0, 0, width, height)
             framebuffer.clear(0.0, 0.0, 0.0, 0.0)
-            vao.render(vertices=3)
+            if two_draws:
+                ctx.enable(ctx.DEPTH_TEST)
+                ctx.depth_func = "1"  # always: the lookup writes every pixel's flag
+                draws[0][1].render(vertices=3)
+                ctx.depth_func = "<"  # the triangle's depth 0.5 < 1: only the flagged pixels
+                draws[1][1].render(vertices=3)
+                ctx.disable(ctx.DEPTH_TEST)
+                ctx.depth_func = "<"
+            else:
+                draws[0][1].render(vertices=3)
             ctx.finish()
             if frame:
                 times.append(time.perf_counter() - start)
@@ -457,10 +485,10 @@ def render_glsl(
     return (result, times) if timed_frames else result
 
 
-def _sky_view_setup(atmosphere, camera: Camera, sun32, target: str, exact_fma: bool, scattering: str, image_program,
+def _sky_view_setup(atmosphere, camera: Camera, sun32, target: str, exact_fma: bool, scattering: str, image_programs,
                     resources: list):
     """The tables mode's one-off work: the table passes, the sky-view program with its uniforms and
-    inputs bound, its three RGBA32F textures (bound for the image program); returns (program, vao,
+    inputs bound, its three RGBA32F textures (bound for the image programs); returns (program, vao,
     framebuffer). Everything it makes is appended to ``resources``."""
     ctx = gl_context()
     tables = render_tables(atmosphere, target=target, exact_fma=exact_fma, names=REALTIME_TABLES[scattering])
@@ -472,7 +500,7 @@ def _sky_view_setup(atmosphere, camera: Camera, sun32, target: str, exact_fma: b
     for name, texture in tables.items():
         texture.use(location=_TABLE_UNITS[name])
         # The image program reads the multiple-scattering tables too, where it integrates directly.
-        for reader in (program, image_program):
+        for reader in (program, *image_programs):
             _set(reader, TABLE_UNIFORMS[name], np.int32(_TABLE_UNITS[name]))
     textures = []
     for name in SKY_VIEW_TEXTURES:
@@ -481,7 +509,8 @@ def _sky_view_setup(atmosphere, camera: Camera, sun32, target: str, exact_fma: b
         resources.append(texture)
         textures.append(texture)
         texture.use(location=_SKY_VIEW_UNITS[name])
-        _set(image_program, name, np.int32(_SKY_VIEW_UNITS[name]))
+        for image_program in image_programs:
+            _set(image_program, name, np.int32(_SKY_VIEW_UNITS[name]))
     framebuffer = ctx.framebuffer(color_attachments=textures)
     resources.append(framebuffer)
     return program, vao, framebuffer

@@ -36,6 +36,9 @@ def test_tables_mode_shaders_validate(tmp_path, target, scattering):
     for direct in (0, 1):
         source = with_defines(generate_shader(target, mode="tables"), define, f"SKY_VIEW_DIRECT {direct}")
         validate(tmp_path, source, f"tables_{target}_{direct}")
+    for draw in (1, 2):  # the two image draws of atmos._gl (split_draws)
+        source = with_defines(generate_shader(target, mode="tables"), define, f"SKY_VIEW_PASS {draw}")
+        validate(tmp_path, source, f"tables_{target}_pass{draw}")
 
 
 def test_unknown_mode_and_shadertoy_tables_are_input_errors():
@@ -80,6 +83,24 @@ def test_tables_mode_matches_jax(gl, jax_reference, name):
     assert p99 <= TABLES_P99
     assert np.percentile(trans_difference, 99.9) <= 1e-2
     assert np.array_equal(got_transmittance.max(axis=-1) == 0, transmittance.max(axis=-1) == 0)
+
+
+@pytest.mark.parametrize("name", ["space", "twilight_from_space"])
+def test_split_draws_match_the_one_draw(gl, name):
+    """The image drawn as the lookup and then, under the depth test, the directly integrated pixels (split_draws,
+    llvmpipe's fast path) is the one draw with its branch (the viewer's) to float rounding: the same pixels are
+    integrated directly, by the same code. Where the flags differed, or the depth test let no pixel (or every
+    pixel) through, the shadow edge's pixels would be off by up to ~20 % (direct_pixels=False's error), so the
+    lookup-only image must differ from both by much more than they differ from each other."""
+    one, one_transmittance = same_rays(gl, name, "gauss", mode="tables", split_draws=False)
+    split, split_transmittance = same_rays(gl, name, "gauss", mode="tables")
+    lookup, _ = same_rays(gl, name, "gauss", mode="tables", direct_pixels=False)
+    split_p99, split_worst = p99_and_max(split, one)
+    _, lookup_worst = p99_and_max(lookup, one)
+    print(f"{name} split vs one draw: p99 {split_p99:.2e}, max {split_worst:.2e}; lookup only max {lookup_worst:.2e}")
+    assert split_worst <= 1e-5
+    assert lookup_worst > 100 * max(split_worst, 1e-6)
+    assert np.allclose(split_transmittance, one_transmittance, rtol=1e-5, atol=1e-7)
 
 
 @pytest.mark.parametrize("name", ["full_space", "full_ground"])

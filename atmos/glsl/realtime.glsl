@@ -274,6 +274,23 @@ vec4 sky_view_bilinear(sampler2D table, float x, float y, int row0, inout float 
 #endif
 
 /*
+ * One draw or two. SKY_VIEW_PASS 0 (the default; GPUs, the viewer) is the one draw above. On
+ * llvmpipe the image is drawn twice into the same targets with a depth buffer instead, so that the
+ * branch is in neither shader:
+ *   SKY_VIEW_PASS 1   the lookup of every pixel (as SKY_VIEW_DIRECT 0), which writes gl_FragDepth 1
+ *                     where the pixel is to be integrated directly and 0 elsewhere (depth test
+ *                     "always", depth writes on);
+ *   SKY_VIEW_PASS 2   the direct integral alone, drawn at depth 0.5 with the test "less" and no
+ *                     depth writes: only the flagged pixels pass. The shader writes no depth and does
+ *                     not discard, so the test runs before it, and llvmpipe skips the shading of every
+ *                     SIMD group of pixels that all fail (a discard, or an if, would not be skipped).
+ * atmos._gl draws 1 then 2 (render_glsl's direct_pixels).
+ */
+#ifndef SKY_VIEW_PASS
+#define SKY_VIEW_PASS 0
+#endif
+
+/*
  * sky_view_radiance: radiance and background transmittance along a view ray from the camera, as
  * integrate_ray returns them (with ATMOS_SCATTERING 1: plus multiple_scattering_view's), from the
  * sky-view table. A ray that misses the atmosphere gets no light and transmittance 1; the others
@@ -286,6 +303,16 @@ vec3 sky_view_radiance(AtmosphereParameters atmosphere, vec3 camera, vec3 direct
                        sampler2D multiple_table, sampler2D irradiance_table, sampler2D mie_moments_table,
 #endif
                        out vec3 transmittance) {
+#if SKY_VIEW_PASS == 2
+  // Only the flagged pixels reach this draw: their direct integral, as the one draw's branch below.
+  vec3 direct = integrate_ray_by(1, atmosphere, camera, direction, sun, SKY_VIEW_STEPS, SKY_VIEW_SUN_STEPS,
+                                 transmittance);
+#if ATMOS_SCATTERING == 1
+  direct += multiple_scattering_view(atmosphere, camera, direction, sun, SKY_VIEW_STEPS, multiple_table,
+                                     irradiance_table, mie_moments_table);
+#endif
+  return direct;
+#else
   Medium m = medium_from(atmosphere);
   float b = dot3(camera, direction);
   float t_in, t_out;
@@ -320,7 +347,9 @@ vec3 sky_view_radiance(AtmosphereParameters atmosphere, vec3 camera, vec3 direct
   vec4 R = sky_view_bilinear(rayleigh_table, x, y, row0, spread);
   vec4 M = sky_view_bilinear(mie_table, x, y, row0, spread);
   vec4 rest = sky_view_bilinear(rest_table, x, y, row0, spread);
-#if SKY_VIEW_DIRECT
+#if SKY_VIEW_PASS == 1
+  gl_FragDepth = spread > SKY_VIEW_SPREAD ? 1.0 : 0.0;  // pass 2 integrates this pixel directly
+#elif SKY_VIEW_DIRECT
   if (spread > SKY_VIEW_SPREAD) {
     vec3 direct = integrate_ray_by(1, atmosphere, camera, direction, sun, SKY_VIEW_STEPS, SKY_VIEW_SUN_STEPS,
                                    transmittance);
@@ -336,4 +365,5 @@ vec3 sky_view_radiance(AtmosphereParameters atmosphere, vec3 camera, vec3 direct
   return atmosphere.sun_intensity * (m.K_R * phase_function(nu, 0.0) * sky_view_decode(R.rgb)
                                      + atmosphere.K_M * phase_function(nu, atmosphere.g) * sky_view_decode(M.rgb))
          + sky_view_decode(rest.rgb);
+#endif
 }
