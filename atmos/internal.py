@@ -5,6 +5,7 @@ names, not on the module layout; like ``equinox.internal``, there is no stabilit
 beyond this repository.
 """
 
+from ._batch._manifest import option_value
 from ._cli import positive_float
 from ._files import (
     atomic_path,
@@ -55,6 +56,7 @@ __all__ = [
     "read_json",
     "float_dtype",
     "integrate_ray",
+    "option_value",
     "positive_float",
     "ray_bucket",
     "rays_meet_sphere",

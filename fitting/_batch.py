@@ -78,16 +78,9 @@ def _parse_cell(action: argparse.Action, value, field: str):
         value = ",".join(str(v) for v in value)
     if isinstance(value, (bool, list, dict)):
         raise InputError(field, f"must be a single value, got {value!r}")
-    text = str(value).strip()
-    if action.type is None:
-        return text
-    try:
-        return action.type(text)
-    except argparse.ArgumentTypeError as e:
-        raise InputError(field, str(e)) from None
-    except ValueError:
-        what = {int: "a whole number", float: "a number"}.get(action.type, "a valid value")
-        raise InputError(field, f"must be {what}, got {text!r}") from None
+    from atmos.internal import option_value
+
+    return option_value(action, str(value).strip(), field)
 
 
 def _resolve(name: str, value, folder: Path, field: str):

@@ -202,13 +202,20 @@ def render_options() -> dict:
 
 
 def _parse_option(action, value, field: str):
-    import argparse
-
     if isinstance(value, (list, dict, bool)):
         raise InputError(field, f"must be a single value, got {value!r}")
     text = str(value).strip()
     if action.choices is not None and text not in action.choices:
         raise InputError(field, f"must be one of {', '.join(action.choices)}, got {text!r}")
+    return option_value(action, text, field)
+
+
+def option_value(action, text: str, field: str):
+    """``text`` (a manifest cell) parsed as the command line's ``action`` parses its argument;
+    :class:`atmos.InputError` naming ``field`` where it would refuse it (the fit and render
+    manifests share this)."""
+    import argparse
+
     if action.type is None:
         return text
     try:
