@@ -174,15 +174,8 @@ def parse_carried(text: str) -> dict:
     """The :data:`CARRIED` values of the first ``atmos: {...}`` line in ``text`` (after any
     comment marker), or ``{}`` where there is none (a file the engine wrote itself: the
     schema defaults then apply)."""
-    for line in text.splitlines():
-        _, marker, rest = line.partition("atmos: {")
-        if marker:
-            try:
-                values = json.loads("{" + rest)
-            except json.JSONDecodeError as e:
-                raise ParameterError("atmos", f"the 'atmos: {{...}}' comment is not JSON ({e.msg})") from None
-            return {key: values[key] for key in CARRIED if key in values}
-    return {}
+    values = parse_carried_values(text)
+    return {key: values[key] for key in CARRIED if key in values}
 
 
 # -- what one engine cannot hold, carried for that engine (added for the engine exports) ----------------
