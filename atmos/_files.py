@@ -114,27 +114,34 @@ def dumps_json(obj, indent: int = 2) -> str:
     return encode(obj, 0) + "\n"
 
 
-def read_json(path: str | os.PathLike, field: str | None = None):
-    """Read and strictly parse a JSON file."""
-    path = Path(path)
-    field = field or str(path)
+def read_text(path: str | os.PathLike, field: str, kind: str) -> str:
+    """The UTF-8 text of the file at ``path`` (``kind``: what it should be, e.g. "a JSON file"),
+    read at most :data:`MAX_JSON_BYTES` + 1 bytes (a FIFO or /dev/zero ends there too);
+    :class:`InputError` naming ``field`` if it is missing, a directory, too large, not UTF-8,
+    unreadable or blank."""
     try:
         with open(path, "rb") as f:
-            data = f.read(MAX_JSON_BYTES + 1)  # bounded: a FIFO or /dev/zero ends here too
+            data = f.read(MAX_JSON_BYTES + 1)
         if len(data) > MAX_JSON_BYTES:
-            raise InputError(field, f"is larger than {MAX_JSON_BYTES >> 20} MiB, too large for a JSON parameter file")
+            raise InputError(field, f"is larger than {MAX_JSON_BYTES >> 20} MiB, too large for {kind}")
         text = data.decode("utf-8")
     except FileNotFoundError:
         raise InputError(field, "file does not exist") from None
     except IsADirectoryError:
-        raise InputError(field, "is a directory, expected a JSON file") from None
+        raise InputError(field, f"is a directory, expected {kind}") from None
     except UnicodeDecodeError:
         raise InputError(field, "is not a UTF-8 text file") from None
     except OSError as e:
         raise InputError(field, f"cannot be read ({e.strerror})") from None
     if not text.strip():
-        raise InputError(field, "is empty, expected JSON")
-    return loads_json(text, field)
+        raise InputError(field, f"is empty, expected {kind}")
+    return text
+
+
+def read_json(path: str | os.PathLike, field: str | None = None):
+    """Read and strictly parse a JSON file."""
+    field = field or str(path)
+    return loads_json(read_text(path, field, "a JSON file"), field)
 
 
 def check_output_path(path: str | os.PathLike, field: str = "output") -> Path:

@@ -100,26 +100,9 @@ def import_engine(name: str, text: str):
 def read_engine_file(path, field: str = "file") -> str:
     """The text of an engine file at ``path`` (UTF-8, at most :data:`atmos._files.MAX_JSON_BYTES`);
     :class:`atmos.InputError` naming ``field`` if it cannot be read."""
-    from .._files import MAX_JSON_BYTES
+    from .._files import read_text
 
-    try:
-        with open(path, "rb") as f:
-            data = f.read(MAX_JSON_BYTES + 1)  # bounded: a FIFO or /dev/zero ends here too
-    except FileNotFoundError:
-        raise InputError(field, "file does not exist") from None
-    except IsADirectoryError:
-        raise InputError(field, "is a directory, expected an engine file") from None
-    except OSError as e:
-        raise InputError(field, f"cannot be read ({e.strerror})") from None
-    if len(data) > MAX_JSON_BYTES:
-        raise InputError(field, f"is larger than {MAX_JSON_BYTES >> 20} MiB, too large for an engine file")
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError:
-        raise InputError(field, "is not a UTF-8 text file") from None
-    if not text.strip():
-        raise InputError(field, "is empty")
-    return text
+    return read_text(path, field, "an engine file")
 
 
 __all__ += ["read_engine_file"]
