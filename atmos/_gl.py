@@ -52,6 +52,8 @@ __all__ = ["GLUnavailableError", "gl_context", "gl_info", "host_has_fma", "rende
 #: textures (read by the image shader), then the tables its pass reads.
 _SKY_VIEW_UNITS = {name: 1 + k for k, name in enumerate(SKY_VIEW_TEXTURES)}
 _TABLE_UNITS = {name: 1 + len(SKY_VIEW_TEXTURES) + k for k, name in enumerate(TABLE_PASSES)}
+#: The cells pass's flags (split_draws), after those.
+_CELLS_UNIT = 1 + len(SKY_VIEW_TEXTURES) + len(TABLE_PASSES)
 
 _VERTEX_SHADER = """
 // One triangle that covers the viewport: vertices (-1, -1), (3, -1), (-1, 3).
@@ -111,8 +113,9 @@ def _program(target: str, ray_texture: bool, exact_fma: bool, quadrature: str = 
     if key not in _programs:
         if target not in _VERTEX_VERSION:
             raise InputError("target", f"the GL backend renders the glsl and webgl targets, not {target!r}")
-        if table == "sky_view":
-            fragment = with_defines(generate_sky_view_shader(target), f"ATMOS_SCATTERING {SCATTERINGS.index(scattering)}")
+        if table in ("sky_view", "sky_view_cells"):
+            fragment = with_defines(generate_sky_view_shader(target, cells=table == "sky_view_cells"),
+                                    f"ATMOS_SCATTERING {SCATTERINGS.index(scattering)}")
         elif table is not None:
             fragment = generate_table_shader(table, target)
         else:
@@ -420,7 +423,8 @@ def render_glsl(
     sky_view = None  # the tables mode's (program, vao, framebuffer)
     try:
         if mode == "tables":
-            sky_view = _sky_view_setup(atmosphere, camera, sun32, target, exact_fma, scattering, programs, resources)
+            sky_view = _sky_view_setup(atmosphere, camera, sun32, target, exact_fma, scattering, programs, resources,
+                                       cells=two_draws)
         elif scattering == "multiple":
             tables = render_tables(atmosphere, target=target, exact_fma=exact_fma)
             resources += list(tables.values())
@@ -454,10 +458,13 @@ def render_glsl(
         for frame in range(1 + timed_frames):
             start = time.perf_counter()
             if sky_view is not None:
-                _, sky_vao, sky_framebuffer = sky_view
+                _, sky_vao, sky_framebuffer, cells = sky_view
                 sky_framebuffer.use()
                 ctx.viewport = (0, 0, *SKY_VIEW_SIZE)
                 sky_vao.render(vertices=3)
+                if cells is not None:
+                    cells[1].use()
+                    cells[0].render(vertices=3)
                 framebuffer.use()
                 ctx.viewport = (0, 0, width, height)
             framebuffer.clear(0.0, 0.0, 0.0, 0.0)
@@ -486,10 +493,12 @@ def render_glsl(
 
 
 def _sky_view_setup(atmosphere, camera: Camera, sun32, target: str, exact_fma: bool, scattering: str, image_programs,
-                    resources: list):
+                    resources: list, cells: bool = False):
     """The tables mode's one-off work: the table passes, the sky-view program with its uniforms and
-    inputs bound, its three RGBA32F textures (bound for the image programs); returns (program, vao,
-    framebuffer). Everything it makes is appended to ``resources``."""
+    inputs bound, its three RGBA32F textures (bound for the image programs) and with ``cells`` the
+    cells pass (split_draws; the textures then filtered LINEAR for the SKY_VIEW_PASS 1 lookup);
+    returns (program, vao, framebuffer, None or (cells vao, cells framebuffer)). Everything it makes
+    is appended to ``resources``."""
     ctx = gl_context()
     tables = render_tables(atmosphere, target=target, exact_fma=exact_fma, names=REALTIME_TABLES[scattering])
     resources += list(tables.values())
@@ -505,7 +514,9 @@ def _sky_view_setup(atmosphere, camera: Camera, sun32, target: str, exact_fma: b
     textures = []
     for name in SKY_VIEW_TEXTURES:
         texture = ctx.texture(SKY_VIEW_SIZE, 4, dtype="f4")
-        texture.filter = (ctx.NEAREST, ctx.NEAREST)
+        # texelFetch (the one draw, the cells pass) ignores the filter; SKY_VIEW_PASS 1 filters.
+        texture.filter = (ctx.LINEAR, ctx.LINEAR) if cells else (ctx.NEAREST, ctx.NEAREST)
+        texture.repeat_x = texture.repeat_y = False
         resources.append(texture)
         textures.append(texture)
         texture.use(location=_SKY_VIEW_UNITS[name])
@@ -513,7 +524,21 @@ def _sky_view_setup(atmosphere, camera: Camera, sun32, target: str, exact_fma: b
             _set(image_program, name, np.int32(_SKY_VIEW_UNITS[name]))
     framebuffer = ctx.framebuffer(color_attachments=textures)
     resources.append(framebuffer)
-    return program, vao, framebuffer
+    cells_pass = None
+    if cells:
+        cells_program, cells_vao = _program(target, False, exact_fma, scattering=scattering, table="sky_view_cells")
+        for name in SKY_VIEW_TEXTURES:
+            _set(cells_program, name, np.int32(_SKY_VIEW_UNITS[name]))
+        flags = ctx.texture(SKY_VIEW_SIZE, 1, dtype="f4")
+        flags.filter = (ctx.NEAREST, ctx.NEAREST)
+        resources.append(flags)
+        flags.use(location=_CELLS_UNIT)
+        for image_program in image_programs:
+            _set(image_program, "u_sky_view_cells", np.int32(_CELLS_UNIT))
+        cells_framebuffer = ctx.framebuffer(color_attachments=[flags])
+        resources.append(cells_framebuffer)
+        cells_pass = (cells_vao, cells_framebuffer)
+    return program, vao, framebuffer, cells_pass
 
 
 def frame_times(atmosphere, camera: Camera, sun_direction, *, mode: str = "direct", frames: int = 5,

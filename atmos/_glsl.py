@@ -650,7 +650,25 @@ void main() {{
 """
 
 
-def generate_sky_view_shader(target: str = "glsl", atmosphere: Atmosphere | None = None, baked: bool = False) -> str:
+def _sky_view_cells_main() -> str:
+    width, height = SKY_VIEW_SIZE
+    samplers = "".join(f"uniform sampler2D {name};\n" for name in SKY_VIEW_TEXTURES)
+    return f"""
+// ---- Cells pass ({width} x {height} cells, one per fragment, one colour attachment) ----
+
+// The sky-view pass's textures of this frame.
+{samplers}
+layout(location = 0) out vec4 sky_view_cell;
+
+void main() {{
+  // Fragment (i + 1/2, r + 1/2) flags cell (i, r): 1 where it is integrated directly (realtime.glsl).
+  sky_view_cell = vec4(sky_view_cell_flag({", ".join(SKY_VIEW_TEXTURES)}, ivec2(gl_FragCoord.xy)), 0.0, 0.0, 1.0);
+}}
+"""
+
+
+def generate_sky_view_shader(target: str = "glsl", atmosphere: Atmosphere | None = None, baked: bool = False,
+                             cells: bool = False) -> str:
     """GLSL source of the sky-view pass of the ``"tables"`` mode (run once per frame).
 
     Drawn over a full-screen triangle into a viewport of :data:`SKY_VIEW_SIZE` texels with three
@@ -668,6 +686,12 @@ def generate_sky_view_shader(target: str = "glsl", atmosphere: Atmosphere | None
         ``"glsl"`` or ``"webgl"``.
     atmosphere, baked
         As for :func:`generate_shader` (the pass reads the same ``u_<key>`` uniforms).
+    cells
+        Instead, the cells pass that llvmpipe's two image draws need (atmos._gl): run after the
+        sky-view pass over the same :data:`SKY_VIEW_SIZE` viewport, it reads the three textures and
+        writes to one attachment 1 where the cell of texels (i..i+1, r..r+1) is to be integrated
+        directly, 0 elsewhere; ``generate_shader(mode="tables")`` with ``#define SKY_VIEW_PASS 1``
+        reads it as ``u_sky_view_cells``.
 
     Examples
     --------
@@ -677,7 +701,8 @@ def generate_sky_view_shader(target: str = "glsl", atmosphere: Atmosphere | None
     """
     if target not in _VERSION:
         raise InputError("--target", f"the sky-view pass exists for the glsl and webgl targets, not {target!r}")
-    return _assemble(target, atmosphere, baked, _sky_view_main(), _realtime_defines(), realtime=True)
+    entry = _sky_view_cells_main() if cells else _sky_view_main()
+    return _assemble(target, atmosphere, baked, entry, _realtime_defines(), realtime=True)
 
 
 def _assemble(target: str, atmosphere: Atmosphere | None, baked: bool, entry: str, prelude: str = "",

@@ -29,10 +29,11 @@ TABLES_P99 = 1e-2
 @pytest.mark.parametrize("target", ["glsl", "webgl"])
 @pytest.mark.parametrize("scattering", [0, 1], ids=["single", "multiple"])
 def test_tables_mode_shaders_validate(tmp_path, target, scattering):
-    """Both shaders of the tables mode (the sky-view pass and the image's lookup, with and without its directly
-    integrated pixels) compile with glslangValidator for both targets, with single and multiple scattering."""
+    """The shaders of the tables mode (the sky-view pass, its cells pass, and the image's lookup with and without
+    its directly integrated pixels, in one draw or two) compile with glslangValidator for both targets, with single and multiple scattering."""
     define = f"ATMOS_SCATTERING {scattering}"
     validate(tmp_path, with_defines(generate_sky_view_shader(target), define), f"sky_view_{target}")
+    validate(tmp_path, with_defines(generate_sky_view_shader(target, cells=True), define), f"sky_view_cells_{target}")
     for direct in (0, 1):
         source = with_defines(generate_shader(target, mode="tables"), define, f"SKY_VIEW_DIRECT {direct}")
         validate(tmp_path, source, f"tables_{target}_{direct}")
@@ -88,8 +89,9 @@ def test_tables_mode_matches_jax(gl, jax_reference, name):
 @pytest.mark.parametrize("name", ["space", "twilight_from_space"])
 def test_split_draws_match_the_one_draw(gl, name):
     """The image drawn as the lookup and then, under the depth test, the directly integrated pixels (split_draws,
-    llvmpipe's fast path) is the one draw with its branch (the viewer's) to float rounding: the same pixels are
-    integrated directly, by the same code. Where the flags differed, or the depth test let no pixel (or every
+    llvmpipe's fast path) is the one draw with its branch (the viewer's) to float rounding (the hardware's bilinear
+    weights against sky_view_bilinear's arithmetic, ~5e-7 on llvmpipe): the same pixels are integrated directly
+    (the cells pass's flags are the one draw's spread test), by the same code. Where the flags differed, or the depth test let no pixel (or every
     pixel) through, the shadow edge's pixels would be off by up to ~20 % (direct_pixels=False's error), so the
     lookup-only image must differ from both by much more than they differ from each other."""
     one, one_transmittance = same_rays(gl, name, "gauss", mode="tables", split_draws=False)

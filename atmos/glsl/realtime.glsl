@@ -291,6 +291,40 @@ vec4 sky_view_bilinear(sampler2D table, float x, float y, int row0, inout float 
 #endif
 
 /*
+ * The cells. The flag of a pixel depends only on the four texels it reads, the cell (i, r) whose
+ * lower left texel is (i, r) (sky_view_bilinear's i and row0 + j). So llvmpipe's draws get them
+ * from a cells pass run after the sky-view pass: one fragment per cell of a SKY_VIEW_WIDTH x
+ * SKY_VIEW_HEIGHT single-channel texture, 1 where the cell's spread exceeds SKY_VIEW_SPREAD
+ * (cells that would cross a half, or the last column, are never read). Then SKY_VIEW_PASS 1 reads
+ * one flag instead of twelve texels, and interpolates by the hardware's bilinear filter (three
+ * texture() calls on RGBA32F with LINEAR filtering, which desktop GL and llvmpipe filter in
+ * float): the same texel centres and weights as sky_view_bilinear, up to the weights' rounding.
+ * On llvmpipe that is a quarter of the lookup's cost.
+ */
+float sky_view_cell_flag(sampler2D rayleigh_table, sampler2D mie_table, sampler2D rest_table, ivec2 cell) {
+  int row0 = cell.y >= SKY_VIEW_HALF ? SKY_VIEW_HALF : 0;
+  float x = float(cell.x), y = float(cell.y - row0);
+  float spread = 0.0;
+  sky_view_bilinear(rayleigh_table, x, y, row0, spread);
+  sky_view_bilinear(mie_table, x, y, row0, spread);
+  sky_view_bilinear(rest_table, x, y, row0, spread);
+  return spread > SKY_VIEW_SPREAD ? 1.0 : 0.0;
+}
+
+#if SKY_VIEW_PASS == 1
+// The cells pass's flags (SKY_VIEW_PASS 1 only).
+uniform sampler2D u_sky_view_cells;
+
+// sky_view_bilinear's interpolation by the hardware (the textures' filter LINEAR, clamped to the
+// edge): texel (i, j)'s centre is at ((i + 1/2) / width, (j + 1/2) / height).
+vec4 sky_view_filtered(sampler2D table, float x, float y, int row0) {
+  float fx = clamp(x, 0.0, float(SKY_VIEW_WIDTH - 1));
+  float fy = clamp(y, 0.0, float(SKY_VIEW_HALF - 1));
+  return texture(table, vec2((fx + 0.5) / float(SKY_VIEW_WIDTH), (fy + float(row0) + 0.5) / float(SKY_VIEW_HEIGHT)));
+}
+#endif
+
+/*
  * sky_view_radiance: radiance and background transmittance along a view ray from the camera, as
  * integrate_ray returns them (with ATMOS_SCATTERING 1: plus multiple_scattering_view's), from the
  * sky-view table. A ray that misses the atmosphere gets no light and transmittance 1; the others
@@ -343,13 +377,21 @@ vec3 sky_view_radiance(AtmosphereParameters atmosphere, vec3 camera, vec3 direct
     y = (1.0 - s) * float(SKY_VIEW_HALF - 1);
     row0 = 0;
   }
+#if SKY_VIEW_PASS == 1
+  vec4 R = sky_view_filtered(rayleigh_table, x, y, row0);
+  vec4 M = sky_view_filtered(mie_table, x, y, row0);
+  vec4 rest = sky_view_filtered(rest_table, x, y, row0);
+  // The cell sky_view_bilinear would read; its flag: pass 2 integrates this pixel directly.
+  ivec2 cell = ivec2(min(int(clamp(x, 0.0, float(SKY_VIEW_WIDTH - 1))), SKY_VIEW_WIDTH - 2),
+                     row0 + min(int(clamp(y, 0.0, float(SKY_VIEW_HALF - 1))), SKY_VIEW_HALF - 2));
+  gl_FragDepth = texelFetch(u_sky_view_cells, cell, 0).r;
+#else
   float spread = 0.0;
   vec4 R = sky_view_bilinear(rayleigh_table, x, y, row0, spread);
   vec4 M = sky_view_bilinear(mie_table, x, y, row0, spread);
   vec4 rest = sky_view_bilinear(rest_table, x, y, row0, spread);
-#if SKY_VIEW_PASS == 1
-  gl_FragDepth = spread > SKY_VIEW_SPREAD ? 1.0 : 0.0;  // pass 2 integrates this pixel directly
-#elif SKY_VIEW_DIRECT
+#endif
+#if SKY_VIEW_DIRECT && SKY_VIEW_PASS == 0
   if (spread > SKY_VIEW_SPREAD) {
     vec3 direct = integrate_ray_by(1, atmosphere, camera, direction, sun, SKY_VIEW_STEPS, SKY_VIEW_SUN_STEPS,
                                    transmittance);
