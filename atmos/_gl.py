@@ -65,6 +65,19 @@ void main() {
 _VERTEX_VERSION = {"glsl": "#version 330 core\n", "webgl": "#version 300 es\nprecision highp float;\n"}
 
 _FP64 = "GL_ARB_gpu_shader_fp64"
+# What the split draws' lookup leaves outside its scissor box (atmosphere_scissor): the rays that miss
+# the atmosphere, no light and transmittance 1 (sky_view_radiance's), and depth 0.5 (not flagged).
+_MISS_FILL = """
+layout(location = 0) out vec4 frag_color;
+layout(location = 1) out vec4 frag_transmittance;
+void main() {
+  frag_color = vec4(0.0, 0.0, 0.0, 1.0);
+  frag_transmittance = vec4(1.0);
+}
+"""
+#: Margin of atmosphere_scissor's cone [rad] (~2 pixels of the 45° space view at 720 rows): the
+#: shader's rays, and JAX's, differ from its float64 projection by far less.
+_SCISSOR_MARGIN = 2e-3
 _context = None
 _programs: dict = {}
 
@@ -448,9 +461,13 @@ def render_glsl(
         transmittance = ctx.texture((width, height), 4, dtype="f4")
         resources += [colour, transmittance]
         depth = None
+        scissor = None
         if two_draws:  # the flags of the pixels to integrate directly
             depth = ctx.depth_renderbuffer((width, height))
             resources.append(depth)
+            # From space the lookup draws only the box around the atmosphere; a fill draw writes the rest.
+            scissor = atmosphere_scissor(camera, float(atmosphere.atmosphere_radius))
+            fill = _miss_fill(target) if scissor is not None else None
         framebuffer = ctx.framebuffer(color_attachments=[colour, transmittance], depth_attachment=depth)
         resources.append(framebuffer)
         framebuffer.use()
@@ -467,16 +484,21 @@ def render_glsl(
                     cells[0].render(vertices=3)
                 framebuffer.use()
                 ctx.viewport = (0, 0, width, height)
-            framebuffer.clear(0.0, 0.0, 0.0, 0.0)
             if two_draws:
+                # No clear (4 ms at 1280×720 on llvmpipe): the first draw writes every pixel's colour and depth.
                 ctx.enable(ctx.DEPTH_TEST)
                 ctx.depth_func = "1"  # always: the lookup writes every pixel's flag
+                if scissor is not None:
+                    fill.render(vertices=3)  # depth 0.5: not flagged
+                    ctx.scissor = scissor
                 draws[0][1].render(vertices=3)
                 ctx.depth_func = "<"  # the triangle's depth 0.5 < 1: only the flagged pixels
                 draws[1][1].render(vertices=3)
+                ctx.scissor = None
                 ctx.disable(ctx.DEPTH_TEST)
                 ctx.depth_func = "<"
             else:
+                framebuffer.clear(0.0, 0.0, 0.0, 0.0)
                 draws[0][1].render(vertices=3)
             ctx.finish()
             if frame:
@@ -539,6 +561,76 @@ def _sky_view_setup(atmosphere, camera: Camera, sun32, target: str, exact_fma: b
         resources.append(cells_framebuffer)
         cells_pass = (cells_vao, cells_framebuffer)
     return program, vao, framebuffer, cells_pass
+
+
+def _miss_fill(target: str):
+    """The vertex array of the split draws' fill (``_MISS_FILL``), made once per target."""
+    key = ("miss_fill", target)
+    if key not in _programs:
+        ctx = gl_context()
+        program = ctx.program(vertex_shader=_VERTEX_VERSION[target] + _VERTEX_SHADER,
+                              fragment_shader=_VERTEX_VERSION[target] + _MISS_FILL)
+        _programs[key] = (program, ctx.vertex_array(program, []))
+    return _programs[key][1]
+
+
+def atmosphere_scissor(camera: Camera, atmosphere_radius: float) -> tuple[int, int, int, int] | None:
+    """The pixels of a pinhole ``camera`` outside the atmosphere that can see it, as a GL scissor box
+    ``(x, y, width, height)`` (x from the left, y from the bottom), or None for the whole image (a
+    camera inside the atmosphere, or one that sees the atmosphere's cone partly behind it, or a
+    fisheye or equirectangular projection).
+
+    The directions that meet the sphere of radius R_a form the cone about -o / |o| of half-angle
+    asin(R_a / |o|); the box bounds the pinhole projection of 256 directions on its rim, widened by
+    ``_SCISSOR_MARGIN`` and one pixel on every side (float64 on the host: rays outside it miss the
+    atmosphere, whatever the shader's rounding).
+
+    Examples
+    --------
+    >>> from atmos import Camera
+    >>> cam = Camera([0, 0, 20000.0], [0, 0, 0], up=[0, 1, 0], fov_deg=45, width=160, height=90)
+    >>> x, y, w, h = atmosphere_scissor(cam, 6420.0)
+    >>> 0 < x and x + w < 160 and 0 <= y and y + h <= 90
+    True
+    >>> atmosphere_scissor(Camera([0, 0, 6400.0], [0, 1, 6400.0], fov_deg=45, width=160, height=90), 6420.0) is None
+    True
+    """
+    import math
+
+    if camera.projection != "pinhole":
+        return None
+    position, forward, right, up, tan_half = (np.asarray(v, dtype=np.float64) for v in _camera_frame64(camera))
+    distance = float(np.linalg.norm(position))
+    if distance <= atmosphere_radius:
+        return None
+    half_angle = math.asin(atmosphere_radius / distance) + _SCISSOR_MARGIN
+    if half_angle >= math.pi / 2:
+        return None
+    axis = -position / distance
+    side = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+    side /= np.linalg.norm(side)
+    other = np.cross(axis, side)
+    turn = np.linspace(0.0, 2.0 * math.pi, 256, endpoint=False)[:, None]
+    rim = math.cos(half_angle) * axis + math.sin(half_angle) * (np.cos(turn) * side + np.sin(turn) * other)
+    ahead = rim @ forward
+    if ahead.min() <= 1e-3:
+        return None
+    width, height = camera.width, camera.height
+    # The shader's pinhole rays, inverted: u = d.right / d.forward over tan(fov/2) aspect, v likewise.
+    columns = (rim @ right / ahead / (tan_half * width / height) + 1.0) / 2.0 * width
+    rows = (rim @ up / ahead / tan_half + 1.0) / 2.0 * height  # from the bottom, as gl_FragCoord.y
+    x0 = max(int(math.floor(columns.min())) - 1, 0)
+    x1 = min(int(math.ceil(columns.max())) + 1, width)
+    y0 = max(int(math.floor(rows.min())) - 1, 0)
+    y1 = min(int(math.ceil(rows.max())) + 1, height)
+    return x0, y0, max(x1 - x0, 0), max(y1 - y0, 0)
+
+
+def _camera_frame64(camera: Camera):
+    """:func:`atmos._camera.camera_frame` (centre, forward, right, up, tan(fov/2)) as NumPy arrays."""
+    from ._camera import camera_frame
+
+    return tuple(np.asarray(v) for v in camera_frame(camera))
 
 
 def frame_times(atmosphere, camera: Camera, sun_direction, *, mode: str = "direct", frames: int = 5,

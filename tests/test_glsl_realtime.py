@@ -127,3 +127,32 @@ def test_sky_view_constants_are_the_shaders():
     for k, name in enumerate(_glsl.SKY_VIEW_TEXTURES):
         assert f"layout(location = {k}) out vec4 {name[2:]};" in source
         assert f"uniform sampler2D {name};" in generate_shader("webgl", mode="tables")
+
+
+@pytest.mark.parametrize("name", ["space", "oneil_space", "twilight_from_space"])
+def test_atmosphere_scissor_holds_every_ray_that_meets_the_atmosphere(name):
+    """The split draws look up only the pixels in atmosphere_scissor's box: every pixel whose ray (JAX's camera_rays)
+    meets the atmosphere's sphere lies inside it, so nothing outside is wrongly left black; and from space the box is
+    a small part of the image (the views here see the whole atmosphere, well under half of the pixels), which is the
+    saving. A camera inside the atmosphere gets no box (the whole image)."""
+    from atmos import _gl
+    from atmos._camera import camera_rays
+
+    scene = test_glsl.scenes()[name]
+    camera = scene.camera.resized(320, 180)
+    radius = float(scene.atmosphere.atmosphere_radius)
+    box = _gl.atmosphere_scissor(camera, radius)
+    assert box is not None
+    x, y, w, h = box
+    origin, directions = (np.asarray(v, dtype=np.float64) for v in camera_rays(camera))
+    origin = np.broadcast_to(origin, directions.shape)
+    b = np.sum(origin * directions, axis=-1)
+    c = np.sum(origin * origin, axis=-1) - radius**2
+    meets = (b * b - c > 0) & (b < 0)  # the camera is outside: the sphere ahead
+    rows, columns = np.nonzero(meets)
+    gl_rows = camera.height - 1 - rows  # the box's y counts from the bottom
+    assert meets.any()
+    assert columns.min() >= x and columns.max() < x + w and gl_rows.min() >= y and gl_rows.max() < y + h
+    assert w * h < 0.5 * camera.width * camera.height
+    inside = atmos.example_scene("ground", width=32, height=18)
+    assert _gl.atmosphere_scissor(inside.camera, float(inside.atmosphere.atmosphere_radius)) is None
