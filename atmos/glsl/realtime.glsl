@@ -252,7 +252,7 @@ vec4 sky_view_bilinear(sampler2D table, float x, float y, int row0, inout float 
  * the planet's disk (dark, but not black: the relative error there is the worst of the image). So
  * a pixel whose four texels' logarithms differ by more than SKY_VIEW_SPREAD (a factor
  * e^SKY_VIEW_SPREAD between the brightest and the darkest) is integrated directly instead, by
- * integrate_ray_by's gauss scheme at the pass's node counts: the same numbers its texels hold.
+ * integrate_ray_by's gauss scheme (the texels' scheme, at SKY_VIEW_DIRECT_STEPS nodes, below).
  * That is a thin band of the image (the terminator, the planet's shadow at twilight; none on a
  * daylit sky), so the frame's cost stays the lookup's. With ATMOS_SCATTERING 1 such a pixel adds
  * multiple_scattering_view's orders >= 2 at SKY_VIEW_STEPS cells, as its texels do (so the image
@@ -260,6 +260,18 @@ vec4 sky_view_bilinear(sampler2D table, float x, float y, int row0, inout float 
  */
 #ifndef SKY_VIEW_SPREAD
 #define SKY_VIEW_SPREAD 0.5
+#endif
+
+/*
+ * The directly integrated pixels' gauss nodes (view x sun). Fewer than the texels' 16 x 8: on the
+ * six parity scenes 12 x 6 leaves every p99 against JAX's gauss 16 x 8 as it was at 16 x 8 (space
+ * 1.9e-3 against 1.8e-3, the others unchanged) and takes the 1280 x 720 view from space from ~45 to
+ * ~34 ms a frame on llvmpipe; 10 x 5 and 8 x 8 raise it to 2.6-5.8e-3 (8 x 4: 1.2 %). The orders
+ * >= 2 keep SKY_VIEW_STEPS cells.
+ */
+#ifndef SKY_VIEW_DIRECT_STEPS
+#define SKY_VIEW_DIRECT_STEPS 12
+#define SKY_VIEW_DIRECT_SUN_STEPS 6
 #endif
 
 /*
@@ -339,7 +351,7 @@ vec3 sky_view_radiance(AtmosphereParameters atmosphere, vec3 camera, vec3 direct
                        out vec3 transmittance) {
 #if SKY_VIEW_PASS == 2
   // Only the flagged pixels reach this draw: their direct integral, as the one draw's branch below.
-  vec3 direct = integrate_ray_by(1, atmosphere, camera, direction, sun, SKY_VIEW_STEPS, SKY_VIEW_SUN_STEPS,
+  vec3 direct = integrate_ray_by(1, atmosphere, camera, direction, sun, SKY_VIEW_DIRECT_STEPS, SKY_VIEW_DIRECT_SUN_STEPS,
                                  transmittance);
 #if ATMOS_SCATTERING == 1
   direct += multiple_scattering_view(atmosphere, camera, direction, sun, SKY_VIEW_STEPS, multiple_table,
@@ -393,7 +405,7 @@ vec3 sky_view_radiance(AtmosphereParameters atmosphere, vec3 camera, vec3 direct
 #endif
 #if SKY_VIEW_DIRECT && SKY_VIEW_PASS == 0
   if (spread > SKY_VIEW_SPREAD) {
-    vec3 direct = integrate_ray_by(1, atmosphere, camera, direction, sun, SKY_VIEW_STEPS, SKY_VIEW_SUN_STEPS,
+    vec3 direct = integrate_ray_by(1, atmosphere, camera, direction, sun, SKY_VIEW_DIRECT_STEPS, SKY_VIEW_DIRECT_SUN_STEPS,
                                    transmittance);
 #if ATMOS_SCATTERING == 1
     direct += multiple_scattering_view(atmosphere, camera, direction, sun, SKY_VIEW_STEPS, multiple_table,
