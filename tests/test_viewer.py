@@ -638,10 +638,6 @@ def test_real_time_readback_matches_the_gl_backends_tables_mode(readback, scatte
     assert np.percentile(np.abs(got[..., 3] - np.asarray(transmittance).mean(axis=-1)), 99) <= 1e-3
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "atmos/glsl/realtime.glsl's sky_view_direction returns cos(theta) up + sin(theta) (...) unnormalised, and "
-    "SwiftShader's sin/cos are off by up to ~1e-4, so from 21 896 km the texels' rays miss their directions "
-    "(p50 3e-1); with normalize() there p50 is 2e-4 (single) and 4e-4 (multiple). Remove this mark with that fix."))
 @pytest.mark.parametrize("scattering", atmos.SCATTERINGS)
 def test_real_time_readback_of_the_space_view_is_close_to_the_reference(readback, scattering):
     """From space (the 64×36 earth view from 21 896 km) the real-time readback's median pixel is within 2e-3 of the

@@ -120,7 +120,10 @@ vec3 sky_view_direction(SkyViewFrame f, ivec2 texel, out bool ground) {
     theta = f.theta_boundary - clamp(s * s, SKY_VIEW_NUDGE, 1.0 - SKY_VIEW_NUDGE) * (f.theta_boundary - f.theta_top);
   }
   float sin_theta = sin(theta);
-  return cos(theta) * f.up + sin_theta * (cos(phi) * f.toward_sun + sin(phi) * f.side);
+  // normalize: the frame is orthonormal, but sin and cos need not be to the last bit (SwiftShader's
+  // are off by up to ~1e-4), and from 21 896 km a direction 1e-4 too long or short moves the
+  // ray's closest approach by kilometres: the texel would integrate another ray than the lookup's.
+  return normalize(cos(theta) * f.up + sin_theta * (cos(phi) * f.toward_sun + sin(phi) * f.side));
 }
 
 /*
