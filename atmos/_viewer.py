@@ -13,6 +13,10 @@
     :data:`atmos._glsl.SKY_VIEW_SIZE` texels into three textures
     (:data:`atmos._glsl.SKY_VIEW_TEXTURES`) and the image shader looks every pixel up there; its
     table passes are :data:`atmos._glsl.REALTIME_TABLES` (``params.json``: ``realtime_tables``).
+``/sky_view_cells.frag``
+    ``generate_sky_view_shader("webgl", cells=True)``: the cells pass of the real-time mode's split
+    draws (the image shader as ``SKY_VIEW_PASS`` 1, the lookup, then 2, the direct integral of the
+    pixels the cells flag, under the depth test), as ``atmos._gl.render_glsl`` draws it.
 ``/transmittance.frag``, ``/mie_moments.frag``, ``/multiple.frag``, ``/irradiance.frag``
     ``generate_table_shader(name, "webgl")``: the table passes of ``scattering="multiple"``
     (:data:`atmos._glsl.TABLE_PASSES`, listed in ``params.json`` as ``table_passes``), which
@@ -147,6 +151,9 @@ def _documents(params: dict) -> dict[str, tuple[bytes, str]]:
     docs["/shader.frag"] = (generate_shader("webgl").encode("utf-8"), "text/plain; charset=utf-8")
     docs["/realtime.frag"] = (generate_shader("webgl", mode="tables").encode("utf-8"), "text/plain; charset=utf-8")
     docs["/sky_view.frag"] = (generate_sky_view_shader("webgl").encode("utf-8"), "text/plain; charset=utf-8")
+    # The cells pass of the split draws (the image as the lookup, then the flagged pixels' direct integral).
+    docs["/sky_view_cells.frag"] = (generate_sky_view_shader("webgl", cells=True).encode("utf-8"),
+                                    "text/plain; charset=utf-8")
     for name in TABLE_PASSES:
         docs[f"/{name}.frag"] = (generate_table_shader(name, "webgl").encode("utf-8"), "text/plain; charset=utf-8")
     docs["/schema.json"] = (json.dumps(schema_spec(), ensure_ascii=False).encode("utf-8"), "application/json")

@@ -12,6 +12,13 @@
 // with "multiple" the other three) run only when an atmosphere parameter changes. "direct" (the
 // reference) marches every pixel's ray with /shader.frag. Float render targets are RGBA32F
 // (EXT_color_buffer_float), else RGBA16F (EXT_color_buffer_half_float).
+// Real time draws the image as atmos._gl.render_glsl's split draws where the sky-view textures can be
+// filtered LINEAR (RGBA16F always, RGBA32F with OES_texture_float_linear): a cells pass
+// (/sky_view_cells.frag) flags the table cells whose pixels are integrated directly, the lookup
+// (SKY_VIEW_PASS 1) writes that flag as the pixel's depth, and the direct integral (SKY_VIEW_PASS 2)
+// is drawn under the depth test, so that only the flagged pixels run it; from space the lookup is
+// scissored to the box around the atmosphere and a fill draw writes the rest. Elsewhere it is one
+// draw (SKY_VIEW_PASS 0), whose branch to the direct integral costs every pixel on a CPU renderer.
 // Controls are generated from /schema.json: a scalar's number input is named "<key>", an RGB
 // row has three number inputs named "<key>[0]", "<key>[1]", "<key>[2]".
 "use strict";
@@ -103,6 +110,17 @@ void main() {
   out_color = vec4(srgb_encode(u_exposure * (radiance + transmittance * background)), 1.0);
 }`;
 
+  // atmos._gl._MISS_FILL: what the split draws' lookup leaves outside its scissor box, the rays that
+  // miss the atmosphere (no light, transmittance 1), at the triangle's depth 0.5 (not flagged).
+  const MISS_FILL = `#version 300 es
+precision highp float;
+layout(location = 0) out vec4 frag_color;
+layout(location = 1) out vec4 frag_transmittance;
+void main() {
+  frag_color = vec4(0.0, 0.0, 0.0, 1.0);
+  frag_transmittance = vec4(1.0);
+}`;
+
   const $ = (id) => document.getElementById(id);
   const status = (text) => { $("status").textContent = text; };
   const DEG = Math.PI / 180;
@@ -171,9 +189,9 @@ void main() {
   }
 
   async function main() {
-    const [schema, data, shaderSource, realtimeSource, skyViewSource] = await Promise.all([
+    const [schema, data, shaderSource, realtimeSource, skyViewSource, skyViewCellsSource] = await Promise.all([
       fetchOk("schema.json", "json"), fetchOk("params.json", "json"), fetchOk("shader.frag", "text"),
-      fetchOk("realtime.frag", "text"), fetchOk("sky_view.frag", "text"),
+      fetchOk("realtime.frag", "text"), fetchOk("sky_view.frag", "text"), fetchOk("sky_view_cells.frag", "text"),
     ]);
     // atmos._glsl.TABLE_PASSES, in the order they run (params.json lists them).
     const TABLES = data.table_passes ?? ["transmittance", "mie_moments", "multiple", "irradiance"];
@@ -191,6 +209,9 @@ void main() {
       FLOAT_FORMAT = gl.RGBA16F;
     }
     const FLOAT_NAME = FLOAT_FORMAT === gl.RGBA32F ? "RGBA32F" : "RGBA16F";
+    // The split draws' lookup filters the sky-view textures LINEAR: RGBA16F is filterable in WebGL2,
+    // RGBA32F only with OES_texture_float_linear; without, real time stays one draw.
+    const SPLIT_DRAWS = FLOAT_FORMAT === gl.RGBA16F || gl.getExtension("OES_texture_float_linear") !== null;
     function floatTexture(width, height) {
       const t = gl.createTexture();
       gl.bindTexture(gl.TEXTURE_2D, t);
@@ -207,17 +228,21 @@ void main() {
     // atmos._glsl.SHADER_MODES: "direct" (/shader.frag) and "tables" (/realtime.frag).
     const MODES = data.shader_modes ?? ["direct", "tables"];
     const MODE_LABELS = { tables: "real time (tables)", direct: "reference (direct)" };
-    // One program per render mode, quadrature and scattering, linked on first use.
+    // One program per render mode, quadrature, scattering and (real time) SKY_VIEW_PASS, linked on
+    // first use: 0 the one draw, 1 the split draws' lookup, 2 their direct integral.
     const atmospherePrograms = new Map();
-    function atmosphereProgramFor(quadrature, scattering, mode) {
-      const key = `${mode}/${quadrature}/${scattering}`;
+    function atmosphereProgramFor(quadrature, scattering, mode, skyViewPass = 0) {
+      const key = `${mode}/${quadrature}/${scattering}/${skyViewPass}`;
       if (!atmospherePrograms.has(key)) {
-        const source = withDefines(mode === "tables" ? realtimeSource : shaderSource,
-          [`ATMOS_QUADRATURE ${quadrature}`, `ATMOS_SCATTERING ${scattering}`]);
-        atmospherePrograms.set(key, link(gl, source, mode === "tables" ? "real-time image" : "atmosphere"));
+        const defines = [`ATMOS_QUADRATURE ${quadrature}`, `ATMOS_SCATTERING ${scattering}`];
+        if (mode === "tables") defines.push(`SKY_VIEW_PASS ${skyViewPass}`);
+        const source = withDefines(mode === "tables" ? realtimeSource : shaderSource, defines);
+        atmospherePrograms.set(key, link(gl, source, mode === "tables" ? `real-time image (pass ${skyViewPass})` : "atmosphere"));
       }
       return atmospherePrograms.get(key);
     }
+    let skyViewCellsProgram = null;  // the split draws' cells pass, linked on first use
+    let missFillProgram = null;
     // The sky-view pass, one program per scattering.
     const skyViewPrograms = new Map();
     function skyViewProgramFor(scattering) {
@@ -288,8 +313,23 @@ void main() {
     }
 
     // ---- rendering -----------------------------------------------------------------------
+    // The image target: radiance and transmittance, and with the split draws a depth buffer (the
+    // flags of the pixels to integrate directly).
     function makeTarget(width, height) {
-      return makeTargets(width, height, 2, "image");
+      const target = makeTargets(width, height, 2, "image");
+      if (!SPLIT_DRAWS) return target;
+      const depth = gl.createRenderbuffer();
+      gl.bindRenderbuffer(gl.RENDERBUFFER, depth);
+      gl.renderbufferStorage(gl.RENDERBUFFER, gl.DEPTH_COMPONENT24, width, height);
+      gl.bindFramebuffer(gl.FRAMEBUFFER, target.fb);
+      gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.RENDERBUFFER, depth);
+      const complete = gl.checkFramebufferStatus(gl.FRAMEBUFFER) === gl.FRAMEBUFFER_COMPLETE;
+      gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+      gl.bindRenderbuffer(gl.RENDERBUFFER, null);
+      if (!complete) throw new Error(`${FLOAT_NAME} image framebuffer with a depth buffer is incomplete`);
+      const free = target.free;
+      target.free = () => { free(); gl.deleteRenderbuffer(depth); };
+      return target;
     }
     // A framebuffer of `count` float colour attachments of width x height texels.
     function makeTargets(width, height, count, label) {
@@ -405,13 +445,27 @@ void main() {
     // atmos._glsl.REALTIME_TABLES: the table passes the sky-view pass reads, by scattering.
     const realtimeTables = data.realtime_tables ?? { single: ["transmittance"], multiple: TABLES };
     let skyView = null;  // the pass's framebuffer, made on first use
+    let skyViewCells = null;  // the cells pass's (split draws), likewise
+    const CELLS_UNIT = SKY_VIEW_UNIT + SKY_VIEW_TEXTURES.length;
     let skyViewDraws = 0;
 
     // The sky-view pass for this camera position and sun, then the image shader's uniforms.
     function drawSkyView(position, sun, scattering) {
       const passes = realtimeTables[scatterings[scattering]];
       ensureTables(passes.length);
-      if (!skyView) skyView = makeTargets(skyViewSize[0], skyViewSize[1], SKY_VIEW_TEXTURES.length, "sky-view");
+      if (!skyView) {
+        skyView = makeTargets(skyViewSize[0], skyViewSize[1], SKY_VIEW_TEXTURES.length, "sky-view");
+        // The split draws' lookup interpolates by the hardware's filter, clamped to the edge (texelFetch,
+        // the one draw's and the cells pass's, ignores both).
+        for (const t of skyView.textures) {
+          gl.bindTexture(gl.TEXTURE_2D, t);
+          const filter = SPLIT_DRAWS ? gl.LINEAR : gl.NEAREST;
+          gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, filter);
+          gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, filter);
+          gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
+          gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
+        }
+      }
       const program = skyViewProgramFor(scattering);
       gl.useProgram(program);
       setAtmosphere(program);
@@ -423,36 +477,122 @@ void main() {
       gl.bindVertexArray(vao);
       gl.drawArrays(gl.TRIANGLES, 0, 3);
       skyViewDraws += 1;
+      if (SPLIT_DRAWS) drawSkyViewCells();
+    }
+
+    // The split draws' cells pass: one fragment per cell of the table, 1 where its pixels are
+    // integrated directly (realtime.glsl, sky_view_cell_flag).
+    function drawSkyViewCells() {
+      if (!skyViewCells) skyViewCells = makeTargets(skyViewSize[0], skyViewSize[1], 1, "sky-view cells");
+      if (!skyViewCellsProgram) skyViewCellsProgram = link(gl, skyViewCellsSource, "sky-view cells");
+      gl.useProgram(skyViewCellsProgram);
+      bindSkyView(skyViewCellsProgram);
+      gl.bindFramebuffer(gl.FRAMEBUFFER, skyViewCells.fb);
+      gl.viewport(0, 0, skyViewCells.width, skyViewCells.height);
+      gl.drawArrays(gl.TRIANGLES, 0, 3);
+    }
+    function bindSkyView(program) {
+      SKY_VIEW_TEXTURES.forEach((name, k) => {
+        gl.activeTexture(gl.TEXTURE0 + SKY_VIEW_UNIT + k);
+        gl.bindTexture(gl.TEXTURE_2D, skyView.textures[k]);
+        gl.uniform1i(program.loc(name), SKY_VIEW_UNIT + k);
+      });
+    }
+
+    // atmos._gl.atmosphere_scissor: the pixels of a pinhole camera outside the atmosphere that can
+    // see it, as a scissor box [x, y, width, height] (y from the bottom), or null for the whole image
+    // (inside the atmosphere, the atmosphere's cone partly behind the camera, another projection).
+    // The directions that meet the sphere of radius R_a form the cone about -o / |o| of half-angle
+    // asin(R_a / |o|); the box bounds the projection of 256 directions on its rim, widened by
+    // SCISSOR_MARGIN and one pixel on every side (double precision here: the rays outside it miss
+    // the atmosphere whatever the shader's rounding).
+    const SCISSOR_MARGIN = 2e-3;  // [rad], atmos._gl._SCISSOR_MARGIN: ~2 pixels of the 45° space view at 720 rows
+    function atmosphereScissor(basis, width, height, atmosphereRadius) {
+      if (basis.projection !== 0) return null;
+      const o = basis.position, distance = norm(o);
+      if (distance <= atmosphereRadius) return null;
+      const half = Math.asin(atmosphereRadius / distance) + SCISSOR_MARGIN;
+      if (half >= Math.PI / 2) return null;
+      const axis = [-o[0] / distance, -o[1] / distance, -o[2] / distance];
+      const side = unit(cross(axis, Math.abs(axis[0]) < 0.9 ? [1, 0, 0] : [0, 1, 0]));
+      const other = cross(axis, side);
+      const dot = (a, b) => a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+      let x0 = Infinity, x1 = -Infinity, y0 = Infinity, y1 = -Infinity;
+      for (let k = 0; k < 256; k++) {
+        const turn = 2 * Math.PI * k / 256, c = Math.cos(half), sc = Math.sin(half) * Math.cos(turn), ss = Math.sin(half) * Math.sin(turn);
+        const rim = [0, 1, 2].map((i) => c * axis[i] + sc * side[i] + ss * other[i]);
+        const ahead = dot(rim, basis.forward);
+        if (ahead <= 1e-3) return null;
+        // The shader's pinhole rays inverted: u = d.right / d.forward over tan(fov/2) aspect, v likewise.
+        const column = (dot(rim, basis.right) / ahead / (basis.tanHalf * width / height) + 1) / 2 * width;
+        const row = (dot(rim, basis.up) / ahead / basis.tanHalf + 1) / 2 * height;  // from the bottom, as gl_FragCoord.y
+        x0 = Math.min(x0, column); x1 = Math.max(x1, column); y0 = Math.min(y0, row); y1 = Math.max(y1, row);
+      }
+      const left = Math.max(Math.floor(x0) - 1, 0), right = Math.min(Math.ceil(x1) + 1, width);
+      const bottom = Math.max(Math.floor(y0) - 1, 0), top = Math.min(Math.ceil(y1) + 1, height);
+      return [left, bottom, Math.max(right - left, 0), Math.max(top - bottom, 0)];
     }
 
     // Pass 1 (and in the real-time mode the sky-view pass before it): the atmosphere into a
     // target's two float attachments, radiance and transmittance.
+    // splitDraws: real time as the split draws (where SPLIT_DRAWS allows) or the one draw.
     function drawAtmosphere(target, cam, sun, viewSteps, sunSteps, quadrature = state.quadrature,
-                            scattering = state.scattering, mode = MODES[state.render], skyViewPass = true) {
+                            scattering = state.scattering, mode = MODES[state.render], skyViewPass = true,
+                            splitDraws = SPLIT_DRAWS) {
       const basis = cameraBasis(cam);
       if (mode === "tables" && skyViewPass) drawSkyView(basis.position, sun, scattering);
       if (scattering === 1) ensureTables(TABLES.length);
-      const atmosphereProgram = atmosphereProgramFor(quadrature, scattering, mode);
-      gl.useProgram(atmosphereProgram);
-      setAtmosphere(atmosphereProgram);
-      if (mode === "tables") {
-        SKY_VIEW_TEXTURES.forEach((name, k) => {
-          gl.activeTexture(gl.TEXTURE0 + SKY_VIEW_UNIT + k);
-          gl.bindTexture(gl.TEXTURE_2D, skyView.textures[k]);
-          gl.uniform1i(atmosphereProgram.loc(name), SKY_VIEW_UNIT + k);
-        });
+      const split = mode === "tables" && splitDraws && SPLIT_DRAWS;
+      const passes = mode !== "tables" ? [0] : split ? [1, 2] : [0];
+      const programs = passes.map((k) => atmosphereProgramFor(quadrature, scattering, mode, k));
+      for (const program of programs) {
+        gl.useProgram(program);
+        setAtmosphere(program);
+        if (mode === "tables") bindSkyView(program);
+        if (split) {
+          gl.activeTexture(gl.TEXTURE0 + CELLS_UNIT);
+          gl.bindTexture(gl.TEXTURE_2D, skyViewCells.textures[0]);
+          gl.uniform1i(program.loc("u_sky_view_cells"), CELLS_UNIT);
+        }
+        // The multiple-scattering tables: the direct march reads them, and so does the real-time image
+        // shader where it integrates a pixel itself (the planet's shadow edge). A sampler left unset
+        // would read unit 0, the display's radiance texture.
+        if (scattering === 1) bindTables(program, ["multiple", "irradiance", "mie_moments"]);
+        setCamera(program, basis, target.width, target.height, sun);
+        gl.uniform1i(program.loc("u_view_steps"), viewSteps);
+        gl.uniform1i(program.loc("u_sun_steps"), sunSteps);
       }
-      // The multiple-scattering tables: the direct march reads them, and so does the real-time image
-      // shader where it integrates a pixel itself (the planet's shadow edge). A sampler left unset
-      // would read unit 0, the display's radiance texture.
-      if (scattering === 1) bindTables(atmosphereProgram, ["multiple", "irradiance", "mie_moments"]);
-      setCamera(atmosphereProgram, basis, target.width, target.height, sun);
-      gl.uniform1i(atmosphereProgram.loc("u_view_steps"), viewSteps);
-      gl.uniform1i(atmosphereProgram.loc("u_sun_steps"), sunSteps);
       gl.bindFramebuffer(gl.FRAMEBUFFER, target.fb);
       gl.viewport(0, 0, target.width, target.height);
       gl.bindVertexArray(vao);
+      if (!split) {
+        gl.useProgram(programs[0]);
+        gl.drawArrays(gl.TRIANGLES, 0, 3);
+        return basis;
+      }
+      // As atmos._gl.render_glsl: no clear, the first draws write every pixel's colour and depth.
+      gl.enable(gl.DEPTH_TEST);
+      gl.depthMask(true);
+      gl.depthFunc(gl.ALWAYS);  // the lookup writes every pixel's flag
+      const box = atmosphereScissor(basis, target.width, target.height, params.atmosphere_radius);
+      if (box) {
+        if (!missFillProgram) missFillProgram = link(gl, MISS_FILL, "miss fill");
+        gl.useProgram(missFillProgram);
+        gl.drawArrays(gl.TRIANGLES, 0, 3);  // depth 0.5: not flagged
+        gl.enable(gl.SCISSOR_TEST);
+        gl.scissor(...box);
+      }
+      gl.useProgram(programs[0]);
       gl.drawArrays(gl.TRIANGLES, 0, 3);
+      // The triangle's depth 0.5 < 1: only the flagged pixels, tested before the shader runs (it
+      // writes no depth and does not discard).
+      gl.depthFunc(gl.LESS);
+      gl.depthMask(false);
+      gl.useProgram(programs[1]);
+      gl.drawArrays(gl.TRIANGLES, 0, 3);
+      gl.depthMask(true);
+      gl.disable(gl.SCISSOR_TEST);
+      gl.disable(gl.DEPTH_TEST);
       return basis;
     }
 
@@ -688,7 +828,8 @@ void main() {
           projection: o.projection ?? "pinhole" },
           o.sun_direction, o.view_steps ?? 16, o.sun_steps ?? 8,
           Math.max(0, quadratures.indexOf(o.quadrature ?? quadratures[0])),
-          Math.max(0, scatterings.indexOf(o.scattering ?? scatterings[0])), o.mode ?? "direct");
+          Math.max(0, scatterings.indexOf(o.scattering ?? scatterings[0])), o.mode ?? "direct", true,
+          o.split_draws ?? SPLIT_DRAWS);
         const raw = new Float32Array(width * height * 4);
         gl.readBuffer(gl.COLOR_ATTACHMENT0);
         gl.readPixels(0, 0, width, height, gl.RGBA, gl.FLOAT, raw);
@@ -736,7 +877,7 @@ void main() {
       return { fps, sky_view_ms: skyViewMs, image_ms: imageMs, width: canvas.width, height: canvas.height,
         view_steps: state.viewSteps, sun_steps: state.sunSteps, quadrature: quadratures[state.quadrature],
         scattering: scatterings[state.scattering], mode: MODES[state.render], table_ms: lastTableMs,
-        sky_view: skyViewSize, float_format: FLOAT_NAME };
+        sky_view: skyViewSize, float_format: FLOAT_NAME, split_draws: SPLIT_DRAWS };
     }
     function save() {
       const blob = new Blob([JSON.stringify(getParams(), null, 2) + "\n"], { type: "application/json" });
@@ -754,6 +895,7 @@ void main() {
     Object.assign(window.atmos, { getParams, setParams, renderFloat, benchmark, save, schema, gl,
       draw: drawFrame, frameCount: () => frameCount, setView(v) { Object.assign(state, v); invalidate(); },
       tableBuilds: () => tableBuilds, tableMs: () => lastTableMs, skyViewDraws: () => skyViewDraws,
+      splitDraws: SPLIT_DRAWS,
       modes: MODES, setMode(name) {
         if (!MODES.includes(name)) throw new Error(`render mode must be one of ${MODES.join(", ")}, got ${name}`);
         state.render = MODES.indexOf(name); showRenderMode(); invalidate();
