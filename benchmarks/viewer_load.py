@@ -25,7 +25,9 @@ the pool and nothing more, however many connect).
 slow clients must outlive the 5 s deadline).
 
 ``--fps`` measures the page instead: frames per second of each render mode (real time: the
-sky-view pass, the image lookup and the display pass; reference: the direct march at the
+sky-view pass, the image lookup and the display pass, as the split draws (the default: the cells
+pass, the lookup, the flagged pixels' direct integral under the depth test) and as the one draw
+(``SKY_VIEW_PASS 0``); reference: the direct march at the
 viewer's 16×8 midpoint steps and the display pass), single and multiple scattering, in Debian's
 Chromium on SwiftShader (``--use-angle=swiftshader``, headless, through Playwright), at the
 tests' default page of 480×270 and at 1280×720, the earth preset's space and ground views. Each
@@ -209,7 +211,7 @@ def _server_threads(pid: int) -> int:
 
 
 def viewer_fps(sizes: list[tuple[int, int]], frames: int = 5, views=("space", "ground"),
-               modes=("tables", "direct"), scatterings=("single", "multiple")) -> list[dict]:
+               modes=("tables", "tables one draw", "direct"), scatterings=("single", "multiple")) -> list[dict]:
     """Frames per second of the viewer page in Chromium on SwiftShader, one row per combination.
 
     Parameters
@@ -246,7 +248,10 @@ def viewer_fps(sizes: list[tuple[int, int]], frames: int = 5, views=("space", "g
                     for scattering in scatterings:
                         page.select_option("#scattering", scattering)
                         for mode in modes:
-                            page.evaluate("m => window.atmos.setMode(m)", mode)
+                            # "tables one draw": real time as SKY_VIEW_PASS 0 (the branch in the one shader).
+                            page.evaluate("m => window.atmos.setMode(m)", mode.split()[0])
+                            page.evaluate("s => window.atmos.setView({splitDraws: s && window.atmos.splitDraws})",
+                                          mode == "tables")
                             result = page.evaluate("n => window.atmos.benchmark(n)", frames)
                             if page.evaluate("() => window.atmos.gl.getError()") != 0:
                                 raise RuntimeError(f"GL error in {mode} {scattering} {view} at {width}x{height}")
@@ -266,7 +271,7 @@ def print_fps(rows: list[dict], frames: int) -> None:
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     print(f"# atmos {atmos.__version__} viewer frame rate, Chromium + SwiftShader — {cpu_model()}")
     print(f"# nproc {cores}, git {git_revision()}, load average {load_avg()}; {frames} synchronised frames a row; "
-          "direct: 16×8 midpoint steps; real time: the sky-view pass + lookup (tables built before)")
+          "direct: 16×8 midpoint steps; real time: the sky-view pass (+ cells pass) + image draws (tables built before)")
     print()
     print("| canvas | view | scattering | mode | fps | ms / frame | sky-view pass ms | image pass ms |")
     print("|:---|:---|:---|:---|---:|---:|---:|---:|")
@@ -275,7 +280,10 @@ def print_fps(rows: list[dict], frames: int) -> None:
         return "—" if value is None else f"{value:.0f}"
 
     for r in rows:
-        mode = "real time (tables)" if r["mode"] == "tables" else "reference (direct)"
+        if r["mode"] != "tables":
+            mode = "reference (direct)"
+        else:  # split_draws: false where the page cannot filter its sky-view textures, or for the one-draw row
+            mode = "real time, split draws" if r.get("split_draws") else "real time, one draw"
         print(f"| {r['width']}×{r['height']} | {r['view']} | {r['scattering']} | {mode} | {r['fps']:.1f} | "
               f"{1e3 / r['fps']:.0f} | {ms(r.get('sky_view_ms'))} | {ms(r.get('image_ms'))} |")
 

@@ -647,12 +647,80 @@ def test_real_time_readback_of_the_space_view_is_close_to_the_reference(readback
     assert np.median(rel) <= 2e-3
 
 
+def _need_split_draws(page) -> None:
+    """Skip (fail in CI, which runs SwiftShader: RGBA32F filterable there) where the page draws real time as one draw."""
+    if not page.evaluate("() => window.atmos.splitDraws"):
+        message = "this WebGL2 cannot filter the sky-view textures (no OES_texture_float_linear): no split draws"
+        if IN_CI:
+            pytest.fail(message)
+        pytest.skip(message)
+
+
+def test_real_time_split_draws_match_the_one_draw(readback):
+    """The page's split draws (the cells pass, the LINEAR-filtered lookup flagging pixels in depth, their direct
+    integral under the depth test, the scissor box and fill from space) give the one draw's image (SKY_VIEW_PASS 0,
+    texelFetch and the branch) to the filter's rounding, on the 160×90 earth view from space with its terminator:
+    were a flag lost or the depth test to pass every pixel or none, the terminator's pixels would be off by up to
+    ~20 %, and a box too small would blacken the limb."""
+    page = readback.page
+    _need_split_draws(page)
+    earth = atmos.preset("earth")
+    scene = atmos.example_scene("space", width=160, height=90, atmosphere=earth)
+    split = _render_float(page, scene.camera, scene.sun_direction, mode="tables", split_draws=True)
+    one = _render_float(page, scene.camera, scene.sun_direction, mode="tables", split_draws=False)
+    rel = relative_difference(split[..., :3], one[..., :3])
+    p99 = float(np.percentile(rel, 99))
+    print(f"viewer split draws vs one draw, space 160x90: p99 {p99:.1e}, max {rel.max():.1e} over {rel.size} pixels")
+    assert rel.size > 0.1 * 160 * 90  # the planet and its limb
+    assert p99 <= SPLIT_P99 and rel.max() <= SPLIT_MAX
+    assert np.abs(split[..., 3] - one[..., 3]).max() <= 1e-3
+    assert page.evaluate("() => window.atmos.gl.getError()") == 0
+    assert page.errors == []
+
+
+# The split draws against the one draw: the hardware's bilinear weights (SwiftShader's) against
+# sky_view_bilinear's arithmetic, measured p99 3.8e-7, max 6.3e-7 (llvmpipe's, test_glsl_realtime: 1e-5);
+# far below the ~2e-1 of a lost flag.
+SPLIT_P99, SPLIT_MAX = 1e-5, 1e-5
+
+
+@pytest.mark.parametrize("view", ["space", "near", "off_centre", "ground", "fisheye"])
+def test_the_pages_scissor_box_is_atmos_gl_atmosphere_scissor(readback, view):
+    """The page's port of atmos._gl.atmosphere_scissor (the box the split draws look up from space) gives its box,
+    to a pixel, for the earth seen whole from 21 896 km, from 14 000 km (the atmosphere's cone fills more of the
+    view), from 9 000 km looking past the planet (the box clipped at the image's edge), and None for the ground view
+    and a fisheye (the whole image)."""
+    from atmos import _gl
+
+    earth = atmos.preset("earth")
+    radius = float(earth.atmosphere_radius)
+    if view in ("ground", "fisheye"):
+        camera = atmos.example_scene("ground" if view == "ground" else "space", width=160, height=90).camera
+        if view == "fisheye":
+            camera = atmos.Camera(camera.position, camera.look_at, up=camera.up, fov_deg=180, width=160, height=90,
+                                  projection="fisheye")
+    else:
+        position = {"space": [0.0, 3000.0, 21896.0], "near": [0.0, 3000.0, 14000.0]}.get(view, [0.0, 3000.0, 8500.0])
+        look_at = [0.0, 0.0, 0.0] if view != "off_centre" else [4000.0, 1000.0, 0.0]
+        camera = atmos.Camera(position, look_at, up=[0, 1, 0], fov_deg=60, width=160, height=90)
+    expected = _gl.atmosphere_scissor(camera, radius)
+    got = readback.page.evaluate("a => window.atmos.atmosphereScissor(a.camera, a.radius)",
+                                 {"camera": camera.to_dict(), "radius": radius})
+    print(f"scissor {view}: page {got}, atmos._gl {expected}")
+    if expected is None:
+        assert got is None
+    else:
+        assert view != "off_centre" or expected[0] + expected[2] == 160 or expected[0] == 0  # clipped by the image
+        assert got is not None and np.abs(np.subtract(got, expected)).max() <= 1
+
+
 # Sky-view passes drawn by one frame (in one task, so that no animation frame runs in between).
 SKY_VIEW_PASSES_IN_A_FRAME = "() => { const n = window.atmos.skyViewDraws(); window.atmos.draw(); return window.atmos.skyViewDraws() - n; }"
 
 
-def test_render_mode_control_defaults_to_real_time_and_switches(browser, server):
-    """The render select offers real time (tables, the default) and the reference (direct): real time draws the
+def test_render_mode_control_defaults_to_the_reference_and_switches(browser, server):
+    """The render select offers real time (tables) and the reference (direct, the default: the faster on SwiftShader,
+    docs/viewer.md), with real time's split draws off and the box disabled in the reference; real time draws the
     sky-view pass every frame and runs the table passes only when a parameter changes, not when the sun moves;
     switching to direct stops the sky-view pass, enables the step and quadrature controls and draws an image close to
     the real-time one but not the same, with no GL or console error (on a 240×135 page)."""
@@ -661,9 +729,14 @@ def test_render_mode_control_defaults_to_real_time_and_switches(browser, server)
     page = open_viewer(browser, server.url, width=240, height=135)
     options = page.eval_on_selector_all("#render option", "os => os.map(o => [o.value, o.textContent])")
     assert options == [["direct", "reference (direct)"], ["tables", "real time (tables)"]]
-    assert page.input_value("#render") == "tables"
+    assert page.input_value("#render") == "direct"
+    assert page.is_disabled("#split_draws") and not page.is_checked("#split_draws")
+    assert page.evaluate("() => window.atmos.tableBuilds()") == 0  # single scattering's direct march needs none
+    page.select_option("#render", "tables")
     assert page.is_disabled("#view_steps") and page.is_disabled("#quadrature")
+    assert page.is_enabled("#split_draws") == page.evaluate("() => window.atmos.splitDraws")
     single_builds = 1 if REALTIME_TABLES["single"] else 0  # how many table builds single scattering needs
+    canvas_pixels(page)
     assert page.evaluate("() => window.atmos.tableBuilds()") == single_builds
     page.evaluate("() => window.atmos.setView({sunAz: 30, sunEl: 20})")
     real_time = canvas_pixels(page)

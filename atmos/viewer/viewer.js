@@ -265,8 +265,9 @@ void main() {
     }
     const radius = (key) => params[key];
     const state = {
-      // An index into MODES: real time unless the server offers no tables mode.
-      render: Math.max(0, MODES.indexOf("tables")),
+      // An index into MODES: the reference (direct), the faster on SwiftShader at the tests' 480×270
+      // page (docs/viewer.md, "Render modes"), unless the server offers only the tables mode.
+      render: Math.max(0, MODES.indexOf("direct")),
       mode: "space", exposure: 1, viewSteps: data.view_steps ?? 16, sunSteps: data.sun_steps ?? 8,
       quadrature: Math.max(0, quadratures.indexOf(data.quadrature ?? quadratures[0])),
       scattering: Math.max(0, scatterings.indexOf(data.scattering ?? scatterings[0])),
@@ -275,6 +276,11 @@ void main() {
       sunAz: 0, sunEl: 0,
       // An index into PROJECTIONS; a fisheye has its own field of view (180: all-sky).
       projection: 0, fisheyeFov: 180,
+      // Real time as the split draws (the "split draws" box, where the sky-view textures are
+      // filterable) or the one draw, the default: on SwiftShader the split draws were no faster from
+      // space and 3-4x slower on the ground (docs/viewer.md), and on a GPU the one draw is
+      // realtime.glsl's choice.
+      splitDraws: false,
     };
     const sun0 = unit(data.sun_direction ?? [1, 0.3, 0.5]);
     state.sunAz = Math.atan2(sun0[0], sun0[2]) / DEG;
@@ -538,7 +544,7 @@ void main() {
     // splitDraws: real time as the split draws (where SPLIT_DRAWS allows) or the one draw.
     function drawAtmosphere(target, cam, sun, viewSteps, sunSteps, quadrature = state.quadrature,
                             scattering = state.scattering, mode = MODES[state.render], skyViewPass = true,
-                            splitDraws = SPLIT_DRAWS) {
+                            splitDraws = state.splitDraws) {
       const basis = cameraBasis(cam);
       if (mode === "tables" && skyViewPass) drawSkyView(basis.position, sun, scattering);
       if (scattering === 1) ensureTables(TABLES.length);
@@ -724,7 +730,11 @@ void main() {
       render.value = MODES[state.render];
       const direct = MODES[state.render] === "direct";
       for (const input of [viewSteps, sunSteps, quadrature]) input.disabled = !direct;
+      splitDraws.disabled = direct || !SPLIT_DRAWS;
+      splitDraws.checked = state.splitDraws && SPLIT_DRAWS;
     }
+    const splitDraws = $("split_draws");
+    splitDraws.addEventListener("change", () => { state.splitDraws = splitDraws.checked; invalidate(); });
     render.addEventListener("change", () => { state.render = MODES.indexOf(render.value); showRenderMode(); invalidate(); });
     const quadrature = $("quadrature");
     for (const name of quadratures) quadrature.append(new Option(name, name));
@@ -829,7 +839,7 @@ void main() {
           o.sun_direction, o.view_steps ?? 16, o.sun_steps ?? 8,
           Math.max(0, quadratures.indexOf(o.quadrature ?? quadratures[0])),
           Math.max(0, scatterings.indexOf(o.scattering ?? scatterings[0])), o.mode ?? "direct", true,
-          o.split_draws ?? SPLIT_DRAWS);
+          o.split_draws ?? state.splitDraws);
         const raw = new Float32Array(width * height * 4);
         gl.readBuffer(gl.COLOR_ATTACHMENT0);
         gl.readPixels(0, 0, width, height, gl.RGBA, gl.FLOAT, raw);
@@ -877,7 +887,8 @@ void main() {
       return { fps, sky_view_ms: skyViewMs, image_ms: imageMs, width: canvas.width, height: canvas.height,
         view_steps: state.viewSteps, sun_steps: state.sunSteps, quadrature: quadratures[state.quadrature],
         scattering: scatterings[state.scattering], mode: MODES[state.render], table_ms: lastTableMs,
-        sky_view: skyViewSize, float_format: FLOAT_NAME, split_draws: SPLIT_DRAWS };
+        sky_view: skyViewSize, float_format: FLOAT_NAME,
+        split_draws: MODES[state.render] === "tables" && state.splitDraws && SPLIT_DRAWS };
     }
     function save() {
       const blob = new Blob([JSON.stringify(getParams(), null, 2) + "\n"], { type: "application/json" });
@@ -893,9 +904,13 @@ void main() {
     $("save").addEventListener("click", save);
 
     Object.assign(window.atmos, { getParams, setParams, renderFloat, benchmark, save, schema, gl,
-      draw: drawFrame, frameCount: () => frameCount, setView(v) { Object.assign(state, v); invalidate(); },
+      draw: drawFrame, frameCount: () => frameCount, setView(v) { Object.assign(state, v); showRenderMode(); invalidate(); },
       tableBuilds: () => tableBuilds, tableMs: () => lastTableMs, skyViewDraws: () => skyViewDraws,
       splitDraws: SPLIT_DRAWS,
+      // The scissor box of the split draws for a camera ({position, look_at, up, fov_deg, width, height,
+      // projection}): atmos._gl.atmosphere_scissor's, or null.
+      atmosphereScissor: (cam, atmosphereRadius = params.atmosphere_radius) =>
+        atmosphereScissor(cameraBasis(cam), cam.width, cam.height, atmosphereRadius),
       modes: MODES, setMode(name) {
         if (!MODES.includes(name)) throw new Error(`render mode must be one of ${MODES.join(", ")}, got ${name}`);
         state.render = MODES.indexOf(name); showRenderMode(); invalidate();
