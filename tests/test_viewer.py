@@ -277,7 +277,7 @@ def test_server_serves_only_its_documents_on_loopback(server):
     from atmos._glsl import TABLE_PASSES
 
     for path in ("/", "/index.html", "/viewer.js", "/viewer.css", "/shader.frag", "/realtime.frag", "/sky_view.frag",
-                 "/schema.json", "/params.json", *(f"/{name}.frag" for name in TABLE_PASSES)):
+                 "/sky_view_cells.frag", "/schema.json", "/params.json", *(f"/{name}.frag" for name in TABLE_PASSES)):
         assert _status(server, path) == 200, path
     assert _status(server, "/schema.json", "HEAD") == 200
     for path in ("/..", "/../pyproject.toml", "/viewer/../../pyproject.toml", "/%2e%2e/pyproject.toml",
