@@ -5,20 +5,21 @@
 // /multiple.frag, /irradiance.frag) render the tables (Hillaire's, with directional moments)
 // into small RGBA32F textures first; they are re-run only when an atmosphere parameter
 // changes, not when the view or the sun moves.
-// Render modes (the "render" select): "tables" (real time, the default) draws each frame in two
+// Render modes (the "render" select): "tables" (real time) draws each frame in two
 // atmosphere passes, the sky-view pass (/sky_view.frag: a small table of the light around the
 // camera, SKY_VIEW_WIDTH x SKY_VIEW_HEIGHT texels into three float textures) and the image shader
 // (/realtime.frag) that looks every pixel up there; its table passes (the transmittance table, and
 // with "multiple" the other three) run only when an atmosphere parameter changes. "direct" (the
-// reference) marches every pixel's ray with /shader.frag. Float render targets are RGBA32F
-// (EXT_color_buffer_float), else RGBA16F (EXT_color_buffer_half_float).
-// Real time draws the image as atmos._gl.render_glsl's split draws where the sky-view textures can be
-// filtered LINEAR (RGBA16F always, RGBA32F with OES_texture_float_linear): a cells pass
-// (/sky_view_cells.frag) flags the table cells whose pixels are integrated directly, the lookup
+// reference, the default: the faster on SwiftShader, docs/viewer.md) marches every pixel's ray with
+// /shader.frag. Float render targets are RGBA32F (EXT_color_buffer_float), else RGBA16F
+// (EXT_color_buffer_half_float).
+// With the "split draws" box (off by default: no faster on SwiftShader) real time draws the image as
+// atmos._gl.render_glsl's split draws, offered where the sky-view textures can be filtered LINEAR
+// (RGBA16F always, RGBA32F with OES_texture_float_linear): a cells pass (/sky_view_cells.frag) flags the table cells whose pixels are integrated directly, the lookup
 // (SKY_VIEW_PASS 1) writes that flag as the pixel's depth, and the direct integral (SKY_VIEW_PASS 2)
 // is drawn under the depth test, so that only the flagged pixels run it; from space the lookup is
-// scissored to the box around the atmosphere and a fill draw writes the rest. Elsewhere it is one
-// draw (SKY_VIEW_PASS 0), whose branch to the direct integral costs every pixel on a CPU renderer.
+// scissored to the box around the atmosphere and a fill draw writes the rest. Otherwise it is one
+// draw (SKY_VIEW_PASS 0), with the branch to the direct integral inside.
 // Controls are generated from /schema.json: a scalar's number input is named "<key>", an RGB
 // row has three number inputs named "<key>[0]", "<key>[1]", "<key>[2]".
 "use strict";
