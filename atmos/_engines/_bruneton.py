@@ -246,7 +246,7 @@ def evaluate(expression: str, field: str, names: Callable[[str], object], functi
 
     try:
         tree = ast.parse(expression.strip(), mode="eval")
-    except SyntaxError:
+    except (SyntaxError, ValueError):  # ValueError: NUL bytes, before Python 3.11.4
         raise ParameterError(field, f"cannot be read: {expression.strip()[:80]!r}") from None
     try:
         return value(tree.body)

@@ -356,6 +356,8 @@ def _literal(node: ast.AST, name: str):
 
 
 def _properties(text: str) -> dict[str, object]:
+    if "\0" in text:  # ast.parse: SyntaxError from Python 3.11.4 on, ValueError before (Debian's 3.11.2)
+        raise ParameterError("unreal script", "is not Python (it holds NUL bytes)")
     try:
         tree = ast.parse(text)
     except SyntaxError as e:
