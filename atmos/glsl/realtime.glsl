@@ -340,6 +340,26 @@ vec4 sky_view_filtered(sampler2D table, float x, float y, int row0) {
 #endif
 
 /*
+ * sky_view_direct: the direct integral of a pixel the table cannot interpolate (see SKY_VIEW_SPREAD):
+ * integrate_ray_by's gauss scheme at SKY_VIEW_DIRECT_STEPS x SKY_VIEW_DIRECT_SUN_STEPS nodes, plus (with
+ * ATMOS_SCATTERING 1) multiple_scattering_view's orders >= 2 at SKY_VIEW_STEPS cells, as the texels hold
+ * them. The one draw's branch and the split draws' second draw (SKY_VIEW_PASS 2) both call it.
+ */
+vec3 sky_view_direct(AtmosphereParameters atmosphere, vec3 camera, vec3 direction, vec3 sun,
+#if ATMOS_SCATTERING == 1
+                     sampler2D multiple_table, sampler2D irradiance_table, sampler2D mie_moments_table,
+#endif
+                     out vec3 transmittance) {
+  vec3 direct = integrate_ray_by(1, atmosphere, camera, direction, sun, SKY_VIEW_DIRECT_STEPS, SKY_VIEW_DIRECT_SUN_STEPS,
+                                 transmittance);
+#if ATMOS_SCATTERING == 1
+  direct += multiple_scattering_view(atmosphere, camera, direction, sun, SKY_VIEW_STEPS, multiple_table,
+                                     irradiance_table, mie_moments_table);
+#endif
+  return direct;
+}
+
+/*
  * sky_view_radiance: radiance and background transmittance along a view ray from the camera, as
  * integrate_ray returns them (with ATMOS_SCATTERING 1: plus multiple_scattering_view's), from the
  * sky-view table. A ray that misses the atmosphere gets no light and transmittance 1; the others
@@ -354,13 +374,12 @@ vec3 sky_view_radiance(AtmosphereParameters atmosphere, vec3 camera, vec3 direct
                        out vec3 transmittance) {
 #if SKY_VIEW_PASS == 2
   // Only the flagged pixels reach this draw: their direct integral, as the one draw's branch below.
-  vec3 direct = integrate_ray_by(1, atmosphere, camera, direction, sun, SKY_VIEW_DIRECT_STEPS, SKY_VIEW_DIRECT_SUN_STEPS,
-                                 transmittance);
 #if ATMOS_SCATTERING == 1
-  direct += multiple_scattering_view(atmosphere, camera, direction, sun, SKY_VIEW_STEPS, multiple_table,
-                                     irradiance_table, mie_moments_table);
+  return sky_view_direct(atmosphere, camera, direction, sun, multiple_table, irradiance_table, mie_moments_table,
+                         transmittance);
+#else
+  return sky_view_direct(atmosphere, camera, direction, sun, transmittance);
 #endif
-  return direct;
 #else
   Medium m = medium_from(atmosphere);
   float b = dot3(camera, direction);
@@ -408,13 +427,12 @@ vec3 sky_view_radiance(AtmosphereParameters atmosphere, vec3 camera, vec3 direct
 #endif
 #if SKY_VIEW_DIRECT && SKY_VIEW_PASS == 0
   if (spread > SKY_VIEW_SPREAD) {
-    vec3 direct = integrate_ray_by(1, atmosphere, camera, direction, sun, SKY_VIEW_DIRECT_STEPS, SKY_VIEW_DIRECT_SUN_STEPS,
-                                   transmittance);
 #if ATMOS_SCATTERING == 1
-    direct += multiple_scattering_view(atmosphere, camera, direction, sun, SKY_VIEW_STEPS, multiple_table,
-                                       irradiance_table, mie_moments_table);
+    return sky_view_direct(atmosphere, camera, direction, sun, multiple_table, irradiance_table, mie_moments_table,
+                           transmittance);
+#else
+    return sky_view_direct(atmosphere, camera, direction, sun, transmittance);
 #endif
-    return direct;
   }
 #endif
   float nu = clamp(dot3(direction, sun), -1.0, 1.0);
