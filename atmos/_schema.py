@@ -321,6 +321,8 @@ PARAMETERS: tuple[Parameter, ...] = (
               (0.0, 1.0), FitBounds(0.0, 1.0)),
 )
 
+#: The schema's keys in table order (``planet_radius``, ``atmosphere_radius``, ``K_R`` ...):
+#: the fields of :class:`atmos.Atmosphere` and the keys of an atmosphere file.
 PARAMETER_KEYS: tuple[str, ...] = tuple(p.key for p in PARAMETERS)
 _BY_KEY = {p.key: p for p in PARAMETERS}
 

@@ -45,9 +45,17 @@ from atmos import InputError, ParameterError
 
 __all__ = ["FreeParameters", "EXPOSURE", "WHITE_BALANCE", "NUISANCES", "DEFAULT_FREE", "NUISANCE_BOUNDS", "AT_BOUND"]
 
+#: The exposure nuisance's name in ``free=``: one global scale of the rendered image
+#: (dimensionless, > 0), bounded by :data:`NUISANCE_BOUNDS` around its start.
 EXPOSURE = "exposure"
+#: The white-balance nuisance's name in ``free=``: the red and blue gains relative to green
+#: (2 components, dimensionless, > 0; green's gain is 1).
 WHITE_BALANCE = "white_balance"
+#: The photographic nuisances, in label order: names a fit accepts besides the schema keys, and
+#: the default ``per_image`` of :func:`fitting.fit_many` (each image has its own camera).
 NUISANCES = (EXPOSURE, WHITE_BALANCE)
+#: The schema keys a fit frees when ``free=`` is not given: both scattering constants, the Mie
+#: asymmetry and both scale heights (the planet's size, the wavelengths and the sun stay fixed).
 DEFAULT_FREE = ("K_R", "K_M", "g", "H_R", "H_M")
 
 #: Default bounds of the nuisances, as multiples of their start (which a fit takes from the

@@ -51,7 +51,12 @@ API_PAGES = (
         "    For atmos's sibling package `fitting`, the benchmarks and the tests: like\n"
         "    `equinox.internal`, these names carry **no stability promise** beyond this repository.",
     ),
-    ApiPage("fitting", "api/fitting.md", "fitting", "Fitting atmosphere parameters to images: everything `fitting.__all__` exports."),
+    ApiPage(
+        "fitting",
+        "api/fitting.md",
+        "fitting",
+        "Fitting atmosphere parameters to images: everything `fitting.__all__` exports.",
+    ),
 )
 
 #: A markdown link or image: ``[text](target)`` / ``![alt](target)``; the target has no spaces.
@@ -108,7 +113,10 @@ def split_readme(text: str) -> list[Section]:
             sections.append(Section("index.md", title, "\n".join(chunk) + "\n"))
             continue
         title = chunk[0].removeprefix("## ").strip()
-        body = [line[1:] if outside[start + k] and _HEADING.match(line) and line.startswith("##") else line for k, line in enumerate(chunk)]
+        body = [
+            line[1:] if outside[start + k] and _HEADING.match(line) and line.startswith("##") else line
+            for k, line in enumerate(chunk)
+        ]
         sections.append(Section(_heading_id(title) + ".md", title, "\n".join(body) + "\n"))
     return sections
 
