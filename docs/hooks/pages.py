@@ -237,3 +237,13 @@ def on_page_markdown(markdown: str, page, config, files, **kwargs) -> str:
         return markdown
     anchors = _anchor_pages(split_readme(README.read_text(encoding="utf-8")))
     return rewrite_links(markdown, DOCS / page.file.src_uri, page.file.src_uri, anchors)
+
+
+#: A Sphinx role before a code span, as the docstrings write cross-references
+#: (``:class:`Atmosphere```): rendered as markdown it leaves the role's name as text.
+_ROLE = re.compile(r":(?:py:)?(?:class|func|meth|attr|data|mod|exc|obj|const):(?=<code)")
+
+
+def on_page_content(html: str, page, config, files, **kwargs) -> str:
+    """Drop the role names the docstrings' Sphinx cross-references leave before code spans."""
+    return _ROLE.sub("", html)
