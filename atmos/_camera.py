@@ -288,10 +288,30 @@ def camera_rays(camera: Camera) -> tuple[Float[Array, "H W 3"], Float[Array, "H 
     Directions are finite unit vectors everywhere: pixels that are not rays
     (:func:`pixel_mask`) get the forward direction.
 
+    Parameters
+    ----------
+    camera
+        Any projection (:data:`atmos.PROJECTIONS`); pixel (0, 0) is the top-left.
+
     Returns
     -------
     origins, directions
-        Arrays of shape (height, width, 3) in the working precision.
+        Arrays of shape (height, width, 3) in the working precision: every origin is the
+        camera position [km, planet-centred]; directions are unit vectors (dimensionless).
+
+    Examples
+    --------
+    A 2×2 pinhole image looking down the −z axis: the four rays lean out symmetrically.
+
+    >>> import numpy as np
+    >>> cam = Camera(position=[0, 0, 20000], look_at=[0, 0, 0], up=[0, 1, 0], fov_deg=90, width=2, height=2)
+    >>> origins, directions = camera_rays(cam)
+    >>> origins.shape, np.asarray(origins[0, 0]).tolist()
+    ((2, 2, 3), [0.0, 0.0, 20000.0])
+    >>> [round(float(c), 4) for c in directions[0, 0]]  # the top-left pixel: left (−x) and up (+y)
+    [-0.4082, 0.4082, -0.8165]
+    >>> np.allclose(np.linalg.norm(np.asarray(directions), axis=-1), 1.0)
+    True
     """
     if camera.projection == "pinhole":
         position, forward, right, true_up, tan_half = camera_frame(camera)

@@ -174,7 +174,35 @@ class Scene:
 
 
 def load_scene(path: str | os.PathLike) -> Scene:
-    """Load a scene from a JSON file, or from the header of an EXR written by atmos."""
+    """Load a scene from a JSON file, or from the header of an EXR written by atmos.
+
+    Parameters
+    ----------
+    path
+        A scene file (``.json``: the format of :meth:`Scene.to_json`, see the module
+        docstring) or an ``.exr`` that :func:`atmos.write_image` wrote with its scene.
+
+    Returns
+    -------
+    Scene
+        The scene, validated like the constructor.
+
+    Raises
+    ------
+    SceneError
+        The EXR carries no atmos scene, or a field of the file is missing or invalid (the
+        message names the field).
+
+    Examples
+    --------
+    >>> import atmos, os, tempfile
+    >>> scene = atmos.example_scene("ground", width=8, height=8)
+    >>> path = os.path.join(tempfile.mkdtemp(), "ground.json")
+    >>> _ = scene.to_json(path)
+    >>> loaded = atmos.load_scene(path)
+    >>> loaded.camera.width, float(loaded.atmosphere.H_R)
+    (8, 8.0)
+    """
     path = Path(path)
     if path.suffix.lower() == ".exr":
         from ._image import read_image_header
@@ -199,6 +227,26 @@ def example_scene(name: str, *, width: int = 320, height: int = 180, atmosphere:
         Image size in pixels.
     atmosphere
         Scene atmosphere; positions scale with its planet radius.
+
+    Returns
+    -------
+    Scene
+        Positions in km (planet-centred), the sun direction as a vector towards the sun, the
+        default 16 view and 8 sun steps.
+
+    Raises
+    ------
+    SceneError
+        ``name`` is not one of ``"space"``, ``"ground"``, ``"sunset"``.
+
+    Examples
+    --------
+    >>> import atmos
+    >>> scene = atmos.example_scene("space", width=8, height=8)
+    >>> scene.camera.width, scene.camera.height, float(scene.camera.fov_deg)
+    (8, 8, 45.0)
+    >>> float(scene.camera.position[2])  # 21 896 km from the centre of the 6360 km planet
+    21896.0
     """
     atmosphere = atmosphere if atmosphere is not None else Atmosphere.from_preset("earth")
     R_p = float(atmosphere.planet_radius)
