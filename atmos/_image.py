@@ -71,13 +71,20 @@ def write_image(
     path
         Destination; the extension selects the format (see the module docstring).
     radiance
-        Linear RGB radiance, shape (H, W, 3) (or (H, W, C) for float formats).
+        Linear RGB radiance, shape (H, W, 3) (or (H, W, C) for float formats), in the
+        renderer's units (relative to ``sun_intensity``, dimensionless); any finite values
+        for float formats, clipped to [0, 1] after ``exposure`` for display formats.
     scene
         An :class:`atmos.Scene` stored in the header of float images.
     exposure
         Multiplier applied before sRGB encoding (display formats only), > 0.
     field
         Name used in error messages.
+
+    Returns
+    -------
+    Path
+        The path written.
 
     Raises
     ------
@@ -86,6 +93,22 @@ def write_image(
         writing, closing, ``fsync``, renaming) is checked, so a full disk is
         ``FIELD: cannot write PATH: REASON (existing file unchanged)``, never a truncated
         file or a traceback.
+
+    Examples
+    --------
+    An EXR keeps float32 radiance exactly; a PNG keeps its sRGB encoding (8 bits).
+
+    >>> import atmos, os, tempfile
+    >>> import numpy as np
+    >>> folder = tempfile.mkdtemp()
+    >>> sky = np.full((8, 8, 3), 0.25, dtype=np.float32)
+    >>> path = atmos.write_image(os.path.join(folder, "sky.exr"), sky)
+    >>> pixels, scene = atmos.read_image(path)
+    >>> bool(np.array_equal(pixels, sky)), scene
+    (True, None)
+    >>> pixels, _ = atmos.read_image(atmos.write_image(os.path.join(folder, "sky.png"), sky, exposure=2.0))
+    >>> round(float(pixels[0, 0, 0]), 2)  # 0.25 × 2, sRGB-encoded in 8 bits and decoded
+    0.5
     """
     path = check_output_path(path, field)
     suffix = check_image_format(path, field)
@@ -253,7 +276,35 @@ def _header(image, field: str) -> ImageHeader:
 
 def read_image_header(path: str | os.PathLike, field: str | None = None) -> ImageHeader:
     """Size, channels and atmos scene of an image file, without decoding its pixels (cheap
-    for any size: check an image before :func:`read_image` allocates it)."""
+    for any size: check an image before :func:`read_image` allocates it).
+
+    Parameters
+    ----------
+    path
+        An image file in any format OpenImageIO reads.
+    field
+        Name used in error messages (default: the path).
+
+    Returns
+    -------
+    ImageHeader
+        Width and height [pixels], channel count, whether stored as integers, the scene.
+
+    Raises
+    ------
+    ImageFileError
+        The file is missing or not an image OpenImageIO can open.
+
+    Examples
+    --------
+    >>> import atmos, os, tempfile
+    >>> import numpy as np
+    >>> scene = atmos.example_scene("ground", width=8, height=4)
+    >>> path = atmos.write_image(os.path.join(tempfile.mkdtemp(), "sky.exr"), np.zeros((4, 8, 3)), scene=scene)
+    >>> header = read_image_header(path)
+    >>> header.width, header.height, header.channels, header.integer, header.scene.camera.width
+    (8, 4, 3, False, 8)
+    """
     path = Path(path)
     field = field or str(path)
     image = _open_image(path, field)
@@ -283,6 +334,27 @@ def read_image(path: str | os.PathLike, field: str | None = None, *, max_pixels:
         (H, W, C) float32: float formats as stored, integer formats decoded from sRGB.
     scene
         The :class:`atmos.Scene` from the header of an image written by atmos, else ``None``.
+
+    Raises
+    ------
+    ImageFileError
+        The file is missing, unreadable, or has more than ``max_pixels`` pixels.
+
+    Examples
+    --------
+    A round trip through an EXR, which carries the scene in its header:
+
+    >>> import atmos, os, tempfile
+    >>> import numpy as np
+    >>> scene = atmos.example_scene("space", width=8, height=8)
+    >>> path = atmos.write_image(os.path.join(tempfile.mkdtemp(), "space.exr"), np.ones((8, 8, 3)), scene=scene)
+    >>> pixels, stored = atmos.read_image(path)
+    >>> pixels.shape, pixels.dtype, stored.camera.fov_deg == scene.camera.fov_deg
+    ((8, 8, 3), dtype('float32'), True)
+    >>> atmos.read_image(path, max_pixels=16)
+    Traceback (most recent call last):
+    ...
+    atmos._errors.ImageFileError: ...: has 8×8 pixels, more than the 16 allowed
     """
     from ._camera import MAX_PIXELS
 
