@@ -85,6 +85,16 @@ def check_loss(loss, scale=None) -> tuple[str, float | None]:
     ------
     InputError
         ``loss`` for an unknown name, ``loss_scale`` for a scale that is not a positive number.
+
+    Examples
+    --------
+    >>> from fitting import check_loss
+    >>> check_loss("huber", 2)
+    ('huber', 2.0)
+    >>> check_loss("huber", 0.0)
+    Traceback (most recent call last):
+    ...
+    atmos._errors.InputError: loss_scale: must be > 0 and finite (a residual size), got 0
     """
     if not isinstance(loss, str) or loss not in LOSSES:
         raise InputError("loss", f"must be one of {', '.join(LOSSES)}, got {loss!r}")
@@ -118,6 +128,16 @@ def default_loss_scale(residuals) -> float:
     from the optimum the scale is large and the loss starts almost linear, becoming robust
     only relative to that error. Pass an explicit ``loss_scale`` (e.g. the expected noise or
     cloud contrast) when that matters.
+
+    Examples
+    --------
+    One outlier among small residuals leaves the scale at their spread (their RMS is ~41):
+
+    >>> from fitting import default_loss_scale
+    >>> round(default_loss_scale([0.1, -0.1, 0.2, -0.2, 0.0, 100.0]), 4)
+    0.2224
+    >>> default_loss_scale([0.0, 0.0, 0.0])  # every residual 0: any scale will do
+    1.0
     """
     r = np.asarray(residuals, dtype=np.float64).reshape(-1)
     r = r[np.isfinite(r)]
@@ -148,6 +168,22 @@ def rho(r, loss: str, scale):
         One of :data:`LOSSES` (static under ``jit``).
     scale
         s > 0, same units as ``r`` (unused by ``"linear"``).
+
+    Returns
+    -------
+    Array
+        ρ(r) ≥ 0, the shape of ``r``, in units of ``r``²: ``r²/2`` for ``|r| ≤ s`` under every
+        loss, growing like ``s·|r|`` (Huber) or ``s² log|r/s|`` (Cauchy) beyond.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from fitting import rho
+    >>> r = np.array([0.5, 3.0])
+    >>> [float(x) for x in rho(r, "linear", None)]
+    [0.125, 4.5]
+    >>> [float(x) for x in rho(r, "huber", 1.0)]  # quadratic below s = 1, linear above
+    [0.125, 2.5]
     """
     r = jnp.asarray(r)
     if loss == "linear":
