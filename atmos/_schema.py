@@ -97,6 +97,13 @@ class Parameter:
         Default bounds of the parameter in a fit (:class:`FitBounds`), inside the valid
         range: the fit's reparameterisation cannot leave them (``fitting.fit(bounds=...)``
         overrides them per fit).
+
+    Examples
+    --------
+    >>> import atmos
+    >>> row = atmos.parameter("K_M")
+    >>> row.unit, row.shape, row.lower, row.upper, row.check(3e-4).dtype
+    ('km⁻¹', (), 0.0, 10000000000.0, dtype('float64'))
     """
 
     key: str
@@ -338,7 +345,9 @@ BRUNETON_MIE_ALBEDO = 0.9
 BRUNETON_OZONE_DENSITY = 300.0 * 2.687e20 / 15000.0 * 1e3
 BRUNETON_OZONE_CROSS_SECTION = (1.209e-25, 3.5e-25, 1.582e-26)
 
-#: Named parameter sets. ``oneil`` is GPU Gems 2 ch. 16's demo, in its own length unit
+#: Named parameter sets (preset name → every schema key's value): ``earth`` is the schema's
+#: defaults; ``earth_full`` is Bruneton's 2017 demo Earth with Mie absorption, an ozone
+#: layer and a grey ground of albedo 0.1 (the constants above). ``oneil`` is GPU Gems 2 ch. 16's demo, in its own length unit
 #: (planet radius 10): its K are per atmosphere thickness (fScale = 1/(R_a − R_p) = 4), so
 #: ours are K/0.25; its single scale depth 0.25 of the thickness gives H = 0.0625; its
 #: Mie g = −0.99 uses cos between the sun and the ray *towards the camera*, which is
@@ -380,7 +389,31 @@ PRESETS: dict[str, dict[str, object]] = {
 
 
 def parameter(key: str) -> Parameter:
-    """The schema row for ``key``; :class:`ParameterError` if there is none."""
+    """The schema row for ``key``; :class:`ParameterError` if there is none.
+
+    Parameters
+    ----------
+    key
+        A schema key (one of :data:`atmos.PARAMETER_KEYS`).
+
+    Returns
+    -------
+    Parameter
+        Its unit, valid range, default, fit transform and fit bounds.
+
+    Examples
+    --------
+    >>> import atmos
+    >>> g = atmos.parameter("g")
+    >>> g.unit, g.bounds_text(), g.default, g.transform
+    ('–', '(-0.999, 0.999)', 0.76, 'tanh')
+    >>> atmos.parameter("H_R").unit
+    'km'
+    >>> atmos.parameter("h_r")
+    Traceback (most recent call last):
+    ...
+    atmos._errors.ParameterError: h_r: is not a parameter (known: planet_radius, ...)
+    """
     try:
         return _BY_KEY[key]
     except KeyError:
@@ -436,7 +469,26 @@ def json_schema() -> dict:
 
 
 def markdown_table() -> str:
-    """The parameter table of the README, generated from the schema."""
+    """The parameter table of the README, generated from the schema.
+
+    Returns
+    -------
+    str
+        A Markdown table, one row per parameter in :data:`atmos.PARAMETERS` order: key, shape
+        (scalar or RGB), unit, valid range, ``earth`` default, fit transform and meaning
+        (what ``atmos schema --markdown`` prints; a test keeps the README's copy in sync).
+
+    Examples
+    --------
+    >>> import atmos
+    >>> table = atmos.markdown_table().splitlines()
+    >>> table[0]
+    '| key | shape | unit | valid range | default (earth) | fit transform | meaning |'
+    >>> table[2]
+    '| `planet_radius` | scalar | km | [1e-06, 1e+09] | 6360 | log | surface sphere radius R_p, centred at the origin |'
+    >>> len(table) == 2 + len(atmos.PARAMETERS)
+    True
+    """
     rows = ["| key | shape | unit | valid range | default (earth) | fit transform | meaning |", "|---|---|---|---|---|---|---|"]
     for p in PARAMETERS:
         default = ", ".join(f"{v:.4g}" for v in p.default) if isinstance(p.default, tuple) else f"{p.default:.4g}"
