@@ -161,7 +161,36 @@ def preset(name: str, **overrides: Any) -> Atmosphere:
 
 def load_atmosphere(path: str | os.PathLike) -> Atmosphere:
     """Load an atmosphere from JSON: a bare parameter object, or any file with an
-    ``"atmosphere"`` entry (a scene, a fit result)."""
+    ``"atmosphere"`` entry (a scene, a fit result).
+
+    Parameters
+    ----------
+    path
+        A JSON file: an object of schema keys (units as in :data:`atmos.PARAMETERS`: km,
+        km⁻¹ ...), optionally naming a ``"preset"`` they override, or a preset name alone;
+        or such a value under ``"atmosphere"``.
+
+    Returns
+    -------
+    Atmosphere
+        Validated like the constructor; missing keys take the preset's or the schema's
+        default.
+
+    Raises
+    ------
+    InputError
+        The file is missing or not strict JSON (:class:`ParameterError` for a bad value).
+
+    Examples
+    --------
+    >>> import atmos, os, tempfile
+    >>> path = os.path.join(tempfile.mkdtemp(), "hazy.json")
+    >>> with open(path, "w") as f:
+    ...     _ = f.write('{"preset": "earth", "K_M": 0.001, "H_M": 2.0}')
+    >>> atm = atmos.load_atmosphere(path)
+    >>> float(atm.K_M), float(atm.H_M), float(atm.H_R)
+    (0.001, 2.0, 8.0)
+    """
     data = read_json(path)
     if isinstance(data, dict) and "atmosphere" in data:
         return Atmosphere.from_dict(data["atmosphere"])

@@ -10,7 +10,19 @@ __all__ = ["InputError", "ParameterError", "SceneError", "ImageFileError"]
 
 
 class InputError(ValueError):
-    """Bad user input: ``field`` names what was wrong, ``rule`` what it must be."""
+    """Bad user input: ``field`` names what was wrong, ``rule`` what it must be.
+
+    The message is ``"FIELD: RULE"``, one line, as the command line prints it (exit code 2).
+
+    Examples
+    --------
+    >>> import atmos
+    >>> try:
+    ...     atmos.Atmosphere(H_R=-1.0)
+    ... except atmos.InputError as error:
+    ...     print(error.field, "|", error.rule)
+    H_R | must be >= 1e-06, got -1
+    """
 
     def __init__(self, field: str, rule: str):
         self.field = field
