@@ -97,7 +97,19 @@ def loads_json(text: str, field: str):
 
 
 def dumps_json(obj, indent: int = 2) -> str:
-    """JSON text with objects indented and lists of numbers kept on one line."""
+    """JSON text with objects indented and lists of numbers kept on one line.
+
+    Floats keep Python's shortest round-trip form; NaN and infinities are refused
+    (:class:`ValueError`: strict JSON has none, see :func:`finite_or_none`).
+
+    Examples
+    --------
+    >>> print(dumps_json({"g": 0.76, "wavelengths": [0.68, 0.55, 0.44]}), end="")
+    {
+      "g": 0.76,
+      "wavelengths": [0.68, 0.55, 0.44]
+    }
+    """
 
     def encode(value, depth: int) -> str:
         pad = " " * (indent * (depth + 1))
@@ -139,13 +151,56 @@ def read_text(path: str | os.PathLike, field: str, kind: str) -> str:
 
 
 def read_json(path: str | os.PathLike, field: str | None = None):
-    """Read and strictly parse a JSON file."""
+    """Read and strictly parse a JSON file.
+
+    Parameters
+    ----------
+    path
+        The file, at most :data:`MAX_JSON_BYTES` of UTF-8.
+    field
+        Name used in error messages (default: the path).
+
+    Raises
+    ------
+    InputError
+        Naming ``field``: the file is missing, unreadable, too large or blank, or not strict
+        JSON (``NaN``, duplicate keys, nesting deeper than :data:`MAX_JSON_DEPTH`).
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> path = os.path.join(tempfile.mkdtemp(), "x.json")
+    >>> write_text_atomic(path, '{"g": 0.8, "g": 0.9}')
+    >>> read_json(path, "scene")
+    Traceback (most recent call last):
+    ...
+    atmos._errors.InputError: scene: ...duplicate key 'g'...
+    """
     field = field or str(path)
     return loads_json(read_text(path, field, "a JSON file"), field)
 
 
 def check_output_path(path: str | os.PathLike, field: str = "output") -> Path:
-    """Check, before any work is done, that ``path`` can be written."""
+    """Check, before any work is done, that ``path`` can be written.
+
+    Returns
+    -------
+    Path
+        ``path`` as a :class:`~pathlib.Path`.
+
+    Raises
+    ------
+    InputError
+        Naming ``field``: ``path`` is a folder, or its folder is missing or not writable.
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> check_output_path(os.path.join(tempfile.mkdtemp(), "no_such_folder", "sky.exr"), "output")
+    Traceback (most recent call last):
+    ...
+    atmos._errors.InputError: output: folder ... does not exist
+    """
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
     if path.is_dir():
@@ -223,6 +278,17 @@ def atomic_path(path: str | os.PathLike, field: str = "output", error: type[Inpu
         A signal arrived (see :data:`_received_signals`) before the rename.
 
     On any exception the temporary file is removed and ``path`` is untouched.
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> path = os.path.join(tempfile.mkdtemp(), "table.csv")
+    >>> with atomic_path(path) as tmp:
+    ...     _ = tmp.write_text("a,b")
+    ...     os.path.exists(path)  # nothing at path until the block has succeeded
+    False
+    >>> open(path).read()
+    'a,b'
     """
     path = Path(path)
     tmp_path = None
@@ -283,14 +349,33 @@ def _discard(path: Path) -> None:
 
 def write_text_atomic(path: str | os.PathLike, text: str, field: str = "output") -> None:
     """Write ``text`` to ``path`` atomically (UTF-8); :class:`InputError` naming ``field``
-    if it cannot be written (see :func:`atomic_path`)."""
+    if it cannot be written (see :func:`atomic_path`).
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> path = os.path.join(tempfile.mkdtemp(), "note.txt")
+    >>> write_text_atomic(path, "complete or absent")
+    >>> open(path, encoding="utf-8").read()
+    'complete or absent'
+    """
     with atomic_path(path, field) as tmp:
         tmp.write_text(text, encoding="utf-8")
 
 
 def check_output_folder(path: str | os.PathLike, field: str = "output") -> Path:
     """Check, before any work is done, that ``path`` is a folder or can be created as one:
-    it is not a file, and its nearest existing ancestor is a writable folder."""
+    it is not a file, and its nearest existing ancestor is a writable folder.
+
+    Nothing is created here; the caller creates the folder when it writes.
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> folder = os.path.join(tempfile.mkdtemp(), "runs", "today")
+    >>> check_output_folder(folder).name, os.path.exists(folder)
+    ('today', False)
+    """
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise InputError(field, f"{path} exists and is not a folder")
