@@ -91,6 +91,27 @@ class FreeParameters(eqx.Module):
     -----
     A :class:`FreeParameters` made from names alone has no bounds yet; :meth:`bind` resolves
     them for a base atmosphere and the nuisances' starts (the fit does this).
+
+    Examples
+    --------
+    K_R may move three decades either way of its start [km⁻¹·µm⁴], g within ±0.98, the
+    exposure four decades; the earth preset's values sit mid-interval in ``u`` (a fraction of
+    0.5 for the log-bounded ones):
+
+    >>> import atmos, jax.numpy as jnp
+    >>> from fitting import FreeParameters
+    >>> free = FreeParameters("K_R, g, exposure")
+    >>> free.labels, free.size
+    (('K_R', 'g', 'exposure'), 3)
+    >>> earth = atmos.preset("earth")
+    >>> bound = free.bind(earth, exposures=[1.0], white_balances=[[1.0, 1.0, 1.0]])
+    >>> [f"{x:.3g}" for x in bound.lower], [f"{x:.3g}" for x in bound.upper]
+    (['9.87e-08', '-0.98', '0.0001'], ['0.0987', '0.98', '1e+04'])
+    >>> u = jnp.asarray(bound.to_unconstrained(earth, exposures=[1.0]))
+    >>> [round(float(x), 3) for x in bound.fractions(u)]
+    [0.5, 0.715, 0.5]
+    >>> round(float(bound.values(u)[1]), 4)  # g back from u
+    0.76
     """
 
     names: tuple[str, ...] = eqx.field(static=True)
