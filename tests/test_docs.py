@@ -127,6 +127,10 @@ def test_readme_links_are_rewritten_for_the_site():
         "[atmos/glsl/realtime.glsl](../atmos/glsl/realtime.glsl)", pages.DOCS / "glsl.md", "glsl.md", anchors
     )
     assert topic == "`atmos/glsl/realtime.glsl`"
+    to_readme = pages.rewrite_links(
+        "[the fit](../README.md#fitting) [top](#targets)", pages.DOCS / "glsl.md", "glsl.md", anchors
+    )
+    assert to_readme == "[the fit](fitting.md#fitting) [top](#targets)"
 
 
 @pytest.mark.slow

@@ -66,6 +66,8 @@ _HEADING = re.compile(r"^(#{1,6})\s+(.*?)\s*#*\s*$")
 
 #: The pages written by on_files in this build (their links are already rewritten).
 _GENERATED: set[str] = set()
+#: The README's heading ids → the pages holding them, for the topic pages' links to README.md.
+_ANCHORS: dict[str, str] = {}
 
 
 @dataclass(frozen=True)
@@ -134,8 +136,9 @@ def _anchor_pages(sections: list[Section]) -> dict[str, str]:
 
 def _code_span(text: str, path: str) -> str:
     """A link to a repository file as text: the path in a code span (after the text if it differs)."""
-    if text.strip("`") == path.rstrip("/") or text.strip("`") == path:
-        return f"`{text.strip('`')}`"
+    named = text.strip("`")
+    if named in (path, path.rstrip("/")):
+        return f"`{named}`"
     return f"{text} (`{path}`)"
 
 
@@ -162,7 +165,8 @@ def rewrite_links(markdown: str, source: Path, page_uri: str, anchors: dict[str,
             uri = anchors.get(fragment) if fragment else "index.md"
             if uri is None:  # an unknown heading: left for mkdocs to report
                 return match.group(0)
-            return f"{bang}[{text}]({'' if uri == page_uri else to_page(uri, '')}{'#' + fragment if fragment else ''})"
+            same_page = uri == page_uri and fragment
+            return f"{bang}[{text}]({'#' + fragment if same_page else to_page(uri, fragment)})"
         resolved = (source.parent / path).resolve()
         if resolved.is_relative_to(DOCS) and resolved.exists():
             return f"{bang}[{text}]({to_page(resolved.relative_to(DOCS).as_posix(), fragment)})"
@@ -228,6 +232,8 @@ def on_files(files: Files, config, **kwargs) -> Files:
         files.append(File.generated(config, uri, content=content))
     _GENERATED.clear()
     _GENERATED.update(generated)
+    _ANCHORS.clear()
+    _ANCHORS.update(anchors)
     return files
 
 
@@ -235,8 +241,7 @@ def on_page_markdown(markdown: str, page, config, files, **kwargs) -> str:
     """Rewrite the topic pages' links to repository files outside docs/ (and to README.md)."""
     if page.file.src_uri in _GENERATED:
         return markdown
-    anchors = _anchor_pages(split_readme(README.read_text(encoding="utf-8")))
-    return rewrite_links(markdown, DOCS / page.file.src_uri, page.file.src_uri, anchors)
+    return rewrite_links(markdown, DOCS / page.file.src_uri, page.file.src_uri, _ANCHORS)
 
 
 #: A Sphinx role before a code span, as the docstrings write cross-references
