@@ -103,9 +103,9 @@ def test_readme_splits_at_its_level_two_headings_outside_code():
 
 
 def test_readme_links_are_rewritten_for_the_site():
-    """Topic pages and pictures lose ``docs/``, anchors point at the page holding the heading,
-    repository files become code spans, and a path that does not exist stays a link (so the
-    strict build reports it)."""
+    """Topic pages and pictures lose ``docs/`` (a bare path as text becomes the page's title),
+    anchors point at the page holding the heading, repository files become code spans, and a
+    path that does not exist stays a link (so the strict build reports it)."""
     pages = _load_hook("pages")
     anchors = {"many-images": "many-images.md", "fitting": "fitting.md"}
     text = (
@@ -114,7 +114,7 @@ def test_readme_links_are_rewritten_for_the_site():
         "[gone](examples/no_such_file.py) [web](https://example.org/x.md)\n```\n[in code](docs/glsl.md)\n```\n"
     )
     rewritten = pages.rewrite_links(text, pages.README, "fitting.md", anchors)
-    assert "[docs/glsl.md](glsl.md#targets)" in rewritten
+    assert "[GLSL export and the headless GLSL backend](glsl.md#targets)" in rewritten  # the page's title
     assert "![a picture](examples.png)" in rewritten
     assert "[Many images](many-images.md#many-images)" in rewritten
     assert "[here](#fitting)" in rewritten

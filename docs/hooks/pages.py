@@ -4,7 +4,8 @@ README.md stays the single source of the guide: it is split at its ``## `` headi
 fenced code) into one page each, its introduction becoming the home page, and its links are
 rewritten for the site:
 
-- ``docs/X`` (a topic page or a picture) becomes ``X``;
+- ``docs/X`` (a topic page or a picture) becomes ``X``, and a link whose text is just that
+  path (``[docs/glsl.md](docs/glsl.md)``) shows the page's title instead;
 - ``#anchor`` becomes a link to the page that now holds that heading;
 - a repository file outside ``docs/`` (``atmos/glsl/atmosphere.glsl``, ``examples/``) becomes a
   code span naming its path, since the site does not publish source files;
@@ -142,6 +143,15 @@ def _code_span(text: str, path: str) -> str:
     return f"{text} (`{path}`)"
 
 
+def _page_title(path: Path) -> str | None:
+    """The text of a markdown file's first ``# `` heading outside fenced code."""
+    lines = path.read_text(encoding="utf-8").splitlines()
+    for line, outside in zip(lines, _outside_fences(lines)):
+        if outside and line.startswith("# "):
+            return line[2:].strip()
+    return None
+
+
 def rewrite_links(markdown: str, source: Path, page_uri: str, anchors: dict[str, str]) -> str:
     """Rewrite the links of ``markdown``, written in file ``source``, for the page ``page_uri``.
 
@@ -169,6 +179,8 @@ def rewrite_links(markdown: str, source: Path, page_uri: str, anchors: dict[str,
             return f"{bang}[{text}]({'#' + fragment if same_page else to_page(uri, fragment)})"
         resolved = (source.parent / path).resolve()
         if resolved.is_relative_to(DOCS) and resolved.exists():
+            if text.strip("`") == path and resolved.suffix == ".md":  # a bare file name: the page's title
+                text = _page_title(resolved) or text
             return f"{bang}[{text}]({to_page(resolved.relative_to(DOCS).as_posix(), fragment)})"
         if resolved.is_relative_to(ROOT) and resolved.exists():
             repository_path = resolved.relative_to(ROOT).as_posix() + ("/" if resolved.is_dir() else "")
