@@ -24,6 +24,15 @@ PACKAGES = ("atmos", "atmos.internal", "fitting")
 PENDING = {"atmos.internal.FULL_PHYSICS"}
 
 
+def _require_docs_tools() -> None:
+    """Skip where the site's tools are not installed, except in CI, where that is a failure."""
+    if all(importlib.util.find_spec(name) is not None for name in ("mkdocs", "material", "mkdocstrings_handlers", "griffe")):
+        return
+    if os.environ.get("CI") == "true":
+        pytest.fail("mkdocs, mkdocs-material and mkdocstrings[python] are dev extras: CI must have them")
+    pytest.skip("the docs tools are not installed (pip install -e '.[dev]')")
+
+
 def _load_hook(name: str):
     spec = importlib.util.spec_from_file_location(f"_docs_hook_{name}", HOOKS / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
@@ -36,7 +45,9 @@ def _load_hook(name: str):
 def _exported_objects() -> dict[str, object]:
     """Every name of the three ``__all__`` lists → the griffe object it resolves to, loaded as
     the site loads it (numpy docstrings, ``#:`` comments read as attribute docstrings)."""
-    griffe = pytest.importorskip("griffe")
+    _require_docs_tools()
+    import griffe
+
     extensions = griffe.load_extensions(f"{HOOKS / 'comment_docstrings.py'}:CommentDocstrings")
     loader = griffe.GriffeLoader(search_paths=[str(ROOT)], docstring_parser="numpy", extensions=extensions)
     packages = {name: loader.load(name) for name in ("atmos", "fitting")}
@@ -86,6 +97,7 @@ def test_comment_docstrings_read_the_comment_block_above_an_assignment():
 def test_readme_splits_at_its_level_two_headings_outside_code():
     """One page per ``## `` heading in order, the introduction first; a ``## `` inside fenced code
     is not a heading; deeper headings move up one level with their section."""
+    _require_docs_tools()
     pages = _load_hook("pages")
     text = "# Title\n\nintro\n\n## First part\n\n```sh\n## not a heading\n```\n\n### Detail\n\n## Second\n\nend\n"
     sections = pages.split_readme(text)
@@ -106,6 +118,7 @@ def test_readme_links_are_rewritten_for_the_site():
     """Topic pages and pictures lose ``docs/`` (a bare path as text becomes the page's title),
     anchors point at the page holding the heading, repository files become code spans, and a
     path that does not exist stays a link (so the strict build reports it)."""
+    _require_docs_tools()
     pages = _load_hook("pages")
     anchors = {"many-images": "many-images.md", "fitting": "fitting.md"}
     text = (
@@ -137,10 +150,7 @@ def test_readme_links_are_rewritten_for_the_site():
 def test_mkdocs_build_strict_passes(tmp_path):
     """The whole site builds with every warning an error, and each API page has an entry for
     every name of its package's ``__all__``."""
-    if importlib.util.find_spec("mkdocs") is None or importlib.util.find_spec("mkdocstrings_handlers") is None:
-        if os.environ.get("CI") == "true":
-            pytest.fail("mkdocs, mkdocs-material and mkdocstrings[python] are dev extras: CI must have them")
-        pytest.skip("mkdocs is not installed (pip install -e '.[dev]')")
+    _require_docs_tools()
     site = tmp_path / "site"
     env = dict(os.environ, NO_MKDOCS_2_WARNING="1")
     run = subprocess.run(
