@@ -94,6 +94,17 @@ def test_comment_docstrings_read_the_comment_block_above_an_assignment():
     assert "#:" not in objects["atmos.PROJECTIONS"].docstring.value
 
 
+def test_a_class_built_at_import_is_documented_as_that_class():
+    """``Atmosphere = _make_atmosphere_class()`` shows as the class help() shows: its
+    schema-generated docstring naming every parameter, and its public methods."""
+    import atmos
+
+    documented = _exported_objects()["atmos.Atmosphere"]
+    assert documented.is_class
+    assert all(f"{key} :" in documented.docstring.value for key in atmos.PARAMETER_KEYS)
+    assert {"from_dict", "from_preset", "replace", "to_dict", "to_json"} <= set(documented.members)
+
+
 def test_readme_splits_at_its_level_two_headings_outside_code():
     """One page per ``## `` heading in order, the introduction first; a ``## `` inside fenced code
     is not a heading; deeper headings move up one level with their section."""

@@ -4,10 +4,13 @@ atmos documents its constants the Sphinx way, with ``#:`` comment lines just abo
 assignment (``PROJECTIONS``, ``LOSSES``, ``NUISANCE_BOUNDS`` ...). griffe reads only a string
 literal *after* an assignment, so without this extension those constants would show no
 docstring on the API pages. An attribute with a string literal after it keeps that one.
-One more source, for names built at import: an attribute assigned a call's result (``Atmosphere
-= _make_atmosphere_class()``), with neither docstring nor comment, takes the ``__doc__`` of the
-class or function it holds at runtime, if that object was made in the same module (what
-``help()`` shows; ``Atmosphere``'s lists the schema's fields). This imports that module.
+
+One more case, for classes built at import: a module attribute assigned a call's result
+(``Atmosphere = _make_atmosphere_class()``), with neither docstring nor comment, that holds at
+runtime a class made in that module is replaced by that class as griffe inspects it: its
+runtime docstring (what ``help()`` shows; ``Atmosphere``'s lists the schema's fields) and its
+methods. This imports that module.
+
 Used by ``mkdocs.yml`` (the python handler's ``extensions``) and by ``tests/test_docs.py``, so
 the test checks the docstrings the site shows.
 """
@@ -42,28 +45,36 @@ class CommentDocstrings(griffe.Extension):
             comment.insert(0, match.group(1))
             index -= 1
         if comment:
-            text, lineno, endlineno = "\n".join(comment), index + 2, attr.lineno - 1
+            attr.docstring = griffe.Docstring(
+                "\n".join(comment),
+                lineno=index + 2,
+                endlineno=attr.lineno - 1,
+                parent=attr,
+                parser=agent.docstring_parser,
+                parser_options=agent.docstring_options,
+            )
         elif isinstance(getattr(node, "value", None), ast.Call) and attr.parent.is_module:
-            text, lineno, endlineno = _runtime_docstring(attr.parent.path, attr.name), attr.lineno, attr.endlineno
-            if text is None:
-                return
-        else:
-            return
-        attr.docstring = griffe.Docstring(
-            text,
-            lineno=lineno,
-            endlineno=endlineno,
-            parent=attr,
-            parser=agent.docstring_parser,
-            parser_options=agent.docstring_options,
-        )
+            built = _class_built_at_import(attr.parent.path, attr.name, agent)
+            if built is not None:
+                attr.parent.set_member(attr.name, built)
 
 
-def _runtime_docstring(module: str, name: str) -> str | None:
-    """The docstring of class or function ``module.name`` at runtime, if that module made it."""
+def _class_built_at_import(module: str, name: str, agent: Any) -> griffe.Class | None:
+    """Class ``module.name`` as griffe inspects it at runtime, if that module made it."""
     if str(_ROOT) not in sys.path:  # this checkout's package, not another installed copy
         sys.path.insert(0, str(_ROOT))
     value = getattr(importlib.import_module(module), name, None)
-    if not (inspect.isclass(value) or inspect.isfunction(value)) or value.__module__ != module:
+    if not inspect.isclass(value) or value.__module__ != module:
         return None
-    return inspect.getdoc(value)
+    inspected = griffe.inspect(
+        module, docstring_parser=agent.docstring_parser, docstring_options=agent.docstring_options
+    )
+    built = inspected[name]
+    if built.docstring is not None and agent.docstring_parser is not None:
+        # A generated constructor takes ``**fields``: the documented parameters are the keyword
+        # names it accepts, which griffe would report as missing from the signature. Parsed
+        # here without that check and kept (``parsed`` is a cached property): mkdocstrings
+        # resets a docstring's parser options before rendering it, but not its parsed sections.
+        options = {**(agent.docstring_options or {}), "warn_unknown_params": False}
+        built.docstring.__dict__["parsed"] = built.docstring.parse(agent.docstring_parser, **options)
+    return built
