@@ -56,11 +56,11 @@ from importlib import resources
 
 import numpy as np
 
-from . import _schema
-from ._atmosphere import Atmosphere, preset  # noqa: F401 (preset: the doctest)
-from ._errors import InputError, ParameterError
-from ._integrator import DEFAULT_TABLE_SIZES, QUADRATURES, SCATTERINGS
-from ._integrator._multiple import HARMONICS
+from .. import _schema
+from .._atmosphere import Atmosphere, preset  # noqa: F401 (preset: the doctest)
+from .._errors import InputError, ParameterError
+from .._integrator import DEFAULT_TABLE_SIZES, QUADRATURES, SCATTERINGS
+from .._integrator._multiple import HARMONICS
 
 __all__ = [
     "TARGETS",
@@ -163,8 +163,8 @@ def table_shape(name: str) -> tuple[int, int]:
 
 def _table_defines() -> str:
     """The table sizes and direction rules as ``#define`` lines (from DEFAULT_TABLE_SIZES)."""
-    from ._integrator._multiple import _PHASE_NODES as PHASE_NODES
-    from ._integrator._transmittance import TRANSMITTANCE_NODES
+    from .._integrator._multiple import _PHASE_NODES as PHASE_NODES
+    from .._integrator._transmittance import TRANSMITTANCE_NODES
 
     sizes = DEFAULT_TABLE_SIZES
     values = {
@@ -344,7 +344,7 @@ def library_source() -> str:
 
 
 def _header(target: str, baked: bool) -> str:
-    from . import __version__
+    from .._version import __version__
 
     what = {
         "glsl": "fragment shader (#version 330 core) for desktop OpenGL; draw a full-screen triangle",
@@ -559,7 +559,7 @@ void mainImage(out vec4 fragColor, in vec2 fragCoord) {{
 
 def _check_target(target: str) -> None:
     if target not in TARGETS:
-        from ._errors import InputError
+        from .._errors import InputError
 
         raise InputError("--target", f"unknown target {target!r} (known: {', '.join(TARGETS)})")
 
@@ -793,8 +793,8 @@ def _mie_phase_rule() -> str:
     float64 nodes rounded to float32 as :func:`atmos._integrator._multiple.mie_moments` rounds
     them. Not computed in the shader: Newton's method for 128 nodes takes ~10⁵ loop
     iterations, past llvmpipe's limit of 65 535 per loop (it silently stops there)."""
-    from ._integrator._gauss import gauss_legendre
-    from ._integrator._multiple import _PHASE_NODES
+    from .._integrator._gauss import gauss_legendre
+    from .._integrator._multiple import _PHASE_NODES
 
     nodes, weights = gauss_legendre(_PHASE_NODES)
 
@@ -823,7 +823,7 @@ def gauss_rule_table(n_max: int = GAUSS_RULE_STEPS) -> tuple[np.ndarray, np.ndar
     >>> nodes.dtype, len(nodes), [round(float(v), 6) for v in nodes[3 * 3 // 4:]]
     (dtype('float32'), 4, [-0.774597, 0.0])
     """
-    from ._integrator._gauss import gauss_legendre
+    from .._integrator._gauss import gauss_legendre
 
     nodes, weights = [], []
     for n in range(1, n_max + 1):

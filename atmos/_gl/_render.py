@@ -22,10 +22,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import _schema
-from ._camera import Camera
-from ._errors import InputError, SceneError
-from ._glsl import (
+from .. import _schema
+from .._camera import Camera
+from .._errors import InputError, SceneError
+from .._glsl import (
     MAX_GAUSS_SUN_STEPS,
     MAX_SUN_STEPS,
     MAX_VIEW_STEPS,
@@ -42,8 +42,8 @@ from ._glsl import (
     table_shape,
     with_defines,
 )
-from ._integrator import DEFAULT_TABLE_SIZES, QUADRATURES, SCATTERINGS
-from ._render import check_outside_planet, check_quadrature, check_scattering, check_steps, scaled_sun_direction
+from .._integrator import DEFAULT_TABLE_SIZES, QUADRATURES, SCATTERINGS
+from .._render import check_outside_planet, check_quadrature, check_scattering, check_steps, scaled_sun_direction
 
 __all__ = ["GLUnavailableError", "gl_context", "gl_info", "host_has_fma", "render_glsl", "render_scene_glsl",
            "render_shadertoy", "render_tables", "glsl_tables", "camera_uniforms", "glsl_camera_rays", "frame_times"]
@@ -155,7 +155,7 @@ def camera_uniforms(camera: Camera) -> dict[str, np.ndarray]:
 
     import jax.numpy as jnp
 
-    from ._camera import PROJECTIONS, camera_frame, projection_basis
+    from .._camera import PROJECTIONS, camera_frame, projection_basis
 
     position, _, _, _, tan_half = camera_frame(camera)
     forward, right, up = projection_basis(camera)
@@ -628,7 +628,7 @@ def atmosphere_scissor(camera: Camera, atmosphere_radius: float) -> tuple[int, i
 
 def _camera_frame64(camera: Camera):
     """:func:`atmos._camera.camera_frame` (centre, forward, right, up, tan(fov/2)) as NumPy arrays."""
-    from ._camera import camera_frame
+    from .._camera import camera_frame
 
     return tuple(np.asarray(v) for v in camera_frame(camera))
 
@@ -654,7 +654,7 @@ def render_shadertoy(source: str, width: int, height: int, time: float = 0.0) ->
     """Run a Shadertoy image shader (e.g. ``generate_shader("shadertoy")``) headlessly
     through :func:`atmos._glsl.shadertoy_harness`; returns its (height, width, 4) output,
     row 0 the top."""
-    from ._glsl import shadertoy_harness
+    from .._glsl import shadertoy_harness
 
     ctx = gl_context()
     program = ctx.program(vertex_shader=_VERTEX_VERSION["webgl"] + _VERTEX_SHADER, fragment_shader=shadertoy_harness(source))
