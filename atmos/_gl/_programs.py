@@ -1,0 +1,98 @@
+"""The compiled programs (made once per configuration and cached), their uniforms, and reading back
+a framebuffer's colour attachment."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import _schema
+from .._errors import InputError
+from .._glsl import generate_shader, generate_sky_view_shader, generate_table_shader, with_defines
+from .._integrator import QUADRATURES, SCATTERINGS
+from ._context import _FP64, gl_context
+
+_VERTEX_SHADER = """
+// One triangle that covers the viewport: vertices (-1, -1), (3, -1), (-1, 3).
+void main() {
+  vec2 corner = vec2(float((gl_VertexID << 1) & 2), float(gl_VertexID & 2));
+  gl_Position = vec4(corner * 2.0 - 1.0, 0.0, 1.0);
+}
+"""
+_VERTEX_VERSION = {"glsl": "#version 330 core\n", "webgl": "#version 300 es\nprecision highp float;\n"}
+
+# What the split draws' lookup leaves outside its scissor box (atmosphere_scissor): the rays that miss
+# the atmosphere, no light and transmittance 1 (sky_view_radiance's), and depth 0.5 (not flagged).
+_MISS_FILL = """
+layout(location = 0) out vec4 frag_color;
+layout(location = 1) out vec4 frag_transmittance;
+void main() {
+  frag_color = vec4(0.0, 0.0, 0.0, 1.0);
+  frag_transmittance = vec4(1.0);
+}
+"""
+#: (program, vertex array) by configuration, compiled once on the process's context.
+_programs: dict = {}
+
+
+def _quadrature_define(quadrature: str) -> str:
+    """The ``#define`` that picks the image shader's quadrature: ``ATMOS_QUADRATURE`` is the index of
+    ``quadrature`` in :data:`atmos._integrator.QUADRATURES` (atmos._glsl._source._quadrature_defines)."""
+    return f"ATMOS_QUADRATURE {QUADRATURES.index(quadrature)}"
+
+
+def _program(target: str, ray_texture: bool, exact_fma: bool, quadrature: str = "midpoint", scattering: str = "single",
+             table: str | None = None, mode: str = "direct", direct_pixels: bool = True, sky_view_pass: int = 0):
+    """The compiled (program, vertex array) of one configuration: a table pass (``table`` one of
+    :data:`atmos._glsl.TABLE_PASSES`), the sky-view or cells pass (``"sky_view"``, ``"sky_view_cells"``)
+    or, with ``table=None``, the image shader; made on first use, then reused."""
+    key = (target, ray_texture, exact_fma, quadrature, scattering, table, mode, direct_pixels, sky_view_pass)
+    if key not in _programs:
+        if target not in _VERTEX_VERSION:
+            raise InputError("target", f"the GL backend renders the glsl and webgl targets, not {target!r}")
+        if table in ("sky_view", "sky_view_cells"):
+            fragment = with_defines(generate_sky_view_shader(target, cells=table == "sky_view_cells"),
+                                    f"ATMOS_SCATTERING {SCATTERINGS.index(scattering)}")
+        elif table is not None:
+            fragment = generate_table_shader(table, target)
+        else:
+            fragment = with_defines(generate_shader(target, mode=mode), _quadrature_define(quadrature),
+                                    f"ATMOS_SCATTERING {SCATTERINGS.index(scattering)}")
+            if mode == "tables":
+                fragment = with_defines(fragment, f"SKY_VIEW_DIRECT {int(direct_pixels)}", f"SKY_VIEW_PASS {sky_view_pass}")
+        if ray_texture:
+            fragment = with_defines(fragment, "ATMOS_RAY_TEXTURE")
+        if exact_fma:
+            fragment = with_defines(fragment, "ATMOS_EXACT_FMA", extensions=(_FP64,))
+        ctx = gl_context()
+        program = ctx.program(vertex_shader=_VERTEX_VERSION[target] + _VERTEX_SHADER, fragment_shader=fragment)
+        _programs[key] = (program, ctx.vertex_array(program, []))
+    return _programs[key]
+
+
+def _miss_fill(target: str):
+    """The vertex array of the split draws' fill (``_MISS_FILL``), made once per target."""
+    key = ("miss_fill", target)
+    if key not in _programs:
+        ctx = gl_context()
+        program = ctx.program(vertex_shader=_VERTEX_VERSION[target] + _VERTEX_SHADER,
+                              fragment_shader=_VERTEX_VERSION[target] + _MISS_FILL)
+        _programs[key] = (program, ctx.vertex_array(program, []))
+    return _programs[key][1]
+
+
+def _set(program, name: str, value) -> None:
+    # The GLSL compiler drops uniforms that the shader does not use (e.g. the camera basis
+    # when rays come from a texture); setting those is not an error.
+    if name in program:
+        array = np.asarray(value)
+        program[name].value = array.item() if array.shape == () else tuple(array.tolist())
+
+
+def _set_atmosphere(program, atmosphere) -> None:
+    for p in _schema.PARAMETERS:
+        _set(program, f"u_{p.key}", np.asarray(getattr(atmosphere, p.key), dtype=np.float32))
+
+
+def _read(framebuffer, attachment: int, width: int, height: int) -> np.ndarray:
+    data = framebuffer.read(components=4, attachment=attachment, dtype="f4")
+    return np.frombuffer(data, dtype=np.float32).reshape(height, width, 4)
