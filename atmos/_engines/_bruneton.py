@@ -30,17 +30,27 @@ them). A spectrum at other than three wavelengths is sampled at the Model's own
 
 from __future__ import annotations
 
-import ast
 import math
 import re
-from collections.abc import Callable
-from typing import NamedTuple
 
 import numpy as np
 
 from .._atmosphere import Atmosphere
 from .._errors import ParameterError
 from .._schema import parameter
+from .._version import __version__
+from ._bruneton_model import (
+    MODEL_LAMBDAS_NM,
+    DensityProfileLayer,
+    approximations,
+    density_profiles,
+    exponential_profile,
+    interpolate,
+    ozone_tent,
+    solar_irradiance,
+    sun_intensity_from_irradiance,
+)
+from ._literals import balanced, evaluate, number_literal, split_top_level, strip_comments
 from ._units import (
     PhysicalAtmosphere,
     carried_parameters_with,
@@ -71,11 +81,6 @@ MODEL_ARGUMENTS = (
 _SPECTRA = ("solar_irradiance", "rayleigh_scattering", "mie_scattering", "mie_extinction", "absorption_extinction",
             "ground_albedo")
 
-#: The Model's own rendering wavelengths kLambdaR, kLambdaG, kLambdaB [nm] (atmosphere/model.h).
-MODEL_LAMBDAS_NM = (680.0, 550.0, 440.0)
-#: The demo's solar irradiance at 680, 550, 440 nm [W m⁻² nm⁻¹]: ASTM G-173 (ETR) in 10 nm bins,
-#: kSolarIrradiance of atmosphere/demo/demo.cc (also @takram/three-atmosphere's default).
-DEMO_SOLAR_IRRADIANCE = (1.474, 1.8504, 1.91198)
 #: demo.cc's kSunAngularRadius [rad].
 DEMO_SUN_ANGULAR_RADIUS = 0.00935 / 2.0
 #: demo.cc's max_sun_zenith_angle with half precision textures (its default) [rad].
@@ -85,217 +90,15 @@ LENGTH_UNIT_IN_METERS = 1000.0
 _M_PER_KM = 1000.0
 
 
-class DensityProfileLayer(NamedTuple):
-    """A layer of Bruneton's density profile: ``exp_term·exp(exp_scale·h) + linear_term·h +
-    constant_term`` clamped to [0, 1] below ``width`` (lengths in the profile's unit)."""
-
-    width: float
-    exp_term: float
-    exp_scale: float
-    linear_term: float
-    constant_term: float
-
-
-# ---- the shared conversion (also used by the three.js export of the same model) ----
-
-
-def interpolate(x, xp, fp) -> np.ndarray:
-    """Linear interpolation of ``fp`` (at increasing ``xp``) at ``x``, clamped at the ends as
-    atmosphere/model.cc's ``Interpolate``, and exact at the nodes."""
-    x, xp, fp = (np.asarray(v, dtype=np.float64) for v in (x, xp, fp))
-    out = np.interp(x, xp, fp)
-    for i, node in enumerate(xp):
-        out = np.where(x == node, fp[i], out)
-    return out
-
-
-def _reference_sun_intensity() -> np.ndarray:
-    return np.asarray(parameter("sun_intensity").default, dtype=np.float64)
-
-
-def solar_irradiance(p: PhysicalAtmosphere) -> tuple[float, float, float]:
-    """Solar irradiance per channel [W m⁻² nm⁻¹]: the demo's sun, linearly interpolated (and
-    clamped) at the channel wavelengths, scaled by ``sun_intensity`` relative to the schema
-    default (20 ↔ the demo's sun)."""
-    wavelengths_nm = np.asarray(p.wavelengths) * 1e3
-    demo = interpolate(wavelengths_nm, MODEL_LAMBDAS_NM[::-1], DEMO_SOLAR_IRRADIANCE[::-1])
-    return tuple(float(v) for v in demo * np.asarray(p.sun_intensity) / _reference_sun_intensity())
-
-
-def sun_intensity_from_irradiance(irradiance, wavelengths) -> list[float]:
-    """The inverse of :func:`solar_irradiance`: ``sun_intensity`` from irradiance [W m⁻² nm⁻¹]
-    at ``wavelengths`` [µm]."""
-    demo = interpolate(np.asarray(wavelengths) * 1e3, MODEL_LAMBDAS_NM[::-1], DEMO_SOLAR_IRRADIANCE[::-1])
-    return [float(v) for v in np.asarray(irradiance) / demo * _reference_sun_intensity()]
-
-
-def density_profiles(p: PhysicalAtmosphere, unit_in_km: float) -> dict[str, list[DensityProfileLayer]]:
-    """Rayleigh, Mie and absorption (ozone tent) density profiles in a length unit of
-    ``unit_in_km`` km (1e-3 for metres), one exponential layer each for Rayleigh and Mie
-    and two linear layers meeting at the ozone peak."""
-    peak, half = p.ozone_peak_height / unit_in_km, p.ozone_half_width / unit_in_km
-    return {
-        "rayleigh_density": [DensityProfileLayer(0.0, 1.0, -1.0 / (p.rayleigh_scale_height / unit_in_km), 0.0, 0.0)],
-        "mie_density": [DensityProfileLayer(0.0, 1.0, -1.0 / (p.mie_scale_height / unit_in_km), 0.0, 0.0)],
-        "absorption_density": [DensityProfileLayer(peak, 0.0, 0.0, 1.0 / half, 1.0 - peak / half),
-                               DensityProfileLayer(0.0, 0.0, 0.0, -1.0 / half, 1.0 + peak / half)],
-    }
-
-
-def exponential_profile(field: str, layers, unit_in_km: float) -> tuple[float, float]:
-    """(scale height [km], density at the ground) of a profile that is one exponential layer
-    (a zero-width layer below it, as three.js ports write, is skipped); else ParameterError."""
-    layers = [DensityProfileLayer(*layer) for layer in layers]
-    active = [layer for i, layer in enumerate(layers) if i == len(layers) - 1 or layer.width > 0]
-    if len(active) == 2 and active[0][1:] == active[1][1:]:
-        active = active[1:]
-    if len(active) != 1:
-        raise ParameterError(field, f"must be one exponential layer exp(-h/H), got {len(active)} layers")
-    layer = active[0]
-    if layer.exp_term <= 0 or layer.exp_scale >= 0 or layer.linear_term != 0 or layer.constant_term != 0:
-        raise ParameterError(field, f"must be one layer exp_term·exp(-h/H) with exp_term > 0 and no linear or "
-                                    f"constant term, got {tuple(layer)}")
-    return -1.0 / layer.exp_scale * unit_in_km, layer.exp_term
-
-
-def tent_profile(field: str, layers, unit_in_km: float) -> tuple[float, float]:
-    """(peak height [km], half-width [km]) of a two-layer ozone tent as :func:`density_profiles`
-    writes it (and demo.cc does); else ParameterError."""
-    layers = [DensityProfileLayer(*layer) for layer in layers]
-    if len(layers) != 2:
-        raise ParameterError(field, f"must be the two-layer ozone tent, got {len(layers)} layers")
-    below, above = layers
-    if below.exp_term != 0 or above.exp_term != 0 or below.linear_term <= 0:
-        raise ParameterError(field, "must be two linear layers rising to 1 at the first layer's width and falling "
-                                    f"after it, got {tuple(below)}, {tuple(above)}")
-    peak, half = below.width, 1.0 / below.linear_term
-    rises = math.isclose(below.linear_term * peak + below.constant_term, 1.0, abs_tol=1e-9)
-    falls = (math.isclose(above.linear_term, -below.linear_term, rel_tol=1e-9)
-             and math.isclose(above.linear_term * peak + above.constant_term, 1.0, abs_tol=1e-9))
-    if not (rises and falls):
-        raise ParameterError(field, "must be a symmetric tent peaking (density 1) at the first layer's width, got "
-                                    f"{tuple(below)}, {tuple(above)}")
-    return peak * unit_in_km, half * unit_in_km
-
-
-def approximations(p: PhysicalAtmosphere, engine_lambdas: str, carried_keys=()) -> list[str]:
-    """The header's list of what Bruneton's model (and its ports) cannot represent."""
-    own = tuple(round(w * 1e3, 6) for w in p.wavelengths) == MODEL_LAMBDAS_NM
-    return [
-        f"- Channel wavelengths: atmos samples R, G, B at {', '.join(f'{w * 1e3:g}' for w in p.wavelengths)} nm; "
-        f"{engine_lambdas}" + (" (the same: exact)." if own else " (not ours: the sky's colour shifts)."),
-        "- sun_intensity is a radiance scale in atmos; the model takes solar irradiance [W m^-2 nm^-1]: written as "
-        "the demo's sun (ASTM G-173 at 680/550/440 nm: 1.474, 1.8504, 1.91198, interpolated at our wavelengths) "
-        "times sun_intensity/20, so radiances differ from atmos's by one constant scale.",
-        "- surface_color (light emitted by the ground) has no counterpart: dropped.",
-        "- Mie phase: Cornette-Shanks with g in both (kept). The model always adds multiple scattering "
-        "(4 orders by default); atmos renders single scattering unless told otherwise.",
-        "- Lengths: atmos's are taken as km (the oneil preset's unit is its own); the sun's angular radius and "
-        "the precomputation settings are the demo's, atmos has none.",
-        *([f"- Not read back exactly, so carried in the atmos: line: {', '.join(carried_keys)}."] if carried_keys
-          else []),
-    ]
-
-
-def ozone_tent(field: str, layers, unit_in_km: float, absorbing: bool) -> tuple[float, float]:
-    """:func:`tent_profile`, or — where nothing absorbs, so that the profile does not matter —
-    the schema's tent when the layers are not one."""
-    try:
-        return tent_profile(field, layers, unit_in_km)
-    except ParameterError:
-        if absorbing:
-            raise
-        return parameter("ozone_height").default, parameter("ozone_half_width").default
-
-
-def _number(x: float) -> str:
-    """A C++/JavaScript double literal that reads back as exactly ``x``."""
-    return repr(float(x))
-
-
-# ---- a small evaluator for the arithmetic of C++ and JavaScript literals ----
-
-_BINARY = {ast.Add: lambda a, b: a + b, ast.Sub: lambda a, b: a - b, ast.Mult: lambda a, b: a * b,
-           ast.Div: lambda a, b: a / b}
-_UNARY = {ast.USub: lambda a: -a, ast.UAdd: lambda a: a}
-
-
-def evaluate(expression: str, field: str, names: Callable[[str], object], functions: dict[str, Callable]):
-    """The value of a Python-syntax arithmetic ``expression``: numbers, ``+ - * /``, lists,
-    calls of ``functions`` and ``names`` (looked up by the callable; KeyError → unknown).
-    Anything else raises ParameterError naming ``field``."""
-
-    def value(node):
-        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float, bool)):
-            return node.value
-        if isinstance(node, ast.BinOp) and type(node.op) in _BINARY:
-            return _BINARY[type(node.op)](value(node.left), value(node.right))
-        if isinstance(node, ast.UnaryOp) and type(node.op) in _UNARY:
-            return _UNARY[type(node.op)](value(node.operand))
-        if isinstance(node, (ast.List, ast.Tuple)):
-            return [value(item) for item in node.elts]
-        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in functions \
-                and not node.keywords:
-            return functions[node.func.id](*[value(arg) for arg in node.args])
-        if isinstance(node, ast.Name):
-            try:
-                return names(node.id)
-            except KeyError:
-                raise ParameterError(field, f"uses {node.id!r}, which is not defined in the file") from None
-        raise ParameterError(field, f"is not a literal, list or arithmetic expression: {ast.unparse(node)!r}")
-
-    try:
-        tree = ast.parse(expression.strip(), mode="eval")
-    except (SyntaxError, ValueError):  # ValueError: NUL bytes, before Python 3.11.4
-        raise ParameterError(field, f"cannot be read: {expression.strip()[:80]!r}") from None
-    try:
-        return value(tree.body)
-    except (ZeroDivisionError, TypeError) as e:
-        raise ParameterError(field, f"cannot be evaluated ({e}): {expression.strip()[:80]!r}") from None
-
-
-def split_top_level(text: str, separator: str = ",") -> list[str]:
-    """``text`` split at ``separator`` outside (), [] and {}."""
-    parts, depth, start = [], 0, 0
-    for i, char in enumerate(text):
-        if char in "([{":
-            depth += 1
-        elif char in ")]}":
-            depth -= 1
-        elif char == separator and depth == 0:
-            parts.append(text[start:i])
-            start = i + 1
-    parts.append(text[start:])
-    return [part for part in parts if part.strip()]
-
-
-def balanced(text: str, open_at: int) -> tuple[str, int]:
-    """The text inside the bracket opening at ``open_at`` and the index after its closing one."""
-    depth = 0
-    for i in range(open_at, len(text)):
-        if text[i] in "([{":
-            depth += 1
-        elif text[i] in ")]}":
-            depth -= 1
-            if depth == 0:
-                return text[open_at + 1:i], i + 1
-    raise ParameterError("file", "has an unclosed bracket")
-
-
-def strip_comments(text: str) -> str:
-    """C++/JavaScript source without ``//`` and ``/* */`` comments."""
-    return re.sub(r"//[^\n]*|/\*.*?\*/", " ", text, flags=re.DOTALL)
-
-
 # ---- export ----
 
 
 def _cpp_list(values) -> str:
-    return "{" + ", ".join(_number(v) for v in values) + "}"
+    return "{" + ", ".join(number_literal(v) for v in values) + "}"
 
 
 def _cpp_layer(layer: DensityProfileLayer) -> str:
-    return "DensityProfileLayer(" + ", ".join(_number(v) for v in layer) + ")"
+    return "DensityProfileLayer(" + ", ".join(number_literal(v) for v in layer) + ")"
 
 
 def export(atmosphere: Atmosphere) -> str:
@@ -309,8 +112,6 @@ def export(atmosphere: Atmosphere) -> str:
     >>> [line.strip() for line in text.splitlines() if line.strip().startswith("const double bottom")]
     ['const double bottom_radius = 6360000.0;  // m']
     """
-    from .. import __version__
-
     p = physical_atmosphere(atmosphere)
     order = sorted(range(3), key=lambda i: p.wavelengths[i])  # model.h: wavelengths increasing
     per_channel = {
@@ -343,12 +144,12 @@ def export(atmosphere: Atmosphere) -> str:
             lines.append(f"  const std::vector<DensityProfileLayer> {name} = {{{layers}}};  // m, m^-1")
         else:
             kind, literal, unit = {
-                "sun_angular_radius": ("double", _number(DEMO_SUN_ANGULAR_RADIUS), "rad (demo.cc)"),
-                "bottom_radius": ("double", _number(p.bottom_radius * _M_PER_KM), "m"),
-                "top_radius": ("double", _number(p.top_radius * _M_PER_KM), "m"),
-                "mie_phase_function_g": ("double", _number(p.mie_g), "Cornette-Shanks, as atmos"),
-                "max_sun_zenith_angle": ("double", _number(DEMO_MAX_SUN_ZENITH_ANGLE), "rad: 102 deg (demo.cc)"),
-                "length_unit_in_meters": ("double", _number(LENGTH_UNIT_IN_METERS), "shader lengths in km"),
+                "sun_angular_radius": ("double", number_literal(DEMO_SUN_ANGULAR_RADIUS), "rad (demo.cc)"),
+                "bottom_radius": ("double", number_literal(p.bottom_radius * _M_PER_KM), "m"),
+                "top_radius": ("double", number_literal(p.top_radius * _M_PER_KM), "m"),
+                "mie_phase_function_g": ("double", number_literal(p.mie_g), "Cornette-Shanks, as atmos"),
+                "max_sun_zenith_angle": ("double", number_literal(DEMO_MAX_SUN_ZENITH_ANGLE), "rad: 102 deg (demo.cc)"),
+                "length_unit_in_meters": ("double", number_literal(LENGTH_UNIT_IN_METERS), "shader lengths in km"),
                 "num_precomputed_wavelengths": ("unsigned int", "3", "radiance at 3 wavelengths"),
                 "combine_scattering_textures": ("bool", "true", "demo.cc"),
                 "half_precision": ("bool", "true", "demo.cc"),

@@ -9,7 +9,7 @@ in m, coefficients in km⁻¹ and :class:`DensityProfileLayer` lengths in km (it
 0.13.0) precomputes its textures at 680, 550 and 440 nm from those parameters at run time.
 
 The export is an ES module that builds the parameters from ours (the conversion of
-:mod:`atmos._engines._bruneton`, in the package's units) and a helper that generates the
+:mod:`atmos._engines._bruneton_model`, in the package's units) and a helper that generates the
 textures; :func:`parse` reads ``new AtmosphereParameters({...})`` back, a key left out taking
 the package's default (:data:`PACKAGE_DEFAULTS`).
 """
@@ -23,19 +23,17 @@ import numpy as np
 from .._atmosphere import Atmosphere
 from .._errors import ParameterError
 from .._schema import parameter
-from ._bruneton import (
+from .._version import __version__
+from ._bruneton_model import (
     DensityProfileLayer,
     approximations,
-    balanced,
     density_profiles,
-    evaluate,
     exponential_profile,
     ozone_tent,
     solar_irradiance,
-    split_top_level,
-    strip_comments,
     sun_intensity_from_irradiance,
 )
+from ._literals import balanced, evaluate, split_top_level, strip_comments
 from ._units import (
     PhysicalAtmosphere,
     carried_parameters_with,
@@ -99,8 +97,6 @@ def export(atmosphere: Atmosphere) -> str:
     >>> [line.strip() for line in export(preset("earth_full")).splitlines() if "bottomRadius" in line]
     ['bottomRadius: 6360000.0,  // m']
     """
-    from .. import __version__
-
     p = physical_atmosphere(atmosphere)
     profiles = density_profiles(p, 1.0)  # the package's layers are in km
     # Like the package's own defaults, a zero layer below the exponential one (its profiles have two).
