@@ -1,13 +1,21 @@
 """atmos: a differentiable renderer of planetary atmospheres.
 
-Single scattering after O'Neil (GPU Gems 2, ch. 16) and Nishita 1993, in JAX: render images
-from Python or the command line, differentiate them with respect to every parameter, and fit
-parameters to images. The pipeline, module by module:
+Single scattering after O'Neil (GPU Gems 2, ch. 16) and Nishita 1993, with absorption (Mie,
+an ozone layer), a sunlit ground and every order of multiple scattering (after Hillaire
+2020), in JAX: render images from Python or the command line, differentiate them with respect
+to every parameter, fit parameters to images, and export an atmosphere as a shader or to a
+game engine. The layers, each importing only from those
+before it (``tests/test_layering.py`` checks it):
 
-schema (``_schema``) → atmosphere pytree (``_atmosphere``) → camera (``_camera``) →
-integrator (``_integrator``) → rendering (``_render``) → scenes and images (``_scene``,
-``_image``) → fit (the ``fitting`` package) → export (``_glsl``, ``glsl/atmosphere.glsl``;
-headless GL in ``_gl``) → view (``_viewer``, ``viewer/``) → command line (``_cli``).
+* the core, this package: schema (``_schema``) → atmosphere pytree (``_atmosphere``) → camera
+  (``_camera``) → integrator (``_integrator``) → rendering (``_render``) → scenes and images
+  (``_scene``, ``_image``), the sun and photos (``_sun``, ``_photo``) → export (``_glsl``,
+  ``glsl/atmosphere.glsl``; headless GL in ``_gl``; engines in ``_engines``);
+* :mod:`atmos.internal`, the core's helpers for the sibling library;
+* the ``fitting`` library (least-squares fits through the renderer);
+* the application layer, ``atmos._app``: the command line (``_cli``), batch runs (``_batch``)
+  and the viewer's server (``_viewer``, ``_http``; its page in ``viewer/``). Nothing here
+  imports it.
 """
 
 from ._devices import request_cpu_devices
@@ -20,6 +28,7 @@ from ._errors import ImageFileError, InputError, ParameterError, SceneError  # n
 from ._glsl import generate_shader  # noqa: E402
 from ._image import read_image, write_image  # noqa: E402
 from ._integrator import QUADRATURES, SCATTERINGS, phase_function  # noqa: E402
+from ._photo import PhotoMetadata, apply_photo_metadata, photo_metadata  # noqa: E402
 from ._render import render, render_rays  # noqa: E402
 from ._scene import Scene, example_scene, load_scene  # noqa: E402
 from ._schema import (  # noqa: E402
@@ -33,17 +42,13 @@ from ._schema import (  # noqa: E402
     parameter,
 )
 from ._sun import (  # noqa: E402
-    PhotoMetadata,
     SunSpec,
-    apply_photo_metadata,
-    photo_metadata,
     solar_position,
     solar_spectrum,
     sun_direction_at,
     sun_direction_from_angles,
 )
-
-__version__ = "0.1.0"
+from ._version import __version__ as __version__  # noqa: E402 (the package version, atmos.__version__)
 
 __all__ = [
     "Atmosphere",
@@ -76,7 +81,7 @@ __all__ = [
     "render",
     "render_rays",
     "write_image",
-    # the sun from a time and a place, its spectrum, a photo's metadata (atmos._sun)
+    # the sun from a time and a place, its spectrum (atmos._sun), a photo's metadata (atmos._photo)
     "PhotoMetadata",
     "SunSpec",
     "apply_photo_metadata",

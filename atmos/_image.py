@@ -22,13 +22,13 @@ import numpy as np
 import OpenImageIO as oiio
 
 from ._errors import ImageFileError, InputError
-from ._files import atomic_path, check_output_path, disk_full, loads_json, write_error_rule
+from ._files import atomic_path, check_output_path, disk_full, write_error_rule
+from ._image_file import SCENE_ATTRIBUTE, first_line, open_image, scene_data
 
 __all__ = ["write_image", "read_image", "read_image_header", "ImageHeader", "check_image_format", "encode_srgb", "decode_srgb", "FLOAT_FORMATS", "DISPLAY_FORMATS"]
 
 FLOAT_FORMATS = (".exr", ".hdr")
 DISPLAY_FORMATS = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
-SCENE_ATTRIBUTE = "atmos:scene"
 
 
 def encode_srgb(radiance, exposure: float = 1.0) -> np.ndarray:
@@ -114,7 +114,7 @@ def write_image(
             # OpenImageIO names the temporary file and drops errno: name the destination,
             # and say so when the disk is full (checked now, before the temporary file goes).
             oiio.geterror()  # clear the global message too, else OpenImageIO prints it at exit
-            message = _first_line(message).strip().replace(str(tmp), str(path))
+            message = first_line(message).strip().replace(str(tmp), str(path))
             if disk_full(path.parent) and os.strerror(errno.ENOSPC) not in message:
                 message += f" ({os.strerror(errno.ENOSPC)})"
             return ImageFileError(field, write_error_rule(path, message))
@@ -144,7 +144,7 @@ def write_image(
         # short by a full disk closes cleanly. Read the file back before it replaces anything.
         problem = _unreadable(tmp, suffix, (width, height, channels))
         if problem:
-            raise failed(close_error or f"the file written does not read back ({_first_line(problem).strip()})")
+            raise failed(close_error or f"the file written does not read back ({first_line(problem).strip()})")
         oiio.geterror()
     return path
 
@@ -228,25 +228,12 @@ class ImageHeader:
         return self.width * self.height
 
 
-def _open_image(path: Path, field: str):
-    if not path.exists():
-        raise ImageFileError(field, "file does not exist")
-    if path.is_dir():
-        raise ImageFileError(field, "is a directory, expected an image")
-    image = oiio.ImageInput.open(str(path))
-    if image is None:
-        raise ImageFileError(field, f"is not a readable image ({_first_line(oiio.geterror())})")
-    return image
-
-
 def _header(image, field: str) -> ImageHeader:
     from ._scene import Scene
 
     spec = image.spec()
-    header = spec.getattribute(SCENE_ATTRIBUTE)
-    scene = None
-    if isinstance(header, str) and header:
-        scene = Scene.from_dict(loads_json(header, f"{field} header {SCENE_ATTRIBUTE}"))
+    data = scene_data(image, field)
+    scene = None if data is None else Scene.from_dict(data)
     return ImageHeader(width=spec.width, height=spec.height, channels=spec.nchannels,
                        integer=spec.format.basetype not in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE), scene=scene)
 
@@ -256,7 +243,7 @@ def read_image_header(path: str | os.PathLike, field: str | None = None) -> Imag
     for any size: check an image before :func:`read_image` allocates it)."""
     path = Path(path)
     field = field or str(path)
-    image = _open_image(path, field)
+    image = open_image(path, field)
     try:
         return _header(image, field)
     finally:
@@ -289,14 +276,14 @@ def read_image(path: str | os.PathLike, field: str | None = None, *, max_pixels:
     path = Path(path)
     field = field or str(path)
     max_pixels = MAX_PIXELS if max_pixels is None else max_pixels
-    image = _open_image(path, field)
+    image = open_image(path, field)
     try:
         header = _header(image, field)
         if header.pixels > max_pixels:
             raise ImageFileError(field, f"has {header.width}×{header.height} pixels, more than the {max_pixels} allowed")
         pixels = image.read_image(oiio.FLOAT)
         if pixels is None:
-            raise ImageFileError(field, f"cannot be read ({_first_line(image.geterror())})")
+            raise ImageFileError(field, f"cannot be read ({first_line(image.geterror())})")
     finally:
         image.close()
     pixels = np.asarray(pixels, dtype=np.float32).reshape(header.height, header.width, header.channels)
@@ -305,8 +292,3 @@ def read_image(path: str | os.PathLike, field: str | None = None, *, max_pixels:
         colour_channels = min(header.channels, 3)
         pixels[..., :colour_channels] = decode_srgb(pixels[..., :colour_channels])
     return pixels, header.scene
-
-
-def _first_line(text: str) -> str:
-    text = (text or "unknown error").strip()
-    return text.splitlines()[0] if text else "unknown error"

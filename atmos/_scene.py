@@ -118,7 +118,7 @@ class Scene:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON values, including the format and package versions."""
-        from . import __version__
+        from ._version import __version__
 
         sun = ({"sun": self.sun.to_dict()} if self.sun is not None
                else {"sun_direction": [float(v) for v in self.sun_direction]})
@@ -177,12 +177,16 @@ def load_scene(path: str | os.PathLike) -> Scene:
     """Load a scene from a JSON file, or from the header of an EXR written by atmos."""
     path = Path(path)
     if path.suffix.lower() == ".exr":
-        from ._image import read_image_header
+        from ._image_file import open_image, scene_data
 
-        scene = read_image_header(path).scene  # the header only: the pixels are not needed
-        if scene is None:
+        image = open_image(path, str(path))  # the header only: the pixels are not needed
+        try:
+            data = scene_data(image, str(path))
+        finally:
+            image.close()
+        if data is None:
             raise SceneError(str(path), "carries no atmos scene in its header")
-        return scene
+        return Scene.from_dict(data)
     return Scene.from_dict(read_json(path))
 
 

@@ -5,8 +5,6 @@ names, not on the module layout; like ``equinox.internal``, there is no stabilit
 beyond this repository.
 """
 
-from ._batch._manifest import option_value
-from ._cli import positive_float
 from ._files import (
     atomic_path,
     check_output_folder,
@@ -18,6 +16,7 @@ from ._files import (
 )
 from ._image import encode_srgb, read_image_header
 from ._integrator import FULL_PHYSICS, Physics, integrate_ray
+from ._options import option_value, positive_float
 from ._render import (
     DEFAULT_TILE_SIZE,
     atmosphere_tables,

@@ -7,7 +7,6 @@ correlation matrix of the free parameters; ``fitting.fit_many([FitImage(...), ..
 fits one atmosphere to several images, each with its own exposure and white balance.
 """
 
-from ._batch import FIT_JOB, add_fit_batch_options, fit_batch_defaults, fit_job, fit_job_spec, fit_row
 from ._fit import (
     RESTART_CONDITION_FACTOR,
     RESULTS,
@@ -47,4 +46,3 @@ __all__ += ["MASK_REASONS", "MaskReport", "auto_mask"]
 from ._batched import fit_batch  # noqa: E402 (many same-size images in one compiled program)
 
 __all__ += ["fit_batch"]
-__all__ += ["FIT_JOB", "add_fit_batch_options", "fit_batch_defaults", "fit_job", "fit_job_spec", "fit_row"]

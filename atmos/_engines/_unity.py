@@ -267,7 +267,7 @@ def export(atmosphere) -> str:
         represent, how to run it), the ``atmos: {...}`` line, then the C# code, whose
         ``sky.NAME.Override(VALUE);`` lines are also the values table.
     """
-    from .. import __version__
+    from .._version import __version__
 
     p = physical_atmosphere(atmosphere)
     body = _body(p)

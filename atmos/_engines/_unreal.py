@@ -294,7 +294,7 @@ def export(atmosphere) -> str:
         The script: a header (atmos version, the schema values used, what Unreal cannot
         represent, the property table, how to run it), the ``atmos: {...}`` line, then the code.
     """
-    from .. import __version__
+    from .._version import __version__
 
     p = physical_atmosphere(atmosphere)
     body = _body(p)

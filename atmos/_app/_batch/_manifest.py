@@ -3,7 +3,7 @@
 Every row is parsed and checked before any job runs; a bad one is an :class:`InputError`
 ``MANIFEST line N: column: rule`` (the exit code 2 of the command line).
 
-Fit manifests (``kind="fit"``): see :mod:`fitting._batch` (the columns are ``atmos fit``'s
+Fit manifests (``kind="fit"``): see :mod:`atmos._app._batch._fit_job` (the columns are ``atmos fit``'s
 options plus ``target``).
 
 Render manifests (``kind="render"``), a row per image: ``scene`` (a scene JSON or an atmos
@@ -49,10 +49,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .._errors import InputError
-from .._files import loads_json, read_json
+from ..._errors import InputError
+from ..._files import loads_json, read_json
+from ..._options import option_value
 
-__all__ = ["BatchJob", "KEY_COLUMNS", "MANIFEST_SUFFIXES", "MAX_BATCH_JOBS", "read_manifest", "render_options"]
+__all__ = ["BatchJob", "KEY_COLUMNS", "MANIFEST_SUFFIXES", "MAX_BATCH_JOBS", "MAX_MANIFEST_LINE_BYTES", "read_manifest",
+           "render_options"]
 
 #: The table column holding each kind's job key.
 KEY_COLUMNS = {"fit": "target", "render": "key"}
@@ -60,8 +62,9 @@ KEY_COLUMNS = {"fit": "target", "render": "key"}
 MANIFEST_SUFFIXES = (".csv", ".jsonl", ".json")
 #: Most jobs one manifest or sweep may hold (a sweep's are expanded in memory).
 MAX_BATCH_JOBS = 10_000_000
-#: Most bytes of a manifest line.
-_MAX_MANIFEST_BYTES = 1 << 30
+#: Most bytes of a manifest line, its line end included: a longer one is refused as soon as
+#: that much of it has been read, before it is all in memory.
+MAX_MANIFEST_LINE_BYTES = 1 << 30
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,13 +87,26 @@ class BatchJob:
     spec: dict
 
 
+def _bounded_lines(f, field: str) -> Iterator[str]:
+    """The lines of the text file ``f``, line ends kept; :class:`InputError` ``FIELD line N``
+    for a line of more than :data:`MAX_MANIFEST_LINE_BYTES` bytes, read no further than that."""
+    limit = MAX_MANIFEST_LINE_BYTES
+    number = 0
+    while line := f.readline(limit + 1):  # characters: at least one byte each
+        number += 1
+        # UTF-8 takes up to 4 bytes a character: only a line that long can exceed the limit.
+        if len(line) > limit or (4 * len(line) > limit and len(line.encode("utf-8")) > limit):
+            raise InputError(f"{field} line {number}", f"is longer than {limit} bytes, the most a manifest line may hold")
+        yield line
+
+
 def _rows(path: Path, field: str) -> Iterator[tuple[int, dict]]:
     """``(line number, {column: cell})`` of a CSV or JSON Lines manifest, empty cells left out."""
     suffix = path.suffix.lower()
     try:
         with open(path, newline="", encoding="utf-8") as f:
             if suffix == ".csv":
-                reader = csv.DictReader(f)
+                reader = csv.DictReader(_bounded_lines(f, field))
                 names = reader.fieldnames
                 if not names:
                     raise InputError(field, "is empty, expected a header line of column names")
@@ -107,7 +123,7 @@ def _rows(path: Path, field: str) -> Iterator[tuple[int, dict]]:
                     if cells:
                         yield reader.line_num, cells
             else:
-                for number, line in enumerate(f, 1):
+                for number, line in enumerate(_bounded_lines(f, field), 1):
                     if not line.strip():
                         continue
                     where = f"{field} line {number}"
@@ -134,7 +150,7 @@ def _check_suffix(path: Path, kind: str, field: str) -> None:
 
 
 def read_manifest(path: str | os.PathLike, kind: str, defaults: dict | None = None,
-                  output_folder: str | os.PathLike | None = None) -> list[BatchJob]:
+                  output_folder: str | os.PathLike | None = None, *, job_spec=None) -> list[BatchJob]:
     """Read and check every job of a manifest (see the module docstring).
 
     Parameters
@@ -144,12 +160,16 @@ def read_manifest(path: str | os.PathLike, kind: str, defaults: dict | None = No
     kind
         ``"fit"`` or ``"render"``.
     defaults
-        Fits: the columns' defaults, :func:`fitting.fit_batch_defaults` (``atmos fit``'s
-        when None). Renders: ``atmos render`` option values applied to every row (a row's
-        own cells win).
+        Fits: the columns' defaults, passed on to ``job_spec``. Renders: ``atmos render``
+        option values applied to every row (a row's own cells win).
     output_folder
         Renders: the folder of the images (``output`` names are relative to it; default the
         working directory).
+    job_spec
+        Fits (required): ``job_spec(cells, folder, defaults, where) -> (key, spec)``, a row
+        (column → cell) as its job, ``where`` (``"MANIFEST line N"``) prefixing the fields of
+        its errors; :func:`atmos._app._batch._fit_job.fit_job_spec` for ``atmos fit-batch``.
+        The manifest reader knows rows and files, the fit job what a row means.
 
     Returns
     -------
@@ -168,10 +188,9 @@ def read_manifest(path: str | os.PathLike, kind: str, defaults: dict | None = No
     else:
         jobs, lines = [], {}
         if kind == "fit":
-            import fitting
-
-            defaults = fitting.fit_batch_defaults() if defaults is None else defaults
-            make = lambda cells, where: fitting.fit_job_spec(cells, folder, defaults, where)  # noqa: E731
+            if job_spec is None:
+                raise TypeError("read_manifest(kind='fit') needs job_spec, e.g. atmos._app._batch._fit_job.fit_job_spec")
+            make = lambda cells, where: job_spec(cells, folder, defaults, where)  # noqa: E731
         else:
             make = lambda cells, where: _render_spec(cells, folder, defaults or {}, where, images)  # noqa: E731
         for number, cells in _rows(path, field):
@@ -193,12 +212,13 @@ def read_manifest(path: str | os.PathLike, kind: str, defaults: dict | None = No
 def render_options() -> dict:
     """``atmos render``'s options by destination name (its argparse actions), less the
     scene and output: the columns of a render manifest besides the schema keys."""
-    from .._cli import build_parser
+    import argparse
 
-    parser = build_parser()
-    commands = next(a for a in parser._actions if hasattr(a, "choices") and isinstance(a.choices, dict))
-    render = commands.choices["render"]
-    return {a.dest: a for a in render._actions if a.dest not in ("help", "scene", "output")}
+    from .._render_command import add_render_options
+
+    parser = argparse.ArgumentParser(add_help=False)
+    add_render_options(parser)
+    return {a.dest: a for a in parser._actions}
 
 
 def _parse_option(action, value, field: str):
@@ -210,26 +230,9 @@ def _parse_option(action, value, field: str):
     return option_value(action, text, field)
 
 
-def option_value(action, text: str, field: str):
-    """``text`` (a manifest cell) parsed as the command line's ``action`` parses its argument;
-    :class:`atmos.InputError` naming ``field`` where it would refuse it (the fit and render
-    manifests share this)."""
-    import argparse
-
-    if action.type is None:
-        return text
-    try:
-        return action.type(text)
-    except argparse.ArgumentTypeError as e:
-        raise InputError(field, str(e)) from None
-    except ValueError:
-        what = {int: "a whole number", float: "a number"}.get(action.type, "a valid value")
-        raise InputError(field, f"must be {what}, got {text!r}") from None
-
-
 def _check_options(options: dict, folder: Path, field_of) -> dict:
     """Render options checked as ``atmos render`` checks them; paths absolute."""
-    from .._render import check_quadrature, check_scattering
+    from ..._render import check_quadrature, check_scattering
 
     out = dict(options)
     try:
@@ -251,7 +254,7 @@ def _check_options(options: dict, folder: Path, field_of) -> dict:
 
 def _parameter_value(key: str, value, field: str):
     """A schema key's override from a cell (``"a,b,c"``, a number or a list) as JSON data."""
-    from .._schema import parameter
+    from ..._schema import parameter
 
     if isinstance(value, str):
         try:
@@ -267,7 +270,7 @@ def _parameter_value(key: str, value, field: str):
 
 
 def _output_name(value, field: str) -> str:
-    from .._image import check_image_format
+    from ..._image import check_image_format
 
     text = os.path.normpath(str(value).strip())
     if os.path.isabs(text) or text.split(os.sep)[0] == "..":
@@ -288,7 +291,7 @@ def _scene_path(value, folder: Path, field: str) -> str:
 
 def _render_spec(cells: dict, folder: Path, defaults: dict, where: str, images: Path) -> tuple[str, dict]:
     """One render manifest row as ``(key, spec)``: the key is the output name."""
-    from .._schema import PARAMETER_KEYS
+    from ..._schema import PARAMETER_KEYS
 
     options_of = render_options()
     for required in ("scene", "output"):
@@ -320,7 +323,7 @@ _SWEEP_KEYS = ("scene", "sweep", "parameters", "steps", "count", "seed", "output
 
 def _sweep_range(key: str, spec, field: str, grid: bool):
     """``("range", lo, hi)`` (float64 arrays of the parameter's shape) or ``("values", [...])``."""
-    from .._schema import parameter
+    from ..._schema import parameter
 
     p = parameter(key)
     if spec == "slider":
@@ -364,7 +367,7 @@ def _as_json(value):
 
 def _sweep_jobs(path: Path, folder: Path, field: str, defaults: dict, images: Path) -> list[BatchJob]:
     """Expand a sweep definition (see the module docstring) into render jobs."""
-    from .._schema import PARAMETER_KEYS
+    from ..._schema import PARAMETER_KEYS
 
     data = read_json(path, field)
     if not isinstance(data, dict):

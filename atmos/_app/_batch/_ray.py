@@ -1,7 +1,7 @@
 """The Ray engine: the jobs of a batch as Ray tasks, on this machine or on a cluster.
 
 :class:`RayEngine` has the local pool's interface, ``run(function, specs)`` yielding
-``(index, row)`` pairs in completion order, so :func:`atmos._batch._run.run_batch` and the
+``(index, row)`` pairs in completion order, so :func:`atmos._app._batch._run.run_batch` and the
 ``--ray ADDRESS`` option of ``atmos fit-batch`` / ``atmos render-batch`` use either alike.
 Everything a scheduler does is Ray's: each job is one task (``num_cpus=1``, plus a GPU where
 the cluster has them), Ray places it on a node with free resources, and a task whose worker
@@ -53,7 +53,7 @@ import sys
 import tempfile
 from collections.abc import Iterable, Iterator
 
-from .._errors import InputError
+from ..._errors import InputError
 from ._pool import WORKER_ID_VARIABLE, _worker_environment, import_function
 
 #: JAX's persistent compilation cache for GPU tasks, one folder per node (under its temp dir).
@@ -127,7 +127,7 @@ class RayEngine:
     Examples
     --------
     >>> engine = RayEngine("local", workers=2)  # doctest: +SKIP
-    >>> rows = dict(engine.run("fitting:fit_job", specs))  # doctest: +SKIP
+    >>> rows = dict(engine.run("atmos._app._batch._fit_job:fit_job", specs))  # doctest: +SKIP
     >>> engine.close()  # doctest: +SKIP
     """
 

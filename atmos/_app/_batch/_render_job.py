@@ -9,14 +9,14 @@ from pathlib import Path
 __all__ = ["RENDER_JOB", "render_job"]
 
 #: The import path of :func:`render_job`, as the batch engines take it.
-RENDER_JOB = "atmos._batch._render_job:render_job"
+RENDER_JOB = "atmos._app._batch._render_job:render_job"
 
 
 def _scene_of(spec: dict):
     """The spec's scene with its options and parameter overrides applied (as ``atmos render``
     applies its options; the overrides replace the atmosphere's values)."""
-    from .._atmosphere import load_atmosphere
-    from .._scene import load_scene
+    from ..._atmosphere import load_atmosphere
+    from ..._scene import load_scene
 
     options = spec.get("options", {})
     scene = load_scene(spec["scene"])
@@ -49,7 +49,7 @@ def render_job(spec: dict) -> dict:
         writing), ``worker`` (``ATMOS_BATCH_WORKER_ID``). Never raises: a failure is a row
         with ``success`` False and the error in ``message``.
     """
-    from .._errors import InputError
+    from ..._errors import InputError
 
     start = time.perf_counter()
     row = {"key": spec.get("key"), "output": spec.get("output"), "success": False, "message": ""}
@@ -59,12 +59,12 @@ def render_job(spec: dict) -> dict:
         output = Path(spec["output"])
         output.parent.mkdir(parents=True, exist_ok=True)
         if options.get("backend") == "glsl":
-            from .._gl import render_scene_glsl
+            from ..._gl import render_scene_glsl
 
             radiance = render_scene_glsl(scene)
         else:
             radiance = scene.render()
-        from .._image import write_image
+        from ..._image import write_image
 
         write_image(output, radiance, scene=scene, exposure=options.get("exposure") or 1.0, field="output")
         row.update(success=True, message="rendered")

@@ -17,9 +17,8 @@ import os
 import signal
 import sys
 import threading
-import time
 
-from ._errors import InputError
+from .._errors import InputError
 
 EXIT_BAD_INPUT = 2
 
@@ -31,99 +30,36 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
 
 
-def positive_float(text: str) -> float:
-    """argparse type: a finite number > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if not (value > 0 and value < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
-    return value
-
-
-def _progress_printer(label: str):
-    """A ``progress(done, total)`` callback for stderr; silent for renders under a second."""
-    tty = sys.stderr.isatty()
-    start = time.perf_counter()
-    shown = [False]
-
-    def progress(done: int, total: int) -> None:
-        elapsed = time.perf_counter() - start
-        if total <= 1 or (elapsed < 1.0 and not shown[0]):
-            return
-        shown[0] = True
-        line = f"{label}: {100 * done // total:3d}% ({done}/{total} tiles, {elapsed:.1f} s)"
-        if tty:
-            print("\r" + line, end="\n" if done == total else "", file=sys.stderr, flush=True)
-        elif done == total or done % max(1, total // 10) == 0:
-            print(line, file=sys.stderr, flush=True)
-
-    return progress
-
-
-def _render_scene(scene, label: str):
-    """Render with progress; returns (radiance, seconds)."""
-    start = time.perf_counter()
-    radiance = scene.render(progress=_progress_printer(label))
-    return radiance, time.perf_counter() - start
-
-
-def _cmd_render(args) -> int:
-    from ._atmosphere import load_atmosphere
-    from ._files import check_output_path
-    from ._image import check_image_format, write_image
-    from ._scene import load_scene
-
-    output = check_output_path(args.output, "--output")
-    check_image_format(output, "--output")
-    scene = load_scene(args.scene)
-    changes = {}
-    if args.atmosphere is not None:
-        changes["atmosphere"] = load_atmosphere(args.atmosphere)
-    if args.width is not None or args.height is not None:
-        changes["camera"] = scene.camera.resized(args.width, args.height)
-    if args.view_steps is not None:
-        changes["view_steps"] = args.view_steps
-    if args.sun_steps is not None:
-        changes["sun_steps"] = args.sun_steps
-    if args.quadrature is not None:
-        changes["quadrature"] = args.quadrature
-    if args.scattering is not None:
-        changes["scattering"] = args.scattering
-    scene = scene.replace(**changes) if changes else scene
-    if args.backend == "glsl":
-        from ._gl import render_scene_glsl
-
-        start = time.perf_counter()
-        radiance = render_scene_glsl(scene)
-        seconds = time.perf_counter() - start
-    else:
-        radiance, seconds = _render_scene(scene, "render")
-    write_image(output, radiance, scene=scene, exposure=args.exposure, field="--output")
-    cam = scene.camera
-    print(f"wrote {output} ({cam.width}×{cam.height}, {scene.view_steps}×{scene.sun_steps} steps, {scene.quadrature} quadrature, {scene.scattering} scattering, {seconds:.2f} s)")
-    return 0
-
-
 def _export_targets() -> tuple[str, ...]:
     """Every ``atmos export --target``: the generated shaders', then the engines'."""
-    from ._engines import ENGINES
-    from ._glsl import TARGETS
+    from .._engines import ENGINES
+    from .._glsl import TARGETS
 
     return (*TARGETS, *ENGINES)
 
 
+def _atmosphere_of(path):
+    """The atmosphere of a parameter file (bare parameters, a scene, a fit result), or of an
+    EXR written by atmos (its header's scene, as ``atmos render`` reads it)."""
+    from pathlib import Path
+
+    from .._atmosphere import load_atmosphere
+    from .._scene import load_scene
+
+    if Path(path).suffix.lower() == ".exr":
+        return load_scene(path).atmosphere
+    return load_atmosphere(path)
+
+
 def _cmd_export(args) -> int:
-    from ._atmosphere import load_atmosphere
-    from ._engines import ENGINES, export_engine
-    from ._files import check_output_path, write_text_atomic
-    from ._glsl import TARGETS, generate_shader
+    from .._engines import ENGINES, export_engine
+    from .._files import check_output_path, write_text_atomic
+    from .._glsl import TARGETS, generate_shader
 
     if args.target not in TARGETS and args.target not in ENGINES:
         raise InputError("--target", f"unknown target {args.target!r} (known: {', '.join(_export_targets())})")
     output = check_output_path(args.output, "--output")
-    atmosphere = load_atmosphere(args.fitted)
+    atmosphere = _atmosphere_of(args.fitted)
     if args.target in ENGINES:
         write_text_atomic(output, export_engine(atmosphere, args.target), field="--output")
         print(f"wrote {output} ({args.target}: {ENGINES[args.target].DESCRIPTION})")
@@ -135,8 +71,8 @@ def _cmd_export(args) -> int:
 
 
 def _cmd_import(args) -> int:
-    from ._engines import engine, import_engine, read_engine_file
-    from ._files import check_output_path
+    from .._engines import engine, import_engine, read_engine_file
+    from .._files import check_output_path
 
     engine(args.source, field="--from", importing=True)
     output = check_output_path(args.output, "--output")
@@ -147,25 +83,24 @@ def _cmd_import(args) -> int:
 
 
 def _cmd_schema(args) -> int:
-    from ._schema import json_schema, markdown_table
+    from .._schema import json_schema, markdown_table
 
     print(markdown_table() if args.markdown else json.dumps(json_schema(), indent=2, ensure_ascii=False))
     return 0
 
 
 def _cmd_limits(args) -> int:
-    from fitting._cli import fit_limits
-
-    from ._resources import limits, limits_markdown
+    from ._limits import fit_limits, limits, limits_markdown
 
     print(limits_markdown(limits() + fit_limits()))
     return 0
 
 
 def _cmd_demo(args) -> int:
-    from ._files import check_output_folder
-    from ._image import write_image
-    from ._scene import EXAMPLE_SCENES, example_scene
+    from .._files import check_output_folder
+    from .._image import write_image
+    from .._scene import EXAMPLE_SCENES, example_scene
+    from ._render_command import render_scene
 
     out = check_output_folder(args.output, "--output")
     # Build (and so validate) every scene before anything is created.
@@ -173,48 +108,36 @@ def _cmd_demo(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     for name, scene in scenes.items():
         scene.to_json(out / f"{name}.json", field="--output")
-        radiance, seconds = _render_scene(scene, name)
+        radiance, seconds = render_scene(scene, name)
         write_image(out / f"{name}.exr", radiance, scene=scene, field="--output")
         write_image(out / f"{name}.png", radiance, scene=scene, field="--output")
         print(f"{name:>7}: {out / name}.{{json,exr,png}}  ({args.width}×{args.height}, 16×8 steps, {seconds:.2f} s)")
     print(f"re-render any of them, e.g.: atmos render {out / 'sunset.json'} -o sunset_hd.png --width 1920 --height 1080")
     if args.no_fit:
         return 0
-    from fitting._demo import fit_demo
+    from ._fit_demo import fit_demo
 
     return fit_demo(out)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import __version__
-    from ._integrator import QUADRATURES, SCATTERINGS
+    from .._version import __version__
+    from ._render_command import add_render_command
 
-    parser = _Parser(prog="atmos", description="Differentiable rendering of planetary atmospheres (O'Neil / Nishita single scattering).")
+    parser = _Parser(prog="atmos", description="Differentiable rendering of planetary atmospheres: single and multiple scattering, "
+                     "absorption and a lit ground in JAX; render, fit parameters to images, export to shaders and engines.")
     parser.add_argument("--version", action="version", version=f"atmos {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    render = commands.add_parser("render", help="render a scene to EXR (linear, scene in the header) or PNG/JPEG (sRGB)")
-    render.add_argument("scene", help="scene JSON, or an EXR written by atmos render")
-    render.add_argument("-o", "--output", required=True, help="output image: .exr/.hdr (linear float) or .png/.jpg/.tif (sRGB)")
-    render.add_argument("--atmosphere", help="replace the scene's atmosphere by this parameter file")
-    render.add_argument("--width", type=int, help="image width in pixels (keeps the vertical fov)")
-    render.add_argument("--height", type=int, help="image height in pixels")
-    render.add_argument("--view-steps", type=int, help="samples on each view ray (default: the scene's, 16)")
-    render.add_argument("--sun-steps", type=int, help="samples on each sun ray (default: the scene's, 8)")
-    render.add_argument("--quadrature", help=f"{' or '.join(QUADRATURES)} (default: the scene's, midpoint)")
-    render.add_argument("--scattering", help=f"{' or '.join(SCATTERINGS)} (default: the scene's, single)")
-    render.add_argument("--exposure", type=positive_float, default=1.0, help="radiance multiplier before sRGB encoding (default 1)")
-    render.add_argument("--backend", choices=("jax", "glsl"), default="jax",
-                        help="jax (default), or glsl: the generated shader, headless through moderngl/EGL")
-    render.set_defaults(run=_cmd_render)
+    add_render_command(commands)
 
-    from ._engines import ENGINES, IMPORTABLE
-    from ._glsl import TARGETS
+    from .._engines import ENGINES, IMPORTABLE
+    from .._glsl import TARGETS
 
     targets = _export_targets()
     export = commands.add_parser(
         "export", help=f"write an atmosphere as a GLSL shader ({', '.join(TARGETS)}) or for an engine ({', '.join(ENGINES)})")
-    export.add_argument("fitted", help="atmosphere JSON: bare parameters, a scene, or a fit result")
+    export.add_argument("fitted", help="atmosphere JSON (bare parameters, a scene, or a fit result), or an EXR written by atmos")
     export.add_argument("--target", required=True,
                         help="; ".join([f"{', '.join(TARGETS)}: a GLSL shader (glsl #version 330 core, webgl #version 300 es)",
                                         *(f"{name}: {module.DESCRIPTION}" for name, module in ENGINES.items())])
@@ -243,7 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--no-fit", action="store_true", help="only render; skip fitting a synthetic target")
     demo.set_defaults(run=_cmd_demo)
 
-    from fitting._cli import add_fit_command
+    from ._fit_cli import add_fit_command
 
     add_fit_command(commands)
 
@@ -264,7 +187,7 @@ EXIT_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SI
 
 
 def _on_signal(signum, frame):
-    from . import _files
+    from .. import _files
 
     _files._received_signals.append(signum)
     raise _files.Interrupted(signum)
@@ -291,7 +214,7 @@ def _restore_signal_handlers(previous: dict, finished: bool = False) -> None:
     """Put back the handlers :func:`_install_signal_handlers` replaced, or, when the command
     ran as the program (``finished``), ignore these signals from now on: the outputs are
     complete, and a signal during the interpreter's shutdown would only kill it (exit -2)."""
-    from . import _files
+    from .. import _files
 
     for signum, handler in previous.items():
         signal.signal(signum, signal.SIG_IGN if finished else handler)

@@ -11,7 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .._errors import InputError
+from ..._errors import InputError
 
 __all__ = ["add_batch_commands", "EXIT_SOME_FAILED"]
 
@@ -76,7 +76,7 @@ def _run(args, kind: str, jobs, table_path: Path, function: str) -> int:
 
 
 def _check_table_path(path: Path, field: str) -> Path:
-    from .._files import check_output_path
+    from ..._files import check_output_path
     from ._table import TABLE_SUFFIXES
 
     if path.suffix.lower() not in TABLE_SUFFIXES:
@@ -85,17 +85,16 @@ def _check_table_path(path: Path, field: str) -> Path:
 
 
 def _cmd_fit_batch(args) -> int:
-    import fitting
-
+    from ._fit_job import FIT_JOB, fit_batch_defaults, fit_job_spec
     from ._manifest import read_manifest
 
     table = _check_table_path(Path(args.output), "-o")
-    jobs = read_manifest(args.manifest, "fit", fitting.fit_batch_defaults(args))
-    return _run(args, "fit", jobs, table, fitting.FIT_JOB)
+    jobs = read_manifest(args.manifest, "fit", fit_batch_defaults(args), job_spec=fit_job_spec)
+    return _run(args, "fit", jobs, table, FIT_JOB)
 
 
 def _cmd_render_batch(args) -> int:
-    from .._files import check_output_folder
+    from ..._files import check_output_folder
     from ._manifest import read_manifest
     from ._render_job import RENDER_JOB
 
@@ -112,14 +111,14 @@ def _cmd_render_batch(args) -> int:
 
 def add_batch_commands(commands) -> None:
     """Register ``atmos fit-batch`` and ``atmos render-batch`` on the CLI's subparsers."""
-    import fitting
+    from ._fit_job import add_fit_batch_options
 
     fit = commands.add_parser("fit-batch", help="fit every target of a manifest (CSV or JSON Lines) into one results table, resumably")
     fit.add_argument("manifest", help="CSV or JSON Lines, a row per target: target (required), and any atmos fit option as a column "
                      "(scene, initial, free, mask, loss, max_steps, …); paths relative to the manifest")
     fit.add_argument("-o", "--output", required=True, help="results table: .parquet or .csv (a row per target; rerunning skips finished targets)")
     _add_engine_options(fit)
-    fitting.add_fit_batch_options(fit)
+    add_fit_batch_options(fit)
     fit.set_defaults(run=_cmd_fit_batch)
 
     render = commands.add_parser("render-batch", help="render every row of a manifest, or a parameter sweep, into a folder, resumably")

@@ -139,11 +139,11 @@ class LocalPool:
     Examples
     --------
     >>> with LocalPool(2) as pool:                                   # doctest: +SKIP
-    ...     rows = dict(pool.run("fitting._batch:fit_job", specs))
+    ...     rows = dict(pool.run("atmos._app._batch._fit_job:fit_job", specs))
     """
 
     def __init__(self, workers: int | None = None, *, threads: int | None = None):
-        from .._errors import InputError
+        from ..._errors import InputError
 
         cores = _available_cores()
         workers = cores if workers is None else workers

@@ -31,8 +31,8 @@ import os
 import time
 from pathlib import Path
 
-from .._errors import InputError
-from .._files import atomic_path, check_output_path, finite_or_none, write_text_atomic
+from ..._errors import InputError
+from ..._files import atomic_path, check_output_path, finite_or_none, write_text_atomic
 
 __all__ = ["ResultsTable", "TABLE_SUFFIXES"]
 

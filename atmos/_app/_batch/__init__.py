@@ -3,8 +3,8 @@
 
 A manifest (:func:`read_manifest`) becomes :class:`BatchJob` s; :func:`run_batch` runs the
 ones a :class:`ResultsTable` does not have yet on an engine (:class:`LocalPool` here, or
-``atmos._batch._ray.RayEngine`` on a Ray cluster), each job a call of a top-level function
-``spec → row`` named by its import path (``fitting._batch:fit_job``,
+``atmos._app._batch._ray.RayEngine`` on a Ray cluster), each job a call of a top-level function
+``spec → row`` named by its import path (``atmos._app._batch._fit_job:fit_job``,
 :data:`RENDER_JOB`), and appends each row as it comes.
 """
 

@@ -1,4 +1,4 @@
-"""The sun from a time and a place, the solar spectrum, and a photo's time, place and lens.
+"""The sun from a time and a place on Earth.
 
 :func:`solar_position` gives the sun's zenith and azimuth angles at a time and a place on
 Earth with NREL's Solar Position Algorithm (Reda & Andreas 2004, through pvlib);
@@ -7,47 +7,29 @@ frame, at the camera; :func:`sun_direction_at` does both. A scene file may give 
 this way (``"sun": {"time": ..., "latitude": ..., "longitude": ...}``, a :class:`SunSpec`)
 instead of a ``sun_direction``.
 
-:func:`solar_spectrum` gives the sun's relative spectral irradiance at the RGB channels'
-wavelengths, for ``sun_intensity``; :func:`photo_metadata` reads a photo's time, GPS
-position and focal length from its EXIF header, and :func:`apply_photo_metadata` fills a
-scene's missing sun and field of view from them.
-
 References
 ----------
 Reda, I. & Andreas, A. (2004). Solar position algorithm for solar radiation applications.
 *Solar Energy* 76(5), 577–589 (NREL/TP-560-34302).
-
-ASTM G173-03 (2003). Standard tables for reference solar spectral irradiances: direct
-normal and hemispherical on 37° tilted surface (the extraterrestrial column, from
-Gueymard's 2002 compilation).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import datetime as _dt
-import functools
 import math
-import os
-import re
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ._errors import InputError, SceneError
+from .._errors import SceneError
 
 __all__ = [
     "solar_position",
     "sun_direction_from_angles",
     "sun_direction_at",
     "SunSpec",
-    "solar_spectrum",
-    "SOLAR_SPECTRUM_RANGE_NM",
     "ALTITUDE_RANGE_M",
-    "PhotoMetadata",
-    "photo_metadata",
-    "apply_photo_metadata",
 ]
 
 #: Years a time may be in: pandas' nanosecond timestamps (which pvlib takes) span
@@ -57,9 +39,6 @@ MIN_YEAR, MAX_YEAR = 1678, 2261
 #: Kármán line; the time and place give the sun for a camera on or near the ground).
 ALTITUDE_RANGE_M = (-11000.0, 100000.0)
 _SUN_KEYS = ("time", "latitude", "longitude", "altitude", "north")
-#: The width and height of a 35 mm film frame [mm]; a "35 mm equivalent" focal length gives
-#: the field of view across the frame's diagonal.
-_FILM_35MM = (36.0, 24.0)
 
 
 # -- time and place ------------------------------------------------------------------------
@@ -171,7 +150,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def _position(position, field: str) -> np.ndarray:
-    from ._schema import is_real_array
+    from .._schema import is_real_array
 
     if not is_real_array(position) or np.shape(position) != (3,):
         raise SceneError(field, f"must be a list of 3 numbers, got {position!r}")
@@ -335,303 +314,3 @@ class SunSpec:
         east, north, up = _local_frame(position, self.north, position_field="camera.position", north_field=f"{field}.north")
         z, a = math.radians(zenith), math.radians(azimuth)
         return _unit(math.sin(z) * (math.sin(a) * east + math.cos(a) * north) + math.cos(z) * up)
-
-
-# -- the solar spectrum ---------------------------------------------------------------------
-
-#: The wavelengths [nm] that :func:`solar_spectrum` covers (the ASTM G-173 table's).
-SOLAR_SPECTRUM_RANGE_NM = (280.0, 4000.0)
-
-
-@functools.lru_cache(maxsize=1)
-def _etr_table() -> tuple[np.ndarray, np.ndarray]:
-    # colour keeps ASTM G-173 with its plotting data; importing it loads matplotlib (~1 s),
-    # so only on first use.
-    from colour.plotting.datasets.astm_g_173 import DATA_ASTMG173_ETR
-
-    wavelengths = np.array(sorted(DATA_ASTMG173_ETR), dtype=np.float64)
-    return wavelengths, np.array([DATA_ASTMG173_ETR[w] for w in wavelengths], dtype=np.float64)
-
-
-def _default_wavelengths_nm() -> tuple[float, ...]:
-    from ._schema import parameter
-
-    return tuple(1000.0 * w for w in parameter("wavelengths").default)
-
-
-def solar_spectrum(wavelengths_nm=None, *, bandwidth_nm: float = 0.0) -> np.ndarray:
-    """The sun's spectral irradiance above the atmosphere at the RGB channels' wavelengths,
-    relative to the middle (green) channel.
-
-    From the extraterrestrial (ETR) column of ASTM G173-03 (Gueymard 2002), as colour-science
-    ships it (``colour.plotting.datasets.astm_g_173``): 0.5 nm steps below 400 nm, 1 nm to
-    1700 nm, linearly interpolated between. The sun above the atmosphere is what the renderer
-    needs: its atmosphere reddens the light itself.
-
-    Parameters
-    ----------
-    wavelengths_nm
-        The channels' wavelengths [nm], in [280, 4000]; default 680, 550, 440 nm, the
-        ``wavelengths`` of the ``earth`` and ``earth_full`` presets (``oneil`` uses 650,
-        570, 475: pass ``1000 * atmosphere.wavelengths``).
-    bandwidth_nm
-        Average over a band this wide [nm] around each wavelength (≥ 0; 0, the default,
-        reads the spectrum at the wavelength, as the renderer's channels are monochromatic).
-        The spectrum has Fraunhofer lines: at 440 nm, the mean over ±10 nm is 2 % below the
-        value at 440 nm.
-
-    Returns
-    -------
-    numpy.ndarray
-        Shape (n,), float64, the middle channel (index n // 2) equal to 1. At the default
-        wavelengths: about [0.802, 1, 0.982].
-
-    Examples
-    --------
-    >>> solar_spectrum().round(3).tolist()
-    [0.802, 1.0, 0.982]
-
-    As the sun's colour, at the default intensity of 20:
-
-    >>> import atmos
-    >>> earth = atmos.preset("earth").replace(sun_intensity=20 * solar_spectrum())
-    >>> np.asarray(earth.sun_intensity).round(2).tolist()
-    [16.04, 20.0, 19.65]
-    """
-    from ._schema import is_real_array
-
-    if wavelengths_nm is None:
-        wavelengths_nm = _default_wavelengths_nm()
-    if not is_real_array(wavelengths_nm) or np.ndim(wavelengths_nm) != 1 or np.size(wavelengths_nm) == 0:
-        raise InputError("wavelengths_nm", f"must be a list of wavelengths [nm], got {wavelengths_nm!r}")
-    wavelengths = np.asarray(wavelengths_nm, dtype=np.float64)
-    low, high = SOLAR_SPECTRUM_RANGE_NM
-    bandwidth = _number(bandwidth_nm, "bandwidth_nm")
-    if bandwidth < 0:
-        raise InputError("bandwidth_nm", f"must be >= 0, got {bandwidth:g}")
-    if not np.all(np.isfinite(wavelengths)) or np.any(wavelengths - bandwidth / 2 < low) or \
-            np.any(wavelengths + bandwidth / 2 > high):
-        raise InputError("wavelengths_nm", f"must lie within the solar table's {low:g}–{high:g} nm "
-                         f"(with the band), got {wavelengths.tolist()}")
-    table_nm, irradiance = _etr_table()
-    if bandwidth == 0:
-        values = np.interp(wavelengths, table_nm, irradiance)
-    else:
-        values = np.empty_like(wavelengths)
-        for i, centre in enumerate(wavelengths):
-            # The band's mean of the linear interpolant: trapezoids on the table's nodes
-            # inside the band plus its two ends.
-            a, b = centre - bandwidth / 2, centre + bandwidth / 2
-            inside = (table_nm > a) & (table_nm < b)
-            x = np.concatenate([[a], table_nm[inside], [b]])
-            y = np.interp(x, table_nm, irradiance)
-            values[i] = np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(x)) / bandwidth
-    return values / values[wavelengths.size // 2]
-
-
-# -- photo metadata -----------------------------------------------------------------------
-
-
-@dataclasses.dataclass(frozen=True)
-class PhotoMetadata:
-    """What a photo's EXIF header says about when, where and how it was taken.
-
-    Attributes
-    ----------
-    time
-        When it was taken, aware: ``Exif:DateTimeOriginal`` with ``Exif:OffsetTimeOriginal``,
-        else the GPS UTC date and time stamps; ``None`` when neither is there (see ``notes``).
-    latitude, longitude
-        GPS position [°] (north, east positive), or ``None``.
-    altitude
-        GPS height above sea level [m], or ``None``.
-    focal_length_mm
-        The lens's focal length [mm], or ``None``.
-    focal_length_35mm
-        The 35 mm film equivalent focal length [mm], or ``None``.
-    fov_deg
-        Vertical field of view [°] across the stored pixel rows, from the 35 mm equivalent
-        (which spans the 43.3 mm diagonal of a 36 × 24 mm frame), or ``None``.
-    width, height
-        Image size [pixels], as stored (before any EXIF orientation).
-    notes
-        Why a field is ``None`` or was guessed, one sentence each.
-    """
-
-    time: _dt.datetime | None
-    latitude: float | None
-    longitude: float | None
-    altitude: float | None
-    focal_length_mm: float | None
-    focal_length_35mm: float | None
-    fov_deg: float | None
-    width: int
-    height: int
-    notes: tuple[str, ...] = ()
-
-
-def _attribute(spec, name: str):
-    value = spec.getattribute(name)
-    if isinstance(value, str):
-        value = value.strip()
-        return value or None
-    return value
-
-
-def _exif_offset(text: str | None) -> _dt.timezone | None:
-    match = re.fullmatch(r"([+-])(\d{2}):(\d{2})", text or "")
-    if not match:
-        return None
-    sign = 1 if match.group(1) == "+" else -1
-    offset = _dt.timedelta(hours=int(match.group(2)), minutes=int(match.group(3)))
-    return _dt.timezone(sign * offset) if offset < _dt.timedelta(hours=24) else None
-
-
-def _exif_time(text: str | None) -> _dt.datetime | None:
-    try:
-        return _dt.datetime.strptime(text or "", "%Y:%m:%d %H:%M:%S")
-    except ValueError:
-        return None
-
-
-def _photo_time(spec, notes: list[str]) -> _dt.datetime | None:
-    local = _exif_time(_attribute(spec, "Exif:DateTimeOriginal"))
-    offset = _exif_offset(_attribute(spec, "Exif:OffsetTimeOriginal"))
-    if local is not None and offset is not None:
-        return local.replace(tzinfo=offset)
-    # GPS receivers stamp UTC (EXIF's GPSDateStamp and GPSTimeStamp: hours, minutes, seconds).
-    date, clock = _attribute(spec, "GPS:DateStamp"), spec.getattribute("GPS:TimeStamp")
-    try:
-        day = _dt.datetime.strptime(date or "", "%Y:%m:%d")
-        hours, minutes, seconds = (float(v) for v in clock)
-        if all(math.isfinite(v) for v in (hours, minutes, seconds)):
-            return (day.replace(tzinfo=_dt.UTC)
-                    + _dt.timedelta(hours=hours, minutes=minutes, seconds=seconds))
-    except (ValueError, TypeError, OverflowError):
-        pass
-    if local is not None:
-        notes.append("time: Exif:DateTimeOriginal has no UTC offset (no Exif:OffsetTimeOriginal or GPS time "
-                     "stamp): give the time with its offset")
-    else:
-        notes.append("time: the photo has no Exif:DateTimeOriginal or GPS time stamp")
-    return None
-
-
-def _degrees(spec, name: str, negative_ref: str, notes: list[str], bound: float) -> float | None:
-    value, ref = spec.getattribute(f"GPS:{name}"), _attribute(spec, f"GPS:{name}Ref")
-    if value is None:
-        notes.append(f"{name.lower()}: the photo has no GPS:{name}")
-        return None
-    try:
-        parts = [float(v) for v in np.atleast_1d(value)]
-        degrees = sum(v / 60.0**i for i, v in enumerate(parts[:3]))  # degrees, minutes, seconds
-    except (TypeError, ValueError):
-        degrees = math.nan
-    if ref is not None and ref.upper().startswith(negative_ref):
-        degrees = -degrees
-    if not (math.isfinite(degrees) and abs(degrees) <= bound):
-        notes.append(f"{name.lower()}: GPS:{name} {value!r} is not a valid angle")
-        return None
-    return degrees
-
-
-def _positive(spec, name: str) -> float | None:
-    value = spec.getattribute(name)
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        return None
-    return value if math.isfinite(value) and value > 0 else None
-
-
-def photo_metadata(path: str | os.PathLike) -> PhotoMetadata:
-    """Read when, where and with what lens a photo was taken, from its EXIF header.
-
-    Read with OpenImageIO (``ImageInput.spec()`` attributes ``Exif:DateTimeOriginal``,
-    ``Exif:OffsetTimeOriginal``, ``Exif:FocalLength``, ``Exif:FocalLengthIn35mmFilm``,
-    ``GPS:Latitude`` …); the pixels are not decoded. Missing or malformed fields become
-    ``None`` with a note, never an error.
-
-    Parameters
-    ----------
-    path
-        An image file OpenImageIO reads (JPEG, TIFF, …).
-
-    Returns
-    -------
-    PhotoMetadata
-
-    Raises
-    ------
-    ImageFileError
-        The file does not exist or is not an image.
-    """
-    from ._image import _open_image
-
-    path = Path(path)
-    image = _open_image(path, str(path))
-    try:
-        spec = image.spec()
-        notes: list[str] = []
-        time = _photo_time(spec, notes)
-        latitude = _degrees(spec, "Latitude", "S", notes, 90.0)
-        longitude = _degrees(spec, "Longitude", "W", notes, 180.0)
-        altitude = spec.getattribute("GPS:Altitude")
-        try:
-            altitude = float(altitude) if altitude is not None else None
-        except (TypeError, ValueError):
-            altitude = None
-        if altitude is not None and spec.getattribute("GPS:AltitudeRef") == 1:  # 1: below sea level
-            altitude = -altitude
-        if altitude is not None and not ALTITUDE_RANGE_M[0] <= altitude <= ALTITUDE_RANGE_M[1]:
-            notes.append(f"altitude: GPS:Altitude {altitude:g} m is outside [{ALTITUDE_RANGE_M[0]:g}, "
-                         f"{ALTITUDE_RANGE_M[1]:g}] m")
-            altitude = None
-        focal = _positive(spec, "Exif:FocalLength")
-        focal_35 = _positive(spec, "Exif:FocalLengthIn35mmFilm")
-        fov = None
-        if focal_35 is not None:
-            # The equivalent focal length spans the 35 mm frame's diagonal: the image's
-            # height is its share of that diagonal.
-            diagonal = math.hypot(*_FILM_35MM)
-            side = diagonal * spec.height / math.hypot(spec.width, spec.height)
-            fov = math.degrees(2.0 * math.atan(side / (2.0 * focal_35)))
-        else:
-            notes.append("fov_deg: the photo has no Exif:FocalLengthIn35mmFilm (the sensor size is not read)")
-        return PhotoMetadata(time=time, latitude=latitude, longitude=longitude, altitude=altitude,
-                             focal_length_mm=focal, focal_length_35mm=focal_35, fov_deg=fov,
-                             width=spec.width, height=spec.height, notes=tuple(notes))
-    finally:
-        image.close()
-
-
-def apply_photo_metadata(scene: dict, info: PhotoMetadata) -> dict:
-    """A copy of a scene dict with its missing sun and camera field of view taken from a photo.
-
-    ``sun`` is filled (from ``info``'s time, latitude, longitude and altitude) only when the
-    scene has neither ``sun`` nor ``sun_direction`` and the photo has all of time, latitude
-    and longitude; ``camera.fov_deg`` only when the camera has none and the photo gives one.
-    What the scene already says wins; ``scene`` itself is not changed.
-
-    Examples
-    --------
-    >>> import datetime as dt
-    >>> info = PhotoMetadata(dt.datetime(2024, 6, 21, 7, tzinfo=dt.timezone.utc), 48.85, 2.35, 35.0,
-    ...                      4.2, 26.0, 46.8, 4032, 3024)
-    >>> filled = apply_photo_metadata({"atmosphere": "earth", "camera": {"position": [0, 0, 6360.002]}}, info)
-    >>> filled["sun"], filled["camera"]["fov_deg"]
-    ({'time': '2024-06-21T07:00:00+00:00', 'latitude': 48.85, 'longitude': 2.35, 'altitude': 35.0}, 46.8)
-    """
-    if not isinstance(scene, dict):
-        raise SceneError("scene", "must be a JSON object")
-    if not isinstance(info, PhotoMetadata):
-        raise InputError("info", f"must be a PhotoMetadata (from photo_metadata), got {type(info).__name__}")
-    out = dict(scene)
-    if "sun" not in out and "sun_direction" not in out and None not in (info.time, info.latitude, info.longitude):
-        out["sun"] = {"time": info.time.isoformat(), "latitude": info.latitude, "longitude": info.longitude,
-                      "altitude": 0.0 if info.altitude is None else info.altitude}
-    camera = out.get("camera")
-    if isinstance(camera, dict) and "fov_deg" not in camera and info.fov_deg is not None:
-        out["camera"] = {**camera, "fov_deg": info.fov_deg}
-    return out
-

@@ -69,13 +69,13 @@ def run_batch(jobs: Sequence[BatchJob], table: ResultsTable, engine, function: s
     Parameters
     ----------
     jobs
-        From :func:`atmos._batch.read_manifest`; keys unique.
+        From :func:`atmos._app._batch.read_manifest`; keys unique.
     table
         The :class:`ResultsTable`; rows are in its journal as soon as each job finishes, and
         the table is written when this returns, also on an interrupt (then re-raised).
     engine
         An object with ``run(function, specs)`` yielding ``(index, row)`` in completion order
-        (:class:`atmos._batch.LocalPool`, ``atmos._batch._ray.RayEngine``).
+        (:class:`atmos._app._batch.LocalPool`, ``atmos._app._batch._ray.RayEngine``).
     function
         The job function, ``"module:name"``.
     progress

@@ -28,18 +28,6 @@ def _step_budget(text: str) -> int:
     return value
 
 
-def fit_limits() -> list[tuple[str, str, str]]:
-    """The limits of ``atmos fit``, as rows like :func:`atmos._resources.limits`'s."""
-    from ._fit import FIT_BYTES_PER_RAY
-
-    return [
-        ("memory of a fit", f"{FIT_BYTES_PER_RAY} bytes per fitted pixel (padded to a power of two) ≤ `MemAvailable`",
-         "the fit's peak memory per modelled ray, float64 (`benchmarks/cost.py`); refused naming `target`"),
-        ("fit target and mask", "the size of the scene's camera", "compared from the image headers before any pixel is decoded"),
-        ("`atmos fit --max-steps`", f"1 to {MAX_FIT_STEPS}", "a fit converges in tens of steps"),
-    ]
-
-
 def add_fit_command(commands) -> None:
     """Register ``atmos fit`` on the CLI's subparsers."""
     p = commands.add_parser("fit", help="fit atmosphere parameters to a target image (Levenberg–Marquardt)")

@@ -1,6 +1,6 @@
 """``atmos fit-batch``'s fit jobs: manifest rows to job specs, and the job function.
 
-A fit manifest's columns are the options of ``atmos fit`` (:func:`fitting._cli.add_fit_options`),
+A fit manifest's columns are the options of ``atmos fit`` (:func:`atmos._app._fit_cli.add_fit_options`),
 named by their long option without the dashes (``max_steps`` or ``max-steps`` for
 ``--max-steps``), plus ``target``: a column is parsed and checked as the option is, and an
 empty cell takes the default (``atmos fit-batch``'s own option of that name, else
@@ -24,15 +24,14 @@ import numpy as np
 
 import atmos
 from atmos import InputError
+from fitting import EXPOSURE, WHITE_BALANCE, FreeParameters, check_loss
 
-from ._cli import _pairs, add_fit_options, run_fit
-from ._loss import check_loss
-from ._parameters import EXPOSURE, WHITE_BALANCE, FreeParameters
+from .._fit_cli import _pairs, add_fit_options, run_fit
 
 __all__ = ["FIT_JOB", "add_fit_batch_options", "fit_batch_defaults", "fit_job", "fit_job_spec", "fit_row"]
 
 #: The import path of :func:`fit_job`, as the batch engines take it.
-FIT_JOB = "fitting._batch:fit_job"
+FIT_JOB = "atmos._app._batch._fit_job:fit_job"
 
 #: Options of ``atmos fit`` that are paths: resolved against the manifest's folder.
 _PATH_OPTIONS = ("scene", "mask")
@@ -163,7 +162,7 @@ def fit_batch_defaults(args: argparse.Namespace | None = None) -> dict:
     return defaults
 
 
-def fit_job_spec(row: dict, folder: Path, defaults: dict, where: str) -> tuple[str, dict]:
+def fit_job_spec(row: dict, folder: Path, defaults: dict | None, where: str) -> tuple[str, dict]:
     """One fit manifest row as ``(key, spec)``.
 
     Parameters
@@ -173,7 +172,7 @@ def fit_job_spec(row: dict, folder: Path, defaults: dict, where: str) -> tuple[s
     folder
         The manifest's folder: relative paths are relative to it.
     defaults
-        :func:`fit_batch_defaults`.
+        :func:`fit_batch_defaults`; None: ``atmos fit``'s (``fit_batch_defaults()``).
     where
         ``"MANIFEST line N"``, prefixed to the column in error messages.
 
@@ -185,7 +184,7 @@ def fit_job_spec(row: dict, folder: Path, defaults: dict, where: str) -> tuple[s
         JSON-serialisable: ``target`` and every option, paths absolute (see :func:`fit_job`).
     """
     actions = _fit_actions()
-    spec = dict(defaults)
+    spec = dict(fit_batch_defaults() if defaults is None else defaults)
     if "target" not in row:
         raise InputError(f"{where}: target", "is required (the image to fit)")
     for column, value in row.items():
