@@ -11,7 +11,7 @@ private Ray instance with one CPU slot per worker) and each worker count:
   worker besides its own work (pickling, the pipe or Ray's object store, scheduling);
 * **driver** CPU per job [ms]: this process's CPU time over those trivial jobs divided by
   their number, the cost that does not spread over workers (what caps one driver);
-* **fit** jobs/s and s/fit: ``--fits`` (12) real fits through ``fitting._batch:fit_job``
+* **fit** jobs/s and s/fit: ``--fits`` (12) real fits through ``atmos._app._batch._fit_job:fit_job``
   (16×12 ``earth_limb_noon`` targets, K_R and K_M varied, fitted for both from one start 30%
   off, at most 50 steps) after one warm-up fit per worker (its compilation), and the
   speed-up over the same engine with one worker.
@@ -44,13 +44,14 @@ from pathlib import Path
 from _machine import cpu_model, git_revision, load_avg  # benchmarks/_machine.py
 
 import atmos
-from atmos._batch import LocalPool, ResultsTable, read_manifest
+from atmos._app._batch import LocalPool, ResultsTable, read_manifest
+from atmos._app._batch._fit_job import fit_job_spec
 from atmos.internal import dumps_json, write_text_atomic
 
 DATA = Path(__file__).resolve().parents[1] / "data_synthetic"
 #: The trivial job, as the workers import it (this folder is on their import path).
 TRIVIAL_JOB = "batch_scaling:trivial_job"
-FIT_JOB = "fitting._batch:fit_job"
+FIT_JOB = "atmos._app._batch._fit_job:fit_job"
 #: Frames an all-sky camera takes in a year at one a minute: the issue's example workload.
 YEAR_OF_FRAMES = 525_600
 #: Wall time of one warm five-parameter fit of a 128×128 target on one core [s] (issue 15's "about
@@ -77,7 +78,7 @@ def make_fits(folder: Path, count: int, width: int, height: int) -> list[dict]:
         rows.append(f"frames/frame_{i:03d}.exr,start.json,\"K_R,K_M\",50")
     write_text_atomic(folder / "start.json", dumps_json(truth.replace(K_R=truth.K_R * 1.3, K_M=truth.K_M * 0.7).to_dict()))
     write_text_atomic(folder / "manifest.csv", "\n".join(rows) + "\n")
-    return [job.spec for job in read_manifest(folder / "manifest.csv", "fit")]
+    return [job.spec for job in read_manifest(folder / "manifest.csv", "fit", job_spec=fit_job_spec)]
 
 
 def drain(engine, function: str, specs: list[dict]) -> tuple[float, float, list[dict]]:
@@ -110,9 +111,9 @@ def measure(name: str, make_engine, workers: int, fit_specs: list[dict], trivial
 
 def table_costs(folder: Path, rows: int) -> tuple[float, float, float]:
     """Seconds to append one row, to fsync the journal once, and to rewrite ``rows`` rows as Parquet."""
-    import fitting
+    from atmos._app._batch._fit_job import fit_row
 
-    row = fitting.fit_row("frames/frame_000.exr", message="x")
+    row = fit_row("frames/frame_000.exr", message="x")
     with ResultsTable(folder / "append.parquet", interval=float("inf")) as table:
         start = time.perf_counter()
         for k in range(200):
@@ -190,7 +191,7 @@ def main() -> None:
         try:
             import ray
 
-            from atmos._batch._ray import RayEngine
+            from atmos._app._batch._ray import RayEngine
 
             engines["ray"] = lambda workers: RayEngine("local", workers=workers)
             ray_note = f", ray {ray.__version__}"

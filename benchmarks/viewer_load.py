@@ -233,7 +233,7 @@ def viewer_fps(sizes: list[tuple[int, int]], frames: int = 5, views=("space", "g
     from playwright.sync_api import sync_playwright
 
     import atmos
-    from atmos._viewer import ViewerServer
+    from atmos._app._viewer import ViewerServer
 
     rows = []
     with ViewerServer({"atmosphere": atmos.preset("earth").to_dict()}).start() as server, sync_playwright() as p:

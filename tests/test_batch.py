@@ -2,7 +2,7 @@
 interrupts, the progress line and the command line's bad input.
 
 Most tests run no fit and no render: the engine is :class:`ScriptedEngine`, which runs job
-functions in this process (or yields scripted rows), or a :class:`atmos._batch.LocalPool`
+functions in this process (or yields scripted rows), or a :class:`atmos._app._batch.LocalPool`
 of trivial job functions defined here (its spawned workers import this module). Two tests
 run real tiny jobs: a fit of an 8×6 target stopped after one step (a fit that does not
 converge is a row), and ``atmos render-batch`` of a two-image random sweep through one
@@ -25,12 +25,12 @@ import pytest
 
 import atmos
 from atmos import InputError
-from atmos._batch import LocalPool, ResultsTable, read_manifest, run_batch
-from atmos._batch import _run as batch_run
-from atmos._batch._pool import ATTEMPTS, import_function
-from atmos._cli import main
+from atmos._app._batch import LocalPool, ResultsTable, read_manifest, run_batch
+from atmos._app._batch import _run as batch_run
+from atmos._app._batch._fit_job import FIT_JOB, fit_job, fit_job_spec, fit_row
+from atmos._app._batch._pool import ATTEMPTS, import_function
+from atmos._app._cli import main
 from atmos.internal import dumps_json, write_text_atomic
-from fitting import FIT_JOB, fit_job, fit_row
 
 DATA = Path(__file__).resolve().parents[1] / "data_synthetic"
 #: Default free parameters of ``atmos fit`` (and so of a fit manifest without ``free``).
@@ -97,7 +97,7 @@ class ScriptedEngine:
 
 def echo_jobs(n: int):
     """``n`` trivial render-kind jobs keyed ``job-00`` … (the table's key column is ``key``)."""
-    return [atmos._batch.BatchJob(f"job-{i:02d}", "render", {"value": i}) for i in range(n)]
+    return [atmos._app._batch.BatchJob(f"job-{i:02d}", "render", {"value": i}) for i in range(n)]
 
 
 def table_keys(path: Path) -> list[str]:
@@ -140,7 +140,7 @@ def test_csv_fit_manifest_resolves_paths_against_its_folder_and_defaults_the_res
                                                "frames/frame_0.exr,,\n"
                                                "frames/frame_1.exr,start.json,7\n")
     monkeypatch.chdir(tmp_path)  # somewhere else
-    jobs = read_manifest(manifest, "fit")
+    jobs = read_manifest(manifest, "fit", job_spec=fit_job_spec)
     assert [job.key for job in jobs] == ["frames/frame_0.exr", "frames/frame_1.exr"]
     first, second = (job.spec for job in jobs)
     assert first["target"] == str((frames / "frames/frame_0.exr").resolve())
@@ -159,7 +159,8 @@ def test_json_lines_fit_manifest_makes_the_same_jobs_as_csv(frames):
     jsonl_manifest = write(frames / "same.jsonl", '{"target": "frames/frame_0.exr", "free": ["K_R", "K_M"], "max_steps": 12}\n'
                                                    "\n"
                                                    '{"target": "frames/frame_2.exr", "free": "g", "max_steps": "30"}\n')
-    assert read_manifest(csv_manifest, "fit") == read_manifest(jsonl_manifest, "fit")
+    assert (read_manifest(csv_manifest, "fit", job_spec=fit_job_spec)
+            == read_manifest(jsonl_manifest, "fit", job_spec=fit_job_spec))
 
 
 BAD_FIT_ROWS = [
@@ -182,7 +183,7 @@ def test_a_bad_fit_manifest_row_is_an_input_error_naming_its_line_and_column(fra
     write(frames / "frames" / "photo.png", "not even a PNG")  # exists; a PNG carries no scene
     manifest = write(frames / "bad.csv", text)
     with pytest.raises(InputError) as error:
-        read_manifest(manifest, "fit")
+        read_manifest(manifest, "fit", job_spec=fit_job_spec)
     assert error.value.field == f"{manifest} line {line}: {column}"
     assert rule in error.value.rule
 
@@ -197,7 +198,7 @@ def test_a_bad_manifest_file_is_an_input_error_naming_it(frames, name, text, rul
     """Whole-file mistakes name the file (a JSON Lines line also its line)."""
     manifest = write(frames / name, text)
     with pytest.raises(InputError) as error:
-        read_manifest(manifest, "fit")
+        read_manifest(manifest, "fit", job_spec=fit_job_spec)
     assert error.value.field.startswith(str(manifest))
     assert rule in error.value.rule
 
@@ -336,7 +337,7 @@ def test_rows_are_on_disk_as_each_job_finishes(tmp_path, monkeypatch):
     and (with a rewrite interval of 0, not stretched by the rewrites' duration) the table
     itself holds them too."""
     path = tmp_path / "results.csv"
-    monkeypatch.setattr(atmos._batch._table, "REWRITE_FACTOR", 0.0)
+    monkeypatch.setattr(atmos._app._batch._table, "REWRITE_FACTOR", 0.0)
     seen = []
 
     def check(k):
@@ -353,7 +354,7 @@ def test_table_rewrites_wait_ten_times_the_last_rewrite(tmp_path, monkeypatch):
     """A large table is not rewritten at every interval: the wait is at least REWRITE_FACTOR
     times the last rewrite's duration (here made huge), while the journal has every row."""
     path = tmp_path / "results.csv"
-    monkeypatch.setattr(atmos._batch._table, "REWRITE_FACTOR", 1e9)
+    monkeypatch.setattr(atmos._app._batch._table, "REWRITE_FACTOR", 1e9)
     with ResultsTable(path, interval=0.0) as table:
         table.append([ROWS[0]])  # the first rewrite: nothing to wait for
         table.append([ROWS[1]])  # within 1e9 × the first rewrite's duration
@@ -370,7 +371,7 @@ def test_rerunning_skips_finished_jobs_and_retry_failed_reruns_failures(tmp_path
     with ResultsTable(path) as table:
         first = run_batch(jobs, table, ScriptedEngine(), f"{HERE}:echo_job", progress=False)
     assert (first.done, first.failed, first.skipped) == (3, 0, 0)
-    more = [*jobs, atmos._batch.BatchJob("job-03", "render", {"value": 3})]
+    more = [*jobs, atmos._app._batch.BatchJob("job-03", "render", {"value": 3})]
     engine = ScriptedEngine()
     with ResultsTable(path) as table:
         second = run_batch(more, table, engine, f"{HERE}:echo_job", progress=False)
@@ -416,7 +417,7 @@ def test_a_raising_job_and_a_dying_worker_become_rows_and_the_batch_goes_on(tmp_
     died; the jobs before and after it succeed, on the remaining or replacement workers."""
     path = tmp_path / "results.csv"
     functions = ["echo_job", "raising_job", "dying_job", "echo_job"]
-    jobs = [atmos._batch.BatchJob(f"job-{i}", "render", {"value": i, "function": f}) for i, f in enumerate(functions)]
+    jobs = [atmos._app._batch.BatchJob(f"job-{i}", "render", {"value": i, "function": f}) for i, f in enumerate(functions)]
     with ResultsTable(path) as table, LocalPool(2, threads=1) as pool:
         summary = run_batch(jobs, table, pool, f"{HERE}:dispatching_job", progress=False)
         rows = table.rows()
@@ -451,7 +452,7 @@ def test_ctrl_c_during_a_pool_batch_stops_its_workers(tmp_path, signals_not_igno
     KeyboardInterrupt, the busy worker is stopped (no child process outlives the pool), and
     the table holds the rows finished before (none here) and is a valid table."""
     path = tmp_path / "results.csv"
-    jobs = [atmos._batch.BatchJob("job-0", "render", {"value": 0})]
+    jobs = [atmos._app._batch.BatchJob("job-0", "render", {"value": 0})]
     before = set(multiprocessing.active_children())
     with pytest.raises(KeyboardInterrupt), ResultsTable(path) as table, LocalPool(1, threads=1) as pool:
         run_batch(jobs, table, pool, f"{HERE}:interrupting_job", progress=False)
@@ -465,7 +466,7 @@ def test_a_fit_that_does_not_converge_is_a_row_with_its_message(frames):
     """One Levenberg–Marquardt step from a start 30% off: no convergence, a row with
     ``success`` False, the solver's message, one step, the values reached and a loss."""
     manifest = write(frames / "one_step.csv", "target,initial,free,max_steps\nframes/frame_0.exr,start.json,K_R,1\n")
-    (job,) = read_manifest(manifest, "fit")
+    (job,) = read_manifest(manifest, "fit", job_spec=fit_job_spec)
     row = import_function(FIT_JOB)(job.spec)
     assert row["success"] is False, row
     assert row["message"] and row["message"] != "converged"

@@ -2,7 +2,7 @@
 
 Twelve fits of tiny 16×12 targets run through the local pool (2 workers) and through a
 private local Ray instance (2 CPU slots) that the test starts. The job function is
-``fitting._batch:fit_job`` behind a wrapper that, for one marked job in the middle of the
+``atmos._app._batch._fit_job:fit_job`` behind a wrapper that, for one marked job in the middle of the
 manifest, kills its own worker process with SIGKILL the first time it runs (a marker file
 records that it did, and which process died). Each engine must then rerun that job on
 another worker (the pool by its one retry, Ray by ``max_retries``) and finish a complete
@@ -11,7 +11,7 @@ table: every key of the manifest once, every schema key as a column, every fit c
 The two tables must be identical, bit for bit, except for ``seconds`` and ``worker``: both
 engines run each job in a fresh Python process (a pool worker is a ``spawn`` child, a Ray
 worker its own interpreter) with the same environment (one XLA thread, one JAX CPU device:
-:func:`atmos._batch._ray.task_environment` is the pool's one-thread worker environment, and
+:func:`atmos._app._batch._ray.task_environment` is the pool's one-thread worker environment, and
 the pool is given ``threads=1`` so that it is that on any machine), so each fit is the same
 compiled program on the same bytes; nothing in a fit depends on which worker or engine ran
 it, or on what that worker ran before.
@@ -33,9 +33,9 @@ from pathlib import Path
 import pytest
 
 import atmos
-from atmos._batch import LocalPool, ResultsTable, read_manifest, run_batch
+from atmos._app._batch import LocalPool, ResultsTable, read_manifest, run_batch
+from atmos._app._batch._fit_job import fit_job, fit_job_spec
 from atmos.internal import dumps_json, write_text_atomic
-from fitting._batch import fit_job
 
 #: Ray's start forks its helper processes from this JAX process through subprocess (fork, then
 #: exec at once: none of JAX's threads runs in the child), which JAX warns of all the same.
@@ -74,7 +74,7 @@ def fit_job_killing_its_worker_once(spec: dict) -> dict:
 def shared_compilation_cache(tmp_path_factory):
     """JAX's persistent compilation cache in a fresh folder for every worker this module
     starts (pool workers inherit the environment; a local Ray instance's tasks get the
-    driver's cache variables, :data:`atmos._batch._ray.JAX_CACHE_VARIABLES`)."""
+    driver's cache variables, :data:`atmos._app._batch._ray.JAX_CACHE_VARIABLES`)."""
     settings = {"JAX_COMPILATION_CACHE_DIR": str(tmp_path_factory.mktemp("jax-cache")),
                 "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0", "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "-1"}
     saved = {name: os.environ.get(name) for name in settings}
@@ -111,7 +111,7 @@ def _run(engine, batch_folder: Path, name: str) -> tuple[list[dict], Path]:
     """Run the batch in a copy of ``batch_folder`` (its own markers) into ``name``.parquet."""
     folder = batch_folder.parent / f"{batch_folder.name}-{name}"
     shutil.copytree(batch_folder, folder)
-    jobs = read_manifest(folder / "manifest.csv", "fit")
+    jobs = read_manifest(folder / "manifest.csv", "fit", job_spec=fit_job_spec)
     with ResultsTable(folder / f"{name}.parquet") as table:
         summary = run_batch(jobs, table, engine, JOB, progress=False)
     assert (summary.done, summary.failed, summary.skipped) == (FRAMES, 0, 0)
@@ -128,7 +128,7 @@ def pool_run(batch_folder):
 @pytest.fixture(scope="module")
 def ray_run(batch_folder):
     pytest.importorskip("ray")
-    from atmos._batch._ray import RayEngine
+    from atmos._app._batch._ray import RayEngine
 
     with RayEngine("local", workers=WORKERS) as engine:
         assert engine.slots() == WORKERS

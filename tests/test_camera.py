@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import atmos
-from atmos._cli import main
+from atmos._app._cli import main
 
 R_P = 6360.0
 # A camera 1 km above the north pole: zenith +z, looking horizontally along +y, up +z, so that

@@ -15,7 +15,7 @@ import OpenImageIO as oiio
 import pytest
 
 import atmos
-from atmos._cli import main
+from atmos._app._cli import main
 from atmos._image import SCENE_ATTRIBUTE, encode_srgb, read_image, write_image
 from atmos._scene import Scene, load_scene
 

@@ -39,8 +39,8 @@ import pytest
 
 import atmos
 from atmos import ParameterError
+from atmos._app._cli import main
 from atmos._atmosphere import load_atmosphere
-from atmos._cli import main
 from atmos._engines import (
     ENGINES,
     IMPORTABLE,

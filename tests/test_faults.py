@@ -37,7 +37,7 @@ import atmos
 import atmos._files
 import atmos._image
 import fitting
-from atmos._cli import main
+from atmos._app._cli import main
 from atmos._files import write_text_atomic
 from atmos._image import read_image, write_image
 from atmos._scene import example_scene

@@ -190,7 +190,7 @@ def test_bad_input_is_a_clear_error(change, field):
 
 def test_cli_fit_end_to_end(tmp_path):
     """`atmos fit` on a target EXR writes a loadable FITTED.json and a report; `atmos render` reads it."""
-    from atmos._cli import main
+    from atmos._app._cli import main
 
     fitted = tmp_path / "fitted.json"
     code = main(["fit", str(DATA / "sunset_ground.exr"), "--scene", str(DATA / "sunset_ground.scene.json"),
@@ -205,7 +205,7 @@ def test_cli_fit_end_to_end(tmp_path):
 
 def test_demo_fit_pipeline(tmp_path, capsys):
     """The fitting half of `atmos demo` converges on its synthetic limb and writes its files."""
-    from fitting._demo import fit_demo
+    from atmos._app._fit_demo import fit_demo
 
     assert fit_demo(tmp_path, size=24) == 0
     assert "converged" in capsys.readouterr().out
@@ -540,7 +540,7 @@ def test_cli_joint_fit_of_two_targets_with_their_own_scenes(tmp_path):
     --bound/--prior reach the fit (listed in its parameters' bounds)."""
     import json
 
-    from atmos._cli import main
+    from atmos._app._cli import main
 
     camera, _ = tiny_scene()
     truth = atmos.preset("earth")

@@ -19,8 +19,8 @@ import pytest
 import atmos
 import atmos._render
 from atmos import _glsl, _schema
+from atmos._app._cli import main
 from atmos._camera import camera_rays
-from atmos._cli import main
 from atmos._glsl import TARGETS, generate_shader, shadertoy_harness, uniform_names, with_defines
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -37,7 +37,7 @@ def test_readme_fitting_example_runs(tmp_path, monkeypatch):
 def test_readme_limits_table_is_what_atmos_limits_prints(capsys):
     """The README's resource policy (between the limits-table markers) is `atmos limits`'s
     output, so every limit it states is the constant that enforces it."""
-    from atmos._cli import main
+    from atmos._app._cli import main
 
     assert main(["limits"]) == 0
     printed = capsys.readouterr().out

@@ -259,7 +259,7 @@ def test_the_same_render_gives_bit_identical_files(tmp_path, suffix):
     randomised run found OpenImageIO's DateTime making two EXRs differ)."""
     import time
 
-    from atmos._cli import main
+    from atmos._app._cli import main
 
     scene = atmos.example_scene("space", width=96, height=54)
     scene.to_json(tmp_path / "scene.json")
@@ -310,7 +310,7 @@ def test_starts_at_the_bounds_give_finite_results(start, bounds):
 def test_cli_reports_a_fit_that_did_not_converge_in_one_line_with_exit_code_1(tmp_path, capsys):
     """`atmos fit` that runs out of steps exits 1 (not 2, which is bad input) with one line on
     stderr, and still writes its (finite) result."""
-    from atmos._cli import main
+    from atmos._app._cli import main
 
     fitted = tmp_path / "fitted.json"
     code = main(["fit", str(DATA / "sunset_ground.exr"), "--scene", str(DATA / "sunset_ground.scene.json"),
@@ -325,7 +325,7 @@ def test_cli_reports_a_fit_that_did_not_converge_in_one_line_with_exit_code_1(tm
 def test_cli_fit_whose_atmosphere_no_pixel_sees_is_bad_input(tmp_path, capsys):
     """Starting a fit of an Earth-sized view from the 10 km `oneil` planet (no pixel's ray meets
     its atmosphere) is bad input: exit 2, one line naming --initial's field, no output file."""
-    from atmos._cli import main
+    from atmos._app._cli import main
 
     fitted = tmp_path / "fitted.json"
     code = main(["fit", str(DATA / "sunset_ground.exr"), "--scene", str(DATA / "sunset_ground.scene.json"),

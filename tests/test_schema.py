@@ -16,7 +16,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import atmos
-from atmos._cli import main
+from atmos._app._cli import main
 
 README = Path(__file__).resolve().parent.parent / "README.md"
 TABLE_START = "<!-- schema-table:start -->"

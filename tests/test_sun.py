@@ -416,7 +416,7 @@ def test_cli_fit_takes_the_sun_and_fov_of_a_photo_from_its_exif(tmp_path, capsys
     """`atmos fit PHOTO.jpg --scene S.json` with a scene that gives neither sun nor fov fits
     with the sun from the photo's EXIF time and GPS position and the fov from its 35 mm
     focal length, and says so on stderr (a wrong wiring would fail on the missing sun)."""
-    from atmos._cli import main
+    from atmos._app._cli import main
 
     photo = _photo(tmp_path / "sky.jpg", width=12, height=8, **FULL_EXIF)
     scene = {"atmosphere": "earth", "camera": {"position": [0, 0, 6360.002], "look_at": [0, 1000, 6360.002],

@@ -20,8 +20,8 @@ import pytest
 from conftest import ATMOS_WITH_DEFAULT_SIGNALS
 
 import atmos
-from atmos._cli import main
-from atmos._viewer import ViewerServer, view_data
+from atmos._app._cli import main
+from atmos._app._viewer import ViewerServer, view_data
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [

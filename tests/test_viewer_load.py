@@ -16,8 +16,9 @@ from pathlib import Path
 import pytest
 
 import atmos
-from atmos import _viewer
-from atmos._viewer import HEAD_DEADLINE_S, WORKERS, ViewerServer
+from atmos._app import _http
+from atmos._app._http import HEAD_DEADLINE_S, WORKERS
+from atmos._app._viewer import ViewerServer
 
 pytestmark = pytest.mark.slow
 
@@ -89,7 +90,7 @@ def _get(address, timeout: float = 5.0) -> bytes:
 def test_connections_past_the_cap_get_503_at_once(params, monkeypatch):
     """With the connection cap at 8, a 9th connection beside 8 idle ones gets 503 at once, and a
     request after those 8 hang up is served again."""
-    monkeypatch.setattr(_viewer, "MAX_CONNECTIONS", 8)
+    monkeypatch.setattr(_http, "MAX_CONNECTIONS", 8)
     with ViewerServer(params).start() as server:
         idle = [socket.create_connection(server.server_address, timeout=5) for _ in range(8)]
         try:
