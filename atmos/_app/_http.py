@@ -45,6 +45,7 @@ LISTEN_BACKLOG = max(128, socket.SOMAXCONN)  # the kernel caps it at net.core.so
 
 _HEAD_END = re.compile(rb"\n\r?\n")  # the blank line (http.client also takes bare LF)
 
+
 def _close(connection: socket.socket) -> None:
     """Send FIN, read what the client has sent so far (never blocking), close.
 

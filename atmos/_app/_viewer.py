@@ -157,10 +157,10 @@ class ViewerServer:
     port : int
         The TCP port on 127.0.0.1; 0 picks a free one.
     workers : int
-        Handler threads in the pool (:data:`WORKERS`).
+        Handler threads in the pool (:data:`atmos._app._http.WORKERS`).
     head_deadline_s : float
         Seconds from accept to the end of the request head before a connection is closed
-        with 408 (:data:`HEAD_DEADLINE_S`).
+        with 408 (:data:`atmos._app._http.HEAD_DEADLINE_S`).
     """
 
     def __init__(self, params: dict, port: int = 0, *, workers: int = WORKERS,
@@ -199,6 +199,7 @@ class ViewerServer:
 
     def __exit__(self, *exc):
         self.stop()
+
 
 def serve(path: str | os.PathLike, port: int = 0, open_browser: bool = True) -> int:
     """Serve the viewer for ``path`` until Ctrl-C; returns the exit code (0)."""
