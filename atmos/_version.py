@@ -1,3 +1,3 @@
-"""The version of atmos, in a leaf module that every other module may import."""
+"""The package version, in a leaf module that any module can import."""
 
 __version__ = "0.1.0"
