@@ -99,7 +99,7 @@ def export(atmosphere: Atmosphere) -> str:
     >>> [line.strip() for line in export(preset("earth_full")).splitlines() if "bottomRadius" in line]
     ['bottomRadius: 6360000.0,  // m']
     """
-    from .._version import __version__
+    from .. import __version__
 
     p = physical_atmosphere(atmosphere)
     profiles = density_profiles(p, 1.0)  # the package's layers are in km
