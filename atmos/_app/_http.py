@@ -1,75 +1,36 @@
-"""``atmos view``: a local WebGL2 viewer for an atmosphere parameter file.
+"""A small HTTP/1.0 server for fixed in-memory documents on loopback, bounded against slow or
+many clients: what ``atmos view`` (:mod:`atmos._app._viewer`) serves its page with.
 
-:class:`ViewerServer` serves a fixed set of in-memory documents on 127.0.0.1 only:
-
-``/`` and ``/index.html``, ``/viewer.js``, ``/viewer.css``
-    The page (package data in ``atmos/viewer/``; no build step, no CDN).
-``/shader.frag``
-    ``generate_shader("webgl")``: the ``#version 300 es`` shader with one ``u_<key>`` uniform
-    per schema row (the reference, "direct" mode: every pixel marches its ray).
-``/realtime.frag``, ``/sky_view.frag``
-    ``generate_shader("webgl", mode="tables")`` and ``generate_sky_view_shader("webgl")``: the
-    real-time ("tables") mode, where each frame the sky-view pass renders
-    :data:`atmos._glsl.SKY_VIEW_SIZE` texels into three textures
-    (:data:`atmos._glsl.SKY_VIEW_TEXTURES`) and the image shader looks every pixel up there; its
-    table passes are :data:`atmos._glsl.REALTIME_TABLES` (``params.json``: ``realtime_tables``).
-``/sky_view_cells.frag``
-    ``generate_sky_view_shader("webgl", cells=True)``: the cells pass of the real-time mode's split
-    draws (the image shader as ``SKY_VIEW_PASS`` 1, the lookup, then 2, the direct integral of the
-    pixels the cells flag, under the depth test), as ``atmos._gl.render_glsl`` draws it.
-``/transmittance.frag``, ``/mie_moments.frag``, ``/multiple.frag``, ``/irradiance.frag``
-    ``generate_table_shader(name, "webgl")``: the table passes of ``scattering="multiple"``
-    (:data:`atmos._glsl.TABLE_PASSES`, listed in ``params.json`` as ``table_passes``), which
-    the page re-runs when a parameter changes (and only then).
-``/schema.json``
-    The controls' specification, one entry per :data:`atmos.PARAMETERS` row.
-``/params.json``
-    ``{"atmosphere": Atmosphere.to_dict(), ...}`` plus ``camera``, ``sun_direction``,
-    ``view_steps``, ``sun_steps``, ``quadrature`` and ``scattering`` when the file is a scene.
-
-Anything else is 404 (there is no file system behind the paths: no listing, no traversal);
-only GET and HEAD are answered; nothing is written to disk. Every request needs one ``Host``
-header naming loopback (:data:`LOOPBACK_NAMES`, bare or with the server's port; HTTP/1.0 may
-omit it), else 421: a web page that rebinds its own DNS name to 127.0.0.1 reads nothing.
-Slow or many clients cannot exhaust the server (see :class:`_Server`): request heads are read
-by one selector thread under a deadline from accept (:data:`HEAD_DEADLINE_S`), a fixed pool
-of :data:`WORKERS` threads answers them, at most :data:`MAX_CONNECTIONS` are open at once,
-request lines and heads are bounded (:data:`MAX_REQUEST_LINE`, :data:`MAX_HEAD`). In the page, a scalar parameter's number input is named ``<key>``; an RGB
-parameter has three number inputs named ``<key>[0]``, ``<key>[1]`` and ``<key>[2]``.
+:class:`LoopbackServer` answers GET and HEAD for the paths of a ``{path: (body, content
+type)}`` mapping, compared verbatim (percent-encodings are never decoded); anything else is
+404, and nothing touches the file system. Every request needs one ``Host`` header naming
+loopback (:data:`LOOPBACK_NAMES`, bare or with the server's port; HTTP/1.0 may omit it), else
+421: a web page that rebinds its own DNS name to 127.0.0.1 reads nothing. Slow or many clients
+cannot exhaust the server: request heads are read by one selector thread under a deadline
+from accept (:data:`HEAD_DEADLINE_S`), a fixed pool of :data:`WORKERS` threads answers them,
+at most :data:`MAX_CONNECTIONS` are open at once, request lines and heads are bounded
+(:data:`MAX_REQUEST_LINE`, :data:`MAX_HEAD`).
 """
 
 from __future__ import annotations
 
 import io
-import json
-import os
 import queue
 import re
 import selectors
 import socket
-import sys
 import threading
 import time
 from collections import OrderedDict
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler
-from importlib import resources
 from urllib.parse import urlsplit
 
-from ._errors import InputError
-from ._integrator import QUADRATURES, SCATTERINGS
+__all__ = ["HEAD_DEADLINE_S", "HOST", "LOOPBACK_NAMES", "MAX_CONNECTIONS", "MAX_HEAD", "MAX_REQUEST_LINE", "WORKERS",
+           "LoopbackServer"]
 
-__all__ = ["HOST", "STATIC_FILES", "ViewerServer", "view_data", "schema_spec", "serve"]
-
-#: The only interface the viewer ever binds.
+#: The only interface the server binds.
 HOST = "127.0.0.1"
-
-#: The page's own files in atmos/viewer/, with their content types.
-STATIC_FILES = {
-    "index.html": "text/html; charset=utf-8",
-    "viewer.js": "text/javascript; charset=utf-8",
-    "viewer.css": "text/css; charset=utf-8",
-}
 
 #: ``Host`` names answered (alone or with ``:<port>`` of the server); any other Host gets 421.
 LOOPBACK_NAMES = ("127.0.0.1", "localhost", "[::1]")
@@ -83,87 +44,6 @@ MAX_CONNECTIONS = 1024  # open at once (head arriving, queued, being answered); 
 LISTEN_BACKLOG = max(128, socket.SOMAXCONN)  # the kernel caps it at net.core.somaxconn
 
 _HEAD_END = re.compile(rb"\n\r?\n")  # the blank line (http.client also takes bare LF)
-
-_CSP = "default-src 'self'; img-src 'self' data: blob:; style-src 'self'; script-src 'self'; object-src 'none'"
-
-
-def schema_spec() -> list[dict]:
-    """One entry per schema row: what the page needs to build its controls."""
-    from ._schema import PARAMETERS
-
-    def plain(value):
-        return list(value) if isinstance(value, tuple) else value
-
-    return [
-        {
-            "key": p.key,
-            "shape": list(p.shape),
-            "size": p.size,
-            "unit": p.unit,
-            "bounds": {"lower": p.lower, "upper": p.upper, "lower_open": p.lower_open, "upper_open": p.upper_open},
-            "bounds_text": p.bounds_text(),
-            "slider": list(p.slider),
-            "description": p.description,
-            "default": plain(p.default),
-        }
-        for p in PARAMETERS
-    ]
-
-
-def view_data(path: str | os.PathLike) -> dict:
-    """What ``/params.json`` serves for a parameter file: its atmosphere (bare parameters, a
-    scene or a fit result), plus the camera, sun and steps of a scene.
-
-    Raises
-    ------
-    InputError
-        For a missing, malformed or invalid file (the message names the field).
-    """
-    from ._atmosphere import load_atmosphere
-    from ._files import read_json
-    from ._scene import Scene
-
-    data = read_json(path)
-    if isinstance(data, dict) and "camera" in data:
-        scene = Scene.from_dict(data)
-        out = scene.to_dict()
-        # A scene may give its sun as a time and place: the viewer wants the direction.
-        out["sun_direction"] = [float(v) for v in scene.sun_direction]
-        return {key: out[key] for key in ("atmosphere", "camera", "sun_direction", "view_steps", "sun_steps",
-                                          "quadrature", "scattering") if key in out}
-    return {"atmosphere": load_atmosphere(path).to_dict()}
-
-
-def _documents(params: dict) -> dict[str, tuple[bytes, str]]:
-    from ._glsl import (
-        REALTIME_TABLES,
-        SHADER_MODES,
-        SKY_VIEW_TEXTURES,
-        TABLE_PASSES,
-        generate_shader,
-        generate_sky_view_shader,
-        generate_table_shader,
-    )
-
-    folder = resources.files("atmos").joinpath("viewer")
-    docs = {f"/{name}": (folder.joinpath(name).read_bytes(), kind) for name, kind in STATIC_FILES.items()}
-    docs["/"] = docs["/index.html"]
-    docs["/shader.frag"] = (generate_shader("webgl").encode("utf-8"), "text/plain; charset=utf-8")
-    docs["/realtime.frag"] = (generate_shader("webgl", mode="tables").encode("utf-8"), "text/plain; charset=utf-8")
-    docs["/sky_view.frag"] = (generate_sky_view_shader("webgl").encode("utf-8"), "text/plain; charset=utf-8")
-    # The cells pass of the split draws (the image as the lookup, then the flagged pixels' direct integral).
-    docs["/sky_view_cells.frag"] = (generate_sky_view_shader("webgl", cells=True).encode("utf-8"),
-                                    "text/plain; charset=utf-8")
-    for name in TABLE_PASSES:
-        docs[f"/{name}.frag"] = (generate_table_shader(name, "webgl").encode("utf-8"), "text/plain; charset=utf-8")
-    docs["/schema.json"] = (json.dumps(schema_spec(), ensure_ascii=False).encode("utf-8"), "application/json")
-    # The quadrature names in the shader's ATMOS_QUADRATURE order (the viewer's select lists them).
-    params = {**params, "quadratures": list(QUADRATURES), "scatterings": list(SCATTERINGS),
-              "table_passes": list(TABLE_PASSES), "shader_modes": list(SHADER_MODES),
-              "realtime_tables": {name: list(passes) for name, passes in REALTIME_TABLES.items()},
-              "sky_view_textures": list(SKY_VIEW_TEXTURES)}
-    docs["/params.json"] = (json.dumps(params, ensure_ascii=False).encode("utf-8"), "application/json")
-    return docs
 
 
 def _close(connection: socket.socket) -> None:
@@ -266,7 +146,8 @@ class _Handler(BaseHTTPRequestHandler):
         # On every reply, errors included.
         self.send_header("Cache-Control", "no-store")
         self.send_header("X-Content-Type-Options", "nosniff")
-        self.send_header("Content-Security-Policy", _CSP)
+        for name, value in self.server.headers:
+            self.send_header(name, value)
         super().end_headers()
 
     def do_GET(self):  # noqa: N802 (http.server API)
@@ -292,22 +173,26 @@ class _Pending:
         self.address, self.deadline, self.head = address, deadline, bytearray()
 
 
-class _Server:
-    """A loopback HTTP/1.0 server that cannot be held open by slow clients.
+class LoopbackServer:
+    """A loopback HTTP/1.0 server of fixed documents that cannot be held open by slow clients.
 
     One thread (:meth:`serve_forever`) accepts connections and reads their request heads with a
     selector, all sockets non-blocking: a connection costs a buffer, not a thread, until its
     head is complete (a blank line), and is closed with 408 when ``head_deadline_s`` after
     accept has passed first, however the bytes trickle in. Complete heads go to a fixed pool of
-    ``workers`` threads that answer them (:class:`_Handler`). At most :data:`MAX_CONNECTIONS`
+    ``workers`` threads that answer them (:class:`_Handler`). ``documents`` maps a path to
+    ``(body bytes, content type)``; ``headers``, ``(name, value)`` pairs, go on every reply
+    (a page's ``Content-Security-Policy``), with ``Cache-Control: no-store`` and
+    ``X-Content-Type-Options: nosniff``. At most :data:`MAX_CONNECTIONS`
     are open at once; the next one gets 503 at once. The listen backlog is :data:`LISTEN_BACKLOG`.
     """
 
     def __init__(self, address: tuple[str, int], documents: dict, workers: int = WORKERS,
-                 head_deadline_s: float = HEAD_DEADLINE_S):
+                 head_deadline_s: float = HEAD_DEADLINE_S, headers: tuple[tuple[str, str], ...] = ()):
         if workers < 1 or not head_deadline_s > 0:
             raise ValueError(f"need workers >= 1 and head_deadline_s > 0, got {workers}, {head_deadline_s}")
         self.documents = documents
+        self.headers = headers
         self.workers = workers
         self.head_deadline_s = head_deadline_s
         self.socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -458,90 +343,3 @@ class _Server:
     def server_close(self) -> None:
         for sock in (self.socket, self._wake_r, self._wake_w):
             sock.close()
-
-
-class ViewerServer:
-    """The viewer's HTTP server on 127.0.0.1 (``port=0``: any free port).
-
-    Use :meth:`start` / :meth:`stop` (a background thread, for tests) or
-    :meth:`serve_forever` (blocking, for the command line).
-
-    Parameters
-    ----------
-    params : dict
-        What ``/params.json`` serves (see :func:`view_data`).
-    port : int
-        The TCP port on 127.0.0.1; 0 picks a free one.
-    workers : int
-        Handler threads in the pool (:data:`WORKERS`).
-    head_deadline_s : float
-        Seconds from accept to the end of the request head before a connection is closed
-        with 408 (:data:`HEAD_DEADLINE_S`).
-    """
-
-    def __init__(self, params: dict, port: int = 0, *, workers: int = WORKERS,
-                 head_deadline_s: float = HEAD_DEADLINE_S):
-        self._httpd = _Server((HOST, port), _documents(params), workers, head_deadline_s)
-        self._thread: threading.Thread | None = None
-
-    @property
-    def server_address(self) -> tuple[str, int]:
-        host, port = self._httpd.server_address[:2]
-        return host, port
-
-    @property
-    def url(self) -> str:
-        host, port = self.server_address
-        return f"http://{host}:{port}/"
-
-    def start(self) -> ViewerServer:
-        self._thread = threading.Thread(target=self._httpd.serve_forever, name="atmos-view", daemon=True)
-        self._thread.start()
-        return self
-
-    def serve_forever(self) -> None:
-        self._httpd.serve_forever()
-
-    def stop(self) -> None:
-        if self._thread is not None:
-            self._httpd.shutdown()
-            self._thread.join(timeout=5)
-            self._thread = None
-        self._httpd.server_close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.stop()
-
-def serve(path: str | os.PathLike, port: int = 0, open_browser: bool = True) -> int:
-    """Serve the viewer for ``path`` until Ctrl-C; returns the exit code (0)."""
-    params = view_data(path)
-    if not 0 <= port <= 65535:
-        raise InputError("--port", f"must be 0 to 65535, got {port}")
-    try:
-        server = ViewerServer(params, port)
-    except OSError as e:
-        raise InputError("--port", f"cannot listen on {HOST}:{port} ({e.strerror or e})") from None
-    print(f"atmos view: serving {path} at {server.url} (Ctrl-C to stop)", flush=True)
-    if open_browser:
-        import webbrowser
-
-        webbrowser.open(server.url)
-    try:
-        server.serve_forever()
-    except KeyboardInterrupt:
-        print("atmos view: stopped", file=sys.stderr)
-    finally:
-        server.stop()
-    return 0
-
-
-def add_view_command(commands) -> None:
-    """Register ``atmos view`` on the CLI's subparsers."""
-    view = commands.add_parser("view", help="open a WebGL2 viewer of an atmosphere file in the browser (127.0.0.1 only)")
-    view.add_argument("params", help="atmosphere JSON: bare parameters, a scene, or a fit result")
-    view.add_argument("--port", type=int, default=0, help="port on 127.0.0.1 (default: any free port)")
-    view.add_argument("--no-browser", action="store_true", help="only print the URL; do not open a browser")
-    view.set_defaults(run=lambda args: serve(args.params, args.port, not args.no_browser))
