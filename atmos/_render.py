@@ -6,6 +6,7 @@ import collections
 import functools
 from collections.abc import Callable
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -17,12 +18,16 @@ from ._devices import render_devices
 from ._errors import SceneError
 from ._integrator import (
     FULL_PHYSICS,
+    MAX_GAUSS_STEPS,
+    MAX_STEPS,
+    QUADRATURE_SCHEMES,
     QUADRATURES,
     SCATTERINGS,
     Medium,
     Physics,
     ScatteringTables,
     integrate_ray,
+    norm2_minus_square,
     scattering_tables,
 )
 from ._resources import check_memory
@@ -30,26 +35,21 @@ from ._schema import PARAMETER_KEYS, is_real_array
 
 __all__ = ["render_rays", "render", "check_steps", "check_quadrature", "check_scattering", "physics_of",
            "atmosphere_tables", "tables_for", "tables_from_params", "check_sun_direction", "scaled_sun_direction",
-           "check_rays", "check_outside_planet", "DEFAULT_TILE_SIZE", "MAX_STEPS", "MAX_GAUSS_STEPS"]
+           "check_rays", "check_outside_planet", "run_time_rules", "enforce_at_run_time", "RUN_TIME_RULES",
+           "DEFAULT_TILE_SIZE", "MAX_STEPS", "MAX_GAUSS_STEPS"]
 
 #: Rays per compiled tile in :func:`render`; bounds the working set (about
 #: tile × view_steps × sun_steps × 4 bytes per live intermediate).
 DEFAULT_TILE_SIZE = 1 << 14
-#: Most samples on a view or sun ray (``midpoint``): the loops' cost is linear in them.
-MAX_STEPS = 4096
-#: Most view or sun nodes for ``gauss``. Each lit piece of a view ray (either side of the
-#: planet's shadow) gets its own node count, so the compiled program carries a table of the
-#: Gauss–Legendre rules for *every* count up to ``view_steps``, built by NumPy's eigenvalue
-#: method: O(n⁴) in all and an n² constant in the program (0.6 s for 256, minutes for
-#: 1024). The scheme has converged to float32 long before (p99 error 2e-4 at 12×6; the
-#: accuracy benchmark's float64 reference is 256×64).
-MAX_GAUSS_STEPS = 256
+# MAX_STEPS (4096, any scheme) and MAX_GAUSS_STEPS (256, the gauss scheme's max_steps) are
+# defined by the quadratures (atmos._integrator) and re-exported here with the limits.
 
 
 def check_steps(view_steps, sun_steps, quadrature: str) -> tuple[int, int]:
-    """Validate step counts: whole numbers in [1, 4096] (``MAX_STEPS``), at most 256
-    (``MAX_GAUSS_STEPS``) for ``quadrature="gauss"``."""
-    limit = MAX_GAUSS_STEPS if quadrature == "gauss" else MAX_STEPS
+    """Validate step counts: whole numbers in [1, 4096] (``MAX_STEPS``), and at most the
+    quadrature's ``max_steps`` (256, ``MAX_GAUSS_STEPS``, for ``quadrature="gauss"``)."""
+    scheme = QUADRATURE_SCHEMES.get(quadrature)
+    limit = MAX_STEPS if scheme is None else scheme.max_steps
     for name, value in (("view_steps", view_steps), ("sun_steps", sun_steps)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
             raise SceneError(name, f"must be a whole number, got {value!r}")
@@ -102,7 +102,8 @@ def scaled_sun_direction(sun_direction) -> np.ndarray:
 def check_rays(origins, directions) -> None:
     """SceneError naming ``origins`` or ``directions`` unless the concrete rays are finite,
     the origins within ``MAX_COORDINATE`` km of the centre (as a camera) and the directions
-    unit vectors (to 1e-3)."""
+    unit vectors (to 1e-3). Traced rays are checked at run time instead
+    (:func:`run_time_rules`)."""
     for field, value in (("origins", origins), ("directions", directions)):
         if _is_traced(value):
             continue
@@ -174,16 +175,87 @@ def float_dtype():
 
 
 def check_outside_planet(atmosphere: Atmosphere, origins) -> None:
-    """SceneError naming camera.position if any concrete origin is not above the surface."""
+    """SceneError naming camera.position if any concrete origin is not above the surface.
+    Where the origins or the planet's radius are traced, the rule is checked at run time
+    instead (:func:`run_time_rules`)."""
     if _is_traced(origins) or _is_traced(atmosphere.planet_radius):
         return
     r = np.linalg.norm(np.asarray(origins, dtype=np.float64).reshape(-1, 3), axis=-1)
     if r.size and np.min(r) <= float(atmosphere.planet_radius):
         raise SceneError(
             "camera.position",
-            f"is inside the planet (distance {np.min(r):g} km from the centre, "
+            f"{_INSIDE_PLANET} (distance {np.min(r):g} km from the centre, "
             f"planet_radius {float(atmosphere.planet_radius):g} km)",
         )
+
+
+_INSIDE_PLANET = "is inside the planet"
+
+#: The rules that the check_* functions enforce on concrete input, as ``"field: rule"`` texts
+#: for traced input (whose values are not known when the message is written).
+RUN_TIME_RULES = {
+    "sun_finite": "sun_direction: must be finite",
+    "sun_nonzero": "sun_direction: must not be the zero vector",
+    "origins_finite": "origins: must be finite (no NaN or infinity)",
+    "origins_near": f"origins: must be within {MAX_COORDINATE:g} km of the planet's centre",
+    "directions_finite": "directions: must be finite (no NaN or infinity)",
+    "directions_unit": "directions: must be unit vectors (length 1 to within 1e-3)",
+    "outside_planet": f"camera.position: {_INSIDE_PLANET} (a ray origin is at most planet_radius from the "
+                      "centre). Put the camera above the surface; to see the distance, call the function "
+                      "outside jax.jit, where the check names it",
+}
+
+
+def run_time_rules(atmosphere: Atmosphere, origins=None, directions=None, sun_direction=None) -> list:
+    """The rules of :func:`check_sun_direction`, :func:`check_rays` and
+    :func:`check_outside_planet` that concern traced input, as ``(broken, "field: rule")``
+    pairs (``broken`` a traced bool): what those checks skip under ``jax.jit`` or ``jax.grad``.
+    Input that is concrete, or ``None``, has been (or is) checked eagerly and adds no pair.
+
+    :func:`enforce_at_run_time` turns the pairs into one ``equinox.error_if``.
+    """
+    rules = []
+    if sun_direction is not None and _is_traced(sun_direction):
+        s = jnp.asarray(sun_direction)
+        rules += [(~jnp.all(jnp.isfinite(s)), RUN_TIME_RULES["sun_finite"]),
+                  (~jnp.any(s != 0), RUN_TIME_RULES["sun_nonzero"])]
+    if origins is not None and _is_traced(origins):
+        o = jnp.asarray(origins).reshape(-1, 3)
+        rules += [(~jnp.all(jnp.isfinite(o)), RUN_TIME_RULES["origins_finite"]),
+                  (jnp.any(jnp.linalg.norm(o, axis=-1) > MAX_COORDINATE), RUN_TIME_RULES["origins_near"])]
+    if directions is not None and _is_traced(directions):
+        d = jnp.asarray(directions).reshape(-1, 3)
+        rules += [(~jnp.all(jnp.isfinite(d)), RUN_TIME_RULES["directions_finite"]),
+                  (jnp.any(jnp.abs(jnp.linalg.norm(d, axis=-1) - 1.0) > 1e-3), RUN_TIME_RULES["directions_unit"])]
+    if origins is not None and (_is_traced(origins) or _is_traced(atmosphere.planet_radius)):
+        if _is_traced(origins):
+            o = jnp.asarray(origins).reshape(-1, 3)
+            residual = jnp.zeros_like(o)
+        else:
+            # Concrete origins are judged as given (float64), like check_outside_planet's: a
+            # camera 10 cm above the ground is valid though the working precision rounds it
+            # onto the surface. The rounding error is kept as a second, small term.
+            given = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+            o = given.astype(float_dtype())
+            residual = jnp.asarray(given - o, o.dtype)
+            o = jnp.asarray(o)
+        radius = jnp.asarray(atmosphere.planet_radius, o.dtype)
+        # |o|² − R_p² without cancellation (as the integrator tests for a camera on the
+        # surface), plus the first-order term of the residual.
+        q = jax.vmap(norm2_minus_square, (0, None))(o, radius) + 2.0 * jnp.sum(o * residual, axis=-1)
+        rules.append((jnp.any(q <= 0), RUN_TIME_RULES["outside_planet"]))
+    return rules
+
+
+def enforce_at_run_time(x, rules):
+    """``x`` unchanged, tied to one ``equinox.error_if`` that raises the first broken rule's
+    text of ``rules`` (:func:`run_time_rules`) when the program runs; ``x`` itself if there
+    are none. Only a value computed from the result is checked: return the result.
+    Derivatives pass through unchanged."""
+    if not rules:
+        return x
+    broken = jnp.stack([jnp.asarray(b) for b, _ in rules])
+    return eqx.branched_error_if(x, jnp.any(broken), jnp.argmax(broken), [text for _, text in rules])
 
 
 def render_rays(
@@ -234,6 +306,15 @@ def render_rays(
     -------
     (N, 3) linear RGB radiance, or ``(radiance, transmittance)``.
 
+    Raises
+    ------
+    SceneError
+        For concrete input that breaks a rule (``field: rule``).
+    equinox.EquinoxRuntimeError
+        When traced input (under ``jax.jit``) breaks one, as the program runs, with the same
+        ``field: rule`` text (:func:`run_time_rules`; ``jax.errors.JaxRuntimeError`` on
+        some backends).
+
     Examples
     --------
     >>> import atmos, numpy as np
@@ -243,6 +324,16 @@ def render_rays(
     >>> bool(sky[0, 2] > sky[0, 0])  # the zenith sky at noon is blue
     True
     """
+    radiance, transmittance = _render_rays(atmosphere, origins, directions, sun_direction, view_steps, sun_steps,
+                                           quadrature, scattering, tables)
+    return (radiance, transmittance) if return_transmittance else radiance
+
+
+def _render_rays(atmosphere, origins, directions, sun_direction, view_steps, sun_steps, quadrature, scattering,
+                 tables, check_traced=True):
+    """:func:`render_rays`' radiance and transmittance; without ``check_traced`` the traced
+    input's rules are left to the caller (:func:`render` checks them once per image)."""
+    given = (origins, directions, sun_direction)
     quadrature = check_quadrature(quadrature)
     scattering = check_scattering(scattering)
     view_steps, sun_steps = check_steps(view_steps, sun_steps, quadrature)
@@ -265,7 +356,9 @@ def render_rays(
         atmosphere, origins, directions, jnp.asarray(sun_direction, dtype=dtype), view_steps, sun_steps, quadrature,
         physics, tables if scattering == "multiple" else None,
     )
-    return (radiance, transmittance) if return_transmittance else radiance
+    if check_traced:
+        radiance, transmittance = enforce_at_run_time((radiance, transmittance), run_time_rules(atmosphere, *given))
+    return radiance, transmittance
 
 
 def ray_bucket(n: int) -> int:
@@ -339,7 +432,7 @@ def render(
     physics = physics_of(atmosphere)
     tables = tables_for(atmosphere, scattering, physics)
     steps = dict(view_steps=view_steps, sun_steps=sun_steps, quadrature=quadrature, scattering=scattering,
-                 return_transmittance=True, tables=tables)
+                 tables=tables)
     n = origins.shape[0]
     mask = pixel_mask(camera).reshape(-1)
 
@@ -349,8 +442,10 @@ def render(
         pad = tiles * tile_size - n
         o = jnp.pad(origins, ((0, pad), (0, 0)), mode="edge").reshape(tiles, tile_size, 3)
         d = jnp.pad(directions, ((0, pad), (0, 0)), mode="edge").reshape(tiles, tile_size, 3)
+        # The rays come from a valid camera; the traced atmosphere and sun are checked once
+        # for the image, not per tile.
         radiance, transmittance = jax.lax.map(
-            lambda od: render_rays(atmosphere, od[0], od[1], sun_direction, **steps), (o, d)
+            lambda od: _render_rays(atmosphere, od[0], od[1], sun_direction, **steps, check_traced=False), (o, d)
         )
         radiance = radiance.reshape(-1, 3)[:n]
         transmittance = transmittance.reshape(-1, 3)[:n]
@@ -361,6 +456,8 @@ def render(
             transmittance = jnp.where(ray, transmittance, 0.0)
         radiance = radiance.reshape(shape)
         transmittance = transmittance.reshape(shape)
+        radiance, transmittance = enforce_at_run_time(
+            (radiance, transmittance), run_time_rules(atmosphere, camera.position[None], sun_direction=sun_direction))
     else:
         np_dtype = np.dtype(float_dtype())
         active = np.flatnonzero(np.asarray(rays_meet_sphere(origins, directions, float(atmosphere.atmosphere_radius)))

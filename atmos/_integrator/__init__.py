@@ -21,7 +21,9 @@ exponentials, not six. The view optical depth to a sample reuses the running sum
 densities already sampled (no inner loop): :math:`\sum_{j<i}\rho_j\Delta_j + \rho_i\Delta_i/2`,
 second-order accurate like the midpoint rule itself.
 
-Two quadratures (``quadrature=``):
+Two quadratures (``quadrature=``, a name in :data:`QUADRATURES`; each is a subclass of
+:class:`AbstractQuadrature`, :class:`Midpoint` and :class:`Gauss`, found by name in
+:data:`QUADRATURE_SCHEMES`):
 
 ``"midpoint"`` — the reference scheme (O'Neil's): ``view_steps`` equal cells on the view
 segment, ``sun_steps`` equal cells on each sun ray, one sample at each cell's midpoint.
@@ -78,30 +80,37 @@ from __future__ import annotations
 #   _geometry   rays against spheres, |x|² − R² without cancellation, the planet's shadow
 #   _phase      the Cornette–Shanks phase function
 #   _density    heights for densities, and the unrolled sum over samples both schemes use
-#   _midpoint   the "midpoint" view and sun sums, with the sums its derivative needs
+#   _quadrature AbstractQuadrature: static step counts, the view sums and sun depths each scheme
+#               computes its own way, its GLSL scheme and step limit
+#   _midpoint   the "midpoint" view and sun sums, with the sums its derivative needs (Midpoint)
 #   _gauss      Gauss–Legendre tables, line depths (Rayleigh, Mie, ozone) and the "gauss" view sums,
-#               with the same sums for its derivative
+#               with the same sums for its derivative (Gauss)
+#   _registry   the schemes by name (QUADRATURES, quadrature_scheme, glsl_scheme_index)
 #   _transmittance  the transmittance table: computation, precomputation, lookup
 #   _multiple   the multiple-scattering tables (Ψ_lm moments, sky irradiance) and their lookup
 #               along a view ray
-#   _ray        the view segment, either scheme's sums combined into radiance (with the lit
-#               ground and, given tables, multiple scattering), both schemes' custom_jvp,
-#               and integrate_ray
+#   _ray        the view segment, a scheme's sums combined into radiance (with the lit
+#               ground and, given tables, multiple scattering), the custom_jvp combining any
+#               scheme's partial sums, and integrate_ray
 #
 # Names other modules import from here; the private ones are semi-public for tests.
 from ._density import Medium
-from ._gauss import gauss_legendre
+from ._gauss import MAX_GAUSS_STEPS, Gauss, gauss_legendre
 from ._geometry import _shadow_interval as _shadow_interval
-from ._geometry import ray_sphere, safe_sqrt
+from ._geometry import norm2_minus_square, ray_sphere, safe_sqrt
+from ._midpoint import Midpoint
 from ._multiple import DEFAULT_TABLE_SIZES, ScatteringTables, TableSizes, scattering_tables
 from ._phase import phase_function
+from ._quadrature import MAX_STEPS, AbstractQuadrature
 from ._ray import _CARRIED as _CARRIED
-from ._ray import FULL_PHYSICS, QUADRATURES, Physics, integrate_ray
+from ._ray import FULL_PHYSICS, Physics, integrate_ray
 from ._ray import _integrate as _integrate
+from ._registry import QUADRATURE_SCHEMES, QUADRATURES, glsl_scheme_index, quadrature_scheme
 
 #: Scattering modes accepted by ``scattering=``; the first is the default.
 SCATTERINGS = ("single", "multiple")
 
 __all__ = ["phase_function", "integrate_ray", "ray_sphere", "safe_sqrt", "QUADRATURES", "SCATTERINGS", "gauss_legendre",
            "Physics", "FULL_PHYSICS", "Medium", "ScatteringTables", "TableSizes", "DEFAULT_TABLE_SIZES",
-           "scattering_tables"]
+           "scattering_tables", "AbstractQuadrature", "Midpoint", "Gauss", "QUADRATURE_SCHEMES", "quadrature_scheme",
+           "glsl_scheme_index", "MAX_STEPS", "MAX_GAUSS_STEPS", "norm2_minus_square"]

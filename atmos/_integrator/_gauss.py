@@ -1,9 +1,11 @@
 """The ``"gauss"`` quadrature (:mod:`atmos._integrator`, items 1–3): Gauss–Legendre tables,
-density lengths along a line to the top of the atmosphere, and the view sums."""
+density lengths along a line to the top of the atmosphere, the view sums, and the scheme
+(:class:`Gauss`)."""
 
 from __future__ import annotations
 
 import functools
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -11,6 +13,15 @@ import numpy as np
 
 from ._density import _height, _ozone_density, _sum_samples
 from ._geometry import _safe_div, _shadow_interval, _sunlit, safe_sqrt
+from ._quadrature import AbstractQuadrature
+
+#: Most view or sun nodes for ``gauss``. Each lit piece of a view ray (either side of the
+#: planet's shadow) gets its own node count, so the compiled program carries a table of the
+#: Gauss–Legendre rules for *every* count up to ``view_steps``, built by NumPy's eigenvalue
+#: method: O(n⁴) in all and an n² constant in the program (0.6 s for 256, minutes for
+#: 1024). The scheme has converged to float32 long before (p99 error 2e-4 at 12×6; the
+#: accuracy benchmark's float64 reference is 256×64).
+MAX_GAUSS_STEPS = 256
 
 
 def gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -152,7 +163,7 @@ def _gauss_legendre_table(n_max: int) -> tuple[np.ndarray, np.ndarray]:
     """Row ``n`` holds the ``n`` Gauss–Legendre nodes and weights on [-1, 1], zero-padded to
     ``n_max`` (row 0 is empty), so a traced node count can pick its row. Building it costs
     O(n_max⁴) (an eigenvalue problem per row; 0.6 s for 256), hence the cache and the
-    renderer's limit ``MAX_GAUSS_STEPS``."""
+    limit :data:`MAX_GAUSS_STEPS`."""
     x = np.zeros((n_max + 1, max(n_max, 1)))
     w = np.zeros_like(x)
     for n in range(1, n_max + 1):
@@ -297,3 +308,28 @@ def _view_gauss(geometry, medium, length, view_steps, sun_steps, ends_on_ground,
     d_depths = tuple(d_depth + extra + jnp.where(dark_to_the_end, dark, 0.0)
                      for d_depth, extra, dark in zip(out[-2:], tail[n_c:], d_shadow))
     return depths + scattered + out[3 + n_c:-2] + d_depths
+
+
+class Gauss(AbstractQuadrature):
+    """The accurate scheme (:mod:`atmos._integrator` docstring, items 1–3): the planet's
+    shadow cut out of the view segment exactly, Gauss–Legendre nodes on each lit piece
+    (``view_steps`` in all) and on each line depth (``sun_steps``) in a variable where the
+    density is Gaussian (:func:`_view_gauss`, :func:`line_depths`). Its derivative's sums
+    are carried in the same loop with ``partials``; the line depths' nodes, which move with
+    the scale heights, are differentiated on their own.
+
+    Examples
+    --------
+    >>> Gauss(view_steps=10, sun_steps=5).max_steps
+    256
+    """
+
+    name: ClassVar[str] = "gauss"
+    glsl_scheme: ClassVar[int] = 1
+    max_steps: ClassVar[int] = MAX_GAUSS_STEPS
+
+    def view_sums(self, geometry, medium, length, ends_on_ground, partials=False):
+        return _view_gauss(geometry, medium, length, self.view_steps, self.sun_steps, ends_on_ground, partials)
+
+    def sun_depths(self, medium, q, b_sun, lit, partials=False):
+        return line_depths(medium, q, b_sun, lit, self.sun_steps, partials)

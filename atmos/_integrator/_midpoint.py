@@ -1,15 +1,18 @@
 """The ``"midpoint"`` quadrature (O'Neil's reference scheme): equal cells on the view segment
 and on each sun ray, one sample at each cell's midpoint; with ``partials``, the loop also
 carries the sums from which :mod:`atmos._integrator._ray` forms the hand-written
-derivative."""
+derivative (:class:`Midpoint`)."""
 
 from __future__ import annotations
+
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
 
 from ._density import _height, _sum_samples
 from ._geometry import _sunlit, ray_sphere
+from ._quadrature import MAX_STEPS, AbstractQuadrature
 
 
 def _sun_depths_midpoint(q, b_sun, lit, medium, sun_steps, partials=False):
@@ -89,3 +92,29 @@ def _view_midpoint(geometry, medium, length, view_steps, sun_steps, partials=Fal
     zero, zero3 = jnp.zeros_like(length), jnp.zeros_like(beta_R)
     init = (zero,) * n + (zero3, zero3) + ((zero3,) * 8 + (zero, zero) if partials else ())
     return jax.lax.fori_loop(0, view_steps, view_cell, init, unroll=min(view_steps, 2))
+
+
+class Midpoint(AbstractQuadrature):
+    """O'Neil's reference scheme: ``view_steps`` equal cells on the view segment and
+    ``sun_steps`` on each sun ray, one sample at each cell's midpoint (:func:`_view_midpoint`,
+    :func:`_sun_depths_midpoint`). Its derivative's sums are exact derivatives of these sums
+    (the samples do not move with the parameters), carried in the same loop with
+    ``partials``.
+
+    Examples
+    --------
+    >>> Midpoint(view_steps=16, sun_steps=8)
+    Midpoint(view_steps=16, sun_steps=8)
+    """
+
+    name: ClassVar[str] = "midpoint"
+    glsl_scheme: ClassVar[int] = 0
+    max_steps: ClassVar[int] = MAX_STEPS
+
+    def view_sums(self, geometry, medium, length, ends_on_ground, partials=False):
+        # The cells do not depend on where the segment ends.
+        del ends_on_ground
+        return _view_midpoint(geometry, medium, length, self.view_steps, self.sun_steps, partials)
+
+    def sun_depths(self, medium, q, b_sun, lit, partials=False):
+        return _sun_depths_midpoint(q, b_sun, lit, medium, self.sun_steps, partials)

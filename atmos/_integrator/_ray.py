@@ -1,6 +1,6 @@
-"""One ray end to end: the view segment, either quadrature's sums combined into radiance and
-transmittance (plus, given tables, multiple scattering), and both schemes' hand-written
-forward derivative (``custom_jvp``)."""
+"""One ray end to end: the view segment, a quadrature's sums (:class:`AbstractQuadrature`)
+combined into radiance and transmittance (plus, given tables, multiple scattering), and the
+hand-written forward derivative (``custom_jvp``) that combines any scheme's partial sums."""
 
 from __future__ import annotations
 
@@ -13,14 +13,11 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._density import Medium
-from ._gauss import _view_gauss, line_depths
 from ._geometry import _sunlit, norm2_minus_square, ray_sphere
-from ._midpoint import _sun_depths_midpoint, _view_midpoint
 from ._multiple import multiple_scattering_view
 from ._phase import phase_function
-
-#: Quadrature names accepted by ``quadrature=``; the first is the default.
-QUADRATURES = ("midpoint", "gauss")
+from ._quadrature import AbstractQuadrature
+from ._registry import quadrature_scheme
 
 
 class Physics(NamedTuple):
@@ -60,7 +57,8 @@ def integrate_ray(
     view_steps, sun_steps
         Samples on the view segment and on each sun ray (static).
     quadrature
-        ``"midpoint"`` (the reference scheme) or ``"gauss"`` (static).
+        A name in :data:`QUADRATURES`: ``"midpoint"`` (the reference scheme) or ``"gauss"``
+        (static).
     physics
         Which optional terms to integrate (:class:`Physics`, static).
     tables
@@ -75,14 +73,13 @@ def integrate_ray(
         RGB transmittance of whatever lies behind the atmosphere along the ray: 1 for a miss,
         :math:`e^{-\\tau}` through the atmosphere, 0 where the opaque planet is hit.
     """
-    if quadrature not in QUADRATURES:
-        raise ValueError(f"quadrature must be one of {QUADRATURES}, got {quadrature!r}")
-    return _integrate_with_jvp(params, origin, direction, sun, tables, view_steps, sun_steps, quadrature, physics)
+    scheme = quadrature_scheme(quadrature, view_steps, sun_steps)
+    return _integrate_with_jvp(params, origin, direction, sun, tables, scheme, physics)
 
 
 def _ray_setup(params, origin, direction, sun, absorbing=True):
-    """The view segment, its start x_0 and the medium's constants (shared by both
-    quadratures and by the midpoint scheme's hand-written derivative)."""
+    """The view segment, its start x_0 and the medium's constants (shared by every
+    quadrature and by the hand-written derivative)."""
     medium = Medium.from_params(params, absorbing)
     R_p, R_a = medium.R_p, medium.R_a
 
@@ -118,19 +115,16 @@ def _ray_setup(params, origin, direction, sun, absorbing=True):
     return geometry, medium, length, hit_planet
 
 
-def _ground_sun(geometry, medium, length, hit_planet, sun_steps, quadrature, partials=False):
+def _ground_sun(geometry, medium, length, hit_planet, scheme: AbstractQuadrature, partials=False):
     """Where the view ray ends on the planet: the cosine of the sun's zenith angle there
-    (0 at night) and the density lengths of the sun ray from it (each quadrature's own; with
+    (0 at night) and the density lengths of the sun ray from it (the ``scheme``'s own; with
     ``partials``, the Rayleigh and Mie ones' H derivatives too)."""
     b0, q0, b_sun0, mu, _ = geometry
     q = q0 + length * (2.0 * b0 + length)
     b_sun = b_sun0 + length * mu  # z·s, and |z| = R_p
     lit = hit_planet & _sunlit(q, b_sun)
     cos_sun = jnp.where(lit, jnp.clip(b_sun / medium.R_p, 0.0, 1.0), 0.0)
-    if quadrature == "gauss":
-        depths = line_depths(medium, q, b_sun, lit, sun_steps, partials)
-    else:
-        depths = _sun_depths_midpoint(q, b_sun, lit, medium, sun_steps, partials)
+    depths = scheme.sun_depths(medium, q, b_sun, lit, partials)
     sun_transmittance = jnp.where(lit, jnp.exp(-medium.optical_depth(*depths[:medium.components])), 0.0)
     return cos_sun, sun_transmittance, depths
 
@@ -139,10 +133,16 @@ def _integrate(params, origin, direction, sun, view_steps, sun_steps, quadrature
                tables=None):
     """Radiance and transmittance of one ray (:func:`integrate_ray` without its custom
     derivative: what JAX differentiates generically)."""
+    return _integrate_scheme(params, origin, direction, sun, quadrature_scheme(quadrature, view_steps, sun_steps),
+                             physics, tables)
+
+
+def _integrate_scheme(params, origin, direction, sun, scheme: AbstractQuadrature, physics=FULL_PHYSICS, tables=None):
+    """:func:`_integrate` given the quadrature's scheme."""
     setup = _ray_setup(params, origin, direction, sun, physics.absorbing)
-    radiance, transmittance = _single(setup, params, view_steps, sun_steps, quadrature, physics)
+    radiance, transmittance = _single(setup, params, scheme, physics)
     if tables is not None:
-        radiance = radiance + _multiple(setup, params, tables, view_steps, physics)
+        radiance = radiance + _multiple(setup, params, tables, scheme.view_steps, physics)
     return radiance, transmittance
 
 
@@ -153,16 +153,13 @@ def _multiple(setup, params, tables, view_steps, physics):
                                     physics.lit_ground)
 
 
-def _single(setup, params, view_steps, sun_steps, quadrature, physics=FULL_PHYSICS, partials=False):
+def _single(setup, params, scheme: AbstractQuadrature, physics=FULL_PHYSICS, partials=False):
     """Single-scattered radiance and transmittance along the ray of ``setup``
-    (``_ray_setup``) and, with ``partials``, their partial derivatives with respect to the
-    parameters that the loop carries (:data:`_CARRIED`)."""
+    (``_ray_setup``) by the quadrature ``scheme`` and, with ``partials``, their partial
+    derivatives with respect to the parameters that the loop carries (:data:`_CARRIED`)."""
     geometry, medium, length, hit_planet = setup
     mu = geometry[3]
-    if quadrature == "gauss":
-        sums = _view_gauss(geometry, medium, length, view_steps, sun_steps, hit_planet, partials)
-    else:
-        sums = _view_midpoint(geometry, medium, length, view_steps, sun_steps, partials)
+    sums = scheme.view_sums(geometry, medium, length, hit_planet, partials)
     n = medium.components
     depths, (scattered_R, scattered_M) = sums[:n], sums[n:n + 2]
     depth_R, depth_M = depths[:2]
@@ -179,8 +176,7 @@ def _single(setup, params, view_steps, sun_steps, quadrature, physics=FULL_PHYSI
     # The ground: its own radiance I_e, and the sun's light reflected by a Lambertian
     # surface, (a/π) I_s cos θ_s e^{−τ_sun}.
     if physics.lit_ground:
-        cos_sun, ground_sun, ground_depths = _ground_sun(geometry, medium, length, hit_planet, sun_steps, quadrature,
-                                                         partials)
+        cos_sun, ground_sun, ground_depths = _ground_sun(geometry, medium, length, hit_planet, scheme, partials)
         reflected = params["surface_albedo"] / math.pi * cos_sun * ground_sun  # per unit I_s
         surface = jnp.where(hit_planet, (I_e + I_s * reflected) * view_transmittance, 0.0)
     else:
@@ -191,7 +187,7 @@ def _single(setup, params, view_steps, sun_steps, quadrature, physics=FULL_PHYSI
 
     # ∂/∂β of the in-scattering sums is −Σ ω ρ_c att × (density length), so the loop's
     # SA (Rayleigh lengths) and SB (Mie lengths) sums give the K derivatives; its dS sums
-    # are the H derivatives (see _view_midpoint; _view_gauss carries the same sums). The
+    # are the H derivatives (AbstractQuadrature.view_sums: every scheme carries them). The
     # reflected sunlight adds its sun ray's
     # density lengths to the view ray's.
     (SA_R, SA_M, SB_R, SB_M, dS_R_dHR, dS_M_dHR, dS_R_dHM, dS_M_dHM, d_depth_R, d_depth_M) = sums[n + 2:]
@@ -245,9 +241,9 @@ def _single(setup, params, view_steps, sun_steps, quadrature, physics=FULL_PHYSI
 _CARRIED = ("K_R", "K_M", "g", "H_R", "H_M", "wavelengths", "sun_intensity", "surface_color", "surface_albedo")
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(5, 6, 7, 8))
-def _integrate_with_jvp(params, origin, direction, sun, tables, view_steps, sun_steps, quadrature, physics):
-    return _integrate(params, origin, direction, sun, view_steps, sun_steps, quadrature, physics, tables)
+@functools.partial(jax.custom_jvp, nondiff_argnums=(5, 6))
+def _integrate_with_jvp(params, origin, direction, sun, tables, scheme, physics):
+    return _integrate_scheme(params, origin, direction, sun, scheme, physics, tables)
 
 
 def _is_zero(t):
@@ -260,8 +256,8 @@ def _instantiate(tangents, primals):
 
 
 @functools.partial(_integrate_with_jvp.defjvp, symbolic_zeros=True)
-def _integrate_jvp(view_steps, sun_steps, quadrature, physics, primals, tangents):
-    r"""Forward-mode derivative of either scheme in one pass: the loop carries, next to
+def _integrate_jvp(scheme, physics, primals, tangents):
+    r"""Forward-mode derivative of any scheme in one pass: the loop carries, next to
     its sums, the sums whose combinations are the partial derivatives with respect to the
     scattering constants, g, the scale heights, the wavelengths and the two intensities
     (exact derivatives of the discrete sums: the view samples do not move with them, and
@@ -276,14 +272,13 @@ def _integrate_jvp(view_steps, sun_steps, quadrature, physics, primals, tangents
     generic = not all(_is_zero(t) for t in (t_origin, t_direction, t_sun)) or any(
         not _is_zero(t) for k, t in t_params.items() if k not in _CARRIED)
     if generic:
-        return jax.jvp(lambda *a: _integrate(*a[:4], view_steps, sun_steps, quadrature, physics, a[4]), primals,
+        return jax.jvp(lambda *a: _integrate_scheme(*a[:4], scheme, physics, a[4]), primals,
                        _instantiate(tangents, primals))
 
     # The ray's geometry depends on the parameters only through the radii, which are not
     # carried: on this path it has no tangent, and is set up once for both parts.
     setup = _ray_setup(params, origin, direction, sun, physics.absorbing)
-    radiance, transmittance, d_rad, d_trans = _single(setup, params, view_steps, sun_steps, quadrature, physics,
-                                                      partials=True)
+    radiance, transmittance, d_rad, d_trans = _single(setup, params, scheme, physics, partials=True)
     t_rad = jnp.zeros_like(radiance)
     t_trans = jnp.zeros_like(transmittance)
     for key in _CARRIED:
@@ -299,7 +294,7 @@ def _integrate_jvp(view_steps, sun_steps, quadrature, physics, primals, tangents
 
         def multiple(params, tables):
             medium = Medium.from_params(params, physics.absorbing)
-            return _multiple((geometry, medium, length, hit_planet), params, tables, view_steps, physics)
+            return _multiple((geometry, medium, length, hit_planet), params, tables, scheme.view_steps, physics)
 
         radiance_ms, t_ms = jax.jvp(multiple, (params, tables),
                                     _instantiate((t_params, t_tables), (params, tables)))
