@@ -393,7 +393,9 @@ def render(
 
     With a concrete atmosphere only the rays that meet the atmosphere are integrated (the
     rest are black with transmittance 1). Under ``jax.jit``/``jax.grad`` every ray is
-    integrated, in tiles through :func:`jax.lax.map`, so the result is differentiable.
+    integrated, in tiles through :func:`jax.lax.map`, so the result is differentiable, and
+    the camera (against the traced planet radius) and a traced sun direction are checked
+    once per image as the program runs (:func:`render_rays`, Raises).
     Pixels that are not rays (outside a fisheye's image circle, :func:`atmos.pixel_mask`)
     are black with transmittance 0, so that a composite over any background stays black
     there; the concrete path does not integrate them.
