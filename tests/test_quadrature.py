@@ -4,6 +4,7 @@ and a scheme that is not in the registry plugging into the ray integral unchange
 
 from __future__ import annotations
 
+import json
 from typing import ClassVar
 
 import equinox as eqx
@@ -56,6 +57,21 @@ def test_glsl_scheme_is_the_shaders_index(name):
     # The shaders choose a scheme by ATMOS_QUADRATURE, its index in atmos.QUADRATURES
     # (atmos/glsl/atmosphere.glsl, integrate_ray_with): each class names that index.
     assert glsl_scheme_index(name) == QUADRATURE_SCHEMES[name].glsl_scheme == atmos.QUADRATURES.index(name)
+
+
+def test_glsl_schemes_are_contiguous_and_the_shader_and_viewer_use_them():
+    # The shader's macro values come from the registry alone: contiguous from 0 (the viewer's select
+    # sends a name's index in its list), listed in the generated source's comment, the default
+    # scheme's value the macro's default.
+    schemes = sorted(scheme.glsl_scheme for scheme in QUADRATURE_SCHEMES.values())
+    assert schemes == list(range(len(QUADRATURE_SCHEMES)))
+    source = atmos.generate_shader("glsl")
+    for name in atmos.QUADRATURES:
+        assert f"{glsl_scheme_index(name)} {name}" in source
+    assert f"#define ATMOS_QUADRATURE {glsl_scheme_index(atmos.QUADRATURES[0])}\n" in source
+    from atmos._app._viewer import _documents
+    names = json.loads(_documents({})["/params.json"][0])["quadratures"]
+    assert [glsl_scheme_index(name) for name in names] == schemes
 
 
 def test_unknown_names_are_refused():

@@ -44,7 +44,7 @@ import threading
 from importlib import resources
 
 from .._errors import InputError
-from .._integrator import QUADRATURES, SCATTERINGS
+from .._integrator import QUADRATURES, SCATTERINGS, glsl_scheme_index
 from ._http import HEAD_DEADLINE_S, HOST, WORKERS, LoopbackServer
 
 __all__ = ["HOST", "STATIC_FILES", "ViewerServer", "view_data", "schema_spec", "serve"]
@@ -135,8 +135,9 @@ def _documents(params: dict) -> dict[str, tuple[bytes, str]]:
     for name in TABLE_PASSES:
         docs[f"/{name}.frag"] = (generate_table_shader(name, "webgl").encode("utf-8"), "text/plain; charset=utf-8")
     docs["/schema.json"] = (json.dumps(schema_spec(), ensure_ascii=False).encode("utf-8"), "application/json")
-    # The quadrature names in the shader's ATMOS_QUADRATURE order (the viewer's select lists them).
-    params = {**params, "quadratures": list(QUADRATURES), "scatterings": list(SCATTERINGS),
+    # The quadrature names in the shader's ATMOS_QUADRATURE order: viewer.js sends a name's index in
+    # this list as the macro's value (the registry's glsl_scheme, contiguous from 0: test_quadrature.py).
+    params = {**params, "quadratures": sorted(QUADRATURES, key=glsl_scheme_index), "scatterings": list(SCATTERINGS),
               "table_passes": list(TABLE_PASSES), "shader_modes": list(SHADER_MODES),
               "realtime_tables": {name: list(passes) for name, passes in REALTIME_TABLES.items()},
               "sky_view_textures": list(SKY_VIEW_TEXTURES)}

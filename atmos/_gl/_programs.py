@@ -8,7 +8,7 @@ import numpy as np
 from .. import _schema
 from .._errors import InputError
 from .._glsl import generate_shader, generate_sky_view_shader, generate_table_shader, with_defines
-from .._integrator import QUADRATURES, SCATTERINGS
+from .._integrator import SCATTERINGS, glsl_scheme_index
 from ._context import _FP64, gl_context
 
 _VERTEX_SHADER = """
@@ -35,9 +35,9 @@ _programs: dict = {}
 
 
 def _quadrature_define(quadrature: str) -> str:
-    """The ``#define`` that picks the image shader's quadrature: ``ATMOS_QUADRATURE`` is the index of
-    ``quadrature`` in :data:`atmos._integrator.QUADRATURES` (atmos._glsl._source._quadrature_defines)."""
-    return f"ATMOS_QUADRATURE {QUADRATURES.index(quadrature)}"
+    """The ``#define`` that picks the image shader's quadrature: ``ATMOS_QUADRATURE`` is the scheme's
+    :func:`atmos._integrator.glsl_scheme_index` (atmos._glsl._source._quadrature_defines)."""
+    return f"ATMOS_QUADRATURE {glsl_scheme_index(quadrature)}"
 
 
 def _program(target: str, ray_texture: bool, exact_fma: bool, quadrature: str = "midpoint", scattering: str = "single",

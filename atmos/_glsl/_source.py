@@ -9,7 +9,7 @@ from importlib import resources
 
 from .._atmosphere import Atmosphere
 from .._errors import InputError
-from .._integrator import QUADRATURES, SCATTERINGS
+from .._integrator import QUADRATURES, SCATTERINGS, glsl_scheme_index
 from .._version import __version__
 from ._limits import MAX_GAUSS_SUN_STEPS, MAX_SUN_STEPS, MAX_VIEW_STEPS
 from ._parameters import _parameter_block
@@ -64,13 +64,13 @@ def realtime_library_source() -> str:
 
 
 def _quadrature_defines() -> str:
-    """How the shaders choose the quadrature: ``ATMOS_QUADRATURE``, the index of the scheme in
-    :data:`atmos._integrator.QUADRATURES` (``integrate_ray_with`` in atmosphere.glsl branches on it),
-    0 unless defined before these lines."""
+    """How the shaders choose the quadrature: ``ATMOS_QUADRATURE``, the scheme's
+    :func:`atmos._integrator.glsl_scheme_index` (its class's ``glsl_scheme``; ``integrate_ray_with``
+    in atmosphere.glsl branches on it), the default scheme's unless defined before these lines."""
+    schemes = ", ".join(f"{glsl_scheme_index(q)} {q}" for q in QUADRATURES)
     return ("// The quadrature, fixed at compile time (a run-time choice costs the midpoint scheme\n"
-            "// half its speed on llvmpipe): " + ", ".join(f"{i} {q}" for i, q in enumerate(QUADRATURES))
-            + "; define ATMOS_QUADRATURE before this line to choose.\n"
-            "#ifndef ATMOS_QUADRATURE\n#define ATMOS_QUADRATURE 0\n#endif\n")
+            f"// half its speed on llvmpipe): {schemes}; define ATMOS_QUADRATURE before this line to choose.\n"
+            f"#ifndef ATMOS_QUADRATURE\n#define ATMOS_QUADRATURE {glsl_scheme_index(QUADRATURES[0])}\n#endif\n")
 
 
 def _assemble(target: str, atmosphere: Atmosphere | None, baked: bool, entry: str, prelude: str = "",
