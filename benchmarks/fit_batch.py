@@ -41,7 +41,7 @@ from _machine import cpu_model, git_revision, load_avg  # noqa: E402 (benchmarks
 
 import atmos  # noqa: E402
 import fitting  # noqa: E402
-from fitting._fit import _OPTIONS, _residuals, build_problem  # noqa: E402
+from fitting._problem import _OPTIONS, _residuals, build_problem  # noqa: E402
 
 SUN = (0.0, 1.0, 0.3)
 #: The solver tolerance (rtol = atol) unless --tol says otherwise: at fitting.fit's default

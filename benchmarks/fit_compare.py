@@ -56,7 +56,7 @@ from _machine import cpu_model, git_revision  # noqa: E402 (benchmarks/_machine.
 import atmos  # noqa: E402
 import fitting  # noqa: E402
 from atmos import read_image  # noqa: E402
-from fitting._fit import FitProblem, _residuals, build_problem  # noqa: E402
+from fitting._problem import FitProblem, _residuals, build_problem  # noqa: E402
 
 try:
     import optax

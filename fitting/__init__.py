@@ -8,7 +8,7 @@ fits one atmosphere to several images, each with its own exposure and white bala
 """
 
 from ._batch import FIT_JOB, add_fit_batch_options, fit_batch_defaults, fit_job, fit_job_spec, fit_row
-from ._fit import (
+from ._problem import (
     RESTART_CONDITION_FACTOR,
     RESULTS,
     FitImage,

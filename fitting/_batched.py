@@ -39,7 +39,7 @@ import atmos
 from atmos import InputError
 from atmos.internal import check_memory
 
-from ._fit import (
+from ._problem import (
     _OPTIONS,
     FIT_BYTES_PER_RAY,
     RESTART_BUDGET,

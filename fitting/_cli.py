@@ -30,7 +30,7 @@ def _step_budget(text: str) -> int:
 
 def fit_limits() -> list[tuple[str, str, str]]:
     """The limits of ``atmos fit``, as rows like :func:`atmos._resources.limits`'s."""
-    from ._fit import FIT_BYTES_PER_RAY
+    from ._problem import FIT_BYTES_PER_RAY
 
     return [
         ("memory of a fit", f"{FIT_BYTES_PER_RAY} bytes per fitted pixel (padded to a power of two) ≤ `MemAvailable`",

@@ -10,7 +10,7 @@ import numpy as np
 
 import atmos
 
-from ._fit import fit
+from ._problem import fit
 from ._report import write_report
 
 #: The demo's "unknown" atmosphere: Earth-like, deliberately off the preset.
