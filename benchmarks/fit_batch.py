@@ -41,7 +41,7 @@ from _machine import cpu_model, git_revision, load_avg  # noqa: E402 (benchmarks
 
 import atmos  # noqa: E402
 import fitting  # noqa: E402
-from fitting._problem import _OPTIONS, _residuals, build_problem  # noqa: E402
+from fitting._problem import SOLVER_OPTIONS, build_problem, residuals  # noqa: E402
 
 SUN = (0.0, 1.0, 0.3)
 #: The solver tolerance (rtol = atol) unless --tol says otherwise: at fitting.fit's default
@@ -100,8 +100,8 @@ def part_a(camera, triples, sizes, max_steps, tol):
     prepared = [build_problem([fitting.FitImage(t, camera, SUN)], s) for t, s, _ in triples]
 
     def lsq(u0, problem):
-        solution = optx.least_squares(_residuals, optx.LevenbergMarquardt(rtol=tol, atol=tol), u0, args=problem,
-                                      options=_OPTIONS, max_steps=max_steps, throw=False)
+        solution = optx.least_squares(residuals, optx.LevenbergMarquardt(rtol=tol, atol=tol), u0, args=problem,
+                                      options=SOLVER_OPTIONS, max_steps=max_steps, throw=False)
         return solution.value, solution.result._value, solution.stats["num_steps"]
 
     one, many = jax.jit(lsq), jax.jit(jax.vmap(lsq))

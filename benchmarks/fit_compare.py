@@ -4,7 +4,7 @@ The problem: the committed 64×64 ``sunset_ground`` target, the five default par
 (K_R, K_M, g, H_R, H_M), fitted at the target's own 16×8 steps in float64 from a fixed start
 (1.5× the true K_R, K_M, H_R and H_M, g − 0.1). Every method works on the same flat
 unconstrained vector ``u`` (:class:`fitting.FreeParameters`: log for K and H, scaled tanh for
-g) and the same residual vector ``fitting._fit._residuals(u, problem)`` (the rays, padding and
+g) and the same residual vector ``fitting._problem.residuals(u, problem)`` (the rays, padding and
 weights of ``fitting.fit``'s own ``FitProblem``):
 
 * ``fitting.fit`` — optimistix LM with forward-mode Jacobians, run end to end (with the default
@@ -56,7 +56,7 @@ from _machine import cpu_model, git_revision  # noqa: E402 (benchmarks/_machine.
 import atmos  # noqa: E402
 import fitting  # noqa: E402
 from atmos import read_image  # noqa: E402
-from fitting._problem import FitProblem, _residuals, build_problem  # noqa: E402
+from fitting._problem import FitProblem, build_problem, residuals  # noqa: E402
 
 try:
     import optax
@@ -87,7 +87,7 @@ def header(title: str) -> None:
 
 
 def make_problem(target, camera, sun, base, view_steps=16, sun_steps=8) -> FitProblem:
-    """The ``FitProblem`` that ``fitting.fit`` builds (``fitting._fit.build_problem``): the
+    """The ``FitProblem`` that ``fitting.fit`` builds (``fitting._problem.build_problem``): the
     rays that can meet the atmosphere, padded with weight-0 copies to a power of two."""
     return build_problem([fitting.FitImage(target, camera, sun)], base, free=FIVE,
                          view_steps=view_steps, sun_steps=sun_steps).problem
@@ -156,13 +156,13 @@ def main() -> None:
     u0 = jnp.asarray(free.to_unconstrained(start), jnp.float64)
     m = int(np.count_nonzero(np.asarray(problem.sqrt_weights))) * 3
 
-    physical = jax.jit(lambda u: free.physical(u, start))
+    physical = jax.jit(free.values)
 
     def error_of(u):
         return float(np.max(np.abs(np.asarray(physical(jnp.asarray(u))) / truth_x - 1)))
 
     def error_jax(u):
-        return jnp.max(jnp.abs(free.physical(u, start) / jnp.asarray(truth_x) - 1))
+        return jnp.max(jnp.abs(free.values(u) / jnp.asarray(truth_x) - 1))
 
     print(f"# target {NAME}{' 16×16 (--smoke)' if args.smoke else ' 64×64'}: {m} residuals "
           f"({problem.origins.shape[0]} rays incl. padding), start error {error_of(u0):.3f}, "
@@ -202,7 +202,7 @@ def main() -> None:
 
     def lm():
         trace.restart()
-        sol = optx.least_squares(_residuals, solver, u0, args=problem, max_steps=100, throw=False,
+        sol = optx.least_squares(residuals, solver, u0, args=problem, max_steps=100, throw=False,
                                  options={"jac": "fwd"})
         u = jax.block_until_ready(sol.value)
         jax.effects_barrier()
@@ -219,8 +219,8 @@ def main() -> None:
         + "same step count as fitting.fit's first solve: " + ("yes" if same else "NO"))
 
     # -- (ii) scipy.optimize.least_squares with the exact jacfwd Jacobian ------------------
-    res_jit = jax.jit(_residuals)
-    jac_jit = jax.jit(jax.jacfwd(_residuals))
+    res_jit = jax.jit(residuals)
+    jac_jit = jax.jit(jax.jacfwd(residuals))
     res_jit(u0, problem).block_until_ready()  # warm-up (compiles)
     jac_jit(u0, problem).block_until_ready()
 
@@ -247,7 +247,7 @@ def main() -> None:
 
     # -- (iii) Adam on ½ Σ r² ---------------------------------------------------------------
     def loss_fn(u):
-        r = _residuals(u, problem)
+        r = residuals(u, problem)
         return 0.5 * jnp.dot(r, r)
 
     value_and_grad = jax.value_and_grad(loss_fn)

@@ -8,20 +8,12 @@ fits one atmosphere to several images, each with its own exposure and white bala
 """
 
 from ._batch import FIT_JOB, add_fit_batch_options, fit_batch_defaults, fit_job, fit_job_spec, fit_row
-from ._problem import (
-    RESTART_CONDITION_FACTOR,
-    RESULTS,
-    FitImage,
-    FitProblem,
-    FitResult,
-    FitStep,
-    fit,
-    fit_many,
-    prefer_restart,
-)
 from ._loss import LOSSES, check_loss, default_loss_scale, rho, robust_residuals
 from ._masks import MASK_REASONS, MaskReport, auto_mask
 from ._parameters import AT_BOUND, DEFAULT_FREE, EXPOSURE, NUISANCE_BOUNDS, NUISANCES, WHITE_BALANCE, FreeParameters
+from ._problem import FitImage, FitProblem
+from ._result import RESULTS, FitResult, FitStep
+from ._solve import RESTART_CONDITION_FACTOR, fit, fit_many, prefer_restart
 
 __all__ = [
     "AT_BOUND",

@@ -16,7 +16,7 @@ takes as many iterations as its slowest image, and every element computes each i
 (the finished ones' results are discarded), so batch images whose solves need similar step
 counts.
 
-The loop is the one of :func:`fitting._fit._solve` (optimistix's init / step / terminate,
+The loop is the one of :func:`fitting._solve._solve` (optimistix's init / step / terminate,
 the step that leaves non-finite parameters ending the solve, the mirrored-g restart's step
 budget) written as a ``lax.while_loop`` that records every step's loss and acceptance, so
 the history is the same; a solve's statistics, bounds and messages come from the same code
@@ -39,22 +39,10 @@ import atmos
 from atmos import InputError
 from atmos.internal import check_memory
 
-from ._problem import (
-    _OPTIONS,
-    FIT_BYTES_PER_RAY,
-    RESTART_BUDGET,
-    FitImage,
-    FitResult,
-    FitStep,
-    _after_restart,
-    _finish_solve,
-    _mirrored_start,
-    _predictions,
-    _residuals,
-    _residuals_and_aux,
-    build_problem,
-)
 from ._parameters import DEFAULT_FREE
+from ._problem import FIT_BYTES_PER_RAY, SOLVER_OPTIONS, FitImage, build_problem, residuals, residuals_and_aux
+from ._result import FitResult, FitStep, finish_solve, predict_images
+from ._solve import RESTART_BUDGET, after_restart, mirrored_start
 
 __all__ = ["fit_batch"]
 
@@ -73,8 +61,8 @@ def _solve_loop(solver, u0, problem, active, give_up_step, give_up_loss, max_ste
     row per step (``max_steps`` rows, those past ``steps`` zero).
     """
     dtype = u0.dtype
-    f_struct = jax.eval_shape(_residuals, u0, problem)
-    state = solver.init(_residuals_and_aux, u0, problem, _OPTIONS, f_struct, None, frozenset())
+    f_struct = jax.eval_shape(residuals, u0, problem)
+    state = solver.init(residuals_and_aux, u0, problem, SOLVER_OPTIONS, f_struct, None, frozenset())
     # The loop carries the state's arrays; the rest (the linearised operator's jaxpr) is
     # static across steps, as in optimistix's own loop.
     dynamic_state, static_state = eqx.partition(state, eqx.is_array)
@@ -89,8 +77,8 @@ def _solve_loop(solver, u0, problem, active, give_up_step, give_up_loss, max_ste
 
     def body(c):
         before = eqx.combine(c["state"], static_state)
-        u, state, _ = solver.step(_residuals_and_aux, c["u"], problem, _OPTIONS, before, frozenset())
-        done, result = solver.terminate(_residuals_and_aux, u, problem, _OPTIONS, state, frozenset())
+        u, state, _ = solver.step(residuals_and_aux, c["u"], problem, SOLVER_OPTIONS, before, frozenset())
+        done, result = solver.terminate(residuals_and_aux, u, problem, SOLVER_OPTIONS, state, frozenset())
         result = optx.RESULTS.where(jnp.all(jnp.isfinite(u)), result, optx.RESULTS.nonfinite)
         loss = 0.5 * jnp.sum(state.f_info.residual**2)
         accepted = state.num_accepted_steps > before.num_accepted_steps
@@ -115,7 +103,7 @@ def _batched_solve(solver, u0, problems, active, give_up_step, give_up_loss, max
 
 def _pad_rays(problem, rays: int):
     """``problem`` with its ray rows padded to ``rays`` (copies of the last row at weight 0,
-    as :func:`fitting._fit.build_problem` pads to its power of two: residuals of exactly 0)."""
+    as :func:`fitting._problem.build_problem` pads to its power of two: residuals of exactly 0)."""
     extra = rays - problem.origins.shape[0]
     if extra == 0:
         return problem
@@ -302,7 +290,7 @@ def fit_batch(
                 n = int(steps[k])
                 history = tuple(FitStep(i, float(losses[k, i]) + p.constant_loss, bool(accepted[k, i])) for i in range(n))
                 result_k = jax.tree.map(lambda r, k=k: r[k], result)  # an optx.RESULTS item of image k
-                results.append(_finish_solve(
+                results.append(finish_solve(
                     p.problem, starts[k], u[k], done=bool(done[k]), result=result_k, abandoned=bool(abandoned[k]),
                     history=history, seconds=seconds, constant_loss=p.constant_loss, fitted=p.fitted))
             return results
@@ -310,7 +298,7 @@ def fit_batch(
         never = max_steps + 1
         starts = [np.asarray(p.u0, np.float64) for p in prepared]
         firsts = solve(starts, np.ones(count, bool), np.full(count, never), np.full(count, np.inf))
-        mirrored = [_mirrored_start(first, p.problem.free) if reflect_g else None for first, p in zip(firsts, prepared)]
+        mirrored = [mirrored_start(first, p.problem.free) if reflect_g else None for first, p in zip(firsts, prepared)]
         restarted = [None] * count
         if any(m is not None for m in mirrored):
             active = np.asarray([m is not None for m in mirrored])
@@ -322,9 +310,9 @@ def fit_batch(
         for first, second, p in zip(firsts, restarted, prepared):
             chosen, restarts, steps, history, seconds = first, (), first.steps, first.history, first.seconds
             if second is not None:
-                chosen, restarts, steps, history, seconds = _after_restart(first, second)
+                chosen, restarts, steps, history, seconds = after_restart(first, second)
             problem = p.problem
-            prediction = _predictions(chosen, p.images, problem.view_steps, problem.sun_steps, problem.quadrature,
+            prediction = predict_images(chosen, p.images, problem.view_steps, problem.sun_steps, problem.quadrature,
                                       problem.scattering)
             results.append(dataclasses.replace(
                 chosen, steps=steps, history=history, seconds=seconds, restarts=restarts,

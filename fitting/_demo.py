@@ -10,8 +10,8 @@ import numpy as np
 
 import atmos
 
-from ._problem import fit
 from ._report import write_report
+from ._solve import fit
 
 #: The demo's "unknown" atmosphere: Earth-like, deliberately off the preset.
 DEMO_TRUTH = {"K_R": 1.15, "K_M": 0.7, "H_R": 8.5 / 8.0, "H_M": 1.4 / 1.2}

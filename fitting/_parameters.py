@@ -312,17 +312,6 @@ class FreeParameters(eqx.Module):
         atmosphere = eqx.tree_at(lambda a: [getattr(a, k) for k in keys], base, [fields[k] for k in keys]) if keys else base
         return atmosphere, exposures, gains
 
-    def physical(self, u: Float[Array, " n"], base: atmos.Atmosphere = None) -> Float[Array, " n"]:
-        """The free physical values for ``u`` (``base`` is accepted for compatibility)."""
-        return self.values(u)
-
-    def component_index(self, names) -> np.ndarray:
-        """For each component, the index of its name in ``names`` (or −1)."""
-        index = []
-        for name, _, size, _ in self._slots():
-            index.extend([names.index(name) if name in names else -1] * size)
-        return np.asarray(index, int)
-
     def prior_arrays(self, priors) -> tuple[np.ndarray, np.ndarray]:
         """Per-component ``(mean, 1/sigma)`` of Gaussian priors ``{name: (mean, sigma)}``
         (0 weight where a component has none; a per-image name's prior applies to every image).

@@ -1,0 +1,292 @@
+"""What a fit returns: its outcome as data, and the statistics at the solution.
+
+Failure is data in the :class:`FitResult` (its ``result`` one of :data:`RESULTS`, its
+``message`` always ``RESULTS[result]`` plus the notes of components at a bound), never an
+exception. :func:`finish_solve` turns the point where a solve stopped into that result,
+for :func:`fitting.fit` and :func:`fitting.fit_batch` alike: loss, 1σ uncertainties from the
+covariance (delta method through the reparameterisation), correlation, bounds reached and
+the Jacobian's conditioning.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+import atmos
+from atmos.internal import dumps_json, finite_or_none, write_text_atomic
+
+from ._parameters import AT_BOUND, FreeParameters, bound_note
+from ._problem import FitProblem, jacobian_and_residuals
+
+__all__ = ["RESULTS", "FitStep", "FitResult", "finish_solve", "predict_images"]
+
+_jacobian_and_residuals_jit = jax.jit(jacobian_and_residuals)
+
+
+class RESULTS(optx.RESULTS):  # type: ignore[misc]
+    """optimistix's results, plus the two outcomes that only a fit has."""
+
+    restart_abandoned = "abandoned: no better than the solve it restarted from within the restart's step budget"
+    nonfinite_parameters = "non-finite parameters: the solver left the finite numbers; the start is returned"
+
+
+@dataclasses.dataclass(frozen=True)
+class FitStep:
+    """One Levenberg–Marquardt iteration: whether its trial step was accepted, and the loss
+    ½Σr² of the iterate it leaves (so the loss never increases within a solve)."""
+
+    step: int
+    loss: float
+    accepted: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class FitResult:
+    """The outcome of :func:`fit` or :func:`fit_many`.
+
+    Attributes
+    ----------
+    atmosphere
+        The fitted atmosphere (the best accepted iterate; a valid :class:`atmos.Atmosphere`).
+    exposure
+        The fitted image scale (fixed at its given value, or 1, unless ``"exposure"`` was
+        free); a list, one per image, from :func:`fit_many`.
+    success
+        Whether the solver reported convergence.
+    result
+        One of :data:`RESULTS`; ``message`` is ``RESULTS[result]`` (empty on success), with
+        ``"; H_M at its upper bound 60 km"`` appended for each component at a bound.
+    steps
+        Solver iterations (accepted and rejected).
+    loss
+        Final ``½ Σ r²`` over all unmasked pixels of all images, plus the priors' ``½ Σ
+        ((x − μ)/σ)²``.
+    free
+        The free parameters (with their bounds), and ``labels`` one per component.
+    values, uncertainty
+        Physical values and 1σ uncertainties (delta method on the covariance, see
+        :func:`fit`), one per label.
+    correlation
+        Correlation matrix of the free components.
+    history
+        Every iteration's loss and acceptance (:class:`FitStep`), over all solves.
+    restarts
+        Indices into ``history`` where a restarted solve begins (the mirrored-g restart).
+    seconds
+        Wall time of the solve (including compilation on a first call).
+    white_balance
+        The (3,) gains ``(b_R, 1, b_B)`` relative to green (ones unless ``"white_balance"``
+        was free); a list per image from :func:`fit_many`.
+    prediction
+        The fitted model image, nuisances applied, shape (H, W, 3) like the target: every
+        pixel is the model's, the masked ones included (pixels that are not rays, outside a
+        fisheye's circle, are what :func:`atmos.render` gives them); a list per image from
+        :func:`fit_many`.
+    at_bounds
+        Labels of the components that ended within ``AT_BOUND`` (1e-3, as a fraction of the
+        interval in u-space's logistic coordinate) of a fit bound.
+    bounds
+        ``{label: (lower, upper)}``: the fit bounds each component was held to.
+    condition
+        Condition number of the final Jacobian with its columns scaled to unit norm (∞ when
+        the image cannot tell some parameters apart): the restart rule compares it.
+    mask_report
+        The :class:`fitting.MaskReport` of an automatic mask (``auto_mask=True`` or
+        ``mask="auto"``), else None; a list per image from :func:`fit_many`.
+    """
+
+    atmosphere: atmos.Atmosphere
+    exposure: Any
+    success: bool
+    result: Any
+    message: str
+    steps: int
+    loss: float
+    free: FreeParameters
+    values: np.ndarray
+    uncertainty: np.ndarray
+    correlation: np.ndarray
+    covariance: np.ndarray
+    residual_dof: int
+    history: tuple[FitStep, ...]
+    seconds: float
+    restarts: tuple[int, ...] = ()
+    white_balance: Any = None
+    prediction: Any = None
+    at_bounds: tuple[str, ...] = ()
+    bounds: dict = dataclasses.field(default_factory=dict)
+    condition: float = math.nan
+    mask_report: Any = None
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        return self.free.labels
+
+    def uncertainty_of(self, label: str) -> float:
+        """1σ of one component, by label (``"K_R"``, ``"sun_intensity[2]"``)."""
+        return float(self.uncertainty[self.labels.index(label)])
+
+    def bound_notes(self) -> tuple[str, ...]:
+        """One line per component at a bound: ``"H_M at its upper bound 60 km"``."""
+        notes = []
+        for label in self.at_bounds:
+            value = float(self.values[self.labels.index(label)])
+            lo, hi = self.bounds[label]
+            side, bound = ("lower", lo) if abs(value - lo) <= abs(value - hi) else ("upper", hi)
+            notes.append(bound_note(label, side, bound))
+        return tuple(notes)
+
+    def table(self) -> str:
+        """A plain-text table of the free parameters with their 1σ uncertainties (and a mark
+        on those at a bound)."""
+        lines = [f"{'parameter':<18} {'value':>14} {'1σ':>12} {'1σ/value':>10}"]
+        for label, value, sigma in zip(self.labels, self.values, self.uncertainty):
+            rel = sigma / abs(value) if value != 0 else math.inf
+            mark = "  at bound" if label in self.at_bounds else ""
+            lines.append(f"{label:<18} {value:>14.6g} {sigma:>12.3g} {rel:>10.2e}{mark}")
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fitted atmosphere in the schema's format plus the fit's statistics."""
+        wb = self.white_balance
+        wb = None if wb is None else (np.asarray(wb, np.float64).tolist())
+        return {
+            "atmosphere": self.atmosphere.to_dict(),
+            "fit": {
+                "success": self.success,
+                "message": self.message or "converged",
+                "steps": self.steps,
+                "loss": self.loss,
+                "free": list(self.free.names),
+                "exposure": self.exposure,
+                "white_balance": wb,
+                "parameters": {
+                    label: {"value": float(v), "sigma": float(s), "bounds": [float(b) for b in self.bounds.get(label, (math.nan, math.nan))]}
+                    for label, v, s in zip(self.labels, self.values, self.uncertainty)
+                },
+                "at_bounds": list(self.at_bounds),
+                "correlation": {"labels": list(self.labels), "matrix": [[float(c) for c in row] for row in self.correlation]},
+                "residual_dof": self.residual_dof,
+                "loss_history": [h.loss for h in self.history],
+                "seconds": self.seconds,
+            },
+        }
+
+    def to_json(self, path=None, *, field: str = "output") -> str:
+        """JSON of :meth:`to_dict`; also written atomically to ``path`` if given (``field`` names it in errors)."""
+        text = dumps_json(finite_or_none(self.to_dict()))
+        if path is not None:
+            write_text_atomic(path, text, field)
+        return text
+
+
+def finish_solve(problem, u0, u, *, done: bool, result, abandoned: bool, history: tuple, seconds: float,
+                  constant_loss: float, fitted: int) -> FitResult:
+    """The :class:`FitResult` of a solve that stopped at ``u`` (``done``: its convergence test
+    passed; ``result``: the solver's last result; ``abandoned``: stopped by its step budget)
+    — shared by :func:`_solve` and the batched solves of :mod:`fitting._batched`."""
+    dtype = problem.origins.dtype
+    if not done and bool(result == optx.RESULTS.successful):
+        result = optx.RESULTS.nonlinear_max_steps_reached
+    result = RESULTS.promote(result)
+    success = done and bool(result == RESULTS.successful)
+    if abandoned:
+        result = RESULTS.restart_abandoned
+    u = np.asarray(u)
+    if not np.all(np.isfinite(u)):
+        # Never hand back NaN parameters: fall back to the start and say so.
+        u, success, result = np.asarray(u0), False, RESULTS.nonfinite_parameters
+    stats = _statistics(problem, jnp.asarray(u, dtype), constant_loss, fitted)
+    message = RESULTS[result]
+    result_without_notes = FitResult(success=success, result=result, message=message, steps=len(history),
+                                     history=tuple(history), seconds=seconds, **stats)
+    notes = result_without_notes.bound_notes()
+    if notes:
+        message = "; ".join([message or "converged", *notes])
+    return dataclasses.replace(result_without_notes, message=message)
+
+
+def _statistics(problem: FitProblem, u, constant_loss: float, fitted: int) -> dict:
+    """Loss, values, covariance, bounds and conditioning at ``u``."""
+    free = problem.free
+    jac_u, residuals = (np.asarray(a, np.float64) for a in _jacobian_and_residuals_jit(u, problem))
+    n = free.size
+    data_r, prior_r = residuals[:-n], residuals[-n:]
+    data_loss = 0.5 * float(data_r @ data_r) + constant_loss
+    loss = data_loss + 0.5 * float(prior_r @ prior_r)
+    atmosphere, exposures, gains = free.from_unconstrained(u, problem.base, problem.exposures, problem.gains)
+    atmosphere = atmos.Atmosphere(**{k: np.asarray(getattr(atmosphere, k), np.float64) for k in atmos.PARAMETER_KEYS})
+    values = np.asarray(free.values(u), np.float64)
+    # d x / d u of the reparameterisation (diagonal: each component has its own interval).
+    dx_du = np.diag(np.asarray(jax.jacfwd(free.values)(u), np.float64).diagonal())
+    dof = max(fitted * 3 - n, 1)
+    s2 = 2.0 * data_loss / dof
+    scaled = np.concatenate([jac_u[:-n] / math.sqrt(s2) if s2 > 0 else jac_u[:-n], jac_u[-n:]])
+    covariance = _covariance(scaled, dx_du)
+    sigma = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        correlation = covariance / np.outer(sigma, sigma)
+    fractions = np.asarray(free.fractions(u), np.float64)
+    labels = free.labels
+    at_bounds = tuple(label for label, f in zip(labels, fractions) if f < AT_BOUND or f > 1 - AT_BOUND)
+    lower, upper = np.asarray(free.lower, np.float64), np.asarray(free.upper, np.float64)
+    return dict(
+        atmosphere=atmosphere,
+        exposure=[float(e) for e in np.asarray(exposures)],
+        white_balance=[np.asarray(g, np.float64) for g in np.asarray(gains)],
+        loss=loss,
+        free=free,
+        values=values,
+        uncertainty=sigma,
+        correlation=correlation,
+        covariance=covariance,
+        residual_dof=dof,
+        at_bounds=at_bounds,
+        bounds={label: (float(lo), float(hi)) for label, lo, hi in zip(labels, lower, upper)},
+        condition=_condition(jac_u),
+    )
+
+
+def _condition(jac: np.ndarray) -> float:
+    """Condition number of ``jac`` with its columns scaled to unit norm (∞ if a column is 0
+    or the columns are dependent): how well the image separates the free parameters,
+    independent of their units and reparameterisation."""
+    norms = np.linalg.norm(jac, axis=0)
+    if jac.size == 0 or np.any(~(norms > 0)):
+        return math.inf
+    singular = np.linalg.svd(jac / norms, compute_uv=False)
+    return float(singular[0] / singular[-1]) if singular[-1] > 1e-15 * singular[0] else math.inf
+
+
+def _covariance(jac_u: np.ndarray, dx_du: np.ndarray) -> np.ndarray:
+    """``D · (JᵀJ)⁻¹ · Dᵀ`` through a QR factorisation of J (never forming JᵀJ); J's rows
+    are already scaled by their noise (image rows by 1/s, prior rows by 1/σ).
+
+    A (numerically) rank-deficient J — parameters the image cannot tell apart — gives
+    infinite variances along the unresolved directions rather than a silent wrong number.
+    """
+    _, r = np.linalg.qr(jac_u, mode="reduced")
+    diag = np.abs(np.diag(r))
+    if diag.size == 0 or diag.min() <= 1e-12 * max(diag.max(), 1e-300):
+        n = jac_u.shape[1]
+        return np.full((n, n), np.inf)
+    r_inv = np.linalg.inv(r)  # n×n upper triangular, n = a handful of parameters
+    cov_u = r_inv @ r_inv.T
+    return dx_du @ cov_u @ dx_du.T
+
+
+def predict_images(result: FitResult, images, view_steps, sun_steps, quadrature, scattering) -> list[np.ndarray]:
+    """Each image's fitted model render, its exposure and white balance applied."""
+    out = []
+    for image, exposure, gains in zip(images, result.exposure, result.white_balance):
+        render = atmos.render(result.atmosphere, image.camera, image.sun_direction, view_steps=view_steps,
+                              sun_steps=sun_steps, quadrature=quadrature, scattering=scattering)
+        out.append(exposure * np.asarray(gains, np.float64) * np.asarray(render, np.float64))
+    return out

@@ -1,0 +1,313 @@
+"""Solving a fit: Levenberg–Marquardt on the residuals of a :class:`fitting.FitProblem`.
+
+The solver is optimistix's Levenberg–Marquardt with forward-mode Jacobians, stepped through
+its init/step/terminate API — the loop that ``optimistix.least_squares`` runs internally,
+here in Python so that progress is live and a solve can be budgeted. When g is free a second
+solve restarts from the solution with g mirrored (:func:`mirrored_start`), within
+:data:`RESTART_BUDGET` steps, and is kept only under :func:`prefer_restart`'s rule.
+:func:`fit` and :func:`fit_many` are the public entry points.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+import atmos
+from atmos import InputError
+
+from ._parameters import DEFAULT_FREE, NUISANCES, FreeParameters
+from ._problem import SOLVER_OPTIONS, FitImage, build_problem, residuals, residuals_and_aux
+from ._result import RESULTS, FitResult, FitStep, finish_solve, predict_images
+
+__all__ = ["fit", "fit_many", "prefer_restart", "mirrored_start", "after_restart", "RESTART_BUDGET",
+           "RESTART_CONDITION_FACTOR"]
+
+#: Steps within which the mirrored-g restart must reach a lower loss than the first solve.
+RESTART_BUDGET = 8
+
+#: The mirrored-g restart is kept only if its Jacobian's condition number (columns scaled to
+#: unit norm) is at most this multiple of the first solve's (see :func:`prefer_restart`).
+RESTART_CONDITION_FACTOR = 10.0
+
+
+def fit(
+    target,
+    camera: atmos.Camera,
+    sun_direction,
+    initial: atmos.Atmosphere,
+    *,
+    free=DEFAULT_FREE,
+    mask=None,
+    weights=None,
+    exposure: float | None = None,
+    **options,
+) -> FitResult:
+    """Fit free atmosphere parameters to a linear-radiance image by least squares.
+
+    A thin wrapper of :func:`fit_many` for one image: its exposure and white balance come
+    back as a number and a (3,) array, its prediction as an (H, W, 3) array.
+
+    Parameters
+    ----------
+    target
+        (H, W, 3) linear radiance matching ``camera``'s size (extra channels are ignored).
+    camera, sun_direction
+        The view the target was taken with.
+    initial
+        Starting atmosphere; parameters not in ``free`` stay at its values.
+    free
+        Schema keys to fit (any of them; RGB keys fit all three channels), plus optionally
+        the nuisances ``"exposure"`` (a global image scale) and ``"white_balance"`` (R and B
+        gains relative to green). A comma-separated string is accepted.
+    mask
+        (H, W) booleans, True where a pixel counts, or ``"auto"``: see :func:`fit_many`'s
+        ``auto_mask``.
+    weights
+        (H, W) non-negative weights (e.g. inverse variances); 0 drops a pixel.
+    exposure
+        ``None`` (the default, "auto"): a free exposure starts at the closed-form best scale
+        of the initial render, ``Σ w L·T / Σ w L²`` (per channel with a free white balance,
+        which then starts at the channels' scales over green's); a fixed one is 1. A number
+        starts a free exposure there, or fixes it.
+    **options
+        As for :func:`fit_many` (``view_steps``, ``sun_steps``, ``quadrature``,
+        ``scattering``, ``bounds``, ``priors``, ``max_steps``, ``rtol``, ``atol``,
+        ``float64``, ``reflect_g``, ``progress``).
+
+    Returns
+    -------
+    FitResult
+
+    Examples
+    --------
+    >>> import atmos, fitting
+    >>> truth = atmos.preset("earth")
+    >>> camera = atmos.Camera([0, 0, 6360.5], [0, 1, 6360.6], up=[0, 0, 1], fov_deg=60, width=8, height=8)
+    >>> target = 0.5 * atmos.render(truth, camera, [0, 1, 0.3])
+    >>> result = fitting.fit(target, camera, [0, 1, 0.3], truth.replace(H_M=2.0), free="H_M,exposure")
+    >>> result.success, round(float(result.atmosphere.H_M), 2), round(result.exposure, 2)
+    (True, 1.2, 0.5)
+    """
+    result = fit_many([FitImage(target, camera, sun_direction, mask, weights)], initial, free=free,
+                      exposure=exposure, **options)
+    return dataclasses.replace(result, exposure=result.exposure[0], white_balance=result.white_balance[0],
+                               prediction=result.prediction[0], mask_report=result.mask_report[0])
+
+
+def fit_many(
+    images: Sequence[FitImage],
+    initial: atmos.Atmosphere,
+    *,
+    free=DEFAULT_FREE,
+    per_image=NUISANCES,
+    view_steps: int = 16,
+    sun_steps: int = 8,
+    quadrature: str = "midpoint",
+    scattering: str = "single",
+    exposure=None,
+    bounds: dict | None = None,
+    priors: dict | None = None,
+    loss: str = "linear",
+    loss_scale: float | None = None,
+    auto_mask: bool = False,
+    max_steps: int = 200,
+    rtol: float = 1e-8,
+    atol: float = 1e-8,
+    float64: bool = True,
+    reflect_g: bool = True,
+    progress: Callable[[FitStep], None] | None = None,
+) -> FitResult:
+    """Fit one atmosphere to several images at once (a time-lapse, views at several sun angles).
+
+    The rays of all images form one least-squares problem (each ray with its image's sun);
+    the atmosphere is shared, the names of ``free`` that are in ``per_image`` get one value
+    per image. Several views constrain what one cannot (K_M against H_M from space).
+
+    Parameters
+    ----------
+    images
+        :class:`FitImage` s (target, camera, sun, mask, weights), at least one.
+    initial
+        Starting atmosphere; parameters not in ``free`` stay at its values.
+    free
+        As for :func:`fit`.
+    per_image
+        Which free names are per image (default both nuisances: each image its own
+        exposure and white balance); free names not listed are shared.
+    view_steps, sun_steps, quadrature
+        Quadrature of the model renders (as for :func:`atmos.render`; ``"gauss"`` models
+        real or finely rendered images far better at the same step counts).
+    scattering
+        ``"single"`` or ``"multiple"`` (as for :func:`atmos.render`): the model's scattering
+        orders. Fit images that contain multiple scattering (photographs, other engines'
+        renders) with ``"multiple"``, or the deficit biases K_R, K_M and g.
+    exposure
+        ``None`` ("auto", see :func:`fit`), a number, or one number per image.
+    bounds
+        ``{name: (lower, upper)}`` in physical units (scalars, or per channel for RGB keys
+        and ``white_balance``'s R and B), replacing the default fit bounds: the schema's
+        ``fit_bounds`` (H_R, H_M within the shell R_a − R_p of ``initial``, |g| ≤ 0.98,
+        constants within 1e±3 of the start) and ``fitting.NUISANCE_BOUNDS``. A start not
+        strictly inside its bounds is an :class:`atmos.InputError` naming the parameter.
+    priors
+        ``{name: (mean, sigma)}``, Gaussian priors in physical units (scalars or per
+        channel), on free names only: each adds the residual ``(x − mean)/sigma``. The
+        covariance is ``D (Jdᵀ Jd / s² + Jpᵀ Jp)⁻¹ Dᵀ``: the image rows ``Jd`` are scaled by
+        the noise variance ``s² = 2·(image loss)/dof`` estimated from the image residuals
+        (dof = fitted values − free components), the prior rows ``Jp`` are not (their σ
+        is absolute); without priors this is the usual ``s²(JᵀJ)⁻¹``. The solve weighs image
+        and prior residuals as they stand, so give ``weights`` as the pixels' inverse noise
+        variances for a prior to count as one more measurement (then s² ≈ 1); with unit
+        weights the image's residuals count as if their noise were 1 radiance unit.
+    loss, loss_scale
+        ``"linear"`` (least squares), ``"huber"`` or ``"cauchy"`` (robust to pixels the model
+        cannot explain: clouds, buildings, flare; see :mod:`fitting._loss`), and the residual
+        size [radiance × √weight] where the loss turns robust; ``None``: 1.4826 × the median
+        absolute deviation of the start's residuals. With a robust loss ``loss`` and the
+        covariance are those of the ρ-residuals (a Gauss–Newton approximation).
+    auto_mask
+        Also leave out what :func:`fitting.auto_mask` flags in each image (saturated pixels,
+        the sun disc, below-horizon rays, outside a fisheye's circle), combined (and) with
+        the image's own mask; an image's ``mask="auto"`` means its auto mask alone.
+    max_steps
+        Solver iteration limit; running out is reported as ``success=False``.
+    rtol, atol
+        Levenberg–Marquardt convergence tolerances (on steps and on the loss).
+    float64
+        Solve in float64 (the default: float32 planet-centred heights are only good to
+        ~0.5 m at Earth radius, visible against H_M = 1.2 km).
+    reflect_g
+        When g is free, restart once from the solution with g mirrored (−g, if inside its
+        bounds). The image constrains the phase function's shape, and a far start can settle
+        in the basin of the mirrored asymmetry (seen from a 2× start on the limb target:
+        g = −0.86 instead of 0.8); the restart costs one more solve, no compile. Its result
+        is kept only under the rule of :func:`prefer_restart`.
+    progress
+        Called with each :class:`FitStep` as the solve proceeds.
+
+    Returns
+    -------
+    FitResult
+        With ``exposure``, ``white_balance`` and ``prediction`` as lists, one per image.
+    """
+    with jax.enable_x64(float64):
+        prepared = build_problem(images, initial, free=free, per_image=per_image, view_steps=view_steps, sun_steps=sun_steps,
+                                 quadrature=quadrature, scattering=scattering, exposure=exposure, bounds=bounds,
+                                 priors=priors, loss=loss, loss_scale=loss_scale, auto_mask=auto_mask)
+        problem, u0, bound = prepared.problem, prepared.u0, prepared.problem.free
+        constant_loss, fitted, reports = prepared.constant_loss, prepared.fitted, prepared.mask_reports
+        view_steps, sun_steps, quadrature, scattering = problem.view_steps, problem.sun_steps, problem.quadrature, problem.scattering
+        images = prepared.images
+        options = dict(max_steps=max_steps, rtol=rtol, atol=atol, progress=progress, constant_loss=constant_loss,
+                       fitted=fitted)
+        first = _solve(problem, u0, **options)
+        chosen, restarts, steps, history, seconds = first, (), first.steps, first.history, first.seconds
+        mirrored = mirrored_start(first, bound)
+        if reflect_g and mirrored is not None:
+            # Restart from the solution with the asymmetry mirrored (same free set, so the
+            # same compiled solver); it must beat the first solve within a few steps or it
+            # is abandoned, and is kept only under prefer_restart's rule.
+            second = _solve(problem, mirrored, give_up=(RESTART_BUDGET, first.loss), **options)
+            chosen, restarts, steps, history, seconds = after_restart(first, second)
+        predictions = predict_images(chosen, images, view_steps, sun_steps, quadrature, scattering)
+    return dataclasses.replace(chosen, steps=steps, history=history, seconds=seconds, restarts=restarts,
+                               prediction=predictions, mask_report=reports)
+
+
+def after_restart(first: FitResult, second: FitResult):
+    """``(chosen, restarts, steps, history, seconds)`` of a solve and its mirrored-g restart:
+    the result :func:`prefer_restart` keeps, with both solves' steps, history and time."""
+    chosen = second if prefer_restart(first, second) else first
+    restarts, steps = (len(first.history),), first.steps + second.steps
+    history, seconds = first.history + second.history, first.seconds + second.seconds
+    return chosen, restarts, steps, history, seconds
+
+
+def prefer_restart(first: FitResult, second: FitResult) -> bool:
+    """Whether the mirrored-g restart's result replaces the first solve's.
+
+    Only when all of these hold: its loss is finite and lower; it was not abandoned; its
+    Jacobian's condition number (columns at unit norm) is at most
+    :data:`RESTART_CONDITION_FACTOR` × the first's (a finite one always beats an infinite
+    one); and no component is at a bound where the first had none there. So the restart
+    never returns a worse-conditioned or less physical solution than the first solve.
+    """
+    if not (math.isfinite(second.loss) and second.loss < first.loss):
+        return False
+    if second.result == RESULTS.restart_abandoned or second.result == RESULTS.nonfinite_parameters:
+        return False
+    if math.isfinite(first.condition) and not second.condition <= RESTART_CONDITION_FACTOR * first.condition:
+        return False
+    return set(second.at_bounds) <= set(first.at_bounds)
+
+
+def mirrored_start(first: FitResult, bound: FreeParameters):
+    """``u`` of the first solution with g mirrored, or None (g not free, or −g out of bounds)."""
+    if "g" not in bound.names:
+        return None
+    mirrored = first.atmosphere.replace(g=-float(first.atmosphere.g))
+    exposures = np.asarray(first.exposure, np.float64)
+    try:
+        return bound.to_unconstrained(mirrored, exposures, np.asarray(first.white_balance, np.float64))
+    except InputError:
+        return None
+
+
+# -- the solver loop --------------------------------------------------------------------
+# optimistix's step API (init / step / terminate), driven from Python one jitted step at a
+# time: progress is reported as it happens, and a solve can be given a step budget or be
+# abandoned without compiling another program (max_steps of optx.least_squares is static).
+
+
+@eqx.filter_jit
+def _lm_init(solver, u, problem):
+    f_struct = jax.eval_shape(residuals, u, problem)
+    return solver.init(residuals_and_aux, u, problem, SOLVER_OPTIONS, f_struct, None, frozenset())
+
+
+@eqx.filter_jit
+def _lm_step(solver, u, problem, state):
+    u, state, _ = solver.step(residuals_and_aux, u, problem, SOLVER_OPTIONS, state, frozenset())
+    done, result = solver.terminate(residuals_and_aux, u, problem, SOLVER_OPTIONS, state, frozenset())
+    result = optx.RESULTS.where(jnp.all(jnp.isfinite(u)), result, optx.RESULTS.nonfinite)
+    loss = 0.5 * jnp.sum(state.f_info.residual**2)
+    return u, state, done, result, loss, state.num_accepted_steps
+
+
+def _solve(problem, u0, *, max_steps, rtol, atol, progress, constant_loss, fitted, give_up=None) -> FitResult:
+    """One Levenberg–Marquardt solve from ``u0``. ``give_up = (k, loss)`` stops it after step
+    k unless its loss is below ``loss`` by then."""
+    dtype = problem.origins.dtype
+    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+    history: list[FitStep] = []
+    start = time.perf_counter()
+    u = jnp.asarray(u0, dtype)
+    state = _lm_init(solver, u, problem)
+    accepted_before = 0
+    done, abandoned = False, False
+    result = optx.RESULTS.successful
+    for step in range(max_steps):
+        u, state, done, result, loss, accepted = _lm_step(solver, u, problem, state)
+        record = FitStep(step, float(loss) + constant_loss, int(accepted) > accepted_before)
+        accepted_before = int(accepted)
+        history.append(record)
+        if progress is not None:
+            progress(record)
+        if bool(done) or bool(result != optx.RESULTS.successful):
+            break
+        if give_up is not None and step + 1 == give_up[0] and record.loss >= give_up[1]:
+            abandoned = True
+            break
+    u = jax.block_until_ready(u)
+    seconds = time.perf_counter() - start
+    return finish_solve(problem, u0, u, done=bool(done), result=result, abandoned=abandoned, history=tuple(history),
+                         seconds=seconds, constant_loss=constant_loss, fitted=fitted)
