@@ -1,7 +1,8 @@
 """fitting.fit_batch: many same-size images in one vmapped program, each fitted as fit() would.
 
 A batch of tiny (16×12) targets, fitted for the five default parameters, is compared image by
-image with fitting.fit: two that converge from near starts, one whose dead (NaN) region is
+image with fitting.fit (targets rendered with Gauss at 128 × 32 steps, fitted with Gauss at the
+default 16 × 8, so no target is rendered by the model that fits it; with 0.5% seeded noise): two that converge from near starts, one whose dead (NaN) region is
 masked out, and one from a far start that runs out of steps. The batch's vmapped while-loop
 runs until its slowest element is done, so these cases also check that an element that stops
 early is left exactly as its own solve left it, and that one image's failure spoils no other.
@@ -20,6 +21,8 @@ steps, restarts and results must be identical.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -31,6 +34,12 @@ import fitting
 
 SUN = (0.0, 1.0, 0.3)
 MAX_STEPS = 9
+#: The targets' integrator: Gauss–Legendre at 8× the fits' view and 4× their sun steps.
+FINE = dict(quadrature="gauss", view_steps=128, sun_steps=32)
+#: The fits' model: Gauss–Legendre at the default 16 × 8 steps (5e-7 of the peak radiance off
+#: FINE on the ground views of test_fit.py; the midpoint rule is percents off, and its bias
+#: would turn the near starts into far ones).
+MODEL = dict(quadrature="gauss")
 
 #: Per precision: which of cases() to fit, the solver tolerance, reflect_g, and the relative
 #: tolerances of the comparison with fit() (values, 1σ, loss and prediction; correlation
@@ -46,15 +55,16 @@ def camera():
     return atmos.Camera([0, 0, 6360.5], [0, 1, 6360.6], up=[0, 0, 1], fov_deg=60, width=16, height=12)
 
 
+@functools.cache
 def cases():
-    """(target, start, mask) of the four batch images (rendered in float64, 0.5% noise)."""
+    """(target, start, mask) of the four batch images (FINE, float64, 0.5% seeded noise)."""
     earth = atmos.preset("earth")
     rng = np.random.default_rng(1)
     out = []
     for k, (km, hm) in enumerate([(1.0, 1.2), (1.3, 1.5), (0.8, 1.0), (1.0, 1.2)]):
         truth = earth.replace(K_M=km * float(earth.K_M), H_M=hm)
         with jax.enable_x64(True):
-            clean = np.asarray(atmos.render(truth, camera(), SUN), np.float64)
+            clean = np.asarray(atmos.render(truth, camera(), SUN, **FINE), np.float64)
         target = clean + 0.005 * float(clean.mean()) * rng.standard_normal(clean.shape)
         start, mask = truth.replace(K_M=1.1 * km * float(earth.K_M), H_M=1.1 * hm), None
         if k == 2:
@@ -74,7 +84,7 @@ def batch_and_singles(request):
     precision = PRECISIONS[request.param]
     data = [cases()[k] for k in precision["cases"]]
     options = dict(max_steps=MAX_STEPS, rtol=precision["tol"], atol=precision["tol"],
-                   float64=request.param == "float64", reflect_g=precision["reflect_g"])
+                   float64=request.param == "float64", reflect_g=precision["reflect_g"], **MODEL)
     targets = np.stack([t for t, _, _ in data])
     batch = fitting.fit_batch(targets, camera(), SUN, [s for _, s, _ in data], mask=[m for _, _, m in data], **options)
     # fit() refuses non-finite target values even where masked: give it the dead region as 0.
