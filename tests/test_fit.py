@@ -216,17 +216,22 @@ def test_free_exposure_and_rgb_parameters():
 
 
 def test_midpoint_bias_falls_with_steps():
-    """The default midpoint model, fitted to a FINE target, is biased by its own error: by more
-    than 1% at 16 × 8 steps (which is why the recovery tests fit with Gauss), less at 64 × 32."""
-    target, scene, truth = fine_target("earth_limb_noon")
+    """The default midpoint model, fitted to a FINE target from the truth, is biased by its own
+    error: on sunset_ground by more than 10% at 16 × 8 steps (which is why the recovery tests
+    fit with Gauss), and by at least 4× less at 64 × 32 (the midpoint rule's error falls as
+    the square of its step: measured 24% and 2.1%). (Seen from space, earth_limb_noon's nearly
+    degenerate K_M and H_M slide along their valley instead: K_M is 12% off at 16 × 8, 146%
+    at 64 × 32, with a loss barely different.)"""
+    target, scene, truth = fine_target("sunset_ground")
     bias = {}
     for steps in ((16, 8), (64, 32)):
         result = fitting.fit(target, scene.camera, scene.sun_direction, truth, view_steps=steps[0], sun_steps=steps[1],
                              reflect_g=False)
+        assert result.success, result.message
         bias[steps] = max_relative_error(result.atmosphere, truth)
     print("largest relative bias:", bias)
-    assert bias[(16, 8)] > 0.01
-    assert bias[(64, 32)] < bias[(16, 8)]
+    assert bias[(16, 8)] > 0.1
+    assert bias[(64, 32)] < 0.25 * bias[(16, 8)]
 
 
 @pytest.mark.parametrize(
