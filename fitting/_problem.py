@@ -66,7 +66,7 @@ SOLVER_OPTIONS = {"jac": "fwd"}
 
 @dataclasses.dataclass(frozen=True)
 class FitImage:
-    """One image of a joint fit (:func:`fit_many`).
+    """One image of a joint fit (:func:`fitting.fit_many`).
 
     Attributes
     ----------
@@ -193,7 +193,7 @@ class PreparedFit:
 def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, view_steps=16, sun_steps=8,
                   quadrature="midpoint", scattering="single", exposure=None, bounds=None, priors=None, loss="linear",
                   loss_scale=None, auto_mask=False) -> PreparedFit:
-    """The :class:`FitProblem` and start ``u0`` that :func:`fit_many` solves (arguments as
+    """The :class:`FitProblem` and start ``u0`` that :func:`fitting.fit_many` solves (arguments as
     there; for benchmarks that drive other solvers on the same residuals). Call it in the
     precision the problem should have (``jax.enable_x64``)."""
     images = list(images)

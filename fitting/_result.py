@@ -49,7 +49,7 @@ class FitStep:
 
 @dataclasses.dataclass(frozen=True)
 class FitResult:
-    """The outcome of :func:`fit` or :func:`fit_many`.
+    """The outcome of :func:`fitting.fit` or :func:`fitting.fit_many`.
 
     Attributes
     ----------
@@ -57,7 +57,7 @@ class FitResult:
         The fitted atmosphere (the best accepted iterate; a valid :class:`atmos.Atmosphere`).
     exposure
         The fitted image scale (fixed at its given value, or 1, unless ``"exposure"`` was
-        free); a list, one per image, from :func:`fit_many`.
+        free); a list, one per image, from :func:`fitting.fit_many`.
     success
         Whether the solver reported convergence.
     result
@@ -72,7 +72,7 @@ class FitResult:
         The free parameters (with their bounds), and ``labels`` one per component.
     values, uncertainty
         Physical values and 1σ uncertainties (delta method on the covariance, see
-        :func:`fit`), one per label.
+        :func:`fitting.fit`), one per label.
     correlation
         Correlation matrix of the free components.
     history
@@ -83,12 +83,12 @@ class FitResult:
         Wall time of the solve (including compilation on a first call).
     white_balance
         The (3,) gains ``(b_R, 1, b_B)`` relative to green (ones unless ``"white_balance"``
-        was free); a list per image from :func:`fit_many`.
+        was free); a list per image from :func:`fitting.fit_many`.
     prediction
         The fitted model image, nuisances applied, shape (H, W, 3) like the target: every
         pixel is the model's, the masked ones included (pixels that are not rays, outside a
         fisheye's circle, are what :func:`atmos.render` gives them); a list per image from
-        :func:`fit_many`.
+        :func:`fitting.fit_many`.
     at_bounds
         Labels of the components that ended within ``AT_BOUND`` (1e-3, as a fraction of the
         interval in u-space's logistic coordinate) of a fit bound.
@@ -99,7 +99,7 @@ class FitResult:
         the image cannot tell some parameters apart): the restart rule compares it.
     mask_report
         The :class:`fitting.MaskReport` of an automatic mask (``auto_mask=True`` or
-        ``mask="auto"``), else None; a list per image from :func:`fit_many`.
+        ``mask="auto"``), else None; a list per image from :func:`fitting.fit_many`.
     """
 
     atmosphere: atmos.Atmosphere
@@ -191,7 +191,7 @@ def finish_solve(problem, u0, u, *, done: bool, result, abandoned: bool, history
                   constant_loss: float, fitted: int) -> FitResult:
     """The :class:`FitResult` of a solve that stopped at ``u`` (``done``: its convergence test
     passed; ``result``: the solver's last result; ``abandoned``: stopped by its step budget)
-    — shared by :func:`_solve` and the batched solves of :mod:`fitting._batched`."""
+    — shared by :func:`fitting._solve._solve` and the batched solves of :mod:`fitting._batched`."""
     dtype = problem.origins.dtype
     if not done and bool(result == optx.RESULTS.successful):
         result = optx.RESULTS.nonlinear_max_steps_reached
