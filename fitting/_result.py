@@ -61,8 +61,11 @@ class FitResult:
     success
         Whether the solver reported convergence.
     result
-        One of :data:`RESULTS`; ``message`` is ``RESULTS[result]`` (empty on success), with
-        ``"; H_M at its upper bound 60 km"`` appended for each component at a bound.
+        One of :data:`RESULTS`: compare this, not ``message``.
+    message
+        ``RESULTS[result]`` (empty on success); with components at a bound,
+        ``"; ".join([RESULTS[result] or "converged", *bound_notes()])``, e.g.
+        ``"converged; H_M at its upper bound 60 km"``.
     steps
         Solver iterations (accepted and rejected).
     loss
