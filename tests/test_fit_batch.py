@@ -1,9 +1,11 @@
 """fitting.fit_batch: many same-size images in one vmapped program, each fitted as fit() would.
 
 A batch of tiny (16×12) targets, fitted for the five default parameters, is compared image by
-image with fitting.fit (targets rendered with Gauss at 128 × 32 steps, fitted with Gauss at the
-default 16 × 8, so no target is rendered by the model that fits it; with 0.5% seeded noise): two that converge from near starts, one whose dead (NaN) region is
-masked out, and one from a far start that runs out of steps. The batch's vmapped while-loop
+image with fitting.fit: two that converge from near starts, one whose dead (NaN) region is
+masked out, and one from a far start that runs out of steps. The targets are rendered with
+Gauss at 128 × 32 steps plus 0.5% seeded noise and fitted with the default midpoint model at
+16 × 8, so no target is rendered by the model that fits it (that model's bias is the same in
+both solvers; recovery itself is test_fit.py's business). The batch's vmapped while-loop
 runs until its slowest element is done, so these cases also check that an element that stops
 early is left exactly as its own solve left it, and that one image's failure spoils no other.
 
@@ -36,10 +38,6 @@ SUN = (0.0, 1.0, 0.3)
 MAX_STEPS = 9
 #: The targets' integrator: Gauss–Legendre at 8× the fits' view and 4× their sun steps.
 FINE = dict(quadrature="gauss", view_steps=128, sun_steps=32)
-#: The fits' model: Gauss–Legendre at the default 16 × 8 steps (5e-7 of the peak radiance off
-#: FINE on the ground views of test_fit.py; the midpoint rule is percents off, and its bias
-#: would turn the near starts into far ones).
-MODEL = dict(quadrature="gauss")
 
 #: Per precision: which of cases() to fit, the solver tolerance, reflect_g, and the relative
 #: tolerances of the comparison with fit() (values, 1σ, loss and prediction; correlation
@@ -84,7 +82,7 @@ def batch_and_singles(request):
     precision = PRECISIONS[request.param]
     data = [cases()[k] for k in precision["cases"]]
     options = dict(max_steps=MAX_STEPS, rtol=precision["tol"], atol=precision["tol"],
-                   float64=request.param == "float64", reflect_g=precision["reflect_g"], **MODEL)
+                   float64=request.param == "float64", reflect_g=precision["reflect_g"])
     targets = np.stack([t for t, _, _ in data])
     batch = fitting.fit_batch(targets, camera(), SUN, [s for _, s, _ in data], mask=[m for _, _, m in data], **options)
     # fit() refuses non-finite target values even where masked: give it the dead region as 0.
