@@ -3,17 +3,19 @@
 No target here is rendered by the model that fits it (an inverse crime: such a fit comes
 back exact whatever its model's error). Every target is rendered in float64 with
 Gauss–Legendre quadrature at 128 view × 32 sun steps (:data:`FINE`), 8× and 4× the fit's
-steps: converged on these scenes (Gauss at 16 × 8 steps already agrees with it to
-1.5e-9–5e-7 of the peak radiance) and within 3e-5 of the peak radiance of ``atmos.reference``'s brute-force single
-scattering (measured at 16×16 on sunset_ground; the reference takes a minute per image, too
-slow to render every target here).
+steps. On the data_synthetic scenes that is converged (Gauss at 16 × 8 steps already agrees
+with it to 1.5e-9–5e-7 of the peak radiance) and within 3e-5 of the peak radiance of
+``atmos.reference``'s brute-force single scattering (measured at 16×16 on sunset_ground;
+the reference takes a minute per image, too slow to render every target here).
 
 The default model, the midpoint rule at 16 × 8 steps, is 0.6–9% of the peak radiance off
-these targets, which biases K_M and H_M by tens of percent or more (up to 15× on
-terminator_dusk, where K_M and H_M are nearly degenerate): :func:`test_midpoint_bias_falls_with_steps`
-shows that bias shrinking with its steps. The recovery tests fit with Gauss at 16 × 8 steps
-(:data:`MODEL`, the quadrature ``fitting.fit_many`` recommends for finely rendered images),
-whose own error bounds what the fit can recover; each tolerance below is stated with it.
+these targets, which biases K_M and H_M by tens of percent or more (H_M comes back 16× too
+large on terminator_dusk, seen from space, where K_M and H_M are nearly degenerate);
+:func:`test_midpoint_bias_falls_with_steps` shows that bias shrinking with its steps. The
+recovery tests fit with Gauss at 16 × 8 steps (:data:`MODEL`, the quadrature
+``fitting.fit_many`` recommends for finely rendered images), whose own error bounds what a
+fit can recover; each tolerance below is stated with it (earth_full's ozone and lit ground
+make that error far larger: see the multiple-scattering test).
 
 Targets are 16×16 re-renders of the data_synthetic/ scenes (their truth, camera and sun),
 computed once per module (:func:`fine_target`).
@@ -311,9 +313,16 @@ def test_a_fit_that_needs_more_memory_than_is_available_is_refused_up_front(monk
 
 def test_multiple_scattering_fit_recovers_earth_full():
     """A fit with scattering="multiple" of a FINE multiple-scattering render of earth_full
-    (absorption, ozone, a lit ground) recovers the five default parameters within 1% from a
-    start 20–30% off, the tables' derivatives included; the same target fitted with the
-    single-scattering model comes out biased by more than 1% (what the mode removes)."""
+    (absorption, ozone, a lit ground), from a start 20–30% off, lands within its model's bias
+    of the truth, the tables' derivatives included; the same target fitted with the
+    single-scattering model is far more biased (what the mode removes).
+
+    The model, Gauss at 16 × 8 steps, is 1.7% of the peak radiance off this target (0.4% at
+    32 × 16: the ozone tent's kinks and the lit ground, which the thin earth preset of the
+    other tests lacks), which biases the fit measurably: K_R −1.9%, g −0.5%, H_R +1.7%, and
+    the correlated pair K_M +16%, H_M −8.3%. The tolerances are those, rounded up: 3% on K_R,
+    g, H_R and 25% on K_M, H_M. The single-scattering model is off by 24–29% on K_R, g and
+    H_R (and 334% on K_M), so it is held to more than 10% on the worst of those three."""
     truth = atmos.preset("earth_full")
     eye = [0.0, 0.0, 6360.5]
     camera = atmos.Camera(position=eye, look_at=[0.0, 1.0, 6360.75], up=[0, 0, 1], width=16, height=12, fov_deg=80)
@@ -322,11 +331,11 @@ def test_multiple_scattering_fit_recovers_earth_full():
     start = truth.replace(K_R=float(truth.K_R) * 1.3, K_M=float(truth.K_M) * 0.7, g=0.7, H_R=7.0, H_M=1.5)
     result = fitting.fit(target, camera, sun, start, scattering="multiple", reflect_g=False, max_steps=60, **MODEL)
     assert result.success
+    tolerance = {"K_R": 0.03, "g": 0.03, "H_R": 0.03, "K_M": 0.25, "H_M": 0.25}
     for key in fitting.DEFAULT_FREE:
-        assert float(getattr(result.atmosphere, key)) == pytest.approx(float(getattr(truth, key)), rel=1e-2), key
+        assert float(getattr(result.atmosphere, key)) == pytest.approx(float(getattr(truth, key)), rel=tolerance[key]), key
     biased = fitting.fit(target, camera, sun, start, reflect_g=False, max_steps=60, **MODEL)
-    worst = max(abs(float(getattr(biased.atmosphere, k)) / float(getattr(truth, k)) - 1) for k in fitting.DEFAULT_FREE)
-    assert worst > 0.01
+    assert max_relative_error(biased.atmosphere, truth, ("K_R", "g", "H_R")) > 0.1
 
 
 # -- nuisances, bounds, priors, joint fits (issue 13) ------------------------------------------
