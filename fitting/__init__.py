@@ -7,20 +7,12 @@ correlation matrix of the free parameters; ``fitting.fit_many([FitImage(...), ..
 fits one atmosphere to several images, each with its own exposure and white balance.
 """
 
-from ._fit import (
-    RESTART_CONDITION_FACTOR,
-    RESULTS,
-    FitImage,
-    FitProblem,
-    FitResult,
-    FitStep,
-    fit,
-    fit_many,
-    prefer_restart,
-)
 from ._loss import LOSSES, check_loss, default_loss_scale, rho, robust_residuals
 from ._masks import MASK_REASONS, MaskReport, auto_mask
 from ._parameters import AT_BOUND, DEFAULT_FREE, EXPOSURE, NUISANCE_BOUNDS, NUISANCES, WHITE_BALANCE, FreeParameters
+from ._problem import FitImage, FitProblem
+from ._result import RESULTS, FitResult, FitStep
+from ._solve import RESTART_CONDITION_FACTOR, fit, fit_many, prefer_restart
 
 __all__ = [
     "AT_BOUND",

@@ -57,7 +57,7 @@ def limits() -> list[tuple[str, str, str]]:
 
 def fit_limits() -> list[tuple[str, str, str]]:
     """The limits of ``atmos fit``, as rows like :func:`limits`'s."""
-    from fitting._fit import FIT_BYTES_PER_RAY
+    from fitting._problem import FIT_BYTES_PER_RAY
 
     from ._fit_cli import MAX_FIT_STEPS
 

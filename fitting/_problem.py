@@ -1,0 +1,374 @@
+"""The least-squares problem of a fit: its images, the residual model, and how it is built.
+
+The residuals are ``sqrt(w)·(e_i · b_i ⊙ render(atmosphere(u)) − target)`` over the unmasked
+pixels of every image ``i`` (exposure ``e_i``, white-balance gains ``b_i = (b_R, 1, b_B)``),
+followed by one prior residual ``(x_k − μ_k)/σ_k`` per free component (0 where it has no
+prior); ``u`` is the flat unconstrained vector of :class:`fitting.FreeParameters`, which keeps
+every component inside its bounds.
+
+Compile once, fit many: the residual function is module-level and all data (rays, suns,
+targets, weights, bounds, priors, the fixed parameters) travel in a :class:`FitProblem` as
+arrays, so a second fit of the same ray bucket and free set reuses the compiled solver.
+:func:`build_problem` checks a fit's inputs and builds that problem and its start; the
+solvers (:mod:`fitting._solve`, :mod:`fitting._batched`) and benchmarks drive
+:func:`residuals` with :data:`SOLVER_OPTIONS`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import atmos
+from atmos import InputError
+from atmos.internal import (
+    FULL_PHYSICS,
+    Physics,
+    check_memory,
+    check_outside_planet,
+    check_quadrature,
+    check_scattering,
+    check_steps,
+    check_sun_direction,
+    float_dtype,
+    integrate_ray,
+    physics_of,
+    ray_bucket,
+    rays_meet_sphere,
+    tables_from_params,
+)
+
+from ._loss import check_loss, default_loss_scale, robust_residuals
+from ._masks import auto_mask as make_auto_mask
+from ._parameters import DEFAULT_FREE, EXPOSURE, NUISANCES, WHITE_BALANCE, FreeParameters
+
+__all__ = ["FitImage", "FitProblem", "PreparedFit", "build_problem", "residuals", "residuals_and_aux",
+           "atmosphere_radiance", "jacobian_and_residuals", "SOLVER_OPTIONS", "FIT_BYTES_PER_RAY"]
+
+#: Peak memory of a fit per modelled ray [bytes], float64: 2.7 kB measured over the process
+#: baseline for a 512×512 five-parameter fit (``benchmarks/cost.py``), rounded up. A fit
+#: whose rays would need more than the available memory is refused before it starts.
+FIT_BYTES_PER_RAY = 3072
+
+#: Rays per tile of the residual function (a power of two, like the padded ray count).
+FIT_TILE_SIZE = 1 << 12
+
+#: The options every optimistix call on :func:`residuals_and_aux` takes: forward-mode
+#: Jacobians (a handful of parameters against thousands of residuals).
+SOLVER_OPTIONS = {"jac": "fwd"}
+
+
+@dataclasses.dataclass(frozen=True)
+class FitImage:
+    """One image of a joint fit (:func:`fitting.fit_many`).
+
+    Attributes
+    ----------
+    target
+        (H, W, 3) linear radiance matching ``camera``'s size (extra channels are ignored).
+    camera, sun_direction
+        The view the target was taken with (the sun need not be a unit vector).
+    mask
+        (H, W) booleans, True where a pixel counts, or ``"auto"`` (:func:`fitting.auto_mask`
+        with its defaults); pixels outside :func:`atmos.pixel_mask` (a fisheye's circle)
+        never count.
+    weights
+        (H, W) non-negative weights (e.g. inverse variances); 0 drops a pixel.
+    """
+
+    target: Any
+    camera: atmos.Camera
+    sun_direction: Any
+    mask: Any = None
+    weights: Any = None
+
+
+class FitProblem(eqx.Module):
+    """Everything the residual function needs, as a pytree (arrays are leaves)."""
+
+    free: FreeParameters
+    base: atmos.Atmosphere
+    origins: jax.Array
+    directions: jax.Array
+    suns: jax.Array
+    image: jax.Array
+    target: jax.Array
+    sqrt_weights: jax.Array
+    exposures: jax.Array
+    gains: jax.Array
+    prior_mean: jax.Array
+    prior_weight: jax.Array
+    loss_scale: jax.Array
+    view_steps: int = eqx.field(static=True)
+    sun_steps: int = eqx.field(static=True)
+    quadrature: str = eqx.field(static=True, default="midpoint")
+    scattering: str = eqx.field(static=True, default="single")
+    physics: Physics = eqx.field(static=True, default=FULL_PHYSICS)
+    loss: str = eqx.field(static=True, default="linear")
+
+
+def atmosphere_radiance(problem: FitProblem, atmosphere: atmos.Atmosphere):
+    """The model radiance of every ray of ``problem`` for ``atmosphere``, before the
+    nuisances: (rays, 3) linear radiance, in tiles of :data:`FIT_TILE_SIZE` rays."""
+    dtype = problem.origins.dtype
+    params = {k: jnp.asarray(getattr(atmosphere, k), dtype=dtype) for k in atmos.PARAMETER_KEYS}
+    # The multiple-scattering tables depend on the parameters: built once per evaluation
+    # (and differentiated with them), shared by every ray (they do not depend on the sun).
+    tables = tables_from_params(params, problem.physics) if problem.scattering == "multiple" else None
+
+    def one(o, d, s):
+        return integrate_ray(params, o, d, s, problem.view_steps, problem.sun_steps, problem.quadrature,
+                             problem.physics, tables)[0]
+
+    # In tiles (the ray count is a power of two), so that the Jacobian's intermediates stay
+    # bounded: tile × steps × free parameters, not rays × steps × free parameters.
+    n = problem.origins.shape[0]
+    tile = min(n, FIT_TILE_SIZE)
+    tiles = tuple(a.reshape(n // tile, tile, 3) for a in (problem.origins, problem.directions, problem.suns))
+    return jax.lax.map(lambda ods: jax.vmap(one)(*ods), tiles).reshape(n, 3)
+
+
+def _radiance(problem: FitProblem, u):
+    """The model radiance of every ray at ``u``, its image's exposure and white balance applied."""
+    atmosphere, exposures, gains = problem.free.from_unconstrained(u, problem.base, problem.exposures, problem.gains)
+    scale = exposures[:, None] * gains  # (images, 3)
+    return scale[problem.image] * atmosphere_radiance(problem, atmosphere)
+
+
+def residuals(u, problem: FitProblem):
+    """The residual vector at ``u``: the weighted pixel residuals (ρ-residuals under a
+    robust loss), three per modelled ray, then one prior residual per free component.
+
+    Parameters
+    ----------
+    u
+        (n,) unconstrained parameters (:class:`fitting.FreeParameters`).
+    problem
+        The :class:`FitProblem` (a pytree: the argument optimistix passes as ``args``).
+
+    Returns
+    -------
+    (3·rays + n,) residuals [radiance × √weight; the priors' in σ].
+    """
+    data = (problem.sqrt_weights[:, None] * (_radiance(problem, u) - problem.target)).reshape(-1)
+    data = robust_residuals(data, problem.loss, problem.loss_scale)
+    prior = problem.prior_weight * (problem.free.values(u) - problem.prior_mean)
+    return jnp.concatenate([data, prior])
+
+
+def jacobian_and_residuals(u, problem: FitProblem):
+    """``(J, r)`` at ``u`` from one forward-mode pass: the statistics after a solve need
+    both, and one compiled program instead of two halves the compile time they add to a
+    first fit."""
+    r_twice = lambda v: (residuals(v, problem),) * 2  # noqa: E731
+    return jax.jacfwd(r_twice, has_aux=True)(u)
+
+
+_atmosphere_radiance_jit = jax.jit(atmosphere_radiance)
+
+
+def residuals_and_aux(u, problem):
+    """:func:`residuals` in optimistix's form ``fn(y, args) -> (residuals, aux)`` (no aux)."""
+    return residuals(u, problem), None
+
+
+@dataclasses.dataclass(frozen=True)
+class PreparedFit:
+    """What :func:`build_problem` returns: the problem, the start, and the bookkeeping."""
+
+    problem: FitProblem
+    u0: np.ndarray
+    constant_loss: float
+    fitted: int
+    mask_reports: list
+    images: list
+
+
+def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, view_steps=16, sun_steps=8,
+                  quadrature="midpoint", scattering="single", exposure=None, bounds=None, priors=None, loss="linear",
+                  loss_scale=None, auto_mask=False) -> PreparedFit:
+    """The :class:`FitProblem` and start ``u0`` that :func:`fitting.fit_many` solves (arguments as
+    there; for benchmarks that drive other solvers on the same residuals). Call it in the
+    precision the problem should have (``jax.enable_x64``)."""
+    images = list(images)
+    if not images:
+        raise InputError("images", "must hold at least one FitImage")
+    for k, image in enumerate(images):
+        if not isinstance(image, FitImage):
+            raise InputError("images", f"item {k} must be a fitting.FitImage, got {type(image).__name__}")
+    count = len(images)
+    suffix = (lambda k: "") if count == 1 else (lambda k: f"[{k}]")
+    free_names = free.names if isinstance(free, FreeParameters) else FreeParameters(free).names
+    per_image = tuple(per_image) if not isinstance(per_image, str) else tuple(n.strip() for n in per_image.split(",") if n.strip())
+    free = FreeParameters(free_names, per_image, count)
+    quadrature = check_quadrature(quadrature)
+    scattering = check_scattering(scattering)
+    view_steps, sun_steps = check_steps(view_steps, sun_steps, quadrature)
+    exposures = _check_exposure(exposure, count)
+    loss, loss_scale = check_loss(loss, loss_scale)
+
+    # Rays of every image, those that can meet the atmosphere, concatenated.
+    pieces, constant_loss, fitted, reports = [], 0.0, 0, []
+    radii_free = bool({"atmosphere_radius", "planet_radius"} & set(free.names))
+    for k, image in enumerate(images):
+        sun = check_sun_direction(image.sun_direction)
+        sun = sun / np.linalg.norm(sun)
+        automatic = isinstance(image.mask, str) and image.mask == "auto"
+        if isinstance(image.mask, str) and not automatic:
+            raise InputError("mask" + suffix(k), f"must be an (H, W) array or 'auto', got {image.mask!r}")
+        report = make_auto_mask(image.target, image.camera, image.sun_direction, initial) if auto_mask or automatic else None
+        reports.append(report)
+        mask = report.mask if automatic else image.mask
+        if report is not None and not automatic:
+            # Both masks must agree to keep a pixel (a mask of the wrong shape is refused below).
+            if mask is None:
+                mask = report.mask
+            elif np.shape(mask) == report.mask.shape:
+                mask = np.asarray(mask, bool) & report.mask
+        target, keep, w = _check_target(image.target, image.camera, mask, image.weights, suffix(k))
+        check_outside_planet(initial, image.camera.position[None])
+        # In the caller's precision (fit_many: float64 unless told otherwise; planet-centred
+        # float32 origins are 0.5 m off at Earth radius).
+        origins, directions = (np.asarray(a, dtype=np.float64).reshape(-1, 3) for a in atmos.camera_rays(image.camera))
+        keep = keep.reshape(-1)
+        # Only rays that can meet the atmosphere depend on the parameters; the others add a
+        # constant to the loss. (With a free radius every kept ray is modelled.)
+        modelled = keep if radii_free else keep & np.asarray(rays_meet_sphere(origins, directions, float(initial.atmosphere_radius)))
+        flat_target, flat_w = target.reshape(-1, 3), w.reshape(-1)
+        constant = keep & ~modelled
+        constant_loss += 0.5 * float(np.sum(flat_w[constant, None] * flat_target[constant] ** 2))
+        fitted += int(keep.sum())
+        index = np.flatnonzero(modelled)
+        pieces.append((origins[index], directions[index], np.broadcast_to(sun, (index.size, 3)),
+                       np.full(index.size, k, np.int32), flat_target[index], flat_w[index]))
+    check_memory(ray_bucket(fitted) * FIT_BYTES_PER_RAY, "target",
+                 f"a fit of {fitted} pixels (padded to {ray_bucket(fitted)} rays)")
+    origins, directions, suns, image_index, flat_target, flat_w = (np.concatenate(a) for a in zip(*pieces))
+    n_rays = origins.shape[0]
+    if n_rays == 0:
+        raise InputError("initial", "no unmasked pixel's ray meets its atmosphere: there is nothing to fit "
+                         "(camera and atmosphere radii do not belong together?)")
+    # Pad the modelled rays to a power of two (with weight 0) so that targets of similar
+    # size share one compiled solver.
+    padded = np.pad(np.arange(n_rays), (0, ray_bucket(n_rays) - n_rays), mode="edge")
+    sqrt_w = np.sqrt(flat_w[padded])
+    sqrt_w[n_rays:] = 0.0
+
+    dtype = float_dtype()
+    placeholder = free.bind(initial, np.ones(count), np.ones((count, 3)))
+    problem = FitProblem(
+        free=placeholder,
+        base=initial,
+        origins=jnp.asarray(origins[padded], dtype),
+        directions=jnp.asarray(directions[padded], dtype),
+        suns=jnp.asarray(suns[padded], dtype),
+        image=jnp.asarray(image_index[padded]),
+        target=jnp.asarray(flat_target[padded], dtype),
+        sqrt_weights=jnp.asarray(sqrt_w, dtype),
+        exposures=jnp.ones(count, dtype),
+        gains=jnp.ones((count, 3), dtype),
+        prior_mean=jnp.zeros(free.size, dtype),
+        prior_weight=jnp.zeros(free.size, dtype),
+        loss_scale=jnp.asarray(1.0 if loss_scale is None else loss_scale, dtype),
+        view_steps=view_steps,
+        sun_steps=sun_steps,
+        quadrature=quadrature,
+        scattering=scattering,
+        physics=physics_of(initial, free.names),
+        loss=loss,
+    )
+    gains = np.ones((count, 3))
+    model = None
+    if (exposures is None and EXPOSURE in free.names) or WHITE_BALANCE in free.names:
+        model = np.asarray(_atmosphere_radiance_jit(problem, initial), np.float64)[:n_rays]
+        exposures, gains = _best_scales(model, flat_target, flat_w, image_index, count, free, exposures)
+    exposures = np.ones(count) if exposures is None else exposures
+    if loss != "linear" and loss_scale is None:
+        # The start's raw residuals set the scale (outliers do not inflate a MAD).
+        if model is None:
+            model = np.asarray(_atmosphere_radiance_jit(problem, initial), np.float64)[:n_rays]
+        scale = (exposures[:, None] * gains)[image_index]
+        raw = np.sqrt(flat_w)[:, None] * (scale * model - flat_target)
+        problem = eqx.tree_at(lambda p: p.loss_scale, problem, jnp.asarray(default_loss_scale(raw), dtype))
+    bound = free.bind(initial, exposures, gains, bounds)
+    prior_mean, prior_weight = bound.prior_arrays(priors)
+    problem = eqx.tree_at(
+        lambda p: (p.free, p.exposures, p.gains, p.prior_mean, p.prior_weight), problem,
+        (bound, jnp.asarray(exposures, dtype), jnp.asarray(gains, dtype), jnp.asarray(prior_mean, dtype),
+         jnp.asarray(prior_weight, dtype)),
+    )
+    u0 = bound.to_unconstrained(initial, exposures, gains)
+    return PreparedFit(problem, u0, constant_loss, fitted, reports, images)
+
+
+def _check_target(target, camera: atmos.Camera, mask, weights, suffix=""):
+    target = np.asarray(target, dtype=np.float64)
+    expected = (camera.height, camera.width, 3)
+    if target.ndim == 3 and target.shape[:2] == expected[:2] and target.shape[2] >= 3:
+        target = target[..., :3]
+    if target.shape != expected:
+        raise InputError("target" + suffix, f"must have shape {expected} to match the camera, got {target.shape}")
+    if not np.all(np.isfinite(target)):
+        raise InputError("target" + suffix, f"contains {int(np.sum(~np.isfinite(target)))} non-finite values (NaN or inf)")
+    keep = np.asarray(atmos.pixel_mask(camera), bool)
+    if mask is not None:
+        mask = np.asarray(mask)
+        if mask.shape != expected[:2]:
+            raise InputError("mask" + suffix, f"must have shape {expected[:2]} to match the camera, got {mask.shape}")
+        keep &= mask.astype(bool)
+    w = np.ones(expected[:2], np.float64)
+    if weights is not None:
+        w = np.asarray(weights, dtype=np.float64)
+        if w.shape != expected[:2]:
+            raise InputError("weights" + suffix, f"must have shape {expected[:2]} to match the camera, got {w.shape}")
+        if not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise InputError("weights" + suffix, "must be finite and >= 0")
+    keep &= w > 0
+    if not keep.any():
+        raise InputError("mask" + suffix, "leaves no pixel to fit (everything is masked out)")
+    return target, keep, w
+
+
+def _check_exposure(exposure, count):
+    if exposure is None:
+        return None
+    values = np.asarray(exposure, np.float64).reshape(-1) if np.ndim(exposure) else np.full(count, float(exposure))
+    if values.shape != (count,):
+        raise InputError("exposure", f"must be a number or one per image ({count}), got {np.shape(exposure)}")
+    if not (np.all(np.isfinite(values)) and np.all(values > 0)):
+        raise InputError("exposure", f"must be a finite number > 0, got {exposure}")
+    return values
+
+
+def _best_scales(model, target, w, image_index, count, free, exposures):
+    """The nuisances' starts: the closed-form least-squares scale of the model rays against
+    the target (per channel where the white balance is free), per image where per-image."""
+    exposure_free = EXPOSURE in free.names
+    wb_free = WHITE_BALANCE in free.names
+
+    def groups(name):
+        return [image_index == k for k in range(count)] if name in free.per_image else [np.ones_like(image_index, bool)] * count
+
+    def scale(rows, channels):
+        lt = float(np.sum(w[rows, None] * model[rows][:, channels] * target[rows][:, channels]))
+        ll = float(np.sum(w[rows, None] * model[rows][:, channels] ** 2))
+        c = lt / ll if ll > 0 else math.nan
+        return c if math.isfinite(c) and c > 0 else 1.0  # a dark or negative target: no usable scale
+
+    given = exposures
+    exposures = np.ones(count) if given is None else np.asarray(given, np.float64)
+    if given is None and exposure_free:
+        channels = [1] if wb_free else [0, 1, 2]
+        exposures = np.asarray([scale(rows, channels) for rows in groups(EXPOSURE)])
+    gains = np.ones((count, 3))
+    if wb_free:
+        for k, rows in enumerate(groups(WHITE_BALANCE)):
+            for c in (0, 2):
+                gains[k, c] = scale(rows, [c]) / exposures[k]
+    return exposures, gains
