@@ -33,7 +33,7 @@ from ._bruneton_model import (
     solar_irradiance,
     sun_intensity_from_irradiance,
 )
-from ._literals import balanced, evaluate, split_top_level, strip_comments
+from ._literals import balanced, evaluate, number_literal, split_top_level, strip_comments
 from ._units import (
     PhysicalAtmosphere,
     carried_parameters_with,
@@ -74,16 +74,12 @@ PACKAGE_DEFAULTS = {
 }
 
 
-def _number(x: float) -> str:
-    return repr(float(x))
-
-
 def _vector(values, kind: str = "Vector3") -> str:
-    return f"new {kind}({', '.join(_number(v) for v in values)})"
+    return f"new {kind}({', '.join(number_literal(v) for v in values)})"
 
 
 def _layers(layers) -> str:
-    return "[" + ", ".join("new DensityProfileLayer(" + ", ".join(_number(v) for v in layer) + ")"
+    return "[" + ", ".join("new DensityProfileLayer(" + ", ".join(number_literal(v) for v in layer) + ")"
                            for layer in layers) + "]"
 
 
@@ -103,14 +99,14 @@ def export(atmosphere: Atmosphere) -> str:
     zero = DensityProfileLayer(0.0, 0.0, 0.0, 0.0, 0.0)
     fields = [
         ("solarIrradiance", _vector(solar_irradiance(p)), "W m^-2 nm^-1"),
-        ("bottomRadius", _number(p.bottom_radius * _M_PER_KM), "m"),
-        ("topRadius", _number(p.top_radius * _M_PER_KM), "m"),
+        ("bottomRadius", number_literal(p.bottom_radius * _M_PER_KM), "m"),
+        ("topRadius", number_literal(p.top_radius * _M_PER_KM), "m"),
         ("rayleighDensity", _layers([zero, *profiles["rayleigh_density"]]), "km, km^-1"),
         ("rayleighScattering", _vector(p.rayleigh_scattering), "km^-1"),
         ("mieDensity", _layers([zero, *profiles["mie_density"]]), "km, km^-1"),
         ("mieScattering", _vector(p.mie_scattering), "km^-1"),
         ("mieExtinction", _vector(p.mie_extinction), "km^-1"),
-        ("miePhaseFunctionG", _number(p.mie_g), "Cornette-Shanks, as atmos"),
+        ("miePhaseFunctionG", number_literal(p.mie_g), "Cornette-Shanks, as atmos"),
         ("absorptionDensity", _layers(profiles["absorption_density"]), "km, km^-1: the ozone tent"),
         ("absorptionExtinction", _vector(p.ozone_absorption), "km^-1"),
         ("groundAlbedo", _vector(p.ground_albedo, "Color"), "linear RGB"),

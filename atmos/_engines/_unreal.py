@@ -39,6 +39,7 @@ from __future__ import annotations
 import ast
 
 from .._errors import ParameterError
+from ._literals import number_literal
 from ._units import (
     PhysicalAtmosphere,
     carried_defaults,
@@ -105,11 +106,6 @@ UNREAL_DEFAULTS: dict[str, object] = {
 }
 
 
-def _number(x: float) -> str:
-    """A float literal that reads back to the same double."""
-    return repr(float(x))
-
-
 def _colour_and_scale(rgb) -> tuple[tuple[float, float, float], float]:
     """Unreal's split of a coefficient: colour with largest channel 1, scale = that channel."""
     largest = max(rgb)
@@ -130,7 +126,7 @@ def srgb_decode(encoded: float) -> float:
 
 
 def _linear_color(rgb) -> str:
-    r, g, b = (_number(c) for c in rgb)
+    r, g, b = (number_literal(c) for c in rgb)
     return f"unreal.LinearColor(r={r}, g={g}, b={b}, a=1.0)"
 
 
@@ -140,25 +136,25 @@ def _values(p: PhysicalAtmosphere) -> dict[str, str]:
     mie, mie_scale = _colour_and_scale(p.mie_scattering)
     mie_absorption, mie_absorption_scale = _colour_and_scale(p.mie_absorption)
     ozone, ozone_scale = _colour_and_scale(p.ozone_absorption)
-    albedo = ", ".join(_number(c) for c in p.ground_albedo)
+    albedo = ", ".join(number_literal(c) for c in p.ground_albedo)
     return {
-        "bottom_radius": _number(p.bottom_radius),
-        "atmosphere_height": _number(p.top_radius - p.bottom_radius),
+        "bottom_radius": number_literal(p.bottom_radius),
+        "atmosphere_height": number_literal(p.top_radius - p.bottom_radius),
         "ground_albedo": f"_srgb_color({albedo})",
         "multi_scattering_factor": "1.0",
-        "rayleigh_scattering_scale": _number(rayleigh_scale),
+        "rayleigh_scattering_scale": number_literal(rayleigh_scale),
         "rayleigh_scattering": _linear_color(rayleigh),
-        "rayleigh_exponential_distribution": _number(p.rayleigh_scale_height),
-        "mie_scattering_scale": _number(mie_scale),
+        "rayleigh_exponential_distribution": number_literal(p.rayleigh_scale_height),
+        "mie_scattering_scale": number_literal(mie_scale),
         "mie_scattering": _linear_color(mie),
-        "mie_absorption_scale": _number(mie_absorption_scale),
+        "mie_absorption_scale": number_literal(mie_absorption_scale),
         "mie_absorption": _linear_color(mie_absorption),
-        "mie_anisotropy": _number(p.mie_g),
-        "mie_exponential_distribution": _number(p.mie_scale_height),
-        "other_absorption_scale": _number(ozone_scale),
+        "mie_anisotropy": number_literal(p.mie_g),
+        "mie_exponential_distribution": number_literal(p.mie_scale_height),
+        "other_absorption_scale": number_literal(ozone_scale),
         "other_absorption": _linear_color(ozone),
-        "other_tent_distribution": (f"unreal.TentDistribution(tip_altitude={_number(p.ozone_peak_height)}, "
-                                    f"tip_value=1.0, width={_number(p.ozone_half_width)})"),
+        "other_tent_distribution": (f"unreal.TentDistribution(tip_altitude={number_literal(p.ozone_peak_height)}, "
+                                    f"tip_value=1.0, width={number_literal(p.ozone_half_width)})"),
     }
 
 
