@@ -72,6 +72,10 @@ def test_glsl_schemes_are_contiguous_and_the_shader_and_viewer_use_them():
     from atmos._app._viewer import _documents
     names = json.loads(_documents({})["/params.json"][0])["quadratures"]
     assert [glsl_scheme_index(name) for name in names] == schemes
+    # and the GLSL backend bounds every scheme's sun steps
+    from atmos._glsl import MAX_SHADER_SUN_STEPS
+
+    assert set(MAX_SHADER_SUN_STEPS) == set(atmos.QUADRATURES)
 
 
 def test_unknown_names_are_refused():

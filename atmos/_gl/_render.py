@@ -18,8 +18,7 @@ import numpy as np
 from .._camera import Camera
 from .._errors import InputError, SceneError
 from .._glsl import (
-    MAX_GAUSS_SUN_STEPS,
-    MAX_SUN_STEPS,
+    MAX_SHADER_SUN_STEPS,
     MAX_VIEW_STEPS,
     REALTIME_TABLES,
     SHADER_MODES,
@@ -174,7 +173,7 @@ def _checked_settings(quadrature: str, scattering: str, mode: str, view_steps: i
     if mode not in SHADER_MODES:
         raise InputError("mode", f"unknown shader mode {mode!r} (known: {', '.join(SHADER_MODES)})")
     view_steps, sun_steps = check_steps(view_steps, sun_steps, quadrature)
-    max_sun = MAX_GAUSS_SUN_STEPS if quadrature == "gauss" else MAX_SUN_STEPS
+    max_sun = MAX_SHADER_SUN_STEPS[quadrature]
     if view_steps > MAX_VIEW_STEPS or sun_steps > max_sun:
         raise SceneError(
             "view_steps" if view_steps > MAX_VIEW_STEPS else "sun_steps",

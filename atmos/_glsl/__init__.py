@@ -17,7 +17,7 @@ Examples
 '#version 330 core'
 """
 
-from ._limits import GAUSS_RULE_STEPS, MAX_GAUSS_SUN_STEPS, MAX_SUN_STEPS, MAX_VIEW_STEPS
+from ._limits import GAUSS_RULE_STEPS, MAX_GAUSS_SUN_STEPS, MAX_SHADER_SUN_STEPS, MAX_SUN_STEPS, MAX_VIEW_STEPS
 from ._literals import float_literal
 from ._parameters import parameter_uniforms
 from ._rules import gauss_rule_table
@@ -52,6 +52,7 @@ __all__ = [
     "TARGETS",
     "CAMERA_UNIFORMS",
     "MAX_VIEW_STEPS",
+    "MAX_SHADER_SUN_STEPS",
     "MAX_SUN_STEPS",
     "MAX_GAUSS_SUN_STEPS",
     "GAUSS_RULE_STEPS",

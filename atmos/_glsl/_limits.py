@@ -12,3 +12,6 @@ MAX_GAUSS_SUN_STEPS = 64
 #: (every sun ray, the transmittance texels, the multiple-scattering directions, and gauss view
 #: sums of up to this many nodes); the shader finds the nodes of larger rules by Newton's method.
 GAUSS_RULE_STEPS = MAX_GAUSS_SUN_STEPS
+
+#: The shaders' sun-step bound of each quadrature (atmos.QUADRATURES), by name.
+MAX_SHADER_SUN_STEPS = {"midpoint": MAX_SUN_STEPS, "gauss": MAX_GAUSS_SUN_STEPS}
