@@ -18,11 +18,6 @@ ROOT = Path(__file__).resolve().parents[1]
 HOOKS = ROOT / "docs" / "hooks"
 PACKAGES = ("atmos", "atmos.internal", "fitting")
 
-#: Public names whose docstring lives in a module being restructured on another branch, so it
-#: could not be written here; each must really still lack one (a test below), so the list only
-#: shrinks: delete a name once its docstring is in.
-PENDING = {"atmos.internal.FULL_PHYSICS"}
-
 
 def _require_docs_tools() -> None:
     """Skip where the site's tools are not installed, except in CI, where that is a failure."""
@@ -70,20 +65,9 @@ def test_every_public_name_has_a_docstring():
     missing = sorted(
         f"{name} ({obj.relative_filepath}:{obj.lineno})"
         for name, obj in objects.items()
-        if name not in PENDING and not (obj.docstring and obj.docstring.value.strip())
+        if not (obj.docstring and obj.docstring.value.strip())
     )
     assert not missing, "public names without a docstring:\n" + "\n".join(missing)
-
-
-def test_pending_names_are_still_pending():
-    """A name in PENDING that has gained its docstring must leave the list."""
-    objects = _exported_objects()
-    done = sorted(
-        name
-        for name in PENDING
-        if name not in objects or (objects[name].docstring and objects[name].docstring.value.strip())
-    )
-    assert not done, f"remove from PENDING: {done}"
 
 
 def test_comment_docstrings_read_the_comment_block_above_an_assignment():

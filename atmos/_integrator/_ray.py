@@ -32,6 +32,8 @@ class Physics(NamedTuple):
     lit_ground: bool = True
 
 
+#: Every optional term on (absorption, the lit ground): what a traced or unknown atmosphere
+#: must integrate.
 FULL_PHYSICS = Physics()
 
 
