@@ -402,10 +402,20 @@ def render(
 
     Parameters
     ----------
-    atmosphere, sun_direction, view_steps, sun_steps, quadrature, scattering, return_transmittance
-        As for :func:`render_rays`; the multiple-scattering tables are built once per image.
+    atmosphere
+        The atmosphere (:class:`atmos.Atmosphere`); every field may be traced.
     camera
-        The camera (any of :data:`atmos.PROJECTIONS`); fixes the image size.
+        The camera (any of :data:`atmos.PROJECTIONS`), outside the planet; fixes the image size.
+    sun_direction
+        (3,) direction towards the sun, any non-zero length (normalised here).
+    view_steps, sun_steps
+        Samples on each view segment and each sun ray, 1 to 4096 (gauss: 1 to 256).
+    quadrature
+        One of :data:`atmos.QUADRATURES` (``"midpoint"``, ``"gauss"``; see :func:`render_rays`).
+    scattering
+        One of :data:`atmos.SCATTERINGS`; with ``"multiple"`` the tables are built once per image.
+    return_transmittance
+        Also return the (height, width, 3) transmittance of the background, in [0, 1].
     tile_size
         Rays per compiled tile, a whole number >= 1.
     progress
@@ -413,7 +423,21 @@ def render(
 
     Returns
     -------
-    (height, width, 3) radiance, or ``(radiance, transmittance)``.
+    (height, width, 3) linear RGB radiance (>= 0, in the units of the atmosphere's
+    ``sun_intensity``), or ``(radiance, transmittance)``.
+
+    Examples
+    --------
+    An 8×8 view of the Earth preset from 2 m above the ground, looking at the horizon:
+
+    >>> import atmos, numpy as np
+    >>> atm = atmos.preset("earth")
+    >>> ground = float(atm.planet_radius) + 0.002
+    >>> cam = atmos.Camera(position=[0, 0, ground], look_at=[1, 0, ground], up=[0, 0, 1],
+    ...                    fov_deg=60, width=8, height=8)
+    >>> radiance, transmittance = atmos.render(atm, cam, [1, 0, 1], return_transmittance=True)
+    >>> radiance.shape, bool(np.all(radiance >= 0)), bool(np.all((0 <= transmittance) & (transmittance <= 1)))
+    ((8, 8, 3), True, True)
     """
     quadrature = check_quadrature(quadrature)
     scattering = check_scattering(scattering)
