@@ -12,28 +12,101 @@ Property-based tests run under one of three hypothesis profiles, chosen by
 ``thorough``
     Random examples, :func:`fuzz_examples` counts ×10: run before resolving an issue
     (``ATMOS_HYPOTHESIS_PROFILE=thorough .venv/bin/python -m pytest tests/test_robustness.py``).
+
+Before JAX or atmos is imported, this module also sets, for the tests and every process they
+start (the examples, the command line, batch workers):
+
+``JAX_COMPILATION_CACHE_DIR``
+    JAX's persistent compilation cache, ``.cache/jax`` in the repository unless already set,
+    with no minimum compile time: a program compiled once (by any test, in any process) is
+    loaded from disk the next time instead of compiled again.
+``ATMOS_CPU_DEVICES=1``
+    One CPU device: a render is one program on one device, not the same program compiled for
+    each of two devices (``tests/test_devices.py`` checks that two devices render the same).
+
+Tools that ``.ci/run`` installs (glslangValidator, EGL, g++, node, Chromium, tree-sitter, Ray)
+are asked for through :func:`require_tool` and :func:`require_module`: a missing one skips a
+test locally and fails it under ``CI=true``.
 """
 
 from __future__ import annotations
 
+import importlib
 import os
+import shutil
 import signal
+from pathlib import Path
 
-import jax
-import numpy as np
-import pytest
-from hypothesis import HealthCheck, settings
+#: The repository's root (this file is tests/conftest.py).
+REPOSITORY = Path(__file__).resolve().parents[1]
 
-import atmos
+# Set before JAX is imported (it reads these at import) and inherited by subprocesses.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(REPOSITORY / ".cache" / "jax"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+os.environ.setdefault("ATMOS_CPU_DEVICES", "1")
+
+import jax  # noqa: E402
+
+# Also through jax.config, in case a plugin imported JAX before this file ran (nothing has
+# compiled yet: the cache is opened at the first compilation).
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                  float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from hypothesis import HealthCheck, settings  # noqa: E402
+
+import atmos  # noqa: E402
+
+#: Whether this is CI's run (``CI=true``; ``.ci/run`` sets it): missing tools fail, examples
+#: are derandomized.
+IN_CI = os.environ.get("CI", "").lower() in ("1", "true", "yes")
 
 _COMMON = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow], print_blob=True)
 settings.register_profile("ci", derandomize=True, database=None, **_COMMON)
 settings.register_profile("dev", **_COMMON)
 settings.register_profile("thorough", **_COMMON)
 HYPOTHESIS_PROFILE = os.environ.get("ATMOS_HYPOTHESIS_PROFILE") or (
-    "ci" if os.environ.get("CI", "").lower() in ("1", "true", "yes") else "dev")
+    "ci" if IN_CI else "dev")
 settings.load_profile(HYPOTHESIS_PROFILE)
 _FUZZ_FACTOR = 10 if HYPOTHESIS_PROFILE == "thorough" else 1
+
+
+def missing_tool(message: str):
+    """A test cannot run because ``message`` (what is missing, how to install it): skip it
+    locally, fail it under ``CI=true``, where ``.ci/run`` has installed everything."""
+    if IN_CI:
+        pytest.fail(f"{message} (CI=true: .ci/run installs it, so a missing one is a failure)", pytrace=False)
+    pytest.skip(message)
+
+
+def require_tool(name: str, why: str) -> str:
+    """The path of the executable ``name`` (found on ``PATH``), or :func:`missing_tool` with
+    ``why`` (what it is for and which package has it)."""
+    path = shutil.which(name)
+    if path is None:
+        missing_tool(f"{name} is not installed: {why}")
+    return path
+
+
+def require_module(name: str, why: str):
+    """The imported module ``name``, or :func:`missing_tool` with ``why`` (what it is for and
+    how to install it)."""
+    try:
+        return importlib.import_module(name)
+    except ImportError as e:
+        missing_tool(f"cannot import {name} ({e}): {why}")
+
+
+def require_gl():
+    """``atmos._gl`` with a headless OpenGL context made (EGL), or :func:`missing_tool`."""
+    from atmos import _gl
+
+    try:
+        _gl.gl_context()
+    except _gl.GLUnavailableError as e:
+        missing_tool(f"no headless OpenGL (EGL on Mesa: Debian's libegl1 libegl-mesa0 libgl1-mesa-dri): {e}")
+    return _gl
 
 
 def fuzz_examples(n: int) -> int:

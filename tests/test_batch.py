@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 
 import atmos
@@ -300,7 +301,6 @@ def test_table_format_follows_the_suffix(tmp_path):
     """``.parquet``: a real Parquet file (lists stay lists, nulls null); ``.csv``: text with
     ``a,b,c`` lists, ``true``/``false`` and empty cells for missing values; rows sorted by key.
     Any other suffix is refused naming ``-o``."""
-    pq = pytest.importorskip("pyarrow.parquet")
     for suffix in (".parquet", ".csv"):
         with ResultsTable(tmp_path / f"t{suffix}") as table:
             table.append(ROWS)
@@ -433,7 +433,6 @@ def test_ctrl_c_leaves_a_consistent_table_that_a_rerun_completes(tmp_path):
     engine is closed, the table on disk holds exactly the two finished rows, and the rerun
     runs the other three only."""
     path = tmp_path / "results.parquet"
-    pq = pytest.importorskip("pyarrow.parquet")
     engine = ScriptedEngine(interrupt_after=2)
     with pytest.raises(KeyboardInterrupt), ResultsTable(path, interval=3600) as table:
         run_batch(echo_jobs(5), table, engine, f"{HERE}:echo_job", progress=False)

@@ -30,7 +30,9 @@ import shutil
 import signal
 from pathlib import Path
 
+import pyarrow.parquet as pq
 import pytest
+from conftest import require_module
 
 import atmos
 from atmos._batch import LocalPool, ResultsTable, read_manifest, run_batch
@@ -115,7 +117,6 @@ def _run(engine, batch_folder: Path, name: str) -> tuple[list[dict], Path]:
     with ResultsTable(folder / f"{name}.parquet") as table:
         summary = run_batch(jobs, table, engine, JOB, progress=False)
     assert (summary.done, summary.failed, summary.skipped) == (FRAMES, 0, 0)
-    pq = pytest.importorskip("pyarrow.parquet")
     return pq.read_table(folder / f"{name}.parquet").to_pylist(), folder
 
 
@@ -127,7 +128,7 @@ def pool_run(batch_folder):
 
 @pytest.fixture(scope="module")
 def ray_run(batch_folder):
-    pytest.importorskip("ray")
+    require_module("ray", "the Ray batch engine (dev extra ray)")
     from atmos._batch._ray import RayEngine
 
     with RayEngine("local", workers=WORKERS) as engine:

@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require_module
 
 import atmos
 from atmos import ParameterError
@@ -250,8 +251,9 @@ HDRP_PUBLISHED = {
 
 
 def _csharp_parser():
-    tree_sitter = pytest.importorskip("tree_sitter")
-    csharp = pytest.importorskip("tree_sitter_c_sharp")
+    why = "parses the exported Unreal/Unity C# (dev extras tree-sitter, tree-sitter-c-sharp)"
+    tree_sitter = require_module("tree_sitter", why)
+    csharp = require_module("tree_sitter_c_sharp", why)
     return tree_sitter.Parser(tree_sitter.Language(csharp.language()))
 
 

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require_tool
 
 import atmos
 from atmos import ParameterError
@@ -114,10 +115,8 @@ def same_to_significant_digits(actual, expected, digits: int = 3) -> bool:
 
 
 def _needs(tool: str) -> str:
-    path = shutil.which(tool)
-    if path is None:
-        pytest.skip(f"{tool} is not installed")
-    return path
+    """The path of ``tool`` (g++ or node, Debian packages g++ and nodejs), or a skip (a failure in CI)."""
+    return require_tool(tool, "the syntax check of the engine exports (Debian packages g++, nodejs)")
 
 
 def _stub_include(tmp_path: Path) -> Path:

@@ -6,7 +6,6 @@ import dataclasses
 import functools
 import json
 import re
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -15,6 +14,7 @@ from unittest import mock
 import jax
 import numpy as np
 import pytest
+from conftest import require_gl, require_tool
 
 import atmos
 import atmos._render
@@ -42,9 +42,7 @@ NEW_PHYSICS_P99 = 1e-3
 
 def validate(tmp_path: Path, source: str, name: str = "shader") -> None:
     """Run ``glslangValidator -S frag`` on ``source`` (written to a .frag file); fail with its log."""
-    exe = shutil.which("glslangValidator")
-    if exe is None:
-        pytest.skip("glslangValidator not installed (Debian package glslang-tools)")
+    exe = require_tool("glslangValidator", "validates the generated GLSL (Debian package glslang-tools)")
     path = tmp_path / f"{name}.frag"
     path.write_text(source, encoding="utf-8")
     result = subprocess.run([exe, "-S", "frag", str(path)], capture_output=True, text=True, timeout=120)
@@ -113,14 +111,8 @@ PARITY_SCENES = ("space", "ground", "sunset", "twilight_from_space", "oneil_spac
 
 @pytest.fixture(scope="module")
 def gl():
-    """The headless GL backend (skips the test where EGL cannot make a context)."""
-    from atmos import _gl
-
-    try:
-        _gl.gl_context()
-    except _gl.GLUnavailableError as e:
-        pytest.skip(f"no headless OpenGL: {e}")
-    return _gl
+    """The headless GL backend (skips the test where EGL cannot make a context; fails in CI)."""
+    return require_gl()
 
 
 @pytest.fixture(scope="module")

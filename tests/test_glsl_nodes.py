@@ -9,6 +9,7 @@ import re
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import require_gl
 
 from atmos import _glsl
 from atmos._glsl import GAUSS_RULE_STEPS, TARGETS, generate_shader, generate_table_shader
@@ -102,12 +103,8 @@ def test_library_alone_falls_back_to_newton():
 def shader_rules():
     """(node, weight) that gauss_legendre_node returns in the glsl target on this machine's GL (llvmpipe here), rule n
     on row n - 1, node k in column k, for n up to GAUSS_RULE_STEPS + NEWTON_RULES."""
-    from atmos import _gl
-
-    try:
-        ctx = _gl.gl_context()
-    except _gl.GLUnavailableError as e:
-        pytest.skip(f"no headless OpenGL: {e}")
+    _gl = require_gl()
+    ctx = _gl.gl_context()
     size = GAUSS_RULE_STEPS + NEWTON_RULES
     entry = """
 layout(location = 0) out vec4 rule;

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import http.client
 import json
-import os
 import signal
 import socket
 import subprocess
@@ -17,7 +16,7 @@ from unittest import mock
 import numpy as np
 import OpenImageIO as oiio
 import pytest
-from conftest import ATMOS_WITH_DEFAULT_SIGNALS
+from conftest import ATMOS_WITH_DEFAULT_SIGNALS, missing_tool, require_gl
 
 import atmos
 from atmos._cli import main
@@ -34,7 +33,6 @@ CHROMIUM_ARGS = [
     "--no-first-run",
 ]
 DATA = Path(__file__).resolve().parent.parent / "data_synthetic"
-IN_CI = os.environ.get("CI", "").lower() == "true"
 
 # A fit result whose values need every digit of a double.
 FIT_ATMOSPHERE = {
@@ -61,10 +59,7 @@ def _need_browser():
     except ImportError:
         missing.append("playwright (pip install playwright; never `playwright install`)")
     if missing:
-        message = "the viewer tests need " + " and ".join(missing)
-        if IN_CI:
-            pytest.fail(message)
-        pytest.skip(message)
+        missing_tool("the viewer tests need " + " and ".join(missing))
 
 
 @pytest.fixture(scope="module")
@@ -618,14 +613,7 @@ def test_real_time_readback_matches_the_gl_backends_tables_mode(readback, scatte
     from Chromium (SwiftShader) and rendered headlessly (Mesa llvmpipe) from the same generated shaders agree to
     p99 ≤ 1e-3 in radiance and alpha (measured: 1.7e-4 and 3e-5), so the page binds the same tables, uniforms and
     sky-view textures as the Python backend."""
-    from atmos import _gl
-
-    try:
-        _gl.gl_context()
-    except _gl.GLUnavailableError as e:
-        if IN_CI:
-            raise
-        pytest.skip(f"no headless OpenGL: {e}")
+    _gl = require_gl()
     earth = atmos.preset("earth")
     scene = atmos.example_scene("ground", width=READBACK_WIDTH, height=READBACK_HEIGHT, atmosphere=earth)
     radiance, transmittance = _gl.render_glsl(earth, scene.camera, scene.sun_direction, scattering=scattering,
@@ -650,10 +638,7 @@ def test_real_time_readback_of_the_space_view_is_close_to_the_reference(readback
 def _need_split_draws(page) -> None:
     """Skip (fail in CI, which runs SwiftShader: RGBA32F filterable there) where the page draws real time as one draw."""
     if not page.evaluate("() => window.atmos.splitDraws"):
-        message = "this WebGL2 cannot filter the sky-view textures (no OES_texture_float_linear): no split draws"
-        if IN_CI:
-            pytest.fail(message)
-        pytest.skip(message)
+        missing_tool("this WebGL2 cannot filter the sky-view textures (no OES_texture_float_linear): no split draws")
 
 
 def test_real_time_split_draws_match_the_one_draw(readback):
