@@ -152,14 +152,14 @@ def plot(path, rows) -> None:
     fig.savefig(path)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rays", type=int, default=1000, help="rays per group")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--plot", help="write the error-against-cost figure here (PNG)")
     parser.add_argument("--smoke", action="store_true", help="a tiny run to check the script (see above)")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     candidates, reference_steps, check_steps, timed_chunk = CANDIDATES, REFERENCE, CHECK, 1024
     if args.smoke:
         args.rays, args.workers = 4, 1

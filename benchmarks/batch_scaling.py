@@ -171,7 +171,7 @@ def on_paper(results: list[dict], cores: int, append: float, rewrite_per_row: fl
         print(f"| {nodes} | {nodes * cores} | {' | '.join(cells)} |")
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--workers", default="1,2", help="worker counts, comma-separated (default 1,2)")
     parser.add_argument("--fits", type=int, default=12, help="timed fits per engine and worker count")
@@ -179,7 +179,7 @@ def main() -> None:
     parser.add_argument("--cores", type=int, default=16, help="cores per node of the on-paper cluster")
     parser.add_argument("--no-ray", action="store_true", help="the local pool only")
     parser.add_argument("--smoke", action="store_true", help="one worker, 20 trivial jobs, 2 fits of 8×6 targets")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     worker_counts = [1] if args.smoke else [int(w) for w in args.workers.split(",")]
     fits, trivial = (2, 20) if args.smoke else (args.fits, args.trivial)
     size = (8, 6) if args.smoke else (16, 12)

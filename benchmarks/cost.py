@@ -216,10 +216,10 @@ def part_growth(pixels, sweep_size: int, view_steps, sun_steps) -> None:
     print()
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--smoke", action="store_true", help="tiny sizes, to check the script (< 1 min)")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     config = SMOKE if args.smoke else FULL
 
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()

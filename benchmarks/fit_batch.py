@@ -31,17 +31,14 @@ import os
 import time
 
 import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from _machine import cpu_model, git_revision, load_avg  # benchmarks/_machine.py
 
-jax.config.update("jax_enable_x64", True)
-
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-import optimistix as optx  # noqa: E402
-from _machine import cpu_model, git_revision, load_avg  # noqa: E402 (benchmarks/_machine.py)
-
-import atmos  # noqa: E402
-import fitting  # noqa: E402
-from fitting._fit import _OPTIONS, _residuals, build_problem  # noqa: E402
+import atmos
+import fitting
+from fitting._fit import _OPTIONS, _residuals, build_problem
 
 SUN = (0.0, 1.0, 0.3)
 #: The solver tolerance (rtol = atol) unless --tol says otherwise: at fitting.fit's default
@@ -163,14 +160,22 @@ def part_b(camera, triples, sizes, max_steps, tol):
               f"{share:>11.2f} | {steps_text[:28]:<28} | {dsteps:>6} | {'same' if same else 'DIFFER':<7} | {dx:>8.1e} | {ds:>8.1e} |")
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    """Run the benchmark with command-line arguments ``argv`` (``sys.argv[1:]`` when None),
+    in float64 (``jax.enable_x64`` for the run only, so that an importer keeps its own
+    precision: tests/test_benchmarks.py runs it in the test process)."""
+    with jax.enable_x64(True):
+        _run(argv)
+
+
+def _run(argv: list[str] | None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", default="1,4,16", help="batch sizes N, comma-separated")
     parser.add_argument("--size", default="32x24", help="target width x height [px]")
     parser.add_argument("--tol", type=float, default=TOLERANCE, help="rtol = atol of the solves")
     parser.add_argument("--only", default="ab", help="parts to run (a, b)")
     parser.add_argument("--smoke", action="store_true", help="16×12, N = 2, 30 steps at most")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     sizes = [2] if args.smoke else [int(s) for s in args.sizes.split(",")]
     width, height = (int(n) for n in args.size.lower().split("x"))
     width, height, max_steps = (16, 12, 30) if args.smoke else (width, height, 200)

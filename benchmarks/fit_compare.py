@@ -43,20 +43,17 @@ import time
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+import scipy
+import scipy.optimize
+from _machine import cpu_model, git_revision  # benchmarks/_machine.py
 
-jax.config.update("jax_enable_x64", True)
-
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-import optimistix as optx  # noqa: E402
-import scipy  # noqa: E402
-import scipy.optimize  # noqa: E402
-from _machine import cpu_model, git_revision  # noqa: E402 (benchmarks/_machine.py)
-
-import atmos  # noqa: E402
-import fitting  # noqa: E402
-from atmos import read_image  # noqa: E402
-from fitting._fit import FitProblem, _residuals, build_problem  # noqa: E402
+import atmos
+import fitting
+from atmos import read_image
+from fitting._fit import FitProblem, _residuals, build_problem
 
 try:
     import optax
@@ -126,14 +123,22 @@ def row(name, iters_tol, iters, f_evals, j_evals, t_tol, t_total, err, note=""):
           f"{t_total:>9.3f} {err:>10.2e}  {note}")
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    """Run the benchmark with command-line arguments ``argv`` (``sys.argv[1:]`` when None),
+    in float64 (``jax.enable_x64`` for the run only, so that an importer keeps its own
+    precision: tests/test_benchmarks.py runs it in the test process)."""
+    with jax.enable_x64(True):
+        _run(argv)
+
+
+def _run(argv: list[str] | None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tol", type=float, default=1e-3, help="max relative parameter error to reach")
     parser.add_argument("--adam-steps", type=int, default=None, help="Adam step limit (5000; 200 with --smoke)")
     parser.add_argument("--lr", type=float, default=0.1, help="Adam's initial learning rate (in u)")
     parser.add_argument("--lr-final", type=float, default=1e-3, help="Adam's learning rate at the step limit")
     parser.add_argument("--smoke", action="store_true", help="a tiny run (16×16 pixels, 200 Adam steps)")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     header("atmos fit optimisers compared — sunset_ground, five parameters, 16×8 steps, float64")
     target, _ = read_image(DATA / f"{NAME}.exr")

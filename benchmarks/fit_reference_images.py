@@ -261,7 +261,7 @@ def summary_line(variant, scattering, fits, unit="fits") -> str:
             f"{bounded}/{n} ({labels}); H_M within 1 km of {shell:g} km: {high_h}/{n}")
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--variant", action="append",
                         help="comma-separated, may repeat: free, priors, joint (default: all three)")
@@ -274,7 +274,7 @@ def main() -> None:
                         help="priors variant: σ_pix as a fraction of the RMS sky radiance (larger: stronger priors)")
     parser.add_argument("--smoke", action="store_true",
                         help="tiny cameras (one frame; one pair for joint), single scattering, 3 steps")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     variants = [v.strip() for arg in (args.variant or [",".join(VARIANTS)]) for v in arg.split(",") if v.strip()]
     unknown = sorted(set(variants) - set(VARIANTS))
     if unknown:

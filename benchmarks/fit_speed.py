@@ -275,14 +275,14 @@ def part_e(size: int, smoke: bool = False) -> None:
     print()
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--starts", type=int, default=30, help="random starts per target in b")
     parser.add_argument("--noise-fits", type=int, default=50, help="noise draws in c")
     parser.add_argument("--only", default="abcde", help="which parts to run, e.g. 'ac'")
     parser.add_argument("--smoke", action="store_true",
                         help="a tiny run: a and e at 32×32, 1 start per target, 3 noise fits, d at 16×16")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     size_a, size_d = 128, None
     if args.smoke:
         size_a, size_d, args.starts, args.noise_fits = 32, 16, 1, 3

@@ -468,7 +468,7 @@ def scaling_check(cells: list) -> str:
     return f"probe-predicted / timed frame {min(ratios):.2f}–{max(ratios):.2f} over {len(ratios)} cells"
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--width", type=int, default=1920)
     parser.add_argument("--height", type=int, default=1080)
@@ -477,7 +477,7 @@ def main() -> None:
     parser.add_argument("--backends", default=",".join(BACKENDS), help="comma-separated, of " + ", ".join(BACKENDS))
     parser.add_argument("--smoke", action="store_true", help="192×108, one step count per quadrature, short cells")
     parser.add_argument("--gl-worker", help=argparse.SUPPRESS)  # the GPU child: JSON request in, JSON result out
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.gl_worker:
         request = json.loads(args.gl_worker)
         print(json.dumps(gl_cells(request["rows"], request["width"], request["height"], request["cell_s"])))

@@ -203,14 +203,14 @@ def relative_errors(a: np.ndarray, ref: np.ndarray) -> tuple[float, float]:
     return float(np.percentile(rel, 99)), float(rel.max())
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--width", type=int, default=1920)
     parser.add_argument("--height", type=int, default=1080)
     parser.add_argument("--repeats", type=int, default=5, help="timed runs per measurement (median; >= 1)")
     parser.add_argument("--check-rays", type=int, default=4096, help="hitting rays in the float64 check")
     parser.add_argument("--smoke", action="store_true", help="a tiny run (192×108, 1 repeat) to check the script")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.smoke:
         args.width, args.height, args.repeats, args.check_rays = 192, 108, 1, 512
     if shutil.which("gcc") is None:

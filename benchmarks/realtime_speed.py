@@ -58,14 +58,14 @@ def frame_seconds(atmos_gl, scene, mode: str, frames: int, camera=None, **kwargs
                                 frames=frames, view_steps=view_steps, sun_steps=sun_steps, **kwargs)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--width", type=int, default=1280)
     parser.add_argument("--height", type=int, default=720)
     parser.add_argument("--frames", type=int, default=5, help="timed frames per cell and round")
     parser.add_argument("--repeats", type=int, default=2, help="interleaved rounds (the median over all frames)")
     parser.add_argument("--smoke", action="store_true", help="160×90, 2 frames: checks that the benchmark runs")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.smoke:
         args.width, args.height, args.frames, args.repeats = 160, 90, 2, 1
     if min(args.frames, args.repeats, args.width, args.height) < 1:

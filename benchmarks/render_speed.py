@@ -45,14 +45,14 @@ def timed(fn):
     return time.perf_counter() - wall, time.process_time() - cpu
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--width", type=int, default=1920)
     parser.add_argument("--height", type=int, default=1080)
     parser.add_argument("--repeats", type=int, default=5, help="warm calls per measurement (>= 1)")
     parser.add_argument("--smoke", action="store_true",
                         help="a tiny run (192×108, 2 repeats, one step count per quadrature) to check the script")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     steps_rows = STEPS
     if args.smoke:
         args.width, args.height, args.repeats = 192, 108, 2

@@ -288,7 +288,7 @@ def print_fps(rows: list[dict], frames: int) -> None:
               f"{1e3 / r['fps']:.0f} | {ms(r.get('sky_view_ms'))} | {ms(r.get('image_ms'))} |")
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--fast", type=int, default=300, help="fast clients")
     parser.add_argument("--slow", type=int, default=100, help="slow clients beside the fast ones")
@@ -298,7 +298,7 @@ def main() -> None:
     parser.add_argument("--fps", action="store_true", help="measure the page's frame rate per render mode instead")
     parser.add_argument("--frames", type=int, default=5, help="--fps: timed frames per row")
     parser.add_argument("--sizes", default="480x270,1280x720", help="--fps: comma-separated WIDTHxHEIGHT page sizes")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.fps:
         sizes = [tuple(int(v) for v in size.split("x")) for size in args.sizes.split(",")]
         print_fps(viewer_fps(sizes, args.frames), args.frames)

@@ -23,13 +23,14 @@ from fitting._report import write_report
 REFERENCE = Path(__file__).resolve().parents[1] / "data_synthetic" / "reference_images"
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> fitting.FitResult:
+    """Run the example with command-line arguments ``argv`` (``sys.argv[1:]`` when None); return the fit."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--image", default="fisheye_T3_sun30_allsky", help="a reference image name")
     parser.add_argument("--out", type=Path, default=Path("atmos-examples/allsky"), help="output folder")
     parser.add_argument("--max-steps", type=int, default=100, help="solver iteration limit")
     parser.add_argument("--quadrature", default=None, help="override the scene's quadrature")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     target, _ = atmos.read_image(REFERENCE / f"{args.image}.exr")
     scene = atmos.load_scene(REFERENCE / f"{args.image}.scene.json")
@@ -52,6 +53,7 @@ def main() -> None:
     result.to_json(args.out / "fitted.json")
     write_report(args.out / "report", result, scene, target, mask=masks)
     print(f"wrote {args.out / 'fitted.json'} and {args.out / 'report' / 'report.png'}")
+    return result
 
 
 if __name__ == "__main__":

@@ -23,14 +23,15 @@ import fitting
 REFERENCE = Path(__file__).resolve().parents[1] / "data_synthetic" / "reference_images"
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> fitting.FitResult:
+    """Run the example with command-line arguments ``argv`` (``sys.argv[1:]`` when None); return the fit."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--image", default="panorama_T3_sun30", help="a reference image name")
     parser.add_argument("--out", type=Path, default=Path("atmos-examples/panorama"), help="output folder")
     parser.add_argument("--max-steps", type=int, default=100, help="solver iteration limit")
     parser.add_argument("--quadrature", default=None, help="override the scene's quadrature")
     parser.add_argument("--env-width", type=int, default=512, help="width of the written environment map [px]")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     target, _ = atmos.read_image(REFERENCE / f"{args.image}.exr")
     scene = atmos.load_scene(REFERENCE / f"{args.image}.scene.json")
@@ -59,6 +60,7 @@ def main() -> None:
     atmos.write_image(args.out / "environment.exr", env, scene=env_scene)
     print(f"wrote {args.out / 'fitted.json'} and the {camera.width}×{camera.height} environment map "
           f"{args.out / 'environment.exr'} (load it in Blender as World → Environment Texture)")
+    return result
 
 
 if __name__ == "__main__":

@@ -90,7 +90,8 @@ def make_demo_photo(path: Path, scene: dict) -> None:
     out.close()
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> fitting.FitResult:
+    """Run the example with command-line arguments ``argv`` (``sys.argv[1:]`` when None); return the fit."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--photo", type=Path, help="an sRGB photo with EXIF time, GPS and focal length")
     parser.add_argument("--scene", type=Path, help="scene JSON: camera position and pointing (sun and fov from EXIF)")
@@ -98,7 +99,7 @@ def main() -> None:
     parser.add_argument("--width", type=int, default=96, help="demo photo width [px]")
     parser.add_argument("--height", type=int, default=64, help="demo photo height [px]")
     parser.add_argument("--max-steps", type=int, default=100, help="solver iteration limit")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
 
     if args.photo is None:
@@ -141,6 +142,7 @@ def main() -> None:
     result.to_json(args.out / "fitted.json")
     write_report(args.out / "report", result, scene, target, mask=masks)
     print(f"wrote {args.out / 'fitted.json'} and {args.out / 'report' / 'report.png'}")
+    return result
 
 
 if __name__ == "__main__":

@@ -18,11 +18,12 @@ from fitting._report import write_report
 DATA = Path(__file__).resolve().parents[1] / "data_synthetic"
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> fitting.FitResult:
+    """Run the example with command-line arguments ``argv`` (``sys.argv[1:]`` when None); return the fit."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--target", default="earth_limb_noon", help="a data_synthetic target name")
     parser.add_argument("--out", type=Path, default=Path("atmos-examples/fit"), help="output folder")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     target, scene = atmos.read_image(DATA / f"{args.target}.exr")
     truth = atmos.load_atmosphere(DATA / f"{args.target}.truth.json")
@@ -45,6 +46,7 @@ def main() -> None:
     (args.out / "fitted.frag").write_text(shader, encoding="utf-8")
     print(f"wrote {args.out / 'fitted.frag'} (WebGL2 fragment shader with the fitted values baked in); "
           f"view it with: atmos view {args.out / 'fitted.json'}")
+    return result
 
 
 if __name__ == "__main__":

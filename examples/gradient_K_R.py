@@ -24,14 +24,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    """Run the example with command-line arguments ``argv`` (``sys.argv[1:]`` when None)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--width", type=int, default=320)
     parser.add_argument("--height", type=int, default=180)
     parser.add_argument("--out", type=Path, default=Path("atmos-examples"), help="output folder")
     parser.add_argument("--scene", choices=("space", "ground", "sunset"), default="space")
     parser.add_argument("--channel", choices=("luminance", "R", "G", "B"), default="luminance")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     scene = atmos.example_scene(args.scene, width=args.width, height=args.height)
     atmosphere = scene.atmosphere

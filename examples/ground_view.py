@@ -16,14 +16,15 @@ import numpy as np
 import atmos
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    """Run the example with command-line arguments ``argv`` (``sys.argv[1:]`` when None)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=360)
     parser.add_argument("--out", type=Path, default=Path("atmos-examples"), help="output folder")
     parser.add_argument("--sun", type=float, nargs=3, default=(0.4, 0.6, 0.7), help="direction towards the sun")
     parser.add_argument("--exposure", type=float, default=1.0, help="PNG exposure multiplier")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     atmosphere = atmos.preset("earth")
     R_p = float(atmosphere.planet_radius)

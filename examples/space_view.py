@@ -16,13 +16,14 @@ import numpy as np
 import atmos
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    """Run the example with command-line arguments ``argv`` (``sys.argv[1:]`` when None)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=360)
     parser.add_argument("--out", type=Path, default=Path("atmos-examples"), help="output folder")
     parser.add_argument("--exposure", type=float, default=1.0, help="PNG exposure multiplier")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     atmosphere = atmos.preset("earth")
     camera = atmos.Camera(

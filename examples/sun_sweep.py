@@ -21,7 +21,8 @@ import numpy as np
 import atmos
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    """Run the example with command-line arguments ``argv`` (``sys.argv[1:]`` when None)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--width", type=int, default=320)
     parser.add_argument("--height", type=int, default=180)
@@ -29,7 +30,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=24)
     parser.add_argument("--end", type=float, default=-4.0, help="final sun elevation [degrees]")
     parser.add_argument("--exposure", type=float, default=1.0, help="PNG exposure multiplier")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     atmosphere = atmos.preset("earth")
     eye = float(atmosphere.planet_radius) + 0.002  # km: 2 m above the ground
