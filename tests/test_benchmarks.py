@@ -108,3 +108,34 @@ def test_accuracy(run_benchmark):
     for column in ("p99 all f32", "p99 all f64"):
         gauss, midpoint = number(rows["gauss"][column]), number(rows["midpoint"][column])
         assert 0 < 10 * gauss < midpoint < 0.5, (column, gauss, midpoint)
+
+
+def test_cost(run_benchmark):
+    """cost.py: a five-column forward-mode Jacobian costs more than one forward render (the
+    ratio it reports is no timing artefact below 1.5), the peak-memory jobs measure a fresh
+    interpreter's RSS (hundreds of MiB, the fit above the bare import) and the fit job took
+    the 2 LM steps it was allowed."""
+    stdout = run_benchmark("cost.py")
+    ratios = {row["quadrature"]: number(row["jacobian / forward"]) for row in table(stdout, "jacobian / forward")}
+    assert set(ratios) == {"midpoint", "gauss"} and all(ratio > 1.5 for ratio in ratios.values()), ratios
+    baseline, _, fit = table(stdout, "peak RSS MiB")
+    assert 100 < number(baseline["peak RSS MiB"]) < 4000
+    assert number(fit["peak RSS MiB"]) > number(baseline["peak RSS MiB"])
+    assert fit["note"] == "2 LM steps"
+    growth = table(stdout, "k")
+    assert len(growth) == 3 and all(len(row["median ms"].split(",")) >= 2 for row in growth)
+
+
+def test_viewer_load(run_benchmark):
+    """viewer_load.py: every fast client gets a 200 and the whole body, with or without slow
+    clients at once, and the server closes every slow (slow-loris) client itself, after its
+    request timeout (seconds, not the benchmark's 30 s limit)."""
+    stdout = run_benchmark("viewer_load.py")
+    rows = {row["scenario"]: row for row in table(stdout, "200 + full body")}
+    assert list(rows) == ["fast only", "fast + slow at once", "slow only (slow loris)"]
+    for row in rows.values():
+        assert row["200 + full body"] == row["fast clients"]
+        assert row["closed by server"] == row["slow clients"]
+    assert int(rows["fast + slow at once"]["slow clients"]) == 10
+    for name in ("fast + slow at once", "slow only (slow loris)"):
+        assert 1 < number(rows[name]["closed after s"].split("–")[-1]) < 30
