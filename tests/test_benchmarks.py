@@ -139,3 +139,53 @@ def test_viewer_load(run_benchmark):
     assert int(rows["fast + slow at once"]["slow clients"]) == 10
     for name in ("fast + slow at once", "slow only (slow loris)"):
         assert 1 < number(rows[name]["closed after s"].split("–")[-1]) < 30
+
+
+def test_multiple_scattering(run_benchmark):
+    """multiple_scattering.py: against the brute-force reference, multiple scattering is a
+    tenth to a half of the space view's light, single scattering misses it (error ≈ its
+    share), and the converged multiple-scattering render is within 3% (the float32 default
+    within 5%); the multiple-scattering render costs more than the single one."""
+    stdout = run_benchmark("multiple_scattering.py")
+    (row,) = table(stdout, "rays")
+    share, single, converged, default = (number(cell) for cell in list(row.values())[2:6])
+    assert row["view type"] == "space" and 0.1 < share < 0.5
+    assert single > 10 * converged and converged < 3 and default < 5, (single, converged, default)
+    (cost,) = table(stdout, "ratio")
+    assert number(cost["ratio"]) > 1
+
+
+def frame_times_consistent(rows, ms_column: str, fps_column: str) -> bool:
+    """Every row's frames per second is 1000 / its milliseconds per frame (to the printed digits)."""
+    return all(number(row[fps_column]) == pytest.approx(1000 / number(row[ms_column]), rel=0.02, abs=0.02)
+               for row in rows)
+
+
+def test_realtime_speed(run_benchmark):
+    """realtime_speed.py (GL): both views in all four modes; the three table modes share one
+    timed sky-view pass, the direct march has none; fps is 1000 / ms."""
+    stdout = run_benchmark("realtime_speed.py")
+    rows = table(stdout, "sky-view pass ms")
+    assert [(row["view"], row["mode"]) for row in rows] == [
+        (view, mode) for view in ("space", "ground")
+        for mode in ("tables", "tables, one draw", "tables, lookup only", "direct 16×8")]
+    for view in ("space", "ground"):
+        *tables, direct = (row for row in rows if row["view"] == view)
+        assert direct["sky-view pass ms"] == "—" and len({row["sky-view pass ms"] for row in tables}) == 1
+        assert number(tables[0]["sky-view pass ms"]) > 0
+    assert frame_times_consistent(rows, "ms / frame", "fps")
+
+
+def test_glsl_speed(run_benchmark):
+    """glsl_speed.py (GL, Chromium): the space view's hit count is render_speed's (a quarter of
+    the pixels), every cell ran on llvmpipe and SwiftShader, and each cell's fps is 1000 / ms."""
+    stdout = run_benchmark("glsl_speed.py")
+    n_all, n_hit = (int(g.replace(",", "")) for g in
+                    re.search(r"= ([\d,]+) pixels, ([\d,]+) meet the atmosphere", stdout).groups())
+    assert n_all == 192 * 108 and 0.2 < n_hit / n_all < 0.3
+    rows = table(stdout, "llvmpipe ms (fps)")
+    assert {row["mode"] for row in rows} == {"direct", "tables"}
+    for backend in ("llvmpipe", "SwiftShader"):
+        cells = [re.fullmatch(r"([0-9.]+) \(([0-9.]+)\)", row[f"{backend} ms (fps)"]) for row in rows]
+        assert all(cells), [row[f"{backend} ms (fps)"] for row in rows]
+        assert all(float(c.group(2)) == pytest.approx(1000 / float(c.group(1)), rel=0.02) for c in cells)
