@@ -15,7 +15,7 @@ from pathlib import Path
 from unittest import mock
 
 import pytest
-from conftest import require_tool
+from conftest import require_gl, require_module, require_tool
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
@@ -164,6 +164,7 @@ def frame_times_consistent(rows, ms_column: str, fps_column: str) -> bool:
 def test_realtime_speed(run_benchmark):
     """realtime_speed.py (GL): both views in all four modes; the three table modes share one
     timed sky-view pass, the direct march has none; fps is 1000 / ms."""
+    require_gl()
     stdout = run_benchmark("realtime_speed.py")
     rows = table(stdout, "sky-view pass ms")
     assert [(row["view"], row["mode"]) for row in rows] == [
@@ -179,6 +180,8 @@ def test_realtime_speed(run_benchmark):
 def test_glsl_speed(run_benchmark):
     """glsl_speed.py (GL, Chromium): the space view's hit count is render_speed's (a quarter of
     the pixels), every cell ran on llvmpipe and SwiftShader, and each cell's fps is 1000 / ms."""
+    require_gl()
+    require_module("playwright.sync_api", "drives Chromium's SwiftShader WebGL2 (dev extra playwright)")
     stdout = run_benchmark("glsl_speed.py")
     n_all, n_hit = (int(g.replace(",", "")) for g in
                     re.search(r"= ([\d,]+) pixels, ([\d,]+) meet the atmosphere", stdout).groups())
@@ -189,3 +192,35 @@ def test_glsl_speed(run_benchmark):
         cells = [re.fullmatch(r"([0-9.]+) \(([0-9.]+)\)", row[f"{backend} ms (fps)"]) for row in rows]
         assert all(cells), [row[f"{backend} ms (fps)"] for row in rows]
         assert all(float(c.group(2)) == pytest.approx(1000 / float(c.group(1)), rel=0.02) for c in cells)
+
+
+def test_batch_scaling(run_benchmark):
+    """batch_scaling.py: the local pool and local Ray each ran every trivial job and converged
+    every fit (2 of 2), at one worker (speed-up 1.00× against itself)."""
+    require_module("ray", "the Ray engine's row (dev extra ray)")
+    stdout = run_benchmark("batch_scaling.py")
+    rows = table(stdout, "converged")
+    assert [(row["engine"], row["workers"]) for row in rows] == [("pool", "1"), ("ray", "1")]
+    for row in rows:
+        assert row["converged"] == "2/2" and number(row["trivial jobs/s"]) > 0 and number(row["fits/s"]) > 0
+        assert row["speed-up"] == "1.00×"
+
+
+def test_fit_compare(run_benchmark):
+    """fit_compare.py: from a start 50% off, every least-squares solver (fitting.fit, the
+    traced optimistix LM, scipy's lm and trf) recovers sunset_ground's five parameters to
+    1e-9 and reports success, the traced LM in fitting.fit's step count; Adam's 200 smoke
+    steps get closer than the start."""
+    stdout = run_benchmark("fit_compare.py")
+    rows = {}
+    for line in stdout.splitlines():
+        match = re.match(r"(\S.*?)\s+(—|\d+)\s+(\d+)\s+(\d+)\s+(\d+)\s+(—|[0-9.]+)\s+([0-9.]+)\s+([0-9.e+-]+)\s+(.*)$", line)
+        if match:
+            rows[match.group(1)] = (float(match.group(8)), match.group(9))
+    assert set(rows) == {"fitting.fit reflect_g=True", "fitting.fit reflect_g=False", "optimistix LM (traced)",
+                         "scipy lm", "scipy trf", "adam (plain JAX)"}, rows
+    adam_error, _ = rows.pop("adam (plain JAX)")
+    assert 0 < adam_error < 0.5  # closer than the start
+    for name, (error, note) in rows.items():
+        assert error < 1e-9 and note.startswith("success=True"), (name, error, note)
+    assert rows["optimistix LM (traced)"][1].endswith("same step count as fitting.fit's first solve: yes")
