@@ -224,3 +224,14 @@ def test_fit_compare(run_benchmark):
     for name, (error, note) in rows.items():
         assert error < 1e-9 and note.startswith("success=True"), (name, error, note)
     assert rows["optimistix LM (traced)"][1].endswith("same step count as fitting.fit's first solve: yes")
+
+
+def test_fit_batch(run_benchmark):
+    """fit_batch.py: the vmapped LM solve and fitting.fit_batch give each of the two fits the
+    results, step counts and values (to 1e-9; 1σ too) of its own sequential solve."""
+    stdout = run_benchmark("fit_batch.py")
+    for column in ("vmapped img/s", "fit_batch img/s"):
+        (row,) = table(stdout, column)
+        assert row["N"] == "2" and row["results"] == "same" and row["Δsteps"] == "0"
+        assert len(row["steps (each)"].split(",")) == 2
+        assert number(row["max Δx/x"]) < 1e-9 and number(row.get("max Δσ/σ", "0")) < 1e-9
