@@ -47,10 +47,10 @@ def run_benchmark(tmp_path, capsys, monkeypatch):
     return run
 
 
-def table(stdout: str, column: str) -> list[dict[str, str]]:
-    """The rows of the first markdown table in ``stdout`` with a column ``column``, as
-    {header: cell} dicts."""
-    lines = stdout.splitlines()
+def tables(stdout: str, column: str) -> list[list[dict[str, str]]]:
+    """Every markdown table in ``stdout`` with a column ``column``: its rows as {header: cell}
+    dicts."""
+    found, lines = [], stdout.splitlines()
     for i, line in enumerate(lines):
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
         if line.lstrip().startswith("|") and column in cells:
@@ -59,8 +59,14 @@ def table(stdout: str, column: str) -> list[dict[str, str]]:
                 if not body.lstrip().startswith("|"):
                     break
                 rows.append(dict(zip(cells, (c.strip() for c in body.strip().strip("|").split("|")))))
-            return rows
-    raise AssertionError(f"no table with a column {column!r} in:\n{stdout[:3000]}")
+            found.append(rows)
+    assert found, f"no table with a column {column!r} in:\n{stdout[:3000]}"
+    return found
+
+
+def table(stdout: str, column: str) -> list[dict[str, str]]:
+    """The rows of the first markdown table in ``stdout`` with a column ``column``."""
+    return tables(stdout, column)[0]
 
 
 def number(text: str) -> float:
@@ -235,3 +241,17 @@ def test_fit_batch(run_benchmark):
         assert row["N"] == "2" and row["results"] == "same" and row["Δsteps"] == "0"
         assert len(row["steps (each)"].split(",")) == 2
         assert number(row["max Δx/x"]) < 1e-9 and number(row.get("max Δσ/σ", "0")) < 1e-9
+
+
+def test_fit_reference_images(run_benchmark):
+    """fit_reference_images.py (3 LM steps: no convergence expected): the earth preset with
+    fitting.fit's automatic exposure and white balance leaves 30–55% relative RMS on the
+    Preetham frames (a start's mismatch, not a blow-up), the same on the toward image
+    whether fitted alone, with priors (at their means there) or jointly with its pair."""
+    stdout = run_benchmark("fit_reference_images.py")
+    free, priors, joint = tables(stdout, "rel RMS")
+    assert [len(free), len(priors), len(joint)] == [1, 1, 2]
+    rows = [*free, *priors, *joint]
+    assert all(0.30 < number(row["rel RMS"]) / 100 < 0.55 and number(row["exposure"]) > 0 for row in rows), rows
+    toward = [row["rel RMS"] for row in rows if row["image"] == "pinhole_T3_sun30_toward"]
+    assert len(toward) == 3 and len(set(toward)) == 1
