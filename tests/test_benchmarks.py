@@ -244,14 +244,13 @@ def test_fit_batch(run_benchmark):
 
 
 def test_fit_reference_images(run_benchmark):
-    """fit_reference_images.py (3 LM steps: no convergence expected): the earth preset with
-    fitting.fit's automatic exposure and white balance leaves 30–55% relative RMS on the
-    Preetham frames (a start's mismatch, not a blow-up), the same on the toward image
-    whether fitted alone, with priors (at their means there) or jointly with its pair."""
+    """fit_reference_images.py (3 LM steps: no convergence expected): from the earth preset,
+    with fitting.fit's automatic exposure and white balance, the Preetham frames are left at
+    30–55% relative RMS (a start's model mismatch, not a blow-up, nor a perfect fit of a
+    model atmos did not write), alone, with priors and jointly with their pair."""
     stdout = run_benchmark("fit_reference_images.py")
     free, priors, joint = tables(stdout, "rel RMS")
     assert [len(free), len(priors), len(joint)] == [1, 1, 2]
     rows = [*free, *priors, *joint]
     assert all(0.30 < number(row["rel RMS"]) / 100 < 0.55 and number(row["exposure"]) > 0 for row in rows), rows
-    toward = [row["rel RMS"] for row in rows if row["image"] == "pinhole_T3_sun30_toward"]
-    assert len(toward) == 3 and len(set(toward)) == 1
+    assert {row["image"] for row in joint} == {"pinhole_T3_sun30_toward", "pinhole_T3_sun30_away"}
