@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 from unittest import mock
 
+import jax
 import pytest
 from conftest import require_gl, require_module, require_tool
 
@@ -42,6 +43,7 @@ def run_benchmark(tmp_path, capsys, monkeypatch):
             module.main(["--smoke", *args])
         stdout = capsys.readouterr().out
         assert stdout.startswith("#"), stdout[:2000]
+        assert not jax.config.jax_enable_x64  # float64 was scoped to the run, not left switched on
         return stdout
 
     return run
@@ -254,3 +256,22 @@ def test_fit_reference_images(run_benchmark):
     rows = [*free, *priors, *joint]
     assert all(0.30 < number(row["rel RMS"]) / 100 < 0.55 and number(row["exposure"]) > 0 for row in rows), rows
     assert {row["image"] for row in joint} == {"pinhole_T3_sun30_toward", "pinhole_T3_sun30_away"}
+
+
+def test_fit_speed(run_benchmark):
+    """fit_speed.py: fits of exact targets recover the truth to 1e-9 (a, e), every random start
+    succeeds (b), every noisy fit reports success (c), and on each target gauss 16×8's
+    model-mismatch bias is below midpoint 16×8's (d)."""
+    stdout = run_benchmark("fit_speed.py")
+    exact = re.findall(r"^(?:True|False|gauss)\s+(?:first|second)\s+[0-9.]+\s+[0-9.]+\s+\d+\s+(True|False)\s+([0-9.e+-]+)$",
+                       stdout, flags=re.MULTILINE)
+    assert len(exact) == 6 and all(success == "True" and float(error) < 1e-9 for success, error in exact), exact
+    starts = re.findall(r"^(earth_limb_noon|sunset_ground|terminator_dusk)\s+(\d+)/(\d+)\s", stdout, flags=re.MULTILINE)
+    assert len(starts) == 3 and all(ok == total for _, ok, total in starts), starts
+    assert re.search(r"(\d+)/\1 fits reported success", stdout)
+    bias = {(target, model): float(value) for target, model, value in re.findall(
+        r"^(\w+)\s+((?:midpoint|gauss) \d+×\d+)(?:\s+[-+][0-9.e+-]+){5}\s+([0-9.e+-]+)\s+\d+\s+[0-9.]+$",
+        stdout, flags=re.MULTILINE)}
+    assert len(bias) == 12, bias
+    for target in ("earth_limb_noon", "sunset_ground", "terminator_dusk"):
+        assert bias[target, "gauss 16×8"] < bias[target, "midpoint 16×8"], target
