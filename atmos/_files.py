@@ -213,7 +213,7 @@ def check_output_path(path: str | os.PathLike, field: str = "output") -> Path:
 
 
 class Interrupted(KeyboardInterrupt):
-    """SIGINT, SIGTERM or SIGHUP, raised in the main thread by the handlers of :func:`atmos._cli.main`.
+    """SIGINT, SIGTERM or SIGHUP, raised in the main thread by the handlers of :func:`atmos._app._cli.main`.
 
     A :class:`KeyboardInterrupt`, so every ``except KeyboardInterrupt`` (and every cleanup)
     treats the three signals alike; ``signum`` says which one arrived.
@@ -224,7 +224,7 @@ class Interrupted(KeyboardInterrupt):
         super().__init__(signal.Signals(signum).name)
 
 
-#: Signals received by the command line's handlers while it runs (``atmos._cli.main``
+#: Signals received by the command line's handlers while it runs (``atmos._app._cli.main``
 #: empties it when it returns). Once one has arrived, :func:`atomic_path` renames nothing
 #: into place: the handler's exception can be lost (Python only prints exceptions raised in
 #: garbage-collector callbacks and ``__del__``), so the commit point looks again.

@@ -392,7 +392,7 @@ def swiftshader_cells(row_list: list[dict], width: int, height: int, cell_s: flo
     except ImportError:
         return {"error": "no playwright"}
     from atmos import _gl, _glsl
-    from atmos._integrator import QUADRATURES, SCATTERINGS
+    from atmos._integrator import SCATTERINGS, glsl_scheme_index
 
     atmosphere, sc = scene(width, height)
     uniforms = _webgl_uniforms(atmosphere, sc)
@@ -415,7 +415,7 @@ def swiftshader_cells(row_list: list[dict], width: int, height: int, cell_s: flo
                     continue
                 if program != current:  # compile (and, below, the first draw) counted as the program's first call
                     if row["mode"] == "direct":
-                        defines = [f"ATMOS_QUADRATURE {QUADRATURES.index(row['quadrature'])}", single]
+                        defines = [f"ATMOS_QUADRATURE {glsl_scheme_index(row['quadrature'])}", single]
                         seconds = compile_program(program, _glsl.with_defines(_glsl.generate_shader("webgl"), *defines))
                         page.evaluate("k => window.bench.use(k, null, null, [])", program)
                     else:
@@ -468,7 +468,7 @@ def scaling_check(cells: list) -> str:
     return f"probe-predicted / timed frame {min(ratios):.2f}–{max(ratios):.2f} over {len(ratios)} cells"
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--width", type=int, default=1920)
     parser.add_argument("--height", type=int, default=1080)
@@ -477,7 +477,7 @@ def main() -> None:
     parser.add_argument("--backends", default=",".join(BACKENDS), help="comma-separated, of " + ", ".join(BACKENDS))
     parser.add_argument("--smoke", action="store_true", help="192×108, one step count per quadrature, short cells")
     parser.add_argument("--gl-worker", help=argparse.SUPPRESS)  # the GPU child: JSON request in, JSON result out
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.gl_worker:
         request = json.loads(args.gl_worker)
         print(json.dumps(gl_cells(request["rows"], request["width"], request["height"], request["cell_s"])))

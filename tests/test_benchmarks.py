@@ -1,39 +1,278 @@
-"""Every benchmark still runs: each in its tiny smoke configuration (the numbers are not
-checked here; benchmarks are measurements, not tests)."""
+"""Every benchmark still runs and still measures what it says: each in its tiny smoke
+configuration, in this process (through the script's ``main(argv)``, so that JAX's compiled
+programs and caches are shared with the rest of the suite), with one number of its output
+asserted — an error against a reference, a count, or a ratio that a broken benchmark (or a
+broken renderer under it) would get wrong. Timings themselves are not checked: they are
+measurements, not tests."""
 
-import subprocess
+from __future__ import annotations
+
+import importlib.util
+import os
+import re
 import sys
 from pathlib import Path
+from unittest import mock
 
+import jax
 import pytest
+from conftest import require_gl, require_module, require_tool
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
 pytestmark = pytest.mark.slow
 
 
-@pytest.mark.parametrize(
-    "command",
-    [
-        ["render_speed.py", "--smoke"],
-        ["glsl_speed.py", "--smoke"],
-        ["accuracy.py", "--smoke"],
-        ["fit_speed.py", "--smoke"],
-        ["fit_compare.py", "--smoke"],
-        ["fit_reference_images.py", "--smoke"],
-        ["native_vs_jax.py", "--smoke"],
-        ["cost.py", "--smoke"],
-        ["viewer_load.py", "--smoke"],
-        ["multiple_scattering.py", "--smoke"],
-        ["realtime_speed.py", "--smoke"],
-        ["fit_batch.py", "--smoke"],
-        ["batch_scaling.py", "--smoke"],
-    ],
-    ids=lambda c: c[0],
-)
-def test_benchmark_smoke_run_prints_a_table(command, tmp_path):
-    """The script exits 0 and prints a markdown or plain-text table with its machine header."""
-    result = subprocess.run([sys.executable, str(BENCHMARKS / command[0]), *command[1:]], cwd=tmp_path,
-                            capture_output=True, text=True, timeout=600)
-    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
-    assert result.stdout.startswith("#") and ("|" in result.stdout or "---" in result.stdout)
+@pytest.fixture
+def run_benchmark(tmp_path, capsys, monkeypatch):
+    """``run_benchmark(name, *args)``: ``benchmarks/<name>``'s ``main(["--smoke", *args])`` in
+    this process (working folder ``tmp_path``; environment variables it sets are undone
+    afterwards); returns its stdout, after checking that it starts with the machine header."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "path", [str(BENCHMARKS), *sys.path])  # their shared benchmarks/_machine.py
+
+    def run(name: str, *args: str) -> str:
+        # Under its own name, which benchmarks/ on sys.path also resolves: the process pools
+        # of accuracy.py and batch_scaling.py spawn workers that import it to find their jobs.
+        spec = importlib.util.spec_from_file_location(Path(name).stem, BENCHMARKS / name)
+        module = importlib.util.module_from_spec(spec)
+        monkeypatch.setitem(sys.modules, spec.name, module)
+        with mock.patch.dict(os.environ):
+            spec.loader.exec_module(module)
+            capsys.readouterr()
+            module.main(["--smoke", *args])
+        stdout = capsys.readouterr().out
+        assert stdout.startswith("#"), stdout[:2000]
+        assert not jax.config.jax_enable_x64  # float64 was scoped to the run, not left switched on
+        return stdout
+
+    return run
+
+
+def tables(stdout: str, column: str) -> list[list[dict[str, str]]]:
+    """Every markdown table in ``stdout`` with a column ``column``: its rows as {header: cell}
+    dicts."""
+    found, lines = [], stdout.splitlines()
+    for i, line in enumerate(lines):
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if line.lstrip().startswith("|") and column in cells:
+            rows = []
+            for body in lines[i + 2:]:
+                if not body.lstrip().startswith("|"):
+                    break
+                rows.append(dict(zip(cells, (c.strip() for c in body.strip().strip("|").split("|")))))
+            found.append(rows)
+    assert found, f"no table with a column {column!r} in:\n{stdout[:3000]}"
+    return found
+
+
+def table(stdout: str, column: str) -> list[dict[str, str]]:
+    """The rows of the first markdown table in ``stdout`` with a column ``column``."""
+    return tables(stdout, column)[0]
+
+
+def number(text: str) -> float:
+    """The first number in ``text`` (a table cell such as ``1.2e-05``, ``+0.31%`` or ``3.4×``)."""
+    match = re.search(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?", text)
+    assert match, text
+    return float(match.group(0))
+
+
+def test_render_speed(run_benchmark):
+    """render_speed.py: about a quarter of the 192×108 space view's rays meet the atmosphere (the
+    disc of atmos.example_scene("space")), render's tiles hold them with less than one tile of
+    padding, and both quadratures' rows are there."""
+    stdout = run_benchmark("render_speed.py")
+    match = re.search(r"= ([\d,]+) rays, ([\d,]+) meet the atmosphere", stdout)
+    n_all, n_hit = (int(g.replace(",", "")) for g in match.groups())
+    assert n_all == 192 * 108 and 0.2 < n_hit / n_all < 0.3
+    tiles, tile = (int(g) for g in re.search(r"render integrates (\d+) tiles × (\d+) =", stdout).groups())
+    assert tiles * tile - tile < n_hit <= tiles * tile
+    rows = table(stdout, "Mrays/s all")
+    assert [row["quadrature"] for row in rows] == ["midpoint", "gauss"]
+    assert all(number(row["median s"]) > 0 for row in rows)
+
+
+def test_native_vs_jax(run_benchmark):
+    """native_vs_jax.py: the C double build agrees with atmos.render_rays float64 to rounding
+    (the same physics in two languages), and every float32 implementation to float32's
+    accuracy."""
+    require_tool("gcc", "compiles the native C baseline (Debian package gcc)")
+    stdout = run_benchmark("native_vs_jax.py")
+    errors = {row["implementation"]: number(row["p99 rel. diff"]) for row in table(stdout, "p99 rel. diff")}
+    assert len(errors) == 5
+    assert errors.pop("C double (-DATMOS_DOUBLE, -ffast-math)") < 1e-10
+    assert all(0 < error < 1e-3 for error in errors.values()), errors
+
+
+def test_accuracy(run_benchmark):
+    """accuracy.py: its two converged rules (gauss 32×16 and midpoint 512×256, float64) agree to
+    2e-4, and at the same 8×4 steps gauss is more than 10× closer to the reference than
+    midpoint, in float32 as in float64."""
+    stdout = run_benchmark("accuracy.py")
+    check = re.search(r"differs from it by p99 ([0-9.e+-]+), max ([0-9.e+-]+)", stdout)
+    assert 0 < float(check.group(1)) <= float(check.group(2)) < 2e-4
+    rows = {row["quadrature"]: row for row in table(stdout, "p99 all f64")}
+    for column in ("p99 all f32", "p99 all f64"):
+        gauss, midpoint = number(rows["gauss"][column]), number(rows["midpoint"][column])
+        assert 0 < 10 * gauss < midpoint < 0.5, (column, gauss, midpoint)
+
+
+def test_cost(run_benchmark):
+    """cost.py: both quadratures' Jacobian rows are there (their timing ratio is not checked:
+    at 32×32 a loaded machine has measured it below 1), the peak-memory jobs measure a fresh
+    interpreter's RSS (hundreds of MiB, the fit above the bare import), the fit job took the
+    2 LM steps it was allowed, and each growth sweep timed every size it lists."""
+    stdout = run_benchmark("cost.py")
+    ratios = {row["quadrature"]: number(row["jacobian / forward"]) for row in table(stdout, "jacobian / forward")}
+    assert set(ratios) == {"midpoint", "gauss"} and all(ratio > 0 for ratio in ratios.values()), ratios
+    baseline, _, fit = table(stdout, "peak RSS MiB")
+    assert 100 < number(baseline["peak RSS MiB"]) < 4000
+    assert number(fit["peak RSS MiB"]) > number(baseline["peak RSS MiB"])
+    assert fit["note"] == "2 LM steps"
+    growth = table(stdout, "k")
+    assert len(growth) == 3
+    assert all(len(row["median ms"].split(",")) == len(row["values"].split(",")) >= 2 for row in growth)
+
+
+def test_viewer_load(run_benchmark):
+    """viewer_load.py: every fast client gets a 200 and the whole body, with or without slow
+    clients at once, and the server closes every slow (slow-loris) client itself, after its
+    request timeout (seconds, not the benchmark's 30 s limit)."""
+    stdout = run_benchmark("viewer_load.py")
+    rows = {row["scenario"]: row for row in table(stdout, "200 + full body")}
+    assert list(rows) == ["fast only", "fast + slow at once", "slow only (slow loris)"]
+    for row in rows.values():
+        assert row["200 + full body"] == row["fast clients"]
+        assert row["closed by server"] == row["slow clients"]
+    assert int(rows["fast + slow at once"]["slow clients"]) == 10
+    for name in ("fast + slow at once", "slow only (slow loris)"):
+        assert 1 < number(rows[name]["closed after s"].split("–")[-1]) < 30
+
+
+def test_multiple_scattering(run_benchmark):
+    """multiple_scattering.py: against the brute-force reference, multiple scattering is a
+    tenth to a half of the space view's light, single scattering misses it (error ≈ its
+    share), and the converged multiple-scattering render is within 3% (the float32 default
+    within 5%); the multiple-scattering render costs more than the single one."""
+    stdout = run_benchmark("multiple_scattering.py")
+    (row,) = table(stdout, "rays")
+    share, single, converged, default = (number(cell) for cell in list(row.values())[2:6])
+    assert row["view type"] == "space" and 0.1 < share < 0.5
+    assert single > 10 * converged and converged < 3 and default < 5, (single, converged, default)
+    (cost,) = table(stdout, "ratio")
+    assert number(cost["ratio"]) > 1
+
+
+def frame_times_consistent(rows, ms_column: str, fps_column: str) -> bool:
+    """Every row's frames per second is 1000 / its milliseconds per frame (to the printed digits)."""
+    return all(number(row[fps_column]) == pytest.approx(1000 / number(row[ms_column]), rel=0.02, abs=0.02)
+               for row in rows)
+
+
+def test_realtime_speed(run_benchmark):
+    """realtime_speed.py (GL): both views in all four modes; the three table modes share one
+    timed sky-view pass, the direct march has none; fps is 1000 / ms."""
+    require_gl()
+    stdout = run_benchmark("realtime_speed.py")
+    rows = table(stdout, "sky-view pass ms")
+    assert [(row["view"], row["mode"]) for row in rows] == [
+        (view, mode) for view in ("space", "ground")
+        for mode in ("tables", "tables, one draw", "tables, lookup only", "direct 16×8")]
+    for view in ("space", "ground"):
+        *tables, direct = (row for row in rows if row["view"] == view)
+        assert direct["sky-view pass ms"] == "—" and len({row["sky-view pass ms"] for row in tables}) == 1
+        assert number(tables[0]["sky-view pass ms"]) > 0
+    assert frame_times_consistent(rows, "ms / frame", "fps")
+
+
+def test_glsl_speed(run_benchmark):
+    """glsl_speed.py (GL, Chromium): the space view's hit count is render_speed's (a quarter of
+    the pixels), every cell ran on llvmpipe and SwiftShader, and each cell's fps is 1000 / ms."""
+    require_gl()
+    require_module("playwright.sync_api", "drives Chromium's SwiftShader WebGL2 (dev extra playwright)")
+    stdout = run_benchmark("glsl_speed.py")
+    n_all, n_hit = (int(g.replace(",", "")) for g in
+                    re.search(r"= ([\d,]+) pixels, ([\d,]+) meet the atmosphere", stdout).groups())
+    assert n_all == 192 * 108 and 0.2 < n_hit / n_all < 0.3
+    rows = table(stdout, "llvmpipe ms (fps)")
+    assert {row["mode"] for row in rows} == {"direct", "tables"}
+    for backend in ("llvmpipe", "SwiftShader"):
+        cells = [re.fullmatch(r"([0-9.]+) \(([0-9.]+)\)", row[f"{backend} ms (fps)"]) for row in rows]
+        assert all(cells), [row[f"{backend} ms (fps)"] for row in rows]
+        assert all(float(c.group(2)) == pytest.approx(1000 / float(c.group(1)), rel=0.02) for c in cells)
+
+
+def test_batch_scaling(run_benchmark):
+    """batch_scaling.py: the local pool and local Ray each ran every trivial job and converged
+    every fit (2 of 2), at one worker (speed-up 1.00× against itself)."""
+    require_module("ray", "the Ray engine's row (dev extra ray)")
+    stdout = run_benchmark("batch_scaling.py")
+    rows = table(stdout, "converged")
+    assert [(row["engine"], row["workers"]) for row in rows] == [("pool", "1"), ("ray", "1")]
+    for row in rows:
+        assert row["converged"] == "2/2" and number(row["trivial jobs/s"]) > 0 and number(row["fits/s"]) > 0
+        assert row["speed-up"] == "1.00×"
+
+
+def test_fit_compare(run_benchmark):
+    """fit_compare.py: from a start 50% off, every least-squares solver (fitting.fit, the
+    traced optimistix LM, scipy's lm and trf) recovers sunset_ground's five parameters to
+    1e-9 and reports success, the traced LM in fitting.fit's step count; Adam's 200 smoke
+    steps get closer than the start."""
+    stdout = run_benchmark("fit_compare.py")
+    rows = {}
+    for line in stdout.splitlines():
+        match = re.match(r"(\S.*?)\s+(—|\d+)\s+(\d+)\s+(\d+)\s+(\d+)\s+(—|[0-9.]+)\s+([0-9.]+)\s+([0-9.e+-]+)\s+(.*)$", line)
+        if match:
+            rows[match.group(1)] = (float(match.group(8)), match.group(9))
+    assert set(rows) == {"fitting.fit reflect_g=True", "fitting.fit reflect_g=False", "optimistix LM (traced)",
+                         "scipy lm", "scipy trf", "adam (plain JAX)"}, rows
+    adam_error, _ = rows.pop("adam (plain JAX)")
+    assert 0 < adam_error < 0.5  # closer than the start
+    for name, (error, note) in rows.items():
+        assert error < 1e-9 and note.startswith("success=True"), (name, error, note)
+    assert rows["optimistix LM (traced)"][1].endswith("same step count as fitting.fit's first solve: yes")
+
+
+def test_fit_batch(run_benchmark):
+    """fit_batch.py: the vmapped LM solve and fitting.fit_batch give each of the two fits the
+    results, step counts and values (to 1e-9; 1σ too) of its own sequential solve."""
+    stdout = run_benchmark("fit_batch.py")
+    for column in ("vmapped img/s", "fit_batch img/s"):
+        (row,) = table(stdout, column)
+        assert row["N"] == "2" and row["results"] == "same" and row["Δsteps"] == "0"
+        assert len(row["steps (each)"].split(",")) == 2
+        assert number(row["max Δx/x"]) < 1e-9 and number(row.get("max Δσ/σ", "0")) < 1e-9
+
+
+def test_fit_reference_images(run_benchmark):
+    """fit_reference_images.py (3 LM steps: no convergence expected): from the earth preset,
+    with fitting.fit's automatic exposure and white balance, the Preetham frames are left at
+    30–55% relative RMS (a start's model mismatch, not a blow-up, nor a perfect fit of a
+    model atmos did not write), alone, with priors and jointly with their pair."""
+    stdout = run_benchmark("fit_reference_images.py")
+    free, priors, joint = tables(stdout, "rel RMS")
+    assert [len(free), len(priors), len(joint)] == [1, 1, 2]
+    rows = [*free, *priors, *joint]
+    assert all(0.30 < number(row["rel RMS"]) / 100 < 0.55 and number(row["exposure"]) > 0 for row in rows), rows
+    assert {row["image"] for row in joint} == {"pinhole_T3_sun30_toward", "pinhole_T3_sun30_away"}
+
+
+def test_fit_speed(run_benchmark):
+    """fit_speed.py: fits of exact targets recover the truth to 1e-9 (a, e), every random start
+    succeeds (b), every noisy fit reports success (c), and on each target gauss 16×8's
+    model-mismatch bias is below midpoint 16×8's (d)."""
+    stdout = run_benchmark("fit_speed.py")
+    exact = re.findall(r"^(?:True|False|gauss)\s+(?:first|second)\s+[0-9.]+\s+[0-9.]+\s+\d+\s+(True|False)\s+([0-9.e+-]+)$",
+                       stdout, flags=re.MULTILINE)
+    assert len(exact) == 6 and all(success == "True" and float(error) < 1e-9 for success, error in exact), exact
+    starts = re.findall(r"^(earth_limb_noon|sunset_ground|terminator_dusk)\s+(\d+)/(\d+)\s", stdout, flags=re.MULTILINE)
+    assert len(starts) == 3 and all(ok == total for _, ok, total in starts), starts
+    assert re.search(r"(\d+)/\1 fits reported success", stdout)
+    bias = {(target, model): float(value) for target, model, value in re.findall(
+        r"^(\w+)\s+((?:midpoint|gauss) \d+×\d+)(?:\s+[-+][0-9.e+-]+){5}\s+([0-9.e+-]+)\s+\d+\s+[0-9.]+$",
+        stdout, flags=re.MULTILINE)}
+    assert len(bias) == 12, bias
+    for target in ("earth_limb_noon", "sunset_ground", "terminator_dusk"):
+        assert bias[target, "gauss 16×8"] < bias[target, "midpoint 16×8"], target
