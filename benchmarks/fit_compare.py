@@ -161,7 +161,7 @@ def _run(argv: list[str] | None) -> None:
     u0 = jnp.asarray(free.to_unconstrained(start), jnp.float64)
     m = int(np.count_nonzero(np.asarray(problem.sqrt_weights))) * 3
 
-    physical = jax.jit(free.values)
+    physical = jax.jit(lambda u: free.values(u))  # a closure: jit cannot hash a bound method of a module with arrays
 
     def error_of(u):
         return float(np.max(np.abs(np.asarray(physical(jnp.asarray(u))) / truth_x - 1)))

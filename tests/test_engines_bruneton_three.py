@@ -357,10 +357,9 @@ def test_module_interface():
 
 def test_registered():
     """Both are in the registry the CLI's --target and --from derive from."""
-    engines = pytest.importorskip("atmos._engines")
-    if not hasattr(engines, "ENGINES"):
-        pytest.skip("atmos._engines.ENGINES is not there yet (E1's registry)")
-    assert engines.ENGINES["bruneton"] is _bruneton and engines.ENGINES["three"] is _three
+    from atmos._engines import ENGINES
+
+    assert ENGINES["bruneton"] is _bruneton and ENGINES["three"] is _three
 
 
 # ---- bad input: one ParameterError naming the field ----

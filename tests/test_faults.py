@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 import pytest
-from conftest import ATMOS_WITH_DEFAULT_SIGNALS
+from conftest import ATMOS_WITH_DEFAULT_SIGNALS, missing_tool
 
 import atmos
 import atmos._files
@@ -261,7 +261,7 @@ def test_library_json_writers_name_their_field(tmp_path, monkeypatch):
 
 @pytest.fixture
 def tiny_fs(tmp_path):
-    """Mount a tmpfs of a given size and inode count under tmp_path (root only; skips elsewhere)."""
+    """Mount a tmpfs of a given size and inode count under tmp_path (root only; skips elsewhere, fails under CI=true, which runs as root)."""
     mounted = []
 
     def mount(size_kib: int, inodes: int) -> Path:
@@ -271,9 +271,9 @@ def tiny_fs(tmp_path):
             done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size_kib}k,nr_inodes={inodes},mode=0777", "tmpfs", str(point)],
                                   capture_output=True, text=True, timeout=10)
         except (OSError, subprocess.TimeoutExpired) as e:
-            pytest.skip(f"cannot mount a tmpfs: {e}")
+            missing_tool(f"cannot mount a tmpfs: {e}")
         if done.returncode != 0:
-            pytest.skip(f"cannot mount a tmpfs (needs root outside a restricted container): {done.stderr.strip()}")
+            missing_tool(f"cannot mount a tmpfs (needs root outside a restricted container): {done.stderr.strip()}")
         mounted.append(point)
         return point
 

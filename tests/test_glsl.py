@@ -295,14 +295,16 @@ def test_rays_computed_in_the_shader_match_camera_rays(gl, jax_reference, name):
     assert np.array_equal(got_transmittance == 0, transmittance == 0)  # the same pixels hit the planet
 
 
-@pytest.mark.parametrize("fov_deg", [60.0, 180.0, 330.0])
-@pytest.mark.parametrize("projection", atmos.PROJECTIONS)
+#: Each projection at fields of view it accepts (a pinhole's is below 180°).
+CAMERA_FOVS = [(projection, fov) for projection in atmos.PROJECTIONS for fov in (60.0, 180.0, 330.0)
+               if not (projection == "pinhole" and fov >= 180)]
+
+
+@pytest.mark.parametrize(("projection", "fov_deg"), CAMERA_FOVS)
 def test_shader_camera_rays_match_camera_rays(gl, projection, fov_deg):
     """The shader's own rays (ATMOS_CAMERA_RAYS) for each projection equal atmos.camera_rays to 1e-5 (float32 sin/cos
     and rounding: measured ≤ 6e-7) and its mask of ray pixels is atmos.pixel_mask exactly, on an odd×even image with a
     tilted up vector (a wrong row order, axis or longitude origin would fail it)."""
-    if projection == "pinhole" and fov_deg >= 180:
-        pytest.skip("pinhole fov must be below 180")
     camera = atmos.Camera([0, 0, 6361.0], [300.0, 900.0, 6400.0], up=[0.1, 0.2, 1.0], fov_deg=fov_deg, width=97,
                           height=54, projection=projection)
     directions, mask = gl.glsl_camera_rays(camera)

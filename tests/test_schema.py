@@ -406,9 +406,8 @@ def test_from_unconstrained_has_finite_gradient(p):
 
 def test_readme_table_matches_schema():
     """The README's parameter table (between the schema-table markers) equals markdown_table()."""
-    text = README.read_text(encoding="utf-8") if README.exists() else ""
-    if TABLE_START not in text or TABLE_END not in text:
-        pytest.skip("README.md has no schema-table markers yet")
+    text = README.read_text(encoding="utf-8")
+    assert TABLE_START in text and TABLE_END in text, "README.md lost its schema-table markers"
     table = text.split(TABLE_START, 1)[1].split(TABLE_END, 1)[0]
     assert table.strip() == atmos.markdown_table().strip()
 

@@ -296,7 +296,7 @@ def test_server_serves_only_its_documents_on_loopback(server):
     finally:
         probe.close()
     if address is None or address.startswith("127."):
-        pytest.skip("this machine has no non-loopback IPv4 address")
+        missing_tool("this machine has no non-loopback IPv4 address")
     with pytest.raises(OSError):
         socket.create_connection((address, port), timeout=3).close()
 
