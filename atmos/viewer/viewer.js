@@ -111,7 +111,7 @@ void main() {
   out_color = vec4(srgb_encode(u_exposure * (radiance + transmittance * background)), 1.0);
 }`;
 
-  // atmos._gl._MISS_FILL: what the split draws' lookup leaves outside its scissor box, the rays that
+  // atmos._gl._programs._MISS_FILL: what the split draws' lookup leaves outside its scissor box, the rays that
   // miss the atmosphere (no light, transmittance 1), at the triangle's depth 0.5 (not flagged).
   const MISS_FILL = `#version 300 es
 precision highp float;
@@ -513,7 +513,7 @@ void main() {
     // asin(R_a / |o|); the box bounds the projection of 256 directions on its rim, widened by
     // SCISSOR_MARGIN and one pixel on every side (double precision here: the rays outside it miss
     // the atmosphere whatever the shader's rounding).
-    const SCISSOR_MARGIN = 2e-3;  // [rad], atmos._gl._SCISSOR_MARGIN: ~2 pixels of the 45° space view at 720 rows
+    const SCISSOR_MARGIN = 2e-3;  // [rad], atmos._gl._geometry._SCISSOR_MARGIN: ~2 pixels of the 45° space view at 720 rows
     function atmosphereScissor(basis, width, height, atmosphereRadius) {
       if (basis.projection !== 0) return null;
       const o = basis.position, distance = norm(o);
