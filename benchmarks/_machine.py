@@ -36,3 +36,12 @@ def git_revision() -> str:
         return head + (" (atmos/ or fitting/ modified)" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+
+
+def run_in_float64(run, argv: list[str] | None) -> None:
+    """``run(argv)`` under ``jax.enable_x64`` for the run only, so that an importer keeps its own
+    precision (tests/test_benchmarks.py runs the benchmarks in the test process)."""
+    import jax
+
+    with jax.enable_x64(True):
+        run(argv)

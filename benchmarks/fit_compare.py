@@ -48,7 +48,7 @@ import numpy as np
 import optimistix as optx
 import scipy
 import scipy.optimize
-from _machine import cpu_model, git_revision  # benchmarks/_machine.py
+from _machine import cpu_model, git_revision, run_in_float64  # benchmarks/_machine.py
 
 import atmos
 import fitting
@@ -125,10 +125,8 @@ def row(name, iters_tol, iters, f_evals, j_evals, t_tol, t_total, err, note=""):
 
 def main(argv: list[str] | None = None) -> None:
     """Run the benchmark with command-line arguments ``argv`` (``sys.argv[1:]`` when None),
-    in float64 (``jax.enable_x64`` for the run only, so that an importer keeps its own
-    precision: tests/test_benchmarks.py runs it in the test process)."""
-    with jax.enable_x64(True):
-        _run(argv)
+    in float64 (:func:`_machine.run_in_float64`)."""
+    run_in_float64(_run, argv)
 
 
 def _run(argv: list[str] | None) -> None:
