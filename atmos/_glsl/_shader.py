@@ -248,7 +248,7 @@ void main() {{
 
 def generate_shader(target: str = "glsl", atmosphere: Atmosphere | None = None, baked: bool = False,
                     mode: str = "direct") -> str:
-    """GLSL source of the single-scattering shader for ``target``.
+    """GLSL source of the atmosphere's fragment shader for ``target``.
 
     Parameters
     ----------
@@ -267,6 +267,14 @@ def generate_shader(target: str = "glsl", atmosphere: Atmosphere | None = None, 
         :func:`generate_sky_view_shader`'s pass renders each frame, bound to the samplers
         :data:`SKY_VIEW_TEXTURES` (``#define ATMOS_REALTIME 1``; atmos/glsl/realtime.glsl).
 
+    Returns
+    -------
+    str
+        The complete fragment shader: ``#version`` (not for Shadertoy), the quadrature's
+        ``ATMOS_QUADRATURE`` define, the parameter block (one ``u_<key>`` uniform per schema
+        parameter, or constants when baked), atmos/glsl/atmosphere.glsl and the entry point,
+        which writes linear RGB radiance and the background's transmittance.
+
     Raises
     ------
     InputError
@@ -274,6 +282,9 @@ def generate_shader(target: str = "glsl", atmosphere: Atmosphere | None = None, 
 
     Examples
     --------
+    >>> source = generate_shader("webgl")
+    >>> source.startswith("#version 300 es"), "uniform float u_K_R;" in source
+    (True, True)
     >>> "sky_view_radiance(" in generate_shader("webgl", mode="tables")
     True
     """
