@@ -10,8 +10,7 @@ import numpy as np
 from .._camera import PROJECTIONS, Camera, camera_frame, projection_basis
 from .._errors import InputError
 from .._glsl import generate_shader, with_defines
-from ._context import gl_context
-from ._programs import _VERTEX_SHADER, _VERTEX_VERSION, _read, _set
+from ._programs import _VERTEX_VERSION, draw_once
 
 #: Margin of atmosphere_scissor's cone [rad] (~2 pixels of the 45° space view at 720 rows): the
 #: shader's rays, and JAX's, differ from its float64 projection by far less.
@@ -42,27 +41,9 @@ def glsl_camera_rays(camera: Camera, *, target: str = "glsl") -> tuple[np.ndarra
     :func:`atmos.pixel_mask`."""
     if target not in _VERTEX_VERSION:
         raise InputError("target", f"the GL backend renders the glsl and webgl targets, not {target!r}")
-    ctx = gl_context()
     width, height = camera.width, camera.height
-    fragment = with_defines(generate_shader(target), "ATMOS_CAMERA_RAYS")
-    program = ctx.program(vertex_shader=_VERTEX_VERSION[target] + _VERTEX_SHADER, fragment_shader=fragment)
-    resources = [program]
-    try:
-        vao = ctx.vertex_array(program, [])
-        colour = ctx.texture((width, height), 4, dtype="f4")
-        framebuffer = ctx.framebuffer(color_attachments=[colour])
-        resources += [vao, colour, framebuffer]
-        for name, value in camera_uniforms(camera).items():
-            _set(program, name, value)
-        _set(program, "u_resolution", np.array([width, height], dtype=np.float32))
-        framebuffer.use()
-        ctx.viewport = (0, 0, width, height)
-        vao.render(vertices=3)
-        ctx.finish()
-        texels = np.ascontiguousarray(_read(framebuffer, 0, width, height)[::-1])
-    finally:
-        for resource in reversed(resources):
-            resource.release()
+    uniforms = {**camera_uniforms(camera), "u_resolution": np.array([width, height], dtype=np.float32)}
+    texels = draw_once(target, with_defines(generate_shader(target), "ATMOS_CAMERA_RAYS"), width, height, uniforms)
     return np.ascontiguousarray(texels[..., :3]), texels[..., 3] > 0.5
 
 

@@ -96,3 +96,27 @@ def _set_atmosphere(program, atmosphere) -> None:
 def _read(framebuffer, attachment: int, width: int, height: int) -> np.ndarray:
     data = framebuffer.read(components=4, attachment=attachment, dtype="f4")
     return np.frombuffer(data, dtype=np.float32).reshape(height, width, 4)
+
+
+def draw_once(target: str, fragment_shader: str, width: int, height: int, uniforms: dict) -> np.ndarray:
+    """Compile ``fragment_shader`` for ``target``'s vertex shader (uncached: a one-off check),
+    set ``uniforms``, draw the full-screen triangle into a fresh RGBA32F target and return its
+    (height, width, 4) texels, row 0 the top; every GL object is released."""
+    ctx = gl_context()
+    program = ctx.program(vertex_shader=_VERTEX_VERSION[target] + _VERTEX_SHADER, fragment_shader=fragment_shader)
+    resources = [program]
+    try:
+        vao = ctx.vertex_array(program, [])
+        colour = ctx.texture((width, height), 4, dtype="f4")
+        framebuffer = ctx.framebuffer(color_attachments=[colour])
+        resources += [vao, colour, framebuffer]
+        for name, value in uniforms.items():
+            _set(program, name, value)
+        framebuffer.use()
+        ctx.viewport = (0, 0, width, height)
+        vao.render(vertices=3)
+        ctx.finish()
+        return np.ascontiguousarray(_read(framebuffer, 0, width, height)[::-1])
+    finally:
+        for resource in reversed(resources):
+            resource.release()
