@@ -39,7 +39,7 @@ e. **Jacobian against forward pass, per quadrature.** The rays of a's 128×128
     python benchmarks/fit_speed.py [--starts 30 --noise-fits 50] [--smoke]
 
 About 8–10 minutes on two CPU cores (b is most of it); ``--smoke`` (a and e at 32×32, 1
-start per target, 3 noise fits, d at 16×16, e's fit at 16×16 with d's compiled solver) takes
+start per target, 3 noise fits, d at 16×16 with the two 16×8 models only, e's fit at 16×16 with d's compiled solver) takes
 two to three minutes. ``--only ac`` runs
 some parts. Timings are wall-clock and suffer
 from whatever else runs on the machine: the header prints the load average.
@@ -182,10 +182,13 @@ def part_c(fits: int) -> None:
 
 #: (quadrature, view_steps, sun_steps) of the model in part d.
 MISMATCH_FITS = (("midpoint", 16, 8), ("midpoint", 64, 32), ("gauss", 12, 6), ("gauss", 16, 8))
+#: The smoke run's models in d: the fit's default steps in each scheme (each model compiles
+#: its own solver, most of d's time).
+SMOKE_MISMATCH_FITS = (("midpoint", 16, 8), ("gauss", 16, 8))
 MISMATCH_TARGET = ("midpoint", 1024, 512)
 
 
-def part_d(size: int | None) -> None:
+def part_d(size: int | None, models=MISMATCH_FITS) -> None:
     quadrature, view, sun = MISMATCH_TARGET
     print(f"## d. model-mismatch bias: targets rendered from the truth by {quadrature} {view}×{sun} (float64),")
     print("##    fitted from the truth (reflect_g=False, max_steps=400); relative bias value/truth − 1")
@@ -195,7 +198,7 @@ def part_d(size: int | None) -> None:
         _, scene, truth = load(name)
         camera = scene.camera if size is None else scene.camera.resized(size, size)
         target = render64(scene.replace(quadrature=quadrature), truth, camera, view, sun)
-        for model in MISMATCH_FITS:
+        for model in models:
             result, wall = timed_fit(target, camera, scene.sun_direction, truth, quadrature=model[0],
                                      view_steps=model[1], sun_steps=model[2], reflect_g=False, max_steps=400)
             bias = [float(getattr(result.atmosphere, k)) / float(getattr(truth, k)) - 1 for k in FIVE]
@@ -281,7 +284,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--noise-fits", type=int, default=50, help="noise draws in c")
     parser.add_argument("--only", default="abcde", help="which parts to run, e.g. 'ac'")
     parser.add_argument("--smoke", action="store_true",
-                        help="a tiny run: a and e at 32×32, 1 start per target, 3 noise fits, d at 16×16")
+                        help="a tiny run: a and e at 32×32, 1 start per target, 3 noise fits, d at 16×16 with the 16×8 models")
     args = parser.parse_args(argv)
     size_a, size_d = 128, None
     if args.smoke:
@@ -294,10 +297,11 @@ def main(argv: list[str] | None = None) -> None:
           f"optimistix {optx.__version__}; float64; five free parameters {', '.join(FIVE)}")
     print()
     t0 = time.perf_counter()
-    for part, fn, arg in (("a", part_a, size_a), ("b", part_b, args.starts), ("c", part_c, args.noise_fits),
-                          ("d", part_d, size_d)):
+    for part, fn, arg in (("a", part_a, size_a), ("b", part_b, args.starts), ("c", part_c, args.noise_fits)):
         if part in args.only:
             fn(arg)
+    if "d" in args.only:
+        part_d(size_d, SMOKE_MISMATCH_FITS if args.smoke else MISMATCH_FITS)
     if "e" in args.only:
         part_e(size_a, smoke=args.smoke)
     print(f"# total {time.perf_counter() - t0:.0f} s; load average at the end {load_avg()}")

@@ -273,6 +273,6 @@ def test_fit_speed(run_benchmark):
     bias = {(target, model): float(value) for target, model, value in re.findall(
         r"^(\w+)\s+((?:midpoint|gauss) \d+×\d+)(?:\s+[-+][0-9.e+-]+){5}\s+([0-9.e+-]+)\s+\d+\s+[0-9.]+$",
         stdout, flags=re.MULTILINE)}
-    assert len(bias) == 12, bias
+    assert len(bias) == 6, bias  # the smoke run's two models (16×8 midpoint, gauss) per target
     for target in ("earth_limb_noon", "sunset_ground", "terminator_dusk"):
         assert bias[target, "gauss 16×8"] < bias[target, "midpoint 16×8"], target

@@ -409,10 +409,11 @@ def catalogue_arrays(atm):
     return tuple(jnp.asarray(np.stack([case[i] for case in cases])) for i in range(3))
 
 
-#: (preset, scattering, (absorbing, lit_ground)): every physics switch, and the tables with
-#: all terms and with none.
-SWITCHES = [("earth_full", "single", (True, True)), ("earth_full", "single", (False, False)),
-            ("earth_full", "single", (True, False)), ("earth_full", "single", (False, True)),
+#: (preset, scattering, (absorbing, lit_ground)): the physics switches, and the tables with
+#: all terms and with none. Single scattering with all terms and with none is the test above
+#: (earth_full's physics is (True, True), earth's (False, False)), ray by ray and in reverse
+#: mode too, so it is not repeated here: each case compiles four derivative programs.
+SWITCHES = [("earth_full", "single", (True, False)), ("earth_full", "single", (False, True)),
             ("earth_full", "multiple", (True, True)), ("earth_full", "multiple", (False, False))]
 
 
@@ -444,7 +445,9 @@ def test_hand_written_derivative_equals_autodiff_for_every_switch(x64, quadratur
     generic = rays(lambda p, o, d, s, t: _integrate(p, o, d, s, 16, 8, quadrature, switches, t))
     # Compiled: eager differentiation of the loops compiles each scan primitive on its own,
     # and two CI runs crashed inside XLA's compiler there.
-    jac_hand, jac_generic = jax.jit(jax.jacfwd(hand))(carried), jax.jit(jax.jacfwd(generic))(carried)
+    # The hand-written Jacobian and the values the JVP returns with it, from one program.
+    jac_hand, primal = jax.jit(jax.jacfwd(lambda c: (hand(c), hand(c)), has_aux=True))(carried)
+    jac_generic = jax.jit(jax.jacfwd(generic))(carried)
     assert tree_isfinite(jac_hand)
     assert tree_allclose(jac_hand, jac_generic, rtol=1e-10, atol=1e-300)
     # The values returned with the derivative are the forward pass's: bit for bit for
@@ -452,7 +455,6 @@ def test_hand_written_derivative_equals_autodiff_for_every_switch(x64, quadratur
     # compiles each gauss line depth, and the tables, together with their tangents and may
     # round their primals differently.
     rtol = 0.0 if (quadrature, scattering) == ("midpoint", "single") else 1e-13
-    primal = jax.jit(lambda c: jax.jvp(hand, (c,), (jax.tree.map(jnp.ones_like, c),))[0])(carried)
     assert tree_allclose(primal, jax.jit(generic)(carried), rtol=rtol, atol=0.0)
 
 
