@@ -203,3 +203,22 @@ def ray_catalogue(atmosphere=None):
         "inside_up_grazing": (np.array([0.0, 0.0, R_p + 0.5 * (R_a - R_p)]), unit([1.0, 0.0, 0.0]), unit([1.0, 0.0, 0.0])),
     }
     return cases
+
+
+def pytest_collection_modifyitems(config, items):
+    """Run the longest work first: files holding a ``slow`` test ahead of the others, and in
+    each file its ``slow`` tests ahead of the rest (order otherwise kept). pytest-xdist deals
+    tests (``.ci/run``'s physics run) or whole files (its ``--dist loadfile`` run) in this
+    order, so a long test started last cannot leave one worker running alone at the end."""
+    def is_slow(item) -> bool:
+        return item.get_closest_marker("slow") is not None
+
+    def file_of(item) -> str:
+        return item.nodeid.split("::", 1)[0]
+
+    slow_files = {file_of(item) for item in items if is_slow(item)}
+    first = {}
+    for index, item in enumerate(items):
+        first.setdefault(file_of(item), index)
+    # Each file's tests stay together (a module's fixtures are built once).
+    items.sort(key=lambda item: (file_of(item) not in slow_files, first[file_of(item)], not is_slow(item)))

@@ -185,6 +185,7 @@ def test_multiple_adds_light_and_keeps_transmittance(x64, name, quadrature):
     np.testing.assert_array_equal(t_single, t_multiple)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(ray_catalogue()))
 def test_multiple_jacobian_finite_everywhere(name):
     """Derivatives of the multiple-scattering radiance (tables included) w.r.t. every
@@ -215,6 +216,7 @@ def multiple_part_jacobian():
     return atm, ray, jacobian
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("key", ["K_R", "K_M", "g", "H_R", "H_M", "K_O", "surface_albedo"])
 def test_multiple_jacobian_matches_central_differences(x64, multiple_part_jacobian, key):
     """jacfwd through the tables and the view march agrees with central differences of the

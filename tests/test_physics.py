@@ -295,6 +295,7 @@ def jacobian(atm, origin, direction, sun, **steps):
     return jax.jacfwd(lambda a: atmos.render_rays(a, origin[None], direction[None], sun, **steps))(atm)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("quadrature", QUADRATURES)
 @pytest.mark.parametrize("precision", ["float32", "float64"])
 @pytest.mark.parametrize("name", list(ray_catalogue()))
@@ -365,6 +366,7 @@ def test_forward_mode_matches_central_differences(x64, name, quadrature, preset)
             np.testing.assert_allclose(exact, fd, rtol=1e-6, atol=atol, err_msg=f"{name}: {p.key}[{k}]")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("quadrature", QUADRATURES)
 @pytest.mark.parametrize("preset", ["earth", "earth_full"])
 def test_hand_written_derivative_equals_autodiff(x64, preset, quadrature):
@@ -417,6 +419,7 @@ SWITCHES = [("earth_full", "single", (True, False)), ("earth_full", "single", (F
             ("earth_full", "multiple", (True, True)), ("earth_full", "multiple", (False, False))]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("quadrature", QUADRATURES)
 @pytest.mark.parametrize(("preset", "scattering", "physics"), SWITCHES)
 def test_hand_written_derivative_equals_autodiff_for_every_switch(x64, quadrature, preset, scattering, physics):
