@@ -161,6 +161,27 @@ def photo_metadata(path: str | os.PathLike) -> PhotoMetadata:
     ------
     ImageFileError
         The file does not exist or is not an image.
+
+    Examples
+    --------
+    A 6 × 4 JPEG whose header says when it was taken and its lens (50 mm in 35 mm terms: a
+    vertical field of view of 2 atan(12/50) across a 3 : 2 frame), but not where:
+
+    >>> import os, tempfile
+    >>> import numpy as np, OpenImageIO as oiio
+    >>> path = os.path.join(tempfile.mkdtemp(), "photo.jpg")
+    >>> spec = oiio.ImageSpec(6, 4, 3, "uint8")
+    >>> spec.attribute("Exif:DateTimeOriginal", "2024:06:21 12:30:00")
+    >>> spec.attribute("Exif:OffsetTimeOriginal", "+02:00")
+    >>> spec.attribute("Exif:FocalLengthIn35mmFilm", 50)
+    >>> out = oiio.ImageOutput.create(path)
+    >>> out.open(path, spec) and out.write_image(np.zeros((4, 6, 3), np.uint8)) and out.close()
+    True
+    >>> info = photo_metadata(path)
+    >>> info.time.isoformat(), round(info.fov_deg, 1), (info.width, info.height)
+    ('2024-06-21T12:30:00+02:00', 27.0, (6, 4))
+    >>> info.latitude is None, info.notes[0]
+    (True, 'latitude: the photo has no GPS:Latitude')
     """
     path = Path(path)
     image = open_image(path, str(path))
