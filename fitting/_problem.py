@@ -80,6 +80,14 @@ class FitImage:
         never count.
     weights
         (H, W) non-negative weights (e.g. inverse variances); 0 drops a pixel.
+
+    Examples
+    --------
+    >>> import numpy as np, atmos, fitting
+    >>> camera = atmos.Camera([0, 0, 6360.5], [0, 1, 6360.6], up=[0, 0, 1], fov_deg=60, width=8, height=8)
+    >>> image = fitting.FitImage(np.ones((8, 8, 3)), camera, [0, 1, 0.3], mask="auto")
+    >>> image.mask, image.weights is None
+    ('auto', True)
     """
 
     target: Any
@@ -90,7 +98,25 @@ class FitImage:
 
 
 class FitProblem(eqx.Module):
-    """Everything the residual function needs, as a pytree (arrays are leaves)."""
+    """Everything the residual function needs, as a pytree (arrays are leaves).
+
+    :func:`fitting.fit_many` builds it (through ``fitting._problem.build_problem``, which
+    benchmarks use to drive other solvers on the same residuals); the static fields are the
+    compiled program's configuration, so problems that differ only in their arrays share one
+    program.
+
+    Examples
+    --------
+    >>> import jax, atmos, fitting
+    >>> from fitting._problem import build_problem
+    >>> truth = atmos.preset("earth")
+    >>> camera = atmos.Camera([0, 0, 6360.5], [0, 1, 6360.6], up=[0, 0, 1], fov_deg=60, width=8, height=8)
+    >>> image = fitting.FitImage(atmos.render(truth, camera, [0, 1, 0.3]), camera, [0, 1, 0.3])
+    >>> with jax.enable_x64(True):
+    ...     problem = build_problem([image], truth, free=("H_M",)).problem
+    >>> problem.free.names, problem.target.shape, problem.quadrature  # 64 rays, padded to a bucket
+    (('H_M',), (256, 3), 'midpoint')
+    """
 
     free: FreeParameters
     base: atmos.Atmosphere

@@ -31,7 +31,18 @@ _jacobian_and_residuals_jit = jax.jit(jacobian_and_residuals)
 
 
 class RESULTS(optx.RESULTS):  # type: ignore[misc]
-    """optimistix's results, plus the two outcomes that only a fit has."""
+    """optimistix's results, plus the two outcomes that only a fit has.
+
+    Examples
+    --------
+    A result indexes its message (empty for success); compare results, not messages:
+
+    >>> import fitting
+    >>> fitting.RESULTS[fitting.RESULTS.successful]
+    ''
+    >>> fitting.RESULTS[fitting.RESULTS.restart_abandoned].split(":")[0]
+    'abandoned'
+    """
 
     restart_abandoned = "abandoned: no better than the solve it restarted from within the restart's step budget"
     nonfinite_parameters = "non-finite parameters: the solver left the finite numbers; the start is returned"
@@ -40,7 +51,18 @@ class RESULTS(optx.RESULTS):  # type: ignore[misc]
 @dataclasses.dataclass(frozen=True)
 class FitStep:
     """One Levenberg–Marquardt iteration: whether its trial step was accepted, and the loss
-    ½Σr² of the iterate it leaves (so the loss never increases within a solve)."""
+    ½Σr² of the iterate it leaves (so the loss never increases within a solve).
+
+    :attr:`FitResult.history` holds one per iteration; :func:`fitting.fit`'s ``progress``
+    callback is given each as it happens.
+
+    Examples
+    --------
+    >>> import fitting
+    >>> step = fitting.FitStep(step=0, loss=0.25, accepted=True)
+    >>> step.accepted, step.loss
+    (True, 0.25)
+    """
 
     step: int
     loss: float
@@ -103,6 +125,21 @@ class FitResult:
     mask_report
         The :class:`fitting.MaskReport` of an automatic mask (``auto_mask=True`` or
         ``mask="auto"``), else None; a list per image from :func:`fitting.fit_many`.
+
+    Examples
+    --------
+    The fit of :func:`fitting.fit`'s example (an 8 × 8 sky at half exposure, H_M from 2 km):
+    one label per free component, its value and 1σ, and the loss falling step by step.
+
+    >>> import atmos, fitting
+    >>> truth = atmos.preset("earth")
+    >>> camera = atmos.Camera([0, 0, 6360.5], [0, 1, 6360.6], up=[0, 0, 1], fov_deg=60, width=8, height=8)
+    >>> target = 0.5 * atmos.render(truth, camera, [0, 1, 0.3])
+    >>> result = fitting.fit(target, camera, [0, 1, 0.3], truth.replace(H_M=2.0), free="H_M,exposure")
+    >>> result.labels, [round(float(v), 2) for v in result.values], result.uncertainty.shape
+    (('H_M', 'exposure'), [1.2, 0.5], (2,))
+    >>> result.history[-1].loss <= result.history[0].loss, result.message
+    (True, '')
     """
 
     atmosphere: atmos.Atmosphere

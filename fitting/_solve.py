@@ -198,6 +198,20 @@ def fit_many(
     -------
     FitResult
         With ``exposure``, ``white_balance`` and ``prediction`` as lists, one per image.
+
+    Examples
+    --------
+    Two views of one sky at exposures 0.5 and 2 (:func:`fit`'s example twice, the second
+    with the sun higher): one H_M, an exposure each.
+
+    >>> import atmos, fitting
+    >>> truth = atmos.preset("earth")
+    >>> camera = atmos.Camera([0, 0, 6360.5], [0, 1, 6360.6], up=[0, 0, 1], fov_deg=60, width=8, height=8)
+    >>> images = [fitting.FitImage(scale * atmos.render(truth, camera, sun), camera, sun)
+    ...           for scale, sun in ((0.5, [0, 1, 0.3]), (2.0, [0, 1, 0.8]))]
+    >>> result = fitting.fit_many(images, truth.replace(H_M=2.0), free="H_M,exposure")
+    >>> result.success, round(float(result.atmosphere.H_M), 2), [round(e, 2) for e in result.exposure]
+    (True, 1.2, [0.5, 2.0])
     """
     with jax.enable_x64(float64):
         prepared = build_problem(images, initial, free=free, per_image=per_image, view_steps=view_steps, sun_steps=sun_steps,
