@@ -10,33 +10,32 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import ArrayLike, Float
 
 from ._atmosphere import Atmosphere, _is_traced
 from ._camera import BYTES_PER_PIXEL, MAX_COORDINATE, Camera, camera_rays, pixel_mask
 from ._devices import render_devices
 from ._errors import SceneError
 from ._integrator import (
-    FULL_PHYSICS,
     MAX_GAUSS_STEPS,
     MAX_STEPS,
     QUADRATURE_SCHEMES,
     QUADRATURES,
     SCATTERINGS,
     Medium,
-    Physics,
     ScatteringTables,
+    float_dtype,
     integrate_ray,
     norm2_minus_square,
     scattering_tables,
 )
 from ._resources import check_memory
-from ._schema import PARAMETER_KEYS, is_real_array
+from ._schema import is_real_array
 
-__all__ = ["render_rays", "render", "check_steps", "check_quadrature", "check_scattering", "physics_of",
-           "atmosphere_tables", "tables_for", "tables_from_params", "check_sun_direction", "scaled_sun_direction",
-           "check_rays", "check_outside_planet", "run_time_rules", "enforce_at_run_time", "RUN_TIME_RULES",
-           "DEFAULT_TILE_SIZE", "MAX_STEPS", "MAX_GAUSS_STEPS"]
+__all__ = ["render_rays", "render", "check_steps", "check_quadrature", "check_scattering", "atmosphere_tables",
+           "tables_for", "check_sun_direction", "scaled_sun_direction", "check_rays", "check_outside_planet",
+           "run_time_rules", "enforce_at_run_time", "RUN_TIME_RULES", "float_dtype", "DEFAULT_TILE_SIZE",
+           "MAX_STEPS", "MAX_GAUSS_STEPS"]
 
 #: Rays per compiled tile in :func:`render`; bounds the working set (about
 #: tile × view_steps × sun_steps × 4 bytes per live intermediate).
@@ -118,10 +117,6 @@ def check_rays(origins, directions) -> None:
             raise SceneError(field, f"must be unit vectors, got one of length {bad:g}")
 
 
-def _params(atmosphere: Atmosphere, dtype) -> dict[str, Array]:
-    return {k: jnp.asarray(getattr(atmosphere, k), dtype=dtype) for k in PARAMETER_KEYS}
-
-
 def check_scattering(scattering) -> str:
     """Validate a scattering mode (see :data:`atmos.SCATTERINGS`)."""
     if scattering not in SCATTERINGS:
@@ -129,49 +124,27 @@ def check_scattering(scattering) -> str:
     return scattering
 
 
-def physics_of(atmosphere: Atmosphere, free=()) -> Physics:
-    """The optional terms an atmosphere needs: absorption unless ``K_MA`` and ``K_O`` are
-    known zeros, the lit ground unless ``surface_albedo`` is. A traced value, or a key in
-    ``free`` (a fit's free parameters), may be anything and needs its term."""
-    def needed(*keys):
-        return any(key in free or _is_traced(getattr(atmosphere, key)) or np.any(np.asarray(getattr(atmosphere, key)) != 0)
-                   for key in keys)
-
-    return Physics(absorbing=needed("K_MA", "K_O"), lit_ground=needed("surface_albedo"))
+@jax.jit
+def atmosphere_tables(medium: Medium) -> ScatteringTables:
+    """The multiple-scattering tables (:mod:`atmos._integrator._multiple`) of the atmosphere
+    ``medium`` (:meth:`Medium.of <atmos.internal.Medium.of>`), in its precision and with its
+    physics; built once per render and once per fit step (differentiable)."""
+    return scattering_tables(medium)
 
 
-def tables_from_params(params, physics: Physics = FULL_PHYSICS) -> ScatteringTables:
-    """The multiple-scattering tables (:mod:`atmos._integrator._multiple`) of an atmosphere
-    given as a dict of arrays (differentiable)."""
-    return scattering_tables(params, Medium.from_params(params, physics.absorbing))
-
-
-@functools.partial(jax.jit, static_argnames=("physics",))
-def atmosphere_tables(atmosphere: Atmosphere, physics: Physics = FULL_PHYSICS) -> ScatteringTables:
-    """The atmosphere's multiple-scattering tables in the working precision; built once per
-    render and once per fit step."""
-    return tables_from_params(_params(atmosphere, float_dtype()), physics)
-
-
-def tables_for(atmosphere: Atmosphere, scattering: str, physics: Physics):
+def tables_for(medium: Medium, scattering: str):
     """The tables ``scattering`` needs: ``None`` for ``"single"``."""
-    return None if scattering == "single" else atmosphere_tables(atmosphere, physics)
+    return None if scattering == "single" else atmosphere_tables(medium)
 
 
-@functools.partial(jax.jit, static_argnames=("view_steps", "sun_steps", "quadrature", "physics"))
-def _render_rays_jit(atmosphere, origins, directions, sun, view_steps, sun_steps, quadrature, physics, tables):
+@functools.partial(jax.jit, static_argnames=("view_steps", "sun_steps", "quadrature"))
+def _render_rays_jit(medium, origins, directions, sun, view_steps, sun_steps, quadrature, tables):
     dtype = directions.dtype
-    params = _params(atmosphere, dtype)
     sun = sun.astype(dtype)
     sun = sun / jnp.linalg.norm(sun)
-    one_ray = functools.partial(integrate_ray, params, sun=sun, view_steps=view_steps, sun_steps=sun_steps,
-                                quadrature=quadrature, physics=physics, tables=tables)
+    one_ray = functools.partial(integrate_ray, medium, sun=sun, view_steps=view_steps, sun_steps=sun_steps,
+                                quadrature=quadrature, tables=tables)
     return jax.vmap(lambda o, d: one_ray(o, d))(origins.astype(dtype), directions)
-
-
-def float_dtype():
-    """The working float type: float64 under jax_enable_x64, else float32."""
-    return jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
 
 
 def check_outside_planet(atmosphere: Atmosphere, origins) -> None:
@@ -330,16 +303,14 @@ def render_rays(
 
 
 def _render_rays(atmosphere, origins, directions, sun_direction, view_steps, sun_steps, quadrature, scattering,
-                 tables, check_traced=True):
-    """:func:`render_rays`' radiance and transmittance; without ``check_traced`` the traced
-    input's rules are left to the caller (:func:`render` checks them once per image)."""
+                 tables):
+    """:func:`render_rays`' radiance and transmittance."""
     given = (origins, directions, sun_direction)
     quadrature = check_quadrature(quadrature)
     scattering = check_scattering(scattering)
     view_steps, sun_steps = check_steps(view_steps, sun_steps, quadrature)
     if not _is_traced(sun_direction):
         sun_direction = scaled_sun_direction(sun_direction)
-    dtype = float_dtype()
     o_shape, d_shape = np.shape(origins), np.shape(directions)
     if len(o_shape) != 2 or o_shape[-1] != 3 or d_shape != o_shape:
         raise SceneError("origins", f"origins and directions must both be (N, 3), got {o_shape} and {d_shape}")
@@ -347,18 +318,20 @@ def _render_rays(atmosphere, origins, directions, sun_direction, view_steps, sun
     # Checked as given (float64), like a camera's position: a camera 10 cm above the ground
     # is valid though float32 rounds it onto the surface.
     check_outside_planet(atmosphere, origins)
-    origins = jnp.asarray(origins, dtype=dtype)
-    directions = jnp.asarray(directions, dtype=dtype)
-    physics = physics_of(atmosphere)
+    medium = Medium.of(atmosphere)
     if tables is None:
-        tables = tables_for(atmosphere, scattering, physics)
-    radiance, transmittance = _render_rays_jit(
-        atmosphere, origins, directions, jnp.asarray(sun_direction, dtype=dtype), view_steps, sun_steps, quadrature,
-        physics, tables if scattering == "multiple" else None,
-    )
-    if check_traced:
-        radiance, transmittance = enforce_at_run_time((radiance, transmittance), run_time_rules(atmosphere, *given))
-    return radiance, transmittance
+        tables = tables_for(medium, scattering)
+    radiance, transmittance = _medium_rays(medium, origins, directions, sun_direction, view_steps, sun_steps,
+                                           quadrature, tables if scattering == "multiple" else None)
+    return enforce_at_run_time((radiance, transmittance), run_time_rules(atmosphere, *given))
+
+
+def _medium_rays(medium: Medium, origins, directions, sun_direction, view_steps, sun_steps, quadrature, tables):
+    """Radiance and transmittance of valid rays through ``medium`` (rays and sun in any
+    precision; ``tables`` ``None`` for single scattering)."""
+    dtype = float_dtype()
+    return _render_rays_jit(medium, jnp.asarray(origins, dtype=dtype), jnp.asarray(directions, dtype=dtype),
+                            jnp.asarray(sun_direction, dtype=dtype), view_steps, sun_steps, quadrature, tables)
 
 
 def ray_bucket(n: int) -> int:
@@ -455,10 +428,8 @@ def render(
     shape = directions.shape
     origins = origins.reshape(-1, 3)
     directions = directions.reshape(-1, 3)
-    physics = physics_of(atmosphere)
-    tables = tables_for(atmosphere, scattering, physics)
-    steps = dict(view_steps=view_steps, sun_steps=sun_steps, quadrature=quadrature, scattering=scattering,
-                 tables=tables)
+    medium = Medium.of(atmosphere)
+    tables = tables_for(medium, scattering)
     n = origins.shape[0]
     mask = pixel_mask(camera).reshape(-1)
 
@@ -471,8 +442,8 @@ def render(
         # The rays come from a valid camera; the traced atmosphere and sun are checked once
         # for the image, not per tile.
         radiance, transmittance = jax.lax.map(
-            lambda od: _render_rays(atmosphere, od[0], od[1], sun_direction, **steps, check_traced=False), (o, d)
-        )
+            lambda od: _medium_rays(medium, od[0], od[1], sun_direction, view_steps, sun_steps, quadrature, tables),
+            (o, d))
         radiance = radiance.reshape(-1, 3)[:n]
         transmittance = transmittance.reshape(-1, 3)[:n]
         if not mask.all():
@@ -506,8 +477,8 @@ def render(
             padded = np.pad(index, (0, tile_size - index.size), mode="edge")
             device = devices[k % len(devices)]
             o_tile, d_tile = (jax.device_put(a[padded], device) for a in (o_np, d_np))
-            pending.append((index, _render_rays_jit(atmosphere, o_tile, d_tile, sun, view_steps, sun_steps, quadrature,
-                                                    physics, tables)))
+            pending.append((index, _render_rays_jit(medium, o_tile, d_tile, sun, view_steps, sun_steps, quadrature,
+                                                    tables)))
             # A bounded number of tiles in flight: two per device.
             if len(pending) > 2 * len(devices):
                 _store(pending.popleft(), radiance, transmittance)

@@ -15,7 +15,7 @@ from ._files import (
     write_text_atomic,
 )
 from ._image import encode_srgb, read_image_header
-from ._integrator import FULL_PHYSICS, Physics, integrate_ray
+from ._integrator import FULL_PHYSICS, Medium, Physics, integrate_ray
 from ._options import option_value, positive_float
 from ._render import (
     DEFAULT_TILE_SIZE,
@@ -26,10 +26,8 @@ from ._render import (
     check_steps,
     check_sun_direction,
     float_dtype,
-    physics_of,
     ray_bucket,
     rays_meet_sphere,
-    tables_from_params,
 )
 from ._resources import check_memory
 
@@ -39,8 +37,7 @@ __all__ = [
     "Physics",
     "atmosphere_tables",
     "check_scattering",
-    "physics_of",
-    "tables_from_params",
+    "Medium",
     "atomic_path",
     "check_memory",
     "check_output_folder",

@@ -62,7 +62,7 @@ from _machine import cpu_model, git_revision, load_avg  # benchmarks/_machine.py
 import atmos
 import fitting
 from atmos import read_image
-from atmos.internal import integrate_ray, physics_of, ray_bucket, rays_meet_sphere
+from atmos.internal import Medium, integrate_ray, ray_bucket, rays_meet_sphere
 
 DATA = Path(__file__).resolve().parents[1] / "data_synthetic"
 FIVE = fitting.DEFAULT_FREE
@@ -230,14 +230,13 @@ def fit_rays_function(size: int, quadrature: str):
     sun = np.asarray(scene.sun_direction, np.float64)
     sun = jnp.asarray(sun / np.linalg.norm(sun))
     start = scene.atmosphere
-    params = {k: jnp.asarray(getattr(start, k), jnp.float64) for k in atmos.PARAMETER_KEYS}
-    physics = physics_of(start, FIVE)
+    medium = Medium.of(start, jnp.float64, FIVE)
 
     def f(x):
-        p = {**params, **{k: x[i] for i, k in enumerate(FIVE)}}
-        return jax.vmap(lambda o, d: integrate_ray(p, o, d, sun, 16, 8, quadrature, physics)[0])(origins, directions)
+        m = medium.replace(**{k: x[i] for i, k in enumerate(FIVE)})
+        return jax.vmap(lambda o, d: integrate_ray(m, o, d, sun, 16, 8, quadrature)[0])(origins, directions)
 
-    return f, jnp.asarray([params[k] for k in FIVE]), origins.shape[0]
+    return f, jnp.asarray([medium[k] for k in FIVE]), origins.shape[0]
 
 
 def part_e(size: int, smoke: bool = False) -> None:

@@ -61,7 +61,7 @@ from accuracy import ground_directions, sun_at  # noqa: E402 (the same ray sets 
 import atmos  # noqa: E402
 import atmos.reference  # noqa: E402
 from atmos import example_scene  # noqa: E402
-from atmos.internal import atmosphere_tables, physics_of  # noqa: E402
+from atmos.internal import Medium, atmosphere_tables  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1] / "data_synthetic"
 
@@ -178,7 +178,7 @@ def best_time(fn, repeat: int) -> float:
 def cost_table(sizes, repeat: int, views=("ground", "space"), quadratures=atmos.QUADRATURES) -> list[str]:
     earth = atmos.preset("earth")
     rows = ["| view | image | quadrature | single s | multiple s | ratio | tables s |", "|---|---|---|---|---|---|---|"]
-    tables = best_time(lambda: atmosphere_tables(earth, physics_of(earth)), repeat)
+    tables = best_time(lambda: atmosphere_tables(Medium.of(earth)), repeat)
     for view in views:
         for size in sizes:
             scene = example_scene(view, width=size, height=size)

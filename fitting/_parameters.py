@@ -322,6 +322,16 @@ class FreeParameters(eqx.Module):
         """``(atmosphere, exposures, white_balances)``: ``base`` with its free components
         replaced from ``u``, the per-image exposures ``(images,)`` and gains ``(images, 3)``
         (where not free: the given ``exposures``, ``gains``, or 1)."""
+        fields, exposures, gains = self.split(u, exposures, gains)
+        keys = list(fields)
+        atmosphere = eqx.tree_at(lambda a: [getattr(a, k) for k in keys], base, [fields[k] for k in keys]) if keys else base
+        return atmosphere, exposures, gains
+
+    def split(self, u: Float[Array, " n"], exposures=None, gains=None):
+        """``(fields, exposures, white_balances)``: the free schema keys' values from ``u``
+        (a dict in the order of :attr:`names`, each of its schema shape), the per-image
+        exposures ``(images,)`` and gains ``(images, 3)`` (where not free: the given
+        ``exposures``, ``gains``, or 1)."""
         x = self.values(u)
         fields = {}
         exposures = jnp.ones((self.images,), u.dtype) if exposures is None else jnp.asarray(exposures, u.dtype)
@@ -337,9 +347,7 @@ class FreeParameters(eqx.Module):
                 gains = gains.at[rows, jnp.asarray(WHITE_BALANCE_CHANNELS)].set(piece)
             else:
                 fields[name] = piece[0] if atmos.parameter(name).shape == () else piece
-        keys = [k for k in self.names if k not in NUISANCES]
-        atmosphere = eqx.tree_at(lambda a: [getattr(a, k) for k in keys], base, [fields[k] for k in keys]) if keys else base
-        return atmosphere, exposures, gains
+        return {k: fields[k] for k in self.names if k not in NUISANCES}, exposures, gains
 
     def prior_arrays(self, priors) -> tuple[np.ndarray, np.ndarray]:
         """Per-component ``(mean, 1/sigma)`` of Gaussian priors ``{name: (mean, sigma)}``

@@ -28,8 +28,8 @@ import numpy as np
 import atmos
 from atmos import InputError
 from atmos.internal import (
-    FULL_PHYSICS,
-    Physics,
+    Medium,
+    atmosphere_tables,
     check_memory,
     check_outside_planet,
     check_quadrature,
@@ -38,10 +38,8 @@ from atmos.internal import (
     check_sun_direction,
     float_dtype,
     integrate_ray,
-    physics_of,
     ray_bucket,
     rays_meet_sphere,
-    tables_from_params,
 )
 
 from ._loss import check_loss, default_loss_scale, robust_residuals
@@ -49,7 +47,7 @@ from ._masks import auto_mask as make_auto_mask
 from ._parameters import DEFAULT_FREE, EXPOSURE, NUISANCES, WHITE_BALANCE, FreeParameters
 
 __all__ = ["FitImage", "FitProblem", "PreparedFit", "build_problem", "residuals", "residuals_and_aux",
-           "atmosphere_radiance", "jacobian_and_residuals", "SOLVER_OPTIONS", "FIT_BYTES_PER_RAY"]
+           "medium_radiance", "jacobian_and_residuals", "SOLVER_OPTIONS", "FIT_BYTES_PER_RAY"]
 
 #: Peak memory of a fit per modelled ray [bytes], float64: 2.7 kB measured over the process
 #: baseline for a 512×512 five-parameter fit (``benchmarks/cost.py``), rounded up. A fit
@@ -90,10 +88,17 @@ class FitImage:
 
 
 class FitProblem(eqx.Module):
-    """Everything the residual function needs, as a pytree (arrays are leaves)."""
+    """Everything the residual function needs, as a pytree (arrays are leaves).
+
+    ``base`` is the fit's starting atmosphere (float64, what results are reported on) and
+    ``medium`` the same atmosphere as the integrator takes it (:class:`atmos.internal.Medium`:
+    the problem's precision, and the optional terms that the start and the free parameters
+    need); the residuals replace the free parameters' values in it.
+    """
 
     free: FreeParameters
     base: atmos.Atmosphere
+    medium: Medium
     origins: jax.Array
     directions: jax.Array
     suns: jax.Array
@@ -109,22 +114,19 @@ class FitProblem(eqx.Module):
     sun_steps: int = eqx.field(static=True)
     quadrature: str = eqx.field(static=True, default="midpoint")
     scattering: str = eqx.field(static=True, default="single")
-    physics: Physics = eqx.field(static=True, default=FULL_PHYSICS)
     loss: str = eqx.field(static=True, default="linear")
 
 
-def atmosphere_radiance(problem: FitProblem, atmosphere: atmos.Atmosphere):
-    """The model radiance of every ray of ``problem`` for ``atmosphere``, before the
-    nuisances: (rays, 3) linear radiance, in tiles of :data:`FIT_TILE_SIZE` rays."""
-    dtype = problem.origins.dtype
-    params = {k: jnp.asarray(getattr(atmosphere, k), dtype=dtype) for k in atmos.PARAMETER_KEYS}
+def medium_radiance(problem: FitProblem, medium: Medium):
+    """The model radiance of every ray of ``problem`` through ``medium`` (an atmosphere in the
+    problem's precision and physics, as ``problem.medium``), before the nuisances: (rays, 3)
+    linear radiance, in tiles of :data:`FIT_TILE_SIZE` rays."""
     # The multiple-scattering tables depend on the parameters: built once per evaluation
     # (and differentiated with them), shared by every ray (they do not depend on the sun).
-    tables = tables_from_params(params, problem.physics) if problem.scattering == "multiple" else None
+    tables = atmosphere_tables(medium) if problem.scattering == "multiple" else None
 
     def one(o, d, s):
-        return integrate_ray(params, o, d, s, problem.view_steps, problem.sun_steps, problem.quadrature,
-                             problem.physics, tables)[0]
+        return integrate_ray(medium, o, d, s, problem.view_steps, problem.sun_steps, problem.quadrature, tables)[0]
 
     # In tiles (the ray count is a power of two), so that the Jacobian's intermediates stay
     # bounded: tile × steps × free parameters, not rays × steps × free parameters.
@@ -136,9 +138,11 @@ def atmosphere_radiance(problem: FitProblem, atmosphere: atmos.Atmosphere):
 
 def _radiance(problem: FitProblem, u):
     """The model radiance of every ray at ``u``, its image's exposure and white balance applied."""
-    atmosphere, exposures, gains = problem.free.from_unconstrained(u, problem.base, problem.exposures, problem.gains)
+    fields, exposures, gains = problem.free.split(u, problem.exposures, problem.gains)
+    dtype = problem.origins.dtype
+    medium = problem.medium.replace(**{k: jnp.asarray(v, dtype=dtype) for k, v in fields.items()})
     scale = exposures[:, None] * gains  # (images, 3)
-    return scale[problem.image] * atmosphere_radiance(problem, atmosphere)
+    return scale[problem.image] * medium_radiance(problem, medium)
 
 
 def residuals(u, problem: FitProblem):
@@ -170,7 +174,7 @@ def jacobian_and_residuals(u, problem: FitProblem):
     return jax.jacfwd(r_twice, has_aux=True)(u)
 
 
-_atmosphere_radiance_jit = jax.jit(atmosphere_radiance)
+_medium_radiance_jit = jax.jit(medium_radiance)
 
 
 def residuals_and_aux(u, problem):
@@ -265,6 +269,7 @@ def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, vi
     problem = FitProblem(
         free=placeholder,
         base=initial,
+        medium=Medium.of(initial, dtype, free.names),
         origins=jnp.asarray(origins[padded], dtype),
         directions=jnp.asarray(directions[padded], dtype),
         suns=jnp.asarray(suns[padded], dtype),
@@ -280,19 +285,18 @@ def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, vi
         sun_steps=sun_steps,
         quadrature=quadrature,
         scattering=scattering,
-        physics=physics_of(initial, free.names),
         loss=loss,
     )
     gains = np.ones((count, 3))
     model = None
     if (exposures is None and EXPOSURE in free.names) or WHITE_BALANCE in free.names:
-        model = np.asarray(_atmosphere_radiance_jit(problem, initial), np.float64)[:n_rays]
+        model = np.asarray(_medium_radiance_jit(problem, problem.medium), np.float64)[:n_rays]
         exposures, gains = _best_scales(model, flat_target, flat_w, image_index, count, free, exposures)
     exposures = np.ones(count) if exposures is None else exposures
     if loss != "linear" and loss_scale is None:
         # The start's raw residuals set the scale (outliers do not inflate a MAD).
         if model is None:
-            model = np.asarray(_atmosphere_radiance_jit(problem, initial), np.float64)[:n_rays]
+            model = np.asarray(_medium_radiance_jit(problem, problem.medium), np.float64)[:n_rays]
         scale = (exposures[:, None] * gains)[image_index]
         raw = np.sqrt(flat_w)[:, None] * (scale * model - flat_target)
         problem = eqx.tree_at(lambda p: p.loss_scale, problem, jnp.asarray(default_loss_scale(raw), dtype))

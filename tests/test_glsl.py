@@ -468,12 +468,12 @@ def test_the_librarys_fallback_table_defines_are_the_generated_ones():
 def table_pair():
     """The JAX float32 tables of earth_full and earth (every field: transmittance, mie_moments, multiple, irradiance),
     and the atmospheres, computed once."""
-    from atmos.internal import atmosphere_tables, physics_of
+    from atmos.internal import Medium, atmosphere_tables
 
     pairs = {}
     for name in ("earth_full", "earth"):
         atmosphere = atmos.preset(name)
-        reference = atmosphere_tables(atmosphere, physics_of(atmosphere))
+        reference = atmosphere_tables(Medium.of(atmosphere))
         pairs[name] = ({k: np.asarray(getattr(reference, k)) for k in _glsl.TABLE_PASSES}, atmosphere)
     return pairs
 

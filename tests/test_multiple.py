@@ -16,7 +16,7 @@ from conftest import ray_catalogue, tree_isfinite, unit
 
 import atmos
 import atmos.reference
-from atmos.internal import FULL_PHYSICS, atmosphere_tables, physics_of
+from atmos.internal import FULL_PHYSICS, Medium, atmosphere_tables
 
 QUADRATURES = atmos.QUADRATURES
 SCATTERINGS = atmos.SCATTERINGS
@@ -130,15 +130,14 @@ def test_sunlit_ground_through_air_is_dimmed_by_both_paths(x64, quadrature):
 def test_switched_off_terms_change_nothing(x64, name, quadrature):
     """An atmosphere without absorption and with a black ground renders the same with every
     optional term integrated (its zeros add nothing): the switches only save work."""
-    from atmos._render import _params
     from atmos.internal import integrate_ray
 
     atm = atmos.preset("earth", surface_color=[0.1, 0.2, 0.3])
-    assert physics_of(atm) == (False, False)
+    medium = Medium.of(atm, jnp.float64)
+    assert medium.physics == (False, False)
     o, d, s = (jnp.asarray(x) for x in ray_catalogue(atm)[name])
-    params = _params(atm, jnp.float64)
-    lean = integrate_ray(params, o, d, s, 16, 8, quadrature, physics_of(atm))
-    full = integrate_ray(params, o, d, s, 16, 8, quadrature, FULL_PHYSICS)
+    lean = integrate_ray(medium, o, d, s, 16, 8, quadrature)
+    full = integrate_ray(Medium(medium.values, FULL_PHYSICS), o, d, s, 16, 8, quadrature)
     for x, y in zip(lean, full):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-13, atol=1e-300)
 
@@ -150,7 +149,7 @@ def test_switched_off_terms_change_nothing(x64, name, quadrature):
 def earth_full_tables():
     with jax.enable_x64(True):
         atm = atmos.preset("earth_full")
-        yield atm, atmosphere_tables(atm, physics_of(atm))
+        yield atm, atmosphere_tables(Medium.of(atm))
 
 
 def test_tables_are_finite_and_non_negative(earth_full_tables):

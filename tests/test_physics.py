@@ -372,12 +372,11 @@ def test_hand_written_derivative_equals_autodiff(x64, preset, quadrature):
     itself, forward and reverse, ray by ray over the whole catalogue, for every parameter it
     carries (with absorption and a lit ground too); a wrong carried sum, or gauss line-depth
     nodes that move with H and were not differentiated, would show here."""
-    from atmos._integrator import _CARRIED, _integrate, integrate_ray
-    from atmos._render import _params
+    from atmos._integrator import _CARRIED, FULL_PHYSICS, Medium, _integrate, integrate_ray
 
     atm = atmos.preset(preset, surface_color=[0.1, 0.2, 0.3])
-    params = _params(atm, jnp.float64)
-    carried = {k: params[k] for k in _CARRIED}
+    medium = Medium(Medium.of(atm, jnp.float64).values, FULL_PHYSICS)
+    carried = {k: medium[k] for k in _CARRIED}
     rays = catalogue_arrays(atm)
 
     def per_ray(derivative, integrator):
@@ -385,7 +384,7 @@ def test_hand_written_derivative_equals_autodiff(x64, preset, quadrature):
         # own: eagerly, reverse mode through the gauss rule compiles each primitive of the
         # loops' partial evaluation separately (slow, and one CI run crashed inside XLA there).
         def one(o, d, s):
-            return derivative(lambda c: integrator({**params, **c}, o, d, s, 16, 8, quadrature))
+            return derivative(lambda c: integrator(medium.replace(**c), o, d, s, 16, 8, quadrature))
         return jax.jit(jax.vmap(one))(*rays)
 
     def forward(f):  # the Jacobian of radiance and transmittance
@@ -424,24 +423,21 @@ def test_hand_written_derivative_equals_autodiff_for_every_switch(x64, quadratur
     the same parameters (their tangents go through the generic lookup): a switch whose
     partial sums were dropped, or a lookup that lost the tables' tangents, would differ."""
     from atmos._integrator import _CARRIED, Medium, Physics, TableSizes, _integrate, integrate_ray, scattering_tables
-    from atmos._render import _params
 
     atm = atmos.preset(preset, surface_color=[0.1, 0.2, 0.3])
-    params = _params(atm, jnp.float64)
-    carried = {k: params[k] for k in _CARRIED}
-    switches = Physics(*physics)
+    medium = Medium(Medium.of(atm, jnp.float64).values, Physics(*physics))
+    carried = {k: medium[k] for k in _CARRIED}
     origins, directions, suns = catalogue_arrays(atm)
 
     def rays(integrator):
         def f(c):
-            p = {**params, **c}
-            tables = (scattering_tables(p, Medium.from_params(p, switches.absorbing), TableSizes(**SMALL_TABLES))
-                      if scattering == "multiple" else None)
-            return jax.vmap(lambda o, d, s: integrator(p, o, d, s, tables))(origins, directions, suns)
+            m = medium.replace(**c)
+            tables = scattering_tables(m, TableSizes(**SMALL_TABLES)) if scattering == "multiple" else None
+            return jax.vmap(lambda o, d, s: integrator(m, o, d, s, tables))(origins, directions, suns)
         return f
 
-    hand = rays(lambda p, o, d, s, t: integrate_ray(p, o, d, s, 16, 8, quadrature, switches, t))
-    generic = rays(lambda p, o, d, s, t: _integrate(p, o, d, s, 16, 8, quadrature, switches, t))
+    hand = rays(lambda m, o, d, s, t: integrate_ray(m, o, d, s, 16, 8, quadrature, t))
+    generic = rays(lambda m, o, d, s, t: _integrate(m, o, d, s, 16, 8, quadrature, t))
     # Compiled: eager differentiation of the loops compiles each scan primitive on its own,
     # and two CI runs crashed inside XLA's compiler there.
     jac_hand, jac_generic = jax.jit(jax.jacfwd(hand))(carried), jax.jit(jax.jacfwd(generic))(carried)

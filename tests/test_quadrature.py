@@ -21,6 +21,7 @@ from atmos._integrator import (
     QUADRATURE_SCHEMES,
     AbstractQuadrature,
     Gauss,
+    Medium,
     Midpoint,
     glsl_scheme_index,
     integrate_ray,
@@ -30,9 +31,9 @@ from atmos._integrator._ray import _integrate_with_jvp
 from atmos._render import check_steps
 
 
-def _params():
-    atmosphere = atmos.preset("earth")
-    return {k: jnp.asarray(getattr(atmosphere, k), jnp.float32) for k in atmos.PARAMETER_KEYS}
+def _medium():
+    """The earth preset in float32, with every optional term on (as a traced atmosphere)."""
+    return Medium(Medium.of(atmos.preset("earth"), jnp.float32).values, FULL_PHYSICS)
 
 
 #: A ray from just above the ground to the zenith, with the sun at 60° from it.
@@ -84,7 +85,7 @@ def test_unknown_names_are_refused():
     with pytest.raises(ValueError, match="quadrature must be one of"):
         glsl_scheme_index("simpson")
     with pytest.raises(ValueError, match="quadrature must be one of"):
-        integrate_ray(_params(), ORIGIN, UP, SUN, 4, 2, "simpson")
+        integrate_ray(_medium(), ORIGIN, UP, SUN, 4, 2, "simpson")
     with pytest.raises(atmos.SceneError, match="quadrature: must be one of midpoint, gauss"):
         atmos.render_rays(atmos.preset("earth"), np.asarray(ORIGIN)[None], np.asarray(UP)[None], SUN,
                           quadrature="simpson")
@@ -116,9 +117,9 @@ def test_step_limits_are_the_schemes():
 @pytest.mark.parametrize("name", atmos.QUADRATURES)
 def test_name_and_scheme_integrate_alike(name):
     # integrate_ray by name is the registry's scheme through the ray's custom_jvp, bit for bit.
-    params = _params()
-    by_name = integrate_ray(params, ORIGIN, UP, SUN, 4, 2, name)
-    by_scheme = _integrate_with_jvp(params, ORIGIN, UP, SUN, None, QUADRATURE_SCHEMES[name](4, 2), FULL_PHYSICS)
+    medium = _medium()
+    by_name = integrate_ray(medium, ORIGIN, UP, SUN, 4, 2, name)
+    by_scheme = _integrate_with_jvp(medium, ORIGIN, UP, SUN, None, QUADRATURE_SCHEMES[name](4, 2))
     for a, b in zip(by_name, by_scheme):
         assert np.array_equal(a, b)
 
@@ -147,12 +148,12 @@ def test_a_new_scheme_plugs_in():
     # derivative (the hand-written forward mode, combining its partial sums) is zero.
     scheme = _Transparent(1, 1)
     assert isinstance(scheme, eqx.Module)
-    params = _params()
-    radiance, transmittance = _integrate_with_jvp(params, ORIGIN, UP, SUN, None, scheme, FULL_PHYSICS)
+    medium = _medium()
+    radiance, transmittance = _integrate_with_jvp(medium, ORIGIN, UP, SUN, None, scheme)
     assert np.array_equal(radiance, np.zeros(3)) and np.array_equal(transmittance, np.ones(3))
 
     def rendered(K_R):
-        return _integrate_with_jvp({**params, "K_R": K_R}, ORIGIN, UP, SUN, None, scheme, FULL_PHYSICS)
+        return _integrate_with_jvp(medium.replace(K_R=K_R), ORIGIN, UP, SUN, None, scheme)
 
-    _, (t_radiance, t_transmittance) = jax.jvp(rendered, (params["K_R"],), (jnp.ones_like(params["K_R"]),))
+    _, (t_radiance, t_transmittance) = jax.jvp(rendered, (medium["K_R"],), (jnp.ones_like(medium["K_R"]),))
     assert np.array_equal(t_radiance, np.zeros(3)) and np.array_equal(t_transmittance, np.zeros(3))

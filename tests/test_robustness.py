@@ -20,8 +20,7 @@ from hypothesis import strategies as st
 
 import atmos
 import fitting
-from atmos._integrator import integrate_ray
-from atmos._render import _params
+from atmos._integrator import FULL_PHYSICS, Medium, integrate_ray
 
 DATA = Path(__file__).resolve().parents[1] / "data_synthetic"
 FIVE = ("K_R", "K_M", "g", "H_R", "H_M")
@@ -69,23 +68,27 @@ def build(spec) -> atmos.Atmosphere:
 
 
 @functools.partial(jax.jit, static_argnames=("quadrature",))
-def radiance_and_jacobian(params, origin, direction, sun, quadrature):
+def radiance_and_jacobian(medium, origin, direction, sun, quadrature):
     """Radiance, transmittance and the Jacobian of the radiance w.r.t. the five fit parameters."""
 
     def f(x):
-        p = {**params, **dict(zip(FIVE, x))}
-        return integrate_ray(p, origin, direction, sun, 16, 8, quadrature)
+        return integrate_ray(medium.replace(**dict(zip(FIVE, x))), origin, direction, sun, 16, 8, quadrature)
 
-    x = jnp.stack([params[k] for k in FIVE])
+    x = jnp.stack([medium[k] for k in FIVE])
     (radiance, transmittance), jac = f(x), jax.jacfwd(lambda y: f(y)[0])(x)
     return radiance, transmittance, jac
 
 
+def full_medium(atmosphere):
+    """``atmosphere`` in float32 with every optional term on (as a traced atmosphere)."""
+    return Medium(Medium.of(atmosphere, jnp.float32).values, FULL_PHYSICS)
+
+
 def check_ray(atmosphere, origin, direction, sun):
     for quadrature in atmos.QUADRATURES:
-        params = _params(atmosphere, jnp.float32)
+        medium = full_medium(atmosphere)
         o, d, s = (jnp.asarray(v, jnp.float32) for v in (origin, direction, sun))
-        radiance, transmittance, jac = radiance_and_jacobian(params, o, d, s, quadrature)
+        radiance, transmittance, jac = radiance_and_jacobian(medium, o, d, s, quadrature)
         radiance, transmittance = np.asarray(radiance), np.asarray(transmittance)
         assert np.all(np.isfinite(radiance)) and np.all(radiance >= 0), (quadrature, radiance)
         assert np.all((transmittance >= 0) & (transmittance <= 1)), (quadrature, transmittance)
@@ -122,9 +125,9 @@ def test_camera_on_the_surface_in_float32_looking_into_the_ground():
     assert np.float32(origin[2]) == np.float32(32.0)
     check_ray(atmosphere, origin, unit_vector(*ON_THE_SURFACE["view"]), unit_vector(*ON_THE_SURFACE["sun"]))
     for quadrature in atmos.QUADRATURES:
-        params = _params(atmosphere, jnp.float32)
+        medium = full_medium(atmosphere)
         o, d, s = (jnp.asarray(v, jnp.float32) for v in (origin, unit_vector(*ON_THE_SURFACE["view"]), [0, 0, 1]))
-        radiance, transmittance = integrate_ray(params, o, d, s, 16, 8, quadrature)
+        radiance, transmittance = integrate_ray(medium, o, d, s, 16, 8, quadrature)
         np.testing.assert_allclose(np.asarray(radiance), [0.1, 0.2, 0.3], rtol=1e-6)
         np.testing.assert_array_equal(np.asarray(transmittance), 0.0)
 

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 import atmos
-from atmos._render import RUN_TIME_RULES, _render_rays
+from atmos._render import RUN_TIME_RULES, _medium_rays
+from atmos.internal import Medium
 
 #: What a failed run-time check raises: equinox's error under ``eqx.filter_jit``, the
 #: runtime's (carrying equinox's message) under ``jax.jit``.
@@ -81,12 +82,12 @@ def test_other_rules_under_jit(case, rule):
 
 
 def test_valid_input_renders_identically_under_jit():
-    # The check passes the values through: the same program without it gives the same bits,
-    # and the eager call the same image.
+    # The check passes the values through: the same program without it (the rays through
+    # the atmosphere's Medium, unchecked) gives the same bits, and the eager call the same image.
     @jax.jit
     def unchecked(origins, directions, sun):
-        return _render_rays(EARTH, origins, directions, sun, quadrature="midpoint", scattering="single", tables=None,
-                            check_traced=False, **STEPS)
+        return _medium_rays(Medium.of(EARTH), origins, directions, sun, STEPS["view_steps"], STEPS["sun_steps"],
+                            "midpoint", None)
 
     checked = _jitted(ORIGINS, DIRECTIONS, SUN)
     for a, b in zip(checked, unchecked(ORIGINS, DIRECTIONS, SUN)):

@@ -79,7 +79,8 @@ from __future__ import annotations
 #
 #   _geometry   rays against spheres, |x|² − R² without cancellation, the planet's shadow
 #   _phase      the Cornette–Shanks phase function
-#   _density    heights for densities, and the unrolled sum over samples both schemes use
+#   _density    the Medium (an atmosphere as the integrator takes it, with its static Physics),
+#               heights for densities, and the unrolled sum over samples both schemes use
 #   _quadrature AbstractQuadrature: static step counts, the view sums and sun depths each scheme
 #               computes its own way, its GLSL scheme and step limit
 #   _midpoint   the "midpoint" view and sun sums, with the sums its derivative needs (Midpoint)
@@ -94,7 +95,7 @@ from __future__ import annotations
 #               scheme's partial sums, and integrate_ray
 #
 # Names other modules import from here; the private ones are semi-public for tests.
-from ._density import Medium
+from ._density import FULL_PHYSICS, Medium, Physics, float_dtype
 from ._gauss import MAX_GAUSS_STEPS, Gauss, gauss_legendre
 from ._geometry import _shadow_interval as _shadow_interval
 from ._geometry import norm2_minus_square, ray_sphere, safe_sqrt
@@ -103,8 +104,8 @@ from ._multiple import DEFAULT_TABLE_SIZES, ScatteringTables, TableSizes, scatte
 from ._phase import phase_function
 from ._quadrature import MAX_STEPS, AbstractQuadrature
 from ._ray import _CARRIED as _CARRIED
-from ._ray import FULL_PHYSICS, Physics, integrate_ray
 from ._ray import _integrate as _integrate
+from ._ray import integrate_ray
 from ._registry import QUADRATURE_SCHEMES, QUADRATURES, glsl_scheme_index, quadrature_scheme
 
 #: Scattering modes accepted by ``scattering=``; the first is the default.
@@ -113,4 +114,4 @@ SCATTERINGS = ("single", "multiple")
 __all__ = ["phase_function", "integrate_ray", "ray_sphere", "safe_sqrt", "QUADRATURES", "SCATTERINGS", "gauss_legendre",
            "Physics", "FULL_PHYSICS", "Medium", "ScatteringTables", "TableSizes", "DEFAULT_TABLE_SIZES",
            "scattering_tables", "AbstractQuadrature", "Midpoint", "Gauss", "QUADRATURE_SCHEMES", "quadrature_scheme",
-           "glsl_scheme_index", "MAX_STEPS", "MAX_GAUSS_STEPS", "norm2_minus_square"]
+           "glsl_scheme_index", "MAX_STEPS", "MAX_GAUSS_STEPS", "norm2_minus_square", "float_dtype"]

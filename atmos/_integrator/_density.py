@@ -1,14 +1,20 @@
-r"""Heights for the densities :math:`\rho_c = e^{-h/H_c}`, and the unrolled sum over samples
-that both quadratures use."""
+r"""The atmosphere as the integrator takes it (:class:`Medium`, with its static
+:class:`Physics`), heights for the densities :math:`\rho_c = e^{-h/H_c}`, and the unrolled sum
+over samples that both quadratures use."""
 
 from __future__ import annotations
 
 import math
 from typing import NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from .._atmosphere import _is_traced
+from .._errors import ParameterError
+from .._schema import PARAMETER_KEYS
 from ._geometry import safe_sqrt
 
 
@@ -42,38 +48,164 @@ def _ozone_density(h, ozone_height, ozone_half_width):
     return jnp.maximum(1.0 - jnp.abs(h - ozone_height) / ozone_half_width, 0.0)
 
 
-class Medium(NamedTuple):
-    r"""The atmosphere's constants as one ray's integrals use them (arrays of the working
-    precision): the spheres, the density profiles and the coefficients that multiply their
-    density lengths — per-channel Rayleigh scattering (also its extinction)
+class Physics(NamedTuple):
+    """Which optional terms a ray integrates (static: each choice compiles its own program).
+
+    An atmosphere known to have no absorption (``K_MA = 0``, ``K_O = 0``) or a black ground
+    (``surface_albedo = 0``) skips those terms, costing and rendering exactly what it did
+    before they existed; anything traced (a fit, a gradient) must integrate them all.
+    """
+
+    absorbing: bool = True
+    lit_ground: bool = True
+
+
+#: Every optional term on (absorption, the lit ground): what a traced or unknown atmosphere
+#: must integrate.
+FULL_PHYSICS = Physics()
+
+
+def float_dtype():
+    """The working float type: float64 under jax_enable_x64, else float32."""
+    return jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+
+
+def _physics_needed(atmosphere, free=()) -> Physics:
+    """The optional terms an atmosphere needs: absorption unless ``K_MA`` and ``K_O`` are
+    known zeros, the lit ground unless ``surface_albedo`` is. A traced value, or a key in
+    ``free`` (a fit's free parameters), may be anything and needs its term."""
+    def needed(*keys):
+        return any(key in free or _is_traced(getattr(atmosphere, key)) or np.any(np.asarray(getattr(atmosphere, key)) != 0)
+                   for key in keys)
+
+    return Physics(absorbing=needed("K_MA", "K_O"), lit_ground=needed("surface_albedo"))
+
+
+class Medium(eqx.Module):
+    r"""An atmosphere as the integrator takes it: every parameter of the schema as an array
+    of the working precision, and the optional terms it integrates.
+
+    Build one with :meth:`of` from an :class:`atmos.Atmosphere`. It is a pytree whose
+    leaves are the arrays (``jax.jvp`` and ``jax.jacfwd`` differentiate with respect to
+    them; a tangent is a :class:`Medium` of tangents) and whose :class:`Physics` is static.
+    Besides the parameters (``medium["K_R"]``) it gives what one ray's integrals use: the
+    spheres, the density profiles and the coefficients that multiply their density lengths
+    — per-channel Rayleigh scattering (also its extinction)
     :math:`\beta_R = 4\pi K_R/\lambda^4`, Mie scattering :math:`\beta_M = 4\pi K_M` and
     extinction :math:`4\pi(K_M + K_{MA})`, ozone absorption :math:`\beta_O = 4\pi K_O`.
 
-    ``absorbing`` (static) says whether the ozone layer is integrated at all: the components
-    are (Rayleigh, Mie, ozone) when it is and (Rayleigh, Mie) when the atmosphere is known to
-    have no ozone, so that an atmosphere without absorption costs, and renders bit for bit,
-    what it did before absorption existed."""
+    Without absorption (``physics.absorbing`` false) the components are (Rayleigh, Mie),
+    with it (Rayleigh, Mie, ozone), so that an atmosphere without absorption costs, and
+    renders bit for bit, what it did before absorption existed.
 
-    R_p: jax.Array
-    R_a: jax.Array
-    H_R: jax.Array
-    H_M: jax.Array
-    ozone_height: jax.Array
-    ozone_half_width: jax.Array
-    beta_R: jax.Array  # (3,)
-    beta_M: jax.Array
-    beta_M_extinction: jax.Array
-    beta_O: jax.Array  # (3,)
-    absorbing: bool
+    Attributes
+    ----------
+    values
+        Each key of :data:`atmos.PARAMETER_KEYS` → its value (shape ``()`` or ``(3,)``): a
+        NumPy array where the atmosphere's value is concrete, else traced.
+    physics
+        The optional terms integrated (:class:`Physics`, static).
+
+    Examples
+    --------
+    >>> import atmos, jax.numpy as jnp
+    >>> from atmos.internal import Medium
+    >>> medium = Medium.of(atmos.preset("earth"), jnp.float32)
+    >>> medium.physics, medium["H_R"].dtype
+    (Physics(absorbing=False, lit_ground=False), dtype('float32'))
+    >>> [round(1e3 * float(b), 2) for b in medium.beta_R]  # 1e-3 km⁻¹, at 680, 550, 440 nm
+    [5.8, 13.56, 33.1]
+    """
+
+    values: dict[str, jax.Array | np.ndarray]
+    physics: Physics = eqx.field(static=True, default=FULL_PHYSICS)
 
     @classmethod
-    def from_params(cls, params, absorbing: bool = True) -> Medium:
-        beta_R = 4.0 * math.pi * (params["K_R"] * params["wavelengths"] ** -4.0)
-        beta_M = 4.0 * math.pi * params["K_M"]
-        beta_M_extinction = 4.0 * math.pi * (params["K_M"] + params["K_MA"]) if absorbing else beta_M
-        return cls(params["planet_radius"], params["atmosphere_radius"], params["H_R"], params["H_M"],
-                   params["ozone_height"], params["ozone_half_width"], beta_R, beta_M, beta_M_extinction,
-                   4.0 * math.pi * params["K_O"], absorbing)
+    def of(cls, atmosphere, dtype=None, free=()) -> Medium:
+        """The medium of an atmosphere.
+
+        Parameters
+        ----------
+        atmosphere
+            An :class:`atmos.Atmosphere` (any field may be traced).
+        dtype
+            The arrays' float type; default the working precision (:func:`float_dtype`).
+        free
+            Names of parameters that may take any value (a fit's free parameters): like a
+            traced value, each needs its optional term.
+
+        Returns
+        -------
+        Medium
+            With the optional terms the atmosphere needs: absorption unless ``K_MA`` and
+            ``K_O`` are known zeros, the lit ground unless ``surface_albedo`` is.
+        """
+        dtype = np.dtype(float_dtype() if dtype is None else dtype)
+
+        def convert(value):
+            # Concrete values stay NumPy arrays, as the atmosphere's own fields: a jitted
+            # program takes them as it took those, so that every render stays bit for bit
+            # what it was (a jax.Array that a traced render captures compiles differently,
+            # to a few ulps of its derivatives).
+            return jnp.asarray(value, dtype=dtype) if _is_traced(value) else np.asarray(value, dtype=dtype)
+
+        return cls({k: convert(getattr(atmosphere, k)) for k in PARAMETER_KEYS}, _physics_needed(atmosphere, free))
+
+    def __getitem__(self, key: str) -> jax.Array:
+        """The value of the schema key ``key``."""
+        return self.values[key]
+
+    def replace(self, **changes) -> Medium:
+        """A copy with some values replaced (arrays of the working precision), the same physics."""
+        unknown = sorted(set(changes) - set(self.values))
+        if unknown:
+            raise ParameterError(unknown[0], f"is not a parameter (known: {', '.join(PARAMETER_KEYS)})")
+        return type(self)({**self.values, **changes}, self.physics)
+
+    @property
+    def absorbing(self) -> bool:
+        """Whether the ozone layer and Mie absorption are integrated at all."""
+        return self.physics.absorbing
+
+    @property
+    def R_p(self) -> jax.Array:
+        """The planet's radius [km]."""
+        return self.values["planet_radius"]
+
+    @property
+    def R_a(self) -> jax.Array:
+        """The top of the atmosphere [km]."""
+        return self.values["atmosphere_radius"]
+
+    @property
+    def H_R(self) -> jax.Array:
+        """The Rayleigh scale height [km]."""
+        return self.values["H_R"]
+
+    @property
+    def H_M(self) -> jax.Array:
+        """The Mie scale height [km]."""
+        return self.values["H_M"]
+
+    @property
+    def beta_R(self) -> jax.Array:
+        """(3,) Rayleigh scattering and extinction 4π·K_R/λ⁴ [km⁻¹]."""
+        return 4.0 * math.pi * (self.values["K_R"] * self.values["wavelengths"] ** -4.0)
+
+    @property
+    def beta_M(self) -> jax.Array:
+        """Mie scattering 4π·K_M [km⁻¹]."""
+        return 4.0 * math.pi * self.values["K_M"]
+
+    @property
+    def beta_M_extinction(self) -> jax.Array:
+        """Mie extinction 4π·(K_M + K_MA) [km⁻¹] (scattering alone without absorption)."""
+        return 4.0 * math.pi * (self.values["K_M"] + self.values["K_MA"]) if self.absorbing else self.beta_M
+
+    @property
+    def beta_O(self) -> jax.Array:
+        """(3,) ozone absorption at the layer's peak, 4π·K_O [km⁻¹]."""
+        return 4.0 * math.pi * self.values["K_O"]
 
     @property
     def components(self) -> int:
@@ -84,7 +216,7 @@ class Medium(NamedTuple):
         """Rayleigh, Mie (and ozone) densities at height ``h`` (≥ 0)."""
         rho = (jnp.exp(-h / self.H_R), jnp.exp(-h / self.H_M))
         if self.absorbing:
-            rho += (_ozone_density(h, self.ozone_height, self.ozone_half_width),)
+            rho += (_ozone_density(h, self.values["ozone_height"], self.values["ozone_half_width"]),)
         return rho
 
     def optical_depth(self, *depths):

@@ -107,8 +107,8 @@ def _line_depth_ozone(q, b, lit, medium):
     b_safe = jnp.where(lit, b, 0.0)
     p2_minus = q_safe - b_safe * b_safe  # p² − R_p², accurate near the ground
     s_top = safe_sqrt((R_a - R_p) * (R_a + R_p) - p2_minus)
-    heights = (medium.ozone_height - medium.ozone_half_width, medium.ozone_height,
-               medium.ozone_height + medium.ozone_half_width)
+    ozone_height, ozone_half_width = medium["ozone_height"], medium["ozone_half_width"]
+    heights = (ozone_height - ozone_half_width, ozone_height, ozone_height + ozone_half_width)
     # r_k² − p² = h_k(2R_p + h_k) − (p² − R_p²): increasing in h_k, so the s_k are ordered.
     crossings = [safe_sqrt(h * (2.0 * R_p + h) - p2_minus) for h in heights]
     nodes, weights = (jnp.asarray(a, q.dtype) for a in gauss_legendre(_OZONE_NODES))
@@ -121,7 +121,7 @@ def _line_depth_ozone(q, b, lit, medium):
             for x, w in zip(nodes, weights):
                 s_node = centre + width * x
                 h = _height(p2_minus + s_node * s_node, R_p)
-                total = total + (w * width) * _ozone_density(h, medium.ozone_height, medium.ozone_half_width)
+                total = total + (w * width) * _ozone_density(h, ozone_height, ozone_half_width)
         return total
 
     lo = jnp.minimum(jnp.maximum(b_safe, 0.0), s_top)
@@ -245,7 +245,7 @@ def _view_gauss(geometry, medium, length, view_steps, sun_steps, ends_on_ground,
         # With their H derivatives: the tangent (1, 1) on (H_R, H_M), as in line_depths
         # (each length depends on its own H only; ozone's on neither).
         def of_scale_heights(H_R, H_M):
-            return shadow_depths(medium._replace(H_R=H_R, H_M=H_M))
+            return shadow_depths(medium.replace(H_R=H_R, H_M=H_M))
 
         one = jnp.ones_like(H_R)
         (depth_at_t_b, shadow), (d_depth_at_t_b, d_shadow) = jax.jvp(of_scale_heights, (H_R, H_M), (one, one))

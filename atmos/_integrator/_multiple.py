@@ -297,14 +297,15 @@ def _irradiance_texel(medium, tables, g, mu_s, sizes: TableSizes):
     return jnp.einsum("m,mpc->c", weights, per_mu)
 
 
-def scattering_tables(params, medium, sizes: TableSizes = DEFAULT_TABLE_SIZES) -> ScatteringTables:
-    """Build the atmosphere's tables (differentiable with respect to every parameter)."""
+def scattering_tables(medium, sizes: TableSizes = DEFAULT_TABLE_SIZES) -> ScatteringTables:
+    """Build the tables of the atmosphere ``medium`` (:class:`atmos._integrator.Medium`;
+    differentiable with respect to every parameter)."""
     tables_T = transmittance_table(medium, sizes.transmittance)
     n_h, n_mus = sizes.multiple
     dtype = medium.R_p.dtype
     heights = (medium.R_a - medium.R_p) * jnp.linspace(0.0, 1.0, n_h, dtype=dtype) ** 2
     mu_s = _table_suns(medium, n_mus)
-    albedo, g = params["surface_albedo"], params["g"]
+    albedo, g = medium["surface_albedo"], medium["g"]
     table_ms = jax.vmap(lambda h: jax.vmap(lambda m: _multiple_texel(medium, tables_T, albedo, g, h, m, sizes))(mu_s))(
         heights)
     tables = ScatteringTables(tables_T, table_ms, jnp.zeros((n_mus, 3), dtype), mie_moments(g, dtype))
@@ -312,9 +313,9 @@ def scattering_tables(params, medium, sizes: TableSizes = DEFAULT_TABLE_SIZES) -
     return ScatteringTables(tables_T, table_ms, irradiance, tables.mie_moments)
 
 
-def multiple_scattering_view(params, medium, tables: ScatteringTables, geometry, length, hit_planet, view_steps,
-                             lit_ground: bool = True):
-    """Radiance (3,) of every order above the first along one view ray (module docstring)."""
+def multiple_scattering_view(medium, tables: ScatteringTables, geometry, length, hit_planet, view_steps):
+    """Radiance (3,) of every order above the first along one view ray (module docstring);
+    the ground's share where ``medium.physics.lit_ground``."""
     b0, q0, b_sun0, mu, hit_atmosphere = geometry
     R_p = medium.R_p
     ds = length / view_steps
@@ -335,10 +336,10 @@ def multiple_scattering_view(params, medium, tables: ScatteringTables, geometry,
     zero3 = jnp.zeros_like(medium.beta_R)
     tau, total = jax.lax.fori_loop(0, view_steps, cell, (zero3, zero3), unroll=min(view_steps, 2))
     radiance = jnp.where(hit_atmosphere, total, 0.0)
-    if lit_ground:
+    if medium.physics.lit_ground:
         q_end = q0 + length * (2.0 * b0 + length)
         cos_sun = jnp.clip((b_sun0 + length * mu) / jnp.sqrt(R_p * R_p + jnp.maximum(q_end, 0.0)), -1.0, 1.0)
         sky = bilinear(tables.irradiance[:, None], _sun_coordinate(medium, cos_sun), 0.0)
-        ground = params["surface_albedo"] / math.pi * sky * jnp.exp(-tau)
+        ground = medium["surface_albedo"] / math.pi * sky * jnp.exp(-tau)
         radiance = radiance + jnp.where(hit_planet, ground, 0.0)
-    return params["sun_intensity"] * radiance
+    return medium["sun_intensity"] * radiance

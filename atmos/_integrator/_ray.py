@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -20,40 +19,23 @@ from ._quadrature import AbstractQuadrature
 from ._registry import quadrature_scheme
 
 
-class Physics(NamedTuple):
-    """Which optional terms a ray integrates (static: each choice compiles its own program).
-
-    An atmosphere known to have no absorption (``K_MA = 0``, ``K_O = 0``) or a black ground
-    (``surface_albedo = 0``) skips those terms, costing and rendering exactly what it did
-    before they existed; anything traced (a fit, a gradient) must integrate them all.
-    """
-
-    absorbing: bool = True
-    lit_ground: bool = True
-
-
-#: Every optional term on (absorption, the lit ground): what a traced or unknown atmosphere
-#: must integrate.
-FULL_PHYSICS = Physics()
-
-
 def integrate_ray(
-    params: dict[str, Float[Array, ...]],
+    medium: Medium,
     origin: Float[Array, 3],
     direction: Float[Array, 3],
     sun: Float[Array, 3],
     view_steps: int,
     sun_steps: int,
     quadrature: str = "midpoint",
-    physics: Physics = FULL_PHYSICS,
     tables=None,
 ) -> tuple[Float[Array, 3], Float[Array, 3]]:
     """Radiance and background transmittance along one ray (see the :mod:`atmos._integrator` docstring).
 
     Parameters
     ----------
-    params
-        Atmosphere fields by schema key, as arrays of the working precision.
+    medium
+        The atmosphere (:class:`Medium`, arrays of the working precision); its
+        :class:`Physics` says which optional terms to integrate.
     origin, direction, sun
         Ray origin [km], unit view direction, unit direction towards the sun.
     view_steps, sun_steps
@@ -61,8 +43,6 @@ def integrate_ray(
     quadrature
         A name in :data:`QUADRATURES`: ``"midpoint"`` (the reference scheme) or ``"gauss"``
         (static).
-    physics
-        Which optional terms to integrate (:class:`Physics`, static).
     tables
         ``None`` for single scattering; the atmosphere's :class:`ScatteringTables`
         (:func:`scattering_tables`) to add every order of scattering above the first.
@@ -76,13 +56,12 @@ def integrate_ray(
         :math:`e^{-\\tau}` through the atmosphere, 0 where the opaque planet is hit.
     """
     scheme = quadrature_scheme(quadrature, view_steps, sun_steps)
-    return _integrate_with_jvp(params, origin, direction, sun, tables, scheme, physics)
+    return _integrate_with_jvp(medium, origin, direction, sun, tables, scheme)
 
 
-def _ray_setup(params, origin, direction, sun, absorbing=True):
-    """The view segment, its start x_0 and the medium's constants (shared by every
-    quadrature and by the hand-written derivative)."""
-    medium = Medium.from_params(params, absorbing)
+def _ray_setup(medium: Medium, origin, direction, sun):
+    """The view segment and its start x_0 (shared by every quadrature and by the
+    hand-written derivative), with the medium."""
     R_p, R_a = medium.R_p, medium.R_a
 
     # -- the view segment [t_near, t_end] ------------------------------------------------
@@ -131,35 +110,34 @@ def _ground_sun(geometry, medium, length, hit_planet, scheme: AbstractQuadrature
     return cos_sun, sun_transmittance, depths
 
 
-def _integrate(params, origin, direction, sun, view_steps, sun_steps, quadrature, physics=FULL_PHYSICS,
-               tables=None):
+def _integrate(medium, origin, direction, sun, view_steps, sun_steps, quadrature, tables=None):
     """Radiance and transmittance of one ray (:func:`integrate_ray` without its custom
     derivative: what JAX differentiates generically)."""
-    return _integrate_scheme(params, origin, direction, sun, quadrature_scheme(quadrature, view_steps, sun_steps),
-                             physics, tables)
+    return _integrate_scheme(medium, origin, direction, sun, quadrature_scheme(quadrature, view_steps, sun_steps),
+                             tables)
 
 
-def _integrate_scheme(params, origin, direction, sun, scheme: AbstractQuadrature, physics=FULL_PHYSICS, tables=None):
+def _integrate_scheme(medium, origin, direction, sun, scheme: AbstractQuadrature, tables=None):
     """:func:`_integrate` given the quadrature's scheme."""
-    setup = _ray_setup(params, origin, direction, sun, physics.absorbing)
-    radiance, transmittance = _single(setup, params, scheme, physics)
+    setup = _ray_setup(medium, origin, direction, sun)
+    radiance, transmittance = _single(setup, scheme)
     if tables is not None:
-        radiance = radiance + _multiple(setup, params, tables, scheme.view_steps, physics)
+        radiance = radiance + _multiple(setup, tables, scheme.view_steps)
     return radiance, transmittance
 
 
-def _multiple(setup, params, tables, view_steps, physics):
+def _multiple(setup, tables, view_steps):
     """Radiance of every order above the first along the ray of ``setup`` (``_ray_setup``)."""
     geometry, medium, length, hit_planet = setup
-    return multiple_scattering_view(params, medium, tables, geometry, length, hit_planet, view_steps,
-                                    physics.lit_ground)
+    return multiple_scattering_view(medium, tables, geometry, length, hit_planet, view_steps)
 
 
-def _single(setup, params, scheme: AbstractQuadrature, physics=FULL_PHYSICS, partials=False):
+def _single(setup, scheme: AbstractQuadrature, partials=False):
     """Single-scattered radiance and transmittance along the ray of ``setup``
     (``_ray_setup``) by the quadrature ``scheme`` and, with ``partials``, their partial
     derivatives with respect to the parameters that the loop carries (:data:`_CARRIED`)."""
     geometry, medium, length, hit_planet = setup
+    physics = medium.physics
     mu = geometry[3]
     sums = scheme.view_sums(geometry, medium, length, hit_planet, partials)
     n = medium.components
@@ -169,17 +147,17 @@ def _single(setup, params, scheme: AbstractQuadrature, physics=FULL_PHYSICS, par
     # d·s of two unit vectors in floating point may exceed 1 by an ulp or two, which near
     # |g| = 1 can take 1 + g² − 2gμ through zero: the phase sees a cosine.
     mu_phase = jnp.clip(mu, -1.0, 1.0)
-    F_R, F_M = phase_function(mu_phase, 0.0), phase_function(mu_phase, params["g"])
-    K_R = params["K_R"] * params["wavelengths"] ** -4.0  # K_R(λ)
-    K_M = params["K_M"]
-    I_s, I_e = params["sun_intensity"], params["surface_color"]
+    F_R, F_M = phase_function(mu_phase, 0.0), phase_function(mu_phase, medium["g"])
+    K_R = medium["K_R"] * medium["wavelengths"] ** -4.0  # K_R(λ)
+    K_M = medium["K_M"]
+    I_s, I_e = medium["sun_intensity"], medium["surface_color"]
     in_scattered = I_s * (K_R * F_R * scattered_R + K_M * F_M * scattered_M)
     view_transmittance = jnp.exp(-medium.optical_depth(*depths))
     # The ground: its own radiance I_e, and the sun's light reflected by a Lambertian
     # surface, (a/π) I_s cos θ_s e^{−τ_sun}.
     if physics.lit_ground:
         cos_sun, ground_sun, ground_depths = _ground_sun(geometry, medium, length, hit_planet, scheme, partials)
-        reflected = params["surface_albedo"] / math.pi * cos_sun * ground_sun  # per unit I_s
+        reflected = medium["surface_albedo"] / math.pi * cos_sun * ground_sun  # per unit I_s
         surface = jnp.where(hit_planet, (I_e + I_s * reflected) * view_transmittance, 0.0)
     else:
         surface = jnp.where(hit_planet, I_e * view_transmittance, 0.0)
@@ -195,7 +173,7 @@ def _single(setup, params, scheme: AbstractQuadrature, physics=FULL_PHYSICS, par
     (SA_R, SA_M, SB_R, SB_M, dS_R_dHR, dS_M_dHR, dS_R_dHM, dS_M_dHM, d_depth_R, d_depth_M) = sums[n + 2:]
     four_pi = 4.0 * math.pi
     beta_R, beta_M = medium.beta_R, medium.beta_M_extinction
-    g = params["g"]
+    g = medium["g"]
     _, dF_M_dg = jax.jvp(lambda x: phase_function(mu_phase, x), (g,), (jnp.ones_like(g),))
     ground = hit_planet.astype(K_R.dtype)
     if physics.lit_ground:
@@ -205,8 +183,8 @@ def _single(setup, params, scheme: AbstractQuadrature, physics=FULL_PHYSICS, par
     # Derivatives with respect to K_R(λ) (per channel), from which K_R and λ follow.
     d_rad_dKRl = I_s * (F_R * scattered_R - four_pi * (K_R * F_R * SA_R + K_M * F_M * SA_M)) - four_pi * depth_R * surface_T
     d_rad = {
-        "K_R": d_rad_dKRl * params["wavelengths"] ** -4.0,
-        "wavelengths": d_rad_dKRl * (-4.0 * K_R / params["wavelengths"]),
+        "K_R": d_rad_dKRl * medium["wavelengths"] ** -4.0,
+        "wavelengths": d_rad_dKRl * (-4.0 * K_R / medium["wavelengths"]),
         "K_M": I_s * (F_M * scattered_M - four_pi * (K_R * F_R * SB_R + K_M * F_M * SB_M)) - four_pi * depth_M * surface_T,
         "g": I_s * K_M * dF_M_dg * scattered_M,
         "H_R": I_s * (K_R * F_R * dS_R_dHR + K_M * F_M * dS_M_dHR) - beta_R * d_depth_R * surface_T,
@@ -220,8 +198,8 @@ def _single(setup, params, scheme: AbstractQuadrature, physics=FULL_PHYSICS, par
         reflected_T = ground * I_s * reflected * view_transmittance
         (D_R, D_M), (dD_R, dD_M) = ground_depths[:2], ground_depths[n:]
         dKRl = -four_pi * D_R * reflected_T
-        d_rad["K_R"] = d_rad["K_R"] + dKRl * params["wavelengths"] ** -4.0
-        d_rad["wavelengths"] = d_rad["wavelengths"] + dKRl * (-4.0 * K_R / params["wavelengths"])
+        d_rad["K_R"] = d_rad["K_R"] + dKRl * medium["wavelengths"] ** -4.0
+        d_rad["wavelengths"] = d_rad["wavelengths"] + dKRl * (-4.0 * K_R / medium["wavelengths"])
         d_rad["K_M"] = d_rad["K_M"] - four_pi * D_M * reflected_T
         d_rad["H_R"] = d_rad["H_R"] - beta_R * dD_R * reflected_T
         d_rad["H_M"] = d_rad["H_M"] - beta_M * dD_M * reflected_T
@@ -229,8 +207,8 @@ def _single(setup, params, scheme: AbstractQuadrature, physics=FULL_PHYSICS, par
         d_rad["surface_albedo"] = ground * I_s * (cos_sun * ground_sun / math.pi) * view_transmittance
     T = transmittance
     d_trans = {
-        "K_R": -four_pi * params["wavelengths"] ** -4.0 * depth_R * T,
-        "wavelengths": -four_pi * depth_R * (-4.0 * K_R / params["wavelengths"]) * T,
+        "K_R": -four_pi * medium["wavelengths"] ** -4.0 * depth_R * T,
+        "wavelengths": -four_pi * depth_R * (-4.0 * K_R / medium["wavelengths"]) * T,
         "K_M": -four_pi * depth_M * T,
         "H_R": -beta_R * d_depth_R * T,
         "H_M": -beta_M * d_depth_M * T,
@@ -243,9 +221,9 @@ def _single(setup, params, scheme: AbstractQuadrature, physics=FULL_PHYSICS, par
 _CARRIED = ("K_R", "K_M", "g", "H_R", "H_M", "wavelengths", "sun_intensity", "surface_color", "surface_albedo")
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(5, 6))
-def _integrate_with_jvp(params, origin, direction, sun, tables, scheme, physics):
-    return _integrate_scheme(params, origin, direction, sun, scheme, physics, tables)
+@functools.partial(jax.custom_jvp, nondiff_argnums=(5,))
+def _integrate_with_jvp(medium, origin, direction, sun, tables, scheme):
+    return _integrate_scheme(medium, origin, direction, sun, scheme, tables)
 
 
 def _is_zero(t):
@@ -258,7 +236,7 @@ def _instantiate(tangents, primals):
 
 
 @functools.partial(_integrate_with_jvp.defjvp, symbolic_zeros=True)
-def _integrate_jvp(scheme, physics, primals, tangents):
+def _integrate_jvp(scheme, primals, tangents):
     r"""Forward-mode derivative of any scheme in one pass: the loop carries, next to
     its sums, the sums whose combinations are the partial derivatives with respect to the
     scattering constants, g, the scale heights, the wavelengths and the two intensities
@@ -267,24 +245,26 @@ def _integrate_jvp(scheme, physics, primals, tangents):
     That costs a few multiply-adds per sample where differentiating the loop generically
     costs several times the forward pass. Any other tangent (radii, rays, sun) takes the
     generic path; the multiple-scattering lookup (tables and parameters) is differentiated
-    generically on the same ray set-up."""
-    params, origin, direction, sun, tables = primals
-    t_params, t_origin, t_direction, t_sun, t_tables = tangents
+    generically on the same ray set-up.
+
+    The medium's tangent is a :class:`Medium` of tangents (its physics is static)."""
+    medium, origin, direction, sun, tables = primals
+    t_medium, t_origin, t_direction, t_sun, t_tables = tangents
 
     generic = not all(_is_zero(t) for t in (t_origin, t_direction, t_sun)) or any(
-        not _is_zero(t) for k, t in t_params.items() if k not in _CARRIED)
+        not _is_zero(t) for k, t in t_medium.values.items() if k not in _CARRIED)
     if generic:
-        return jax.jvp(lambda *a: _integrate_scheme(*a[:4], scheme, physics, a[4]), primals,
+        return jax.jvp(lambda *a: _integrate_scheme(*a[:4], scheme, a[4]), primals,
                        _instantiate(tangents, primals))
 
     # The ray's geometry depends on the parameters only through the radii, which are not
     # carried: on this path it has no tangent, and is set up once for both parts.
-    setup = _ray_setup(params, origin, direction, sun, physics.absorbing)
-    radiance, transmittance, d_rad, d_trans = _single(setup, params, scheme, physics, partials=True)
+    setup = _ray_setup(medium, origin, direction, sun)
+    radiance, transmittance, d_rad, d_trans = _single(setup, scheme, partials=True)
     t_rad = jnp.zeros_like(radiance)
     t_trans = jnp.zeros_like(transmittance)
     for key in _CARRIED:
-        t = t_params[key]
+        t = t_medium[key]
         if _is_zero(t):
             continue
         # Vector parameters act channel by channel (their derivative is diagonal).
@@ -294,11 +274,10 @@ def _integrate_jvp(scheme, physics, primals, tangents):
     if tables is not None:
         geometry, _, length, hit_planet = setup
 
-        def multiple(params, tables):
-            medium = Medium.from_params(params, physics.absorbing)
-            return _multiple((geometry, medium, length, hit_planet), params, tables, scheme.view_steps, physics)
+        def multiple(medium, tables):
+            return _multiple((geometry, medium, length, hit_planet), tables, scheme.view_steps)
 
-        radiance_ms, t_ms = jax.jvp(multiple, (params, tables),
-                                    _instantiate((t_params, t_tables), (params, tables)))
+        radiance_ms, t_ms = jax.jvp(multiple, (medium, tables),
+                                    _instantiate((t_medium, t_tables), (medium, tables)))
         radiance, t_rad = radiance + radiance_ms, t_rad + t_ms
     return (radiance, transmittance), (t_rad, t_trans)
