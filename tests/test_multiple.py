@@ -142,6 +142,33 @@ def test_switched_off_terms_change_nothing(x64, name, quadrature):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-13, atol=1e-300)
 
 
+def test_medium_of_an_atmosphere_switches_on_the_terms_it_needs():
+    """Medium.of switches on absorption and the lit ground where the atmosphere's values, a
+    trace or a fit's free names need them; concrete values stay NumPy arrays of the asked
+    precision (what keeps traced renders bit for bit), traced ones traced; replace keeps the
+    physics and knows only schema keys."""
+    earth, full = atmos.preset("earth"), atmos.preset("earth_full")
+    assert Medium.of(earth).physics == (False, False) and Medium.of(full).physics == (True, True)
+    assert Medium.of(earth, free=("K_O", "g")).physics == (True, False)
+    assert Medium.of(earth, free=("surface_albedo",)).physics == (False, True)
+    medium = Medium.of(earth, jnp.float32)
+    assert set(medium.values) == set(atmos.PARAMETER_KEYS)
+    assert all(isinstance(v, np.ndarray) and v.dtype == np.float32 for v in medium.values.values())
+
+    @jax.jit
+    def traced(k):
+        m = Medium.of(earth.replace(K_MA=k), jnp.float32)
+        assert m.physics == (True, False) and isinstance(m["K_MA"], jax.core.Tracer)
+        assert isinstance(m["K_M"], np.ndarray)
+        return m.beta_M_extinction
+
+    np.testing.assert_allclose(traced(1e-3), 4 * np.pi * (float(earth.K_M) + 1e-3), rtol=1e-6)
+    changed = medium.replace(H_R=jnp.float32(2.0))
+    assert changed.physics == medium.physics and float(changed.H_R) == 2.0 and float(medium.H_R) == 8.0
+    with pytest.raises(atmos.ParameterError, match="h_r: is not a parameter"):
+        medium.replace(h_r=1.0)
+
+
 # -- multiple scattering ---------------------------------------------------------------------------
 
 
