@@ -16,7 +16,7 @@ from conftest import ray_catalogue, tree_isfinite, unit
 
 import atmos
 import atmos.reference
-from atmos.internal import FULL_PHYSICS, atmosphere_tables, physics_of
+from atmos.internal import FULL_PHYSICS, Medium, atmosphere_tables
 
 QUADRATURES = atmos.QUADRATURES
 SCATTERINGS = atmos.SCATTERINGS
@@ -130,17 +130,43 @@ def test_sunlit_ground_through_air_is_dimmed_by_both_paths(x64, quadrature):
 def test_switched_off_terms_change_nothing(x64, name, quadrature):
     """An atmosphere without absorption and with a black ground renders the same with every
     optional term integrated (its zeros add nothing): the switches only save work."""
-    from atmos._render import _params
     from atmos.internal import integrate_ray
 
     atm = atmos.preset("earth", surface_color=[0.1, 0.2, 0.3])
-    assert physics_of(atm) == (False, False)
+    medium = Medium.of(atm, jnp.float64)
+    assert medium.physics == (False, False)
     o, d, s = (jnp.asarray(x) for x in ray_catalogue(atm)[name])
-    params = _params(atm, jnp.float64)
-    lean = integrate_ray(params, o, d, s, 16, 8, quadrature, physics_of(atm))
-    full = integrate_ray(params, o, d, s, 16, 8, quadrature, FULL_PHYSICS)
+    lean = integrate_ray(medium, o, d, s, 16, 8, quadrature)
+    full = integrate_ray(Medium(medium.values, FULL_PHYSICS), o, d, s, 16, 8, quadrature)
     for x, y in zip(lean, full):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-13, atol=1e-300)
+
+
+def test_medium_of_an_atmosphere_switches_on_the_terms_it_needs():
+    """Medium.of switches on absorption and the lit ground where the atmosphere's values, a
+    trace or a fit's free names need them; concrete values stay NumPy arrays of the asked
+    precision (what keeps traced renders bit for bit), traced ones traced; replace keeps the
+    physics and knows only schema keys."""
+    earth, full = atmos.preset("earth"), atmos.preset("earth_full")
+    assert Medium.of(earth).physics == (False, False) and Medium.of(full).physics == (True, True)
+    assert Medium.of(earth, free=("K_O", "g")).physics == (True, False)
+    assert Medium.of(earth, free=("surface_albedo",)).physics == (False, True)
+    medium = Medium.of(earth, jnp.float32)
+    assert set(medium.values) == set(atmos.PARAMETER_KEYS)
+    assert all(isinstance(v, np.ndarray) and v.dtype == np.float32 for v in medium.values.values())
+
+    @jax.jit
+    def traced(k):
+        m = Medium.of(earth.replace(K_MA=k), jnp.float32)
+        assert m.physics == (True, False) and isinstance(m["K_MA"], jax.core.Tracer)
+        assert isinstance(m["K_M"], np.ndarray)
+        return m.beta_M_extinction
+
+    np.testing.assert_allclose(traced(1e-3), 4 * np.pi * (float(earth.K_M) + 1e-3), rtol=1e-6)
+    changed = medium.replace(H_R=jnp.float32(2.0))
+    assert changed.physics == medium.physics and float(changed.H_R) == 2.0 and float(medium.H_R) == 8.0
+    with pytest.raises(atmos.ParameterError, match="h_r: is not a parameter"):
+        medium.replace(h_r=1.0)
 
 
 # -- multiple scattering ---------------------------------------------------------------------------
@@ -150,7 +176,7 @@ def test_switched_off_terms_change_nothing(x64, name, quadrature):
 def earth_full_tables():
     with jax.enable_x64(True):
         atm = atmos.preset("earth_full")
-        yield atm, atmosphere_tables(atm, physics_of(atm))
+        yield atm, atmosphere_tables(Medium.of(atm))
 
 
 def test_tables_are_finite_and_non_negative(earth_full_tables):
