@@ -411,10 +411,11 @@ def catalogue_arrays(atm):
 
 
 #: (preset, scattering, (absorbing, lit_ground)): the physics switches, and the tables with
-#: all terms and with none. Single scattering with all terms and with none is the test above
-#: (earth_full's physics is (True, True), earth's (False, False)), ray by ray and in reverse
-#: mode too, so it is not repeated here: each case compiles four derivative programs.
-SWITCHES = [("earth_full", "single", (True, False)), ("earth_full", "single", (False, True)),
+#: all terms and with none. Single scattering with every term is the test above (its
+#: FULL_PHYSICS, ray by ray and in reverse mode too), so it is not repeated here: each case
+#: compiles three derivative programs.
+SWITCHES = [("earth_full", "single", (False, False)), ("earth_full", "single", (True, False)),
+            ("earth_full", "single", (False, True)),
             ("earth_full", "multiple", (True, True)), ("earth_full", "multiple", (False, False))]
 
 
