@@ -54,6 +54,20 @@ class Physics(NamedTuple):
     An atmosphere known to have no absorption (``K_MA = 0``, ``K_O = 0``) or a black ground
     (``surface_albedo = 0``) skips those terms, costing and rendering exactly what it did
     before they existed; anything traced (a fit, a gradient) must integrate them all.
+
+    Examples
+    --------
+    :meth:`Medium.of` picks them from the atmosphere: earth has neither ozone nor a lit
+    ground, earth_full both; a free parameter (a fit's) needs its term whatever its value.
+
+    >>> import atmos
+    >>> from atmos.internal import Medium
+    >>> Medium.of(atmos.preset("earth")).physics
+    Physics(absorbing=False, lit_ground=False)
+    >>> Medium.of(atmos.preset("earth_full")).physics
+    Physics(absorbing=True, lit_ground=True)
+    >>> Medium.of(atmos.preset("earth"), free=("surface_albedo",)).physics
+    Physics(absorbing=False, lit_ground=True)
     """
 
     absorbing: bool = True

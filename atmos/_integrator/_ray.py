@@ -54,6 +54,23 @@ def integrate_ray(
     transmittance
         RGB transmittance of whatever lies behind the atmosphere along the ray: 1 for a miss,
         :math:`e^{-\\tau}` through the atmosphere, 0 where the opaque planet is hit.
+
+    Examples
+    --------
+    One ray from 2 m above the ground up to the zenith under a high sun, and one from space
+    that misses the planet and its atmosphere (no light, everything behind seen unchanged):
+
+    >>> import jax, numpy as np, atmos
+    >>> from atmos.internal import Medium, integrate_ray
+    >>> medium = Medium.of(atmos.preset("earth"))
+    >>> one_ray = jax.jit(integrate_ray, static_argnums=(4, 5))
+    >>> sun = np.array([0.0, 0.6, 0.8])
+    >>> radiance, transmittance = one_ray(medium, np.array([0.0, 0.0, 6360.002]), np.array([0.0, 0.0, 1.0]), sun, 16, 8)
+    >>> bool(radiance[2] > radiance[0] > 0), bool(0.5 < transmittance[2] < transmittance[0] < 1)
+    (True, True)
+    >>> radiance, transmittance = one_ray(medium, np.array([0.0, 0.0, 9000.0]), np.array([1.0, 0.0, 0.0]), sun, 16, 8)
+    >>> radiance.tolist(), transmittance.tolist()
+    ([0.0, 0.0, 0.0], [1.0, 1.0, 1.0])
     """
     scheme = quadrature_scheme(quadrature, view_steps, sun_steps)
     return _integrate_with_jvp(medium, origin, direction, sun, tables, scheme)
