@@ -34,7 +34,19 @@ def positive_float(text: str) -> float:
 def option_value(action, text: str, field: str):
     """``text`` (a manifest cell) parsed as the command line's ``action`` parses its argument;
     :class:`atmos.InputError` naming ``field`` where it would refuse it (the fit and render
-    manifests share this)."""
+    manifests share this).
+
+    Examples
+    --------
+    >>> import argparse
+    >>> from atmos.internal import option_value, positive_float
+    >>> action = argparse.ArgumentParser().add_argument("--exposure", type=positive_float)
+    >>> option_value(action, "0.5", "exposure")
+    0.5
+    >>> option_value(action, "-1", "exposure")
+    Traceback (most recent call last):
+    atmos._errors.InputError: exposure: ...
+    """
     if action.type is None:
         return text
     try:

@@ -46,7 +46,20 @@ DEFAULT_TILE_SIZE = 1 << 14
 
 def check_steps(view_steps, sun_steps, quadrature: str) -> tuple[int, int]:
     """Validate step counts: whole numbers in [1, 4096] (``MAX_STEPS``), and at most the
-    quadrature's ``max_steps`` (256, ``MAX_GAUSS_STEPS``, for ``quadrature="gauss"``)."""
+    quadrature's ``max_steps`` (256, ``MAX_GAUSS_STEPS``, for ``quadrature="gauss"``).
+
+    Examples
+    --------
+    >>> from atmos.internal import check_steps
+    >>> check_steps(16, 8, "gauss")
+    (16, 8)
+    >>> check_steps(512, 8, "gauss")
+    Traceback (most recent call last):
+    atmos._errors.SceneError: view_steps: ...
+    >>> check_steps(16, 8.0, "gauss")
+    Traceback (most recent call last):
+    atmos._errors.SceneError: sun_steps: must be a whole number, got 8.0
+    """
     scheme = QUADRATURE_SCHEMES.get(quadrature)
     limit = MAX_STEPS if scheme is None else scheme.max_steps
     for name, value in (("view_steps", view_steps), ("sun_steps", sun_steps)):
@@ -60,7 +73,17 @@ def check_steps(view_steps, sun_steps, quadrature: str) -> tuple[int, int]:
 
 
 def check_quadrature(quadrature) -> str:
-    """Validate a quadrature name (see :data:`atmos.QUADRATURES`)."""
+    """Validate a quadrature name (see :data:`atmos.QUADRATURES`).
+
+    Examples
+    --------
+    >>> from atmos.internal import check_quadrature
+    >>> check_quadrature("gauss")
+    'gauss'
+    >>> check_quadrature("simpson")
+    Traceback (most recent call last):
+    atmos._errors.SceneError: quadrature: must be one of midpoint, gauss, got 'simpson'
+    """
     if quadrature not in QUADRATURES:
         raise SceneError("quadrature", f"must be one of {', '.join(QUADRATURES)}, got {quadrature!r}")
     return quadrature
@@ -68,7 +91,17 @@ def check_quadrature(quadrature) -> str:
 
 def check_sun_direction(sun_direction) -> np.ndarray:
     """Validate a concrete sun direction and return it as float64 (not normalised: the
-    renderer normalises, and a scene keeps the vector it was given)."""
+    renderer normalises, and a scene keeps the vector it was given).
+
+    Examples
+    --------
+    >>> from atmos.internal import check_sun_direction
+    >>> check_sun_direction([0, 2, 0]).tolist()
+    [0.0, 2.0, 0.0]
+    >>> check_sun_direction([0, 0, 0])
+    Traceback (most recent call last):
+    atmos._errors.SceneError: sun_direction: ...
+    """
     try:
         if not is_real_array(sun_direction):
             raise TypeError
@@ -118,7 +151,17 @@ def check_rays(origins, directions) -> None:
 
 
 def check_scattering(scattering) -> str:
-    """Validate a scattering mode (see :data:`atmos.SCATTERINGS`)."""
+    """Validate a scattering mode (see :data:`atmos.SCATTERINGS`).
+
+    Examples
+    --------
+    >>> from atmos.internal import check_scattering
+    >>> check_scattering("multiple")
+    'multiple'
+    >>> check_scattering("double")
+    Traceback (most recent call last):
+    atmos._errors.SceneError: scattering: must be one of single, multiple, got 'double'
+    """
     if scattering not in SCATTERINGS:
         raise SceneError("scattering", f"must be one of {', '.join(SCATTERINGS)}, got {scattering!r}")
     return scattering
@@ -150,7 +193,18 @@ def _render_rays_jit(medium, origins, directions, sun, view_steps, sun_steps, qu
 def check_outside_planet(atmosphere: Atmosphere, origins) -> None:
     """SceneError naming camera.position if any concrete origin is not above the surface.
     Where the origins or the planet's radius are traced, the rule is checked at run time
-    instead (:func:`run_time_rules`)."""
+    instead (:func:`run_time_rules`).
+
+    Examples
+    --------
+    >>> import atmos
+    >>> from atmos.internal import check_outside_planet
+    >>> earth = atmos.preset("earth")
+    >>> check_outside_planet(earth, [[0.0, 0.0, 6360.5]])  # 500 m up: fine
+    >>> check_outside_planet(earth, [[0.0, 0.0, 6000.0]])
+    Traceback (most recent call last):
+    atmos._errors.SceneError: camera.position: is inside the planet (distance 6000 km from the centre, planet_radius 6360 km)
+    """
     if _is_traced(origins) or _is_traced(atmosphere.planet_radius):
         return
     r = np.linalg.norm(np.asarray(origins, dtype=np.float64).reshape(-1, 3), axis=-1)
@@ -336,7 +390,14 @@ def _medium_rays(medium: Medium, origins, directions, sun_direction, view_steps,
 
 def ray_bucket(n: int) -> int:
     """The power of two (at least 256) that ``n`` rays are padded to, so that jobs of
-    similar size share one compiled program."""
+    similar size share one compiled program.
+
+    Examples
+    --------
+    >>> from atmos.internal import ray_bucket
+    >>> ray_bucket(64), ray_bucket(256), ray_bucket(257), ray_bucket(128 * 128)
+    (256, 256, 512, 16384)
+    """
     return max(256, 1 << max(n - 1, 1).bit_length())
 
 

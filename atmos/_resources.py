@@ -48,6 +48,15 @@ def check_memory(need: float, field: str, what: str) -> None:
         The input that sets the size (``"camera"``, ``"target"``).
     what
         The job, for the message (``"a 8192×8192 render"``).
+    
+
+    Examples
+    --------
+    >>> from atmos.internal import check_memory
+    >>> check_memory(1024, "camera", "a 16×16 render")  # a kibibyte is always there
+    >>> check_memory(1e18, "camera", "an exabyte render")
+    Traceback (most recent call last):
+    atmos._errors.InputError: camera: an exabyte render needs about ... of memory, but only ... is available
     """
     available = available_memory()
     if available is not None and need > available:

@@ -80,7 +80,18 @@ FULL_PHYSICS = Physics()
 
 
 def float_dtype():
-    """The working float type: float64 under jax_enable_x64, else float32."""
+    """The working float type: float64 under jax_enable_x64, else float32.
+
+    Examples
+    --------
+    >>> import jax
+    >>> from atmos.internal import float_dtype
+    >>> float_dtype().__name__
+    'float32'
+    >>> with jax.enable_x64(True):
+    ...     float_dtype().__name__
+    'float64'
+    """
     return jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
 
 
