@@ -48,7 +48,6 @@ def check_memory(need: float, field: str, what: str) -> None:
         The input that sets the size (``"camera"``, ``"target"``).
     what
         The job, for the message (``"a 8192×8192 render"``).
-    
 
     Examples
     --------
