@@ -41,7 +41,7 @@ from atmos.internal import check_memory
 
 from ._parameters import DEFAULT_FREE
 from ._problem import FIT_BYTES_PER_RAY, SOLVER_OPTIONS, FitImage, build_problem, residuals, residuals_and_aux
-from ._result import FitResult, FitStep, finish_solve, predict_images
+from ._result import FitResult, FitStep, finish_solve, predict_images, solved_jacobian
 from ._solve import RESTART_BUDGET, after_restart, mirrored_start
 
 __all__ = ["fit_batch"]
@@ -57,8 +57,9 @@ def _solve_loop(solver, u0, problem, active, give_up_step, give_up_loss, max_ste
     passes, its result is not ``successful``, the iterate is non-finite, ``max_steps`` is
     reached, or after step ``give_up_step`` (1-based) unless its loss ``½Σr²`` is below
     ``give_up_loss`` (the loss without the constant of rays that miss the atmosphere).
-    Returns ``(u, done, result, abandoned, steps, losses, accepted)``, the last two with one
-    row per step (``max_steps`` rows, those past ``steps`` zero).
+    Returns ``(u, done, result, abandoned, steps, losses, accepted, (J, r))``, ``losses`` and
+    ``accepted`` with one row per step (``max_steps`` rows, those past ``steps`` zero), ``(J, r)``
+    at ``u`` (:func:`fitting._result.solved_jacobian`; meaningless if ``steps`` is 0).
     """
     dtype = u0.dtype
     f_struct = jax.eval_shape(residuals, u0, problem)
@@ -91,7 +92,12 @@ def _solve_loop(solver, u0, problem, active, give_up_step, give_up_loss, max_ste
         )
 
     c = jax.lax.while_loop(cond, body, carry)
-    return c["u"], c["done"], c["result"], c["abandoned"], c["step"], c["losses"], c["accepted"]
+    # The statistics' (J, r) at the returned u, from the final state (as fitting.fit takes
+    # them): one materialisation of its linearised operator in this program instead of a
+    # second compiled derivative of the residuals. Garbage where no step ran (not active, or
+    # max_steps 0): the caller uses it only after a step.
+    jacobian = solved_jacobian(eqx.combine(c["state"], static_state))
+    return c["u"], c["done"], c["result"], c["abandoned"], c["step"], c["losses"], c["accepted"], jacobian
 
 
 @eqx.filter_jit
@@ -280,7 +286,7 @@ def fit_batch(
             start = time.perf_counter()
             out = _batched_solve(solver, jnp.asarray(np.stack(starts), dtype), problems, jnp.asarray(active),
                                  jnp.asarray(give_up_step), jnp.asarray(give_up_loss, dtype), max_steps)
-            u, done, result, abandoned, steps, losses, accepted = jax.block_until_ready(out)
+            u, done, result, abandoned, steps, losses, accepted, (jac, res) = jax.block_until_ready(out)
             seconds = (time.perf_counter() - start) / count
             results = []
             for k, p in enumerate(prepared):
@@ -290,9 +296,12 @@ def fit_batch(
                 n = int(steps[k])
                 history = tuple(FitStep(i, float(losses[k, i]) + p.constant_loss, bool(accepted[k, i])) for i in range(n))
                 result_k = jax.tree.map(lambda r, k=k: r[k], result)  # an optx.RESULTS item of image k
+                # (J, r) of the padded problem: its extra rays' rows are zeros, which change
+                # neither the loss nor the covariance nor the condition number.
                 results.append(finish_solve(
                     p.problem, starts[k], u[k], done=bool(done[k]), result=result_k, abandoned=bool(abandoned[k]),
-                    history=history, seconds=seconds, constant_loss=p.constant_loss, fitted=p.fitted))
+                    history=history, seconds=seconds, constant_loss=p.constant_loss, fitted=p.fitted,
+                    jacobian=(jac[k], res[k]) if n > 0 else None))
             return results
 
         never = max_steps + 1

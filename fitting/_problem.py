@@ -192,9 +192,10 @@ def residuals(u, problem: FitProblem):
 
 
 def jacobian_and_residuals(u, problem: FitProblem):
-    """``(J, r)`` at ``u`` from one forward-mode pass: the statistics after a solve need
-    both, and one compiled program instead of two halves the compile time they add to a
-    first fit."""
+    """``(J, r)`` at ``u`` from one forward-mode pass (one compiled program, not two): the
+    statistics after a solve need both. The solvers hand over the ones their final state
+    holds (:func:`fitting._result.solved_jacobian`), so this runs only where there are none
+    (no step taken, or the start returned in place of non-finite parameters)."""
     r_twice = lambda v: (residuals(v, problem),) * 2  # noqa: E731
     return jax.jacfwd(r_twice, has_aux=True)(u)
 

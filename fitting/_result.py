@@ -25,7 +25,7 @@ from atmos.internal import dumps_json, finite_or_none, write_text_atomic
 from ._parameters import AT_BOUND, FreeParameters, bound_note
 from ._problem import FitProblem, jacobian_and_residuals
 
-__all__ = ["RESULTS", "FitStep", "FitResult", "finish_solve", "predict_images"]
+__all__ = ["RESULTS", "FitStep", "FitResult", "finish_solve", "predict_images", "solved_jacobian"]
 
 _jacobian_and_residuals_jit = jax.jit(jacobian_and_residuals)
 
@@ -227,11 +227,26 @@ class FitResult:
         return text
 
 
+def solved_jacobian(state):
+    """``(J, r)`` of a Levenberg–Marquardt state after at least one step: the Jacobian
+    (materialised from the linearised operator) and the residuals at the ``y`` that step
+    returned.
+
+    optimistix's Gauss–Newton step evaluates ``(r, J)`` at its trial point and keeps them in
+    ``state.f_info`` only if it accepts that point, which it then returns; a rejected step
+    keeps the previous accepted point's and returns that point (the first step is always
+    accepted). So after any step the state's ``f_info`` belongs to the returned iterate.
+    """
+    return state.f_info.jac.as_matrix(), state.f_info.residual
+
+
 def finish_solve(problem, u0, u, *, done: bool, result, abandoned: bool, history: tuple, seconds: float,
-                  constant_loss: float, fitted: int) -> FitResult:
+                  constant_loss: float, fitted: int, jacobian=None) -> FitResult:
     """The :class:`FitResult` of a solve that stopped at ``u`` (``done``: its convergence test
     passed; ``result``: the solver's last result; ``abandoned``: stopped by its step budget)
-    — shared by :func:`fitting._solve._solve` and the batched solves of :mod:`fitting._batched`."""
+    — shared by :func:`fitting._solve._solve` and the batched solves of :mod:`fitting._batched`.
+    ``jacobian``: ``(J, r)`` at ``u`` if the solver already has them (:func:`solved_jacobian`),
+    else None and they are computed here (one more compiled program on a first fit)."""
     dtype = problem.origins.dtype
     if not done and bool(result == optx.RESULTS.successful):
         result = optx.RESULTS.nonlinear_max_steps_reached
@@ -242,8 +257,8 @@ def finish_solve(problem, u0, u, *, done: bool, result, abandoned: bool, history
     u = np.asarray(u)
     if not np.all(np.isfinite(u)):
         # Never hand back NaN parameters: fall back to the start and say so.
-        u, success, result = np.asarray(u0), False, RESULTS.nonfinite_parameters
-    stats = _statistics(problem, jnp.asarray(u, dtype), constant_loss, fitted)
+        u, success, result, jacobian = np.asarray(u0), False, RESULTS.nonfinite_parameters, None
+    stats = _statistics(problem, jnp.asarray(u, dtype), constant_loss, fitted, jacobian)
     message = RESULTS[result]
     result_without_notes = FitResult(success=success, result=result, message=message, steps=len(history),
                                      history=tuple(history), seconds=seconds, **stats)
@@ -253,10 +268,13 @@ def finish_solve(problem, u0, u, *, done: bool, result, abandoned: bool, history
     return dataclasses.replace(result_without_notes, message=message)
 
 
-def _statistics(problem: FitProblem, u, constant_loss: float, fitted: int) -> dict:
-    """Loss, values, covariance, bounds and conditioning at ``u``."""
+def _statistics(problem: FitProblem, u, constant_loss: float, fitted: int, jacobian=None) -> dict:
+    """Loss, values, covariance, bounds and conditioning at ``u`` (``jacobian``: ``(J, r)``
+    there, or None to compute them)."""
     free = problem.free
-    jac_u, residuals = (np.asarray(a, np.float64) for a in _jacobian_and_residuals_jit(u, problem))
+    if jacobian is None:
+        jacobian = _jacobian_and_residuals_jit(u, problem)
+    jac_u, residuals = (np.asarray(a, np.float64) for a in jacobian)
     n = free.size
     data_r, prior_r = residuals[:-n], residuals[-n:]
     data_loss = 0.5 * float(data_r @ data_r) + constant_loss

@@ -26,7 +26,7 @@ from atmos import InputError
 
 from ._parameters import DEFAULT_FREE, NUISANCES, FreeParameters
 from ._problem import SOLVER_OPTIONS, FitImage, build_problem, residuals, residuals_and_aux
-from ._result import RESULTS, FitResult, FitStep, finish_solve, predict_images
+from ._result import RESULTS, FitResult, FitStep, finish_solve, predict_images, solved_jacobian
 
 __all__ = ["fit", "fit_many", "prefer_restart", "mirrored_start", "after_restart", "RESTART_BUDGET",
            "RESTART_CONDITION_FACTOR"]
@@ -297,6 +297,12 @@ def _lm_step(solver, u, problem, state):
     return u, state, done, result, loss, state.num_accepted_steps
 
 
+# After the loop, not in _lm_step: materialising the state's linearised operator compiles
+# in a fraction of a second (the tangent's jaxpr is already there) and runs once per solve,
+# while in the step it would run on every step for the one the loop stops at.
+_solved_jacobian_jit = eqx.filter_jit(solved_jacobian)
+
+
 def _solve(problem, u0, *, max_steps, rtol, atol, progress, constant_loss, fitted, give_up=None) -> FitResult:
     """One Levenberg–Marquardt solve from ``u0``. ``give_up = (k, loss)`` stops it after step
     k unless its loss is below ``loss`` by then."""
@@ -321,7 +327,11 @@ def _solve(problem, u0, *, max_steps, rtol, atol, progress, constant_loss, fitte
         if give_up is not None and step + 1 == give_up[0] and record.loss >= give_up[1]:
             abandoned = True
             break
+    # The statistics' (J, r) at the returned u, from the last step's state (see
+    # solved_jacobian) rather than a second compiled derivative of the residuals; without a
+    # step (max_steps 0) the state holds none and finish_solve computes them.
     u = jax.block_until_ready(u)
     seconds = time.perf_counter() - start
+    jacobian = _solved_jacobian_jit(state) if history else None
     return finish_solve(problem, u0, u, done=bool(done), result=result, abandoned=abandoned, history=tuple(history),
-                         seconds=seconds, constant_loss=constant_loss, fitted=fitted)
+                         seconds=seconds, constant_loss=constant_loss, fitted=fitted, jacobian=jacobian)
