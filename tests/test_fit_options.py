@@ -4,6 +4,8 @@ robust losses (issue 13), on tiny FINE targets fitted with the MODEL quadrature
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import numpy as np
 import pytest
@@ -237,6 +239,37 @@ def test_message_is_the_results_text():
     result = fitting.fit(target, camera, sun, truth.replace(H_M=2.0), free=("H_M",), max_steps=1, reflect_g=False, **MODEL)
     assert not result.success and result.result == fitting.RESULTS.nonlinear_max_steps_reached
     assert result.message == fitting.RESULTS[result.result]
+
+
+def test_statistics_from_the_solver_state_equal_a_fresh_jacobian():
+    """A fit's loss, covariance and condition come from the (J, r) of the solver's final
+    state: they equal finish_solve's with J computed afresh at the same u (to rounding). A
+    non-finite u falls back to the start and computes J there, ignoring the solver's."""
+    import optimistix as optx
+
+    from fitting._problem import build_problem
+    from fitting._result import finish_solve
+
+    camera, sun = tiny_scene(8, 6)
+    truth = atmos.preset("earth")
+    target = tiny_render(truth, camera, sun)
+    start = truth.replace(H_M=2.0)
+    result = fitting.fit(target, camera, sun, start, free=("H_M",), max_steps=3, reflect_g=False, **MODEL)
+    with jax.enable_x64(True):
+        prepared = build_problem([fitting.FitImage(target, camera, sun)], start, free=("H_M",), **MODEL)
+        problem, u0 = prepared.problem, prepared.u0
+        u = problem.free.to_unconstrained(result.atmosphere, np.ones(1), np.ones((1, 3)))
+        finish = partial(finish_solve, problem, u0, done=False, result=optx.RESULTS.successful,
+                                   abandoned=False, history=result.history, seconds=0.0,
+                                   constant_loss=prepared.constant_loss, fitted=prepared.fitted)
+        fresh = finish(u)
+        bogus = (np.ones((3 * problem.origins.shape[0] + u.size, u.size)), np.ones(3 * problem.origins.shape[0] + u.size))
+        fallen, at_start = finish(np.full_like(u, np.nan), jacobian=bogus), finish(u0)
+    assert fresh.loss == pytest.approx(result.loss, rel=1e-9)
+    np.testing.assert_allclose(fresh.covariance, result.covariance, rtol=1e-8)
+    assert fresh.condition == pytest.approx(result.condition, rel=1e-8)
+    assert fallen.result == fitting.RESULTS.nonfinite_parameters
+    assert fallen.loss == at_start.loss and np.array_equal(fallen.covariance, at_start.covariance)
 
 
 def test_pixels_outside_a_fisheye_circle_are_never_fitted():
