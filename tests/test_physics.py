@@ -295,10 +295,17 @@ def jacobian(atm, origin, direction, sun, **steps):
     return jax.jacfwd(lambda a: atmos.render_rays(a, origin[None], direction[None], sun, **steps))(atm)
 
 
+#: (name, precision, quadrature) of every ray of the catalogue in each configuration; the
+#: rays of one configuration share a compiled program (the generic JVP of the loops, a minute
+#: or two to compile for gauss), so under pytest-xdist (``--dist loadgroup``) they run in one
+#: worker instead of each worker compiling it.
+JACOBIAN_CASES = [pytest.param(name, precision, quadrature, id=f"{name}-{precision}-{quadrature}",
+                               marks=pytest.mark.xdist_group(f"jacobian-{precision}-{quadrature}"))
+                  for quadrature in QUADRATURES for precision in ("float32", "float64") for name in ray_catalogue()]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("quadrature", QUADRATURES)
-@pytest.mark.parametrize("precision", ["float32", "float64"])
-@pytest.mark.parametrize("name", list(ray_catalogue()))
+@pytest.mark.parametrize(("name", "precision", "quadrature"), JACOBIAN_CASES)
 def test_jacobian_finite_everywhere(precision, name, quadrature):
     """Derivatives w.r.t. every parameter are finite on misses, tangents, shadow and the ground."""
     with jax.enable_x64(precision == "float64"):
