@@ -4,11 +4,11 @@ The server runs as it does for a user: ``python -m atmos view PARAMS --no-browse
 process (the earth preset as bare parameters). One client thread here drives every socket
 through a selector, so the client side needs no threads of its own:
 
-* a **fast** client connects, sends ``GET /viewer.js`` (the page's script, about 38 kB; the
-  shaders are larger, up to about 120 kB) with ``Host: 127.0.0.1:<port>`` in one piece, and
-  reads the reply to EOF; it succeeds when the status is 200 and the body is the whole
-  ``Content-Length``. Its latency runs from the
-  start of its connect to EOF. All fast clients connect at once.
+* a **fast** client connects, sends ``GET /viewer.js`` (the page's own script, about 23 kB, after
+  ``webgl.js`` and ``render.js``; the shaders are larger, up to about 120 kB) with
+  ``Host: 127.0.0.1:<port>`` in one piece, and reads the reply to EOF; it succeeds when the
+  status is 200 and the body is the whole ``Content-Length``. Its latency runs from the start
+  of its connect to EOF. All fast clients connect at once.
 * a **slow** (slow-loris) client connects at the same moment and sends one byte of a request
   head every ``--interval`` seconds, never finishing it; the server should close it with 408
   once its head deadline (5 s from accept) has passed, however steadily it trickles.

@@ -271,8 +271,8 @@ def test_server_serves_only_its_documents_on_loopback(server):
     """The server answers its fixed documents, 404 for traversal and unknown paths, and binds 127.0.0.1 only."""
     from atmos._glsl import TABLE_PASSES
 
-    for path in ("/", "/index.html", "/viewer.js", "/viewer.css", "/shader.frag", "/realtime.frag", "/sky_view.frag",
-                 "/sky_view_cells.frag", "/schema.json", "/params.json", *(f"/{name}.frag" for name in TABLE_PASSES)):
+    for path in ("/", "/index.html", "/webgl.js", "/render.js", "/viewer.js", "/viewer.css", "/shader.frag",
+                 "/realtime.frag", "/sky_view.frag", "/sky_view_cells.frag", "/schema.json", "/params.json", *(f"/{name}.frag" for name in TABLE_PASSES)):
         assert _status(server, path) == 200, path
     assert _status(server, "/schema.json", "HEAD") == 200
     for path in ("/..", "/../pyproject.toml", "/viewer/../../pyproject.toml", "/%2e%2e/pyproject.toml",
@@ -519,8 +519,8 @@ def test_projection_control_switches_to_different_finite_images(browser, server)
 @pytest.mark.parametrize("projection", ["fisheye", "equirectangular"])
 def test_float_readback_of_other_projections_matches_jax(readback, projection):
     """renderFloat of the 64×36 earth ground view as a 200° fisheye or an equirectangular map is finite, 0 outside
-    atmos.pixel_mask (alpha too) and matches atmos.render to p99 ≤ 1e-3 (so the page's cameraBasis and the shader's
-    projections are atmos.camera_rays')."""
+    atmos.pixel_mask (alpha too) and matches atmos.render to p99 ≤ 1e-3 (so the page's cameraBasis, webgl.js's, and the
+    shader's projections are atmos.camera_rays')."""
     import jax
 
     import atmos._render

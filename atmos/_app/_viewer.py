@@ -2,8 +2,11 @@
 
 :class:`ViewerServer` serves a fixed set of in-memory documents on 127.0.0.1 only:
 
-``/`` and ``/index.html``, ``/viewer.js``, ``/viewer.css``
-    The page (package data in ``atmos/viewer/``; no build step, no CDN).
+``/`` and ``/index.html``, ``/webgl.js``, ``/render.js``, ``/viewer.js``, ``/viewer.css``
+    The page (package data in ``atmos/viewer/``; no build step, no CDN): three classic scripts
+    loaded in order, ``webgl.js`` (vector math, the camera basis, WebGL2 helpers, the float
+    render-target format), ``render.js`` (the passes) and ``viewer.js`` (the controls, the
+    parameters, the frame loop, the input and ``window.atmos``).
 ``/shader.frag``
     ``generate_shader("webgl")``: the ``#version 300 es`` shader with one ``u_<key>`` uniform
     per schema row (the reference, "direct" mode: every pixel marches its ray).
@@ -52,6 +55,8 @@ __all__ = ["HOST", "STATIC_FILES", "ViewerServer", "view_data", "schema_spec", "
 #: The page's own files in atmos/viewer/, with their content types.
 STATIC_FILES = {
     "index.html": "text/html; charset=utf-8",
+    "webgl.js": "text/javascript; charset=utf-8",
+    "render.js": "text/javascript; charset=utf-8",
     "viewer.js": "text/javascript; charset=utf-8",
     "viewer.css": "text/css; charset=utf-8",
 }
