@@ -27,9 +27,16 @@ def _check_target(target: str) -> None:
         raise InputError("--target", f"unknown target {target!r} (known: {', '.join(TARGETS)})")
 
 
+#: The GLSL library's files in ``atmos/glsl/``, in the order a shader holds them: the ray
+#: integral (geometry, densities, both quadratures, integrate_ray), then the tables of
+#: multiple scattering and their lookups.
+LIBRARY_FILES = ("atmosphere.glsl", "tables.glsl")
+
+
 def library_source() -> str:
-    """The text of ``atmos/glsl/atmosphere.glsl``."""
-    return resources.files("atmos").joinpath("glsl/atmosphere.glsl").read_text(encoding="utf-8")
+    """The text of the GLSL library: ``atmos/glsl/atmosphere.glsl`` then ``tables.glsl``."""
+    folder = resources.files("atmos").joinpath("glsl")
+    return "\n".join(folder.joinpath(name).read_text(encoding="utf-8") for name in LIBRARY_FILES)
 
 
 def _header(target: str, baked: bool) -> str:
