@@ -84,9 +84,14 @@ def check_quadrature(quadrature) -> str:
     Traceback (most recent call last):
     atmos._errors.SceneError: quadrature: must be one of midpoint, gauss, got 'simpson'
     """
-    if quadrature not in QUADRATURES:
-        raise SceneError("quadrature", f"must be one of {', '.join(QUADRATURES)}, got {quadrature!r}")
-    return quadrature
+    return _one_of("quadrature", quadrature, QUADRATURES)
+
+
+def _one_of(field: str, value, choices) -> str:
+    """``value`` if it is one of ``choices``, else SceneError naming ``field``."""
+    if value not in choices:
+        raise SceneError(field, f"must be one of {', '.join(choices)}, got {value!r}")
+    return value
 
 
 def check_sun_direction(sun_direction) -> np.ndarray:
@@ -162,9 +167,7 @@ def check_scattering(scattering) -> str:
     Traceback (most recent call last):
     atmos._errors.SceneError: scattering: must be one of single, multiple, got 'double'
     """
-    if scattering not in SCATTERINGS:
-        raise SceneError("scattering", f"must be one of {', '.join(SCATTERINGS)}, got {scattering!r}")
-    return scattering
+    return _one_of("scattering", scattering, SCATTERINGS)
 
 
 @jax.jit
