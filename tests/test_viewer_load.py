@@ -8,7 +8,10 @@ loop bounded by its ``limit_s``); the figures it measures are printed (``pytest 
 from __future__ import annotations
 
 import importlib.util
+import signal
 import socket
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -107,3 +110,29 @@ def test_connections_past_the_cap_get_503_at_once(params, monkeypatch):
                 break
             time.sleep(0.05)
         assert reply.startswith(b"HTTP/1.0 200 ")
+
+
+# A process-directed signal may run its C handler on any thread; Python then runs the handler
+# in the main thread only when that thread next executes bytecode. A selector blocked without
+# a timeout would never get there (the flake seen in CI: ``atmos view`` ignoring Ctrl-C).
+SIGNAL_ON_ANOTHER_THREAD = """
+import signal, sys, threading, time
+from atmos._app._http import LoopbackServer
+server = LoopbackServer(("127.0.0.1", 0), {})
+def interrupt_from_here():
+    time.sleep(0.5)
+    signal.pthread_kill(threading.get_ident(), signal.SIGINT)
+threading.Thread(target=interrupt_from_here, daemon=True).start()
+try:
+    server.serve_forever()
+except KeyboardInterrupt:
+    print("interrupted")
+"""
+
+
+@pytest.mark.skipif(not hasattr(signal, "pthread_kill"), reason="needs pthread_kill")
+def test_a_signal_handled_on_another_thread_wakes_the_server():
+    """SIGINT delivered to a helper thread (not the main one) still stops serve_forever in the main thread,
+    through the signal wakeup fd on the selector."""
+    done = subprocess.run([sys.executable, "-c", SIGNAL_ON_ANOTHER_THREAD], capture_output=True, text=True, timeout=60)
+    assert done.stdout.strip() == "interrupted", done.stderr

@@ -18,6 +18,7 @@ import io
 import queue
 import re
 import selectors
+import signal
 import socket
 import threading
 import time
@@ -211,6 +212,7 @@ class LoopbackServer:
         self._requests: queue.SimpleQueue = queue.SimpleQueue()
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
+        self._wake_w.setblocking(False)  # a full buffer already means a wake is pending
         self._stop = threading.Event()
         self._stopped = threading.Event()
         self._stopped.set()
@@ -229,6 +231,13 @@ class LoopbackServer:
         selector.register(self.socket, selectors.EVENT_READ)
         selector.register(self._wake_r, selectors.EVENT_READ)
         paused_until = None  # accept() failed (out of file descriptors): retry then
+        # A signal's C handler may run on any thread, and Python runs the Python handler (the
+        # KeyboardInterrupt of Ctrl-C) in the main thread only once that thread runs bytecode
+        # again: a select without a timeout would never return. The wakeup fd makes the C
+        # handler write a byte to the selector's own wake socket, as asyncio does.
+        previous_wakeup = None
+        if threading.current_thread() is threading.main_thread():
+            previous_wakeup = signal.set_wakeup_fd(self._wake_w.fileno(), warn_on_full_buffer=False)
         try:
             while not self._stop.is_set():
                 now = time.monotonic()
@@ -257,6 +266,8 @@ class LoopbackServer:
                     selector.register(self.socket, selectors.EVENT_READ)
                     paused_until = None
         finally:
+            if previous_wakeup is not None:
+                signal.set_wakeup_fd(previous_wakeup)
             for connection in pending:
                 connection.close()
                 self._slots.release()
