@@ -32,6 +32,7 @@ from ._photo import PhotoMetadata, apply_photo_metadata, photo_metadata  # noqa:
 from ._render import render, render_rays  # noqa: E402
 from ._scene import Scene, example_scene, load_scene  # noqa: E402
 from ._schema import (  # noqa: E402
+    MAX_CHANNELS,
     PARAMETER_KEYS,
     PARAMETERS,
     PRESETS,
@@ -56,6 +57,7 @@ __all__ = [
     "FitBounds",
     "ImageFileError",
     "InputError",
+    "MAX_CHANNELS",
     "PARAMETERS",
     "PARAMETER_KEYS",
     "PRESETS",

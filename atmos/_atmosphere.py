@@ -6,6 +6,7 @@ field, a JSON key, a JSON-Schema property, a GLSL uniform and a viewer control a
 
 from __future__ import annotations
 
+import math
 import os
 from typing import Any
 
@@ -15,7 +16,7 @@ import numpy as np
 
 from ._errors import ParameterError
 from ._files import dumps_json, read_json, write_text_atomic
-from ._schema import PARAMETER_KEYS, PARAMETERS, PRESETS
+from ._schema import PARAMETER_KEYS, PARAMETERS, PRESET_OZONE_DENSITY, PRESETS, parameter
 
 __all__ = ["Atmosphere", "load_atmosphere", "preset"]
 
@@ -29,14 +30,22 @@ def _init(self, **fields: Any) -> None:
     if unknown:
         raise ParameterError(unknown[0], f"is not a parameter (known: {', '.join(PARAMETER_KEYS)})")
     traced = False
+    # The channel count is the wavelengths' (3 by default, 1 to MAX_CHANNELS for a spectrum):
+    # every per-channel row then has that many values.
+    wavelengths = fields.get("wavelengths", parameter("wavelengths").default)
+    channels = int(np.shape(wavelengths)[0]) if np.ndim(wavelengths) == 1 else None
     for p in PARAMETERS:
         value = fields.get(p.key, p.default)
+        if p.per_channel and p.key != "wavelengths" and "wavelengths" in fields and p.key not in fields \
+                and channels is not None and channels != p.size:
+            # A default per-channel value (one per RGB channel, the same in each) for another count.
+            value = p.default[0]
         if _is_traced(value):
             # Inside jit/grad the value is abstract: check its shape, not its bounds.
             traced = True
-            value = jax.numpy.broadcast_to(jax.numpy.asarray(value), p.shape)
+            value = jax.numpy.broadcast_to(jax.numpy.asarray(value), (channels,) if p.per_channel else ())
         else:
-            value = p.check(value)
+            value = p.check(value, None if p.key == "wavelengths" else channels)
         object.__setattr__(self, p.key, value)
     if not traced and not self.atmosphere_radius > self.planet_radius:
         raise ParameterError(
@@ -46,7 +55,7 @@ def _init(self, **fields: Any) -> None:
 
 
 def _to_dict(self) -> dict[str, float | list[float]]:
-    """The parameters as plain JSON values (floats, lists of 3 floats), in schema order."""
+    """The parameters as plain JSON values (floats, lists of one float per channel), in schema order."""
     out: dict[str, float | list[float]] = {}
     for p in PARAMETERS:
         value = np.asarray(getattr(self, p.key), dtype=np.float64)
@@ -72,10 +81,12 @@ def _replace(self, **changes: Any):
 
 
 def _from_preset(cls, name: str, **overrides: Any):
-    """Construct from a named preset (``"earth"`` or ``"oneil"``) with optional overrides."""
+    """Construct from a named preset (``"earth"`` or ``"oneil"``) with optional overrides;
+    with ``wavelengths`` among them, the preset evaluated at those (:func:`preset`)."""
     if name not in PRESETS:
         raise ParameterError("atmosphere", f"unknown preset {name!r} (known: {', '.join(PRESETS)})")
-    return cls(**{**PRESETS[name], **overrides})
+    base = PRESETS[name] if "wavelengths" not in overrides else _preset_at(name, overrides["wavelengths"])
+    return cls(**{**base, **overrides})
 
 
 def _from_dict(cls, data: Any, field: str = "atmosphere"):
@@ -98,7 +109,7 @@ def _from_dict(cls, data: Any, field: str = "atmosphere"):
 
 def _docstring() -> str:
     rows = "\n".join(
-        f"    {p.key} : {'float' if p.shape == () else 'array (3,)'}\n"
+        f"    {p.key} : {'float' if p.shape == () else 'array (N,), one value per wavelength (N = 3 by default)'}\n"
         f"        {p.description} [{p.unit}], valid range {p.bounds_text()}, default {p.default}."
         for p in PARAMETERS
     )
@@ -147,16 +158,66 @@ def _make_atmosphere_class() -> type:
 Atmosphere = _make_atmosphere_class()
 
 
-def preset(name: str, **overrides: Any) -> Atmosphere:
-    """A named preset atmosphere: ``"earth"`` or ``"oneil"`` (see :data:`atmos.PRESETS`).
+def preset(name: str, wavelengths=None, **overrides: Any) -> Atmosphere:
+    """A named preset atmosphere (see :data:`atmos.PRESETS`), at its own wavelengths or at any.
+
+    Parameters
+    ----------
+    name
+        ``"earth"``, ``"earth_full"`` or ``"oneil"``.
+    wavelengths
+        Optional: 1 to :data:`atmos.MAX_CHANNELS` wavelengths [µm] to evaluate the preset at
+        (a spectral atmosphere). Rayleigh follows from K_R (λ⁻⁴), Mie from K_M, K_MA and the
+        Ångström exponent, as at any wavelengths; the per-channel values that the preset
+        holds the same in every channel (the sun's intensity, the ground's albedo) stay so;
+        its ozone is its peak density times :func:`atmos.ozone_cross_section`. At the
+        preset's own wavelengths the preset is returned unchanged.
+    **overrides
+        Schema keys that replace the preset's values.
+
+    Returns
+    -------
+    Atmosphere
 
     Examples
     --------
     >>> import atmos
     >>> float(atmos.preset("oneil").planet_radius)
     10.0
+    >>> spectral = atmos.preset("earth_full", wavelengths=[0.44, 0.50, 0.55, 0.60, 0.68])
+    >>> spectral.sun_intensity.shape, [round(float(a), 3) for a in spectral.surface_albedo]
+    ((5,), [0.1, 0.1, 0.1, 0.1, 0.1])
+    >>> atmos.preset("earth_full", wavelengths=[0.68, 0.55, 0.44]).to_dict() == atmos.preset("earth_full").to_dict()
+    True
     """
+    if wavelengths is not None:
+        overrides["wavelengths"] = wavelengths
     return Atmosphere.from_preset(name, **overrides)
+
+
+def _preset_at(name: str, wavelengths) -> dict[str, Any]:
+    """The preset's values at other wavelengths (:func:`preset`)."""
+    if name not in PRESETS:
+        raise ParameterError("atmosphere", f"unknown preset {name!r} (known: {', '.join(PRESETS)})")
+    values = dict(PRESETS[name])
+    wavelengths = parameter("wavelengths").check(wavelengths)
+    if np.array_equal(wavelengths, np.asarray(values["wavelengths"], dtype=np.float64)):
+        return values  # the preset as defined: bit for bit
+    for p in PARAMETERS:
+        if not p.per_channel or p.key == "wavelengths":
+            continue
+        value = np.asarray(values[p.key], dtype=np.float64)
+        if p.key == "K_O" and name in PRESET_OZONE_DENSITY:
+            from ._spectrum import ozone_cross_section
+
+            values[p.key] = PRESET_OZONE_DENSITY[name] * ozone_cross_section(wavelengths) / (4.0 * math.pi)
+        elif np.all(value == value.flat[0]):
+            values[p.key] = float(value.flat[0])
+        else:
+            raise ParameterError(p.key, f"preset {name!r} has no spectrum for it: give it for the {wavelengths.size} "
+                                        "wavelengths")
+    values["wavelengths"] = wavelengths
+    return values
 
 
 def load_atmosphere(path: str | os.PathLike) -> Atmosphere:

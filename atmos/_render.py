@@ -489,7 +489,8 @@ def render(
     check_memory(pixels * BYTES_PER_PIXEL * np.dtype(float_dtype()).itemsize / 4, "camera",
                  f"a {camera.width}×{camera.height} render")
     origins, directions = camera_rays(camera)
-    shape = directions.shape
+    channels = np.shape(atmosphere.wavelengths)[-1]
+    shape = directions.shape[:-1] + (channels,)
     origins = origins.reshape(-1, 3)
     directions = directions.reshape(-1, 3)
     medium = Medium.of(atmosphere)
@@ -508,8 +509,8 @@ def render(
         radiance, transmittance = jax.lax.map(
             lambda od: _medium_rays(medium, od[0], od[1], sun_direction, view_steps, sun_steps, quadrature, tables),
             (o, d))
-        radiance = radiance.reshape(-1, 3)[:n]
-        transmittance = transmittance.reshape(-1, 3)[:n]
+        radiance = radiance.reshape(-1, channels)[:n]
+        transmittance = transmittance.reshape(-1, channels)[:n]
         if not mask.all():
             # Masked pixels were integrated along the forward direction (finite): drop them.
             ray = jnp.asarray(mask)[:, None]
@@ -525,8 +526,8 @@ def render(
                                 & mask)
         o_np = np.asarray(origins)
         d_np = np.asarray(directions)
-        radiance = np.zeros((n, 3), np_dtype)
-        transmittance = np.where(mask[:, None], np.ones((n, 3), np_dtype), np_dtype.type(0))
+        radiance = np.zeros((n, channels), np_dtype)
+        transmittance = np.where(mask[:, None], np.ones((n, channels), np_dtype), np_dtype.type(0))
         devices = render_devices()
         # Small jobs get smaller tiles, at least one per device (powers of two, so that
         # programs are still shared).

@@ -19,6 +19,7 @@ import numpy as np
 from ._errors import ParameterError
 
 __all__ = [
+    "MAX_CHANNELS",
     "FitBounds",
     "Parameter",
     "PARAMETERS",
@@ -76,7 +77,9 @@ class Parameter:
     key
         JSON key, Python attribute and (prefixed) GLSL uniform name.
     shape
-        ``()`` for a scalar, ``(3,)`` for a per-RGB-channel vector.
+        ``()`` for a scalar, ``(3,)`` for a value per channel (per wavelength): three (RGB)
+        by default, as many as ``wavelengths`` has in a spectral atmosphere (1 to
+        :data:`MAX_CHANNELS`).
     unit
         Physical unit, ``"–"`` for dimensionless.
     lower, upper
@@ -121,8 +124,13 @@ class Parameter:
 
     @property
     def size(self) -> int:
-        """Number of scalar components (1 or 3)."""
+        """Number of scalar components in the default (RGB) atmosphere: 1 or 3."""
         return int(np.prod(self.shape, dtype=int))
+
+    @property
+    def per_channel(self) -> bool:
+        """Whether the value has one entry per channel (wavelength)."""
+        return self.shape != ()
 
     def bounds_text(self) -> str:
         """The valid range in interval notation, e.g. ``(-1, 1)`` or ``[0, ∞)``."""
@@ -132,8 +140,18 @@ class Parameter:
         right = ")" if self.upper is None or self.upper_open else "]"
         return f"{left}{lo}, {hi}{right}"
 
-    def check(self, value) -> np.ndarray:
-        """Validate ``value`` and return it as a float64 array of :attr:`shape`.
+    def check(self, value, channels: int | None = None) -> np.ndarray:
+        """Validate ``value`` and return it as a float64 array: shape ``()``, or
+        ``(channels,)`` for a per-channel row.
+
+        Parameters
+        ----------
+        value
+            A number, or for a per-channel row a number (the same in every channel) or one
+            number per channel.
+        channels
+            The atmosphere's channel count (``len(wavelengths)``); default 3. For
+            ``wavelengths`` itself, ``None`` accepts any count from 1 to :data:`MAX_CHANNELS`.
 
         Raises
         ------
@@ -141,17 +159,26 @@ class Parameter:
             Naming the key and the rule that was broken.
         """
         if not is_real_array(value):
-            raise ParameterError(self.key, f"must be {self._kind()}, got {value!r}")
+            raise ParameterError(self.key, f"must be {self._kind(channels)}, got {value!r}")
         try:
             array = np.asarray(value, dtype=np.float64)
         except (TypeError, ValueError, OverflowError):
-            raise ParameterError(self.key, f"must be {self._kind()}, got {value!r}") from None
-        if self.shape == (3,) and array.shape == ():
-            # A scalar for an RGB parameter means "the same in every channel".
-            array = np.full(3, float(array))
-        if array.shape != self.shape:
+            raise ParameterError(self.key, f"must be {self._kind(channels)}, got {value!r}") from None
+        if self.per_channel:
+            if channels is None and self.key == "wavelengths" and array.shape != ():
+                if array.ndim != 1 or not 1 <= array.size <= MAX_CHANNELS:
+                    raise ParameterError(self.key, f"must be {self._kind()}, got shape {list(array.shape)}")
+                channels = array.size
+            channels = self.size if channels is None else channels
+            if array.shape == ():
+                # A scalar for a per-channel parameter means "the same in every channel".
+                array = np.full(channels, float(array))
+            shape = (channels,)
+        else:
+            shape = ()
+        if array.shape != shape:
             raise ParameterError(
-                self.key, f"must be {self._kind()}, got shape {list(array.shape)}"
+                self.key, f"must be {self._kind(channels)}, got shape {list(array.shape)}"
             )
         if not np.all(np.isfinite(array)):
             raise ParameterError(self.key, f"must be finite, got {_fmt(array)}")
@@ -167,8 +194,14 @@ class Parameter:
                 raise ParameterError(self.key, f"must be {op} {self.upper:g}, got {_fmt(array)}")
         return array
 
-    def _kind(self) -> str:
-        return "a number" if self.shape == () else "a number or a list of 3 numbers (RGB)"
+    def _kind(self, channels: int | None = None) -> str:
+        if not self.per_channel:
+            return "a number"
+        if channels is None and self.key == "wavelengths":
+            return f"a number or a list of 1 to {MAX_CHANNELS} numbers"
+        channels = self.size if channels is None else channels
+        what = "RGB" if channels == 3 else "one per wavelength"
+        return f"a number or a list of {channels} numbers ({what})"
 
     # -- reparameterisation for optimisers -------------------------------------------
 
@@ -271,6 +304,15 @@ MIN_WAVELENGTH, MAX_WAVELENGTH = 0.01, 1e4
 MAX_K = 1e10
 MAX_ABS_G = 0.999
 MAX_INTENSITY = 1e20
+#: The most channels (wavelengths) an atmosphere may have: a spectral render carries N
+#: channels through every ray's sums, so its cost and memory grow with N.
+MAX_CHANNELS = 64
+#: Ångström exponents within ±4 (4 is the small-particle, Rayleigh limit; sun photometers
+#: report −0.5 to 3): over the valid wavelengths the factor (λ/0.55 µm)^−α stays within
+#: [1e-17, 1e17], so with K_M ≤ 1e10 the optical depths above stay finite in float32.
+MAX_ABS_ANGSTROM = 4.0
+#: The wavelength at which K_M and K_MA are given when the aerosol varies with wavelength.
+MIE_REFERENCE_WAVELENGTH = 0.55
 
 
 # -- fit bounds ------------------------------------------------------------------------
@@ -311,7 +353,7 @@ PARAMETERS: tuple[Parameter, ...] = (
             fit_bounds=FitBounds(1 / 600, 1.0, "shell")),
     _length("H_M", "km", 1.2, "Mie scale height: density exp(−h/H_M)", (0.1, 10.0),
             fit_bounds=FitBounds(1 / 300, 1.0, "shell")),
-    _length("wavelengths", "µm", (0.680, 0.550, 0.440), "wavelength of each RGB channel", (0.38, 0.78), (3,),
+    _length("wavelengths", "µm", (0.680, 0.550, 0.440), "wavelength of each channel (RGB by default; 1 to 64 for a spectrum)", (0.38, 0.78), (3,),
             lower=MIN_WAVELENGTH, upper=MAX_WAVELENGTH),
     _non_negative("sun_intensity", "–", (20.0, 20.0, 20.0), "sun radiance scale I_s per channel", (0.0, 100.0), (3,)),
     _non_negative("surface_color", "–", (0.0, 0.0, 0.0), "constant surface radiance I_e per channel", (0.0, 1.0), (3,)),
@@ -326,6 +368,14 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("surface_albedo", (3,), "–", 0.0, 1.0, False, False, (0.0, 0.0, 0.0),
               "Lambertian ground albedo per channel, lit by the sun (and the sky, with multiple scattering)", "tanh",
               (0.0, 1.0), FitBounds(0.0, 1.0)),
+    Parameter("angstrom_exponent", (), "–", -MAX_ABS_ANGSTROM, MAX_ABS_ANGSTROM, False, False, 0.0,
+              "Ångström exponent α of the aerosol: Mie scattering and absorption ∝ (λ/0.55 µm)^−α, K_M and K_MA "
+              "at 0.55 µm (0: grey aerosol)", "tanh", (-1.0, 3.0), FitBounds(-1.0, 4.0)),
+    Parameter("g2", (), "–", -MAX_ABS_G, MAX_ABS_G, True, True, 0.0,
+              "asymmetry of the second Mie phase lobe (phase (1 − w)·F(g) + w·F(g2))", "tanh", (-0.99, 0.99),
+              FitBounds(-MAX_FIT_ABS_G, MAX_FIT_ABS_G)),
+    Parameter("g2_weight", (), "–", 0.0, 1.0, False, False, 0.0,
+              "weight w of the second Mie phase lobe (0: one lobe)", "tanh", (0.0, 1.0), FitBounds(0.0, 1.0)),
 )
 
 #: The schema's keys in table order (``planet_radius``, ``atmosphere_radius``, ``K_R`` ...):
@@ -388,6 +438,13 @@ PRESETS: dict[str, dict[str, object]] = {
 }
 
 
+#: The peak ozone number density of presets with an ozone layer, in molecules m⁻³ × 1e3 (so
+#: that times an absorption cross-section in m² it is km⁻¹): :func:`atmos.preset` at other
+#: wavelengths gives ``K_O = density × σ_O3(λ) / 4π`` with σ from
+#: :func:`atmos.ozone_cross_section`.
+PRESET_OZONE_DENSITY: dict[str, float] = {"earth_full": BRUNETON_OZONE_DENSITY}
+
+
 def parameter(key: str) -> Parameter:
     """The schema row for ``key``; :class:`ParameterError` if there is none.
 
@@ -430,9 +487,11 @@ def _json_property(p: Parameter) -> dict:
     if p.shape == ():
         prop = dict(number)
     else:
+        # As many entries as "wavelengths" has (JSON Schema cannot say so; the Atmosphere
+        # checks it), or one number for every channel.
         prop = {
             "oneOf": [
-                {"type": "array", "items": number, "minItems": p.size, "maxItems": p.size},
+                {"type": "array", "items": number, "minItems": 1, "maxItems": MAX_CHANNELS},
                 number,
             ]
         }
@@ -445,7 +504,9 @@ def json_schema() -> dict:
     """JSON Schema (draft 2020-12) of an atmosphere parameter file.
 
     Keys may be omitted (they take the schema default, or the value of the named
-    ``"preset"``, which the other keys override); unknown keys are errors. The
+    ``"preset"``, which the other keys override; with ``"wavelengths"`` the preset is
+    evaluated at them, as by :func:`atmos.preset`); unknown keys are errors. Every
+    per-channel value is one number or as many as ``"wavelengths"`` has (3 without it). The
     cross-field rule ``atmosphere_radius > planet_radius`` cannot be expressed in JSON
     Schema and is checked by :class:`atmos.Atmosphere`.
 
@@ -465,7 +526,23 @@ def json_schema() -> dict:
             "preset": {"enum": list(PRESETS), "description": "named parameter set that the other keys override"},
             **{p.key: _json_property(p) for p in PARAMETERS},
         },
+        # Every per-channel value has as many entries as "wavelengths" (3 where it is absent:
+        # the default's, and every preset's): one case per channel count.
+        "anyOf": [_channel_case(n) for n in (None, *range(1, MAX_CHANNELS + 1))],
     }
+
+
+def _channel_case(channels: int | None) -> dict:
+    """The JSON Schema of the per-channel values' lengths for ``channels`` wavelengths, or
+    (``None``) for a document without ``wavelengths``."""
+    count = 3 if channels is None else channels
+    per_channel = {"oneOf": [{"type": "array", "minItems": count, "maxItems": count}, {"type": "number"}]}
+    properties = {p.key: per_channel for p in PARAMETERS if p.per_channel and p.key != "wavelengths"}
+    if channels is None:  # one number for the wavelengths is three equal ones
+        return {"anyOf": [{"not": {"required": ["wavelengths"]}}, {"properties": {"wavelengths": {"type": "number"}}}],
+                "properties": properties}
+    return {"required": ["wavelengths"],
+            "properties": {"wavelengths": {"minItems": count, "maxItems": count}, **properties}}
 
 
 def markdown_table() -> str:
@@ -475,7 +552,7 @@ def markdown_table() -> str:
     -------
     str
         A Markdown table, one row per parameter in :data:`atmos.PARAMETERS` order: key, shape
-        (scalar or RGB), unit, valid range, ``earth`` default, fit transform and meaning
+        (scalar, or per λ: one value per wavelength, RGB by default), unit, valid range, ``earth`` default, fit transform and meaning
         (what ``atmos schema --markdown`` prints; a test keeps the README's copy in sync).
 
     Examples
@@ -492,7 +569,7 @@ def markdown_table() -> str:
     rows = ["| key | shape | unit | valid range | default (earth) | fit transform | meaning |", "|---|---|---|---|---|---|---|"]
     for p in PARAMETERS:
         default = ", ".join(f"{v:.4g}" for v in p.default) if isinstance(p.default, tuple) else f"{p.default:.4g}"
-        shape = "scalar" if p.shape == () else "RGB"
+        shape = "scalar" if p.shape == () else "per λ"
         rows.append(
             f"| `{p.key}` | {shape} | {p.unit} | {p.bounds_text()} | {default} | {p.transform} | {p.description} |"
         )

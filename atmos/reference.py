@@ -5,14 +5,15 @@ r"""A brute-force, float64 reference for all orders of scattering (slow; for val
 approximations of a fast method (no isotropic or two-stream assumption, no separation of
 the sky into a "multiple-scattering LUT"). It exists to measure the error of such methods.
 
-The physics (lengths in km, per RGB channel)
---------------------------------------------
+The physics (lengths in km, per channel: RGB or a spectrum)
+-------------------------------------------------------------
 Heights :math:`h = |x| - R_p`; densities :math:`\rho_R = e^{-h/H_R}`, :math:`\rho_M = e^{-h/H_M}`,
 :math:`\rho_O = \max(0, 1 - |h - h_O|/w_O)`; scattering :math:`\sigma_R = 4\pi K_R\lambda^{-4}\rho_R`,
-:math:`\sigma_M = 4\pi K_M\rho_M`; extinction
-:math:`\sigma_t = \sigma_R + 4\pi(K_M + K_{MA})\rho_M + 4\pi K_O\rho_O`; phase functions
-:math:`p_c = F(\mu, g_c)/4\pi` (Cornette–Shanks, :func:`atmos.phase_function`), :math:`g_R = 0`,
-:math:`g_M = g`. The sun is parallel light of irradiance :math:`I_s` from the direction
+:math:`\sigma_M = 4\pi K_M s_\lambda\rho_M`; extinction
+:math:`\sigma_t = \sigma_R + 4\pi(K_M + K_{MA})s_\lambda\rho_M + 4\pi K_O\rho_O`, with the aerosol's
+spectral factor :math:`s_\lambda = (\lambda/0.55\,\mu m)^{-\alpha}` (Ångström); phase functions
+:math:`p_R = F(\mu, 0)/4\pi` (Cornette–Shanks, :func:`atmos.phase_function`) and
+:math:`p_M = [(1 - w)F(\mu, g) + wF(\mu, g_2)]/4\pi`. The sun is parallel light of irradiance :math:`I_s` from the direction
 :math:`s`; the planet an opaque Lambertian sphere of albedo :math:`a` that also emits
 :math:`I_e` (seen, but lighting nothing). With :math:`T` the transmittance,
 
@@ -120,6 +121,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._schema import MIE_REFERENCE_WAVELENGTH
+
 __all__ = ["radiance_by_order", "RESOLUTIONS"]
 
 #: Named grid resolutions. Keys: ``radii`` (levels from ground to top), ``sun_angles`` (sun
@@ -149,13 +152,15 @@ def _medium(atmosphere) -> dict[str, jnp.ndarray]:
     """The atmosphere's optical constants as float64 arrays (per channel where they vary)."""
     get = lambda key: np.asarray(getattr(atmosphere, key), dtype=np.float64)  # noqa: E731
     four_pi = 4.0 * math.pi
+    spectrum = (get("wavelengths") / MIE_REFERENCE_WAVELENGTH) ** -get("angstrom_exponent")
     med = {
         "R_p": get("planet_radius"), "R_a": get("atmosphere_radius"),
         "beta_R": four_pi * get("K_R") / get("wavelengths") ** 4,
-        "beta_M": four_pi * get("K_M"), "beta_ME": four_pi * (get("K_M") + get("K_MA")),
+        # Ångström's law: Mie scattering and absorption ∝ (λ/0.55 µm)^−α, per channel.
+        "beta_M": four_pi * get("K_M") * spectrum, "beta_ME": four_pi * (get("K_M") + get("K_MA")) * spectrum,
         "beta_O": four_pi * get("K_O"), "H_R": get("H_R"), "H_M": get("H_M"),
         "ozone_height": get("ozone_height"), "ozone_half_width": get("ozone_half_width"),
-        "g": get("g"), "I_s": get("sun_intensity"), "I_e": get("surface_color"), "albedo": get("surface_albedo"),
+        "g": get("g"), "g2": get("g2"), "g2_weight": get("g2_weight"), "I_s": get("sun_intensity"), "I_e": get("surface_color"), "albedo": get("surface_albedo"),
     }
     return {k: jnp.asarray(v, dtype=jnp.float64) for k, v in med.items()}
 
@@ -182,18 +187,26 @@ def _extinction(med, h):
     rho_R = jnp.exp(-h / med["H_R"])
     rho_M = jnp.exp(-h / med["H_M"])
     rho_O = jnp.maximum(0.0, 1.0 - jnp.abs(h - med["ozone_height"]) / med["ozone_half_width"])
-    return rho_R[..., None] * med["beta_R"] + (rho_M * med["beta_ME"])[..., None] + rho_O[..., None] * med["beta_O"]
+    return rho_R[..., None] * med["beta_R"] + rho_M[..., None] * med["beta_ME"] + rho_O[..., None] * med["beta_O"]
 
 
 def _scattering(med, h):
-    """Rayleigh σ_R (h.shape + (3,)) and Mie σ_M (h.shape) scattering coefficients [km⁻¹]."""
-    return jnp.exp(-h / med["H_R"])[..., None] * med["beta_R"], jnp.exp(-h / med["H_M"]) * med["beta_M"]
+    """Rayleigh σ_R and Mie σ_M scattering coefficients [km⁻¹], each h.shape + (channels,)."""
+    return jnp.exp(-h / med["H_R"])[..., None] * med["beta_R"], jnp.exp(-h / med["H_M"])[..., None] * med["beta_M"]
 
 
 def _phase(mu, g):
     """Cornette–Shanks phase function normalised to ∮p dω = 1 [sr⁻¹] (atmos's F / 4π)."""
     g2 = g * g
     return 1.5 * (1.0 - g2) / (2.0 + g2) * (1.0 + mu * mu) / (1.0 + g2 - 2.0 * g * mu) ** 1.5 / (4.0 * math.pi)
+
+
+def _phases(med):
+    """The Rayleigh and Mie phase functions of cosines, each normalised to 1 [sr⁻¹]; Mie
+    with its second lobe, (1 − w) p(g) + w p(g2)."""
+    w = med["g2_weight"]
+    return (lambda mu: _phase(mu, 0.0),
+            lambda mu: (1.0 - w) * _phase(mu, med["g"]) + w * _phase(mu, med["g2"]))
 
 
 # -- geometry along a line -----------------------------------------------------------------
@@ -297,7 +310,7 @@ def _line_nodes(med, r0, mu0, breaks, panels):
     half = (ds / 2.0)[..., None]
     panel_tau = jnp.sum(f * (w[:, None] * half[..., None]), axis=-2)  # (..., K, P, 3)
     shape = panel_tau.shape
-    flat = panel_tau.reshape(shape[:-3] + (-1, 3))
+    flat = panel_tau.reshape(shape[:-3] + (-1, shape[-1]))
     before = jnp.cumsum(flat, axis=-2) - flat  # exclusive sums over panels in ray order
     before = before.reshape(shape)
     partial = jnp.einsum("jm,...mc->...jc", A, f) * half[..., None]
@@ -436,7 +449,8 @@ def _single_scattering(med, r0, mu0, mu_s0, nu, panels, sun):
     h = r - med["R_p"]
     sigma_R, sigma_M = _scattering(med, h)
     nu_b = nu[..., None, None, None, None]
-    scatter = sigma_R * _phase(nu_b, 0.0) + sigma_M[..., None] * _phase(nu_b, med["g"])
+    rayleigh, mie = _phases(med)
+    scatter = sigma_R * rayleigh(nu_b) + sigma_M * mie(nu_b)
     lit = jnp.asarray([1.0, 0.0, 1.0])[:, None, None, None]
     integrand = scatter * sun(r, mu_s) * jnp.exp(-nodes["tau"]) * (nodes["w"][..., None] * lit)
     order1 = med["I_s"] * jnp.sum(integrand, axis=(-4, -3, -2))
@@ -493,8 +507,8 @@ def _inscatter(med, r, L, sky, ground, azimuths, s_zeniths, s_azimuths):
             + sin_a[:, None, None, None] * sin_k[None, None, :, None] * jnp.cos(dphi)[None, :, None, :])
     weights = (w_k[:, None] * (2.0 * math.pi / azimuths))[None, None]  # (1, 1, k, l)
     out = []
-    for g in (0.0, med["g"]):
-        P = _phase(cosg, g) * weights  # (a, b, k, l)
+    for phase in _phases(med):
+        P = phase(cosg) * weights  # (a, b, k, l)
         P = P / jnp.sum(P, axis=(-2, -1), keepdims=True)
         P_fold = jnp.zeros(P.shape[:-1] + (azimuths // 2 + 1,)).at[..., jnp.asarray(fold)].add(P)
         out.append(jnp.einsum("abkl,jklc->jabc", P_fold, L))
@@ -563,7 +577,7 @@ def _grid_order_n(med, S, E, grids, r0, mu0, mu_s0, nu, panels):
     phi = jnp.arccos(_cos_azimuth(mu, mu_s, ex(nu)))
     S_here = _from_log(_interp_S(S[0], grids, r, jnp.arccos(mu_s), jnp.arccos(mu), phi), S[1])
     sigma_R, sigma_M = _scattering(med, r - med["R_p"])
-    J = sigma_R * S_here[..., 0, :] + sigma_M[..., None] * S_here[..., 1, :]
+    J = sigma_R * S_here[..., 0, :] + sigma_M * S_here[..., 1, :]
     L = jnp.sum(J * jnp.exp(-nodes["tau"]) * nodes["w"][..., None], axis=(-4, -3, -2))
     mu_s_ground = jnp.clip((r0 * mu_s0 + t1 * nu) / med["R_p"], -1.0, 1.0)
     E_ground = _from_log(_interp_1d(E[0], grids[1], jnp.arccos(mu_s_ground)), E[1])
@@ -600,14 +614,14 @@ def _gather_setup(med, r0, mu0, mu_s0, nu, panels, sky, ground, azimuths):
     cosg = mu[..., None, None] * mu_k[..., :, None] + (sin_v[..., None, None] * sin_k[..., :, None]) * cos_dphi[..., None, :]
     weights = w_k[..., :, None] * (2.0 * math.pi / azimuths)
     P = []
-    for g in (0.0, med["g"]):
-        p = _phase(cosg, g) * weights
+    for phase in _phases(med):
+        p = phase(cosg) * weights
         P.append(p / jnp.sum(p, axis=(-2, -1), keepdims=True))
     sigma_R, sigma_M = _scattering(med, r - med["R_p"])
     Tw = jnp.exp(-nodes["tau"][..., 0, :, :, :]) * nodes["w"][..., 0, :, :, None]
     mu_s_ground = jnp.clip((r0 * mu_s0 + t1 * nu) / med["R_p"], -1.0, 1.0)
     ground_weight = jnp.where(hit[..., None], jnp.exp(-nodes["tau_end"]) * med["albedo"] / math.pi, 0.0)
-    return dict(r=r, theta_s=jnp.arccos(mu_s), P_R=P[0], P_M=P[1], sigma_R=sigma_R * Tw, sigma_M=sigma_M[..., None] * Tw,
+    return dict(r=r, theta_s=jnp.arccos(mu_s), P_R=P[0], P_M=P[1], sigma_R=sigma_R * Tw, sigma_M=sigma_M * Tw,
                 theta_ground=jnp.arccos(mu_s_ground), ground_weight=ground_weight)
 
 
@@ -699,7 +713,7 @@ def radiance_by_order(atmosphere, origins, directions, sun_direction, *, orders:
             raise ValueError("every origin must be outside the planet")
         inv = dict(r0=r0, mu0=np.sum(origins * directions, -1) / r0, mu_s0=origins @ sun / r0, nu=directions @ sun)
         inv = {k: jnp.asarray(np.clip(v, -1.0, 1.0) if k != "r0" else v) for k, v in inv.items()}
-        out = np.zeros((len(origins), orders + 1, 3))
+        out = np.zeros((len(origins), orders + 1, med["beta_R"].shape[-1]))
         if orders >= 2:
             Ls, Es, grids = _grid_orders(med, res, orders - 1)
             Ls, Es = [_to_log(L) for L in Ls], [_to_log(E) for E in Es]

@@ -226,8 +226,11 @@ def test_presets_validate_against_schema(validator, name):
         pytest.param({"H_R": 0}, id="H_R=0"),
         pytest.param({"planet_radius": 0.0}, id="planet_radius=0"),
         pytest.param({"wavelengths": [0.6, 0.5, -0.4]}, id="negative-wavelength"),
-        pytest.param({"wavelengths": [0.6, 0.5]}, id="two-wavelengths"),
-        pytest.param({"wavelengths": [0.6, 0.5, 0.4, 0.3]}, id="four-wavelengths"),
+        pytest.param({"wavelengths": []}, id="no-wavelengths"),
+        pytest.param({"wavelengths": [0.5] * 65}, id="65-wavelengths"),
+        pytest.param({"wavelengths": [0.6, 0.5], "sun_intensity": [1, 2, 3]}, id="3-values-for-2-wavelengths"),
+        pytest.param({"sun_intensity": [1, 2, 3, 4]}, id="4-values-for-the-default-3"),
+        pytest.param({"preset": "earth", "wavelengths": [0.6, 0.5, 0.4, 0.3], "K_O": [0, 0]}, id="preset-mismatch"),
         pytest.param({"wavelengths": [True, 0.5, 0.4]}, id="bool-in-vector"),
         pytest.param({"wavelengths": ["0.6", "0.5", "0.4"]}, id="strings-in-vector"),
         pytest.param({"sun_intensity": -1}, id="negative-scalar-for-vector"),
@@ -325,6 +328,8 @@ def test_valid_atmospheres_validate_against_schema(validator, data):
 )
 def test_check_rejects_non_numbers(p, bad):
     """Parameter.check rejects bools, strings, bytes, None, complex, wrong shapes and overflowing ints."""
+    if p.key == "wavelengths" and bad == [1, 2]:
+        bad = [1] * (atmos.MAX_CHANNELS + 1)  # any count from 1 to 64 is a spectrum: 65 is the wrong length
     with pytest.raises(atmos.ParameterError) as e:
         p.check(bad)
     assert e.value.field == p.key
@@ -516,3 +521,19 @@ def test_a_scene_keeps_the_sun_vector_it_was_given():
     scene = atmos.Scene.from_dict({"atmosphere": "earth", "camera": _camera(), "sun_direction": [1e39, 0, 0]})
     assert scene.sun_direction.tolist() == [1e39, 0.0, 0.0]
     assert json.loads(scene.to_json())["sun_direction"] == [1e39, 0.0, 0.0]
+
+
+@pytest.mark.parametrize("document", [
+    {"wavelengths": [0.6, 0.5]},
+    {"wavelengths": [0.6, 0.5, 0.4, 0.3], "sun_intensity": [1, 2, 3, 4], "surface_albedo": 0.2},
+    {"wavelengths": [0.55]},
+    {"preset": "oneil", "wavelengths": [0.4 + 0.01 * k for k in range(64)]},
+    {"wavelengths": 0.55, "K_O": [0, 0, 1e-6]},
+], ids=["two", "four", "one", "preset-64", "scalar-wavelength"])
+def test_spectral_documents_pass_schema_and_loader(validator, document):
+    """Documents with 1 to 64 wavelengths and per-channel values of that count pass the schema and the loader,
+    with every per-channel value of that length."""
+    assert validator.is_valid(document)
+    atm = atmos.Atmosphere.from_dict(document)
+    channels = len(atm.wavelengths)
+    assert all(np.shape(getattr(atm, p.key)) == (channels,) for p in atmos.PARAMETERS if p.per_channel)

@@ -14,8 +14,9 @@ import numpy as np
 
 from .._atmosphere import _is_traced
 from .._errors import ParameterError
-from .._schema import PARAMETER_KEYS
+from .._schema import MIE_REFERENCE_WAVELENGTH, PARAMETER_KEYS
 from ._geometry import safe_sqrt
+from ._phase import phase_function
 
 
 def _sum_samples(n: int, sample, init):
@@ -51,9 +52,10 @@ def _ozone_density(h, ozone_height, ozone_half_width):
 class Physics(NamedTuple):
     """Which optional terms a ray integrates (static: each choice compiles its own program).
 
-    An atmosphere known to have no absorption (``K_MA = 0``, ``K_O = 0``) or a black ground
-    (``surface_albedo = 0``) skips those terms, costing and rendering exactly what it did
-    before they existed; anything traced (a fit, a gradient) must integrate them all.
+    An atmosphere known to have no absorption (``K_MA = 0``, ``K_O = 0``), a black ground
+    (``surface_albedo = 0``), a grey aerosol (``angstrom_exponent = 0``) or one Mie lobe
+    (``g2_weight = 0``) skips those terms, costing and rendering exactly what it did before
+    they existed; anything traced (a fit, a gradient) must integrate them all.
 
     Examples
     --------
@@ -63,19 +65,21 @@ class Physics(NamedTuple):
     >>> import atmos
     >>> from atmos.internal import Medium
     >>> Medium.of(atmos.preset("earth")).physics
-    Physics(absorbing=False, lit_ground=False)
+    Physics(absorbing=False, lit_ground=False, spectral_aerosol=False, two_lobes=False)
     >>> Medium.of(atmos.preset("earth_full")).physics
-    Physics(absorbing=True, lit_ground=True)
-    >>> Medium.of(atmos.preset("earth"), free=("surface_albedo",)).physics
-    Physics(absorbing=False, lit_ground=True)
+    Physics(absorbing=True, lit_ground=True, spectral_aerosol=False, two_lobes=False)
+    >>> Medium.of(atmos.preset("earth"), free=("surface_albedo", "angstrom_exponent")).physics
+    Physics(absorbing=False, lit_ground=True, spectral_aerosol=True, two_lobes=False)
     """
 
     absorbing: bool = True
     lit_ground: bool = True
+    spectral_aerosol: bool = True
+    two_lobes: bool = True
 
 
-#: Every optional term on (absorption, the lit ground): what a traced or unknown atmosphere
-#: must integrate.
+#: Every optional term on (absorption, the lit ground, the aerosol's Ångström exponent, the
+#: second Mie lobe): what a traced or unknown atmosphere must integrate.
 FULL_PHYSICS = Physics()
 
 
@@ -103,7 +107,8 @@ def _physics_needed(atmosphere, free=()) -> Physics:
         return any(key in free or _is_traced(getattr(atmosphere, key)) or np.any(np.asarray(getattr(atmosphere, key)) != 0)
                    for key in keys)
 
-    return Physics(absorbing=needed("K_MA", "K_O"), lit_ground=needed("surface_albedo"))
+    return Physics(absorbing=needed("K_MA", "K_O"), lit_ground=needed("surface_albedo"),
+                   spectral_aerosol=needed("angstrom_exponent"), two_lobes=needed("g2_weight"))
 
 
 class Medium(eqx.Module):
@@ -136,8 +141,8 @@ class Medium(eqx.Module):
     >>> import atmos, jax.numpy as jnp
     >>> from atmos.internal import Medium
     >>> medium = Medium.of(atmos.preset("earth"), jnp.float32)
-    >>> medium.physics, medium["H_R"].dtype
-    (Physics(absorbing=False, lit_ground=False), dtype('float32'))
+    >>> medium.physics.absorbing, medium["H_R"].dtype
+    (False, dtype('float32'))
     >>> [round(1e3 * float(b), 2) for b in medium.beta_R]  # 1e-3 km⁻¹, at 680, 550, 440 nm
     [5.8, 13.56, 33.1]
     """
@@ -218,14 +223,40 @@ class Medium(eqx.Module):
         return 4.0 * math.pi * (self.values["K_R"] * self.values["wavelengths"] ** -4.0)
 
     @property
+    def aerosol_spectrum(self) -> jax.Array | float:
+        r"""The aerosol's spectral factor :math:`(\lambda/0.55\,\mu m)^{-\alpha}` per channel
+        (Ångström's law), or 1.0 for a grey aerosol (``physics.spectral_aerosol`` false)."""
+        if not self.physics.spectral_aerosol:
+            return 1.0
+        return (self.values["wavelengths"] / MIE_REFERENCE_WAVELENGTH) ** -self.values["angstrom_exponent"]
+
+    @property
+    def K_M(self) -> jax.Array:
+        """The Mie scattering constant at each channel's wavelength, K_M·(λ/0.55 µm)^−α
+        [km⁻¹] (a scalar for a grey aerosol)."""
+        return self.values["K_M"] * self.aerosol_spectrum if self.physics.spectral_aerosol else self.values["K_M"]
+
+    @property
     def beta_M(self) -> jax.Array:
-        """Mie scattering 4π·K_M [km⁻¹]."""
-        return 4.0 * math.pi * self.values["K_M"]
+        """Mie scattering 4π·K_M(λ) [km⁻¹]."""
+        return 4.0 * math.pi * self.K_M
 
     @property
     def beta_M_extinction(self) -> jax.Array:
-        """Mie extinction 4π·(K_M + K_MA) [km⁻¹] (scattering alone without absorption)."""
-        return 4.0 * math.pi * (self.values["K_M"] + self.values["K_MA"]) if self.absorbing else self.beta_M
+        """Mie extinction 4π·(K_M + K_MA)(λ) [km⁻¹] (scattering alone without absorption)."""
+        if not self.absorbing:
+            return self.beta_M
+        if not self.physics.spectral_aerosol:
+            return 4.0 * math.pi * (self.values["K_M"] + self.values["K_MA"])
+        return 4.0 * math.pi * ((self.values["K_M"] + self.values["K_MA"]) * self.aerosol_spectrum)
+
+    def mie_phase(self, mu) -> jax.Array:
+        r"""The Mie phase function :math:`F(\mu, g)`, or with a second lobe
+        :math:`(1 - w)F(\mu, g) + wF(\mu, g_2)` (normalised to 4π like :func:`phase_function`)."""
+        if not self.physics.two_lobes:
+            return phase_function(mu, self.values["g"])
+        w = self.values["g2_weight"]
+        return (1.0 - w) * phase_function(mu, self.values["g"]) + w * phase_function(mu, self.values["g2"])
 
     @property
     def beta_O(self) -> jax.Array:

@@ -124,10 +124,11 @@ def harmonics(z, x):
                       c22 * (2.0 * x * x - (1.0 - z * z))])
 
 
-def mie_moments(g, dtype):
-    """λ_l, l = 0, 1, 2, of the Mie phase function (Gauss–Legendre in the cosine)."""
+def mie_moments(medium, dtype):
+    """λ_l, l = 0, 1, 2, of the medium's Mie phase function (one lobe or two; Gauss–Legendre
+    in the cosine)."""
     t, w = (jnp.asarray(a, dtype) for a in gauss_legendre(_PHASE_NODES))
-    p = phase_function(t, g) / (4.0 * math.pi)
+    p = medium.mie_phase(t) / (4.0 * math.pi)
     legendre = jnp.stack([jnp.ones_like(t), t, 0.5 * (3.0 * t * t - 1.0)])
     return 2.0 * math.pi * legendre @ (w * p)
 
@@ -210,7 +211,7 @@ def _march(medium, q, r, mu, cos_sun_direction, b_sun0, steps, sample, init):
     return total, hit_ground, jnp.exp(-tau), b_sun0 + t_end * cos_sun_direction
 
 
-def _multiple_texel(medium, tables_T, albedo, g, h, mu_s, sizes: TableSizes):
+def _multiple_texel(medium, tables_T, albedo, h, mu_s, sizes: TableSizes):
     """The moments Ψ_lm (6, 3) at height h with the sun at zenith cosine mu_s (the module
     docstring): the second order's incoming light on :data:`HARMONICS`, over 1 − f_ms."""
     R_p = medium.R_p
@@ -224,7 +225,7 @@ def _multiple_texel(medium, tables_T, albedo, g, h, mu_s, sizes: TableSizes):
         x = safe_sqrt(1.0 - mu * mu) * jnp.cos(phi)
         cos_sun_direction = sin_s * x + mu_s * mu  # ω·s
         nu = jnp.clip(cos_sun_direction, -1.0, 1.0)
-        F_R, F_M = phase_function(nu, 0.0) / (4.0 * math.pi), phase_function(nu, g) / (4.0 * math.pi)
+        F_R, F_M = phase_function(nu, 0.0) / (4.0 * math.pi), medium.mie_phase(nu) / (4.0 * math.pi)
 
         def sample(t, h_t, q_t, b_sun, transmittance, sigma_s, rho):
             sun = _sun_transmittance(tables_T, medium, q_t, b_sun)
@@ -270,7 +271,7 @@ def _table_suns(medium, n):
     return lowest + (1.0 - lowest) * jnp.linspace(0.0, 1.0, n, dtype=medium.R_p.dtype) ** 2
 
 
-def _irradiance_texel(medium, tables, g, mu_s, sizes: TableSizes):
+def _irradiance_texel(medium, tables, mu_s, sizes: TableSizes):
     """The sky's irradiance (3,) of the ground with the sun at zenith cosine mu_s."""
     q, r = jnp.zeros_like(mu_s), medium.R_p + jnp.zeros_like(mu_s)
     sin_s = safe_sqrt(1.0 - mu_s * mu_s)
@@ -279,7 +280,7 @@ def _irradiance_texel(medium, tables, g, mu_s, sizes: TableSizes):
     def one_direction(mu, phi):
         cos_sun_direction = sin_s * safe_sqrt(1.0 - mu * mu) * jnp.cos(phi) + mu_s * mu
         nu = jnp.clip(cos_sun_direction, -1.0, 1.0)
-        F_R, F_M = phase_function(nu, 0.0) / (4.0 * math.pi), phase_function(nu, g) / (4.0 * math.pi)
+        F_R, F_M = phase_function(nu, 0.0) / (4.0 * math.pi), medium.mie_phase(nu) / (4.0 * math.pi)
 
         def sample(t, h_t, q_t, b_sun, transmittance, sigma_s, rho):
             single = (medium.beta_R * rho[0] * F_R + medium.beta_M * rho[1] * F_M) * _sun_transmittance(
@@ -305,11 +306,12 @@ def scattering_tables(medium, sizes: TableSizes = DEFAULT_TABLE_SIZES) -> Scatte
     dtype = medium.R_p.dtype
     heights = (medium.R_a - medium.R_p) * jnp.linspace(0.0, 1.0, n_h, dtype=dtype) ** 2
     mu_s = _table_suns(medium, n_mus)
-    albedo, g = medium["surface_albedo"], medium["g"]
-    table_ms = jax.vmap(lambda h: jax.vmap(lambda m: _multiple_texel(medium, tables_T, albedo, g, h, m, sizes))(mu_s))(
+    albedo = medium["surface_albedo"]
+    table_ms = jax.vmap(lambda h: jax.vmap(lambda m: _multiple_texel(medium, tables_T, albedo, h, m, sizes))(mu_s))(
         heights)
-    tables = ScatteringTables(tables_T, table_ms, jnp.zeros((n_mus, 3), dtype), mie_moments(g, dtype))
-    irradiance = jax.vmap(lambda m: _irradiance_texel(medium, tables, g, m, sizes))(mu_s)
+    channels = medium.beta_R.shape
+    tables = ScatteringTables(tables_T, table_ms, jnp.zeros((n_mus, *channels), dtype), mie_moments(medium, dtype))
+    irradiance = jax.vmap(lambda m: _irradiance_texel(medium, tables, m, sizes))(mu_s)
     return ScatteringTables(tables_T, table_ms, irradiance, tables.mie_moments)
 
 

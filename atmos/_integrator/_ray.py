@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from .._schema import MIE_REFERENCE_WAVELENGTH
 from ._density import Medium
 from ._geometry import _sunlit, norm2_minus_square, ray_sphere
 from ._multiple import multiple_scattering_view
@@ -164,9 +165,9 @@ def _single(setup, scheme: AbstractQuadrature, partials=False):
     # d·s of two unit vectors in floating point may exceed 1 by an ulp or two, which near
     # |g| = 1 can take 1 + g² − 2gμ through zero: the phase sees a cosine.
     mu_phase = jnp.clip(mu, -1.0, 1.0)
-    F_R, F_M = phase_function(mu_phase, 0.0), phase_function(mu_phase, medium["g"])
+    F_R, F_M = phase_function(mu_phase, 0.0), medium.mie_phase(mu_phase)
     K_R = medium["K_R"] * medium["wavelengths"] ** -4.0  # K_R(λ)
-    K_M = medium["K_M"]
+    K_M = medium.K_M  # K_M(λ), a scalar for a grey aerosol
     I_s, I_e = medium["sun_intensity"], medium["surface_color"]
     in_scattered = I_s * (K_R * F_R * scattered_R + K_M * F_M * scattered_M)
     view_transmittance = jnp.exp(-medium.optical_depth(*depths))
@@ -192,6 +193,12 @@ def _single(setup, scheme: AbstractQuadrature, partials=False):
     beta_R, beta_M = medium.beta_R, medium.beta_M_extinction
     g = medium["g"]
     _, dF_M_dg = jax.jvp(lambda x: phase_function(mu_phase, x), (g,), (jnp.ones_like(g),))
+    if physics.two_lobes:
+        # F_M = (1 − w) F(g) + w F(g2): each lobe's asymmetry through its weight.
+        g2, w = medium["g2"], medium["g2_weight"]
+        F_g2, dF_g2 = jax.jvp(lambda x: phase_function(mu_phase, x), (g2,), (jnp.ones_like(g2),))
+        dF_M_dg2, dF_M_dw = w * dF_g2, F_g2 - phase_function(mu_phase, g)
+        dF_M_dg = (1.0 - w) * dF_M_dg
     ground = hit_planet.astype(K_R.dtype)
     if physics.lit_ground:
         surface_T = ground * (I_e + I_s * reflected) * view_transmittance
@@ -230,12 +237,38 @@ def _single(setup, scheme: AbstractQuadrature, partials=False):
         "H_R": -beta_R * d_depth_R * T,
         "H_M": -beta_M * d_depth_M * T,
     }
+    if physics.two_lobes:
+        d_rad["g2"] = I_s * K_M * dF_M_dg2 * scattered_M
+        d_rad["g2_weight"] = I_s * K_M * dF_M_dw * scattered_M
+    if physics.spectral_aerosol:
+        # K_M(λ) = K_M s and the Mie extinction constant K_e(λ) = (K_M + K_MA) s both scale
+        # with s = (λ/0.55 µm)^−α: the derivatives with respect to each (scattering and
+        # extinction apart, as K_MA takes a share of the second), then by the chain rule
+        # ∂/∂K_M = s (∂/∂K_M(λ) + ∂/∂K_e), ∂/∂α = −ln(λ/0.55) (K_M(λ) ∂/∂K_M(λ) + K_e ∂/∂K_e),
+        # and ∂/∂λ gains −α/λ times the same bracket.
+        d_scattering = I_s * F_M * scattered_M
+        d_extinction = -four_pi * (I_s * (K_R * F_R * SB_R + K_M * F_M * SB_M) + depth_M * surface_T)
+        if physics.lit_ground:
+            d_extinction = d_extinction - four_pi * D_M * reflected_T
+        t_extinction = -four_pi * depth_M * T
+        s = medium.aerosol_spectrum
+        K_e = medium.beta_M_extinction / four_pi
+        wavelengths, alpha = medium["wavelengths"], medium["angstrom_exponent"]
+        log_ratio = jnp.log(wavelengths / MIE_REFERENCE_WAVELENGTH)
+        bracket = K_M * d_scattering + K_e * d_extinction
+        d_rad["K_M"] = s * (d_scattering + d_extinction)
+        d_rad["angstrom_exponent"] = -log_ratio * bracket
+        d_rad["wavelengths"] = d_rad["wavelengths"] - alpha / wavelengths * bracket
+        d_trans["K_M"] = s * t_extinction
+        d_trans["angstrom_exponent"] = -log_ratio * K_e * t_extinction
+        d_trans["wavelengths"] = d_trans["wavelengths"] - alpha / wavelengths * K_e * t_extinction
     return in_scattered + surface, transmittance, d_rad, d_trans
 
 
 #: Parameters whose derivatives either scheme's loop carries; tangents of the others (radii)
 #: or of the rays themselves fall back to differentiating the loop.
-_CARRIED = ("K_R", "K_M", "g", "H_R", "H_M", "wavelengths", "sun_intensity", "surface_color", "surface_albedo")
+_CARRIED = ("K_R", "K_M", "g", "H_R", "H_M", "wavelengths", "sun_intensity", "surface_color", "surface_albedo",
+            "angstrom_exponent", "g2", "g2_weight")
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(5,))
@@ -282,7 +315,9 @@ def _integrate_jvp(scheme, primals, tangents):
     t_trans = jnp.zeros_like(transmittance)
     for key in _CARRIED:
         t = t_medium[key]
-        if _is_zero(t):
+        if _is_zero(t) or key not in d_rad:
+            # Not in d_rad: a term the medium's physics leaves out (a grey aerosol's α, a
+            # second lobe of weight 0), on which the ray does not depend.
             continue
         # Vector parameters act channel by channel (their derivative is diagonal).
         t_rad = t_rad + d_rad[key] * t
