@@ -86,6 +86,9 @@ class FreeParameters(eqx.Module):
         Of ``names``, those that get one set of components per image (joint fits).
     images
         The number of images (1 for :func:`fitting.fit`).
+    channels
+        The atmosphere's channel count, ``len(wavelengths)`` (3, RGB, unless spectral): each
+        free per-channel key has that many components. :meth:`bind` takes it from the base.
 
     Notes
     -----
@@ -117,11 +120,12 @@ class FreeParameters(eqx.Module):
     names: tuple[str, ...] = eqx.field(static=True)
     per_image: tuple[str, ...] = eqx.field(static=True)
     images: int = eqx.field(static=True)
+    channels: int = eqx.field(static=True)
     lower: Float[Array, " n"] | None
     upper: Float[Array, " n"] | None
     coordinates: tuple[tuple[str, float, float], ...] = eqx.field(static=True)
 
-    def __init__(self, names, per_image=(), images: int = 1, lower=None, upper=None):
+    def __init__(self, names, per_image=(), images: int = 1, lower=None, upper=None, channels: int = 3):
         if isinstance(names, str):
             names = tuple(n.strip() for n in names.split(",") if n.strip())
         names = tuple(names)
@@ -135,6 +139,9 @@ class FreeParameters(eqx.Module):
         self.names = names
         self.per_image = tuple(n for n in names if n in tuple(per_image))
         self.images = int(images)
+        self.channels = int(channels)
+        if WHITE_BALANCE in names and self.channels != 3:
+            raise ParameterError(WHITE_BALANCE, f"needs an RGB atmosphere (3 wavelengths), got {self.channels}")
         self.lower = lower
         self.upper = upper
         self.coordinates = self._coordinate_kinds(lower, upper)
@@ -147,11 +154,11 @@ class FreeParameters(eqx.Module):
         slots = []
         for name in self.names:
             if name not in self.per_image:
-                slots.append((name, None, *_channels(name)))
+                slots.append((name, None, *_channels(name, self.channels)))
         for image in range(self.images):
             for name in self.names:
                 if name in self.per_image:
-                    slots.append((name, image, *_channels(name)))
+                    slots.append((name, image, *_channels(name, self.channels)))
         return slots
 
     @property
@@ -243,6 +250,10 @@ class FreeParameters(eqx.Module):
             ``bounds`` naming a parameter that is not free, or a bound that is not a valid
             value of its parameter, or ``lo ≥ hi``.
         """
+        channels = int(np.shape(base.wavelengths)[-1])
+        if channels != self.channels:
+            return FreeParameters(self.names, self.per_image, self.images, channels=channels).bind(
+                base, exposures, white_balances, bounds)
         lower, upper = self.default_bounds(base, exposures, white_balances)
         bounds = dict(bounds or {})
         for name in bounds:
@@ -254,7 +265,8 @@ class FreeParameters(eqx.Module):
                 lo, hi = _check_bound_pair(name, bounds[name], size, channels)
                 lower[start : start + size], upper[start : start + size] = lo, hi
             start += size
-        return FreeParameters(self.names, self.per_image, self.images, jnp.asarray(lower), jnp.asarray(upper))
+        return FreeParameters(self.names, self.per_image, self.images, jnp.asarray(lower), jnp.asarray(upper),
+                              self.channels)
 
     def _start_of(self, name, image, base, exposures, white_balances) -> np.ndarray:
         k = 0 if image is None else image
@@ -335,7 +347,7 @@ class FreeParameters(eqx.Module):
         x = self.values(u)
         fields = {}
         exposures = jnp.ones((self.images,), u.dtype) if exposures is None else jnp.asarray(exposures, u.dtype)
-        gains = jnp.ones((self.images, 3), u.dtype) if gains is None else jnp.asarray(gains, u.dtype)
+        gains = jnp.ones((self.images, self.channels), u.dtype) if gains is None else jnp.asarray(gains, u.dtype)
         start = 0
         for name, image, size, _channels in self._slots():
             piece = x[start : start + size]
@@ -405,13 +417,13 @@ def _inverse_coordinate(t: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarr
     return u
 
 
-def _channels(name: str) -> tuple[int, tuple[int, ...]]:
+def _channels(name: str, channels: int) -> tuple[int, tuple[int, ...]]:
     if name == EXPOSURE:
         return 1, (0,)
     if name == WHITE_BALANCE:
         return 2, WHITE_BALANCE_CHANNELS
-    p = atmos.parameter(name)
-    return p.size, tuple(range(p.size))
+    size = channels if atmos.parameter(name).per_channel else 1
+    return size, tuple(range(size))
 
 
 def _per_channel(field, name, value, size, channels, what) -> np.ndarray:

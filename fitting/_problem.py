@@ -144,8 +144,8 @@ class FitProblem(eqx.Module):
 
 def medium_radiance(problem: FitProblem, medium: Medium):
     """The model radiance of every ray of ``problem`` through ``medium`` (an atmosphere in the
-    problem's precision and physics, as ``problem.medium``), before the nuisances: (rays, 3)
-    linear radiance, in tiles of :data:`FIT_TILE_SIZE` rays."""
+    problem's precision and physics, as ``problem.medium``), before the nuisances: (rays,
+    channels) linear radiance, in tiles of :data:`FIT_TILE_SIZE` rays."""
     # The multiple-scattering tables depend on the parameters: built once per evaluation
     # (and differentiated with them), shared by every ray (they do not depend on the sun).
     tables = atmosphere_tables(medium) if problem.scattering == "multiple" else None
@@ -158,7 +158,7 @@ def medium_radiance(problem: FitProblem, medium: Medium):
     n = problem.origins.shape[0]
     tile = min(n, FIT_TILE_SIZE)
     tiles = tuple(a.reshape(n // tile, tile, 3) for a in (problem.origins, problem.directions, problem.suns))
-    return jax.lax.map(lambda ods: jax.vmap(one)(*ods), tiles).reshape(n, 3)
+    return jax.lax.map(lambda ods: jax.vmap(one)(*ods), tiles).reshape(n, -1)
 
 
 def _radiance(problem: FitProblem, u):
@@ -166,13 +166,13 @@ def _radiance(problem: FitProblem, u):
     fields, exposures, gains = problem.free.split(u, problem.exposures, problem.gains)
     dtype = problem.origins.dtype
     medium = problem.medium.replace(**{k: jnp.asarray(v, dtype=dtype) for k, v in fields.items()})
-    scale = exposures[:, None] * gains  # (images, 3)
+    scale = exposures[:, None] * gains  # (images, channels)
     return scale[problem.image] * medium_radiance(problem, medium)
 
 
 def residuals(u, problem: FitProblem):
     """The residual vector at ``u``: the weighted pixel residuals (ρ-residuals under a
-    robust loss), three per modelled ray, then one prior residual per free component.
+    robust loss), one per channel of each modelled ray, then one prior residual per free component.
 
     Parameters
     ----------
@@ -183,7 +183,7 @@ def residuals(u, problem: FitProblem):
 
     Returns
     -------
-    (3·rays + n,) residuals [radiance × √weight; the priors' in σ].
+    (channels·rays + n,) residuals [radiance × √weight; the priors' in σ].
     """
     data = (problem.sqrt_weights[:, None] * (_radiance(problem, u) - problem.target)).reshape(-1)
     data = robust_residuals(data, problem.loss, problem.loss_scale)
@@ -236,7 +236,8 @@ def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, vi
     suffix = (lambda k: "") if count == 1 else (lambda k: f"[{k}]")
     free_names = free.names if isinstance(free, FreeParameters) else FreeParameters(free).names
     per_image = tuple(per_image) if not isinstance(per_image, str) else tuple(n.strip() for n in per_image.split(",") if n.strip())
-    free = FreeParameters(free_names, per_image, count)
+    channels = int(np.shape(initial.wavelengths)[-1])
+    free = FreeParameters(free_names, per_image, count, channels=channels)
     quadrature = check_quadrature(quadrature)
     scattering = check_scattering(scattering)
     view_steps, sun_steps = check_steps(view_steps, sun_steps, quadrature)
@@ -261,7 +262,7 @@ def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, vi
                 mask = report.mask
             elif np.shape(mask) == report.mask.shape:
                 mask = np.asarray(mask, bool) & report.mask
-        target, keep, w = _check_target(image.target, image.camera, mask, image.weights, suffix(k))
+        target, keep, w = _check_target(image.target, image.camera, mask, image.weights, suffix(k), channels)
         check_outside_planet(initial, image.camera.position[None])
         # In the caller's precision (fit_many: float64 unless told otherwise; planet-centred
         # float32 origins are 0.5 m off at Earth radius).
@@ -270,7 +271,7 @@ def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, vi
         # Only rays that can meet the atmosphere depend on the parameters; the others add a
         # constant to the loss. (With a free radius every kept ray is modelled.)
         modelled = keep if radii_free else keep & np.asarray(rays_meet_sphere(origins, directions, float(initial.atmosphere_radius)))
-        flat_target, flat_w = target.reshape(-1, 3), w.reshape(-1)
+        flat_target, flat_w = target.reshape(-1, channels), w.reshape(-1)
         constant = keep & ~modelled
         constant_loss += 0.5 * float(np.sum(flat_w[constant, None] * flat_target[constant] ** 2))
         fitted += int(keep.sum())
@@ -291,7 +292,7 @@ def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, vi
     sqrt_w[n_rays:] = 0.0
 
     dtype = float_dtype()
-    placeholder = free.bind(initial, np.ones(count), np.ones((count, 3)))
+    placeholder = free.bind(initial, np.ones(count), np.ones((count, channels)))
     problem = FitProblem(
         free=placeholder,
         base=initial,
@@ -303,7 +304,7 @@ def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, vi
         target=jnp.asarray(flat_target[padded], dtype),
         sqrt_weights=jnp.asarray(sqrt_w, dtype),
         exposures=jnp.ones(count, dtype),
-        gains=jnp.ones((count, 3), dtype),
+        gains=jnp.ones((count, channels), dtype),
         prior_mean=jnp.zeros(free.size, dtype),
         prior_weight=jnp.zeros(free.size, dtype),
         loss_scale=jnp.asarray(1.0 if loss_scale is None else loss_scale, dtype),
@@ -313,7 +314,7 @@ def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, vi
         scattering=scattering,
         loss=loss,
     )
-    gains = np.ones((count, 3))
+    gains = np.ones((count, channels))
     model = None
     if (exposures is None and EXPOSURE in free.names) or WHITE_BALANCE in free.names:
         model = np.asarray(_medium_radiance_jit(problem, problem.medium), np.float64)[:n_rays]
@@ -337,11 +338,11 @@ def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, vi
     return PreparedFit(problem, u0, constant_loss, fitted, reports, images)
 
 
-def _check_target(target, camera: atmos.Camera, mask, weights, suffix=""):
+def _check_target(target, camera: atmos.Camera, mask, weights, suffix="", channels=3):
     target = np.asarray(target, dtype=np.float64)
-    expected = (camera.height, camera.width, 3)
-    if target.ndim == 3 and target.shape[:2] == expected[:2] and target.shape[2] >= 3:
-        target = target[..., :3]
+    expected = (camera.height, camera.width, channels)
+    if channels == 3 and target.ndim == 3 and target.shape[:2] == expected[:2] and target.shape[2] >= 3:
+        target = target[..., :3]  # an RGB image's alpha or other extra channels are ignored
     if target.shape != expected:
         raise InputError("target" + suffix, f"must have shape {expected} to match the camera, got {target.shape}")
     if not np.all(np.isfinite(target)):
@@ -394,9 +395,9 @@ def _best_scales(model, target, w, image_index, count, free, exposures):
     given = exposures
     exposures = np.ones(count) if given is None else np.asarray(given, np.float64)
     if given is None and exposure_free:
-        channels = [1] if wb_free else [0, 1, 2]
+        channels = [1] if wb_free else list(range(model.shape[-1]))
         exposures = np.asarray([scale(rows, channels) for rows in groups(EXPOSURE)])
-    gains = np.ones((count, 3))
+    gains = np.ones((count, model.shape[-1]))
     if wb_free:
         for k, rows in enumerate(groups(WHITE_BALANCE)):
             for c in (0, 2):

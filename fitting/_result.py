@@ -284,7 +284,7 @@ def _statistics(problem: FitProblem, u, constant_loss: float, fitted: int, jacob
     values = np.asarray(free.values(u), np.float64)
     # d x / d u of the reparameterisation (diagonal: each component has its own interval).
     dx_du = np.diag(np.asarray(jax.jacfwd(free.values)(u), np.float64).diagonal())
-    dof = max(fitted * 3 - n, 1)
+    dof = max(fitted * problem.target.shape[-1] - n, 1)  # a residual per channel of each fitted pixel
     s2 = 2.0 * data_loss / dof
     scaled = np.concatenate([jac_u[:-n] / math.sqrt(s2) if s2 > 0 else jac_u[:-n], jac_u[-n:]])
     covariance = _covariance(scaled, dx_du)
