@@ -167,3 +167,18 @@ def test_grid_fields_are_interpolated_exactly_when_exponential():
         log_zeros, offset = reference._to_log(zeros)
         got = np.asarray(reference._from_log(reference._interp_1d(log_zeros, grid, x), offset))
         assert np.all(np.isfinite(got)) and np.all(got >= 0.0) and got[2].max() < 1e-9 * float(zeros.max())
+
+
+def test_orders_0_and_1_of_a_spectral_two_lobe_aerosol_are_atmos_single_scattering():
+    """Orders 0 + 1 of a 5-wavelength atmosphere whose aerosol follows Ångström's law (α = 1.3, with Mie absorption)
+    and has a second, backward phase lobe equal atmos.render_rays: fails if either side scales the Mie scattering or
+    extinction with wavelength differently, or mixes the lobes otherwise."""
+    atm = atmos.preset("earth", wavelengths=[0.40, 0.47, 0.55, 0.63, 0.70], K_MA=1e-4, K_O=2e-5, surface_color=0.1,
+                       angstrom_exponent=1.3, g2=-0.4, g2_weight=0.25)
+    origins, directions = views()
+    with jax.enable_x64(True):
+        expected = np.asarray(atmos.render_rays(atm, origins, directions, NOON, view_steps=64, sun_steps=16,
+                                                quadrature="gauss"))
+    got = reference.radiance_by_order(atm, origins, directions, NOON, orders=1, resolution=SMALL)
+    assert got.shape == (len(origins), 2, 5)
+    np.testing.assert_allclose(got.sum(axis=1), expected, rtol=1e-4, atol=1e-9 * float(np.max(expected)))

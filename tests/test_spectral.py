@@ -1,0 +1,152 @@
+"""Spectral atmospheres: N wavelengths, an aerosol that follows Ångström's law, and a second
+Mie phase lobe (issue 22).
+
+Each test says in one sentence what it checks and how it could fail. The float64 reference
+comparison of these terms is in tests/test_reference.py; the derivatives of the integrators'
+own JVP against central differences are here.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import unit
+
+import atmos
+from atmos.internal import FULL_PHYSICS, Medium, gauss_legendre
+
+SPECTRUM = (0.40, 0.45, 0.55, 0.65, 0.75)
+GROUND = np.array([0.0, 0.0, 6360.5])
+SUN = unit([0.3, 0.2, 0.5])
+DIRECTIONS = np.array([unit(d) for d in ([1, 0, 0.1], [0, 1, 0.3], [0, 0, 1], [1, 1, -0.02], [0.3, 0.2, 0.52])])
+
+
+def aerosol(**changes):
+    """A 5-wavelength earth with absorption, a lit ground, α = 1.3 and a second lobe."""
+    values = dict(wavelengths=SPECTRUM, K_MA=1e-4, K_O=1e-5, surface_albedo=0.1, angstrom_exponent=1.3, g2=-0.3,
+                  g2_weight=0.2)
+    return atmos.preset("earth", **{**values, **changes})
+
+
+def test_two_lobe_phase_is_normalised_and_mixes_linearly():
+    """(1 − w)F(g) + wF(g2) integrates to 4π over the sphere, like each lobe, and is the weighted sum of the lobes:
+    fails if the second lobe's weight or asymmetry enters otherwise."""
+    mu, w = (np.asarray(a) for a in gauss_legendre(256))
+    with jax.enable_x64(True):
+        medium = Medium.of(aerosol(g=0.85, g2=-0.5, g2_weight=0.3), jnp.float64)
+        phase = np.asarray(medium.mie_phase(jnp.asarray(mu)))
+        assert medium.physics.two_lobes
+        assert 2 * math.pi * float(w @ phase) == pytest.approx(4 * math.pi, rel=1e-6)
+        lobes = [np.asarray(atmos.phase_function(jnp.asarray(mu), g)) for g in (0.85, -0.5)]
+    np.testing.assert_allclose(phase, 0.7 * lobes[0] + 0.3 * lobes[1], rtol=1e-13)
+
+
+def test_vertical_transmittance_of_an_angstrom_aerosol_is_the_closed_form():
+    """Straight up from the ground through pure aerosol, T(λ) = exp(−4π(K_M + K_MA)(λ/0.55)^−α H_M (1 − e^{−Δ/H_M}))
+    per wavelength: fails if the extinction's wavelength scaling, or the absorption's share of it, is wrong."""
+    atm = aerosol(K_R=0.0, K_O=0.0, K_M=2e-3, K_MA=5e-4, H_M=1.5, angstrom_exponent=1.7)
+    ground = np.array([[0.0, 0.0, 6360.0 + 1e-9]])
+    with jax.enable_x64(True):
+        _, transmittance = atmos.render_rays(atm, ground, np.array([[0.0, 0.0, 1.0]]), SUN, quadrature="gauss",
+                                             view_steps=64, return_transmittance=True)
+    spectrum = (np.asarray(SPECTRUM) / 0.55) ** -1.7
+    depth = 4 * math.pi * 2.5e-3 * spectrum * 1.5 * (1 - math.exp(-60.0 / 1.5))
+    np.testing.assert_allclose(np.asarray(transmittance)[0], np.exp(-depth), rtol=1e-9)
+
+
+def test_each_channel_of_a_spectral_render_is_the_render_at_that_wavelength_alone():
+    """A 5-wavelength render (single and multiple scattering) equals, channel by channel, five renders of one
+    wavelength each: fails if anything mixes channels or assumes three of them."""
+    atm = aerosol()
+    for scattering in ("single", "multiple"):
+        together = np.asarray(atmos.render_rays(atm, np.tile(GROUND, (5, 1)), DIRECTIONS, SUN, quadrature="gauss",
+                                                scattering=scattering))
+        alone = [np.asarray(atmos.render_rays(atmos.preset("earth", **{**dict(wavelengths=[lam], K_MA=1e-4, K_O=1e-5,
+                                              surface_albedo=0.1, angstrom_exponent=1.3, g2=-0.3, g2_weight=0.2)}),
+                                              np.tile(GROUND, (5, 1)), DIRECTIONS, SUN, quadrature="gauss",
+                                              scattering=scattering))[:, 0] for lam in SPECTRUM]
+        np.testing.assert_allclose(together, np.stack(alone, axis=-1), rtol=2e-5, err_msg=scattering)
+
+
+def test_a_grey_one_lobe_aerosol_integrates_neither_term_and_they_vanish_when_forced():
+    """α = 0 and w = 0 leave the Ångström and second-lobe terms out (today's programs, bit for bit), and forcing
+    them in (the physics a fit uses) changes the render only by rounding: fails if either term has an effect at its
+    neutral value."""
+    atm = atmos.preset("earth_full")
+    medium = Medium.of(atm, jnp.float32)
+    assert not medium.physics.spectral_aerosol and not medium.physics.two_lobes
+    forced = Medium(medium.values, FULL_PHYSICS)
+    from atmos._render import _medium_rays
+
+    origins = jnp.tile(jnp.asarray(GROUND, jnp.float32), (5, 1))
+    plain = _medium_rays(medium, origins, DIRECTIONS, SUN, 16, 8, "gauss", None)[0]
+    full = _medium_rays(forced, origins, DIRECTIONS, SUN, 16, 8, "gauss", None)[0]
+    np.testing.assert_allclose(np.asarray(full), np.asarray(plain), rtol=2e-6)
+
+
+DERIVATIVE_KEYS = ("K_M", "angstrom_exponent", "g", "g2", "g2_weight", "H_M", "surface_albedo")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("quadrature", ["midpoint", "gauss"])
+def test_spectral_jvp_matches_central_differences(quadrature):
+    """The integrators' own forward derivative (the loop's carried sums, with Mie absorption and a lit ground) with
+    respect to K_M, α, g, g2, the lobe weight, H_M, the albedo and the wavelengths matches float64 central
+    differences to 1e-6: fails if the chain rule through (λ/0.55)^−α or the lobes' mixture is wrong."""
+    atm = aerosol()
+    origins = np.tile(GROUND, (5, 1))
+
+    with jax.enable_x64(True):
+        def radiance(*values):
+            changed = atm.replace(**dict(zip(DERIVATIVE_KEYS, values, strict=True)))
+            return atmos.render_rays(changed, origins, DIRECTIONS, SUN, quadrature=quadrature)
+
+        x = [np.float64(getattr(atm, k)) if np.ndim(getattr(atm, k)) == 0 else np.float64(0.1) for k in DERIVATIVE_KEYS]
+        jacobian = jax.jacfwd(radiance, argnums=tuple(range(len(x))))(*x)
+        for k, key in enumerate(DERIVATIVE_KEYS):
+            h = 1e-6 * max(abs(float(x[k])), 1e-2)
+            up, down = list(x), list(x)
+            up[k], down[k] = x[k] + h, x[k] - h
+            central = (np.asarray(radiance(*up)) - np.asarray(radiance(*down))) / (2 * h)
+            scale = float(np.max(np.abs(central)))
+            assert float(np.max(np.abs(np.asarray(jacobian[k]) - central))) <= 1e-6 * scale, key
+
+        medium = Medium.of(atm, jnp.float64)
+        from atmos.internal import integrate_ray
+
+        def one_ray(wavelengths):
+            return integrate_ray(medium.replace(wavelengths=wavelengths), jnp.asarray(GROUND), jnp.asarray(DIRECTIONS[1]),
+                                 jnp.asarray(SUN), 16, 8, quadrature)[0]
+
+        lam = jnp.asarray(SPECTRUM, jnp.float64)
+        jacobian = np.asarray(jax.jacfwd(one_ray)(lam))
+        h = 1e-7
+        central = np.stack([(np.asarray(one_ray(lam.at[i].add(h))) - np.asarray(one_ray(lam.at[i].add(-h)))) / (2 * h)
+                            for i in range(len(SPECTRUM))], axis=-1)
+        np.testing.assert_allclose(jacobian, central, atol=1e-6 * float(np.max(np.abs(central))))
+
+
+@pytest.mark.parametrize("document, rule", [
+    (dict(wavelengths=[0.5, 0.6], sun_intensity=[1, 2, 3]), "sun_intensity: must be a number or a list of 2 numbers"),
+    (dict(wavelengths=[0.5] * 65), "wavelengths: must be a number or a list of 1 to 64 numbers"),
+    (dict(angstrom_exponent=4.5), "angstrom_exponent: must be <= 4"),
+    (dict(g2=1.0), "g2: must be < 0.999"),
+    (dict(g2_weight=-0.1), "g2_weight: must be >= 0"),
+])
+def test_bad_spectral_values_name_the_field_and_rule(document, rule):
+    """A per-channel value of the wrong count, too many wavelengths, or α, g2, w out of range are refused with the
+    field and the rule."""
+    with pytest.raises(atmos.ParameterError) as error:
+        atmos.Atmosphere(**document)
+    assert str(error.value).startswith(rule)
+
+
+def test_a_spectral_render_has_one_channel_per_wavelength():
+    """A camera render of a 5-wavelength atmosphere is (H, W, 5), finite and positive in the sky."""
+    camera = atmos.Camera(position=(0, 0, 6360.5), look_at=(1, 0, 6360.6), fov_deg=90, width=6, height=4)
+    image = np.asarray(atmos.render(aerosol(), camera, SUN))
+    assert image.shape == (4, 6, 5) and np.all(np.isfinite(image)) and np.all(image > 0)
