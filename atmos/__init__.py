@@ -9,7 +9,8 @@ before it (``tests/test_layering.py`` checks it):
 
 * the core, this package: schema (``_schema``) → atmosphere pytree (``_atmosphere``) → camera
   (``_camera``) → integrator (``_integrator``) → rendering (``_render``) → scenes and images
-  (``_scene``, ``_image``), the sun and photos (``_sun``, ``_photo``) → export (``_glsl``,
+  (``_scene``, ``_image``), the sun and photos (``_sun``, ``_photo``), spectra and their colour
+  (``_spectrum``) → export (``_glsl``,
   ``glsl/atmosphere.glsl``; headless GL in ``_gl``; engines in ``_engines``);
 * :mod:`atmos.internal`, the core's helpers for the sibling library;
 * the ``fitting`` library (least-squares fits through the renderer);
@@ -41,6 +42,7 @@ from ._schema import (  # noqa: E402
     markdown_table,
     parameter,
 )
+from ._spectrum import ozone_cross_section, solar_irradiance, spectrum_to_rgb, spectrum_to_rgb_matrix  # noqa: E402
 from ._sun import (  # noqa: E402
     SunSpec,
     solar_position,
@@ -90,4 +92,9 @@ __all__ = [
     "solar_spectrum",
     "sun_direction_at",
     "sun_direction_from_angles",
+    # spectra at N wavelengths: the sun, ozone, and their colour (atmos._spectrum)
+    "ozone_cross_section",
+    "solar_irradiance",
+    "spectrum_to_rgb",
+    "spectrum_to_rgb_matrix",
 ]
