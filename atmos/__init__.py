@@ -8,8 +8,8 @@ game engine. The layers, each importing only from those
 before it (``tests/test_layering.py`` checks it):
 
 * the core, this package: schema (``_schema``) → atmosphere pytree (``_atmosphere``) → camera
-  (``_camera``) → integrator (``_integrator``) → rendering (``_render``) → scenes and images
-  (``_scene``, ``_image``), the sun and photos (``_sun``, ``_photo``) → export (``_glsl``,
+  (``_camera``, ``_rays``) → integrator (``_integrator``) → rendering (``_render``) → scenes and images
+  (``_scene``, ``_image``), the sun, photos and sky scans (``_sun``, ``_photo``, ``_sky_scan``) → export (``_glsl``,
   ``glsl/atmosphere.glsl``; headless GL in ``_gl``; engines in ``_engines``);
 * :mod:`atmos.internal`, the core's helpers for the sibling library;
 * the ``fitting`` library (least-squares fits through the renderer);
@@ -29,6 +29,7 @@ from ._glsl import generate_shader  # noqa: E402
 from ._image import read_image, write_image  # noqa: E402
 from ._integrator import QUADRATURES, SCATTERINGS, phase_function  # noqa: E402
 from ._photo import PhotoMetadata, apply_photo_metadata, photo_metadata  # noqa: E402
+from ._rays import Rays  # noqa: E402
 from ._render import render, render_rays  # noqa: E402
 from ._scene import Scene, example_scene, load_scene  # noqa: E402
 from ._schema import (  # noqa: E402
@@ -41,6 +42,7 @@ from ._schema import (  # noqa: E402
     markdown_table,
     parameter,
 )
+from ._sky_scan import SkyScan, read_sky_scan  # noqa: E402
 from ._sun import (  # noqa: E402
     SunSpec,
     solar_position,
@@ -84,6 +86,10 @@ __all__ = [
     # the sun from a time and a place, its spectrum (atmos._sun), a photo's metadata (atmos._photo)
     "PhotoMetadata",
     "SunSpec",
+    # rays in arbitrary directions (atmos._rays) and measured sky scans (atmos._sky_scan)
+    "Rays",
+    "SkyScan",
+    "read_sky_scan",
     "apply_photo_metadata",
     "photo_metadata",
     "solar_position",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import collections
 import functools
+import math
 from collections.abc import Callable
 
 import equinox as eqx
@@ -13,7 +14,7 @@ import numpy as np
 from jaxtyping import ArrayLike, Float
 
 from ._atmosphere import Atmosphere, _is_traced
-from ._camera import BYTES_PER_PIXEL, MAX_COORDINATE, Camera, camera_rays, pixel_mask
+from ._camera import BYTES_PER_PIXEL, MAX_COORDINATE, Camera
 from ._devices import render_devices
 from ._errors import SceneError
 from ._integrator import (
@@ -29,6 +30,7 @@ from ._integrator import (
     norm2_minus_square,
     scattering_tables,
 )
+from ._rays import Rays, view_positions, view_rays, view_shape, view_size
 from ._resources import check_memory
 from ._schema import is_real_array
 
@@ -415,7 +417,7 @@ def rays_meet_sphere(origins, directions, radius):
 
 def render(
     atmosphere: Atmosphere,
-    camera: Camera,
+    camera: Camera | Rays,
     sun_direction: Float[ArrayLike, 3],
     *,
     view_steps: int = 16,
@@ -426,7 +428,7 @@ def render(
     tile_size: int = DEFAULT_TILE_SIZE,
     progress: Callable[[int, int], None] | None = None,
 ):
-    """Render an image, in tiles so memory stays bounded for any size.
+    """Render an image (or the rays of :class:`atmos.Rays`), in tiles so memory stays bounded for any size.
 
     With a concrete atmosphere only the rays that meet the atmosphere are integrated (the
     rest are black with transmittance 1). Under ``jax.jit``/``jax.grad`` every ray is
@@ -443,6 +445,8 @@ def render(
         The atmosphere (:class:`atmos.Atmosphere`); every field may be traced.
     camera
         The camera (any of :data:`atmos.PROJECTIONS`), outside the planet; fixes the image size.
+        Or :class:`atmos.Rays`: n rays in any directions (a measured sky scan), rendered as
+        a camera's pixels are, with every output (n, C) instead of (height, width, C).
     sun_direction
         (3,) direction towards the sun, any non-zero length (normalised here).
     view_steps, sun_steps
@@ -452,7 +456,7 @@ def render(
     scattering
         One of :data:`atmos.SCATTERINGS`; with ``"multiple"`` the tables are built once per image.
     return_transmittance
-        Also return the (height, width, 3) transmittance of the background, in [0, 1].
+        Also return the (height, width, C) transmittance of the background, in [0, 1].
     tile_size
         Rays per compiled tile, a whole number >= 1.
     progress
@@ -460,8 +464,9 @@ def render(
 
     Returns
     -------
-    (height, width, 3) linear RGB radiance (>= 0, in the units of the atmosphere's
-    ``sun_intensity``), or ``(radiance, transmittance)``.
+    (height, width, C) linear radiance (>= 0, in the units of the atmosphere's
+    ``sun_intensity``; C channels, one per ``wavelengths``), or ``(radiance, transmittance)``;
+    (n, C) for :class:`atmos.Rays`.
 
     Examples
     --------
@@ -484,18 +489,17 @@ def render(
     tile_size = int(tile_size)
     if not _is_traced(sun_direction):
         sun_direction = scaled_sun_direction(sun_direction)
-    check_outside_planet(atmosphere, camera.position[None])
-    pixels = camera.width * camera.height
+    positions = view_positions(camera)
+    check_outside_planet(atmosphere, positions)
+    pixels = math.prod(view_shape(camera))
     check_memory(pixels * BYTES_PER_PIXEL * np.dtype(float_dtype()).itemsize / 4, "camera",
-                 f"a {camera.width}×{camera.height} render")
-    origins, directions = camera_rays(camera)
-    shape = directions.shape
-    origins = origins.reshape(-1, 3)
-    directions = directions.reshape(-1, 3)
+                 f"a {view_size(camera)} render")
+    # Flat rays (a camera's in row-major pixel order) and which of them are rays at all.
+    origins, directions, mask = view_rays(camera)
+    shape = view_shape(camera)
     medium = Medium.of(atmosphere)
     tables = tables_for(medium, scattering)
     n = origins.shape[0]
-    mask = pixel_mask(camera).reshape(-1)
 
     if _is_traced(atmosphere) or _is_traced(sun_direction):
         tile_size = min(tile_size, n)  # a small image is one tile of its own size
@@ -515,10 +519,10 @@ def render(
             ray = jnp.asarray(mask)[:, None]
             radiance = jnp.where(ray, radiance, 0.0)
             transmittance = jnp.where(ray, transmittance, 0.0)
-        radiance = radiance.reshape(shape)
-        transmittance = transmittance.reshape(shape)
+        radiance = radiance.reshape(shape + radiance.shape[-1:])
+        transmittance = transmittance.reshape(shape + transmittance.shape[-1:])
         radiance, transmittance = enforce_at_run_time(
-            (radiance, transmittance), run_time_rules(atmosphere, camera.position[None], sun_direction=sun_direction))
+            (radiance, transmittance), run_time_rules(atmosphere, positions, sun_direction=sun_direction))
     else:
         np_dtype = np.dtype(float_dtype())
         active = np.flatnonzero(np.asarray(rays_meet_sphere(origins, directions, float(atmosphere.atmosphere_radius)))
@@ -552,8 +556,8 @@ def render(
             _store(pending.popleft(), radiance, transmittance)
         if progress is not None and tiles:
             progress(tiles, tiles)
-        radiance = jnp.asarray(radiance.reshape(shape))
-        transmittance = jnp.asarray(transmittance.reshape(shape))
+        radiance = jnp.asarray(radiance.reshape(shape + radiance.shape[-1:]))
+        transmittance = jnp.asarray(transmittance.reshape(shape + transmittance.shape[-1:]))
     return (radiance, transmittance) if return_transmittance else radiance
 
 

@@ -17,6 +17,7 @@ from ._files import (
 from ._image import encode_srgb, read_image_header
 from ._integrator import FULL_PHYSICS, Medium, Physics, integrate_ray
 from ._options import option_value, positive_float
+from ._rays import check_view, view_positions, view_rays, view_shape, view_size
 from ._render import (
     DEFAULT_TILE_SIZE,
     atmosphere_tables,
@@ -58,4 +59,10 @@ __all__ = [
     "rays_meet_sphere",
     "read_image_header",
     "write_text_atomic",
+    # a Camera or Rays, alike (atmos._rays)
+    "check_view",
+    "view_positions",
+    "view_rays",
+    "view_shape",
+    "view_size",
 ]

@@ -37,7 +37,7 @@ import optimistix as optx
 
 import atmos
 from atmos import InputError
-from atmos.internal import check_memory
+from atmos.internal import check_memory, view_shape
 
 from ._parameters import DEFAULT_FREE
 from ._problem import FIT_BYTES_PER_RAY, SOLVER_OPTIONS, FitImage, build_problem, residuals, residuals_and_aux
@@ -143,24 +143,25 @@ def _per_image(value, count: int, name: str, item_ndim: int) -> list:
     raise InputError(name, f"must be one value for all targets or one per target ({count}), got shape {array.shape}")
 
 
-def _blank_dropped(target, mask, weights):
+def _blank_dropped(target, mask, weights, shape):
     """``target`` with non-finite values set to 0 where an array ``mask`` or zero ``weights``
     drop the pixel (a dead region of a real image; those pixels never count), unchanged
-    elsewhere (a non-finite pixel that counts is refused as by :func:`fitting.fit`)."""
+    elsewhere (a non-finite pixel that counts is refused as by :func:`fitting.fit`).
+    ``shape`` is the view's (:func:`atmos.internal.view_shape`), the mask's and the weights'."""
     target = np.asarray(target)
-    if np.all(np.isfinite(target)) or target.ndim != 3:
+    if np.all(np.isfinite(target)) or target.shape[:-1] != shape:
         return target
-    dropped = np.zeros(target.shape[:2], bool)
-    if mask is not None and not isinstance(mask, str) and np.shape(mask) == target.shape[:2]:
+    dropped = np.zeros(shape, bool)
+    if mask is not None and not isinstance(mask, str) and np.shape(mask) == shape:
         dropped |= ~np.asarray(mask, bool)
-    if weights is not None and np.shape(weights) == target.shape[:2]:
+    if weights is not None and np.shape(weights) == shape:
         dropped |= np.asarray(weights) == 0
     return np.where(dropped[..., None] & ~np.isfinite(target), 0.0, target)
 
 
 def fit_batch(
     targets,
-    camera: atmos.Camera,
+    camera: atmos.Camera | atmos.Rays,
     sun_direction,
     initial,
     *,
@@ -191,10 +192,10 @@ def fit_batch(
     Parameters
     ----------
     targets
-        (N, H, W, 3) linear radiance, or a sequence of N (H, W, 3) images, all matching
-        ``camera``'s size (extra channels are ignored).
+        (N, H, W, C) linear radiance, or a sequence of N (H, W, C) images, all matching
+        ``camera``'s size (extra channels are ignored); (N, n, C) or N (n, C) for rays.
     camera
-        The camera every target was taken with.
+        The camera every target was taken with, or :class:`atmos.Rays`.
     sun_direction
         (3,) for all targets, or (N, 3): one per target (need not be unit vectors).
     initial
@@ -204,7 +205,7 @@ def fit_batch(
         As for :func:`fitting.fit`.
     mask, weights
         As for :func:`fitting.fit`, one (H, W) for all targets or (N, H, W) / a sequence of
-        N (a mask item may be None or ``"auto"``). Unlike :func:`fitting.fit`, a target may
+        N (a mask item may be None or ``"auto"``); (n,) and (N, n) for rays. Unlike :func:`fitting.fit`, a target may
         hold non-finite values (NaN, inf) where its array mask is False or its weight 0.
     exposure
         As for :func:`fitting.fit`: None, a number, or N numbers (one per target).
@@ -240,10 +241,12 @@ def fit_batch(
     """
     if "progress" in options:
         raise InputError("progress", "is not available in fit_batch: the solves' steps run inside one compiled program")
+    shape = view_shape(camera)
     if isinstance(targets, np.ndarray) or hasattr(targets, "shape"):
         targets = np.asarray(targets)
-        if targets.ndim != 4:
-            raise InputError("targets", f"must be (N, H, W, 3) or a sequence of (H, W, 3) images, got shape {targets.shape}")
+        if targets.ndim != len(shape) + 2:
+            axes = "H, W" if len(shape) == 2 else "n"
+            raise InputError("targets", f"must be (N, {axes}, C) or a sequence of ({axes}, C) targets, got shape {targets.shape}")
         targets = list(targets)
     else:
         targets = list(targets)
@@ -251,14 +254,14 @@ def fit_batch(
     if count == 0:
         raise InputError("targets", "must hold at least one image")
     suns = _per_image(sun_direction, count, "sun_direction", 1)
-    masks = _per_image(mask, count, "mask", 2)
-    weight_list = _per_image(weights, count, "weights", 2)
+    masks = _per_image(mask, count, "mask", len(shape))
+    weight_list = _per_image(weights, count, "weights", len(shape))
     exposures = _per_image(exposure, count, "exposure", 0)
     initials = list(initial) if isinstance(initial, (list, tuple)) else [initial] * count
     if len(initials) != count:
         raise InputError("initial", f"must be one atmosphere or one per target ({count}), got {len(initials)}")
 
-    targets = [_blank_dropped(t, m, w) for t, m, w in zip(targets, masks, weight_list)]
+    targets = [_blank_dropped(t, m, w, shape) for t, m, w in zip(targets, masks, weight_list)]
 
     with jax.enable_x64(float64):
         prepared = []

@@ -35,7 +35,7 @@ import numpy as np
 
 import atmos
 from atmos import InputError
-from atmos.internal import check_sun_direction
+from atmos.internal import check_sun_direction, view_rays, view_shape
 
 __all__ = ["MASK_REASONS", "SATURATED_FRACTION", "SUN_DISC_DEG", "SUN_RADIUS_DEG", "MaskReport", "auto_mask"]
 
@@ -59,9 +59,10 @@ class MaskReport:
     Attributes
     ----------
     mask
-        (H, W) bool, True for the pixels to fit (``fitting.fit(mask=report.mask)``).
+        (H, W) bool ((n,) for :class:`atmos.Rays`), True for the pixels to fit
+        (``fitting.fit(mask=report.mask)``).
     outside_image, below_horizon, sun_disc, saturated
-        (H, W) bool, True where that rule flags the pixel (see the module docstring); a rule
+        Of the mask's shape, True where that rule flags the pixel (see the module docstring); a rule
         that was switched off is all False. They may overlap.
     settings
         The thresholds used (``saturated``, ``clip_level``, ``sun_disc_deg``, ``horizon``,
@@ -76,7 +77,7 @@ class MaskReport:
     settings: dict = dataclasses.field(default_factory=dict)
 
     @property
-    def shape(self) -> tuple[int, int]:
+    def shape(self) -> tuple[int, ...]:
         return self.mask.shape
 
     @property
@@ -90,7 +91,7 @@ class MaskReport:
         return int(self.mask.size - self.mask.sum())
 
     def reason(self, name: str) -> np.ndarray:
-        """The (H, W) bool array of one rule, by name (one of :data:`MASK_REASONS`)."""
+        """The bool array (the mask's shape) of one rule, by name (one of :data:`MASK_REASONS`)."""
         if name not in MASK_REASONS:
             raise InputError("reason", f"must be one of {', '.join(MASK_REASONS)}, got {name!r}")
         return getattr(self, name)
@@ -101,7 +102,7 @@ class MaskReport:
         return {name: int(self.reason(name).sum()) for name in MASK_REASONS}
 
     def reason_index(self) -> np.ndarray:
-        """(H, W) int: 0 for kept pixels, else 1 + the index in :data:`MASK_REASONS` of the
+        """Int, the mask's shape: 0 for kept pixels, else 1 + the index in :data:`MASK_REASONS` of the
         first rule that flags the pixel (what the report colours it by)."""
         index = np.zeros(self.shape, dtype=np.int64)
         for k, name in reversed(list(enumerate(MASK_REASONS, start=1))):
@@ -144,7 +145,7 @@ def _unit_rows(v: np.ndarray) -> np.ndarray:
 
 def auto_mask(
     target,
-    camera: atmos.Camera,
+    camera: atmos.Camera | atmos.Rays,
     sun_direction,
     atmosphere: atmos.Atmosphere,
     *,
@@ -159,10 +160,12 @@ def auto_mask(
     Parameters
     ----------
     target
-        (H, W, C ≥ 3) linear image matching ``camera``'s size (extra channels are ignored);
-        non-finite values count as saturated (a broken sensor value is no sky).
+        (H, W, C) linear image matching ``camera``'s size, C at least the atmosphere's
+        channels (extra channels are ignored); (n, C) for :class:`atmos.Rays`. Non-finite
+        values count as saturated (a broken sensor value is no sky).
     camera
-        The image's camera (any projection).
+        The image's camera (any projection), or :class:`atmos.Rays` (the report's arrays
+        are then (n,)).
     sun_direction
         Toward the sun, as for :func:`atmos.render` (need not be unit).
     atmosphere
@@ -201,24 +204,24 @@ def auto_mask(
     >>> report.counts["below_horizon"], report.counts["sun_disc"], report.kept
     (32, 0, 32)
     """
-    if not isinstance(camera, atmos.Camera):
-        raise InputError("camera", f"must be an atmos.Camera, got {type(camera).__name__}")
+    shape = view_shape(camera)
+    channels = int(np.size(atmosphere.wavelengths))
     image = np.asarray(target, dtype=np.float64)
-    shape = (camera.height, camera.width)
-    if image.ndim != 3 or image.shape[:2] != shape or image.shape[2] < 3:
-        raise InputError("target", f"must have shape {shape + (3,)} to match the camera, got {image.shape}")
-    image = image[..., :3]
+    if image.ndim != len(shape) + 1 or image.shape[:-1] != shape or image.shape[-1] < channels:
+        raise InputError("target", f"must have shape {shape + (channels,)} to match the camera, got {image.shape}")
+    image = image[..., :channels]
     fraction = _optional_positive(saturated, "saturated", upper=1.0)
     clip = _optional_positive(clip_level, "clip_level")
     disc = _optional_positive(sun_disc_deg, "sun_disc_deg", upper=180.0, closed_upper=False)
     sun = _unit_rows(check_sun_direction(sun_direction))
 
-    in_image = atmos.pixel_mask(camera)
-    outside = ~in_image if outside_image else np.zeros(shape, bool)
     # float64 rays: the horizon and sun-disc tests compare against thresholds that float32
     # rounding (~1e-7 rad) would blur at a camera ~1 m above the ground.
     with jax.enable_x64(True):
-        origins, directions = (np.asarray(a, dtype=np.float64) for a in atmos.camera_rays(camera))
+        origins, directions, in_image = view_rays(camera)
+        origins, directions = (np.asarray(a, dtype=np.float64).reshape(shape + (3,)) for a in (origins, directions))
+    in_image = in_image.reshape(shape)
+    outside = ~in_image if outside_image else np.zeros(shape, bool)
     directions = _unit_rows(directions)
 
     ground = np.zeros(shape, bool)

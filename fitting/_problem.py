@@ -40,6 +40,9 @@ from atmos.internal import (
     integrate_ray,
     ray_bucket,
     rays_meet_sphere,
+    view_positions,
+    view_rays,
+    view_shape,
 )
 
 from ._loss import check_loss, default_loss_scale, robust_residuals
@@ -69,15 +72,17 @@ class FitImage:
     Attributes
     ----------
     target
-        (H, W, 3) linear radiance matching ``camera``'s size (extra channels are ignored).
+        (H, W, C) linear radiance matching ``camera``'s size, C the atmosphere's channels
+        (extra channels are ignored); (n, C) for :class:`atmos.Rays`.
     camera, sun_direction
-        The view the target was taken with (the sun need not be a unit vector).
+        The view the target was taken with: an :class:`atmos.Camera` or :class:`atmos.Rays`
+        (the sun need not be a unit vector).
     mask
-        (H, W) booleans, True where a pixel counts, or ``"auto"`` (:func:`fitting.auto_mask`
-        with its defaults); pixels outside :func:`atmos.pixel_mask` (a fisheye's circle)
-        never count.
+        (H, W) booleans ((n,) for rays), True where a pixel counts, or ``"auto"``
+        (:func:`fitting.auto_mask` with its defaults); pixels outside
+        :func:`atmos.pixel_mask` (a fisheye's circle) never count.
     weights
-        (H, W) non-negative weights (e.g. inverse variances); 0 drops a pixel.
+        (H, W) ((n,) for rays) non-negative weights (e.g. inverse variances); 0 drops a pixel.
 
     Examples
     --------
@@ -89,7 +94,7 @@ class FitImage:
     """
 
     target: Any
-    camera: atmos.Camera
+    camera: atmos.Camera | atmos.Rays
     sun_direction: Any
     mask: Any = None
     weights: Any = None
@@ -261,16 +266,18 @@ def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, vi
                 mask = report.mask
             elif np.shape(mask) == report.mask.shape:
                 mask = np.asarray(mask, bool) & report.mask
-        target, keep, w = _check_target(image.target, image.camera, mask, image.weights, suffix(k))
-        check_outside_planet(initial, image.camera.position[None])
         # In the caller's precision (fit_many: float64 unless told otherwise; planet-centred
         # float32 origins are 0.5 m off at Earth radius).
-        origins, directions = (np.asarray(a, dtype=np.float64).reshape(-1, 3) for a in atmos.camera_rays(image.camera))
+        origins, directions, valid = view_rays(image.camera)
+        origins, directions = (np.asarray(a, dtype=np.float64) for a in (origins, directions))
+        target, keep, w = _check_target(image.target, image.camera, valid, mask, image.weights, suffix(k),
+                                        channels=np.size(initial.wavelengths))
+        check_outside_planet(initial, view_positions(image.camera))
         keep = keep.reshape(-1)
         # Only rays that can meet the atmosphere depend on the parameters; the others add a
         # constant to the loss. (With a free radius every kept ray is modelled.)
         modelled = keep if radii_free else keep & np.asarray(rays_meet_sphere(origins, directions, float(initial.atmosphere_radius)))
-        flat_target, flat_w = target.reshape(-1, 3), w.reshape(-1)
+        flat_target, flat_w = target.reshape(-1, target.shape[-1]), w.reshape(-1)
         constant = keep & ~modelled
         constant_loss += 0.5 * float(np.sum(flat_w[constant, None] * flat_target[constant] ** 2))
         fitted += int(keep.sum())
@@ -337,26 +344,30 @@ def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, vi
     return PreparedFit(problem, u0, constant_loss, fitted, reports, images)
 
 
-def _check_target(target, camera: atmos.Camera, mask, weights, suffix=""):
+def _check_target(target, camera, valid, mask, weights, suffix="", *, channels: int):
+    """``(target, keep, w)``: the target's first ``channels`` channels, which entries count
+    (rays, in ``mask``, weight > 0) and the weights, each of the view's shape (:func:`view_shape`:
+    (H, W) for a camera, (n,) for rays; ``valid`` is :func:`view_rays`' flat ray mask)."""
     target = np.asarray(target, dtype=np.float64)
-    expected = (camera.height, camera.width, 3)
-    if target.ndim == 3 and target.shape[:2] == expected[:2] and target.shape[2] >= 3:
-        target = target[..., :3]
+    shape = view_shape(camera)
+    expected = shape + (channels,)
+    if target.ndim == len(expected) and target.shape[:-1] == shape and target.shape[-1] >= channels:
+        target = target[..., :channels]
     if target.shape != expected:
         raise InputError("target" + suffix, f"must have shape {expected} to match the camera, got {target.shape}")
     if not np.all(np.isfinite(target)):
         raise InputError("target" + suffix, f"contains {int(np.sum(~np.isfinite(target)))} non-finite values (NaN or inf)")
-    keep = np.asarray(atmos.pixel_mask(camera), bool)
+    keep = np.asarray(valid, bool).reshape(shape)
     if mask is not None:
         mask = np.asarray(mask)
-        if mask.shape != expected[:2]:
-            raise InputError("mask" + suffix, f"must have shape {expected[:2]} to match the camera, got {mask.shape}")
+        if mask.shape != shape:
+            raise InputError("mask" + suffix, f"must have shape {shape} to match the camera, got {mask.shape}")
         keep &= mask.astype(bool)
-    w = np.ones(expected[:2], np.float64)
+    w = np.ones(shape, np.float64)
     if weights is not None:
         w = np.asarray(weights, dtype=np.float64)
-        if w.shape != expected[:2]:
-            raise InputError("weights" + suffix, f"must have shape {expected[:2]} to match the camera, got {w.shape}")
+        if w.shape != shape:
+            raise InputError("weights" + suffix, f"must have shape {shape} to match the camera, got {w.shape}")
         if not np.all(np.isfinite(w)) or np.any(w < 0):
             raise InputError("weights" + suffix, "must be finite and >= 0")
     keep &= w > 0

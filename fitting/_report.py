@@ -1,5 +1,9 @@
 """A fit report: target | fit | residual | loss curve | parameter table, the mask, and ΔE2000.
 
+The target of :class:`atmos.Rays` (a measured sky scan: (n, C), one row per ray) is no
+image: its report plots each channel's target and fit against the ray's index, and the
+residual per ray, the masked rays in grey.
+
 When the fit was masked, a panel shows the target with every masked pixel painted in its
 reason's colour (a :class:`~fitting.MaskReport`'s first rule, or one colour for a plain bool
 mask) and a legend with the pixel counts; parameters that ended at a fit bound are marked in
@@ -19,6 +23,7 @@ import colour
 import jax
 import numpy as np
 
+from atmos import InputError
 from atmos.internal import atomic_path, dumps_json, encode_srgb, finite_or_none, write_text_atomic
 
 from ._masks import MASK_REASONS, MaskReport
@@ -86,6 +91,33 @@ def mask_overlay(target, mask, exposure: float = 1.0) -> np.ndarray:
     return image
 
 
+def _ray_panels(fig, grid, target, fitted, keep, wavelengths) -> None:
+    """The first row of a report of rays: each channel's target (dots) and fit (line) against
+    the ray's index, and the fit − target per ray and channel; masked rays grey."""
+    rays = np.arange(target.shape[0])
+    colours = [f"C{c % 10}" for c in range(target.shape[-1])]
+    labels = ([f"{1000 * w:.0f} nm" for w in wavelengths] if wavelengths.size == target.shape[-1]
+              else [f"channel {c}" for c in range(target.shape[-1])])
+    ax = fig.add_subplot(grid[0, 0:2])
+    for c, (colour_, label) in enumerate(zip(colours, labels)):
+        ax.plot(rays, fitted[:, c], "-", color=colour_, lw=1, label=f"fit {label}")
+        ax.plot(rays[keep], target[keep, c], "o", color=colour_, ms=3, label=f"target {label}")
+        ax.plot(rays[~keep], target[~keep, c], "o", color="0.7", ms=3)
+    if np.all(target[keep] > 0) and np.all(fitted > 0):
+        ax.set_yscale("log")
+    ax.set_xlabel("ray")
+    ax.set_ylabel("radiance")
+    ax.set_title(f"target and fit ({int(keep.sum())} of {keep.size} rays fitted; masked in grey)")
+    ax.legend(fontsize=7, ncol=2)
+    ax = fig.add_subplot(grid[0, 2])
+    for c, colour_ in enumerate(colours):
+        ax.plot(rays[keep], (fitted - target)[keep, c], ".", color=colour_, ms=4)
+        ax.plot(rays[~keep], (fitted - target)[~keep, c], ".", color="0.7", ms=4)
+    ax.axhline(0.0, color="0.3", lw=0.8)
+    ax.set_xlabel("ray")
+    ax.set_title("fit − target (linear)")
+
+
 def write_report(folder, result, scene, target, *, exposure: float | None = None, mask=None, at_bounds=None) -> dict:
     """Write ``report.png`` and ``report.json`` into ``folder``; returns the summary dict.
 
@@ -98,9 +130,12 @@ def write_report(folder, result, scene, target, *, exposure: float | None = None
         nuisances applied) is shown as the fit where it has one; otherwise the image is
         rendered from ``scene`` with the fitted atmosphere and exposure.
     scene
-        The fit's scene (camera, sun, step counts).
+        The fit's scene (camera, sun, step counts); only used where ``result`` has no
+        prediction (None is fine for a fit of rays, whose result always has one).
     target
-        (H, W, ≥3) linear image that was fitted.
+        (H, W, ≥3) linear image that was fitted, or the (n, C) radiance of the rays of
+        :class:`atmos.Rays` (plotted per ray; ΔE2000 of its first three channels, None with
+        fewer).
     exposure
         Display exposure for the images and ΔE2000. None (the default): 1 when the 99th
         percentile of the fitted pixels is at most 1 (a display-referred image), else one
@@ -108,7 +143,7 @@ def write_report(folder, result, scene, target, *, exposure: float | None = None
     mask
         The pixels fitted: a :class:`~fitting.MaskReport` (the report gains a panel with
         the masked pixels coloured by reason and their counts), an (H, W) bool array (True
-        = fitted; a panel when any pixel is masked), or None (all pixels).
+        = fitted; a panel when any pixel is masked; (n,) for rays), or None (all pixels).
     at_bounds
         Labels of parameters that ended at a fit bound, marked in the table and named in the
         title; default ``result.at_bounds`` where the result has it, else none.
@@ -127,14 +162,20 @@ def write_report(folder, result, scene, target, *, exposure: float | None = None
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    target = np.asarray(target, dtype=np.float64)[..., :3]
+    target = np.asarray(target, dtype=np.float64)
+    rays = target.ndim == 2  # (n, C): the rays of atmos.Rays, every channel kept
+    if not rays:
+        target = target[..., :3]
     prediction = getattr(result, "prediction", None)
-    if prediction is not None and np.shape(prediction)[:2] == target.shape[:2]:
-        fitted = np.asarray(prediction, dtype=np.float64)[..., :3]
+    if prediction is not None and np.shape(prediction)[:-1] == target.shape[:-1]:
+        fitted = np.asarray(prediction, dtype=np.float64)[..., : target.shape[-1]]
+    elif rays:
+        raise InputError("result", f"has no prediction of shape {target.shape} like the target: a report of rays "
+                         "shows the fit's prediction")
     else:
         with jax.enable_x64(True):  # the fit's own precision: float32 noise (~1e-5) would show as residual
             fitted = result.exposure * np.asarray(scene.replace(atmosphere=result.atmosphere).render(), dtype=np.float64)
-    keep, _, legend = _mask_reasons(mask, target.shape[:2])
+    keep, _, legend = _mask_reasons(mask, target.shape[:-1])
     if not keep.any():
         keep = np.ones_like(keep)  # nothing was fitted: the statistics describe the whole image instead
     at_bounds = tuple(getattr(result, "at_bounds", ()) if at_bounds is None else at_bounds)
@@ -142,10 +183,11 @@ def write_report(folder, result, scene, target, *, exposure: float | None = None
     if exposure is None:
         p99 = float(np.percentile(target[keep], 99))
         exposure = 1.0 / p99 if np.isfinite(p99) and p99 > 1.0 else 1.0
-    de = delta_e_2000(target, fitted, exposure)
+    de = delta_e_2000(target, fitted, exposure) if target.shape[-1] >= 3 else None
     residual = np.linalg.norm(fitted - target, axis=-1)
     summary = {
-        "delta_e_2000": {"mean": float(de[keep].mean()), "p95": float(np.percentile(de[keep], 95)), "max": float(de[keep].max())},
+        "delta_e_2000": None if de is None else
+        {"mean": float(de[keep].mean()), "p95": float(np.percentile(de[keep], 95)), "max": float(de[keep].max())},
         "rms_residual": float(np.sqrt(np.mean(residual[keep] ** 2))),
         "success": result.success,
         "steps": result.steps,
@@ -156,17 +198,21 @@ def write_report(folder, result, scene, target, *, exposure: float | None = None
 
     fig = plt.figure(figsize=(15, 6.5), layout="constrained")
     grid = fig.add_gridspec(2, 4, height_ratios=[1.0, 0.8])
-    panels = [("target", encode_srgb(target, exposure)), ("fit", encode_srgb(fitted, exposure))]
-    for k, (title, image) in enumerate(panels):
-        ax = fig.add_subplot(grid[0, k])
-        ax.imshow(image)
-        ax.set_title(title)
+    if rays:
+        _ray_panels(fig, grid, target, fitted, keep, np.asarray(result.atmosphere.wavelengths, np.float64))
+        show_mask = False  # the masked rays are grey in the panels themselves
+    else:
+        panels = [("target", encode_srgb(target, exposure)), ("fit", encode_srgb(fitted, exposure))]
+        for k, (title, image) in enumerate(panels):
+            ax = fig.add_subplot(grid[0, k])
+            ax.imshow(image)
+            ax.set_title(title)
+            ax.axis("off")
+        ax = fig.add_subplot(grid[0, 2])
+        shown = ax.imshow(np.where(keep, residual, np.nan), cmap="magma")
+        ax.set_title("|fit − target| (linear)")
         ax.axis("off")
-    ax = fig.add_subplot(grid[0, 2])
-    shown = ax.imshow(np.where(keep, residual, np.nan), cmap="magma")
-    ax.set_title("|fit − target| (linear)")
-    ax.axis("off")
-    fig.colorbar(shown, ax=ax, shrink=0.8)
+        fig.colorbar(shown, ax=ax, shrink=0.8)
     ax = fig.add_subplot(grid[0, 3])
     losses = [h.loss for h in result.history]
     accepted = [h.accepted for h in result.history]
@@ -200,10 +246,10 @@ def write_report(folder, result, scene, target, *, exposure: float | None = None
     bounds_text = f" · at a bound: {', '.join(at_bounds)}" if at_bounds else ""
     # optimistix's messages run to several sentences: the first one, wrapped, fits the figure.
     status = "converged" if result.success else "NOT converged: " + result.message.split(". ")[0].rstrip(".")
-    ax.set_title(textwrap.fill(
-        f"{status} in {result.steps} steps · "
-        f"loss {result.loss:.3g} · ΔE2000 mean {de_text['mean']:.3g}, p95 {de_text['p95']:.3g}, max {de_text['max']:.3g}"
-        + bounds_text, width=120))
+    quality = (f"ΔE2000 mean {de_text['mean']:.3g}, p95 {de_text['p95']:.3g}, max {de_text['max']:.3g}" if de_text
+               else f"RMS residual {summary['rms_residual']:.3g}")
+    ax.set_title(textwrap.fill(f"{status} in {result.steps} steps · loss {result.loss:.3g} · {quality}" + bounds_text,
+                               width=120))
     with atomic_path(folder / "report.png", "--report") as tmp:
         fig.savefig(tmp, dpi=100, format="png")
     plt.close(fig)

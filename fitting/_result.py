@@ -110,7 +110,8 @@ class FitResult:
         The (3,) gains ``(b_R, 1, b_B)`` relative to green (ones unless ``"white_balance"``
         was free); a list per image from :func:`fitting.fit_many`.
     prediction
-        The fitted model image, nuisances applied, shape (H, W, 3) like the target: every
+        The fitted model image, nuisances applied, shape (H, W, C) like the target ((n, C)
+        for :class:`atmos.Rays`): every
         pixel is the model's, the masked ones included (pixels that are not rays, outside a
         fisheye's circle, are what :func:`atmos.render` gives them); a list per image from
         :func:`fitting.fit_many`.

@@ -41,7 +41,7 @@ RESTART_CONDITION_FACTOR = 10.0
 
 def fit(
     target,
-    camera: atmos.Camera,
+    camera: atmos.Camera | atmos.Rays,
     sun_direction,
     initial: atmos.Atmosphere,
     *,
@@ -54,14 +54,16 @@ def fit(
     """Fit free atmosphere parameters to a linear-radiance image by least squares.
 
     A thin wrapper of :func:`fit_many` for one image: its exposure and white balance come
-    back as a number and a (3,) array, its prediction as an (H, W, 3) array.
+    back as a number and a (3,) array, its prediction as an (H, W, C) array ((n, C) for rays).
 
     Parameters
     ----------
     target
-        (H, W, 3) linear radiance matching ``camera``'s size (extra channels are ignored).
+        (H, W, C) linear radiance matching ``camera``'s size, C the atmosphere's channels
+        (extra channels are ignored); (n, C) for :class:`atmos.Rays` (a measured sky scan,
+        :func:`atmos.read_sky_scan`).
     camera, sun_direction
-        The view the target was taken with.
+        The view the target was taken with: an :class:`atmos.Camera` or :class:`atmos.Rays`.
     initial
         Starting atmosphere; parameters not in ``free`` stay at its values.
     free
@@ -69,10 +71,10 @@ def fit(
         the nuisances ``"exposure"`` (a global image scale) and ``"white_balance"`` (R and B
         gains relative to green). A comma-separated string is accepted.
     mask
-        (H, W) booleans, True where a pixel counts, or ``"auto"``: see :func:`fit_many`'s
-        ``auto_mask``.
+        (H, W) booleans ((n,) for rays), True where a pixel counts, or ``"auto"``: see
+        :func:`fit_many`'s ``auto_mask``.
     weights
-        (H, W) non-negative weights (e.g. inverse variances); 0 drops a pixel.
+        (H, W) ((n,) for rays) non-negative weights (e.g. inverse variances); 0 drops a pixel.
     exposure
         ``None`` (the default, "auto"): a free exposure starts at the closed-form best scale
         of the initial render, ``Σ w L·T / Σ w L²`` (per channel with a free white balance,

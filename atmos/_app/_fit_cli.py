@@ -1,4 +1,10 @@
-"""``atmos fit``: fit a target image from the command line."""
+"""``atmos fit``: fit a target image, or a measured sky scan, from the command line.
+
+A target named ``*.csv`` is a sky scan (:func:`atmos.read_sky_scan`, the JSON beside it):
+its rays and its sun replace a scene's camera and sun, and the fit starts from ``--initial``
+or else the ``earth_full`` preset with the sun's spectral irradiance as ``sun_intensity``
+(the scan's radiance is absolute), at ``--wavelengths`` (default: the start's).
+"""
 
 from __future__ import annotations
 
@@ -14,6 +20,14 @@ EXIT_NOT_CONVERGED = 1
 
 
 MAX_FIT_STEPS = 10_000
+
+#: The preset a sky scan's fit starts from without ``--initial``.
+SCAN_START = "earth_full"
+#: HOOK(solar_irradiance): the sun's spectral irradiance above the atmosphere [W m⁻² nm⁻¹],
+#: one value for every wavelength (the ASTM G-173 spectrum is 1.5–1.9 between 440 and 680 nm),
+#: until ``atmos.solar_irradiance`` (being written) gives it per wavelength: then
+#: :func:`_solar_irradiance` returns that, and this constant goes.
+SOLAR_IRRADIANCE_PLACEHOLDER = 1.8
 
 
 def _step_budget(text: str) -> int:
@@ -32,8 +46,11 @@ def add_fit_command(commands) -> None:
     """Register ``atmos fit`` on the CLI's subparsers."""
     p = commands.add_parser("fit", help="fit atmosphere parameters to a target image (Levenberg–Marquardt)")
     p.add_argument("target", nargs="+", help="target image(s): EXR/HDR (linear) or PNG/JPEG/TIFF (sRGB, decoded to linear); "
+                   "or measured sky scans (.csv, with their .json: rays, radiance and sun); "
                    "several are fitted jointly: one atmosphere, each image its own exposure and white balance")
     add_fit_options(p)
+    p.add_argument("--wavelengths", help="sky scans: the channels [µm], comma-separated, e.g. 0.44,0.55,0.68 (the scan's "
+                   "nearest columns; default: the starting atmosphere's wavelengths)")
     p.add_argument("-o", "--output", required=True, help="FITTED.json: fitted atmosphere, uncertainties, convergence")
     p.add_argument("--report", help="folder for report.png (target | fit | residual | loss | table) and report.json (ΔE2000)")
     p.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
@@ -172,6 +189,69 @@ def _load_inputs(args):
     return targets, scenes, keeps
 
 
+def _solar_irradiance(wavelengths_um) -> np.ndarray:
+    """The sun's spectral irradiance above the atmosphere at ``wavelengths_um`` [W m⁻² nm⁻¹]:
+    a sky scan's starting ``sun_intensity``. HOOK(solar_irradiance): a placeholder constant
+    (:data:`SOLAR_IRRADIANCE_PLACEHOLDER`) until ``atmos.solar_irradiance`` exists."""
+    return np.full(np.shape(wavelengths_um), SOLAR_IRRADIANCE_PLACEHOLDER)
+
+
+def _wavelengths(text: str) -> list[float]:
+    """``--wavelengths``: comma-separated wavelengths [µm]."""
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        values = []
+    if not values:
+        raise InputError("--wavelengths", f"must be comma-separated wavelengths in µm, e.g. 0.44,0.55,0.68, got {text!r}")
+    return values
+
+
+def is_sky_scan(path) -> bool:
+    """Whether a target path names a sky scan (a ``.csv`` file) rather than an image."""
+    return Path(path).suffix.lower() == ".csv"
+
+
+def _load_scans(args):
+    """The sky scans named by ``args.target`` as ``(scans, start)``: every scan read at the
+    same wavelengths (``--wavelengths``, else the start's), and the starting atmosphere at
+    the scans' wavelengths."""
+    for flag, value, why in (("--scene", args.scene, "a sky scan carries its own rays and sun"),
+                             ("--mask", args.mask, "a mask image has no rays to match a sky scan's")):
+        if value is not None:
+            raise InputError(flag, f"is for image targets: {why}")
+    if args.initial is not None:
+        start = _initial_atmosphere(args.initial)
+    else:
+        start = atmos.preset(SCAN_START)
+    text = getattr(args, "wavelengths", None)
+    asked = np.asarray(start.wavelengths, np.float64) if text is None else _wavelengths(text)
+    several = len(args.target) > 1
+    scans = []
+    for k, path in enumerate(args.target):
+        scan = atmos.read_sky_scan(path, asked, planet_radius=float(start.planet_radius))
+        if scans and not np.array_equal(scan.wavelengths, scans[0].wavelengths):
+            raise InputError(f"target[{k}]" if several else "target",
+                             f"has its nearest columns at {scan.wavelengths.tolist()} µm, not at the first scan's "
+                             f"{scans[0].wavelengths.tolist()}")
+        scans.append(scan)
+    changes = {"wavelengths": scans[0].wavelengths}
+    if args.initial is None:
+        changes["sun_intensity"] = _solar_irradiance(scans[0].wavelengths)
+    return scans, start.replace(**changes)
+
+
+def _fit_defaults() -> dict:
+    """``fitting.fit_many``'s model options (step counts, quadrature, scattering): a sky scan has
+    no scene to take them from."""
+    import inspect
+
+    import fitting
+
+    parameters = inspect.signature(fitting.fit_many).parameters
+    return {name: parameters[name].default for name in ("view_steps", "sun_steps", "quadrature", "scattering")}
+
+
 def run_fit(args, progress=None):
     """Load the targets named by the ``atmos fit`` options in ``args`` and fit them.
 
@@ -187,7 +267,8 @@ def run_fit(args, progress=None):
     -------
     result : fitting.FitResult
     inputs : tuple
-        ``(targets, scenes, keeps)`` as :func:`_load_inputs` gives them.
+        ``(targets, scenes, keeps)`` as :func:`_load_inputs` gives them; for sky scans the
+        scans' radiance, None for each scene and all-True masks.
     model : tuple
         ``(view_steps, sun_steps, quadrature, scattering)`` of the fit's model.
     """
@@ -195,22 +276,33 @@ def run_fit(args, progress=None):
 
     bounds = _pairs(args.bound, "--bound", "LO,HI")
     priors = _pairs(args.prior, "--prior", "MEAN,SIGMA")
-    targets, scenes, keeps = _load_inputs(args)
-    scene = scenes[0]
-    view_steps = args.view_steps if args.view_steps is not None else scene.view_steps
-    sun_steps = args.sun_steps if args.sun_steps is not None else scene.sun_steps
-    quadrature = args.quadrature if args.quadrature is not None else scene.quadrature
-    scattering = args.scattering if args.scattering is not None else scene.scattering
+    scans = [is_sky_scan(path) for path in args.target]
+    if any(scans) and not all(scans):
+        raise InputError("target", "must be all images or all sky scans (.csv), not both")
+    if all(scans):
+        loaded, start = _load_scans(args)
+        targets, scenes, keeps = [s.target for s in loaded], [None] * len(loaded), [np.ones(len(s), bool) for s in loaded]
+        views = [(s.camera, s.sun_direction) for s in loaded]
+        model = _fit_defaults()
+    else:
+        targets, scenes, keeps = _load_inputs(args)
+        start = scenes[0].atmosphere
+        views = [(s.camera, s.sun_direction) for s in scenes]
+        model = {name: getattr(scenes[0], name) for name in ("view_steps", "sun_steps", "quadrature", "scattering")}
+    view_steps = args.view_steps if args.view_steps is not None else model["view_steps"]
+    sun_steps = args.sun_steps if args.sun_steps is not None else model["sun_steps"]
+    quadrature = args.quadrature if args.quadrature is not None else model["quadrature"]
+    scattering = args.scattering if args.scattering is not None else model["scattering"]
     free = fitting.FreeParameters(args.free)
-    images = [fitting.FitImage(t, s.camera, s.sun_direction, mask=k) for t, s, k in zip(targets, scenes, keeps)]
+    images = [fitting.FitImage(t, camera, sun, mask=k) for t, (camera, sun), k in zip(targets, views, keeps)]
     options = dict(free=free.names, view_steps=view_steps, sun_steps=sun_steps, quadrature=quadrature, scattering=scattering,
                    bounds=bounds, priors=priors, loss=args.loss, loss_scale=args.loss_scale, auto_mask=args.auto_mask,
                    max_steps=args.max_steps, progress=progress)
     if len(images) == 1:  # fitting.fit is fit_many of one image, with its results unwrapped
         one = images[0]
-        result = fitting.fit(one.target, one.camera, one.sun_direction, scene.atmosphere, mask=one.mask, **options)
+        result = fitting.fit(one.target, one.camera, one.sun_direction, start, mask=one.mask, **options)
     else:
-        result = fitting.fit_many(images, scene.atmosphere, **options)
+        result = fitting.fit_many(images, start, **options)
     return result, (targets, scenes, keeps), (view_steps, sun_steps, quadrature, scattering)
 
 
@@ -250,10 +342,13 @@ def cmd_fit(args) -> int:
             one = result if len(images) == 1 else dataclasses.replace(
                 result, exposure=result.exposure[k], white_balance=result.white_balance[k], prediction=result.prediction[k],
                 mask_report=result.mask_report[k])
-            fit_scene = image_scene.replace(view_steps=view_steps, sun_steps=sun_steps, quadrature=quadrature, scattering=scattering)
+            fit_scene = None if image_scene is None else image_scene.replace(
+                view_steps=view_steps, sun_steps=sun_steps, quadrature=quadrature, scattering=scattering)
             summary = write_report(folder, one, fit_scene, target, exposure=args.exposure, mask=keep)
             de = summary["delta_e_2000"]
-            print(f"report: {folder / 'report.png'} (ΔE2000 mean {de['mean']:.3g}, p95 {de['p95']:.3g})")
+            quality = (f"ΔE2000 mean {de['mean']:.3g}, p95 {de['p95']:.3g}" if de is not None
+                       else f"RMS residual {summary['rms_residual']:.3g}")
+            print(f"report: {folder / 'report.png'} ({quality})")
     if not result.success:
         print(f"atmos fit: did not converge after {result.steps} steps: {result.message}", file=sys.stderr)
         return EXIT_NOT_CONVERGED
