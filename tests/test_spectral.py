@@ -17,7 +17,8 @@ import pytest
 from conftest import unit
 
 import atmos
-from atmos.internal import FULL_PHYSICS, Medium, gauss_legendre
+from atmos._integrator import gauss_legendre
+from atmos.internal import FULL_PHYSICS, Medium
 
 SPECTRUM = (0.40, 0.45, 0.55, 0.65, 0.75)
 GROUND = np.array([0.0, 0.0, 6360.5])
