@@ -1,0 +1,156 @@
+"""Fits of measured skies: the five Kider et al. 2014 spectroradiometer scans (issue 22).
+
+The targets are ``data_measured/kider2014/`` (absolute spectral radiance, 80 directions per
+scan, 5 nm bands; README there). There is no true atmosphere: what is measured is whether
+the fit converges, how well the best atmos sky explains the measurement, whether the
+radiometric scale comes out near 1 (the data are calibrated), and whether the fitted aerosol
+is physical (a sun photometer on a clear continental day reports an optical depth at 550 nm
+of about 0.05–0.3 and an Ångström exponent of about 1–2).
+
+Every fit is the issue's check: the scan read at the bands asked
+(``atmos.read_sky_scan(csv, wavelengths=...)``), the ``earth_full`` preset at those
+wavelengths with the extraterrestrial sun of ASTM G-173 (``atmos.solar_irradiance``) as its
+``sun_intensity``, directions more than 10° from the sun, gauss quadrature at the library's
+steps, ``fitting.fit``'s defaults otherwise. Variants (``--variants``, default ``check``):
+
+``check``
+    7 bands 440–680 nm by 40, multiple scattering, free K_M, g, H_M, α, the ground albedo
+    per band and the exposure: the issue's hidden check, on the scans we have.
+``alpha0``
+    The same with α held at 0 (a grey aerosol, what atmos had before issue 22).
+``rgb``
+    3 bands (680, 550, 440 nm), α free.
+``single``
+    ``check`` with single scattering.
+``lobes``
+    ``check`` plus a free second Mie lobe (g2, its weight).
+
+Printed per fit: converged, LM steps, seconds, the relative RMS residual
+sqrt(mean((model/measured − 1)²)) over the fitted directions and bands, per band at 440 and
+680 nm, the fitted exposure, α, g, H_M [km], the albedo's range, and the aerosol optical depth
+at 550 nm straight up from the ground, τ = 4π(K_M + K_MA)·H_M·(1 − e^{−Δ/H_M}) (Δ the
+atmosphere's thickness). Then per variant the median and maximum RMS and the coefficient of
+variation of τ over the scans. ``--figure PATH`` draws, per scan of the ``check`` variant,
+model/measured against the angle from the sun.
+
+Run: ``python benchmarks/fit_measured.py [--scans 1310,1320] [--variants check,alpha0]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+import atmos
+import fitting
+
+DATA = Path(__file__).resolve().parent.parent / "data_measured" / "kider2014"
+SCANS = ("0750", "1310", "1320", "1330", "1340")
+BANDS = {"check": tuple(round(0.44 + 0.04 * k, 2) for k in range(7)), "rgb": (0.68, 0.55, 0.44)}
+FREE = ("K_M", "g", "H_M", "angstrom_exponent", "surface_albedo", "exposure")
+#: Directions within this angle of the sun [deg] are left out (the aureole through the
+#: instrument's field of view).
+SUN_EXCLUSION_DEG = 10.0
+VARIANTS = {
+    "check": dict(bands="check", free=FREE, scattering="multiple"),
+    "alpha0": dict(bands="check", free=tuple(n for n in FREE if n != "angstrom_exponent"), scattering="multiple"),
+    "rgb": dict(bands="rgb", free=FREE, scattering="multiple"),
+    "single": dict(bands="check", free=FREE, scattering="single"),
+    "lobes": dict(bands="check", free=FREE + ("g2", "g2_weight"), scattering="multiple", g2=-0.2, g2_weight=0.1),
+}
+
+
+def aerosol_optical_depth(atmosphere) -> float:
+    """The aerosol's vertical optical depth at 550 nm from the ground to the top [–]."""
+    H_M = float(atmosphere.H_M)
+    thickness = float(atmosphere.atmosphere_radius) - float(atmosphere.planet_radius)
+    return 4 * math.pi * (float(atmosphere.K_M) + float(atmosphere.K_MA)) * H_M * (1 - math.exp(-thickness / H_M))
+
+
+def fit_scan(name: str, variant: str):
+    """One fit of scan ``name`` in ``variant``: (scan, mask, result, seconds)."""
+    spec = VARIANTS[variant]
+    scan = atmos.read_sky_scan(DATA / f"2013-09-24_{name}.csv", wavelengths=list(BANDS[spec["bands"]]))
+    extra = {k: spec[k] for k in ("g2", "g2_weight") if k in spec}
+    initial = atmos.preset("earth_full", wavelengths=scan.wavelengths, **extra).replace(
+        sun_intensity=atmos.solar_irradiance(scan.wavelengths))
+    mask = scan.sun_angle_deg > SUN_EXCLUSION_DEG
+    start = time.perf_counter()
+    result = fitting.fit(scan.target, scan.camera, scan.sun_direction, initial, free=spec["free"], mask=mask,
+                         quadrature="gauss", scattering=spec["scattering"])
+    return scan, mask, result, time.perf_counter() - start
+
+
+def relative_rms(prediction, target, mask, axis=None) -> np.ndarray:
+    """sqrt(mean((prediction/target − 1)²)) over the masked directions (and bands unless ``axis``)."""
+    ratio = np.asarray(prediction)[mask] / np.asarray(target)[mask] - 1.0
+    return np.sqrt(np.mean(ratio ** 2, axis=axis))
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scans", default=",".join(SCANS), help="comma-separated scan times (HHMM)")
+    parser.add_argument("--variants", default="check", help=f"comma-separated, of {', '.join(VARIANTS)}")
+    parser.add_argument("--figure", help="write model/measured against the angle from the sun (check variant)")
+    args = parser.parse_args(argv)
+    scans = [s.strip() for s in args.scans.split(",") if s.strip()]
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    unknown = sorted(set(variants) - set(VARIANTS)) + sorted(set(scans) - set(SCANS))
+    if unknown:
+        parser.error(f"unknown variant or scan: {', '.join(unknown)}")
+
+    print("| variant | scan | converged | steps | s | rel. RMS | 440 nm | 680 nm | exposure | α | g | H_M km "
+          "| albedo | τ550 |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    summary, curves = {}, []
+    for variant in variants:
+        rms_all, taus = [], []
+        for name in scans:
+            scan, mask, result, seconds = fit_scan(name, variant)
+            rms = float(relative_rms(result.prediction, scan.target, mask))
+            per_band = relative_rms(result.prediction, scan.target, mask, axis=0)
+            atm = result.atmosphere
+            albedo = np.asarray(atm.surface_albedo)
+            tau = aerosol_optical_depth(atm)
+            rms_all.append(rms)
+            taus.append(tau)
+            print(f"| {variant} | {name} | {result.success} | {result.steps} | {seconds:.0f} | {100 * rms:.1f}% "
+                  f"| {100 * per_band[0]:.1f}% | {100 * per_band[-1]:.1f}% | {float(result.exposure):.3f} "
+                  f"| {float(atm.angstrom_exponent):.2f} | {float(atm.g):.3f} | {float(atm.H_M):.2f} "
+                  f"| {albedo.min():.3f}–{albedo.max():.3f} | {tau:.3f} |", flush=True)
+            if variant == "check":
+                curves.append((name, scan, mask, np.asarray(result.prediction)))
+        summary[variant] = (np.median(rms_all), np.max(rms_all), np.std(taus) / np.mean(taus))
+    print()
+    print("| variant | median rel. RMS | max rel. RMS | CV of τ550 |")
+    print("|---|---|---|---|")
+    for variant, (median, largest, cv) in summary.items():
+        print(f"| {variant} | {100 * median:.1f}% | {100 * largest:.1f}% | {100 * cv:.0f}% |")
+    if args.figure and curves:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(1, len(curves), figsize=(4 * len(curves), 3.2), sharey=True, squeeze=False)
+        for ax, (name, scan, mask, prediction) in zip(axes[0], curves, strict=True):
+            for band in (0, len(scan.wavelengths) // 2, len(scan.wavelengths) - 1):
+                ax.plot(scan.sun_angle_deg[mask], prediction[mask, band] / scan.target[mask, band], ".",
+                        label=f"{1000 * scan.wavelengths[band]:.0f} nm")
+            ax.axhline(1.0, color="k", lw=0.5)
+            ax.set_title(f"2013-09-24 {name}")
+            ax.set_xlabel("angle from the sun [deg]")
+        axes[0][0].set_ylabel("model / measured")
+        axes[0][0].legend()
+        fig.tight_layout()
+        fig.savefig(args.figure, dpi=120)
+        print(f"\nfigure: {args.figure}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
