@@ -202,11 +202,15 @@ def view_rays(view):
     return jnp.asarray(view.origins), jnp.asarray(view.directions), np.ones(len(view), bool)
 
 
-def view_positions(view) -> np.ndarray:
-    """The view's distinct ray origins as given (float64, (k, 3)), for the checks against the
-    planet: a camera's position, the rays' shared origin, or all of their origins."""
+def view_positions(view):
+    """The view's distinct ray origins as given, (k, 3), for the checks against the planet
+    (:func:`atmos.internal.check_outside_planet`): a camera's position, the rays' shared
+    origin, or all of their origins (all of them too where they are traced, under ``jax.jit``)."""
     check_view(view)
     if isinstance(view, Camera):
-        return np.asarray(view.position, np.float64)[None]
-    origins = np.asarray(view.origins, np.float64)
+        return view.position[None]
+    origins = view.origins
+    if isinstance(origins, jax.core.Tracer):
+        return origins
+    origins = np.asarray(origins, np.float64)
     return origins[:1] if np.all(origins == origins[0]) else origins
