@@ -328,9 +328,9 @@ def test_atmos_fit_of_a_scan_csv_writes_the_fitted_atmosphere(tmp_path, capsys):
     assert (tmp_path / "report" / "report.png").is_file()
 
 
-def test_a_scans_default_start_is_earth_full_with_the_sun_irradiance_hook():
-    """Without --initial the start is earth_full at the scan's columns nearest to --wavelengths,
-    its sun_intensity the solar irradiance (today the placeholder constant)."""
+def test_a_scans_default_start_is_earth_full_at_its_bands_with_the_sun_above_the_atmosphere():
+    """Without --initial the start is earth_full evaluated at the scan's columns nearest to --wavelengths, its
+    sun_intensity ASTM G-173's extraterrestrial irradiance there (an absolute radiance, as the scan's)."""
     import argparse
 
     from atmos._app import _fit_cli
@@ -338,8 +338,12 @@ def test_a_scans_default_start_is_earth_full_with_the_sun_irradiance_hook():
     args = argparse.Namespace(target=[str(scan_path())], scene=None, mask=None, initial=None, wavelengths="0.441,0.552,0.679")
     scans, start = _fit_cli._load_scans(args)
     assert np.asarray(start.wavelengths).tolist() == [0.44, 0.55, 0.68] == scans[0].wavelengths.tolist()
-    np.testing.assert_array_equal(start.sun_intensity, _fit_cli._solar_irradiance(scans[0].wavelengths))
+    np.testing.assert_array_equal(start.sun_intensity, atmos.solar_irradiance(scans[0].wavelengths))
     assert float(start.K_MA) == float(atmos.preset("earth_full").K_MA) > 0
+    args.wavelengths = None  # the default bands: 440 to 680 nm by 40
+    _, start = _fit_cli._load_scans(args)
+    assert np.asarray(start.wavelengths).tolist() == list(_fit_cli.SCAN_WAVELENGTHS)
+    np.testing.assert_allclose(start.K_O, atmos.preset("earth_full", wavelengths=_fit_cli.SCAN_WAVELENGTHS).K_O)
 
 
 @pytest.mark.parametrize("extra, field", [(["--scene", "x.json"], "--scene"), (["--wavelengths", "0.44,abc"], "--wavelengths")])

@@ -23,11 +23,9 @@ MAX_FIT_STEPS = 10_000
 
 #: The preset a sky scan's fit starts from without ``--initial``.
 SCAN_START = "earth_full"
-#: HOOK(solar_irradiance): the sun's spectral irradiance above the atmosphere [W m⁻² nm⁻¹],
-#: one value for every wavelength (the ASTM G-173 spectrum is 1.5–1.9 between 440 and 680 nm),
-#: until ``atmos.solar_irradiance`` (being written) gives it per wavelength: then
-#: :func:`_solar_irradiance` returns that, and this constant goes.
-SOLAR_IRRADIANCE_PLACEHOLDER = 1.8
+#: The bands a sky scan is fitted at without ``--wavelengths`` or ``--initial`` [µm]: 440 to
+#: 680 nm by 40 (seven bands see the aerosol's spectral slope that three miss).
+SCAN_WAVELENGTHS = tuple(round(0.44 + 0.04 * k, 2) for k in range(7))
 
 
 def _step_budget(text: str) -> int:
@@ -189,13 +187,6 @@ def _load_inputs(args):
     return targets, scenes, keeps
 
 
-def _solar_irradiance(wavelengths_um) -> np.ndarray:
-    """The sun's spectral irradiance above the atmosphere at ``wavelengths_um`` [W m⁻² nm⁻¹]:
-    a sky scan's starting ``sun_intensity``. HOOK(solar_irradiance): a placeholder constant
-    (:data:`SOLAR_IRRADIANCE_PLACEHOLDER`) until ``atmos.solar_irradiance`` exists."""
-    return np.full(np.shape(wavelengths_um), SOLAR_IRRADIANCE_PLACEHOLDER)
-
-
 def _wavelengths(text: str) -> list[float]:
     """``--wavelengths``: comma-separated wavelengths [µm]."""
     try:
@@ -220,25 +211,32 @@ def _load_scans(args):
                              ("--mask", args.mask, "a mask image has no rays to match a sky scan's")):
         if value is not None:
             raise InputError(flag, f"is for image targets: {why}")
-    if args.initial is not None:
-        start = _initial_atmosphere(args.initial)
-    else:
-        start = atmos.preset(SCAN_START)
+    start = _initial_atmosphere(args.initial) if args.initial is not None else None
     text = getattr(args, "wavelengths", None)
-    asked = np.asarray(start.wavelengths, np.float64) if text is None else _wavelengths(text)
+    if text is not None:
+        asked = _wavelengths(text)
+    else:
+        asked = SCAN_WAVELENGTHS if start is None else np.asarray(start.wavelengths, np.float64)
     several = len(args.target) > 1
+    planet_radius = atmos.parameter("planet_radius").default if start is None else float(start.planet_radius)
     scans = []
     for k, path in enumerate(args.target):
-        scan = atmos.read_sky_scan(path, asked, planet_radius=float(start.planet_radius))
+        scan = atmos.read_sky_scan(path, asked, planet_radius=planet_radius)
         if scans and not np.array_equal(scan.wavelengths, scans[0].wavelengths):
             raise InputError(f"target[{k}]" if several else "target",
                              f"has its nearest columns at {scan.wavelengths.tolist()} µm, not at the first scan's "
                              f"{scans[0].wavelengths.tolist()}")
         scans.append(scan)
-    changes = {"wavelengths": scans[0].wavelengths}
-    if args.initial is None:
-        changes["sun_intensity"] = _solar_irradiance(scans[0].wavelengths)
-    return scans, start.replace(**changes)
+    wavelengths = scans[0].wavelengths
+    if start is None:
+        # The preset at the scan's bands with the sun above the atmosphere: an absolute
+        # radiance, so the fitted exposure is the instrument's calibration error.
+        return scans, atmos.preset(SCAN_START, wavelengths=wavelengths,
+                                   sun_intensity=atmos.solar_irradiance(wavelengths))
+    if np.size(start.wavelengths) != np.size(wavelengths):
+        raise InputError("--initial", f"has {np.size(start.wavelengths)} wavelengths, the scan's bands "
+                         f"{wavelengths.tolist()} µm are {np.size(wavelengths)}: give --wavelengths to match")
+    return scans, start.replace(wavelengths=wavelengths)
 
 
 def _fit_defaults() -> dict:
