@@ -23,7 +23,8 @@ def test_readme_fitting_example_runs(tmp_path, monkeypatch):
     """The README's fitting example converges and writes a FITTED.json that loads back."""
     import atmos
 
-    code = re.findall(r"```python\n(.*?)```", README.read_text(encoding="utf-8"), re.S)[1]
+    code = next(c for c in re.findall(r"```python\n(.*?)```", README.read_text(encoding="utf-8"), re.S)
+                if "fitted.json" in c)
     (tmp_path / "data_synthetic").symlink_to(README.parent / "data_synthetic")
     monkeypatch.chdir(tmp_path)
     namespace: dict = {}
@@ -32,6 +33,21 @@ def test_readme_fitting_example_runs(tmp_path, monkeypatch):
     truth = atmos.load_atmosphere(README.parent / "data_synthetic" / "earth_limb_noon.truth.json")
     fitted = atmos.load_atmosphere(tmp_path / "fitted.json")
     assert abs(float(fitted.K_R) / float(truth.K_R) - 1) < 1e-4
+
+
+def test_readme_spectral_example_runs():
+    """The README's spectral example renders 7 bands of absolute radiance and converts them to linear sRGB."""
+    import atmos
+
+    code = next(c for c in re.findall(r"```python\n(.*?)```", README.read_text(encoding="utf-8"), re.S)
+                if "spectrum_to_rgb" in c)
+    namespace: dict = {"atmos": atmos, "sun": [0.0, 1.0, 0.5],
+                       "camera": atmos.Camera(position=(0, 0, 6360.5), look_at=(1, 0, 6360.6), width=8, height=6)}
+    exec(compile(code, str(README), "exec"), namespace)
+    radiance, rgb = np.asarray(namespace["radiance"]), np.asarray(namespace["rgb"])
+    assert radiance.shape == (6, 8, 7) and rgb.shape == (6, 8, 3)
+    # Absolute: a clear day sky at 440-680 nm is of the order of 0.01-0.5 W m⁻² sr⁻¹ nm⁻¹.
+    assert 0.005 < float(np.median(radiance)) < 1.0 and np.all(rgb > 0)
 
 
 def test_readme_limits_table_is_what_atmos_limits_prints(capsys):
