@@ -64,7 +64,7 @@ def write_image(
     exposure: float = 1.0,
     field: str = "output",
 ) -> Path:
-    """Write an (H, W, 3) radiance image atomically.
+    """Write an (H, W, 3) radiance image atomically (or a spectrum, (H, W, N)).
 
     Parameters
     ----------
@@ -75,7 +75,10 @@ def write_image(
         renderer's units (relative to ``sun_intensity``, dimensionless); any finite values
         for float formats, clipped to [0, 1] after ``exposure`` for display formats.
     scene
-        An :class:`atmos.Scene` stored in the header of float images.
+        An :class:`atmos.Scene` stored in the header of float images. When its atmosphere
+        has N ≠ 3 wavelengths and the image N channels, the image is a spectrum: a float
+        image names its channels by wavelength (:func:`spectral_channel_names`), a display
+        image holds its colour (:func:`atmos.spectrum_to_rgb`, linear sRGB, then encoded).
     exposure
         Multiplier applied before sRGB encoding (display formats only), > 0.
     field
@@ -118,8 +121,17 @@ def write_image(
     if not np.isfinite(exposure) or exposure <= 0:
         raise InputError("exposure", f"must be a finite number > 0, got {exposure}")
     height, width, channels = pixels.shape
+    wavelengths = _spectral_wavelengths(scene, channels)
+    if wavelengths is not None and suffix not in FLOAT_FORMATS:
+        # A spectrum is shown as the colour it is: CIE 1931 → linear sRGB, then encoded.
+        from ._spectrum import spectrum_to_rgb
+
+        pixels = np.asarray(spectrum_to_rgb(pixels.astype(np.float64), wavelengths), dtype=np.float32)
+        height, width, channels = pixels.shape
     if suffix in FLOAT_FORMATS:
         spec = oiio.ImageSpec(width, height, channels, oiio.FLOAT)
+        if wavelengths is not None:
+            spec.channelnames = tuple(spectral_channel_names(wavelengths))
         data = pixels
     else:
         spec = oiio.ImageSpec(width, height, channels, oiio.UINT8)
@@ -181,6 +193,27 @@ def _check_free_space(path: Path, needed: int, field: str) -> None:
     if free < needed:
         reason = f"{os.strerror(errno.ENOSPC)} ({free >> 10} KiB free, up to {needed >> 10} KiB needed)"
         raise ImageFileError(field, write_error_rule(path, reason))
+
+
+def spectral_channel_names(wavelengths) -> list[str]:
+    """The EXR channel names of a spectral image: ``L<nm>`` per wavelength [µm], as the sky
+    scans' columns (``L440`` for 0.44 µm; tenths of a nanometre where needed, ``L440.5``).
+
+    Examples
+    --------
+    >>> spectral_channel_names([0.44, 0.4405, 0.68])
+    ['L440', 'L440.5', 'L680']
+    """
+    return [f"L{1000 * float(w):.1f}".removesuffix(".0") for w in np.asarray(wavelengths, np.float64)]
+
+
+def _spectral_wavelengths(scene, channels: int):
+    """The scene atmosphere's wavelengths [µm] when the image is a spectrum of them (as many
+    channels, not 3: an RGB image keeps its R, G, B), else None."""
+    if scene is None or channels == 3:
+        return None
+    wavelengths = np.asarray(scene.atmosphere.wavelengths, np.float64)
+    return wavelengths if wavelengths.size == channels else None
 
 
 def _png_complete(path: Path) -> bool:

@@ -151,3 +151,31 @@ def test_a_spectral_render_has_one_channel_per_wavelength():
     camera = atmos.Camera(position=(0, 0, 6360.5), look_at=(1, 0, 6360.6), fov_deg=90, width=6, height=4)
     image = np.asarray(atmos.render(aerosol(), camera, SUN))
     assert image.shape == (4, 6, 5) and np.all(np.isfinite(image)) and np.all(image > 0)
+
+
+def test_a_spectral_scene_renders_to_an_exr_named_by_wavelength_and_a_png_of_its_colour(tmp_path):
+    """atmos render of a 5-wavelength scene writes a 5-channel EXR whose channels are L400 … L750 and hold the
+    radiance exactly, and a PNG of 3 channels, the spectrum's sRGB colour."""
+    import json
+
+    from atmos._app._cli import main
+
+    scene = {"atmosphere": {"preset": "earth", "wavelengths": list(SPECTRUM)},
+             "camera": {"position": [0, 0, 6360.5], "look_at": [1, 0, 6360.6], "width": 8, "height": 6},
+             "sun_direction": [0.0, 0.3, 0.5]}
+    (tmp_path / "scene.json").write_text(json.dumps(scene), encoding="utf-8")
+    assert main(["render", str(tmp_path / "scene.json"), "-o", str(tmp_path / "sky.exr")]) == 0
+    assert main(["render", str(tmp_path / "scene.json"), "-o", str(tmp_path / "sky.png")]) == 0
+    import OpenImageIO as oiio
+
+    image = oiio.ImageInput.open(str(tmp_path / "sky.exr"))
+    names = list(image.spec().channelnames)
+    image.close()
+    assert names == ["L400", "L450", "L550", "L650", "L750"]
+    pixels, loaded = atmos.read_image(tmp_path / "sky.exr")
+    expected = np.asarray(atmos.render(loaded.atmosphere, loaded.camera, loaded.sun_direction))
+    np.testing.assert_array_equal(pixels, expected)
+    png, _ = atmos.read_image(tmp_path / "sky.png")
+    assert png.shape == (6, 8, 3)
+    colour = np.clip(np.asarray(atmos.spectrum_to_rgb(expected, SPECTRUM)), 0, 1)
+    np.testing.assert_allclose(png, colour, atol=2.5 / 255)
