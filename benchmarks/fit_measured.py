@@ -27,7 +27,7 @@ steps, ``fitting.fit``'s defaults otherwise. Variants (``--variants``, default `
 
 Printed per fit: converged, LM steps, seconds, the relative RMS residual
 sqrt(mean((model/measured − 1)²)) over the fitted directions and bands, per band at 440 and
-680 nm, the fitted exposure, α, g, H_M [km], the albedo's range, and the aerosol optical depth
+680 nm, RMS(model − measured)/RMS(measured), the fitted exposure, α, g, H_M [km], the albedo's range, and the aerosol optical depth
 at 550 nm straight up from the ground, τ = 4π(K_M + K_MA)·H_M·(1 − e^{−Δ/H_M}) (Δ the
 atmosphere's thickness). Then per variant the median and maximum RMS and the coefficient of
 variation of τ over the scans. ``--figure PATH`` draws, per scan of the ``check`` variant,
@@ -91,6 +91,13 @@ def relative_rms(prediction, target, mask, axis=None) -> np.ndarray:
     return np.sqrt(np.mean(ratio ** 2, axis=axis))
 
 
+def rms_ratio(prediction, target, mask) -> float:
+    """RMS(prediction − target) / RMS(target) over the masked directions and bands (what the
+    image examples print: bright directions weigh more)."""
+    p, t = np.asarray(prediction)[mask], np.asarray(target)[mask]
+    return float(np.sqrt(np.mean((p - t) ** 2) / np.mean(t ** 2)))
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scans", default=",".join(SCANS), help="comma-separated scan times (HHMM)")
@@ -103,9 +110,9 @@ def main(argv=None) -> int:
     if unknown:
         parser.error(f"unknown variant or scan: {', '.join(unknown)}")
 
-    print("| variant | scan | converged | steps | s | rel. RMS | 440 nm | 680 nm | exposure | α | g | H_M km "
-          "| albedo | τ550 |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| variant | scan | converged | steps | s | rel. RMS | 440 nm | 680 nm | RMS/RMS | exposure | α | g "
+          "| H_M km | albedo | τ550 |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     summary, curves = {}, []
     for variant in variants:
         rms_all, taus = [], []
@@ -119,7 +126,8 @@ def main(argv=None) -> int:
             rms_all.append(rms)
             taus.append(tau)
             print(f"| {variant} | {name} | {result.success} | {result.steps} | {seconds:.0f} | {100 * rms:.1f}% "
-                  f"| {100 * per_band[0]:.1f}% | {100 * per_band[-1]:.1f}% | {float(result.exposure):.3f} "
+                  f"| {100 * per_band[0]:.1f}% | {100 * per_band[-1]:.1f}% "
+                  f"| {100 * rms_ratio(result.prediction, scan.target, mask):.1f}% | {float(result.exposure):.3f} "
                   f"| {float(atm.angstrom_exponent):.2f} | {float(atm.g):.3f} | {float(atm.H_M):.2f} "
                   f"| {albedo.min():.3f}–{albedo.max():.3f} | {tau:.3f} |", flush=True)
             if variant == "check":

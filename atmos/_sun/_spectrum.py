@@ -12,8 +12,6 @@ Gueymard's 2002 compilation).
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 
 from .._errors import InputError
@@ -27,16 +25,6 @@ __all__ = ["SOLAR_SPECTRUM_RANGE_NM", "solar_spectrum"]
 SOLAR_SPECTRUM_RANGE_NM = (280.0, 4000.0)
 
 
-@functools.lru_cache(maxsize=1)
-def _etr_table() -> tuple[np.ndarray, np.ndarray]:
-    # colour keeps ASTM G-173 with its plotting data; importing it loads matplotlib (~1 s),
-    # so only on first use.
-    from colour.plotting.datasets.astm_g_173 import DATA_ASTMG173_ETR
-
-    wavelengths = np.array(sorted(DATA_ASTMG173_ETR), dtype=np.float64)
-    return wavelengths, np.array([DATA_ASTMG173_ETR[w] for w in wavelengths], dtype=np.float64)
-
-
 def _default_wavelengths_nm() -> tuple[float, ...]:
     from .._schema import parameter
 
@@ -47,9 +35,9 @@ def solar_spectrum(wavelengths_nm=None, *, bandwidth_nm: float = 0.0) -> np.ndar
     """The sun's spectral irradiance above the atmosphere at the RGB channels' wavelengths,
     relative to the middle (green) channel.
 
-    From the extraterrestrial (ETR) column of ASTM G173-03 (Gueymard 2002), as colour-science
-    ships it (``colour.plotting.datasets.astm_g_173``): 0.5 nm steps below 400 nm, 1 nm to
-    1700 nm, linearly interpolated between. The sun above the atmosphere is what the renderer
+    From the extraterrestrial (ETR) column of ASTM G173-03 (Gueymard 2002), the table of
+    :func:`atmos.solar_irradiance`: 0.5 nm steps below 400 nm, 1 nm to 1700 nm, linearly
+    interpolated between. The sun above the atmosphere is what the renderer
     needs: its atmosphere reddens the light itself.
 
     Parameters
@@ -97,17 +85,13 @@ def solar_spectrum(wavelengths_nm=None, *, bandwidth_nm: float = 0.0) -> np.ndar
             np.any(wavelengths + bandwidth / 2 > high):
         raise InputError("wavelengths_nm", f"must lie within the solar table's {low:g}–{high:g} nm "
                          f"(with the band), got {wavelengths.tolist()}")
-    table_nm, irradiance = _etr_table()
+    # One table for both: atmos.solar_irradiance's (ASTM G173-03 through pvlib), its band
+    # mean exact on the linear interpolant.
+    from .._spectrum import _solar_table, solar_irradiance
+
     if bandwidth == 0:
+        table_nm, irradiance, _ = _solar_table()
         values = np.interp(wavelengths, table_nm, irradiance)
     else:
-        values = np.empty_like(wavelengths)
-        for i, centre in enumerate(wavelengths):
-            # The band's mean of the linear interpolant: trapezoids on the table's nodes
-            # inside the band plus its two ends.
-            a, b = centre - bandwidth / 2, centre + bandwidth / 2
-            inside = (table_nm > a) & (table_nm < b)
-            x = np.concatenate([[a], table_nm[inside], [b]])
-            y = np.interp(x, table_nm, irradiance)
-            values[i] = np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(x)) / bandwidth
+        values = solar_irradiance(wavelengths / 1000.0, bandwidth=bandwidth / 1000.0)
     return values / values[wavelengths.size // 2]
