@@ -192,3 +192,17 @@ def test_fit_panorama_converges_and_writes_an_environment_map(tmp_path, run_exam
     env, scene = atmos.read_image(tmp_path / "out" / "environment.exr")
     assert env.shape == (16, 32, 3) and scene.camera.projection == "equirectangular"
     assert np.all(np.isfinite(env)) and env[:8].mean() > 0
+
+
+def test_fit_sky_scan_converges_on_the_morning_scan_with_a_physical_aerosol(tmp_path, run_example):
+    """fit_sky_scan.py fits the 07:50 Kider scan (7 bands, multiple scattering, α free) to convergence with a
+    residual and an aerosol where benchmarks/fit_measured.py measured it (7.5% relative RMS, α 2.4, g 0.64,
+    H_M 1.3 km, τ550 0.06): fails if reading, the absolute sun or the spectral fit breaks. The exposure's bound
+    is loose (0.5-1.5; the fit gives 0.70, issue 22's goal is within 10% of 1, not met yet)."""
+    stdout, result = run_example("fit_sky_scan.py", "--out", str(tmp_path / "out"))
+    assert result.success, result.message
+    assert relative_rms_residual(stdout) < 0.09
+    atm = result.atmosphere
+    assert 0.3 <= float(atm.angstrom_exponent) <= 2.5 and 0.5 <= float(atm.g) <= 0.9 and 0.3 <= float(atm.H_M) <= 6.0
+    assert 0.5 < float(result.exposure) < 1.5
+    assert (tmp_path / "out" / "fitted.json").is_file() and (tmp_path / "out" / "report" / "report.png").is_file()
