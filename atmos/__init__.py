@@ -31,6 +31,7 @@ from ._image import read_image, write_image  # noqa: E402
 from ._integrator import QUADRATURES, SCATTERINGS, phase_function  # noqa: E402
 from ._photo import PhotoMetadata, apply_photo_metadata, photo_metadata  # noqa: E402
 from ._render import render, render_rays  # noqa: E402
+from ._rgb import RGB_WAVELENGTHS, rgb_atmosphere  # noqa: E402
 from ._scene import Scene, example_scene, load_scene  # noqa: E402
 from ._schema import (  # noqa: E402
     MAX_CHANNELS,
@@ -99,4 +100,7 @@ __all__ = [
     "solar_irradiance",
     "spectrum_to_rgb",
     "spectrum_to_rgb_matrix",
+    # a spectral atmosphere in the three channels of the real-time exports (atmos._rgb)
+    "RGB_WAVELENGTHS",
+    "rgb_atmosphere",
 ]

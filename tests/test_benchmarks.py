@@ -93,6 +93,17 @@ def test_render_speed(run_benchmark):
     assert all(number(row["median s"]) > 0 for row in rows)
 
 
+def test_spectral_export(run_benchmark):
+    """spectral_export.py: the three-channel render of a 16-wavelength earth_full is a small colour error from the
+    spectral one by day (median ΔE2000 0.5–3 on the ground view; 0 would mean the two renders are one) and a larger one
+    at sunset, whose long paths three wavelengths follow worst."""
+    rows = {row["view"]: row for row in table(run_benchmark("spectral_export.py"), "median ΔE")}
+    assert list(rows) == ["ground, mid-morning", "sunset", "every view"]
+    day, sunset = number(rows["ground, mid-morning"]["median ΔE"]), number(rows["sunset"]["median ΔE"])
+    assert 0.5 < day < 3 and sunset > 2 * day
+    assert number(rows["every view"]["max ΔE"]) >= number(rows["sunset"]["max ΔE"])
+
+
 def test_native_vs_jax(run_benchmark):
     """native_vs_jax.py: the C double build agrees with atmos.render_rays float64 to rounding
     (the same physics in two languages), and every float32 implementation to float32's

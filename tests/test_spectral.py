@@ -17,7 +17,8 @@ import pytest
 from conftest import unit
 
 import atmos
-from atmos.internal import FULL_PHYSICS, Medium, gauss_legendre
+from atmos._integrator._gauss import gauss_legendre
+from atmos.internal import FULL_PHYSICS, Medium
 
 SPECTRUM = (0.40, 0.45, 0.55, 0.65, 0.75)
 GROUND = np.array([0.0, 0.0, 6360.5])
@@ -150,3 +151,50 @@ def test_a_spectral_render_has_one_channel_per_wavelength():
     camera = atmos.Camera(position=(0, 0, 6360.5), look_at=(1, 0, 6360.6), fov_deg=90, width=6, height=4)
     image = np.asarray(atmos.render(aerosol(), camera, SUN))
     assert image.shape == (4, 6, 5) and np.all(np.isfinite(image)) and np.all(image > 0)
+
+
+# -- the three channels of the real-time exports (atmos.rgb_atmosphere) ---------------------------------------------
+
+
+def test_rgb_atmosphere_samples_the_spectrum_at_680_550_440_nm():
+    """A spectral atmosphere becomes three channels at 680, 550, 440 nm: each per-channel row linear in λ between the
+    spectrum's samples (a sample's own value on it, the nearest end's beyond the outermost), every scalar row (K_M, α,
+    the lobes) unchanged; fails if a row is sampled at the wrong wavelength or in the wrong channel order."""
+    wavelengths = (0.60, 0.40, 0.50, 0.45)  # unsorted, none beyond 0.60: red is held at 0.60's value
+    albedo, ozone = (0.4, 0.1, 0.2, 0.3), (6e-5, 1e-6, 3e-5, 2e-5)
+    spectral = aerosol(wavelengths=wavelengths, surface_albedo=albedo, K_O=ozone, sun_intensity=(1.0, 2.0, 3.0, 4.0))
+    rgb = atmos.rgb_atmosphere(spectral)
+    assert rgb.wavelengths.tolist() == [0.68, 0.55, 0.44] == list(atmos.RGB_WAVELENGTHS)
+    # 0.55 is halfway between 0.50 and 0.60; 0.44 is 0.8 of the way from 0.40 to 0.45.
+    np.testing.assert_allclose(rgb.surface_albedo, [0.4, 0.5 * (0.2 + 0.4), 0.1 + 0.8 * (0.3 - 0.1)], rtol=1e-12)
+    np.testing.assert_allclose(rgb.K_O, [6e-5, 0.5 * (3e-5 + 6e-5), 1e-6 + 0.8 * (2e-5 - 1e-6)], rtol=1e-12)
+    np.testing.assert_allclose(rgb.sun_intensity, [1.0, 2.0, 2.0 + 0.8 * (4.0 - 2.0)], rtol=1e-12)
+    for p in atmos.PARAMETERS:
+        if not p.per_channel:
+            assert float(getattr(rgb, p.key)) == float(getattr(spectral, p.key)), p.key
+
+
+def test_rgb_atmosphere_keeps_three_channels_and_averages_repeats():
+    """A three-channel atmosphere (any wavelengths: oneil's 650, 570, 475 nm) is returned as it is; a wavelength given
+    twice stands for the mean of its values; one wavelength is a flat spectrum."""
+    oneil = atmos.preset("oneil")
+    assert atmos.rgb_atmosphere(oneil) is oneil and atmos.rgb_atmosphere(oneil, light="colour") is oneil
+    repeated = atmos.rgb_atmosphere(aerosol(wavelengths=(0.44, 0.44, 0.68, 0.55), surface_albedo=(0.1, 0.3, 0.5, 0.4)))
+    np.testing.assert_allclose(repeated.surface_albedo, [0.5, 0.4, 0.2], rtol=1e-12)
+    single = atmos.rgb_atmosphere(aerosol(wavelengths=0.5, surface_albedo=0.25))
+    assert single.surface_albedo.tolist() == [0.25, 0.25, 0.25]
+
+
+def test_rgb_atmosphere_in_colour_gives_the_sun_its_spectrums_rgb():
+    """light="colour" makes sun_intensity and surface_color the linear sRGB of their spectra (spectrum_to_rgb), so that
+    light the atmosphere leaves unchanged keeps the spectral render's colour; the other rows are sampled as before,
+    and an unknown mode is an InputError naming ``light``."""
+    wavelengths = np.linspace(0.40, 0.70, 16)
+    sun = atmos.solar_irradiance(wavelengths)
+    spectral = atmos.preset("earth_full", wavelengths=wavelengths, sun_intensity=sun, surface_color=0.01 * sun)
+    rgb = atmos.rgb_atmosphere(spectral, light="colour")
+    np.testing.assert_allclose(rgb.sun_intensity, atmos.spectrum_to_rgb(sun, wavelengths), rtol=1e-12)
+    np.testing.assert_allclose(rgb.surface_color, 0.01 * np.asarray(rgb.sun_intensity), rtol=1e-12)
+    assert np.array_equal(rgb.K_O, atmos.rgb_atmosphere(spectral).K_O)
+    with pytest.raises(atmos.InputError, match="light"):
+        atmos.rgb_atmosphere(spectral, light="colours")
