@@ -346,7 +346,7 @@ PARAMETERS: tuple[Parameter, ...] = (
     _length("planet_radius", "km", 6360.0, "surface sphere radius R_p, centred at the origin", (1.0, 10000.0)),
     _length("atmosphere_radius", "km", 6420.0, "top of the atmosphere R_a (must exceed planet_radius)", (1.0, 10500.0)),
     _non_negative("K_R", "km⁻¹·µm⁴", EARTH_K_R, "Rayleigh constant: β_R(λ) = 4π·K_R/λ⁴", (0.0, 1e-3), upper=MAX_K),
-    _non_negative("K_M", "km⁻¹", EARTH_K_M, "Mie constant: β_M = 4π·K_M (no λ dependence)", (0.0, 5e-3), upper=MAX_K),
+    _non_negative("K_M", "km⁻¹", EARTH_K_M, "Mie constant: β_M = 4π·K_M at 0.55 µm, ∝ (λ/0.55 µm)^−α (none for α = 0)", (0.0, 5e-3), upper=MAX_K),
     Parameter("g", (), "–", -MAX_ABS_G, MAX_ABS_G, True, True, 0.76, "Mie asymmetry; g > 0 scatters forward", "tanh",
               (-0.99, 0.99), FitBounds(-MAX_FIT_ABS_G, MAX_FIT_ABS_G)),
     _length("H_R", "km", 8.0, "Rayleigh scale height: density exp(−h/H_R)", (0.1, 30.0),

@@ -35,6 +35,9 @@ WIDTH, HEIGHT = 96, 54
 TILE = 2048
 RELATIVE_P99 = 1e-4
 NEW_PHYSICS_P99 = 1e-3
+#: A spectral aerosol with two phase lobes (Mie ∝ (λ/0.55 µm)^−1.3, a backward lobe of weight 0.2 beside the forward
+#: one): the shaders' pow() for the Ångström factor and their mie_phase() against JAX's.
+AEROSOL = {"angstrom_exponent": 1.3, "g2": -0.45, "g2_weight": 0.2}
 
 
 # -- helpers ---------------------------------------------------------------------------------
@@ -76,7 +79,8 @@ def relative_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 @functools.cache
 def scenes() -> dict[str, atmos.Scene]:
     """Every scene rendered here, at WIDTH × HEIGHT with 16×8 steps: the single-scattering parity views (the
-    first six), the earth_full space and ground views (absorption, a lit ground) and the CLI's oneil scene."""
+    first six, then earth's space and ground views with AEROSOL's aerosol), the earth_full space and ground views
+    (absorption, a lit ground; the ground's also with AEROSOL) and the CLI's oneil scene."""
 
     def synthetic(name):
         scene = atmos.load_scene(DATA / f"{name}.scene.json")
@@ -90,6 +94,11 @@ def scenes() -> dict[str, atmos.Scene]:
         "twilight_from_space": synthetic("terminator_dusk"),
         "oneil_space": atmos.example_scene("space", width=WIDTH, height=HEIGHT, atmosphere=atmos.preset("oneil")),
         "mars_thin": synthetic("mars_thin"),
+        "aerosol_space": atmos.example_scene("space", width=WIDTH, height=HEIGHT, atmosphere=atmos.preset("earth", **AEROSOL)),
+        "aerosol_ground": atmos.example_scene("ground", width=WIDTH, height=HEIGHT,
+                                              atmosphere=atmos.preset("earth", **AEROSOL)),
+        "full_aerosol_ground": atmos.example_scene("ground", width=WIDTH, height=HEIGHT,
+                                                   atmosphere=atmos.preset("earth_full", **AEROSOL)),
         "full_space": atmos.example_scene("space", width=WIDTH, height=HEIGHT, atmosphere=full),
         "full_ground": atmos.example_scene("ground", width=WIDTH, height=HEIGHT, atmosphere=full),
         "oneil_cli": synthetic("oneil"),
@@ -106,7 +115,8 @@ def scenes() -> dict[str, atmos.Scene]:
     }
 
 
-PARITY_SCENES = ("space", "ground", "sunset", "twilight_from_space", "oneil_space", "mars_thin")
+PARITY_SCENES = ("space", "ground", "sunset", "twilight_from_space", "oneil_space", "mars_thin", "aerosol_space",
+                 "aerosol_ground")
 
 
 @pytest.fixture(scope="module")
@@ -219,9 +229,13 @@ def test_uniform_comments_carry_the_exported_values():
 
 
 def test_shaders_are_ascii():
-    """Every generated shader is plain ASCII (WebGL compilers reject anything else, even in comments)."""
+    """Every generated shader is plain ASCII (WebGL compilers reject anything else, even in comments), and the schema's
+    units and descriptions are transliterated rather than lost ('?' for a character without an ASCII form)."""
     for target in TARGETS:
         generate_shader(target).encode("ascii")
+    block = generate_shader("glsl").split("struct AtmosphereParameters {", 1)[1].split("};", 1)[0]
+    assert "?" not in block
+    assert "Angstrom exponent alpha of the aerosol: Mie scattering and absorption ~ (lambda/0.55 um)^-alpha" in block
 
 
 def test_unknown_target_is_an_input_error():
@@ -458,31 +472,37 @@ def test_table_sizes_are_generated_from_the_integrators():
 
 def test_the_librarys_fallback_table_defines_are_the_generated_ones():
     """atmos/glsl/atmosphere.glsl's own #define block (for a reader compiling the library alone) matches what
-    _glsl generates, so that a changed TableSizes cannot leave the file's comments and fallbacks behind."""
+    _glsl generates, so that a changed TableSizes (or the schema's Mie reference wavelength, 0.55 µm) cannot leave the
+    file's comments and fallbacks behind."""
+    from atmos._glsl._parameters import _medium_defines
+
     library = _glsl.library_source()
-    for line in _glsl._table_defines().splitlines():
+    assert _medium_defines() == f"#define MIE_REFERENCE_WAVELENGTH {_glsl.float_literal(_schema.MIE_REFERENCE_WAVELENGTH)}\n"
+    for line in (_glsl._table_defines() + _medium_defines()).splitlines():
         assert re.search(rf"^{re.escape(line)}$", library, re.M), line
+        assert line in generate_shader("glsl"), line
 
 
 @pytest.fixture(scope="module")
 def table_pair():
-    """The JAX float32 tables of earth_full and earth (every field: transmittance, mie_moments, multiple, irradiance),
-    and the atmospheres, computed once."""
+    """The JAX float32 tables of earth_full, earth and earth_full with AEROSOL's aerosol (every field: transmittance,
+    mie_moments, multiple, irradiance), and the atmospheres, computed once."""
     from atmos.internal import Medium, atmosphere_tables
 
     pairs = {}
-    for name in ("earth_full", "earth"):
-        atmosphere = atmos.preset(name)
+    for name in ("earth_full", "earth", "earth_full_aerosol"):
+        atmosphere = atmos.preset(name.removesuffix("_aerosol"), **(AEROSOL if name.endswith("_aerosol") else {}))
         reference = atmosphere_tables(Medium.of(atmosphere))
         pairs[name] = ({k: np.asarray(getattr(reference, k)) for k in _glsl.TABLE_PASSES}, atmosphere)
     return pairs
 
 
-@pytest.mark.parametrize("preset", ["earth_full", "earth"])
+@pytest.mark.parametrize("preset", ["earth_full", "earth", "earth_full_aerosol"])
 def test_table_texels_match_atmosphere_tables(gl, table_pair, preset):
     """Every texel of the four GLSL table passes equals JAX's to 1e-4 relative (floor 1e-6 of the table's largest value):
     they mirror transmittance_table, mie_moments, _multiple_texel (six moments) and _irradiance_texel (the sun columns on
-    x_μs, crowded about the terminator) formula for formula. A moment of degree ≥ 1 is a sum of signed terms that can
+    x_μs, crowded about the terminator) formula for formula, with a grey one-lobe aerosol and with AEROSOL's (the
+    Ångström factor in every Mie coefficient, the two lobes in the phase and its moments). A moment of degree ≥ 1 is a sum of signed terms that can
     cancel (Ψ_10 with the sun at the zenith: sky above against ground below), so its 1e-4 is of the larger of itself
     and the same texel's Ψ_00, the light arriving there: float32 leaves it ~1e-5 of Ψ_00 off."""
     reference, atmosphere = table_pair[preset]
@@ -504,16 +524,51 @@ def test_table_texels_match_atmosphere_tables(gl, table_pair, preset):
 # earth_full's single scattering is inside these images (the multiple variant adds to it); earth's (non-absorbing,
 # black ground) single scattering is test_glsl_matches_jax's and its multiple scattering the CLI test's.
 @pytest.mark.parametrize("quadrature", atmos.QUADRATURES)
-@pytest.mark.parametrize("name", ["full_space", "full_ground"])
+@pytest.mark.parametrize("name", ["full_space", "full_ground", "full_aerosol_ground"])
 def test_absorption_lit_ground_and_multiple_scattering_match_jax(gl, jax_reference, name, quadrature):
-    """On earth_full's space view (lit ground, limb) and ground view (sky, horizon, lit ground below), the shader with
-    absorption, a lit ground and the table passes has p99 relative difference ≤ 1e-3 from JAX float32 on the same rays."""
+    """On earth_full's space view (lit ground, limb) and ground view (sky, horizon, lit ground below; also with
+    AEROSOL's spectral, two-lobe aerosol), the shader with absorption, a lit ground and the table passes has p99
+    relative difference ≤ 1e-3 from JAX float32 on the same rays."""
     expected, expected_T = jax_reference(name, quadrature, "multiple")
     got, got_T = same_rays(gl, name, quadrature, "multiple")
     p99, worst = p99_and_max(got, expected)
     print(f"{name} {quadrature} multiple: p99 {p99:.2e}, max {worst:.2e}")
     assert p99 <= NEW_PHYSICS_P99
     assert np.percentile(np.abs(got_T - expected_T).max(axis=-1), 99.9) <= 1e-4
+
+
+def test_the_aerosols_uniforms_change_the_image(gl, jax_reference):
+    """The Ångström exponent and the second lobe reach the image: AEROSOL's earth ground view differs from earth's by far
+    more than the parity tolerance (so test_glsl_matches_jax's aerosol scenes would catch a shader that ignored
+    u_angstrom_exponent, u_g2 or u_g2_weight), and so does each term alone."""
+    scene = scenes()["aerosol_ground"]
+    grey = scene.replace(atmosphere=scene.atmosphere.replace(angstrom_exponent=0.0, g2_weight=0.0))
+    got, expected_grey = gl.render_scene_glsl(scene), jax_reference("ground")[0]
+    assert np.percentile(relative_difference(got, expected_grey), 99) > 100 * RELATIVE_P99
+    assert np.array_equal(gl.render_scene_glsl(grey), gl.render_scene_glsl(scenes()["ground"]))
+    for change in ({"angstrom_exponent": 0.0}, {"g2_weight": 0.0}):
+        one = gl.render_scene_glsl(scene.replace(atmosphere=scene.atmosphere.replace(**change)))
+        assert np.percentile(relative_difference(one, got), 99) > 10 * RELATIVE_P99, change
+
+
+def test_a_spectral_atmosphere_is_exported_as_its_rgb_atmosphere(gl):
+    """generate_shader (every target, uniforms and baked), the table and sky-view passes and the GL backend take a
+    16-wavelength atmosphere as atmos.rgb_atmosphere makes it (680, 550, 440 nm): the same text, and the same three
+    channels of pixels and tables, where a vec3 uniform would otherwise refuse 16 values."""
+    spectral = atmos.preset("earth_full", wavelengths=np.linspace(0.40, 0.70, 16), **AEROSOL)
+    rgb = atmos.rgb_atmosphere(spectral)
+    for target in TARGETS:
+        for baked in (False, True):
+            assert generate_shader(target, spectral, baked=baked) == generate_shader(target, rgb, baked=baked)
+    assert "const vec3 c_wavelengths = vec3(0.68, 0.55, 0.44);" in generate_shader("glsl", spectral, baked=True)
+    assert _glsl.generate_table_shader("multiple", "glsl", spectral) == _glsl.generate_table_shader("multiple", "glsl", rgb)
+    assert _glsl.generate_sky_view_shader("webgl", spectral) == _glsl.generate_sky_view_shader("webgl", rgb)
+    scene = atmos.example_scene("space", width=32, height=18, atmosphere=spectral).replace(scattering="multiple")
+    got = gl.render_scene_glsl(scene)
+    assert got.shape == (18, 32, 3) and got.max() > 0
+    assert np.array_equal(got, gl.render_scene_glsl(scene.replace(atmosphere=rgb)))
+    tables, expected = gl.glsl_tables(spectral), gl.glsl_tables(rgb)
+    assert all(np.array_equal(tables[name], expected[name]) for name in _glsl.TABLE_PASSES)
 
 
 def test_multiple_scattering_brightens_and_the_ground_is_lit(gl):

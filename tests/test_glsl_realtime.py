@@ -105,9 +105,10 @@ def test_split_draws_match_the_one_draw(gl, name):
     assert np.allclose(split_transmittance, one_transmittance, rtol=1e-5, atol=1e-7)
 
 
-@pytest.mark.parametrize("name", ["full_space", "full_ground"])
+@pytest.mark.parametrize("name", ["full_space", "full_ground", "full_aerosol_ground"])
 def test_tables_mode_with_multiple_scattering_matches_jax(gl, jax_reference, name):
-    """With every order of scattering (earth_full: absorption, a lit ground, the table passes) the tables mode is
+    """With every order of scattering (earth_full: absorption, a lit ground, the table passes; also with a spectral,
+    two-lobe aerosol, test_glsl.AEROSOL) the tables mode is
     within TABLES_P99 of JAX's gauss render at p99, as single scattering is: the orders >= 2 come from the same
     tables in the sky-view pass and in the pixels integrated directly."""
     radiance, _ = jax_reference(name, "gauss", "multiple")

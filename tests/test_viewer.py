@@ -17,6 +17,7 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 from conftest import ATMOS_WITH_DEFAULT_SIGNALS, missing_tool, require_gl
+from test_glsl import AEROSOL
 
 import atmos
 from atmos._app._cli import main
@@ -46,6 +47,10 @@ FIT_ATMOSPHERE = {
     "ozone_height": 25.000000000000004,
     "ozone_half_width": 15.0,
     "surface_albedo": [0.1, 0.2, 0.30000000000000004],
+    # The aerosol's rows (the file predates them too): an Ångström exponent and a second lobe.
+    "angstrom_exponent": 1.3000000000000003,
+    "g2": -0.45000000000000007,
+    "g2_weight": 0.20000000000000004,
 }
 
 
@@ -172,50 +177,63 @@ def test_changing_a_control_changes_the_pixels(browser, server):
 # The readback view: 64×36 (556 rays meet the atmosphere: one tile of 1024 on one device, so each
 # configuration compiles once in JAX; the page's draws at this size cost little).
 READBACK_WIDTH, READBACK_HEIGHT = 64, 36
-READBACK_CONFIGURATIONS = [("midpoint", "single"), ("gauss", "single"), ("midpoint", "multiple")]
+READBACK_CONFIGURATIONS = [("earth", "midpoint", "single"), ("earth", "gauss", "single"), ("earth", "midpoint", "multiple"),
+                           ("aerosol", "midpoint", "single"), ("aerosol", "gauss", "single"),
+                           ("aerosol", "midpoint", "multiple")]
+#: The readback's atmospheres: earth, and earth with a spectral, two-lobe aerosol (test_glsl.AEROSOL).
+READBACK_ATMOSPHERES = {"earth": atmos.preset("earth"), "aerosol": atmos.preset("earth", **AEROSOL)}
 
 
 @pytest.fixture(scope="module")
 def readback(browser, server):
-    """``readback(quadrature, scattering)``: (the viewer's renderFloat (36, 64, 4), JAX's (radiance, transmittance))
-    of the 64×36 space view of earth, 16×8 steps, each computed once per module on one small page."""
+    """``readback(quadrature, scattering, atmosphere="earth")``: (the viewer's renderFloat (36, 64, 4), JAX's
+    (radiance, transmittance)) of the 64×36 space view of one of READBACK_ATMOSPHERES, 16×8 steps, each computed once
+    per module on one small page (whose parameters are earth's between calls)."""
     import jax
 
     import atmos._render
 
     page = open_viewer(browser, server.url, width=160, height=90)
-    earth = atmos.preset("earth")
+    earth = READBACK_ATMOSPHERES["earth"]
     scene = atmos.example_scene("space", width=READBACK_WIDTH, height=READBACK_HEIGHT, atmosphere=earth)
     page.evaluate("p => window.atmos.setParams(p)", earth.to_dict())
     args = {**scene.camera.to_dict(), "sun_direction": [float(v) for v in scene.sun_direction], "view_steps": 16,
             "sun_steps": 8}
     cache = {}
 
-    def get(quadrature, scattering):
-        if (quadrature, scattering) not in cache:
-            values = page.evaluate("async a => Array.from(await window.atmos.renderFloat(a))",
-                                   {**args, "quadrature": quadrature, "scattering": scattering})
+    def get(quadrature, scattering, atmosphere="earth"):
+        key = atmosphere, quadrature, scattering
+        if key not in cache:
+            chosen = READBACK_ATMOSPHERES[atmosphere]
+            page.evaluate("p => window.atmos.setParams(p)", chosen.to_dict())
+            try:
+                values = page.evaluate("async a => Array.from(await window.atmos.renderFloat(a))",
+                                       {**args, "quadrature": quadrature, "scattering": scattering})
+            finally:
+                page.evaluate("p => window.atmos.setParams(p)", earth.to_dict())
             got = np.asarray(values, dtype=np.float32).reshape(READBACK_HEIGHT, READBACK_WIDTH, 4)
             with mock.patch.object(atmos._render, "render_devices", lambda: jax.devices()[:1]):
-                expected = atmos.render(earth, scene.camera, scene.sun_direction, view_steps=16, sun_steps=8,
+                expected = atmos.render(chosen, scene.camera, scene.sun_direction, view_steps=16, sun_steps=8,
                                         quadrature=quadrature, scattering=scattering, return_transmittance=True)
-            cache[quadrature, scattering] = got, tuple(np.asarray(x) for x in expected)
-        return cache[quadrature, scattering]
+            cache[key] = got, tuple(np.asarray(x) for x in expected)
+        return cache[key]
 
     get.page = page
     yield get
     page.close()
 
 
-@pytest.mark.parametrize("quadrature, scattering", READBACK_CONFIGURATIONS)
-def test_float_readback_matches_jax(readback, quadrature, scattering):
-    """renderFloat of a 64×36 space view of earth matches atmos.render (float32, 16×8 steps, the same quadrature and
+@pytest.mark.parametrize("atmosphere, quadrature, scattering", READBACK_CONFIGURATIONS)
+def test_float_readback_matches_jax(readback, atmosphere, quadrature, scattering):
+    """renderFloat of a 64×36 space view of earth (and of earth with a spectral, two-lobe aerosol: the page's
+    u_angstrom_exponent, u_g2, u_g2_weight) matches atmos.render (float32, 16×8 steps, the same quadrature and
     scattering; multiple through the page's table passes) to p99 ≤ 1e-3, and its alpha is the mean transmittance."""
-    got, (radiance, transmittance) = readback(quadrature, scattering)
+    got, (radiance, transmittance) = readback(quadrature, scattering, atmosphere)
     assert radiance.dtype == np.float32
     rel = relative_difference(got[..., :3], radiance)
     p99 = float(np.percentile(rel, 99))
-    print(f"viewer {quadrature} {scattering} vs JAX: p99 {p99:.2e}, max {rel.max():.2e} over {rel.size} pixels")
+    print(f"viewer {atmosphere} {quadrature} {scattering} vs JAX: p99 {p99:.2e}, max {rel.max():.2e} over {rel.size} "
+          "pixels")
     assert rel.size > 0.05 * READBACK_WIDTH * READBACK_HEIGHT
     assert p99 <= 1e-3
     assert np.percentile(np.abs(got[..., 3] - transmittance.mean(axis=-1)), 99) <= 1e-3
@@ -227,6 +245,41 @@ def test_multiple_scattering_readback_is_brighter(readback):
     multiple, _ = readback("midpoint", "multiple")
     single, _ = readback("midpoint", "single")
     assert multiple[..., :3].mean() > 1.05 * single[..., :3].mean()
+
+
+def test_aerosol_readback_is_not_earths(readback):
+    """The aerosol's readback differs from earth's by more than five times the readback's tolerance (so the parity
+    above would catch a page that did not send u_angstrom_exponent, u_g2 and u_g2_weight), single and multiple alike
+    (from space, where the aerosol is a small part of the light: ~1 % at p99)."""
+    for scattering in ("single", "multiple"):
+        aerosol, _ = readback("midpoint", scattering, "aerosol")
+        earth, _ = readback("midpoint", scattering)
+        assert np.percentile(relative_difference(aerosol[..., :3], earth[..., :3]), 99) > 5e-3, scattering
+
+
+def test_aerosol_controls_drive_the_uniforms_and_rebuild_the_tables(browser, server):
+    """angstrom_exponent, g2 and g2_weight have controls (from the schema) showing the file's values; typing a new
+    value into each re-renders different pixels of the ground view and, with multiple scattering, rebuilds the table
+    passes (the Mie moments and the tables follow the phase and the Ångström factor) with no GL or console errors
+    (240×135 page)."""
+    page = open_viewer(browser, server.url, width=240, height=135)
+    page.select_option("#mode", "ground")
+    page.select_option("#render", "direct")
+    page.select_option("#scattering", "multiple")
+    page.evaluate("() => window.atmos.setView({sunAz: 30, sunEl: 20})")
+    before = canvas_pixels(page)
+    builds = page.evaluate("() => window.atmos.tableBuilds()")
+    for key, value in (("angstrom_exponent", "-1"), ("g2", "0.5"), ("g2_weight", "0.9")):
+        assert float(page.input_value(f'input[name="{key}"]')) == FIT_ATMOSPHERE[key], key
+        page.fill(f'input[name="{key}"]', value)
+        after = canvas_pixels(page)
+        assert page.evaluate("() => window.atmos.getParams()")[key] == float(value), key
+        assert page.evaluate("() => window.atmos.tableBuilds()") == builds + 1, key
+        assert np.abs(after.astype(int) - before.astype(int)).max() > 2, key
+        before, builds = after, builds + 1
+    assert page.evaluate("() => window.atmos.gl.getError()") == 0
+    assert page.errors == []
+    page.close()
 
 
 def test_save_and_reload_round_trip_is_exact(browser, server, tmp_path):
@@ -265,6 +318,25 @@ def _status(server, path: str, method: str = "GET") -> int:
         return response.status
     finally:
         connection.close()
+
+
+def test_a_spectral_file_is_served_in_the_pages_three_channels(tmp_path):
+    """A 16-wavelength atmosphere file, and a scene holding one, are served (params.json) as atmos.rgb_atmosphere makes
+    them: three channels at 680, 550, 440 nm, the scalar rows (the aerosol's too) unchanged; a three-channel file is
+    served as it is."""
+    spectral = atmos.preset("earth_full", wavelengths=np.linspace(0.40, 0.70, 16), **AEROSOL)
+    expected = atmos.rgb_atmosphere(spectral).to_dict()
+    bare, scene = tmp_path / "spectral.json", tmp_path / "spectral.scene.json"
+    bare.write_text(spectral.to_json(), encoding="utf-8")
+    scene.write_text(json.dumps(atmos.example_scene("ground", width=8, height=8, atmosphere=spectral).to_dict()),
+                     encoding="utf-8")
+    for path in (bare, scene):
+        served = view_data(path)["atmosphere"]
+        assert served == expected and served["wavelengths"] == [0.68, 0.55, 0.44], path.name
+        assert served["angstrom_exponent"] == AEROSOL["angstrom_exponent"]
+    oneil = tmp_path / "oneil.json"
+    oneil.write_text(atmos.preset("oneil").to_json(), encoding="utf-8")
+    assert view_data(oneil)["atmosphere"] == atmos.preset("oneil").to_dict()
 
 
 def test_server_serves_only_its_documents_on_loopback(server):

@@ -92,6 +92,10 @@ def view_data(path: str | os.PathLike) -> dict:
     """What ``/params.json`` serves for a parameter file: its atmosphere (bare parameters, a
     scene, a fit result, or an EXR written by atmos), plus the camera, sun and steps of a scene.
 
+    The page's shaders hold three channels: a spectral atmosphere (other than three wavelengths)
+    is served as :func:`atmos.rgb_atmosphere` makes it, sampled at 680, 550 and 440 nm (its
+    controls, and the parameters it saves, are those three channels).
+
     Raises
     ------
     InputError
@@ -101,6 +105,7 @@ def view_data(path: str | os.PathLike) -> dict:
 
     from .._atmosphere import load_atmosphere
     from .._files import read_json
+    from .._rgb import rgb_atmosphere
     from .._scene import Scene, load_scene
 
     if Path(path).suffix.lower() == ".exr":  # an EXR written by atmos: the scene in its header
@@ -110,11 +115,12 @@ def view_data(path: str | os.PathLike) -> dict:
     if isinstance(data, dict) and "camera" in data:
         scene = Scene.from_dict(data)
         out = scene.to_dict()
+        out["atmosphere"] = rgb_atmosphere(scene.atmosphere).to_dict()
         # A scene may give its sun as a time and place: the viewer wants the direction.
         out["sun_direction"] = [float(v) for v in scene.sun_direction]
         return {key: out[key] for key in ("atmosphere", "camera", "sun_direction", "view_steps", "sun_steps",
                                           "quadrature", "scattering") if key in out}
-    return {"atmosphere": load_atmosphere(path).to_dict()}
+    return {"atmosphere": rgb_atmosphere(load_atmosphere(path)).to_dict()}
 
 
 def _documents(params: dict) -> dict[str, tuple[bytes, str]]:

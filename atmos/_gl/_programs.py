@@ -9,6 +9,7 @@ from .. import _schema
 from .._errors import InputError
 from .._glsl import generate_shader, generate_sky_view_shader, generate_table_shader, with_defines
 from .._integrator import SCATTERINGS, glsl_scheme_index
+from .._rgb import rgb_atmosphere
 from ._context import _FP64, gl_context
 
 _VERTEX_SHADER = """
@@ -89,6 +90,9 @@ def _set(program, name: str, value) -> None:
 
 
 def _set_atmosphere(program, atmosphere) -> None:
+    """Every ``u_<key>`` uniform of ``atmosphere`` in the shaders' three channels (a spectral
+    atmosphere through :func:`atmos.rgb_atmosphere`: the one place where the GL backend takes it)."""
+    atmosphere = rgb_atmosphere(atmosphere)
     for p in _schema.PARAMETERS:
         _set(program, f"u_{p.key}", np.asarray(getattr(atmosphere, p.key), dtype=np.float32))
 

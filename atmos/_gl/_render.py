@@ -67,7 +67,8 @@ def render_glsl(
     atmosphere, camera, sun_direction, view_steps, sun_steps, quadrature, scattering, return_transmittance
         As for :func:`atmos.render`; steps at most 512 (view) and 256 (sun; 64 for gauss),
         the shader's loop bounds. ``scattering="multiple"`` runs the table passes
-        (:func:`render_tables`) before the image.
+        (:func:`render_tables`) before the image. The shader has three channels: a spectral
+        atmosphere is rendered as :func:`atmos.rgb_atmosphere` makes it (680, 550, 440 nm).
     directions
         Optional (height, width, 3) unit view directions (row 0 the top), fed to the shader
         as a float texture instead of the rays it computes from the camera uniforms; the

@@ -30,7 +30,8 @@ def render_tables(atmosphere, *, target: str = "glsl", exact_fma: bool | None = 
     Parameters
     ----------
     atmosphere
-        The :class:`atmos.Atmosphere` (its values go in as float32 uniforms).
+        The :class:`atmos.Atmosphere` (its values go in as float32 uniforms; a spectral one's
+        as :func:`atmos.rgb_atmosphere` makes them).
     target, exact_fma
         As for :func:`render_glsl`.
     times

@@ -12,7 +12,7 @@ from .._errors import InputError
 from .._integrator import QUADRATURES, SCATTERINGS, glsl_scheme_index
 from .._version import __version__
 from ._limits import MAX_GAUSS_SUN_STEPS, MAX_SUN_STEPS, MAX_VIEW_STEPS
-from ._parameters import _parameter_block
+from ._parameters import _medium_defines, _parameter_block
 from ._rules import _gauss_rules
 from ._tables import _table_defines
 
@@ -97,7 +97,7 @@ def _assemble(target: str, atmosphere: Atmosphere | None, baked: bool, entry: st
                  + "// Scattering: " + ", ".join(f"{i} {name}" for i, name in enumerate(SCATTERINGS))
                  + " (multiple needs the table passes' textures; Shadertoy has none: single only).\n"
                  "#ifndef ATMOS_SCATTERING\n#define ATMOS_SCATTERING 0\n#endif\n"
-                 + _table_defines() + _gauss_rules() + "\n" + prelude)
+                 + _medium_defines() + _table_defines() + _gauss_rules() + "\n" + prelude)
     parts.append(_parameter_block(atmosphere, baked))
     parts.append("\n" + library_source())
     if realtime:

@@ -19,7 +19,7 @@
  * Contents, in the package's order (each heading names the Python module it mirrors):
  *
  *   Multiply-adds                    mad(), dot3(): XLA's single roundings
- *   Phase function                   _phase
+ *   Phase function                   _phase (and the medium's Mie phase, one lobe or two)
  *   Ray-sphere, |x|^2 - R^2          _geometry
  *   Heights, ozone, the medium       _density (Medium: extinction and scattering constants)
  *   The view segment                 _ray._ray_setup (needed by both schemes, so it comes first)
@@ -43,9 +43,12 @@
  *                                            exp(-tau(x(t0), z)),
  *
  * with optical depth tau(A, B) = integral_A^B beta_R(lambda) rho_R + beta_M^ext rho_M + beta_O rho_O ds,
- * beta_R = 4 pi K_R / lambda^4, beta_M^ext = 4 pi (K_M + K_MA), beta_O = 4 pi K_O (RGB),
- * scattering constants K_R(lambda) = K_R / lambda^4, K_M(lambda) = K_M, g_R = 0, g_M = g,
- * a the ground's albedo, theta_s the sun's zenith angle at z, and x_sun the point where the
+ * beta_R = 4 pi K_R / lambda^4, beta_M^ext = 4 pi (K_M + K_MA) s(lambda), beta_O = 4 pi K_O (RGB),
+ * scattering constants K_R(lambda) = K_R / lambda^4, K_M(lambda) = K_M s(lambda), where
+ * s(lambda) = (lambda / 0.55 um)^-alpha is the aerosol's Angstrom factor (alpha =
+ * angstrom_exponent; 1 for the grey aerosol of alpha = 0), the phases F(mu, g_R = 0) and the
+ * Mie phase F_M(mu) = (1 - w) F(mu, g) + w F(mu, g2) (w = g2_weight; F(mu, g) for w = 0), a
+ * the ground's albedo, theta_s the sun's zenith angle at z, and x_sun the point where the
  * sun ray from x leaves the atmosphere. A point whose sun ray hits the planet is in its
  * shadow: it receives no sunlight.
  *
@@ -67,7 +70,8 @@
  *
  * Powers are spelled out as products: GLSL's pow(x, y) is exp2(y log2(x)), whose error on
  * many GPUs (and on Mesa's llvmpipe) is far above an ulp; x^1.5 = x sqrt(x) and
- * x^-4 = 1 / (x^2)^2 agree with XLA's pow to an ulp or two.
+ * x^-4 = 1 / (x^2)^2 agree with XLA's pow to an ulp or two. The one real exponent, the
+ * Angstrom factor's, has no such form: it is pow(), evaluated once per ray (see "The medium").
  *
  * Loops: the step counts are run-time values (uniforms), but WebGL2 and some drivers want
  * loops bounded by compile-time constants, so every loop runs to MAX_VIEW_STEPS or
@@ -156,6 +160,25 @@ float phase_function(float mu, float g) {
 }
 
 /*
+ * The Mie phase of the medium (_integrator._density.Medium.mie_phase): one Cornette-Shanks
+ * lobe F(mu, g), or with a second lobe of weight w = g2_weight and asymmetry g2
+ *
+ *   F_M(mu) = (1 - w) F(mu, g) + w F(mu, g2),
+ *
+ * a mixture of two normalised phases, so again of integral 4 pi: a forward peak (g > 0) with
+ * a broad or backward lobe (g2 <= 0) beside it, which one lobe cannot make. Python leaves the
+ * second lobe out of the program for an atmosphere known to have w = 0 (Physics.two_lobes);
+ * here the uniform's value chooses, so that w = 0 gives F(mu, g) exactly, as before the lobe
+ * existed. (The mixture itself would too in IEEE arithmetic, (1 - 0) F + 0 F2 = F, but a
+ * compiler may contract it into other roundings.)
+ */
+float mie_phase(AtmosphereParameters atmosphere, float mu) {
+  float w = atmosphere.g2_weight;
+  if (w == 0.0) return phase_function(mu, atmosphere.g);
+  return (1.0 - w) * phase_function(mu, atmosphere.g) + w * phase_function(mu, atmosphere.g2);
+}
+
+/*
  * Ray-sphere intersection
  * -----------------------
  *
@@ -239,12 +262,38 @@ float ozone_density(float h, float ozone_height, float ozone_half_width) {
  *
  * The constants that multiply the density lengths, computed once per ray (per texel in the
  * table passes): per-channel Rayleigh scattering, also its extinction,
- * beta_R = 4 pi K_R / lambda^4; Mie scattering beta_M = 4 pi K_M and extinction
- * 4 pi (K_M + K_MA); ozone absorption beta_O = 4 pi K_O (RGB). The components of every
- * density length are (Rayleigh, Mie, ozone), as a vec3: here the ozone layer is always
+ * beta_R = 4 pi K_R / lambda^4; Mie scattering beta_M = 4 pi K_M(lambda) and extinction
+ * 4 pi (K_M + K_MA) s(lambda); ozone absorption beta_O = 4 pi K_O (RGB). The components of
+ * every density length are (Rayleigh, Mie, ozone), as a vec3: here the ozone layer is always
  * integrated (Python skips it, statically, for an atmosphere known to have K_MA = K_O = 0;
  * with those zero the extra terms add exact zeros, and the values agree).
+ *
+ * The aerosol (Medium.aerosol_spectrum, Medium.K_M, beta_M_extinction). Angstrom's law makes
+ * its scattering and its absorption alike a power of the wavelength, K and K_MA being their
+ * values at the reference wavelength lambda_0 = MIE_REFERENCE_WAVELENGTH (0.55 um):
+ *
+ *   K_M(lambda) = K_M s(lambda),   K_MA(lambda) = K_MA s(lambda),   s(lambda) = (lambda / lambda_0)^-alpha,
+ *
+ * so that the single-scattering albedo K_M / (K_M + K_MA) is the same in every channel. alpha = 0
+ * is a grey aerosol (s = 1: O'Neil's Mie); alpha ~ 1.3 is Angstrom's continental haze, 4 would
+ * be particles small enough to scatter as air does. The factor is per channel, as the
+ * wavelengths are, and formed in Python's order: (lambda / lambda_0) rounded, then its power,
+ * then K_M s and (K_M + K_MA) s. Python does not compute s at all for an atmosphere known to
+ * have alpha = 0 (Physics.spectral_aerosol); here the uniform's value chooses s = 1 exactly, so
+ * that K_M s = K_M and the grey aerosol's render is bit for bit what it was before alpha existed.
+ * Otherwise s is GLSL's pow() (exp2(-alpha log2(x)), a few float32 ulps from XLA's pow: the
+ * exponent is at most 4 |log2(x)| ~ 2.6 for visible light, so the rounding of its product
+ * costs little; once per ray).
  */
+#ifndef MIE_REFERENCE_WAVELENGTH
+#define MIE_REFERENCE_WAVELENGTH 0.55
+#endif
+
+vec3 aerosol_spectrum(AtmosphereParameters atmosphere) {
+  if (atmosphere.angstrom_exponent == 0.0) return vec3(1.0);
+  return pow(atmosphere.wavelengths / MIE_REFERENCE_WAVELENGTH, vec3(-atmosphere.angstrom_exponent));
+}
+
 struct Medium {
   float R_p;
   float R_a;
@@ -253,9 +302,10 @@ struct Medium {
   float ozone_height;
   float ozone_half_width;
   vec3 K_R;  // K_R(lambda) = K_R / lambda^4, the Rayleigh scattering constant per channel
+  vec3 K_M;  // K_M(lambda) = K_M s(lambda), the Mie scattering constant per channel
   vec3 beta_R;
-  float beta_M;
-  float beta_M_extinction;
+  vec3 beta_M;
+  vec3 beta_M_extinction;
   vec3 beta_O;
 };
 
@@ -270,8 +320,10 @@ Medium medium_from(AtmosphereParameters atmosphere) {
   vec3 lambda2 = atmosphere.wavelengths * atmosphere.wavelengths;
   m.K_R = atmosphere.K_R * (1.0 / (lambda2 * lambda2));
   m.beta_R = FOUR_PI * m.K_R;
-  m.beta_M = FOUR_PI * atmosphere.K_M;
-  m.beta_M_extinction = FOUR_PI * (atmosphere.K_M + atmosphere.K_MA);
+  vec3 s = aerosol_spectrum(atmosphere);
+  m.K_M = atmosphere.K_M * s;
+  m.beta_M = FOUR_PI * m.K_M;
+  m.beta_M_extinction = FOUR_PI * ((atmosphere.K_M + atmosphere.K_MA) * s);
   m.beta_O = FOUR_PI * atmosphere.K_O;
   return m;
 }
@@ -694,8 +746,9 @@ float ground_sun(Medium m, RayGeometry g, int quadrature, int sun_steps, out vec
 
 /*
  * The radiance from the in-scattering integrals and the whole segment's density lengths
- * (_integrate, both quadratures): the integrals weighted by the scattering constants and the
- * phases (g_R = 0, g_M = g). A ray that ends on the planet adds the surface's radiance,
+ * (_single, both quadratures): the integrals weighted by the scattering constants K_R(lambda),
+ * K_M(lambda) and the phases F(mu, 0), F_M(mu) (mie_phase: one lobe or two). A ray that ends on
+ * the planet adds the surface's radiance,
  * attenuated on its way to the camera, and hides whatever is behind (transmittance 0): its
  * own I_e plus the sunlight a Lambertian ground of albedo a reflects,
  * (a / pi) I_s cos(theta_s) T_sun(z).
@@ -705,8 +758,7 @@ vec3 finish_ray(AtmosphereParameters atmosphere, Medium m, RayGeometry g, vec3 s
   // d.s may exceed 1 by an ulp: the phase function sees a cosine.
   float mu_phase = clamp(g.mu, -1.0, 1.0);
   vec3 in_scattered = atmosphere.sun_intensity *
-      (m.K_R * phase_function(mu_phase, 0.0) * scattered_R
-       + atmosphere.K_M * phase_function(mu_phase, atmosphere.g) * scattered_M);
+      (m.K_R * phase_function(mu_phase, 0.0) * scattered_R + m.K_M * mie_phase(atmosphere, mu_phase) * scattered_M);
   vec3 view_transmittance = exp(-optical_depth(m, segment_depths));
   vec3 reflected = atmosphere.surface_albedo / PI * cos_sun * ground_sun_transmittance;  // per unit I_s
   vec3 surface = g.hit_planet ? (atmosphere.surface_color + atmosphere.sun_intensity * reflected) * view_transmittance

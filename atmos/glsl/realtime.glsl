@@ -17,9 +17,10 @@
  *
  * What the table holds. Along a view ray single scattering is
  *
- *   L_1 = I_s [K_R(lambda) F(nu, 0) S_R + K_M F(nu, g) S_M],   S_c = int rho_c T(o, x) T_sun(x) dt,
+ *   L_1 = I_s [K_R(lambda) F(nu, 0) S_R + K_M(lambda) F_M(nu) S_M],   S_c = int rho_c T(o, x) T_sun(x) dt,
  *
- * with nu = d.s the same at every sample. So the table keeps S_R and S_M (RGB, per unit sun
+ * with nu = d.s the same at every sample (K_M(lambda) and the Mie phase F_M, one lobe or two, as
+ * in atmosphere.glsl's finish_ray). So the table keeps S_R and S_M (RGB, per unit sun
  * radiance) without the phase functions, and the image shader multiplies by the phases at the
  * pixel's own nu: Mie's forward peak (g = 0.76 puts half its value within ~10 degrees of the sun)
  * is then exact at any table size, as in Bruneton's (2008) separate Rayleigh and Mie tables, and
@@ -438,7 +439,7 @@ vec3 sky_view_radiance(AtmosphereParameters atmosphere, vec3 camera, vec3 direct
   float nu = clamp(dot3(direction, sun), -1.0, 1.0);
   transmittance = ground ? vec3(0.0) : vec3(R.a, M.a, rest.a);
   return atmosphere.sun_intensity * (m.K_R * phase_function(nu, 0.0) * sky_view_decode(R.rgb)
-                                     + atmosphere.K_M * phase_function(nu, atmosphere.g) * sky_view_decode(M.rgb))
+                                     + m.K_M * mie_phase(atmosphere, nu) * sky_view_decode(M.rgb))
          + sky_view_decode(rest.rgb);
 #endif
 }

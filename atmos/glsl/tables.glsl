@@ -210,9 +210,13 @@ int harmonic_degree(int k) {
 
 /*
  * lambda_l = 2 pi int_{-1}^{1} p_M(t) P_l(t) dt, l = 0, 1, 2, of the Mie phase (mie_moments),
- * by MIE_PHASE_NODES-node Gauss-Legendre in the cosine: the one texel (rgb = lambda_0..2) of
- * its own pass, so that it follows g live like the tables (128 phase evaluations per pixel
- * would cost the main shader more than its march). The nodes and weights are constant arrays
+ * p_M = F_M / 4 pi with F_M the medium's phase (mie_phase: one lobe or two), by
+ * MIE_PHASE_NODES-node Gauss-Legendre in the cosine: the one texel (rgb = lambda_0..2) of its
+ * own pass, so that it follows g, g2 and g2_weight live like the tables (128 phase evaluations
+ * per pixel would cost the main shader more than its march). lambda_0 = 1 (p_M is normalised)
+ * and lambda_1 is the mean scattering cosine. The moments are linear in the phase, so with two
+ * lobes lambda_l = (1 - w) lambda_l(g) + w lambda_l(g2); they are summed here as Python sums them,
+ * node by node on the mixture's value. The nodes and weights are constant arrays
  * that atmos/_glsl.py generates into this pass only (numpy's, rounded to float32, as JAX's):
  * Newton's method for 128 nodes (gauss_legendre_node) would run ~1e5 loop iterations, and
  * llvmpipe silently ends a loop after 65 535.
@@ -222,7 +226,7 @@ vec3 mie_moments_texel(AtmosphereParameters atmosphere, ivec2 texel) {
   vec3 total = vec3(0.0);
   for (int k = 0; k < MIE_PHASE_NODES; ++k) {
     float t = MIE_PHASE_COSINES[k], w = MIE_PHASE_WEIGHTS[k];
-    float p = phase_function(t, atmosphere.g) / FOUR_PI;
+    float p = mie_phase(atmosphere, t) / FOUR_PI;
     total += vec3(1.0, t, 0.5 * (3.0 * t * t - 1.0)) * (w * p);
   }
   return 2.0 * PI * total;
@@ -254,7 +258,7 @@ vec3 multiple_texel(AtmosphereParameters atmosphere, sampler2D transmittance_tab
       float x = sqrt(max(1.0 - mu * mu, 0.0)) * cos(phi);
       float cos_sun_direction = sin_s * x + mu_s * mu;  // omega.s
       float nu = clamp(cos_sun_direction, -1.0, 1.0);
-      float F_R = phase_function(nu, 0.0) / FOUR_PI, F_M = phase_function(nu, atmosphere.g) / FOUR_PI;
+      float F_R = phase_function(nu, 0.0) / FOUR_PI, F_M = mie_phase(atmosphere, nu) / FOUR_PI;
       vec3 tau = vec3(0.0), second = vec3(0.0), f = vec3(0.0);
       for (int s = 0; s < MS_STEPS; ++s) {
         float u = (float(s) + 0.5) / float(MS_STEPS);
@@ -341,7 +345,7 @@ vec3 irradiance_texel(AtmosphereParameters atmosphere, sampler2D transmittance_t
       float phi = (float(a) + 0.5) * MS_AZIMUTH_STEP;
       float cos_sun_direction = sin_s * sqrt(max(1.0 - mu * mu, 0.0)) * cos(phi) + mu_s * mu;
       float nu = clamp(cos_sun_direction, -1.0, 1.0);
-      float F_R = phase_function(nu, 0.0) / FOUR_PI, F_M = phase_function(nu, atmosphere.g) / FOUR_PI;
+      float F_R = phase_function(nu, 0.0) / FOUR_PI, F_M = mie_phase(atmosphere, nu) / FOUR_PI;
       vec3 tau = vec3(0.0), radiance = vec3(0.0);
       for (int s = 0; s < MS_STEPS; ++s) {
         float u = (float(s) + 0.5) / float(MS_STEPS);
