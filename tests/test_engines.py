@@ -84,8 +84,14 @@ def _varied_atmospheres():
                                     K_O=(0.0, 0.0, 0.0), K_MA=1e-4, ozone_height=40.0, ozone_half_width=5.0)
     yield "low_ozone", atmos.preset("earth_full", ozone_height=5.0, ozone_half_width=12.0,
                                     K_O=(3e-4, 1e-4, 2e-5))
+    yield "angstrom", atmos.preset("earth_full", angstrom_exponent=ANGSTROM)
+    yield "two_lobes", atmos.preset("earth_full", g2=G2, g2_weight=G2_WEIGHT)
+    yield "hazy_unsorted", atmos.preset("earth", wavelengths=(0.45, 0.62, 0.51), K_MA=2e-5, angstrom_exponent=-0.7,
+                                        g2=0.2, g2_weight=0.6)
 
 
+#: An Ångström exponent and a second Mie lobe, for the exports' per-channel Mie colours and g_eff.
+ANGSTROM, G2, G2_WEIGHT = 1.3, -0.4, 0.25
 VARIED = dict(_varied_atmospheres())
 
 
@@ -388,6 +394,81 @@ def test_csharp_check_catches_a_syntax_error():
                                                                          "new Color(1.0f, 1.0f 1.0f)", 1)
     with pytest.raises(AssertionError):
         read_csharp(text)
+
+
+# ---- the aerosol: an Ångström exponent's Mie colours, a second lobe's g_eff ----
+
+
+def _angstrom(wavelength: float, alpha: float = ANGSTROM) -> float:
+    """(λ / 0.55 µm)^−α, the closed form of the Ångström factor."""
+    return (wavelength / 0.55) ** -alpha
+
+
+def test_unreal_mie_colours_follow_the_angstrom_exponent(tmp_path, unreal_stub):
+    """With α = 1.3 the script (run in the stub editor) sets Mie Scattering and Mie Absorption to colours whose
+    channels are in the ratio (λ_c / λ_B)^−α (blue, 440 nm, the largest: 1) and scales 4π K_M and 4π K_MA times
+    (0.44/0.55)^−α, so that every channel's coefficient is the grey one's times (λ_c/0.55)^−α; α = 0 is white."""
+    grey, hazy = atmos.preset("earth_full"), VARIED["angstrom"]
+    (sky,) = run_unreal_script(export_engine(hazy, "unreal"), tmp_path, unreal_stub)
+    (grey_sky,) = run_unreal_script(export_engine(grey, "unreal"), tmp_path, unreal_stub)
+    for colour, scale, K in (("mie_scattering", "mie_scattering_scale", hazy.K_M),
+                             ("mie_absorption", "mie_absorption_scale", hazy.K_MA)):
+        c, white = sky.properties[colour], grey_sky.properties[colour]
+        assert (white.r, white.g, white.b) == (1.0, 1.0, 1.0)
+        expected = [_angstrom(w) / _angstrom(0.44) for w in (0.68, 0.55, 0.44)]
+        np.testing.assert_allclose([c.r, c.g, c.b], expected, rtol=1e-12)
+        np.testing.assert_allclose(sky.properties[scale], 4 * math.pi * float(K) * _angstrom(0.44), rtol=1e-12)
+        got = _coefficient(sky.properties, colour, scale)
+        np.testing.assert_allclose(np.divide(got, _coefficient(grey_sky.properties, colour, scale)),
+                                   [_angstrom(w) for w in (0.68, 0.55, 0.44)], rtol=1e-12)
+    assert "Mie colour: atmos's aerosol has Angstrom exponent 1.3" in export_engine(hazy, "unreal")
+    assert "Mie is grey in atmos" in export_engine(grey, "unreal")
+
+
+def test_hdrp_aerosol_tint_follows_the_angstrom_exponent():
+    """With α = 1.3 HDRP's aerosol tint is each channel's Mie scattering over the largest channel's extinction (blue's):
+    the tints are in the ratio (λ_c / λ_B)^−α, blue's is the albedo K_M / (K_M + K_MA) and the grey extinction is blue's;
+    read back, the scattering of every channel is atmos's, 4π K_M (λ_c/0.55)^−α."""
+    hazy = VARIED["angstrom"]
+    values = read_csharp(export_engine(hazy, "unity-hdrp"))
+    K_M, K_MA = float(hazy.K_M), float(hazy.K_MA)
+    tint = values["aerosolTint"]
+    np.testing.assert_allclose(tint, [K_M / (K_M + K_MA) * _angstrom(w) / _angstrom(0.44) for w in (0.68, 0.55, 0.44)],
+                               rtol=1e-6)  # C# float literals: float32 rounding
+    extinction = 4 * math.pi * (K_M + K_MA) * _angstrom(0.44)
+    assert values["aerosolDensity"] == pytest.approx(_zenith_opacity(extinction, float(hazy.H_M)), rel=1e-6)
+    back = _unity.parse(export_engine(hazy, "unity-hdrp"))
+    np.testing.assert_allclose(back.mie_scattering, [4 * math.pi * K_M * _angstrom(w) for w in (0.68, 0.55, 0.44)],
+                               rtol=1e-6)
+    grey = read_csharp(export_engine(atmos.preset("earth_full"), "unity-hdrp"))["aerosolTint"]
+    assert grey[0] == grey[1] == grey[2] == pytest.approx(0.9, rel=1e-6)
+
+
+@pytest.mark.parametrize("engine", ["unreal", "unity-hdrp"])
+def test_a_second_lobe_exports_g_eff(engine):
+    """With g2 = −0.4 of weight w = 0.25 beside earth_full's g = 0.8 the engine's one anisotropy is the lobes' first
+    moment (1 − w) g + w g2 = 0.5, said in the header; with one lobe it is g."""
+    atmosphere = VARIED["two_lobes"]
+    g_eff = (1 - G2_WEIGHT) * 0.8 + G2_WEIGHT * G2
+    text = export_engine(atmosphere, engine)
+    if engine == "unreal":
+        assert _unreal.parse(text).mie_g == pytest.approx(g_eff, rel=1e-15)
+    else:
+        assert read_csharp(text)["aerosolAnisotropy"] == pytest.approx(g_eff, rel=1e-7)
+    assert f"g_eff = (1 - w) g + w g2 = {g_eff:.6g}" in text
+    assert physical_atmosphere(atmos.preset("earth_full")).mie_g == 0.8
+
+
+def test_spectral_atmospheres_export_as_their_rgb_atmosphere():
+    """A 16-wavelength atmosphere exports to every engine as atmos.rgb_atmosphere makes it (680, 550, 440 nm), and
+    imports back as that three-channel atmosphere."""
+    spectral = atmos.preset("earth_full", wavelengths=np.linspace(0.40, 0.70, 16), angstrom_exponent=1.3)
+    rgb = atmos.rgb_atmosphere(spectral)
+    for engine in ENGINES:
+        text = export_engine(spectral, engine)
+        assert text == export_engine(rgb, engine), engine
+        if engine in IMPORTABLE:
+            assert_same_atmosphere(import_engine(engine, text), rgb, rtol=1e-6)
 
 
 # ---- headers: what each engine cannot represent ----

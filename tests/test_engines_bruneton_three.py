@@ -54,12 +54,13 @@ DEMO_LENGTH_UNIT_IN_METERS = 1000.0
 DEMO_MAX_SUN_ZENITH_ANGLE = 102.0 / 180.0 * math.pi  # with half precision, the demo's default
 
 
-def demo_model_arguments(wavelengths_nm=(440, 550, 680)) -> dict:
-    """The demo's Model arguments, its loop body evaluated at ``wavelengths_nm``."""
+def demo_model_arguments(wavelengths_nm=(440, 550, 680), angstrom_alpha=DEMO_MIE_ANGSTROM_ALPHA) -> dict:
+    """The demo's Model arguments, its loop body evaluated at ``wavelengths_nm`` (with its kMieAngstromAlpha, 0 in the
+    demo, or ``angstrom_alpha``)."""
     rayleigh, mie_scattering, mie_extinction, absorption = [], [], [], []
     for wavelength in wavelengths_nm:
         lam = wavelength * 1e-3  # µm, as the demo
-        mie = DEMO_MIE_ANGSTROM_BETA / DEMO_MIE_SCALE_HEIGHT * lam ** -DEMO_MIE_ANGSTROM_ALPHA
+        mie = DEMO_MIE_ANGSTROM_BETA / DEMO_MIE_SCALE_HEIGHT * lam ** -angstrom_alpha
         rayleigh.append(DEMO_RAYLEIGH * lam ** -4)
         mie_scattering.append(mie * DEMO_MIE_SINGLE_SCATTERING_ALBEDO)
         mie_extinction.append(mie)
@@ -187,6 +188,43 @@ def test_bruneton_earth_full_is_the_demo_model(tmp_path):
     for name, value in expected.items():
         np.testing.assert_allclose(printed[name], value, rtol=1e-12, atol=1e-15, err_msg=name)
         assert same_to_significant_digits(printed[name], value), name
+
+
+def test_bruneton_angstrom_exponent_is_the_demos(tmp_path):
+    """The demo's aerosol is kMieAngstromBeta / kMieScaleHeight · λ^−α with λ in µm (β at 1 µm; α = 0 in the demo).
+    earth_full with angstrom_exponent = 1.3 and K_M, K_MA times 0.55^−α (atmos gives them at 0.55 µm) exports to the
+    Model the Mie spectra of the demo's InitModel with kMieAngstromAlpha = 1.3, to float rounding: per wavelength in
+    the ratio (λ_i / λ_j)^−α, the other arguments the demo's own."""
+    alpha = 1.3
+    base = atmos.preset("earth_full")
+    hazy = base.replace(angstrom_exponent=alpha, K_M=float(base.K_M) * 0.55**-alpha,
+                        K_MA=float(base.K_MA) * 0.55**-alpha)
+    printed = run_cpp_export(_bruneton.export(hazy), tmp_path)
+    expected = demo_model_arguments(angstrom_alpha=alpha)
+    for name, value in expected.items():
+        np.testing.assert_allclose(printed[name], value, rtol=1e-12, atol=1e-15, err_msg=name)
+    mie = printed["mie_scattering"]  # at 440, 550, 680 nm
+    np.testing.assert_allclose([m / mie[1] for m in mie], [(w / 550) ** -alpha for w in (440, 550, 680)], rtol=1e-12)
+    assert "Mie colour: atmos's aerosol has Angstrom exponent 1.3" in _bruneton.export(hazy)
+
+
+@pytest.mark.parametrize("engine", [_bruneton, _three], ids=lambda m: m.NAME)
+def test_a_second_lobe_exports_g_eff_and_the_angstrom_colours(engine, tmp_path):
+    """Bruneton's Model and three.js have one Mie lobe: with g2 = −0.4 of weight 0.25 beside g = 0.8 they get the lobes'
+    first moment (1 − w) g + w g2 = 0.5 (the header says so); with α = −0.7 their per-channel Mie scattering and
+    extinction are earth_full's times (λ_c / 0.55 µm)^0.7, run through the engine's stub (the Model's C++, node)."""
+    atmosphere = atmos.preset("earth_full", g2=-0.4, g2_weight=0.25, angstrom_exponent=-0.7)
+    run = run_cpp_export if engine is _bruneton else run_js_export
+    got, grey = run(engine.export(atmosphere), tmp_path), run(engine.export(atmos.preset("earth_full")), tmp_path)
+    if engine is _bruneton:  # increasing wavelengths
+        keys, g, wavelengths = ("mie_scattering", "mie_extinction"), "mie_phase_function_g", (0.44, 0.55, 0.68)
+    else:  # R, G, B
+        keys, g, wavelengths = ("mieScattering", "mieExtinction"), "miePhaseFunctionG", (0.68, 0.55, 0.44)
+    assert got[g] == pytest.approx(0.75 * 0.8 + 0.25 * -0.4, rel=1e-12) and grey[g] == 0.8
+    for key in keys:
+        np.testing.assert_allclose(np.divide(got[key], grey[key]), [(w / 0.55) ** 0.7 for w in wavelengths],
+                                   rtol=1e-12, err_msg=key)
+    assert "g_eff = (1 - w) g + w g2 = 0.5" in engine.export(atmosphere)
 
 
 def test_three_earth_full_is_the_package_default(tmp_path):

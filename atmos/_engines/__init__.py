@@ -21,6 +21,7 @@ from __future__ import annotations
 from types import ModuleType
 
 from .._errors import InputError
+from .._rgb import rgb_atmosphere
 from . import _bruneton, _three, _unity, _unreal
 from ._units import (
     CARRIED,
@@ -65,7 +66,9 @@ def export_engine(atmosphere, name: str) -> str:
     Parameters
     ----------
     atmosphere
-        An :class:`atmos.Atmosphere` (lengths in km).
+        An :class:`atmos.Atmosphere` (lengths in km). The engines take three channels: a
+        spectral atmosphere is exported as :func:`atmos.rgb_atmosphere` makes it (sampled at
+        680, 550, 440 nm), and that is what :func:`import_engine` gives back.
     name
         A key of :data:`ENGINES`: ``"unreal"``, ``"unity-hdrp"``, ...
 
@@ -75,7 +78,7 @@ def export_engine(atmosphere, name: str) -> str:
         The file text, headed by a comment that says what the engine cannot represent and
         an ``atmos: {...}`` line holding what it does not keep.
     """
-    return engine(name).export(atmosphere)
+    return engine(name).export(rgb_atmosphere(atmosphere))
 
 
 def import_engine(name: str, text: str):

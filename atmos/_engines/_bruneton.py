@@ -16,7 +16,9 @@ rayleigh_density           one layer ``exp(−h/H_R)``: (0, 1, −1/H_R, 0, 0)
 mie_density                one layer ``exp(−h/H_M)``
 absorption_density         the ozone tent in two layers, below and above its peak
 rayleigh_scattering, ...   the per-channel coefficients × 1e-3 (km⁻¹ → m⁻¹)
-mie_extinction             Mie scattering + Mie absorption
+mie_scattering             4π K_M (λ/0.55 µm)^−α per wavelength (the Ångström exponent α)
+mie_extinction             Mie scattering + Mie absorption (4π K_MA (λ/0.55 µm)^−α)
+mie_phase_function_g       g, or the two lobes' first moment g_eff = (1 − w) g + w g2
 solar_irradiance           the demo's sun at our wavelengths × sun_intensity / 20
 =========================  ==========================================================
 
@@ -66,10 +68,12 @@ __all__ = ["NAME", "SUFFIX", "DESCRIPTION", "KEEPS", "LOSES", "MODEL_ARGUMENTS",
 NAME = "bruneton"
 SUFFIX = ".h"
 DESCRIPTION = "C++ atmosphere::Model constructor of Bruneton's precomputed atmospheric scattering (model.h)"
-KEEPS = ("radii, per-channel Rayleigh, Mie scattering and absorption, Cornette–Shanks g, exponential scale heights, "
-         "the ozone tent and its per-channel absorption, ground albedo (exact: same model)")
+KEEPS = ("radii, per-channel Rayleigh, Mie scattering and absorption (the Ångström exponent's spectrum), "
+         "Cornette–Shanks g, exponential scale heights, the ozone tent and its per-channel absorption, ground albedo "
+         "(exact: same model)")
 LOSES = ("channel wavelengths other than 680/550/440 nm (the Model renders at those, interpolating ours), "
-         "sun_intensity (becomes the demo's solar irradiance × sun_intensity/20), surface_color")
+         "sun_intensity (becomes the demo's solar irradiance × sun_intensity/20), surface_color, a second Mie lobe "
+         "(one lobe of g_eff = (1 − w)g + w·g2)")
 
 #: The constructor's parameters, in order (ebruneton/precomputed_atmospheric_scattering, atmosphere/model.h).
 MODEL_ARGUMENTS = (
@@ -104,6 +108,12 @@ def _cpp_layer(layer: DensityProfileLayer) -> str:
 def export(atmosphere: Atmosphere) -> str:
     """C++ that builds the :class:`atmosphere::Model` of ``atmosphere`` (a header to include
     where the demo's ``InitModel`` creates its Model).
+
+    The Model's Mie spectra are per wavelength: they carry the aerosol's Ångström exponent,
+    ``mie_scattering`` ``4π K_M (λ_i/0.55 µm)^−α`` at each channel's wavelength. Its phase has
+    one Cornette–Shanks lobe: g, or with a second lobe the lobes' first moment
+    ``g_eff = (1 − w) g + w g2`` (:func:`atmos._engines._units.effective_g`). ``atmosphere`` has
+    three channels (:func:`atmos._engines.export_engine` converts a spectral one).
 
     Examples
     --------
@@ -174,7 +184,7 @@ def export(atmosphere: Atmosphere) -> str:
         "// What the Model cannot represent, and how it was approximated:",
         *("// " + line for line in approximations(
             p, "the Model renders at its kLambdaR, G, B = 680, 550, 440 nm and linearly interpolates (clamped) the "
-               "spectra given at these wavelengths", carried_keys)),
+               "spectra given at these wavelengths", carried_keys, atmosphere)),
         f"// {carried_parameters_with(atmosphere, carried_keys)}",
         "",
     ]

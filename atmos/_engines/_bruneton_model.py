@@ -11,7 +11,7 @@ import numpy as np
 
 from .._errors import ParameterError
 from .._schema import parameter
-from ._units import PhysicalAtmosphere
+from ._units import PhysicalAtmosphere, mie_notes
 
 __all__ = ["MODEL_LAMBDAS_NM", "DEMO_SOLAR_IRRADIANCE", "DensityProfileLayer", "interpolate", "solar_irradiance",
            "sun_intensity_from_irradiance", "density_profiles", "exponential_profile", "tent_profile", "ozone_tent",
@@ -114,9 +114,12 @@ def tent_profile(field: str, layers, unit_in_km: float) -> tuple[float, float]:
     return peak * unit_in_km, half * unit_in_km
 
 
-def approximations(p: PhysicalAtmosphere, engine_lambdas: str, carried_keys=()) -> list[str]:
-    """The header's list of what Bruneton's model (and its ports) cannot represent."""
+def approximations(p: PhysicalAtmosphere, engine_lambdas: str, carried_keys=(), atmosphere=None) -> list[str]:
+    """The header's list of what Bruneton's model (and its ports) cannot represent; with the
+    ``atmosphere`` exported, also what became of its aerosol (:func:`atmos._engines._units.mie_notes`:
+    the Ångström exponent in the per-wavelength Mie spectra, a second lobe's g_eff as the one g)."""
     own = tuple(round(w * 1e3, 6) for w in p.wavelengths) == MODEL_LAMBDAS_NM
+    lobes = atmosphere is not None and float(atmosphere.g2_weight) != 0.0
     return [
         f"- Channel wavelengths: atmos samples R, G, B at {', '.join(f'{w * 1e3:g}' for w in p.wavelengths)} nm; "
         f"{engine_lambdas}" + (" (the same: exact)." if own else " (not ours: the sky's colour shifts)."),
@@ -124,8 +127,11 @@ def approximations(p: PhysicalAtmosphere, engine_lambdas: str, carried_keys=()) 
         "the demo's sun (ASTM G-173 at 680/550/440 nm: 1.474, 1.8504, 1.91198, interpolated at our wavelengths) "
         "times sun_intensity/20, so radiances differ from atmos's by one constant scale.",
         "- surface_color (light emitted by the ground) has no counterpart: dropped.",
-        "- Mie phase: Cornette-Shanks with g in both (kept). The model always adds multiple scattering "
-        "(4 orders by default); atmos renders single scattering unless told otherwise.",
+        ("- Mie phase: Cornette-Shanks in both, the model's one lobe of g_eff (below)." if lobes else
+         "- Mie phase: Cornette-Shanks with g in both (kept).")
+        + " The model always adds multiple scattering (4 orders by default); atmos renders single scattering "
+        "unless told otherwise.",
+        *("- " + note for note in (mie_notes(atmosphere) if atmosphere is not None else [])),
         "- Lengths: atmos's are taken as km (the oneil preset's unit is its own); the sun's angular radius and "
         "the precomputation settings are the demo's, atmos has none.",
         *([f"- Not read back exactly, so carried in the atmos: line: {', '.join(carried_keys)}."] if carried_keys

@@ -48,10 +48,12 @@ __all__ = ["NAME", "SUFFIX", "DESCRIPTION", "KEEPS", "LOSES", "PACKAGE", "PACKAG
 NAME = "three"
 SUFFIX = ".mjs"
 DESCRIPTION = "three.js ES module: @takram/three-atmosphere AtmosphereParameters + PrecomputedTexturesGenerator"
-KEEPS = ("radii, per-channel Rayleigh, Mie scattering and absorption, Cornette–Shanks g, scale heights, the ozone "
-         "tent and its per-channel absorption, ground albedo (Bruneton's model)")
+KEEPS = ("radii, per-channel Rayleigh, Mie scattering and absorption (the Ångström exponent's colour), "
+         "Cornette–Shanks g, scale heights, the ozone tent and its per-channel absorption, ground albedo "
+         "(Bruneton's model)")
 LOSES = ("channel wavelengths (the package renders at 680/550/440 nm; our per-channel values go to its R, G, B as "
-         "they are), sun_intensity (becomes solar irradiance), surface_color")
+         "they are), sun_intensity (becomes solar irradiance), surface_color, a second Mie lobe (one lobe of "
+         "g_eff = (1 − w)g + w·g2)")
 
 PACKAGE = "@takram/three-atmosphere"
 _M_PER_KM = 1000.0
@@ -86,6 +88,13 @@ def _layers(layers) -> str:
 def export(atmosphere: Atmosphere) -> str:
     """An ES module (``.mjs``) exporting ``atmosphereParameters`` for ``@takram/three-atmosphere``
     and ``generateAtmosphereTextures(renderer)``.
+
+    ``mieScattering`` and ``mieExtinction`` are per channel: they carry the aerosol's Ångström
+    exponent, ``4π K_M (λ_i/0.55 µm)^−α`` (and ``4π (K_M + K_MA) (λ_i/0.55 µm)^−α``) at each
+    channel's wavelength. ``miePhaseFunctionG`` is g, or with a second lobe the lobes' first moment
+    ``g_eff = (1 − w) g + w g2`` (:func:`atmos._engines._units.effective_g`): the package has one
+    Cornette–Shanks lobe. ``atmosphere`` has three channels (:func:`atmos._engines.export_engine`
+    converts a spectral one).
 
     Examples
     --------
@@ -142,7 +151,7 @@ def export(atmosphere: Atmosphere) -> str:
         "// What the package cannot represent, and how it was approximated:",
         *("// " + line for line in approximations(
             p, "the package precomputes at 680, 550, 440 nm (PrecomputedTexturesGenerator) and takes one value per "
-               "channel, so ours go to its R, G, B as they are", carried_keys)),
+               "channel, so ours go to its R, G, B as they are", carried_keys, atmosphere)),
         "// - Ground: the package puts the ground on an ellipsoid (WGS84 unless `ellipsoid` is set); for another "
         "planet_radius pass `ellipsoid: new Ellipsoid(r, r, r)` (r in m) to the materials and effects.",
         f"// {carried_parameters_with(atmosphere, carried_keys)}",

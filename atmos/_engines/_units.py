@@ -4,19 +4,34 @@ Every engine we export to (Unreal's SkyAtmosphere, Unity HDRP's Physically Based
 Bruneton's ``AtmosphereParameters``, three.js ports of it) describes the same medium as
 atmos does, in coefficients rather than O'Neil's constants:
 
-=====================  =============================================  ======================
-quantity               from the schema                                unit
-=====================  =============================================  ======================
-Rayleigh scattering    :math:`\beta_R(\lambda_i) = 4\pi K_R/\lambda_i^4`  km⁻¹ at the ground
-Mie scattering         :math:`\beta_M = 4\pi K_M` (the same in R, G, B)   km⁻¹ at the ground
-Mie absorption         :math:`4\pi K_{MA}`                              km⁻¹ at the ground
-ozone absorption       :math:`\beta_O = 4\pi K_O` per channel            km⁻¹ at the tent's peak
-=====================  =============================================  ======================
+=====================  ====================================================  ======================
+quantity               from the schema                                       unit
+=====================  ====================================================  ======================
+Rayleigh scattering    :math:`\beta_R(\lambda_i) = 4\pi K_R/\lambda_i^4`         km⁻¹ at the ground
+Mie scattering         :math:`\beta_M(\lambda_i) = 4\pi K_M s_i`                  km⁻¹ at the ground
+Mie absorption         :math:`4\pi K_{MA} s_i`                                 km⁻¹ at the ground
+ozone absorption       :math:`\beta_O = 4\pi K_O` per channel                   km⁻¹ at the tent's peak
+Mie asymmetry          :math:`g_{eff} = (1 - w)\,g + w\,g_2`                     –
+=====================  ====================================================  ======================
 
 with exponential scale heights ``H_R``, ``H_M``, the ozone tent (peak ``ozone_height``,
-half-width ``ozone_half_width``), the Mie asymmetry ``g`` (Cornette–Shanks in atmos,
-Henyey–Greenstein or Cornette–Shanks in the engines), radii and the ground's albedo. The
-conversion is the renderer's own (:class:`atmos._integrator._density.Medium`), in float64.
+half-width ``ozone_half_width``), radii and the ground's albedo. The conversion is the
+renderer's own (:class:`atmos._integrator._density.Medium`), in float64, at each channel's
+wavelength :math:`\lambda_i`:
+
+* the aerosol's Ångström factor :math:`s_i = (\lambda_i/0.55\,\mu m)^{-\alpha}`
+  (``angstrom_exponent``; 1 in every channel for the grey aerosol of α = 0) makes the Mie
+  coefficients per channel, which every engine takes as per-channel colours (Unreal's Mie
+  scattering and absorption, HDRP's aerosol tint, Bruneton's spectra);
+* the engines have one Mie lobe, of asymmetry ``mie_g`` (Henyey–Greenstein or Cornette–Shanks):
+  atmos's two-lobe phase :math:`(1 - w)F(g) + wF(g_2)` (``g2``, ``g2_weight``) becomes the one
+  lobe of the lobes' first moment, :math:`g_{eff} = (1 - w)g + wg_2`, ``g`` itself for one lobe
+  (w = 0). The first moment (the mean scattering cosine) sets the balance of forward and
+  backward light, and with it how light diffuses through many scatterings; the shape of the
+  two peaks is lost. For Henyey–Greenstein lobes, whose mean cosine is their g (Unreal's),
+  g_eff is the mixture's mean cosine exactly; for Cornette–Shanks lobes, whose mean cosine is
+  :math:`3g(4 + g^2)/(5(2 + g^2))` (0.81 at g = 0.76), it is the same weighted mean of the
+  asymmetries, which the mean cosine follows to a few per cent.
 
 Lengths are taken to be kilometres, the unit of every preset but ``oneil`` (whose unit is
 its own; its numbers convert all the same).
@@ -49,10 +64,10 @@ import numpy as np
 
 from .._atmosphere import Atmosphere
 from .._errors import ParameterError
-from .._schema import PARAMETERS
+from .._schema import MIE_REFERENCE_WAVELENGTH, PARAMETERS
 
 __all__ = ["PhysicalAtmosphere", "physical_atmosphere", "atmosphere_from_physical", "rayleigh_constant", "CARRIED",
-           "carried_parameters", "parse_carried"]
+           "carried_parameters", "parse_carried", "aerosol_spectrum", "effective_g", "mie_notes"]
 
 #: Schema keys that no engine represents: they ride along in an ``atmos:`` comment.
 CARRIED = ("wavelengths", "sun_intensity", "surface_color")
@@ -97,19 +112,60 @@ def _rgb(value) -> tuple[float, float, float]:
     return tuple(float(v) for v in np.broadcast_to(array, (3,)))
 
 
+def aerosol_spectrum(atmosphere: Atmosphere) -> tuple[float, float, float]:
+    r"""The Ångström factor :math:`(\lambda_i/0.55\,\mu m)^{-\alpha}` at each channel's
+    wavelength (exactly 1 for α = 0), float64, by which K_M and K_MA scale per channel."""
+    alpha = float(atmosphere.angstrom_exponent)
+    if alpha == 0.0:
+        return (1.0, 1.0, 1.0)
+    return tuple(float(w / MIE_REFERENCE_WAVELENGTH) ** -alpha for w in _rgb(atmosphere.wavelengths))
+
+
+def effective_g(atmosphere: Atmosphere) -> float:
+    """The one Mie lobe an engine takes for atmos's phase: ``g`` with one lobe, else the two
+    lobes' first moment ``(1 − w) g + w g2`` (the module docstring)."""
+    w = float(atmosphere.g2_weight)
+    if w == 0.0:
+        return float(atmosphere.g)
+    return (1.0 - w) * float(atmosphere.g) + w * float(atmosphere.g2)
+
+
+def mie_notes(atmosphere: Atmosphere) -> list[str]:
+    """What an export's header says of the aerosol: its Ångström exponent evaluated per channel,
+    and a second lobe's first moment as the engine's one g (nothing for a grey one-lobe aerosol)."""
+    notes = []
+    alpha = float(atmosphere.angstrom_exponent)
+    if alpha != 0.0:
+        factors = ", ".join(f"{s:.6g}" for s in aerosol_spectrum(atmosphere))
+        notes.append(f"Mie colour: atmos's aerosol has Angstrom exponent {alpha:g}: Mie scattering and absorption "
+                     f"are K_M and K_MA (at 550 nm) times (lambda/0.55 um)^-{alpha:g} = {factors} in R, G, B, "
+                     "written as per-channel colours.")
+    w = float(atmosphere.g2_weight)
+    if w != 0.0:
+        notes.append(f"Mie lobes: atmos's phase is (1 - w) F(g) + w F(g2) with g = {float(atmosphere.g):g}, "
+                     f"g2 = {float(atmosphere.g2):g}, w = {w:g}; the engine's one lobe has the lobes' first moment "
+                     f"g_eff = (1 - w) g + w g2 = {effective_g(atmosphere):.6g} (the balance of forward and backward "
+                     "light is kept, not the two peaks' shape).")
+    return notes
+
+
 def physical_atmosphere(atmosphere: Atmosphere) -> PhysicalAtmosphere:
-    """The engine-facing coefficients of ``atmosphere`` (see the module's table)."""
+    """The engine-facing coefficients of ``atmosphere`` (see the module's table): per-channel Mie
+    coefficients with the Ångström factor at each channel's wavelength (:func:`aerosol_spectrum`),
+    and ``mie_g`` the two lobes' first moment (:func:`effective_g`). ``atmosphere`` has three
+    channels (:func:`atmos._engines.export_engine` converts a spectral one first)."""
     a = {p.key: np.asarray(getattr(atmosphere, p.key), dtype=np.float64) for p in PARAMETERS}
     wavelengths = _rgb(a["wavelengths"])
+    spectrum = np.asarray(aerosol_spectrum(atmosphere))
     return PhysicalAtmosphere(
         bottom_radius=float(a["planet_radius"]),
         top_radius=float(a["atmosphere_radius"]),
         rayleigh_scattering=tuple(_FOUR_PI * float(a["K_R"]) / w**4 for w in wavelengths),
         rayleigh_scale_height=float(a["H_R"]),
-        mie_scattering=_rgb(_FOUR_PI * a["K_M"]),
-        mie_absorption=_rgb(_FOUR_PI * a["K_MA"]),
+        mie_scattering=_rgb(_FOUR_PI * a["K_M"] * spectrum),
+        mie_absorption=_rgb(_FOUR_PI * a["K_MA"] * spectrum),
         mie_scale_height=float(a["H_M"]),
-        mie_g=float(a["g"]),
+        mie_g=effective_g(atmosphere),
         ozone_absorption=_rgb(_FOUR_PI * a["K_O"]),
         ozone_peak_height=float(a["ozone_height"]),
         ozone_half_width=float(a["ozone_half_width"]),

@@ -14,9 +14,11 @@ Runtime/Sky/PhysicallyBasedSky/PhysicallyBasedSky.cs, HDRP 17 / Unity 6), in met
   (1: Rayleigh scattering does not absorb), ``airMaximumAltitude`` the "layer depth"
   ``H / 0.144765`` where the density is 0.1 % of the ground's (``LayerDepthFromScaleHeight``);
 * aerosols (Mie): ``aerosolDensity`` the zenith opacity of the grey extinction
-  ``β_M + β_MA``, ``aerosolTint`` the albedo ``β_M/(β_M + β_MA)``, ``aerosolMaximumAltitude``
-  as for air, ``aerosolAnisotropy`` = g (HDRP's phase is Cornette–Shanks, as atmos's:
-  ``CornetteShanksPhasePartConstant`` in PhysicallyBasedSkyRenderer.cs);
+  ``β_M + β_MA``, ``aerosolTint`` the albedo ``β_M/(β_M + β_MA)`` (with an Ångström exponent,
+  the extinction of the largest channel and each channel's scattering over it),
+  ``aerosolMaximumAltitude`` as for air, ``aerosolAnisotropy`` = g (HDRP's phase is
+  Cornette–Shanks, as atmos's: ``CornetteShanksPhasePartConstant`` in PhysicallyBasedSkyRenderer.cs;
+  a second lobe becomes the lobes' first moment ``g_eff = (1 − w) g + w g2``);
 * ozone: a fixed spectrum ``(0.00065, 0.00188, 0.00008)`` km⁻¹ times ``ozoneDensityDimmer``
   ∈ [0, 1] (``GetOzoneExtinctionCoefficient``), in a tent from ``ozoneMinimumAltitude`` up
   to that plus ``ozoneLayerWidth`` (``OzoneDensity``: 1 − |2(h − min)/width − 1|): peak
@@ -49,6 +51,7 @@ from ._units import (
     PhysicalAtmosphere,
     carried_defaults,
     carried_parameters_with,
+    mie_notes,
     physical_atmosphere,
     schema_value_lines,
     unrepresented_keys,
@@ -60,10 +63,13 @@ __all__ = ["NAME", "SUFFIX", "DESCRIPTION", "KEEPS", "LOSES", "HDRP_DEFAULTS", "
 NAME = "unity-hdrp"
 SUFFIX = ".cs"
 DESCRIPTION = "Unity HDRP 17 Physically Based Sky: a C# editor script that sets a Volume Profile's override"
-KEEPS = ("Rayleigh (per channel), Mie extinction and albedo, g (Cornette–Shanks, as atmos), both scale heights, "
-         "the ozone tent's place and width, planet radius, ground albedo")
+KEEPS = ("Rayleigh (per channel), Mie extinction and albedo (the Ångström exponent's colour in the tint), g "
+         "(Cornette–Shanks, as atmos; g_eff = (1 − w)g + w·g2 for two lobes), both scale heights, the ozone tent's "
+         "place and width, planet radius, ground albedo")
 LOSES = ("the top radius (HDRP ends the air at 6.9 scale heights), the ozone spectrum (HDRP's own × a dimmer ≤ 1), "
-         "wavelengths, sun_intensity, surface_color: all carried in the atmos: line")
+         "wavelengths, sun_intensity, surface_color: all carried in the atmos: line; with an Ångström exponent "
+         "the per-channel Mie extinction (one grey extinction, the largest channel's); a second Mie lobe (one lobe "
+         "of g_eff)")
 
 #: HDRP's ``LayerDepthFromScaleHeight``: depth = H / 0.144765 (exp(−depth/H) = 0.001).
 LAYER_DEPTH_PER_SCALE_HEIGHT = 1.0 / 0.144765
@@ -118,10 +124,23 @@ def _ozone_dimmer(ozone) -> float:
     return min(max(dot / sum(b * b for b in OZONE_SPECTRUM), 0.0), 1.0)
 
 
+def _aerosol(p: PhysicalAtmosphere) -> tuple[float, tuple[float, float, float]]:
+    """HDRP's aerosols, one grey extinction k [km⁻¹] and a tint per channel, of which HDRP makes
+    the scattering k·tint (``GetAerosolScatteringCoefficient``) and the absorption k·(1 − tint):
+    k the largest channel's Mie extinction and tint = β_M,i / k, so that the scattering of every
+    channel is atmos's and no tint exceeds 1. A grey aerosol (α = 0) is exact: k its extinction,
+    the tint its single-scattering albedo in every channel; with an Ångström exponent the other
+    channels' extinction is k instead of their own (more absorption than atmos's where their
+    extinction is smaller)."""
+    extinction = max(p.mie_extinction)
+    if extinction <= 0:
+        return 0.0, (1.0, 1.0, 1.0)
+    return extinction, tuple(s / extinction for s in p.mie_scattering)
+
+
 def _values(p: PhysicalAtmosphere) -> dict[str, str]:
     """Each PhysicallyBasedSky parameter's C# value."""
-    mie_extinction = p.mie_extinction[0]
-    aerosol_albedo = p.mie_scattering[0] / mie_extinction if mie_extinction > 0 else 1.0
+    mie_extinction, aerosol_tint = _aerosol(p)
     air = {f"airDensity{c}": _number(_opacity(beta, p.rayleigh_scale_height))
            for c, beta in zip("RGB", p.rayleigh_scattering)}
     return {
@@ -129,7 +148,7 @@ def _values(p: PhysicalAtmosphere) -> dict[str, str]:
         "airTint": _color((1.0, 1.0, 1.0)),
         "airMaximumAltitude": _number(1e3 * p.rayleigh_scale_height * LAYER_DEPTH_PER_SCALE_HEIGHT),
         "aerosolDensity": _number(_opacity(mie_extinction, p.mie_scale_height)),
-        "aerosolTint": _color((aerosol_albedo,) * 3),
+        "aerosolTint": _color(aerosol_tint),
         "aerosolMaximumAltitude": _number(1e3 * p.mie_scale_height * LAYER_DEPTH_PER_SCALE_HEIGHT),
         "aerosolAnisotropy": _number(p.mie_g),
         "ozoneDensityDimmer": _number(_ozone_dimmer(p.ozone_absorption)),
@@ -226,15 +245,20 @@ def _body(p: PhysicalAtmosphere) -> str:
     return _SCRIPT.replace("{radius}", _number(p.bottom_radius)).replace("{calls}", calls)
 
 
-def _notes(p: PhysicalAtmosphere, carried_keys: tuple[str, ...]) -> list[str]:
+def _notes(atmosphere, p: PhysicalAtmosphere, carried_keys: tuple[str, ...]) -> list[str]:
     wavelengths_nm = ", ".join(f"{1e3 * w:g}" for w in p.wavelengths)
     top = max(p.rayleigh_scale_height, p.mie_scale_height) * LAYER_DEPTH_PER_SCALE_HEIGHT
+    grey = float(atmosphere.angstrom_exponent) == 0.0
     notes = [
         f"Channels: HDRP's RGB are its own (its air defaults are at 680, 550, 440 nm); these coefficients were "
         f"evaluated at atmos's wavelengths [{wavelengths_nm}] nm and written per channel.",
         "Densities: HDRP takes the zenith opacity 1 - exp(-beta*H) per channel and a layer depth H/0.144765 "
         "(metres) instead of beta and H; Rayleigh does not absorb (airTint 1); Mie is one grey extinction with "
-        "albedo aerosolTint.",
+        + ("albedo aerosolTint." if grey else
+           "scattering extinction x aerosolTint per channel: the extinction is the largest channel's, the tint "
+           "each channel's Mie scattering over it (atmos's scattering in every channel; the other channels absorb "
+           "more than atmos's)."),
+        *mie_notes(atmosphere),
         f"Top of the atmosphere: HDRP ends it at the larger layer depth, {top:.6g} km above the ground here; "
         f"atmos's is {p.top_radius - p.bottom_radius:.6g} km.",
         "Ozone: HDRP's spectrum (0.00065, 0.00188, 0.00008) km^-1 is fixed; ozoneDensityDimmer is the least-squares "
@@ -245,7 +269,8 @@ def _notes(p: PhysicalAtmosphere, carried_keys: tuple[str, ...]) -> list[str]:
         "Ground: surface_color (emitted radiance) has no parameter here (HDRP's ground emission is a texture); "
         "groundTint is the albedo as linear numbers, which HDRP passes to its shader as they are.",
         "Lengths: atmos's unit is taken to be the kilometre (HDRP: metres, written x 1000).",
-        "Phase: HDRP's aerosol phase is Cornette-Shanks, as atmos's: aerosolAnisotropy is g.",
+        "Phase: HDRP's aerosol phase is Cornette-Shanks, as atmos's: aerosolAnisotropy is g"
+        + (" (g_eff of the two lobes, above)." if float(atmosphere.g2_weight) != 0.0 else "."),
     ]
     if carried_keys:
         notes.append(f"Not held by HDRP as written, so carried in the atmos: line: {', '.join(carried_keys)}.")
@@ -255,10 +280,16 @@ def _notes(p: PhysicalAtmosphere, carried_keys: tuple[str, ...]) -> list[str]:
 def export(atmosphere) -> str:
     """The Unity HDRP C# editor script that sets a Volume Profile's Physically Based Sky.
 
+    HDRP's aerosols are one grey extinction and a per-channel tint (:func:`_aerosol`): an
+    Ångström exponent's colour goes into the tint, ``tint_i = β_M,i / max_j β_ext,j`` with
+    ``β_M,i = 4π K_M (λ_i/0.55 µm)^−α``. ``aerosolAnisotropy`` is g, or with a second lobe the
+    lobes' first moment ``g_eff = (1 − w) g + w g2`` (:func:`atmos._engines._units.effective_g`).
+
     Parameters
     ----------
     atmosphere
-        An :class:`atmos.Atmosphere`; its lengths are taken to be km.
+        An :class:`atmos.Atmosphere` of three channels (:func:`atmos._engines.export_engine`
+        converts a spectral one); its lengths are taken to be km.
 
     Returns
     -------
@@ -278,7 +309,7 @@ def export(atmosphere) -> str:
         *(f"//   {line}" for line in schema_value_lines(atmosphere)),
         "//",
         "// What HDRP's Physically Based Sky cannot represent, and how it was approximated:",
-        *(f"//   - {note}" for note in _notes(p, carried_keys)),
+        *(f"//   - {note}" for note in _notes(atmosphere, p, carried_keys)),
         "//",
         "// Use: save as Assets/Editor/AtmosFittedSky.cs (HDRP 17, Unity 6; on HDRP versions without ozone",
         "// parameters delete the three ozone lines, and before the Visual Environment held the planet set",

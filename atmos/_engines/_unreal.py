@@ -44,6 +44,7 @@ from ._units import (
     PhysicalAtmosphere,
     carried_defaults,
     carried_parameters_with,
+    mie_notes,
     physical_atmosphere,
     schema_value_lines,
     unrepresented_keys,
@@ -54,10 +55,11 @@ __all__ = ["NAME", "SUFFIX", "DESCRIPTION", "KEEPS", "LOSES", "PROPERTIES", "UNR
 NAME = "unreal"
 SUFFIX = ".py"
 DESCRIPTION = "Unreal Engine 5 SkyAtmosphere: an editor Python script (set_editor_property) and its property table"
-KEEPS = ("Rayleigh (per channel), Mie scattering and absorption, g, both scale heights, the ozone tent "
-         "(per channel), radii, ground albedo")
+KEEPS = ("Rayleigh (per channel), Mie scattering and absorption (per channel: the Ångström exponent's colour), g, "
+         "both scale heights, the ozone tent (per channel), radii, ground albedo")
 LOSES = ("wavelengths, sun_intensity, surface_color (carried in the atmos: line); Henyey–Greenstein "
-         "instead of Cornette–Shanks at the same g; the albedo is stored as 8-bit sRGB")
+         "instead of Cornette–Shanks at the same g; a second Mie lobe (one lobe of g_eff = (1 − w)g + w·g2 "
+         "instead); the albedo is stored as 8-bit sRGB")
 
 #: The SkyAtmosphereComponent properties the script sets: Python name → (Details panel name, unit).
 PROPERTIES: dict[str, tuple[str, str]] = {
@@ -251,13 +253,16 @@ def _body(p: PhysicalAtmosphere) -> str:
 
 def _notes(atmosphere, p: PhysicalAtmosphere, carried_keys: tuple[str, ...]) -> list[str]:
     wavelengths_nm = ", ".join(f"{1e3 * w:g}" for w in p.wavelengths)
+    lobes = float(atmosphere.g2_weight) != 0.0
     notes = [
         f"Channels: SkyAtmosphere's RGB coefficients are its own channels (its defaults are Bruneton's at "
         f"680, 550, 440 nm); these were evaluated at atmos's wavelengths [{wavelengths_nm}] nm and written "
         f"per channel as they are.",
-        "Mie phase: Unreal's is Henyey-Greenstein, atmos's Cornette-Shanks; Mie Anisotropy is atmos's g unchanged "
-        "(the forward lobes differ by a few per cent).",
-        "Mie is grey in atmos: the Mie colours are white and the scales carry the coefficients.",
+        "Mie phase: Unreal's is Henyey-Greenstein, atmos's Cornette-Shanks; Mie Anisotropy is atmos's "
+        + ("two lobes' g_eff (below)" if lobes else "g unchanged") + " (the forward lobes differ by a few per cent).",
+        *(["Mie is grey in atmos: the Mie colours are white and the scales carry the coefficients."]
+          if float(atmosphere.angstrom_exponent) == 0.0 else []),
+        *mie_notes(atmosphere),
         "Sun: atmos's sun_intensity is a radiance scale; Unreal takes the Directional Light's illuminance (lux) "
         "and colour, set on the light (sun_intensity rides in the atmos: line).",
         "Ground: surface_color (emitted radiance) has no SkyAtmosphere property (in the atmos: line); Ground Albedo "
@@ -279,10 +284,18 @@ def _notes(atmosphere, p: PhysicalAtmosphere, carried_keys: tuple[str, ...]) -> 
 def export(atmosphere) -> str:
     """The Unreal Editor Python script that sets a SkyAtmosphereComponent to ``atmosphere``.
 
+    The Mie colours carry the aerosol's Ångström exponent: Mie Scattering and Mie Absorption are
+    ``4π K_M (λ_i/0.55 µm)^−α`` and ``4π K_MA (λ_i/0.55 µm)^−α`` at the channels' wavelengths λ_i,
+    split into a colour of largest channel 1 and a scale (white for α = 0). Mie Anisotropy is g,
+    or with a second lobe the lobes' first moment ``g_eff = (1 − w) g + w g2``
+    (:func:`atmos._engines._units.effective_g`): SkyAtmosphere has one Henyey–Greenstein lobe,
+    whose mean scattering cosine g_eff is then the mixture's.
+
     Parameters
     ----------
     atmosphere
-        An :class:`atmos.Atmosphere`; its lengths are taken to be km.
+        An :class:`atmos.Atmosphere` of three channels (:func:`atmos._engines.export_engine`
+        converts a spectral one); its lengths are taken to be km.
 
     Returns
     -------
