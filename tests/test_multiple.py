@@ -134,7 +134,7 @@ def test_switched_off_terms_change_nothing(x64, name, quadrature):
 
     atm = atmos.preset("earth", surface_color=[0.1, 0.2, 0.3])
     medium = Medium.of(atm, jnp.float64)
-    assert medium.physics == (False, False)
+    assert medium.physics == (False, False, False, False)
     o, d, s = (jnp.asarray(x) for x in ray_catalogue(atm)[name])
     lean = integrate_ray(medium, o, d, s, 16, 8, quadrature)
     full = integrate_ray(Medium(medium.values, FULL_PHYSICS), o, d, s, 16, 8, quadrature)
@@ -148,9 +148,12 @@ def test_medium_of_an_atmosphere_switches_on_the_terms_it_needs():
     precision (what keeps traced renders bit for bit), traced ones traced; replace keeps the
     physics and knows only schema keys."""
     earth, full = atmos.preset("earth"), atmos.preset("earth_full")
-    assert Medium.of(earth).physics == (False, False) and Medium.of(full).physics == (True, True)
-    assert Medium.of(earth, free=("K_O", "g")).physics == (True, False)
-    assert Medium.of(earth, free=("surface_albedo",)).physics == (False, True)
+    assert Medium.of(earth).physics == (False, False, False, False)
+    assert Medium.of(full).physics == (True, True, False, False)
+    assert Medium.of(earth, free=("K_O", "g")).physics == (True, False, False, False)
+    assert Medium.of(earth, free=("surface_albedo",)).physics == (False, True, False, False)
+    assert Medium.of(earth, free=("angstrom_exponent",)).physics == (False, False, True, False)
+    assert Medium.of(earth.replace(g2_weight=0.1)).physics == (False, False, False, True)
     medium = Medium.of(earth, jnp.float32)
     assert set(medium.values) == set(atmos.PARAMETER_KEYS)
     assert all(isinstance(v, np.ndarray) and v.dtype == np.float32 for v in medium.values.values())
