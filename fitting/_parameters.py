@@ -140,8 +140,6 @@ class FreeParameters(eqx.Module):
         self.per_image = tuple(n for n in names if n in tuple(per_image))
         self.images = int(images)
         self.channels = int(channels)
-        if WHITE_BALANCE in names and self.channels != 3:
-            raise ParameterError(WHITE_BALANCE, f"needs an RGB atmosphere (3 wavelengths), got {self.channels}")
         self.lower = lower
         self.upper = upper
         self.coordinates = self._coordinate_kinds(lower, upper)

@@ -50,7 +50,7 @@ from ._masks import auto_mask as make_auto_mask
 from ._parameters import DEFAULT_FREE, EXPOSURE, NUISANCES, WHITE_BALANCE, FreeParameters
 
 __all__ = ["FitImage", "FitProblem", "PreparedFit", "build_problem", "residuals", "residuals_and_aux",
-           "medium_radiance", "jacobian_and_residuals", "SOLVER_OPTIONS", "FIT_BYTES_PER_RAY"]
+           "medium_radiance", "check_response", "jacobian_and_residuals", "SOLVER_OPTIONS", "FIT_BYTES_PER_RAY"]
 
 #: Peak memory of a fit per modelled ray [bytes], float64: 2.7 kB measured over the process
 #: baseline for a 512×512 five-parameter fit (``benchmarks/cost.py``), rounded up. A fit
@@ -129,6 +129,7 @@ class FitProblem(eqx.Module):
     free: FreeParameters
     base: atmos.Atmosphere
     medium: Medium
+    response: jax.Array | None
     origins: jax.Array
     directions: jax.Array
     suns: jax.Array
@@ -163,7 +164,10 @@ def medium_radiance(problem: FitProblem, medium: Medium):
     n = problem.origins.shape[0]
     tile = min(n, FIT_TILE_SIZE)
     tiles = tuple(a.reshape(n // tile, tile, 3) for a in (problem.origins, problem.directions, problem.suns))
-    return jax.lax.map(lambda ods: jax.vmap(one)(*ods), tiles).reshape(n, -1)
+    radiance = jax.lax.map(lambda ods: jax.vmap(one)(*ods), tiles).reshape(n, -1)
+    # A spectral model of an RGB (or any K-channel) target: the spectrum seen through the
+    # target's sensitivities, one (N, K) matrix (atmos.spectrum_to_rgb_matrix).
+    return radiance if problem.response is None else radiance @ problem.response
 
 
 def _radiance(problem: FitProblem, u):
@@ -227,7 +231,7 @@ class PreparedFit:
 
 def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, view_steps=16, sun_steps=8,
                   quadrature="midpoint", scattering="single", exposure=None, bounds=None, priors=None, loss="linear",
-                  loss_scale=None, auto_mask=False) -> PreparedFit:
+                  loss_scale=None, auto_mask=False, response=None) -> PreparedFit:
     """The :class:`FitProblem` and start ``u0`` that :func:`fitting.fit_many` solves (arguments as
     there; for benchmarks that drive other solvers on the same residuals). Call it in the
     precision the problem should have (``jax.enable_x64``)."""
@@ -241,8 +245,13 @@ def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, vi
     suffix = (lambda k: "") if count == 1 else (lambda k: f"[{k}]")
     free_names = free.names if isinstance(free, FreeParameters) else FreeParameters(free).names
     per_image = tuple(per_image) if not isinstance(per_image, str) else tuple(n.strip() for n in per_image.split(",") if n.strip())
-    channels = int(np.shape(initial.wavelengths)[-1])
-    free = FreeParameters(free_names, per_image, count, channels=channels)
+    wavelengths = np.asarray(initial.wavelengths, np.float64)
+    response = check_response(response, wavelengths)
+    # The target's channels: the atmosphere's, or what the response projects them onto.
+    channels = wavelengths.size if response is None else response.shape[1]
+    if WHITE_BALANCE in free_names and channels != 3:
+        raise InputError("free", f"white_balance needs an RGB target (3 channels), got {channels}")
+    free = FreeParameters(free_names, per_image, count, channels=wavelengths.size)
     quadrature = check_quadrature(quadrature)
     scattering = check_scattering(scattering)
     view_steps, sun_steps = check_steps(view_steps, sun_steps, quadrature)
@@ -304,6 +313,7 @@ def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, vi
         free=placeholder,
         base=initial,
         medium=Medium.of(initial, dtype, free.names),
+        response=None if response is None else jnp.asarray(response, dtype),
         origins=jnp.asarray(origins[padded], dtype),
         directions=jnp.asarray(directions[padded], dtype),
         suns=jnp.asarray(suns[padded], dtype),
@@ -375,6 +385,27 @@ def _check_target(target, camera, valid, mask, weights, suffix="", *, channels: 
     if not keep.any():
         raise InputError("mask" + suffix, "leaves no pixel to fit (everything is masked out)")
     return target, keep, w
+
+
+def check_response(response, wavelengths: np.ndarray) -> np.ndarray | None:
+    """The (N, K) spectral response of a fit's target for an atmosphere of N ``wavelengths``
+    [µm]: ``None`` (the target is the spectrum itself), a colourspace name (the CIE 1931
+    observer into its linear RGB: :func:`atmos.spectrum_to_rgb_matrix`) or an (N, K) array
+    of finite weights (a camera's, say, ``atmos.spectrum_to_rgb_matrix(wavelengths,
+    camera=...)``)."""
+    if response is None:
+        return None
+    if isinstance(response, str):
+        return np.asarray(atmos.spectrum_to_rgb_matrix(wavelengths, colourspace=response), np.float64)
+    try:
+        matrix = np.asarray(response, np.float64)
+    except (TypeError, ValueError):
+        matrix = None
+    if matrix is None or matrix.ndim != 2 or matrix.shape[0] != wavelengths.size or matrix.shape[1] < 1 \
+            or not np.all(np.isfinite(matrix)):
+        raise InputError("response", f"must be a colourspace name or a finite ({wavelengths.size}, K) matrix, one row "
+                                     f"per wavelength, got {np.shape(response)}")
+    return matrix
 
 
 def _check_exposure(exposure, count):

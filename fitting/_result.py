@@ -341,11 +341,15 @@ def _covariance(jac_u: np.ndarray, dx_du: np.ndarray) -> np.ndarray:
     return dx_du @ cov_u @ dx_du.T
 
 
-def predict_images(result: FitResult, images, view_steps, sun_steps, quadrature, scattering) -> list[np.ndarray]:
-    """Each image's fitted model render, its exposure and white balance applied."""
+def predict_images(result: FitResult, images, view_steps, sun_steps, quadrature, scattering,
+                   response=None) -> list[np.ndarray]:
+    """Each image's fitted model render (through the target's spectral ``response``, an (N, K)
+    matrix, where the fit had one), its exposure and white balance applied."""
     out = []
     for image, exposure, gains in zip(images, result.exposure, result.white_balance):
-        render = atmos.render(result.atmosphere, image.camera, image.sun_direction, view_steps=view_steps,
-                              sun_steps=sun_steps, quadrature=quadrature, scattering=scattering)
-        out.append(exposure * np.asarray(gains, np.float64) * np.asarray(render, np.float64))
+        render = np.asarray(atmos.render(result.atmosphere, image.camera, image.sun_direction, view_steps=view_steps,
+                                         sun_steps=sun_steps, quadrature=quadrature, scattering=scattering), np.float64)
+        if response is not None:
+            render = render @ response
+        out.append(exposure * np.asarray(gains, np.float64) * render)
     return out

@@ -82,7 +82,7 @@ def fit(
         starts a free exposure there, or fixes it.
     **options
         As for :func:`fit_many` (``view_steps``, ``sun_steps``, ``quadrature``,
-        ``scattering``, ``bounds``, ``priors``, ``max_steps``, ``rtol``, ``atol``,
+        ``scattering``, ``bounds``, ``priors``, ``response``, ``max_steps``, ``rtol``, ``atol``,
         ``float64``, ``reflect_g``, ``progress``).
 
     Returns
@@ -120,6 +120,7 @@ def fit_many(
     priors: dict | None = None,
     loss: str = "linear",
     loss_scale: float | None = None,
+    response=None,
     auto_mask: bool = False,
     max_steps: int = 200,
     rtol: float = 1e-8,
@@ -176,6 +177,14 @@ def fit_many(
         size [radiance × √weight] where the loss turns robust; ``None``: 1.4826 × the median
         absolute deviation of the start's residuals. With a robust loss ``loss`` and the
         covariance are those of the ρ-residuals (a Gauss–Newton approximation).
+    response
+        A spectral atmosphere's view of a target with other channels (an RGB photograph or a
+        render of another engine, fitted with N wavelengths): a colourspace name (``"sRGB"``:
+        the spectrum through the CIE 1931 observer into that linear RGB,
+        :func:`atmos.spectrum_to_rgb_matrix`) or an (N, K) matrix (a camera's sensitivities,
+        ``atmos.spectrum_to_rgb_matrix(wavelengths, camera=...)``). The targets then have K
+        channels and the prediction is the projected spectrum; ``None`` (the default): the
+        targets are the atmosphere's own N channels.
     auto_mask
         Also leave out what :func:`fitting.auto_mask` flags in each image (saturated pixels,
         the sun disc, below-horizon rays, outside a fisheye's circle), combined (and) with
@@ -218,7 +227,8 @@ def fit_many(
     with jax.enable_x64(float64):
         prepared = build_problem(images, initial, free=free, per_image=per_image, view_steps=view_steps, sun_steps=sun_steps,
                                  quadrature=quadrature, scattering=scattering, exposure=exposure, bounds=bounds,
-                                 priors=priors, loss=loss, loss_scale=loss_scale, auto_mask=auto_mask)
+                                 priors=priors, loss=loss, loss_scale=loss_scale, auto_mask=auto_mask,
+                                 response=response)
         problem, u0, bound = prepared.problem, prepared.u0, prepared.problem.free
         constant_loss, fitted, reports = prepared.constant_loss, prepared.fitted, prepared.mask_reports
         view_steps, sun_steps, quadrature, scattering = problem.view_steps, problem.sun_steps, problem.quadrature, problem.scattering
@@ -234,7 +244,8 @@ def fit_many(
             # is abandoned, and is kept only under prefer_restart's rule.
             second = _solve(problem, mirrored, give_up=(RESTART_BUDGET, first.loss), **options)
             chosen, restarts, steps, history, seconds = after_restart(first, second)
-        predictions = predict_images(chosen, images, view_steps, sun_steps, quadrature, scattering)
+        predictions = predict_images(chosen, images, view_steps, sun_steps, quadrature, scattering,
+                                     None if problem.response is None else np.asarray(problem.response, np.float64))
     return dataclasses.replace(chosen, steps=steps, history=history, seconds=seconds, restarts=restarts,
                                prediction=predictions, mask_report=reports)
 

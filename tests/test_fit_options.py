@@ -338,3 +338,24 @@ def test_cli_joint_fit_of_two_targets_with_their_own_scenes(tmp_path):
     assert data["atmosphere"]["H_M"] == pytest.approx(1.2, rel=1e-4)
     assert data["fit"]["exposure"] == pytest.approx([0.5, 2.0], rel=1e-4)
     assert data["fit"]["parameters"]["H_M"]["bounds"] == [0.5, 5.0]
+
+
+def test_a_spectral_fit_of_an_rgb_image_projects_through_the_observer_and_recovers_the_aerosol():
+    """A 9-wavelength atmosphere fitted to the sRGB colour of its own finer render (gauss 48×24 against the fit's
+    16×8) through response="sRGB" recovers K_M and H_M within 2% and the exposure, its prediction RGB: fails if the
+    projection is left out of the residuals, the start's best scale or the prediction."""
+    wavelengths = [0.40, 0.44, 0.48, 0.52, 0.56, 0.60, 0.64, 0.68, 0.72]
+    truth = atmos.preset("earth", wavelengths=wavelengths, K_M=3e-4, H_M=1.2,
+                         sun_intensity=atmos.solar_irradiance(wavelengths))
+    camera = atmos.Camera(position=(0, 0, 6360.3), look_at=(1, 0, 6360.5), fov_deg=100, width=12, height=8)
+    sun = (0.4, 0.3, 0.4)
+    spectrum = np.asarray(atmos.render(truth, camera, sun, quadrature="gauss", view_steps=48, sun_steps=24))
+    target = 2.0 * np.asarray(atmos.spectrum_to_rgb(spectrum, wavelengths))
+    result = fitting.fit(target, camera, sun, truth.replace(K_M=1e-4, H_M=2.0), free=("K_M", "H_M", "exposure"),
+                         quadrature="gauss", response="sRGB")
+    assert result.success, result.message
+    assert float(result.atmosphere.K_M) == pytest.approx(3e-4, rel=0.02)
+    assert float(result.atmosphere.H_M) == pytest.approx(1.2, rel=0.02)
+    assert result.exposure == pytest.approx(2.0, rel=0.01) and result.prediction.shape == (8, 12, 3)
+    with pytest.raises(atmos.InputError, match="response"):
+        fitting.fit(target, camera, sun, truth, free="K_M", response=np.ones((3, 3)))
