@@ -222,8 +222,9 @@ def main(argv: list[str] | None = None) -> None:
     camera = scene.camera
     sun = scene.sun_direction
     params = pack_params(atmosphere)
-    if atmos.internal.Medium.of(atmosphere).physics != (False, False):
-        raise SystemExit("the C version is O'Neil's single scattering: K_MA, K_O and surface_albedo must be 0")
+    if any(atmos.internal.Medium.of(atmosphere).physics):
+        raise SystemExit("the C version is O'Neil's single scattering: K_MA, K_O, surface_albedo, "
+                         "angstrom_exponent and g2_weight must be 0")
 
     with tempfile.TemporaryDirectory(prefix="atmos_native_") as tmp:
         tmp = Path(tmp)

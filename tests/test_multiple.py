@@ -161,7 +161,7 @@ def test_medium_of_an_atmosphere_switches_on_the_terms_it_needs():
     @jax.jit
     def traced(k):
         m = Medium.of(earth.replace(K_MA=k), jnp.float32)
-        assert m.physics == (True, False) and isinstance(m["K_MA"], jax.core.Tracer)
+        assert m.physics == (True, False, False, False) and isinstance(m["K_MA"], jax.core.Tracer)
         assert isinstance(m["K_M"], np.ndarray)
         return m.beta_M_extinction
 
