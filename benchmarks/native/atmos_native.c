@@ -17,10 +17,11 @@
  * params[] is packed in schema order (atmos.PARAMETERS), RGB fields as three values:
  *   planet_radius, atmosphere_radius, K_R, K_M, g, H_R, H_M,
  *   wavelengths[3], sun_intensity[3], surface_color[3],
- *   K_MA, K_O[3], ozone_height, ozone_half_width, surface_albedo[3]   (25 values)
+ *   K_MA, K_O[3], ozone_height, ozone_half_width, surface_albedo[3],
+ *   angstrom_exponent, g2, g2_weight                                  (28 values)
  * atmos_param_layout() returns that layout as text so the caller can check it. This is
- * O'Neil's single scattering only: the absorption and ground-albedo rows are packed but not
- * used, and the caller (benchmarks/native_vs_jax.py) only passes atmospheres where they are 0.
+ * O'Neil's single scattering only: the absorption, ground-albedo, Angstrom and second-lobe
+ * rows are packed but not used, and the caller (benchmarks/native_vs_jax.py) only passes atmospheres where they are 0.
  *
  *   gcc -O3 -march=native -ffast-math -fopenmp -shared -fPIC atmos_native.c -o libatmos_native.so -lm
  */
@@ -53,14 +54,16 @@ enum {
     P_PLANET_RADIUS, P_ATMOSPHERE_RADIUS, P_K_R, P_K_M, P_G, P_H_R, P_H_M,
     P_WAVELENGTHS, P_SUN_INTENSITY = P_WAVELENGTHS + 3, P_SURFACE_COLOR = P_SUN_INTENSITY + 3,
     P_K_MA = P_SURFACE_COLOR + 3, P_K_O, P_OZONE_HEIGHT = P_K_O + 3, P_OZONE_HALF_WIDTH, P_SURFACE_ALBEDO,
-    P_COUNT = P_SURFACE_ALBEDO + 3
+    P_ANGSTROM_EXPONENT = P_SURFACE_ALBEDO + 3, P_G2, P_G2_WEIGHT,
+    P_COUNT
 };
 
 ATMOS_API const char *atmos_param_layout(void)
 {
     return "planet_radius:1,atmosphere_radius:1,K_R:1,K_M:1,g:1,H_R:1,H_M:1,"
            "wavelengths:3,sun_intensity:3,surface_color:3,"
-           "K_MA:1,K_O:3,ozone_height:1,ozone_half_width:1,surface_albedo:3";
+           "K_MA:1,K_O:3,ozone_height:1,ozone_half_width:1,surface_albedo:3,"
+           "angstrom_exponent:1,g2:1,g2_weight:1";
 }
 
 ATMOS_API int atmos_param_count(void) { return P_COUNT; }
