@@ -176,8 +176,12 @@ def test_multiple_scattering(run_benchmark):
 
 
 def frame_times_consistent(rows, ms_column: str, fps_column: str) -> bool:
-    """Every row's frames per second is 1000 / its milliseconds per frame (to the printed digits)."""
-    return all(number(row[fps_column]) == pytest.approx(1000 / number(row[ms_column]), rel=0.02, abs=0.02)
+    """Every row's milliseconds per frame is 1000 / its frames per second, to the printed digits:
+    both are rounded to 0.1, so a fast frame's milliseconds (e.g. 1.0 for 961.5 fps) carry the
+    larger error (±0.05 ms, and ±0.05 fps seen through d(ms)/d(fps) = 1000 / fps²)."""
+    def printed_error(fps: float) -> float:
+        return 0.05 + 1000 * 0.05 / fps ** 2 + 1e-9
+    return all(abs(number(row[ms_column]) - 1000 / number(row[fps_column])) <= printed_error(number(row[fps_column]))
                for row in rows)
 
 

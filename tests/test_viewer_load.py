@@ -115,12 +115,20 @@ def test_connections_past_the_cap_get_503_at_once(params, monkeypatch):
 # A process-directed signal may run its C handler on any thread; Python then runs the handler
 # in the main thread only when that thread next executes bytecode. A selector blocked without
 # a timeout would never get there (the flake seen in CI: ``atmos view`` ignoring Ctrl-C).
+# The server module is loaded on its own (it needs only the standard library), so that the
+# child does not import JAX; a hang dumps every thread's stack and exits (faulthandler).
 SIGNAL_ON_ANOTHER_THREAD = """
-import signal, sys, threading, time
-from atmos._app._http import LoopbackServer
-server = LoopbackServer(("127.0.0.1", 0), {})
+import faulthandler, importlib.util, signal, socket, sys, threading, time
+faulthandler.dump_traceback_later(30, exit=True)
+spec = importlib.util.spec_from_file_location("loopback_http", sys.argv[1])
+http = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(http)
+server = http.LoopbackServer(("127.0.0.1", 0), {})
 def interrupt_from_here():
-    time.sleep(0.5)
+    with socket.create_connection(server.server_address, timeout=10) as probe:  # a reply: it is serving
+        probe.sendall(b"GET / HTTP/1.0\\r\\n\\r\\n")
+        probe.recv(1)
+    time.sleep(0.2)
     signal.pthread_kill(threading.get_ident(), signal.SIGINT)
 threading.Thread(target=interrupt_from_here, daemon=True).start()
 try:
@@ -134,5 +142,7 @@ except KeyboardInterrupt:
 def test_a_signal_handled_on_another_thread_wakes_the_server():
     """SIGINT delivered to a helper thread (not the main one) still stops serve_forever in the main thread,
     through the signal wakeup fd on the selector."""
-    done = subprocess.run([sys.executable, "-c", SIGNAL_ON_ANOTHER_THREAD], capture_output=True, text=True, timeout=60)
+    module = Path(atmos.__file__).parent / "_app" / "_http.py"
+    done = subprocess.run([sys.executable, "-c", SIGNAL_ON_ANOTHER_THREAD, str(module)], capture_output=True,
+                          text=True, timeout=60)
     assert done.stdout.strip() == "interrupted", done.stderr
