@@ -45,6 +45,10 @@ __all__ = ["SkyScan", "read_sky_scan", "WAVELENGTH_TOLERANCE_NM"]
 
 #: Farthest a requested wavelength may be from the scan's nearest column [nm].
 WAVELENGTH_TOLERANCE_NM = 3.0
+#: :meth:`SkyScan.ring_azimuth_offsets`: the fewest directions a ring needs, and how far from
+#: the sun's azimuth its axis of symmetry is looked for [°].
+RING_MIN_DIRECTIONS = 12
+RING_SEARCH_DEG = 30.0
 _ANGLE_COLUMNS = ("azimuth_deg", "elevation_deg")
 _RADIANCE_COLUMN = re.compile(r"L(\d+(?:\.\d+)?)")
 _REQUIRED_KEYS = ("time", "latitude", "longitude")
@@ -118,6 +122,96 @@ class SkyScan:
         to leave out the aureole): atan2(|d × s|, d·s), accurate at small angles."""
         d, s = self.camera.directions, self.sun_direction
         return np.degrees(np.arctan2(np.linalg.norm(np.cross(d, s), axis=-1), d @ s))
+
+
+    def ring_azimuth_offsets(self, min_directions: int = RING_MIN_DIRECTIONS,
+                             search_deg: float = RING_SEARCH_DEG) -> dict[float, float]:
+        """Each elevation ring's azimuth offset [°]: where its radiance's axis of symmetry lies,
+        minus the sun's azimuth.
+
+        Under a horizontally uniform sky (the model atmos fits) radiance is mirror-symmetric
+        about the sun's vertical, so along a ring of constant elevation it is symmetric about
+        the sun's azimuth. A scanner whose rows lag its commanded azimuth breaks this ring by
+        ring: the Kider et al. (2014) scans show offsets of alternating sign from ring to ring
+        (e.g. 13:10: −1.3°, +9.3°, −8.0° on the 12°, 34° and 53° rings), the mark of a serpentine
+        scan read with a lag. The axis is the φ₀ that minimises the mean, over the channels and
+        over separations δ of 5–90° (linear interpolation around the ring), of
+        (ln L(φ₀ + δ) − ln L(φ₀ − δ))², searched on a 0.1° grid within ``search_deg`` of the
+        sun's azimuth.
+
+        Parameters
+        ----------
+        min_directions
+            Rings with fewer directions are left out (too coarse to place an axis): the 8
+            directions of the Kider scans' 72° ring, the zenith.
+        search_deg
+            How far from the sun's azimuth the axis is looked for [°] (> 0).
+
+        Returns
+        -------
+        dict
+            {ring elevation [°]: offset [°]}, the offset positive clockwise (towards the east
+            of north); rings in increasing elevation.
+
+        Examples
+        --------
+        >>> import atmos
+        >>> from pathlib import Path
+        >>> path = Path(atmos.__file__).parents[1] / "data_measured" / "kider2014" / "2013-09-24_1310.csv"
+        >>> scan = atmos.read_sky_scan(path, wavelengths=[0.55])
+        >>> scan.ring_azimuth_offsets()
+        {12.1: -1.3, 33.7: 9.3, 53.4: -8.0}
+        """
+        offsets = {}
+        separations = np.arange(5.0, 90.0, 2.5)
+        log_radiance = np.log(np.maximum(np.asarray(self.target, np.float64), np.finfo(np.float64).tiny))
+        for ring, rows in self._rings(min_directions):
+            order = rows[np.argsort(self.azimuth_deg[rows])]
+            azimuth = np.concatenate([self.azimuth_deg[order] + turn for turn in (-360.0, 0.0, 360.0)])
+            values = np.concatenate([log_radiance[order]] * 3)
+            candidates = self.sun_azimuth_deg + np.arange(-search_deg, search_deg + 1e-9, 0.1)
+
+            def asymmetry(axis: float) -> float:
+                ahead = np.stack([np.interp(axis + separations, azimuth, v) for v in values.T])
+                behind = np.stack([np.interp(axis - separations, azimuth, v) for v in values.T])
+                return float(np.mean((ahead - behind) ** 2))
+
+            costs = [asymmetry(axis) for axis in candidates]
+            offsets[ring] = round(float(candidates[int(np.argmin(costs))] - self.sun_azimuth_deg), 1)  # the grid
+        return offsets
+
+    def aligned(self, min_directions: int = RING_MIN_DIRECTIONS, search_deg: float = RING_SEARCH_DEG) -> SkyScan:
+        """This scan with each ring's azimuths turned by −(its :meth:`ring_azimuth_offsets`), so
+        that every ring is symmetric about the sun's azimuth (a pointing correction: the
+        radiance is kept, the directions move; rings left out there are kept as they are).
+
+        Opt-in: the measured directions are what the file says unless asked. On the five
+        scans in ``data_measured/kider2014/`` it lowers the fit's relative RMS residual
+        (``benchmarks/fit_measured.py``, variant ``aligned``).
+
+        Examples
+        --------
+        >>> import atmos, numpy as np
+        >>> from pathlib import Path
+        >>> path = Path(atmos.__file__).parents[1] / "data_measured" / "kider2014" / "2013-09-24_1310.csv"
+        >>> aligned = atmos.read_sky_scan(path, wavelengths=[0.55]).aligned()
+        >>> max(abs(v) for v in aligned.ring_azimuth_offsets().values()) < 0.2
+        True
+        """
+        offsets = self.ring_azimuth_offsets(min_directions, search_deg)
+        azimuth = np.array(self.azimuth_deg, np.float64)
+        for ring, rows in self._rings(min_directions):
+            azimuth[rows] = (azimuth[rows] - offsets[ring]) % 360.0
+        camera = Rays(self.camera.origins[0], _row_direction(azimuth, self.elevation_deg))
+        return dataclasses.replace(self, camera=camera, azimuth_deg=azimuth)
+
+    def _rings(self, min_directions: int):
+        """(elevation, row indices) of each ring with at least ``min_directions`` rows."""
+        elevation = np.round(np.asarray(self.elevation_deg, np.float64), 1)
+        for ring in np.unique(elevation):
+            rows = np.flatnonzero(elevation == ring)
+            if len(rows) >= min_directions:
+                yield float(ring), rows
 
 
 def _row_direction(azimuth_deg: np.ndarray, elevation_deg: np.ndarray) -> np.ndarray:

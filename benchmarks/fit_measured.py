@@ -24,6 +24,9 @@ steps, ``fitting.fit``'s defaults otherwise. Variants (``--variants``, default `
     ``check`` with single scattering.
 ``lobes``
     ``check`` plus a free second Mie lobe (g2, its weight).
+``aligned``
+    ``check`` on the scan with each ring turned onto the sun's vertical
+    (:meth:`atmos.SkyScan.aligned`: the scanner's per-ring azimuth lag; the turns printed).
 
 Printed per fit: converged, LM steps, seconds, the relative RMS residual
 sqrt(mean((model/measured − 1)²)) over the fitted directions and bands, per band at 440 and
@@ -61,7 +64,10 @@ VARIANTS = {
     "rgb": dict(bands="rgb", free=FREE, scattering="multiple"),
     "single": dict(bands="check", free=FREE, scattering="single"),
     "lobes": dict(bands="check", free=FREE + ("g2", "g2_weight"), scattering="multiple", g2=-0.2, g2_weight=0.1),
+    "aligned": dict(bands="check", free=FREE, scattering="multiple", aligned=True),
 }
+#: Per scan, the rings' turns of the ``aligned`` variant {elevation: offset} [°].
+TURNS: dict[str, dict[float, float]] = {}
 
 
 def aerosol_optical_depth(atmosphere) -> float:
@@ -75,6 +81,9 @@ def fit_scan(name: str, variant: str):
     """One fit of scan ``name`` in ``variant``: (scan, mask, result, seconds)."""
     spec = VARIANTS[variant]
     scan = atmos.read_sky_scan(DATA / f"2013-09-24_{name}.csv", wavelengths=list(BANDS[spec["bands"]]))
+    if spec.get("aligned"):
+        TURNS[name] = scan.ring_azimuth_offsets()
+        scan = scan.aligned()
     extra = {k: spec[k] for k in ("g2", "g2_weight") if k in spec}
     initial = atmos.preset("earth_full", wavelengths=scan.wavelengths, **extra).replace(
         sun_intensity=atmos.solar_irradiance(scan.wavelengths))
@@ -138,6 +147,8 @@ def main(argv=None) -> int:
     print("|---|---|---|---|")
     for variant, (median, largest, cv) in summary.items():
         print(f"| {variant} | {100 * median:.1f}% | {100 * largest:.1f}% | {100 * cv:.0f}% |")
+    for name, turns in TURNS.items():
+        print(f"# {name}: aligned by turning the rings " + ", ".join(f"{r:g}°: {t:+.1f}°" for r, t in turns.items()))
     if args.figure and curves:
         import matplotlib
 

@@ -10,6 +10,7 @@ crime would recover any parameter exactly); the two agree to about 1% on these r
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import shutil
@@ -100,6 +101,42 @@ def test_without_the_json_sun_the_solar_position_is_within_2_degrees_of_it(tmp_p
     assert 0.1 < angle_deg(given.sun_direction, computed.sun_direction) < 2.0
     assert computed.sun_zenith_deg == pytest.approx(given.sun_zenith_deg, abs=0.01)
     assert computed.sun_azimuth_deg == pytest.approx(meta["notes"]["sun_azimuth_deg_spa"], abs=0.01)
+
+
+# -- ring alignment ---------------------------------------------------------------------------
+
+def test_ring_offsets_recover_known_turns_of_a_symmetric_sky():
+    """A sky symmetric about the sun's vertical (radiance a function of the angle from the sun
+    alone), sampled on the 1310 scan's rings with each ring's labels turned by a known angle:
+    ring_azimuth_offsets finds each turn to 0.5° (linear interpolation between directions
+    11–22.5° apart places a peaked ring's axis to about 0.3°), and the aligned scan's
+    directions are the untouched ones to that angle."""
+    scan = atmos.read_sky_scan(scan_path("1310"), wavelengths=[0.44, 0.68])
+    turns = {12.1: -6.0, 33.7: 9.3, 53.4: -12.5}
+    elevation = np.round(scan.elevation_deg, 1)
+    labels = scan.azimuth_deg.copy()
+    for ring, turn in turns.items():
+        labels[elevation == ring] += turn
+    gamma = np.radians(scan.sun_angle_deg)  # at the true directions
+    radiance = np.stack([1 + 8 * np.exp(-gamma / 0.3) + np.cos(gamma) ** 2, 0.5 + np.exp(-gamma / 0.2)], axis=-1)
+    rays = atmos.Rays(scan.camera.origins[0], atmos._sky_scan._row_direction(labels, scan.elevation_deg))
+    turned = dataclasses.replace(scan, camera=rays, azimuth_deg=labels, target=radiance)
+    assert turned.ring_azimuth_offsets() == pytest.approx(turns, abs=0.5)
+    aligned = turned.aligned()
+    inner = elevation < 60  # the 72° ring (8 directions) and the zenith are left as they are
+    np.testing.assert_allclose(aligned.camera.directions[inner], scan.camera.directions[inner], atol=math.radians(0.5))
+    np.testing.assert_array_equal(aligned.camera.directions[~inner], turned.camera.directions[~inner])
+    np.testing.assert_array_equal(aligned.target, turned.target)
+
+
+def test_the_measured_rings_turn_by_alternating_signs_at_noon():
+    """The defect that aligned() mends, in the data: at 13:10–13:40 the 34° ring's axis of
+    symmetry lies 5–10° clockwise of the sun's azimuth and the 53° ring's 7–11° counter-clockwise
+    (a serpentine scan read with a lag), while the morning scan's are within 5°."""
+    for name in ("1310", "1320", "1330", "1340"):
+        offsets = atmos.read_sky_scan(scan_path(name)).ring_azimuth_offsets()
+        assert 5 < offsets[33.7] < 10 and -11 < offsets[53.4] < -7, (name, offsets)
+    assert all(abs(v) < 5 for v in atmos.read_sky_scan(scan_path("0750")).ring_azimuth_offsets().values())
 
 
 # -- bad scan files ---------------------------------------------------------------------------
