@@ -175,14 +175,24 @@ def test_multiple_scattering(run_benchmark):
     assert number(cost["ratio"]) > 1
 
 
+def half_last_digit(text: str) -> float:
+    """Half a unit in the last printed digit of ``text`` (``"21.4"`` → 0.05): its rounding."""
+    digits = re.search(r"\.(\d+)", text)
+    return 0.5 * 10.0 ** -(len(digits.group(1)) if digits else 0)
+
+
+def fps_matches_ms(ms_text: str, fps_text: str) -> bool:
+    """A frame's printed milliseconds are 1000 / its printed frames per second, to the printed
+    digits: each is rounded, and a fast frame's milliseconds carry the larger error (1.0 ms
+    printed for 961.5 fps), the fps's seen through d(ms)/d(fps) = 1000 / fps²."""
+    ms, fps = number(ms_text), number(fps_text)
+    allowed = half_last_digit(ms_text) + 1000 * half_last_digit(fps_text) / fps ** 2
+    return abs(ms - 1000 / fps) <= allowed * (1 + 1e-9)
+
+
 def frame_times_consistent(rows, ms_column: str, fps_column: str) -> bool:
-    """Every row's milliseconds per frame is 1000 / its frames per second, to the printed digits:
-    both are rounded to 0.1, so a fast frame's milliseconds (e.g. 1.0 for 961.5 fps) carry the
-    larger error (±0.05 ms, and ±0.05 fps seen through d(ms)/d(fps) = 1000 / fps²)."""
-    def printed_error(fps: float) -> float:
-        return 0.05 + 1000 * 0.05 / fps ** 2 + 1e-9
-    return all(abs(number(row[ms_column]) - 1000 / number(row[fps_column])) <= printed_error(number(row[fps_column]))
-               for row in rows)
+    """Every row's milliseconds per frame and frames per second agree (:func:`fps_matches_ms`)."""
+    return all(fps_matches_ms(row[ms_column], row[fps_column]) for row in rows)
 
 
 def test_realtime_speed(run_benchmark):
@@ -215,7 +225,7 @@ def test_glsl_speed(run_benchmark):
     for backend in ("llvmpipe", "SwiftShader"):
         cells = [re.fullmatch(r"([0-9.]+) \(([0-9.]+)\)", row[f"{backend} ms (fps)"]) for row in rows]
         assert all(cells), [row[f"{backend} ms (fps)"] for row in rows]
-        assert all(float(c.group(2)) == pytest.approx(1000 / float(c.group(1)), rel=0.02) for c in cells)
+        assert all(fps_matches_ms(c.group(1), c.group(2)) for c in cells), [c.group(0) for c in cells]
 
 
 def test_batch_scaling(run_benchmark):

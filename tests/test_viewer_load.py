@@ -116,9 +116,12 @@ def test_connections_past_the_cap_get_503_at_once(params, monkeypatch):
 # in the main thread only when that thread next executes bytecode. A selector blocked without
 # a timeout would never get there (the flake seen in CI: ``atmos view`` ignoring Ctrl-C).
 # The server module is loaded on its own (it needs only the standard library), so that the
-# child does not import JAX; a hang dumps every thread's stack and exits (faulthandler).
+# child does not import JAX; a hang dumps every thread's stack and exits (faulthandler). The
+# child restores Python's SIGINT handler: a process started in the background by a
+# non-interactive shell (as CI runs the suite) has SIGINT ignored, and its children inherit that.
 SIGNAL_ON_ANOTHER_THREAD = """
 import faulthandler, importlib.util, signal, socket, sys, threading, time
+signal.signal(signal.SIGINT, signal.default_int_handler)
 faulthandler.dump_traceback_later(30, exit=True)
 spec = importlib.util.spec_from_file_location("loopback_http", sys.argv[1])
 http = importlib.util.module_from_spec(spec)

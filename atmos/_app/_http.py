@@ -174,16 +174,6 @@ class _Pending:
         self.address, self.deadline, self.head = address, deadline, bytearray()
 
 
-def _run_pending_signal_handlers() -> None:
-    """Run, now, the Python handlers of signals whose C handler has run (main thread only).
-
-    The interpreter runs them at its next check of the "eval breaker", which a signal caught
-    on another thread may not set for the main thread; ``pthread_kill(self, 0)`` sends nothing
-    and calls ``PyErr_CheckSignals``, which looks at the signals themselves."""
-    if hasattr(signal, "pthread_kill"):
-        signal.pthread_kill(threading.get_ident(), 0)
-
-
 class LoopbackServer:
     """A loopback HTTP/1.0 server of fixed documents that cannot be held open by slow clients.
 
@@ -261,12 +251,9 @@ class LoopbackServer:
                             paused_until = time.monotonic() + 0.1
                     elif key.fileobj is self._wake_r:
                         try:
-                            # shutdown() writes b"x"; the C signal handler, the signal's number
-                            woken_by_signal = bool(self._wake_r.recv(64).replace(b"x", b""))
+                            self._wake_r.recv(64)
                         except OSError:
-                            woken_by_signal = False
-                        if woken_by_signal and previous_wakeup is not None:
-                            _run_pending_signal_handlers()
+                            pass
                     else:
                         self._read(selector, pending, key.fileobj, key.data)
                 now = time.monotonic()
