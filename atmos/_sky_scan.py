@@ -170,13 +170,7 @@ class SkyScan:
             azimuth = np.concatenate([self.azimuth_deg[order] + turn for turn in (-360.0, 0.0, 360.0)])
             values = np.concatenate([log_radiance[order]] * 3)
             candidates = self.sun_azimuth_deg + np.arange(-search_deg, search_deg + 1e-9, 0.1)
-
-            def asymmetry(axis: float) -> float:
-                ahead = np.stack([np.interp(axis + separations, azimuth, v) for v in values.T])
-                behind = np.stack([np.interp(axis - separations, azimuth, v) for v in values.T])
-                return float(np.mean((ahead - behind) ** 2))
-
-            costs = [asymmetry(axis) for axis in candidates]
+            costs = [_ring_asymmetry(axis, separations, azimuth, values) for axis in candidates]
             offsets[ring] = round(float(candidates[int(np.argmin(costs))] - self.sun_azimuth_deg), 1)  # the grid
         return offsets
 
@@ -212,6 +206,14 @@ class SkyScan:
             rows = np.flatnonzero(elevation == ring)
             if len(rows) >= min_directions:
                 yield float(ring), rows
+
+
+def _ring_asymmetry(axis: float, separations: np.ndarray, azimuth: np.ndarray, values: np.ndarray) -> float:
+    """mean over channels and separations δ of (v(axis + δ) − v(axis − δ))², v interpolated
+    linearly in azimuth (``azimuth`` increasing, covering axis ± max δ)."""
+    ahead = np.stack([np.interp(axis + separations, azimuth, v) for v in values.T])
+    behind = np.stack([np.interp(axis - separations, azimuth, v) for v in values.T])
+    return float(np.mean((ahead - behind) ** 2))
 
 
 def _row_direction(azimuth_deg: np.ndarray, elevation_deg: np.ndarray) -> np.ndarray:

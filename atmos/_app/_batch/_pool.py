@@ -138,8 +138,12 @@ class LocalPool:
 
     Examples
     --------
-    >>> with LocalPool(2) as pool:                                   # doctest: +SKIP
-    ...     rows = dict(pool.run("atmos._app._batch._fit_job:fit_job", specs))
+    With ``specs`` a list of job specs (``atmos._app._batch._fit_job.fit_job_spec`` makes them); an
+    illustration, not a doctest, since it starts worker processes (``tests/test_batch.py`` runs
+    the pool)::
+
+        with LocalPool(2) as pool:
+            rows = dict(pool.run("atmos._app._batch._fit_job:fit_job", specs))
     """
 
     def __init__(self, workers: int | None = None, *, threads: int | None = None):

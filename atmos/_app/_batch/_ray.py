@@ -126,9 +126,12 @@ class RayEngine:
 
     Examples
     --------
-    >>> engine = RayEngine("local", workers=2)  # doctest: +SKIP
-    >>> rows = dict(engine.run("atmos._app._batch._fit_job:fit_job", specs))  # doctest: +SKIP
-    >>> engine.close()  # doctest: +SKIP
+    With ``specs`` a list of job specs; an illustration, not a doctest, since it starts a Ray
+    cluster (``tests/test_batch_engines.py`` runs the engine)::
+
+        engine = RayEngine("local", workers=2)
+        rows = dict(engine.run("atmos._app._batch._fit_job:fit_job", specs))
+        engine.close()
     """
 
     def __init__(self, address: str = "local", *, workers: int | None = None, gpus_per_job: float | None = None,
