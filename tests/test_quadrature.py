@@ -56,7 +56,7 @@ def test_names_come_from_the_registry():
 @pytest.mark.parametrize("name", atmos.QUADRATURES)
 def test_glsl_scheme_is_the_shaders_index(name):
     # The shaders choose a scheme by ATMOS_QUADRATURE, its index in atmos.QUADRATURES
-    # (atmos/glsl/atmosphere.glsl, integrate_ray_with): each class names that index.
+    # (atmos/glsl/integrals.glsl, integrate_ray_with): each class names that index.
     assert glsl_scheme_index(name) == QUADRATURE_SCHEMES[name].glsl_scheme == atmos.QUADRATURES.index(name)
 
 

@@ -57,7 +57,7 @@ def gauss_rule_table(n_max: int = GAUSS_RULE_STEPS) -> tuple[np.ndarray, np.ndar
 
 def _gauss_rules() -> str:
     """``GAUSS_RULE_STEPS`` and the arrays ``GAUSS_NODES`` / ``GAUSS_WEIGHTS`` of
-    :func:`gauss_rule_table`, which ``gauss_legendre_node`` in ``atmosphere.glsl`` reads
+    :func:`gauss_rule_table`, which ``gauss_legendre_node`` in ``integrals.glsl`` reads
     (``ATMOS_GAUSS_RULES`` tells it they are there)."""
     nodes, weights = gauss_rule_table()
     size = len(nodes)

@@ -27,14 +27,15 @@ def _check_target(target: str) -> None:
         raise InputError("--target", f"unknown target {target!r} (known: {', '.join(TARGETS)})")
 
 
-#: The GLSL library's files in ``atmos/glsl/``, in the order a shader holds them: the ray
-#: integral (geometry, densities, both quadratures, integrate_ray), then the tables of
-#: multiple scattering and their lookups.
-LIBRARY_FILES = ("atmosphere.glsl", "tables.glsl")
+#: The GLSL library's files in ``atmos/glsl/``, in the order a shader holds them: the medium
+#: (geometry, densities, phase functions, Gauss–Legendre rules), the ray integral (line
+#: integrals, both quadratures, integrate_ray), then the tables of multiple scattering and
+#: their lookups.
+LIBRARY_FILES = ("atmosphere.glsl", "integrals.glsl", "tables.glsl")
 
 
 def library_source() -> str:
-    """The text of the GLSL library: ``atmos/glsl/atmosphere.glsl`` then ``tables.glsl``."""
+    """The text of the GLSL library: ``atmos/glsl/`` 's :data:`LIBRARY_FILES`, one after the other."""
     folder = resources.files("atmos").joinpath("glsl")
     return "\n".join(folder.joinpath(name).read_text(encoding="utf-8") for name in LIBRARY_FILES)
 
@@ -73,7 +74,7 @@ def realtime_library_source() -> str:
 def _quadrature_defines() -> str:
     """How the shaders choose the quadrature: ``ATMOS_QUADRATURE``, the scheme's
     :func:`atmos._integrator.glsl_scheme_index` (its class's ``glsl_scheme``; ``integrate_ray_with``
-    in atmosphere.glsl branches on it), the default scheme's unless defined before these lines."""
+    in integrals.glsl branches on it), the default scheme's unless defined before these lines."""
     schemes = ", ".join(f"{glsl_scheme_index(q)} {q}" for q in QUADRATURES)
     return ("// The quadrature, fixed at compile time (a run-time choice costs the midpoint scheme\n"
             f"// half its speed on llvmpipe): {schemes}; define ATMOS_QUADRATURE before this line to choose.\n"

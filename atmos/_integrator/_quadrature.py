@@ -38,7 +38,7 @@ class AbstractQuadrature(eqx.Module):
         the CLI and batch manifests).
     glsl_scheme
         The value of the shader's ``ATMOS_QUADRATURE`` macro that selects the same scheme in
-        ``atmos/glsl/atmosphere.glsl`` (``integrate_ray_with``).
+        ``atmos/glsl/integrals.glsl`` (``integrate_ray_with``).
     max_steps
         Most ``view_steps`` or ``sun_steps`` the scheme accepts.
     """

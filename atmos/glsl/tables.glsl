@@ -1,9 +1,9 @@
 /**
- * atmos/glsl/tables.glsl: the second half of the GLSL library, after atmosphere.glsl (read
- * that file's header first: notation, units, and how the generator assembles a shader).
- * atmos._glsl.library_source() puts the two files one after the other; this one holds the
- * tables behind scattering = "multiple" and their lookups, which use atmosphere.glsl's
- * geometry, densities and line integrals but are used by none of its functions.
+ * atmos/glsl/tables.glsl: the last part of the GLSL library, after atmosphere.glsl and
+ * integrals.glsl (read atmosphere.glsl's header first: notation, units, and how the generator
+ * assembles a shader). atmos._glsl.library_source() puts the files one after the other; this
+ * one holds the tables behind scattering = "multiple" and their lookups, which use the other
+ * files' geometry, densities and line integrals but are used by none of their functions.
  */
 
 /*
