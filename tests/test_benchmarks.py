@@ -129,6 +129,19 @@ def test_accuracy(run_benchmark):
         assert 0 < 10 * gauss < midpoint < 0.5, (column, gauss, midpoint)
 
 
+def test_compile_time(run_benchmark):
+    """compile_time.py --smoke: both single-scattering programs were traced, compiled and run
+    uncached (every time positive), each XLA share is compile / (trace + compile), and the
+    persistent compilation cache is on again afterwards."""
+    rows = table(run_benchmark("compile_time.py"), "XLA share")
+    assert [row["program"] for row in rows] == ["forward", "jacfwd (K_M)"]
+    for row in rows:
+        trace, compile_ = number(row["trace + lower s"]), number(row["XLA compile s"])
+        assert trace > 0 and compile_ > 0 and number(row["run s"]) >= 0
+        assert number(row["XLA share"]) == pytest.approx(100 * compile_ / (trace + compile_), abs=2)
+    assert jax.config.jax_enable_compilation_cache
+
+
 def test_cost(run_benchmark):
     """cost.py: both quadratures' Jacobian rows are there (their timing ratio is not checked:
     at 32×32 a loaded machine has measured it below 1), the peak-memory jobs measure a fresh
