@@ -383,6 +383,26 @@ def test_a_scans_default_start_is_earth_full_at_its_bands_with_the_sun_above_the
     np.testing.assert_allclose(start.K_O, atmos.preset("earth_full", wavelengths=_fit_cli.SCAN_WAVELENGTHS).K_O)
 
 
+def test_align_rings_fits_the_aligned_scan_and_is_refused_for_an_image(tmp_path, capsys):
+    """--align-rings reads each scan as SkyScan.aligned() makes it (the rays move, the radiance
+    stays); with an image target it is exit 2 and one line naming the option."""
+    import argparse
+
+    from atmos._app import _fit_cli
+
+    args = argparse.Namespace(target=[str(scan_path())], scene=None, mask=None, initial=None, wavelengths=None,
+                              align_rings=True)
+    (scan,), _ = _fit_cli._load_scans(args)
+    aligned = atmos.read_sky_scan(scan_path(), _fit_cli.SCAN_WAVELENGTHS).aligned()
+    np.testing.assert_array_equal(scan.camera.directions, aligned.camera.directions)
+    np.testing.assert_array_equal(scan.target, aligned.target)
+    image = tmp_path / "image.exr"
+    atmos.write_image(image, np.ones((2, 2, 3), np.float32))
+    code = main(["fit", str(image), "-o", str(tmp_path / "f.json"), "--align-rings"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "--align-rings" in err
+
+
 @pytest.mark.parametrize("extra, field", [(["--scene", "x.json"], "--scene"), (["--wavelengths", "0.44,abc"], "--wavelengths")])
 def test_atmos_fit_of_a_scan_refuses_image_options_in_one_line(tmp_path, capsys, extra, field):
     """A scene or a bad --wavelengths with a scan is exit 2 and one line naming the option."""

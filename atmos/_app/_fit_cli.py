@@ -49,6 +49,8 @@ def add_fit_command(commands) -> None:
     add_fit_options(p)
     p.add_argument("--wavelengths", help="sky scans: the channels [µm], comma-separated, e.g. 0.44,0.55,0.68 (the scan's "
                    "nearest columns; default: the starting atmosphere's wavelengths)")
+    p.add_argument("--align-rings", action="store_true", help="sky scans: turn each elevation ring onto the sun's "
+                   "vertical first (atmos.SkyScan.aligned: a scanner's per-ring azimuth lag)")
     p.add_argument("-o", "--output", required=True, help="FITTED.json: fitted atmosphere, uncertainties, convergence")
     p.add_argument("--report", help="folder for report.png (target | fit | residual | loss | table) and report.json (ΔE2000)")
     p.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
@@ -222,6 +224,8 @@ def _load_scans(args):
     scans = []
     for k, path in enumerate(args.target):
         scan = atmos.read_sky_scan(path, asked, planet_radius=planet_radius)
+        if getattr(args, "align_rings", False):
+            scan = scan.aligned()
         if scans and not np.array_equal(scan.wavelengths, scans[0].wavelengths):
             raise InputError(f"target[{k}]" if several else "target",
                              f"has its nearest columns at {scan.wavelengths.tolist()} µm, not at the first scan's "
@@ -283,6 +287,8 @@ def run_fit(args, progress=None):
         views = [(s.camera, s.sun_direction) for s in loaded]
         model = _fit_defaults()
     else:
+        if getattr(args, "align_rings", False):
+            raise InputError("--align-rings", "is for sky scans (.csv targets): an image has no elevation rings")
         targets, scenes, keeps = _load_inputs(args)
         start = scenes[0].atmosphere
         views = [(s.camera, s.sun_direction) for s in scenes]
