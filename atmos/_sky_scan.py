@@ -123,7 +123,6 @@ class SkyScan:
         d, s = self.camera.directions, self.sun_direction
         return np.degrees(np.arctan2(np.linalg.norm(np.cross(d, s), axis=-1), d @ s))
 
-
     def ring_azimuth_offsets(self, min_directions: int = RING_MIN_DIRECTIONS,
                              search_deg: float = RING_SEARCH_DEG) -> dict[float, float]:
         """Each elevation ring's azimuth offset [°]: where its radiance's axis of symmetry lies,
@@ -162,6 +161,10 @@ class SkyScan:
         >>> scan.ring_azimuth_offsets()
         {12.1: -1.3, 33.7: 9.3, 53.4: -8.0}
         """
+        if isinstance(min_directions, bool) or not isinstance(min_directions, int) or min_directions < 3:
+            raise InputError("min_directions", f"must be an integer ≥ 3, got {min_directions!r}")
+        if not (isinstance(search_deg, (int, float)) and 0 < search_deg <= 180):
+            raise InputError("search_deg", f"must be in (0, 180] [°], got {search_deg!r}")
         offsets = {}
         separations = np.arange(5.0, 90.0, 2.5)
         log_radiance = np.log(np.maximum(np.asarray(self.target, np.float64), np.finfo(np.float64).tiny))
@@ -182,6 +185,17 @@ class SkyScan:
         Opt-in: the measured directions are what the file says unless asked. On the five
         scans in ``data_measured/kider2014/`` it lowers the fit's relative RMS residual
         (``benchmarks/fit_measured.py``, variant ``aligned``).
+
+        Parameters
+        ----------
+        min_directions, search_deg
+            As for :meth:`ring_azimuth_offsets`.
+
+        Returns
+        -------
+        SkyScan
+            A copy with ``camera`` and ``azimuth_deg`` turned ring by ring; ``target``, the sun
+            and the rest unchanged.
 
         Examples
         --------

@@ -129,6 +129,15 @@ def test_ring_offsets_recover_known_turns_of_a_symmetric_sky():
     np.testing.assert_array_equal(aligned.target, turned.target)
 
 
+@pytest.mark.parametrize("kwargs, field", [({"min_directions": 2}, "min_directions"), ({"min_directions": 12.0}, "min_directions"),
+                                            ({"search_deg": 0.0}, "search_deg"), ({"search_deg": float("nan")}, "search_deg")])
+def test_ring_offsets_refuse_a_bad_option_naming_it(kwargs, field):
+    """Fewer than 3 directions cannot place an axis, and the search must be a positive angle:
+    one InputError naming the option."""
+    with pytest.raises(atmos.InputError, match=field):
+        atmos.read_sky_scan(scan_path("1310"), wavelengths=[0.55]).ring_azimuth_offsets(**kwargs)
+
+
 def test_the_measured_rings_turn_by_alternating_signs_at_noon():
     """The defect that aligned() mends, in the data: at 13:10–13:40 the 34° ring's axis of
     symmetry lies 5–10° clockwise of the sun's azimuth and the 53° ring's 7–11° counter-clockwise
