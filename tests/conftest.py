@@ -222,3 +222,22 @@ def pytest_collection_modifyitems(config, items):
         first.setdefault(file_of(item), index)
     # Each file's tests stay together (a module's fixtures are built once).
     items.sort(key=lambda item: (file_of(item) not in slow_files, first[file_of(item)], not is_slow(item)))
+
+
+# -- the viewer's server, shared by tests/test_viewer.py and tests/test_viewer_server.py -----------
+
+@pytest.fixture(scope="module")
+def fit_file(tmp_path_factory):
+    """A fit result file of ``viewer_cases.FIT_ATMOSPHERE`` (one per test module)."""
+    from viewer_cases import write_fit_file
+
+    return write_fit_file(tmp_path_factory.mktemp("viewer"))
+
+
+@pytest.fixture(scope="module")
+def server(fit_file):
+    """A started viewer server of :func:`fit_file` (one per test module)."""
+    from viewer_cases import serving
+
+    with serving(fit_file) as srv:
+        yield srv

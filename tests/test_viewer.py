@@ -12,7 +12,7 @@ import OpenImageIO as oiio
 import pytest
 from conftest import missing_tool, require_gl
 from test_glsl import AEROSOL
-from viewer_cases import FIT_ATMOSPHERE, serving, write_fit_file
+from viewer_cases import FIT_ATMOSPHERE
 
 import atmos
 from atmos._app._viewer import ViewerServer, view_data
@@ -38,17 +38,6 @@ def _need_browser():
         missing.append("playwright (pip install playwright; never `playwright install`)")
     if missing:
         missing_tool("the viewer tests need " + " and ".join(missing))
-
-
-@pytest.fixture(scope="module")
-def fit_file(tmp_path_factory) -> Path:
-    return write_fit_file(tmp_path_factory.mktemp("viewer"))
-
-
-@pytest.fixture(scope="module")
-def server(fit_file):
-    with serving(fit_file) as srv:
-        yield srv
 
 
 @pytest.fixture(scope="module")

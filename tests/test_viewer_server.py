@@ -10,29 +10,16 @@ import socket
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import ATMOS_WITH_DEFAULT_SIGNALS, missing_tool
 from test_glsl import AEROSOL
-from viewer_cases import FIT_ATMOSPHERE, serving, write_fit_file
+from viewer_cases import FIT_ATMOSPHERE
 
 import atmos
 from atmos._app._cli import main
 from atmos._app._viewer import view_data
-
-
-@pytest.fixture(scope="module")
-def fit_file(tmp_path_factory) -> Path:
-    return write_fit_file(tmp_path_factory.mktemp("viewer"))
-
-
-@pytest.fixture(scope="module")
-def server(fit_file):
-    with serving(fit_file) as srv:
-        yield srv
-
 
 # -- the server ------------------------------------------------------------------------------
 

@@ -1,6 +1,6 @@
 """What the viewer's tests share (``tests/test_viewer.py``, the page; ``tests/test_viewer_server.py``,
-its server): a fit result whose values need every digit of a double, and a server of it (each
-module builds its own, in module-scoped fixtures)."""
+its server): a fit result whose values need every digit of a double, and a server of it (the
+module-scoped fixtures ``fit_file`` and ``server`` of ``tests/conftest.py``)."""
 
 from __future__ import annotations
 
