@@ -66,8 +66,6 @@ VARIANTS = {
     "lobes": dict(bands="check", free=FREE + ("g2", "g2_weight"), scattering="multiple", g2=-0.2, g2_weight=0.1),
     "aligned": dict(bands="check", free=FREE, scattering="multiple", aligned=True),
 }
-#: Per scan, the rings' turns of the ``aligned`` variant {elevation: offset} [°].
-TURNS: dict[str, dict[float, float]] = {}
 
 
 def aerosol_optical_depth(atmosphere) -> float:
@@ -78,11 +76,13 @@ def aerosol_optical_depth(atmosphere) -> float:
 
 
 def fit_scan(name: str, variant: str):
-    """One fit of scan ``name`` in ``variant``: (scan, mask, result, seconds)."""
+    """One fit of scan ``name`` in ``variant``: (scan, mask, result, seconds, turns), ``turns``
+    the rings' {elevation: offset} [°] that the ``aligned`` variant undid (else None)."""
     spec = VARIANTS[variant]
     scan = atmos.read_sky_scan(DATA / f"2013-09-24_{name}.csv", wavelengths=list(BANDS[spec["bands"]]))
+    turns = None
     if spec.get("aligned"):
-        TURNS[name] = scan.ring_azimuth_offsets()
+        turns = scan.ring_azimuth_offsets()
         scan = scan.aligned()
     extra = {k: spec[k] for k in ("g2", "g2_weight") if k in spec}
     initial = atmos.preset("earth_full", wavelengths=scan.wavelengths, **extra).replace(
@@ -91,7 +91,7 @@ def fit_scan(name: str, variant: str):
     start = time.perf_counter()
     result = fitting.fit(scan.target, scan.camera, scan.sun_direction, initial, free=spec["free"], mask=mask,
                          quadrature="gauss", scattering=spec["scattering"])
-    return scan, mask, result, time.perf_counter() - start
+    return scan, mask, result, time.perf_counter() - start, turns
 
 
 def relative_rms(prediction, target, mask, axis=None) -> np.ndarray:
@@ -122,11 +122,13 @@ def main(argv=None) -> int:
     print("| variant | scan | converged | steps | s | rel. RMS | 440 nm | 680 nm | RMS/RMS | exposure | α | g "
           "| H_M km | albedo | τ550 |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-    summary, curves = {}, []
+    summary, curves, aligned_turns = {}, [], {}
     for variant in variants:
         rms_all, taus = [], []
         for name in scans:
-            scan, mask, result, seconds = fit_scan(name, variant)
+            scan, mask, result, seconds, turns = fit_scan(name, variant)
+            if turns is not None:
+                aligned_turns[name] = turns
             rms = float(relative_rms(result.prediction, scan.target, mask))
             per_band = relative_rms(result.prediction, scan.target, mask, axis=0)
             atm = result.atmosphere
@@ -147,7 +149,7 @@ def main(argv=None) -> int:
     print("|---|---|---|---|")
     for variant, (median, largest, cv) in summary.items():
         print(f"| {variant} | {100 * median:.1f}% | {100 * largest:.1f}% | {100 * cv:.0f}% |")
-    for name, turns in TURNS.items():
+    for name, turns in aligned_turns.items():
         print(f"# {name}: aligned by turning the rings " + ", ".join(f"{r:g}°: {t:+.1f}°" for r, t in turns.items()))
     if args.figure and curves:
         import matplotlib

@@ -55,12 +55,18 @@ def test_orders_0_and_1_are_atmos_single_scattering(sun):
     the reference's extinction, absorption, phase, shadow or sun transmittance differ from the
     single-scattering contract."""
     atm = atmos.preset("earth_full", surface_albedo=[0.0, 0.0, 0.0], surface_color=[0.1, 0.2, 0.3])
+    assert_orders_0_and_1_are_render_rays(atm, sun)
+
+
+def assert_orders_0_and_1_are_render_rays(atm, sun):
+    """The reference's orders 0 + 1 on :func:`views` equal ``atmos.render_rays`` of ``atm``
+    (float64, gauss 64×16) to 1e-4, one channel per wavelength."""
     origins, directions = views()
     with jax.enable_x64(True):
         expected = np.asarray(atmos.render_rays(atm, origins, directions, sun, view_steps=64, sun_steps=16,
                                                 quadrature="gauss"))
     got = reference.radiance_by_order(atm, origins, directions, sun, orders=1, resolution=SMALL)
-    assert got.shape == (len(origins), 2, 3)
+    assert got.shape == (len(origins), 2, np.size(atm.wavelengths))
     np.testing.assert_allclose(got.sum(axis=1), expected, rtol=1e-4, atol=1e-9 * float(np.max(expected)))
 
 
@@ -175,10 +181,4 @@ def test_orders_0_and_1_of_a_spectral_two_lobe_aerosol_are_atmos_single_scatteri
     extinction with wavelength differently, or mixes the lobes otherwise."""
     atm = atmos.preset("earth", wavelengths=[0.40, 0.47, 0.55, 0.63, 0.70], K_MA=1e-4, K_O=2e-5, surface_color=0.1,
                        angstrom_exponent=1.3, g2=-0.4, g2_weight=0.25)
-    origins, directions = views()
-    with jax.enable_x64(True):
-        expected = np.asarray(atmos.render_rays(atm, origins, directions, NOON, view_steps=64, sun_steps=16,
-                                                quadrature="gauss"))
-    got = reference.radiance_by_order(atm, origins, directions, NOON, orders=1, resolution=SMALL)
-    assert got.shape == (len(origins), 2, 5)
-    np.testing.assert_allclose(got.sum(axis=1), expected, rtol=1e-4, atol=1e-9 * float(np.max(expected)))
+    assert_orders_0_and_1_are_render_rays(atm, NOON)
