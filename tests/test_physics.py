@@ -5,6 +5,7 @@ Each test says in one sentence which property of the physics contract it checks.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -291,16 +292,35 @@ def test_render_matches_render_rays_and_traced_path(x64):
 # -- derivatives -----------------------------------------------------------------------------
 
 
-def jacobian(atm, origin, direction, sun, **steps):
-    return jax.jacfwd(lambda a: atmos.render_rays(a, origin[None], direction[None], sun, **steps))(atm)
-
-
-#: (name, precision, quadrature) of every ray of the catalogue in each configuration; the
-#: rays of one configuration share a compiled program (the generic JVP of the loops, a minute
-#: or two to compile for gauss), so under pytest-xdist (``--dist loadgroup``) they run in one
+#: The steps of every Jacobian test below: an odd view count, so that the shadow-boundary ray
+#: has a midpoint sample exactly on the shadow cylinder. With one step count, the tests of one
+#: (preset, precision, quadrature) need one compiled program — the generic JVP of the loops
+#: (every parameter, radii included), up to a minute to compile for gauss — and under
+#: pytest-xdist (``--dist loadgroup``) the tests of one :func:`jacobian_group` run in one
 #: worker instead of each worker compiling it.
+DERIVATIVE_STEPS = dict(view_steps=15)
+
+
+def jacobian_group(preset, precision, quadrature):
+    return pytest.mark.xdist_group(f"jacobian-{preset}-{precision}-{quadrature}")
+
+
+def jacobian(atm, origin, direction, sun, **options):
+    """The Jacobian of one ray's radiance with respect to every parameter and to the sun's
+    direction (one program: both take the generic derivative, through the radii)."""
+    def radiance(a, s):
+        return atmos.render_rays(a, origin[None], direction[None], s, **DERIVATIVE_STEPS, **options)
+    return jax.jacfwd(radiance, argnums=(0, 1))(atm, jnp.asarray(sun))
+
+
+def derivative_atmosphere(preset="earth"):
+    """The preset of the Jacobian tests, with an emitting ground."""
+    return atmos.preset(preset, surface_color=[0.1, 0.2, 0.3])
+
+
+#: (name, precision, quadrature) of every ray of the catalogue in each configuration.
 JACOBIAN_CASES = [pytest.param(name, precision, quadrature, id=f"{name}-{precision}-{quadrature}",
-                               marks=pytest.mark.xdist_group(f"jacobian-{precision}-{quadrature}"))
+                               marks=jacobian_group("earth", precision, quadrature))
                   for quadrature in QUADRATURES for precision in ("float32", "float64") for name in ray_catalogue()]
 
 
@@ -309,56 +329,54 @@ JACOBIAN_CASES = [pytest.param(name, precision, quadrature, id=f"{name}-{precisi
 def test_jacobian_finite_everywhere(precision, name, quadrature):
     """Derivatives w.r.t. every parameter are finite on misses, tangents, shadow and the ground."""
     with jax.enable_x64(precision == "float64"):
-        atm = atmos.preset("earth", surface_color=[0.1, 0.2, 0.3])
+        atm = derivative_atmosphere()
         origin, direction, sun = ray_catalogue(atm)[name]
-        jac = jacobian(atm, origin, direction, sun, quadrature=quadrature)
-        assert tree_isfinite(jac)
-        grad_sun = jax.jacfwd(lambda s: atmos.render_rays(atm, origin[None], direction[None], s,
-                                                           quadrature=quadrature))(jnp.asarray(sun))
-        assert np.all(np.isfinite(grad_sun))
+        assert tree_isfinite(jacobian(atm, origin, direction, sun, quadrature=quadrature))
 
 
-@pytest.mark.parametrize("quadrature", QUADRATURES)
+@pytest.mark.parametrize("quadrature", [pytest.param(q, marks=jacobian_group("earth", "float64", q))
+                                        for q in QUADRATURES])
 def test_jacobian_finite_on_the_shadow_boundary(x64, quadrature):
     """A sample exactly on the shadow cylinder's surface (odd step count, symmetric segment)."""
-    atm = atmos.preset("earth")
+    atm = derivative_atmosphere()
     R_p = float(atm.planet_radius)
     origin = np.array([-300.0, -3000.0, R_p])
     direction = np.array([0.0, 1.0, 0.0])
-    jac = jacobian(atm, origin, direction, np.array([1.0, 0.0, 0.0]), view_steps=15, quadrature=quadrature)
-    assert tree_isfinite(jac)
+    assert tree_isfinite(jacobian(atm, origin, direction, np.array([1.0, 0.0, 0.0]), quadrature=quadrature))
 
 
 FD_CASES = ["space_limb", "ground_zenith", "ground_horizon", "space_to_ground"]
 
 
-@pytest.mark.parametrize("preset", ["earth", "earth_full"])
-@pytest.mark.parametrize("quadrature", QUADRATURES)
+@pytest.mark.parametrize(("preset", "quadrature"), [pytest.param(p, q, marks=jacobian_group(p, "float64", q))
+                                                    for p in ("earth", "earth_full") for q in QUADRATURES])
 @pytest.mark.parametrize("name", FD_CASES)
 def test_forward_mode_matches_central_differences(x64, name, quadrature, preset):
     """jacfwd of the radiance agrees with 4th-order central finite differences for every
     parameter component (float64), with and without absorption and a lit ground; a
     parameter at its closed lower bound of 0 (no absorption) has no two-sided difference
     and is skipped there."""
-    atm = atmos.preset(preset, surface_color=[0.1, 0.2, 0.3])
+    atm = derivative_atmosphere(preset)
     origin, direction, sun = ray_catalogue(atm)[name]
-    jac = jacobian(atm, origin, direction, sun, quadrature=quadrature)
+    jac, _ = jacobian(atm, origin, direction, sun, quadrature=quadrature)
 
     def radiance_at(key, value):
-        return one_ray(atm.replace(**{key: value}), origin, direction, sun, quadrature=quadrature)[0]
+        return one_ray(atm.replace(**{key: value}), origin, direction, sun, quadrature=quadrature,
+                       **DERIVATIVE_STEPS)[0]
 
     for p in atmos.PARAMETERS:
         value = np.asarray(getattr(atm, p.key), dtype=np.float64)
         for k in range(p.size):
             if p.lower == 0.0 and value.flat[k] == 0.0:
                 continue
-            if quadrature == "midpoint" and p.key.startswith("ozone_"):
-                # Samples of the tent profile are piecewise linear in its height and width: a
-                # difference across a sample's kink is not the (one-sided) derivative.
-                continue
             # Steps large enough that rounding stays far below the derivative; radii get
-            # 0.8 m so the 2 m ground camera stays above the surface at R_p + 2·step.
-            step = 8e-4 if "radius" in p.key else 1e-3 * max(abs(float(value.flat[k])), 1e-3)
+            # 0.8 m so the 2 m ground camera stays above the surface at R_p + 2·step. The
+            # ozone tent is piecewise linear in its height and width at the view samples: a
+            # difference across a sample's kink is not the (one-sided) derivative, so its
+            # steps are 0.25 m (at 25 m, with 15 or 17 view steps, one of the four rays had a
+            # sample that close to a kink; at 0.25 m none has, with either step count).
+            relative = 1e-5 if p.key.startswith("ozone_") else 1e-3
+            step = 8e-4 if "radius" in p.key else relative * max(abs(float(value.flat[k])), 1e-3)
             shifted = []
             for m in (2, 1, -1, -2):
                 v = value.copy()
@@ -374,36 +392,47 @@ def test_forward_mode_matches_central_differences(x64, name, quadrature, preset)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("quadrature", QUADRATURES)
+@pytest.mark.parametrize("quadrature", [pytest.param(q, marks=pytest.mark.xdist_group(f"hand-written-{q}"))
+                                        for q in QUADRATURES])
 @pytest.mark.parametrize("preset", ["earth", "earth_full"])
 def test_hand_written_derivative_equals_autodiff(x64, preset, quadrature):
     """Either scheme's one-pass derivative (custom_jvp) equals JAX differentiating the loop
     itself, forward and reverse, ray by ray over the whole catalogue, for every parameter it
     carries (with absorption and a lit ground too); a wrong carried sum, or gauss line-depth
     nodes that move with H and were not differentiated, would show here."""
-    from atmos._integrator import _CARRIED, FULL_PHYSICS, Medium, _integrate, integrate_ray
+    from atmos._integrator import FULL_PHYSICS, Medium, _integrate, integrate_ray
 
-    atm = atmos.preset(preset, surface_color=[0.1, 0.2, 0.3])
+    atm = derivative_atmosphere(preset)
     medium = Medium(Medium.of(atm, jnp.float64).values, FULL_PHYSICS)
-    carried = {k: medium[k] for k in _CARRIED}
     rays = catalogue_arrays(atm)
+    for derivative in (ray_jacobian, ray_gradient):
+        assert tree_allclose(derivative_per_ray(medium, rays, derivative, integrate_ray, quadrature),
+                             derivative_per_ray(medium, rays, derivative, _integrate, quadrature), rtol=1e-10, atol=1e-300)
 
-    def per_ray(derivative, integrator):
-        # One compiled program for the catalogue (vmapped), each ray differentiated on its
-        # own: eagerly, reverse mode through the gauss rule compiles each primitive of the
-        # loops' partial evaluation separately (slow, and one CI run crashed inside XLA there).
-        def one(o, d, s):
-            return derivative(lambda c: integrator(medium.replace(**c), o, d, s, 16, 8, quadrature))
-        return jax.jit(jax.vmap(one))(*rays)
 
-    def forward(f):  # the Jacobian of radiance and transmittance
-        return jax.jacfwd(f)(carried)
+def ray_jacobian(f, carried):
+    """The Jacobian of radiance and transmittance."""
+    return jax.jacfwd(f)(carried)
 
-    def reverse(f):  # the gradient of the summed radiance
-        return jax.grad(lambda c: f(c)[0].sum())(carried)
 
-    for derivative in (forward, reverse):
-        assert tree_allclose(per_ray(derivative, integrate_ray), per_ray(derivative, _integrate), rtol=1e-10, atol=1e-300)
+def ray_gradient(f, carried):
+    """The gradient of the summed radiance."""
+    return jax.grad(lambda c: f(c)[0].sum())(carried)
+
+
+@functools.partial(jax.jit, static_argnums=(2, 3, 4))
+def derivative_per_ray(medium, rays, derivative, integrator, quadrature):
+    """``derivative`` of ``integrator``'s radiance and transmittance with respect to the
+    parameters its loop carries, ray by ray, at 16×8 steps: one compiled program for the
+    catalogue (vmapped), and the medium an argument, so that both presets share it (eagerly,
+    reverse mode through the gauss rule compiles each primitive of the loops' partial
+    evaluation separately: slow, and one CI run crashed inside XLA there)."""
+    from atmos._integrator import _CARRIED
+
+    def one(o, d, s):
+        return derivative(lambda c: integrator(medium.replace(**c), o, d, s, 16, 8, quadrature),
+                          {k: medium[k] for k in _CARRIED})
+    return jax.vmap(one)(*rays)
 
 
 #: Small multiple-scattering tables: the derivative's plumbing, not the tables' accuracy.
@@ -417,18 +446,21 @@ def catalogue_arrays(atm):
     return tuple(jnp.asarray(np.stack([case[i] for case in cases])) for i in range(3))
 
 
-#: (preset, scattering, (absorbing, lit_ground)): the physics switches, and the tables with
-#: all terms and with none. Single scattering with every term is the test above (its
-#: FULL_PHYSICS, ray by ray and in reverse mode too), so it is not repeated here: each case
-#: compiles three derivative programs.
-SWITCHES = [("earth_full", "single", (False, False)), ("earth_full", "single", (True, False)),
-            ("earth_full", "single", (False, True)),
-            ("earth_full", "multiple", (True, True)), ("earth_full", "multiple", (False, False))]
+#: (quadrature, preset, scattering, (absorbing, lit_ground)): the physics switches, and the
+#: tables with all terms and with none. Single scattering with every term is the test above
+#: (its FULL_PHYSICS, ray by ray and in reverse mode too), so it is not repeated here: each case
+#: compiles three derivative programs. The tables' cases run with midpoint only: the lookup is
+#: one code for both schemes (a midpoint march of the view ray at its view steps) and both
+#: derivatives differentiate it generically; the scheme's own sums are the single cases'.
+SWITCHES = [pytest.param(quadrature, "earth_full", scattering, physics,
+                         id=f"{scattering}-{'absorbing' if physics[0] else 'clear'}-{'lit' if physics[1] else 'dark'}-{quadrature}")
+            for scattering, physics in [("single", (False, False)), ("single", (True, False)), ("single", (False, True)),
+                                        ("multiple", (True, True)), ("multiple", (False, False))]
+            for quadrature in QUADRATURES if scattering == "single" or quadrature == "midpoint"]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("quadrature", QUADRATURES)
-@pytest.mark.parametrize(("preset", "scattering", "physics"), SWITCHES)
+@pytest.mark.parametrize(("quadrature", "preset", "scattering", "physics"), SWITCHES)
 def test_hand_written_derivative_equals_autodiff_for_every_switch(x64, quadrature, preset, scattering, physics):
     """On the whole ray catalogue at once, the one-pass derivative equals JAX's for every
     physics switch (absorption, lit ground) and with multiple-scattering tables built from
@@ -436,7 +468,7 @@ def test_hand_written_derivative_equals_autodiff_for_every_switch(x64, quadratur
     partial sums were dropped, or a lookup that lost the tables' tangents, would differ."""
     from atmos._integrator import _CARRIED, Medium, Physics, TableSizes, _integrate, integrate_ray, scattering_tables
 
-    atm = atmos.preset(preset, surface_color=[0.1, 0.2, 0.3])
+    atm = derivative_atmosphere(preset)
     medium = Medium(Medium.of(atm, jnp.float64).values, Physics(*physics))
     carried = {k: medium[k] for k in _CARRIED}
     origins, directions, suns = catalogue_arrays(atm)
