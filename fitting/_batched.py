@@ -41,8 +41,16 @@ from atmos.internal import check_memory, is_real_array, view_shape
 
 from ._arguments import check_solver_options
 from ._parameters import DEFAULT_FREE
-from ._problem import FIT_BYTES_PER_RAY, SOLVER_OPTIONS, FitImage, build_problem, residuals, residuals_and_aux
-from ._result import FitResult, FitStep, finish_solve, predict_images, solved_jacobian
+from ._problem import (
+    FIT_BYTES_PER_RAY,
+    SOLVER_OPTIONS,
+    FitImage,
+    build_problem,
+    predict_images,
+    residuals,
+    residuals_and_aux,
+)
+from ._result import FitResult, FitStep, finish_solve, solved_jacobian
 from ._solve import RESTART_BUDGET, after_restart, mirrored_start
 
 __all__ = ["fit_batch"]
@@ -330,8 +338,7 @@ def fit_batch(
             if second is not None:
                 chosen, restarts, steps, history, seconds = after_restart(first, second)
             problem = p.problem
-            prediction = predict_images(chosen, p.images, problem.view_steps, problem.sun_steps, problem.quadrature,
-                                      problem.scattering)
+            prediction = predict_images(problem, chosen.atmosphere, chosen.exposure, chosen.white_balance, p.images)
             results.append(dataclasses.replace(
                 chosen, steps=steps, history=history, seconds=seconds, restarts=restarts,
                 exposure=chosen.exposure[0], white_balance=chosen.white_balance[0], prediction=prediction[0],

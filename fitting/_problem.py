@@ -51,7 +51,7 @@ from ._masks import auto_mask as make_auto_mask
 from ._parameters import DEFAULT_FREE, EXPOSURE, NUISANCES, WHITE_BALANCE, FreeParameters, parameter_names
 
 __all__ = ["FitImage", "FitProblem", "PreparedFit", "build_problem", "residuals", "residuals_and_aux",
-           "medium_radiance", "check_response", "jacobian_and_residuals", "SOLVER_OPTIONS", "FIT_BYTES_PER_RAY"]
+           "medium_radiance", "model_radiance", "predict_images", "check_response", "jacobian_and_residuals", "SOLVER_OPTIONS", "FIT_BYTES_PER_RAY"]
 
 #: Peak memory of a fit per modelled ray [bytes], float64: 2.7 kB measured over the process
 #: baseline for a 512×512 five-parameter fit (``benchmarks/cost.py``), rounded up. A fit
@@ -153,22 +153,67 @@ def medium_radiance(problem: FitProblem, medium: Medium):
     """The model radiance of every ray of ``problem`` through ``medium`` (an atmosphere in the
     problem's precision and physics, as ``problem.medium``), before the nuisances: (rays,
     channels) linear radiance, in tiles of :data:`FIT_TILE_SIZE` rays."""
+    return _rays_radiance(medium, problem.origins, problem.directions, problem.suns, problem.response,
+                          problem.view_steps, problem.sun_steps, problem.quadrature, problem.scattering)
+
+
+def _rays_radiance(medium, origins, directions, suns, response, view_steps, sun_steps, quadrature, scattering):
+    """:func:`medium_radiance` at the rays ``origins``, ``directions``, ``suns`` ((n, 3) each,
+    n a power of two)."""
     # The multiple-scattering tables depend on the parameters: built once per evaluation
     # (and differentiated with them), shared by every ray (they do not depend on the sun).
-    tables = atmosphere_tables(medium) if problem.scattering == "multiple" else None
+    tables = atmosphere_tables(medium) if scattering == "multiple" else None
 
     def one(o, d, s):
-        return integrate_ray(medium, o, d, s, problem.view_steps, problem.sun_steps, problem.quadrature, tables)[0]
+        return integrate_ray(medium, o, d, s, view_steps, sun_steps, quadrature, tables)[0]
 
     # In tiles (the ray count is a power of two), so that the Jacobian's intermediates stay
     # bounded: tile × steps × free parameters, not rays × steps × free parameters.
-    n = problem.origins.shape[0]
+    n = origins.shape[0]
     tile = min(n, FIT_TILE_SIZE)
-    tiles = tuple(a.reshape(n // tile, tile, 3) for a in (problem.origins, problem.directions, problem.suns))
+    tiles = tuple(a.reshape(n // tile, tile, 3) for a in (origins, directions, suns))
     radiance = jax.lax.map(lambda ods: jax.vmap(one)(*ods), tiles).reshape(n, -1)
     # A spectral model of an RGB (or any K-channel) target: the spectrum seen through the
     # target's sensitivities, one (N, K) matrix (atmos.spectrum_to_rgb_matrix).
-    return radiance if problem.response is None else radiance @ problem.response
+    return radiance if response is None else radiance @ response
+
+
+_rays_radiance_jit = jax.jit(_rays_radiance, static_argnums=(5, 6, 7, 8))
+
+
+def model_radiance(problem: FitProblem, medium: Medium, origins, directions, suns) -> np.ndarray:
+    """:func:`medium_radiance` of ``problem``'s model (its steps, scheme, scattering and
+    response) through ``medium`` at other rays, eagerly, as float64: one compiled program per
+    ray count, which is a power of two (:func:`atmos.internal.ray_bucket`), so that the
+    start's closed-form exposure and the fitted prediction share it where their counts do."""
+    dtype = problem.origins.dtype
+    rays = (jnp.asarray(a, dtype) for a in (origins, directions, suns))
+    return np.asarray(_rays_radiance_jit(medium, *rays, problem.response, problem.view_steps, problem.sun_steps,
+                                         problem.quadrature, problem.scattering), np.float64)
+
+
+def predict_images(problem: FitProblem, atmosphere: atmos.Atmosphere, exposures, gains, images) -> list[np.ndarray]:
+    """Each image's model render through the fitted ``atmosphere``, its exposure and white
+    balance applied: the fit's own model (:func:`model_radiance`, in the problem's physics)
+    at every ray of the image that can meet the atmosphere, 0 elsewhere (as
+    :func:`atmos.render`); an (H, W, C) array for a camera, (n, C) for rays."""
+    medium = Medium.of(atmosphere, problem.origins.dtype, problem.free.names)
+    channels = problem.target.shape[-1]
+    out = []
+    for image, exposure, gain in zip(images, exposures, gains):
+        origins, directions, valid = view_rays(image.camera)
+        sun = check_sun_direction(image.sun_direction)
+        sun = sun / np.linalg.norm(sun)
+        meets = np.asarray(rays_meet_sphere(origins, directions, float(atmosphere.atmosphere_radius)))
+        active = np.flatnonzero(valid & meets)
+        model = np.zeros((origins.shape[0], channels))
+        if active.size:
+            padded = np.pad(active, (0, ray_bucket(active.size) - active.size), mode="edge")
+            o, d = (np.asarray(a, np.float64)[padded] for a in (origins, directions))
+            model[active] = model_radiance(problem, medium, o, d, np.broadcast_to(sun, o.shape))[:active.size]
+        scale = float(exposure) * np.asarray(gain, np.float64)
+        out.append((scale * model).reshape(view_shape(image.camera) + (channels,)))
+    return out
 
 
 def _radiance(problem: FitProblem, u):
@@ -210,7 +255,6 @@ def jacobian_and_residuals(u, problem: FitProblem):
     return jax.jacfwd(r_twice, has_aux=True)(u)
 
 
-_medium_radiance_jit = jax.jit(medium_radiance)
 
 
 def residuals_and_aux(u, problem):
@@ -337,13 +381,13 @@ def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, vi
     gains = np.ones((count, channels))
     model = None
     if (exposures is None and EXPOSURE in free.names) or WHITE_BALANCE in free.names:
-        model = np.asarray(_medium_radiance_jit(problem, problem.medium), np.float64)[:n_rays]
+        model = model_radiance(problem, problem.medium, problem.origins, problem.directions, problem.suns)[:n_rays]
         exposures, gains = _best_scales(model, flat_target, flat_w, image_index, count, free, exposures)
     exposures = np.ones(count) if exposures is None else exposures
     if loss != "linear" and loss_scale is None:
         # The start's raw residuals set the scale (outliers do not inflate a MAD).
         if model is None:
-            model = np.asarray(_medium_radiance_jit(problem, problem.medium), np.float64)[:n_rays]
+            model = model_radiance(problem, problem.medium, problem.origins, problem.directions, problem.suns)[:n_rays]
         scale = (exposures[:, None] * gains)[image_index]
         raw = np.sqrt(flat_w)[:, None] * (scale * model - flat_target)
         problem = eqx.tree_at(lambda p: p.loss_scale, problem, jnp.asarray(default_loss_scale(raw), dtype))

@@ -25,7 +25,7 @@ from atmos.internal import dumps_json, finite_or_none, write_text_atomic
 from ._parameters import AT_BOUND, FreeParameters, bound_note
 from ._problem import FitProblem, jacobian_and_residuals
 
-__all__ = ["RESULTS", "FitStep", "FitResult", "finish_solve", "predict_images", "solved_jacobian"]
+__all__ = ["RESULTS", "FitStep", "FitResult", "finish_solve", "solved_jacobian"]
 
 _jacobian_and_residuals_jit = jax.jit(jacobian_and_residuals)
 
@@ -355,17 +355,3 @@ def _covariance(jac_u: np.ndarray, dx_du: np.ndarray) -> np.ndarray:
     r_inv = np.linalg.inv(r)  # n×n upper triangular, n = a handful of parameters
     cov_u = r_inv @ r_inv.T
     return dx_du @ cov_u @ dx_du.T
-
-
-def predict_images(result: FitResult, images, view_steps, sun_steps, quadrature, scattering,
-                   response=None) -> list[np.ndarray]:
-    """Each image's fitted model render (through the target's spectral ``response``, an (N, K)
-    matrix, where the fit had one), its exposure and white balance applied."""
-    out = []
-    for image, exposure, gains in zip(images, result.exposure, result.white_balance):
-        render = np.asarray(atmos.render(result.atmosphere, image.camera, image.sun_direction, view_steps=view_steps,
-                                         sun_steps=sun_steps, quadrature=quadrature, scattering=scattering), np.float64)
-        if response is not None:
-            render = render @ response
-        out.append(exposure * np.asarray(gains, np.float64) * render)
-    return out

@@ -26,8 +26,8 @@ from atmos import InputError
 
 from ._arguments import check_solver_options
 from ._parameters import DEFAULT_FREE, NUISANCES, FreeParameters
-from ._problem import SOLVER_OPTIONS, FitImage, build_problem, residuals, residuals_and_aux
-from ._result import RESULTS, FitResult, FitStep, finish_solve, predict_images, solved_jacobian
+from ._problem import SOLVER_OPTIONS, FitImage, build_problem, predict_images, residuals, residuals_and_aux
+from ._result import RESULTS, FitResult, FitStep, finish_solve, solved_jacobian
 
 __all__ = ["fit", "fit_many", "prefer_restart", "mirrored_start", "after_restart", "RESTART_BUDGET",
            "RESTART_CONDITION_FACTOR"]
@@ -247,8 +247,7 @@ def fit_many(
             # is abandoned, and is kept only under prefer_restart's rule.
             second = _solve(problem, mirrored, give_up=(RESTART_BUDGET, first.loss), **options)
             chosen, restarts, steps, history, seconds = after_restart(first, second)
-        predictions = predict_images(chosen, images, view_steps, sun_steps, quadrature, scattering,
-                                     None if problem.response is None else np.asarray(problem.response, np.float64))
+        predictions = predict_images(problem, chosen.atmosphere, chosen.exposure, chosen.white_balance, images)
     return dataclasses.replace(chosen, steps=steps, history=history, seconds=seconds, restarts=restarts,
                                prediction=predictions, mask_report=reports)
 
