@@ -263,17 +263,23 @@ def part_e(size: int, smoke: bool = False) -> None:
     fit_size = 16 if smoke else size
     _, scene, truth = load("earth_limb_noon")
     camera = scene.camera.resized(fit_size, fit_size)
-    target = render64(scene.replace(quadrature="gauss"), truth, camera)
-    print(f"{'quadrature':<10} {'call':<7} {'wall s':>8} {'solve s':>8} {'steps':>6} {'success':>8} {'max rel err':>12}")
-    if not smoke:
-        jax.clear_caches()
-    for call in ("first", "second"):
-        result, wall = timed_fit(target, camera, scene.sun_direction, scene.atmosphere, quadrature="gauss")
-        print(f"{'gauss':<10} {call:<7} {wall:>8.2f} {result.seconds:>8.2f} {result.steps:>6} "
-              f"{result.success!s:>8} {max_rel_error(result.atmosphere, truth):>12.2e}")
-    print(f"# the gauss 16×8 fit of a {fit_size}×{fit_size} target rendered by gauss 16×8 from the truth, from the "
-          "scene's start (reflect_g=True); 'first' " + ("with d's caches kept (smoke)" if smoke else
-                                                         "after jax.clear_caches()"))
+    print(f"{'quadrature':<10} {'scattering':<10} {'call':<7} {'wall s':>8} {'solve s':>8} {'steps':>6} {'success':>8} "
+          f"{'max rel err':>12}")
+    # The smoke run leaves the multiple-scattering fit out (tests/test_fit_multiple.py fits one).
+    for scattering in ("single",) if smoke else ("single", "multiple"):
+        # Each target is its model's own render (a speed measurement: the fit must land on
+        # the truth to rounding), so the multiple-scattering fit solves the same problem.
+        target = render64(scene.replace(quadrature="gauss", scattering=scattering), truth, camera)
+        if not smoke:
+            jax.clear_caches()
+        for call in ("first", "second"):
+            result, wall = timed_fit(target, camera, scene.sun_direction, scene.atmosphere, quadrature="gauss",
+                                     scattering=scattering)
+            print(f"{'gauss':<10} {scattering:<10} {call:<7} {wall:>8.2f} {result.seconds:>8.2f} {result.steps:>6} "
+                  f"{result.success!s:>8} {max_rel_error(result.atmosphere, truth):>12.2e}")
+    print(f"# the gauss 16×8 fits of a {fit_size}×{fit_size} target rendered by gauss 16×8 from the truth (single, "
+          "then multiple scattering, each fitted with its own), from the scene's start (reflect_g=True); 'first' "
+          + ("with d's caches kept (smoke)" if smoke else "after jax.clear_caches()"))
     print()
 
 

@@ -51,7 +51,8 @@ from ._masks import auto_mask as make_auto_mask
 from ._parameters import DEFAULT_FREE, EXPOSURE, NUISANCES, WHITE_BALANCE, FreeParameters, parameter_names
 
 __all__ = ["FitImage", "FitProblem", "PreparedFit", "build_problem", "residuals", "residuals_and_aux",
-           "medium_radiance", "model_radiance", "predict_images", "check_response", "jacobian_and_residuals", "SOLVER_OPTIONS", "FIT_BYTES_PER_RAY"]
+           "medium_radiance", "model_radiance", "predict_images", "check_response", "jacobian_and_residuals",
+           "SOLVER_OPTIONS", "FIT_BYTES_PER_RAY"]
 
 #: Peak memory of a fit per modelled ray [bytes], float64: 2.7 kB measured over the process
 #: baseline for a 512×512 five-parameter fit (``benchmarks/cost.py``), rounded up. A fit
@@ -380,14 +381,18 @@ def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, vi
     )
     gains = np.ones((count, channels))
     model = None
+
+    def start_model():  # the start's radiance at the modelled rays
+        return model_radiance(problem, problem.medium, problem.origins, problem.directions, problem.suns)[:n_rays]
+
     if (exposures is None and EXPOSURE in free.names) or WHITE_BALANCE in free.names:
-        model = model_radiance(problem, problem.medium, problem.origins, problem.directions, problem.suns)[:n_rays]
+        model = start_model()
         exposures, gains = _best_scales(model, flat_target, flat_w, image_index, count, free, exposures)
     exposures = np.ones(count) if exposures is None else exposures
     if loss != "linear" and loss_scale is None:
         # The start's raw residuals set the scale (outliers do not inflate a MAD).
         if model is None:
-            model = model_radiance(problem, problem.medium, problem.origins, problem.directions, problem.suns)[:n_rays]
+            model = start_model()
         scale = (exposures[:, None] * gains)[image_index]
         raw = np.sqrt(flat_w)[:, None] * (scale * model - flat_target)
         problem = eqx.tree_at(lambda p: p.loss_scale, problem, jnp.asarray(default_loss_scale(raw), dtype))

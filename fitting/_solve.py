@@ -234,7 +234,6 @@ def fit_many(
                                  response=response)
         problem, u0, bound = prepared.problem, prepared.u0, prepared.problem.free
         constant_loss, fitted, reports = prepared.constant_loss, prepared.fitted, prepared.mask_reports
-        view_steps, sun_steps, quadrature, scattering = problem.view_steps, problem.sun_steps, problem.quadrature, problem.scattering
         images = prepared.images
         options = dict(max_steps=max_steps, rtol=rtol, atol=atol, progress=progress, constant_loss=constant_loss,
                        fitted=fitted)

@@ -306,8 +306,8 @@ def test_fit_speed(run_benchmark):
     succeeds (b), every noisy fit reports success (c), and on each target gauss 16×8's
     model-mismatch bias is below midpoint 16×8's (d)."""
     stdout = run_benchmark("fit_speed.py")
-    exact = re.findall(r"^(?:True|False|gauss)\s+(?:first|second)\s+[0-9.]+\s+[0-9.]+\s+\d+\s+(True|False)\s+([0-9.e+-]+)$",
-                       stdout, flags=re.MULTILINE)
+    exact = re.findall(r"^(?:True|False|gauss)\s+(?:(?:single|multiple)\s+)?(?:first|second)\s+[0-9.]+\s+[0-9.]+\s+\d+\s+"
+                       r"(True|False)\s+([0-9.e+-]+)$", stdout, flags=re.MULTILINE)
     assert len(exact) == 6 and all(success == "True" and float(error) < 1e-9 for success, error in exact), exact
     starts = re.findall(r"^(earth_limb_noon|sunset_ground|terminator_dusk)\s+(\d+)/(\d+)\s", stdout, flags=re.MULTILINE)
     assert len(starts) == 3 and all(ok == total for _, ok, total in starts), starts
