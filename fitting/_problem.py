@@ -256,11 +256,33 @@ def jacobian_and_residuals(u, problem: FitProblem):
     return jax.jacfwd(r_twice, has_aux=True)(u)
 
 
+@eqx.filter_custom_jvp
+def _residuals_with_jacobian(u, problem: FitProblem):
+    """:func:`residuals`, whose linearisation is its Jacobian, materialised.
+
+    optimistix's Gauss–Newton steps take ``jax.linearize`` of the residuals and then apply
+    the linear map several times (the Jacobian's matrix for the step, the trust region's
+    predicted reduction, the state handed to :func:`fitting._result.solved_jacobian`). For
+    a single-scattering model the map is cheap: a few products with the loop's carried
+    partial sums. For ``scattering="multiple"`` it holds the tables' and the lookup
+    march's linearised programs, and each application costs about as much as the
+    Jacobian itself. Here the primal computes ``(J, r)`` in one forward-mode pass
+    (:func:`jacobian_and_residuals`) and the tangent is ``J @ du``, a matrix product."""
+    return residuals(u, problem)
+
+
+@_residuals_with_jacobian.def_jvp
+def _residuals_with_jacobian_jvp(primals, tangents):
+    u, problem = primals
+    t_u, _ = tangents  # the problem is data, not differentiated
+    jacobian, r = jacobian_and_residuals(u, problem)
+    return r, (jnp.zeros_like(r) if t_u is None else jacobian @ t_u)
 
 
 def residuals_and_aux(u, problem):
-    """:func:`residuals` in optimistix's form ``fn(y, args) -> (residuals, aux)`` (no aux)."""
-    return residuals(u, problem), None
+    """:func:`residuals` in optimistix's form ``fn(y, args) -> (residuals, aux)`` (no aux),
+    its linearisation the materialised Jacobian (:func:`_residuals_with_jacobian`)."""
+    return _residuals_with_jacobian(u, problem), None
 
 
 @dataclasses.dataclass(frozen=True)
