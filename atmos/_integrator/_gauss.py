@@ -114,15 +114,18 @@ def _line_depth_ozone(q, b, lit, medium):
     nodes, weights = (jnp.asarray(a, q.dtype) for a in gauss_legendre(_OZONE_NODES))
 
     def half(lo, hi):
-        cuts = [lo] + [jnp.clip(s_k, lo, hi) for s_k in crossings] + [hi]
-        total = jnp.zeros_like(q)
-        for a, b_ in zip(cuts[:-1], cuts[1:]):
+        cuts = jnp.stack([lo] + [jnp.clip(s_k, lo, hi) for s_k in crossings] + [hi])
+
+        def sample(k):
+            # Node k % n of piece k // n: the pieces' nodes as one loop, so the program holds
+            # one copy of this body instead of twelve (XLA compiles it that much faster).
+            a, b_ = cuts[k // _OZONE_NODES], cuts[k // _OZONE_NODES + 1]
             centre, width = 0.5 * (a + b_), 0.5 * (b_ - a)
-            for x, w in zip(nodes, weights):
-                s_node = centre + width * x
-                h = _height(p2_minus + s_node * s_node, R_p)
-                total = total + (w * width) * _ozone_density(h, ozone_height, ozone_half_width)
-        return total
+            s_node = centre + width * nodes[k % _OZONE_NODES]
+            h = _height(p2_minus + s_node * s_node, R_p)
+            return (weights[k % _OZONE_NODES] * width) * _ozone_density(h, ozone_height, ozone_half_width)
+
+        return jax.lax.fori_loop(0, 4 * _OZONE_NODES, lambda k, total: total + sample(k), jnp.zeros_like(q))
 
     lo = jnp.minimum(jnp.maximum(b_safe, 0.0), s_top)
     depth = half(lo, s_top) + half(jnp.zeros_like(q), jnp.maximum(-b_safe, 0.0))
