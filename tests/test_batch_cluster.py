@@ -154,9 +154,13 @@ def test_grouped_jobs_on_the_cluster_give_the_one_at_a_time_values(cluster, batc
 
 
 def test_a_killed_driver_resumes_from_its_journal(cluster, batch_folder):
-    """``atmos fit-batch --ray ADDRESS`` SIGKILLed once its journal holds three rows, then run
+    """``atmos fit-batch --ray ADDRESS`` SIGKILLed once its journal holds two rows, then run
     again: the second run skips the journaled jobs, fits the rest, and the table has every key
-    exactly once, every fit converged."""
+    exactly once, every fit converged.
+
+    The journal is polled every 10 ms: with the cluster's workers warm (their programs loaded
+    by the tests before), the twelve fits on two slots took under the 0.2 s of the earlier
+    poll once, and the driver was killed after its last row."""
     ray_cluster, _ = cluster
     folder = _copy(batch_folder, "driver")
     table = folder / "fits.parquet"
@@ -167,9 +171,9 @@ def test_a_killed_driver_resumes_from_its_journal(cluster, batch_folder):
     try:
         deadline = time.monotonic() + 240
         while time.monotonic() < deadline and driver.poll() is None:
-            if journal.is_file() and journal.read_bytes().count(b"\n") >= 3:
+            if journal.is_file() and journal.read_bytes().count(b"\n") >= 2:
                 break
-            time.sleep(0.2)
+            time.sleep(0.01)
         assert driver.poll() is None, driver.communicate()
         driver.send_signal(signal.SIGKILL)
         driver.wait(timeout=30)
@@ -177,7 +181,7 @@ def test_a_killed_driver_resumes_from_its_journal(cluster, batch_folder):
         if driver.poll() is None:
             driver.kill()
     kept = journal.read_bytes().count(b"\n")
-    assert 3 <= kept < FRAMES
+    assert 2 <= kept < FRAMES
     rerun = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert rerun.returncode == 0, rerun.stderr
     assert f"{kept} already in the table" in rerun.stdout, rerun.stdout

@@ -242,16 +242,19 @@ def test_glsl_speed(run_benchmark):
 
 
 def test_batch_scaling(run_benchmark):
-    """batch_scaling.py: the local pool and local Ray each ran every trivial job and converged
-    every fit (2 of 2), at one worker (speed-up 1.00× against itself); the grouped section
-    fitted its 4 fits in 4 groups of 1 and 2 groups of 2 (fit_group_job), all converged."""
-    require_module("ray", "the Ray engine's row (dev extra ray)")
-    stdout = run_benchmark("batch_scaling.py")
+    """batch_scaling.py --no-ray: the local pool ran every trivial job and converged every fit
+    (2 of 2), at one worker (speed-up 1.00× against itself); the grouped section fitted its 4
+    fits in 4 groups of 1 and 2 groups of 2 (fit_group_job), all converged. Its Ray rows are
+    left out: they drive the engine that tests/test_batch_engines.py and
+    tests/test_batch_cluster.py run (RayEngine("local", workers=N) and a cluster), and a third
+    Ray instance started here cost 15–25 s of the suite."""
+    stdout = run_benchmark("batch_scaling.py", "--no-ray")
     rows = table(stdout, "converged")
-    assert [(row["engine"], row["workers"]) for row in rows] == [("pool", "1"), ("ray", "1")]
+    assert [(row["engine"], row["workers"]) for row in rows] == [("pool", "1")]
     for row in rows:
         assert row["converged"] == "2/2" and number(row["trivial jobs/s"]) > 0 and number(row["fits/s"]) > 0
         assert row["speed-up"] == "1.00×"
+    assert "needs the Ray rows" in stdout  # the on-paper cluster is Ray's measured costs
     grouped = table(stdout, "group size")
     assert [(row["group size"], row["groups"], row["converged"]) for row in grouped] == [("1", "4", "4/4"), ("2", "2", "4/4")]
     assert grouped[0]["speed-up"] == "1.00×" and all(number(row["fits/s"]) > 0 for row in grouped)
