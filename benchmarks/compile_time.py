@@ -7,7 +7,9 @@ respect to K_M (``jax.jacfwd``), this times, with the persistent compilation cac
 
 * ``trace + lower``: ``jax.jit(f).lower(x)`` (tracing to a jaxpr, lowering to StableHLO);
 * ``XLA compile``: ``lowered.compile()`` (XLA's passes and LLVM's code generation);
-* ``run``: the first call of the compiled program.
+* ``run``: the first call of the compiled program;
+* ``equations``: the program's size, the equations of its jaxpr counted into every nested
+  one (loop bodies, branches, inner ``jit`` s), each loop body once however often it runs.
 
 It tells whether the suite's time is to be won in Python (fewer, smaller traced programs)
 or in XLA (fewer distinct programs; ``XLA_FLAGS=--xla_backend_optimization_level=0`` won 5%
@@ -24,14 +26,29 @@ import platform
 import time
 
 import jax
+import jax.extend.core
 import jax.numpy as jnp
 from _machine import cpu_model, git_revision, load_avg  # benchmarks/_machine.py
 
 import atmos
 
 
-def timings(scattering: str, derivative: bool) -> tuple[float, float, float]:
-    """(trace + lower, XLA compile, first run) [s] of one render program, uncached."""
+def equations(jaxpr) -> int:
+    """How many equations ``jaxpr`` holds, those of the jaxprs nested in its equations' parameters included."""
+    total = 0
+    for eqn in jaxpr.eqns:
+        total += 1
+        for value in eqn.params.values():
+            for inner in value if isinstance(value, (list, tuple)) else (value,):
+                if isinstance(inner, jax.extend.core.ClosedJaxpr):
+                    total += equations(inner.jaxpr)
+                elif isinstance(inner, jax.extend.core.Jaxpr):
+                    total += equations(inner)
+    return total
+
+
+def timings(scattering: str, derivative: bool) -> tuple[float, float, float, int]:
+    """(trace + lower, XLA compile, first run) [s] of one render program, uncached, and its equations."""
     atmosphere = atmos.preset("earth_full")
     camera = atmos.Camera(position=[0.0, 0.0, 6360.5], look_at=[0.0, 1.0, 6360.75], up=[0, 0, 1],
                           width=8, height=6, fov_deg=80)
@@ -48,7 +65,8 @@ def timings(scattering: str, derivative: bool) -> tuple[float, float, float]:
     compiled = lowered.compile()
     built = time.perf_counter()
     jax.block_until_ready(compiled(x))
-    return traced - start, built - traced, time.perf_counter() - built
+    run = time.perf_counter() - built
+    return traced - start, built - traced, run, equations(jax.make_jaxpr(program)(x).jaxpr)
 
 
 def main(argv=None) -> int:
@@ -63,13 +81,13 @@ def main(argv=None) -> int:
         print(f"# nproc {os.cpu_count()}, python {platform.python_version()}, jax {jax.__version__}, "
               f"load average {load_avg()}; persistent compilation cache off")
         print()
-        print("| scattering | program | trace + lower s | XLA compile s | run s | XLA share |")
-        print("|---|---|---:|---:|---:|---:|")
+        print("| scattering | program | trace + lower s | XLA compile s | run s | XLA share | equations |")
+        print("|---|---|---:|---:|---:|---:|---:|")
         for scattering in ("single",) if args.smoke else ("single", "multiple"):
             for derivative in (False, True):
-                trace, compile_, run = timings(scattering, derivative)
+                trace, compile_, run, size = timings(scattering, derivative)
                 print(f"| {scattering} | {'jacfwd (K_M)' if derivative else 'forward'} | {trace:.2f} | {compile_:.2f} "
-                      f"| {run:.3f} | {100 * compile_ / (trace + compile_):.0f}% |", flush=True)
+                      f"| {run:.3f} | {100 * compile_ / (trace + compile_):.0f}% | {size} |", flush=True)
     finally:
         jax.config.update("jax_enable_compilation_cache", cache_was_on)
     return 0

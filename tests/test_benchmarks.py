@@ -15,6 +15,7 @@ from pathlib import Path
 from unittest import mock
 
 import jax
+import numpy as np
 import pytest
 from conftest import require_gl, require_module, require_tool
 
@@ -139,7 +140,26 @@ def test_compile_time(run_benchmark):
         trace, compile_ = number(row["trace + lower s"]), number(row["XLA compile s"])
         assert trace > 0 and compile_ > 0 and number(row["run s"]) >= 0
         assert number(row["XLA share"]) == pytest.approx(100 * compile_ / (trace + compile_), abs=2)
+    forward, derivative = (int(row["equations"]) for row in rows)
+    assert 1000 < forward < derivative  # the derivative's program holds the forward one's and more
     assert jax.config.jax_enable_compilation_cache
+
+
+def test_bitwise_renders(run_benchmark, tmp_path):
+    """bitwise_renders.py: a render saved and compared in one process is the same bits (0
+    different), and a file with one value moved by an ulp is caught, by that ulp."""
+    saved = tmp_path / "saved.npz"
+    run_benchmark("bitwise_renders.py", "save", str(saved))
+    assert re.search(r"^compared 1, different 0$", run_benchmark("bitwise_renders.py", "compare", str(saved)), re.MULTILINE)
+    with np.load(saved) as file:
+        arrays = {name: file[name].copy() for name in file.files}
+    (name,) = arrays
+    arrays[name].flat[0] = np.nextafter(arrays[name].flat[0], np.inf)
+    np.savez(saved, **arrays)
+    stdout = run_benchmark("bitwise_renders.py", "compare", str(saved))
+    (row,) = table(stdout, "largest relative difference")
+    assert row["case"] == name and 0 < number(row["largest relative difference"]) < 1e-6
+    assert re.search(r"^compared 1, different 1$", stdout, re.MULTILINE)
 
 
 def test_cost(run_benchmark):
