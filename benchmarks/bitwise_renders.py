@@ -36,16 +36,19 @@ VIEWS = {
 SUN = [0.2, 0.6, 0.4]
 
 
+#: The smoke run's one case: a float32 gauss render of earth_full (ozone, a lit ground) from the ground.
+SMOKE_CASE = (False, "earth_full", "ground", "gauss", "single")
+
+
 def cases(smoke: bool):
     """``(name, x64, preset, view, quadrature, scattering)`` of the catalogue."""
-    if smoke:
-        yield from (("False-earth_full-ground-gauss-single", False, "earth_full", "ground", "gauss", "single"),)
-        return
-    for x64, preset, view, quadrature, scattering in itertools.product(
-            (False, True), ("earth", "earth_full"), VIEWS, ("gauss", "midpoint"), ("single", "multiple")):
+    for case in itertools.product((False, True), ("earth", "earth_full"), VIEWS, ("gauss", "midpoint"), ("single", "multiple")):
+        x64, preset, view, quadrature, scattering = case
+        if smoke and case != SMOKE_CASE:
+            continue
         if scattering == "multiple" and (view == "space" or x64):
             continue  # the tables' programs are the slow part; one view in float32 covers them
-        yield f"{x64}-{preset}-{view}-{quadrature}-{scattering}", x64, preset, view, quadrature, scattering
+        yield "-".join(map(str, case)), *case
 
 
 def jacobian(atm, camera, quadrature) -> np.ndarray:

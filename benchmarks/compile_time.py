@@ -5,7 +5,7 @@ renders of ``earth_full`` on a small ground view (8×6 pixels, gauss 16×8, the 
 up, sun (0.2, 0.6, 0.4)), in single and multiple scattering, forward and its derivative with
 respect to K_M (``jax.jacfwd``), this times, with the persistent compilation cache off:
 
-* ``trace + lower``: ``jax.jit(f).lower(x)`` (tracing to a jaxpr, lowering to StableHLO);
+* ``trace + lower``: ``jax.jit(f).trace(x).lower()`` (tracing to a jaxpr, lowering to StableHLO);
 * ``XLA compile``: ``lowered.compile()`` (XLA's passes and LLVM's code generation);
 * ``run``: the first call of the compiled program;
 * ``equations``: the program's size, the equations of its jaxpr counted into every nested
@@ -60,13 +60,14 @@ def timings(scattering: str, derivative: bool) -> tuple[float, float, float, int
     program = jax.jit(jax.jacfwd(radiance_sum) if derivative else radiance_sum)
     x = jnp.float32(atmosphere.K_M)
     start = time.perf_counter()
-    lowered = program.lower(x)
+    traced_program = program.trace(x)  # its jaxpr is also the program's size
+    lowered = traced_program.lower()
     traced = time.perf_counter()
     compiled = lowered.compile()
     built = time.perf_counter()
     jax.block_until_ready(compiled(x))
     run = time.perf_counter() - built
-    return traced - start, built - traced, run, equations(jax.make_jaxpr(program)(x).jaxpr)
+    return traced - start, built - traced, run, equations(traced_program.jaxpr.jaxpr)
 
 
 def main(argv=None) -> int:
