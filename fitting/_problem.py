@@ -193,6 +193,18 @@ def model_radiance(problem: FitProblem, medium: Medium, origins, directions, sun
                                          problem.quadrature, problem.scattering), np.float64)
 
 
+def _unit_sun(sun_direction) -> np.ndarray:
+    """The checked sun direction of an image as a unit vector (float64)."""
+    sun = check_sun_direction(sun_direction)
+    return sun / np.linalg.norm(sun)
+
+
+def _bucket_padded(indices: np.ndarray) -> np.ndarray:
+    """``indices`` padded to their ray bucket (a power of two, :func:`atmos.internal.ray_bucket`)
+    by repeating the last one, so that problems of similar size share one compiled program."""
+    return np.pad(indices, (0, ray_bucket(indices.size) - indices.size), mode="edge")
+
+
 def predict_images(problem: FitProblem, atmosphere: atmos.Atmosphere, exposures, gains, images) -> list[np.ndarray]:
     """Each image's model render through the fitted ``atmosphere``, its exposure and white
     balance applied: the fit's own model (:func:`model_radiance`, in the problem's physics)
@@ -203,13 +215,12 @@ def predict_images(problem: FitProblem, atmosphere: atmos.Atmosphere, exposures,
     out = []
     for image, exposure, gain in zip(images, exposures, gains):
         origins, directions, valid = view_rays(image.camera)
-        sun = check_sun_direction(image.sun_direction)
-        sun = sun / np.linalg.norm(sun)
+        sun = _unit_sun(image.sun_direction)
         meets = np.asarray(rays_meet_sphere(origins, directions, float(atmosphere.atmosphere_radius)))
         active = np.flatnonzero(valid & meets)
         model = np.zeros((origins.shape[0], channels))
         if active.size:
-            padded = np.pad(active, (0, ray_bucket(active.size) - active.size), mode="edge")
+            padded = _bucket_padded(active)
             o, d = (np.asarray(a, np.float64)[padded] for a in (origins, directions))
             model[active] = model_radiance(problem, medium, o, d, np.broadcast_to(sun, o.shape))[:active.size]
         scale = float(exposure) * np.asarray(gain, np.float64)
@@ -332,8 +343,7 @@ def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, vi
     pieces, constant_loss, fitted, reports = [], 0.0, 0, []
     radii_free = bool({"atmosphere_radius", "planet_radius"} & set(free.names))
     for k, image in enumerate(images):
-        sun = check_sun_direction(image.sun_direction)
-        sun = sun / np.linalg.norm(sun)
+        sun = _unit_sun(image.sun_direction)
         automatic = isinstance(image.mask, str) and image.mask == "auto"
         if isinstance(image.mask, str) and not automatic:
             raise InputError("mask" + suffix(k), f"must be an (H, W) array or 'auto', got {image.mask!r}")
@@ -373,7 +383,7 @@ def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, vi
                          "(camera and atmosphere radii do not belong together?)")
     # Pad the modelled rays to a power of two (with weight 0) so that targets of similar
     # size share one compiled solver.
-    padded = np.pad(np.arange(n_rays), (0, ray_bucket(n_rays) - n_rays), mode="edge")
+    padded = _bucket_padded(np.arange(n_rays))
     sqrt_w = np.sqrt(flat_w[padded])
     sqrt_w[n_rays:] = 0.0
 

@@ -117,13 +117,14 @@ def _line_depth_ozone(q, b, lit, medium):
         cuts = jnp.stack([lo] + [jnp.clip(s_k, lo, hi) for s_k in crossings] + [hi])
 
         def sample(k):
-            # Node k % n of piece k // n: the pieces' nodes as one loop, so the program holds
-            # one copy of this body instead of twelve (XLA compiles it that much faster).
-            a, b_ = cuts[k // _OZONE_NODES], cuts[k // _OZONE_NODES + 1]
+            # The pieces' nodes as one loop, so the program holds one copy of this body
+            # instead of twelve (XLA compiles it that much faster).
+            piece, node = k // _OZONE_NODES, k % _OZONE_NODES
+            a, b_ = cuts[piece], cuts[piece + 1]
             centre, width = 0.5 * (a + b_), 0.5 * (b_ - a)
-            s_node = centre + width * nodes[k % _OZONE_NODES]
+            s_node = centre + width * nodes[node]
             h = _height(p2_minus + s_node * s_node, R_p)
-            return (weights[k % _OZONE_NODES] * width) * _ozone_density(h, ozone_height, ozone_half_width)
+            return (weights[node] * width) * _ozone_density(h, ozone_height, ozone_half_width)
 
         return jax.lax.fori_loop(0, 4 * _OZONE_NODES, lambda k, total: total + sample(k), jnp.zeros_like(q))
 
