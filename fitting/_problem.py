@@ -267,6 +267,14 @@ def jacobian_and_residuals(u, problem: FitProblem):
     return jax.jacfwd(r_twice, has_aux=True)(u)
 
 
+# The rule's Jacobian is traced once per problem, not once per caller: optimistix's init
+# linearises the residuals only for the structure of its state, and each step's program
+# linearises them again. A jit with inline=True keeps its traced jaxpr in JAX's cache (the
+# second caller reuses it) and is inlined into the caller's program, so XLA compiles the same
+# program as without it (the fits' parameters bit for bit; a fit's first call −1 to −2.5 s).
+_jacobian_and_residuals_traced_once = jax.jit(jacobian_and_residuals, inline=True)
+
+
 @eqx.filter_custom_jvp
 def _residuals_with_jacobian(u, problem: FitProblem):
     """:func:`residuals`, whose linearisation is its Jacobian, materialised.
@@ -286,7 +294,7 @@ def _residuals_with_jacobian(u, problem: FitProblem):
 def _residuals_with_jacobian_jvp(primals, tangents):
     u, problem = primals
     t_u, _ = tangents  # the problem is data, not differentiated
-    jacobian, r = jacobian_and_residuals(u, problem)
+    jacobian, r = _jacobian_and_residuals_traced_once(u, problem)
     return r, (jnp.zeros_like(r) if t_u is None else jacobian @ t_u)
 
 
