@@ -119,12 +119,15 @@ def test_spectral_jvp_matches_central_differences(quadrature):
         medium = Medium.of(atm, jnp.float64)
         from atmos.internal import integrate_ray
 
+        # Compiled: differentiated eagerly, the loops compile each of their scan primitives on
+        # their own (about 200 programs, 13 s).
+        @jax.jit
         def one_ray(wavelengths):
             return integrate_ray(medium.replace(wavelengths=wavelengths), jnp.asarray(GROUND), jnp.asarray(DIRECTIONS[1]),
                                  jnp.asarray(SUN), 16, 8, quadrature)[0]
 
         lam = jnp.asarray(SPECTRUM, jnp.float64)
-        jacobian = np.asarray(jax.jacfwd(one_ray)(lam))
+        jacobian = np.asarray(jax.jit(jax.jacfwd(one_ray))(lam))
         h = 1e-7
         central = np.stack([(np.asarray(one_ray(lam.at[i].add(h))) - np.asarray(one_ray(lam.at[i].add(-h)))) / (2 * h)
                             for i in range(len(SPECTRUM))], axis=-1)
