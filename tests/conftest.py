@@ -24,6 +24,12 @@ start (the examples, the command line, batch workers):
     One CPU device: a render is one program on one device, not the same program compiled for
     each of two devices (``tests/test_devices.py`` checks that two devices render the same).
 
+``ATMOS_COMPILE_LOG`` (a folder; unset by default)
+    Every process that loads this file appends one line per JAX event to
+    ``<folder>/<pid>.tsv``: the running test, the event (``trace``, ``lower``, ``compile``,
+    ``hit`` of the persistent cache), the program and its seconds.
+    ``benchmarks/suite_compiles.py <folder>`` tells from them where a run's compiling went.
+
 Tools that ``.ci/run`` installs (glslangValidator, EGL, g++, node, Chromium, tree-sitter, Ray)
 are asked for through :func:`require_tool` and :func:`require_module`: a missing one skips a
 test locally and fails it under ``CI=true``.
@@ -32,7 +38,9 @@ test locally and fails it under ``CI=true``.
 from __future__ import annotations
 
 import importlib
+import logging
 import os
+import re
 import shutil
 import signal
 from pathlib import Path
@@ -57,6 +65,43 @@ import pytest  # noqa: E402
 from hypothesis import HealthCheck, settings  # noqa: E402
 
 import atmos  # noqa: E402
+
+
+class _CompileLog(logging.Handler):
+    """Appends JAX's compile events, with the test that caused them, to ``<folder>/<pid>.tsv``
+    (``ATMOS_COMPILE_LOG``): JAX logs each program's tracing, lowering and XLA compile with
+    its seconds (at DEBUG unless ``jax_log_compiles``) and each persistent-cache hit."""
+
+    _TIMED = re.compile(r"Finished (tracing|jaxpr to MLIR module conversion|XLA compilation of) (\S+?)(?: for jit)? in ([0-9.]+) sec")
+    _HIT = re.compile(r"Persistent compilation cache hit for '([^']+)'")
+    _EVENTS = {"tracing": "trace", "jaxpr to MLIR module conversion": "lower", "XLA compilation of": "compile"}
+    LOGGERS = ("jax._src.dispatch", "jax._src.compiler", "jax._src.interpreters.pxla", "jax._src.pjit")
+
+    def __init__(self, folder: Path):
+        super().__init__(logging.DEBUG)
+        folder.mkdir(parents=True, exist_ok=True)
+        self.file = open(folder / f"{os.getpid()}.tsv", "a", buffering=1)  # noqa: SIM115 (open for the process's life)
+
+    def emit(self, record):
+        message = record.getMessage()
+        test = os.environ.get("PYTEST_CURRENT_TEST", "-").split(" ")[0]
+        if timed := self._TIMED.search(message):
+            event, program, seconds = self._EVENTS[timed.group(1)], timed.group(2), timed.group(3)
+            program = program.removeprefix("jit(").removesuffix(")")
+        elif hit := self._HIT.search(message):
+            event, program, seconds = "hit", hit.group(1).removeprefix("jit_"), "0"
+        else:
+            return
+        self.file.write(f"{test}\t{event}\t{program}\t{seconds}\n")
+
+
+if os.environ.get("ATMOS_COMPILE_LOG"):
+    _handler = _CompileLog(Path(os.environ["ATMOS_COMPILE_LOG"]))
+    for _name in _CompileLog.LOGGERS:
+        _logger = logging.getLogger(_name)
+        _logger.setLevel(logging.DEBUG)
+        _logger.addHandler(_handler)
+        _logger.propagate = False  # JAX's DEBUG lines stay out of pytest's captured logs
 
 #: Whether this is CI's run (``CI=true``; ``.ci/run`` sets it): missing tools fail, examples
 #: are derandomized.

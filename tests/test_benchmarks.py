@@ -162,6 +162,20 @@ def test_bitwise_renders(run_benchmark, tmp_path):
     assert re.search(r"^compared 1, different 1$", stdout, re.MULTILINE)
 
 
+def test_suite_compiles(run_benchmark):
+    """suite_compiles.py --smoke: the log of a process that compiled two jitted lambdas (and
+    the array constants they needed) holds both, each compiled once and none from the cache,
+    and every table adds up to the events' total."""
+    stdout = run_benchmark("suite_compiles.py")
+    (totals,) = table(stdout, "all s")
+    assert number(totals["persistent-cache hits"]) == 0
+    programs = {row["program"]: row for row in table(stdout, "compiles")}
+    assert programs["<lambda>"]["compiles"] == "2" and programs["<lambda>"]["hits"] == "0"
+    assert all(row["test files"] == "1" for row in programs.values())  # no test ran: one "-" file
+    (outside,) = table(stdout, "file")
+    assert outside["file"] == "-" and number(outside["trace + lower + compile s"]) > 0
+
+
 def test_cost(run_benchmark):
     """cost.py: both quadratures' Jacobian rows are there (their timing ratio is not checked:
     at 32×32 a loaded machine has measured it below 1), the peak-memory jobs measure a fresh
