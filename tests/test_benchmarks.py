@@ -165,7 +165,7 @@ def test_bitwise_renders(run_benchmark, tmp_path):
 def test_suite_compiles(run_benchmark):
     """suite_compiles.py --smoke: the log of a process that compiled two jitted lambdas (and
     the array constants they needed) holds both, each compiled once and none from the cache,
-    and every table adds up to the events' total."""
+    and its one test row (no test was running: "-") holds the events' total."""
     stdout = run_benchmark("suite_compiles.py")
     (totals,) = table(stdout, "all s")
     assert number(totals["persistent-cache hits"]) == 0
@@ -174,6 +174,7 @@ def test_suite_compiles(run_benchmark):
     assert all(row["test files"] == "1" for row in programs.values())  # no test ran: one "-" file
     (outside,) = table(stdout, "file")
     assert outside["file"] == "-" and number(outside["trace + lower + compile s"]) > 0
+    assert number(outside["trace + lower + compile s"]) == pytest.approx(number(totals["all s"]), abs=0.1)
 
 
 def test_cost(run_benchmark):
