@@ -127,7 +127,7 @@ def test_spectral_jvp_matches_central_differences(quadrature):
                                  jnp.asarray(SUN), 16, 8, quadrature)[0]
 
         lam = jnp.asarray(SPECTRUM, jnp.float64)
-        jacobian = np.asarray(jax.jit(jax.jacfwd(one_ray))(lam))
+        jacobian = np.asarray(jax.jacfwd(one_ray)(lam))  # one_ray's jit: one compiled JVP
         h = 1e-7
         central = np.stack([(np.asarray(one_ray(lam.at[i].add(h))) - np.asarray(one_ray(lam.at[i].add(-h)))) / (2 * h)
                             for i in range(len(SPECTRUM))], axis=-1)

@@ -126,7 +126,8 @@ def _line_depth_ozone(q, b, lit, medium):
             h = _height(p2_minus + s_node * s_node, R_p)
             return (weights[node] * width) * _ozone_density(h, ozone_height, ozone_half_width)
 
-        return jax.lax.fori_loop(0, 4 * _OZONE_NODES, lambda k, total: total + sample(k), jnp.zeros_like(q))
+        pieces = cuts.shape[0] - 1
+        return jax.lax.fori_loop(0, pieces * _OZONE_NODES, lambda k, total: total + sample(k), jnp.zeros_like(q))
 
     lo = jnp.minimum(jnp.maximum(b_safe, 0.0), s_top)
     depth = half(lo, s_top) + half(jnp.zeros_like(q), jnp.maximum(-b_safe, 0.0))
