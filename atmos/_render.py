@@ -18,6 +18,7 @@ from ._camera import BYTES_PER_PIXEL, MAX_COORDINATE, Camera
 from ._devices import render_devices
 from ._errors import SceneError
 from ._integrator import (
+    DEFAULT_TABLE_SIZES,
     MAX_GAUSS_STEPS,
     MAX_STEPS,
     QUADRATURE_SCHEMES,
@@ -25,6 +26,7 @@ from ._integrator import (
     SCATTERINGS,
     Medium,
     ScatteringTables,
+    TableSizes,
     float_dtype,
     integrate_ray,
     norm2_minus_square,
@@ -172,12 +174,13 @@ def check_scattering(scattering) -> str:
     return _one_of("scattering", scattering, SCATTERINGS)
 
 
-@jax.jit
-def atmosphere_tables(medium: Medium) -> ScatteringTables:
+@functools.partial(jax.jit, static_argnames="sizes")
+def atmosphere_tables(medium: Medium, sizes: TableSizes = DEFAULT_TABLE_SIZES) -> ScatteringTables:
     """The multiple-scattering tables (:mod:`atmos._integrator._multiple`) of the atmosphere
     ``medium`` (:meth:`Medium.of <atmos.internal.Medium.of>`), in its precision and with its
-    physics; built once per render and once per fit step (differentiable)."""
-    return scattering_tables(medium)
+    physics; built once per render and once per fit step (differentiable). ``sizes``
+    (static): :data:`~atmos.internal.REALTIME_TABLE_SIZES` builds the shaders' tables."""
+    return scattering_tables(medium, sizes)
 
 
 def tables_for(medium: Medium, scattering: str):

@@ -15,7 +15,16 @@ from ._files import (
     write_text_atomic,
 )
 from ._image import encode_srgb, read_image_header
-from ._integrator import FULL_PHYSICS, Medium, Physics, integrate_ray
+from ._integrator import (
+    DEFAULT_TABLE_SIZES,
+    FULL_PHYSICS,
+    REALTIME_TABLE_SIZES,
+    Medium,
+    Physics,
+    TableSizes,
+    integrate_ray,
+    scattering_tables,
+)
 from ._options import option_value, positive_float
 from ._rays import check_view, view_positions, view_rays, view_shape, view_size
 from ._render import (
@@ -34,7 +43,11 @@ from ._resources import check_memory
 from ._schema import is_real_array
 
 __all__ = [
+    "DEFAULT_TABLE_SIZES",
     "DEFAULT_TILE_SIZE",
+    "REALTIME_TABLE_SIZES",
+    "TableSizes",
+    "scattering_tables",
     "FULL_PHYSICS",
     "Physics",
     "atmosphere_tables",

@@ -160,6 +160,20 @@ def fuzz_examples(n: int) -> int:
     return n * _FUZZ_FACTOR
 
 
+def realtime_tables():
+    """A context in which ``scattering="multiple"`` renders build the real-time shaders' tables
+    (``REALTIME_TABLE_SIZES``: degree 2, the second order under Hillaire's series) instead of
+    the default ones: what the GLSL and viewer comparisons hold JAX to."""
+    import functools
+    from unittest import mock
+
+    import atmos._render
+    from atmos.internal import REALTIME_TABLE_SIZES
+
+    tables = functools.partial(atmos._render.atmosphere_tables, sizes=REALTIME_TABLE_SIZES)
+    return mock.patch.object(atmos._render, "atmosphere_tables", tables)
+
+
 def tree_allclose(a, b, *, rtol=1e-7, atol=0.0) -> bool:
     """Every pair of leaves of two pytrees of the same structure is allclose."""
     leaves_a, tree_a = jax.tree_util.tree_flatten(a)

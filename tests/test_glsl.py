@@ -14,7 +14,7 @@ from unittest import mock
 import jax
 import numpy as np
 import pytest
-from conftest import require_gl, require_tool
+from conftest import realtime_tables, require_gl, require_tool
 
 import atmos
 import atmos._render
@@ -135,7 +135,7 @@ def jax_reference():
         key = (name, quadrature, scattering)
         if key not in cache:
             scene = scenes()[name].replace(quadrature=quadrature, scattering=scattering)
-            with mock.patch.object(atmos._render, "render_devices", lambda: jax.devices()[:1]):
+            with mock.patch.object(atmos._render, "render_devices", lambda: jax.devices()[:1]), realtime_tables():
                 cache[key] = tuple(np.asarray(x) for x in scene.render(return_transmittance=True, tile_size=TILE))
         return cache[key]
 
@@ -453,14 +453,16 @@ def test_table_passes_and_the_multiple_variant_validate(tmp_path, target):
 
 
 def test_table_sizes_are_generated_from_the_integrators():
-    """The shader's table-size and direction-rule defines are DEFAULT_TABLE_SIZES' (a change there must reach the GLSL)."""
+    """The shader's table-size and direction-rule defines are REALTIME_TABLE_SIZES' (a change there must reach the GLSL),
+    whose degree and orders are the ones tables.glsl implements: degree 2 (six moments), the second order alone."""
     import math
 
-    from atmos._integrator import DEFAULT_TABLE_SIZES
+    from atmos._integrator import REALTIME_TABLE_SIZES
     from atmos._integrator._multiple import _PHASE_NODES, HARMONICS
 
     source = generate_shader("glsl")
-    sizes = DEFAULT_TABLE_SIZES
+    sizes = REALTIME_TABLE_SIZES
+    assert (sizes.degree, sizes.orders, len(HARMONICS)) == (2, 1, 6)
     for name, value in (("TRANSMITTANCE_WIDTH", sizes.transmittance[0]), ("TRANSMITTANCE_HEIGHT", sizes.transmittance[1]),
                         ("MULTIPLE_WIDTH", sizes.multiple[0]), ("MULTIPLE_HEIGHT", sizes.multiple[1]),
                         ("MULTIPLE_MOMENTS", len(HARMONICS)), ("MIE_PHASE_NODES", _PHASE_NODES),
@@ -485,14 +487,14 @@ def test_the_librarys_fallback_table_defines_are_the_generated_ones():
 
 @pytest.fixture(scope="module")
 def table_pair():
-    """The JAX float32 tables of earth_full, earth and earth_full with AEROSOL's aerosol (every field: transmittance,
-    mie_moments, multiple, irradiance), and the atmospheres, computed once."""
-    from atmos.internal import Medium, atmosphere_tables
+    """The JAX float32 real-time tables (REALTIME_TABLE_SIZES) of earth_full, earth and earth_full with AEROSOL's
+    aerosol (every field: transmittance, mie_moments, multiple, irradiance), and the atmospheres, computed once."""
+    from atmos.internal import REALTIME_TABLE_SIZES, Medium, atmosphere_tables
 
     pairs = {}
     for name in ("earth_full", "earth", "earth_full_aerosol"):
         atmosphere = atmos.preset(name.removesuffix("_aerosol"), **(AEROSOL if name.endswith("_aerosol") else {}))
-        reference = atmosphere_tables(Medium.of(atmosphere))
+        reference = atmosphere_tables(Medium.of(atmosphere), REALTIME_TABLE_SIZES)
         pairs[name] = ({k: np.asarray(getattr(reference, k)) for k in _glsl.TABLE_PASSES}, atmosphere)
     return pairs
 
@@ -500,7 +502,7 @@ def table_pair():
 @pytest.mark.parametrize("preset", ["earth_full", "earth", "earth_full_aerosol"])
 def test_table_texels_match_atmosphere_tables(gl, table_pair, preset):
     """Every texel of the four GLSL table passes equals JAX's to 1e-4 relative (floor 1e-6 of the table's largest value):
-    they mirror transmittance_table, mie_moments, _multiple_texel (six moments) and _irradiance_texel (the sun columns on
+    they mirror transmittance_table, mie_moments, _second_order_texel (six moments, over 1 − f_ms) and _irradiance_texel (the sun columns on
     x_μs, crowded about the terminator) formula for formula, with a grey one-lobe aerosol and with AEROSOL's (the
     Ångström factor in every Mie coefficient, the two lobes in the phase and its moments). A moment of degree ≥ 1 is a sum of signed terms that can
     cancel (Ψ_10 with the sun at the zenith: sky above against ground below), so its 1e-4 is of the larger of itself

@@ -60,10 +60,10 @@ def test_table_layout_is_the_half_rules_back_to_back():
 def test_gauss_rule_steps_cover_every_rule_but_long_view_sums():
     """The sun rays (up to MAX_GAUSS_SUN_STEPS), the transmittance texels and the multiple-scattering directions all read
     the arrays; only gauss view sums of more than GAUSS_RULE_STEPS nodes fall back to Newton's method."""
-    from atmos._integrator._multiple import TableSizes
+    from atmos._integrator._multiple import REALTIME_TABLE_SIZES
     from atmos._integrator._transmittance import TRANSMITTANCE_NODES
 
-    sizes = TableSizes()
+    sizes = REALTIME_TABLE_SIZES
     assert max(_glsl.MAX_GAUSS_SUN_STEPS, TRANSMITTANCE_NODES, sizes.ground_directions, sizes.sky_directions) \
         <= GAUSS_RULE_STEPS < _glsl.MAX_VIEW_STEPS
 

@@ -435,9 +435,10 @@ def derivative_per_ray(medium, rays, derivative, integrator, quadrature):
     return jax.vmap(one)(*rays)
 
 
-#: Small multiple-scattering tables: the derivative's plumbing, not the tables' accuracy.
-SMALL_TABLES = dict(transmittance=(8, 16), multiple=(6, 6), ground_directions=2, sky_directions=3, azimuths=2,
-                    steps=4)
+#: Small multiple-scattering tables: the derivative's plumbing, not the tables' accuracy (the
+#: default degree and orders, so that the higher orders' coarser grid is in the derivative too).
+SMALL_TABLES = dict(transmittance=(8, 16), multiple=(6, 6), ground_directions=2, sky_directions=3, azimuths=3,
+                    steps=4, higher=dict(texels=(4, 6), ground_directions=2, sky_directions=3, azimuths=2, steps=4))
 
 
 def catalogue_arrays(atm):
@@ -467,6 +468,7 @@ def test_hand_written_derivative_equals_autodiff_for_every_switch(x64, quadratur
     the same parameters (their tangents go through the generic lookup): a switch whose
     partial sums were dropped, or a lookup that lost the tables' tangents, would differ."""
     from atmos._integrator import _CARRIED, Medium, Physics, TableSizes, _integrate, integrate_ray, scattering_tables
+    from atmos._integrator._multiple import HigherOrders
 
     atm = derivative_atmosphere(preset)
     medium = Medium(Medium.of(atm, jnp.float64).values, Physics(*physics))
@@ -476,7 +478,8 @@ def test_hand_written_derivative_equals_autodiff_for_every_switch(x64, quadratur
     def rays(integrator):
         def f(c):
             m = medium.replace(**c)
-            tables = scattering_tables(m, TableSizes(**SMALL_TABLES)) if scattering == "multiple" else None
+            sizes = TableSizes(**{**SMALL_TABLES, "higher": HigherOrders(**SMALL_TABLES["higher"])})
+            tables = scattering_tables(m, sizes) if scattering == "multiple" else None
             return jax.vmap(lambda o, d, s: integrator(m, o, d, s, tables))(origins, directions, suns)
         return f
 

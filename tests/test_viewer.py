@@ -10,7 +10,7 @@ from unittest import mock
 import numpy as np
 import OpenImageIO as oiio
 import pytest
-from conftest import missing_tool, require_gl
+from conftest import missing_tool, realtime_tables, require_gl
 from test_glsl import AEROSOL
 from viewer_cases import FIT_ATMOSPHERE
 
@@ -172,7 +172,7 @@ def readback(browser, server):
             finally:
                 page.evaluate("p => window.atmos.setParams(p)", earth.to_dict())
             got = np.asarray(values, dtype=np.float32).reshape(READBACK_HEIGHT, READBACK_WIDTH, 4)
-            with mock.patch.object(atmos._render, "render_devices", lambda: jax.devices()[:1]):
+            with mock.patch.object(atmos._render, "render_devices", lambda: jax.devices()[:1]), realtime_tables():
                 expected = atmos.render(chosen, scene.camera, scene.sun_direction, view_steps=16, sun_steps=8,
                                         quadrature=quadrature, scattering=scattering, return_transmittance=True)
             cache[key] = got, tuple(np.asarray(x) for x in expected)

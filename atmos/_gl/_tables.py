@@ -14,7 +14,7 @@ import numpy as np
 
 from .._errors import InputError
 from .._glsl import TABLE_PASSES, TABLE_UNIFORMS, table_shape
-from .._integrator import DEFAULT_TABLE_SIZES
+from .._integrator import REALTIME_TABLE_SIZES
 from ._context import _exact_fma_default, gl_context
 from ._programs import _program, _set, _set_atmosphere
 
@@ -93,7 +93,7 @@ def glsl_tables(atmosphere, **kwargs) -> dict[str, np.ndarray]:
             table = np.ascontiguousarray(texels.transpose(1, 0, 2))
             if name == "multiple":
                 # Texel (l n_h + i, j) is [i, j, l]: split the columns into the moments' blocks.
-                moments = width // DEFAULT_TABLE_SIZES.multiple[0]
+                moments = width // REALTIME_TABLE_SIZES.multiple[0]
                 table = np.ascontiguousarray(table.reshape(moments, -1, height, 3).transpose(1, 2, 0, 3))
             elif name == "irradiance":
                 table = table[:, 0]

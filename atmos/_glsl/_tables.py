@@ -5,9 +5,12 @@ from __future__ import annotations
 
 import math
 
-from .._integrator import DEFAULT_TABLE_SIZES
-from .._integrator._multiple import HARMONICS
+from .._integrator import REALTIME_TABLE_SIZES
+from .._integrator._multiple import harmonic_indices
 from ._literals import float_literal
+
+#: Moments a texel of the multiple-scattering table holds: the real-time tables' degree 2 (six).
+_MOMENTS = len(harmonic_indices(REALTIME_TABLE_SIZES.degree))
 
 #: The passes that build the tables of ``scattering="multiple"``, in the order they run: each
 #: renders one texel per fragment into an RGBA32F texture that the later passes (and the
@@ -32,22 +35,22 @@ def table_shape(name: str) -> tuple[int, int]:
     ``[i, j]``, except the multiple-scattering moments (``[i, j, l]`` is texel
     ``(l · n_h + i, j)``: one block per harmonic, side by side), the irradiance (``[j]``, one
     row) and the Mie moments (``[l]`` is channel l of the one texel)."""
-    sizes = DEFAULT_TABLE_SIZES
+    sizes = REALTIME_TABLE_SIZES
     return {"transmittance": sizes.transmittance, "mie_moments": (1, 1),
-            "multiple": (len(HARMONICS) * sizes.multiple[0], sizes.multiple[1]),
+            "multiple": (_MOMENTS * sizes.multiple[0], sizes.multiple[1]),
             "irradiance": (sizes.multiple[1], 1)}[name]
 
 
 def _table_defines() -> str:
-    """The table sizes and direction rules as ``#define`` lines (from DEFAULT_TABLE_SIZES)."""
+    """The table sizes and direction rules as ``#define`` lines (from REALTIME_TABLE_SIZES)."""
     from .._integrator._multiple import _PHASE_NODES as PHASE_NODES
     from .._integrator._transmittance import TRANSMITTANCE_NODES
 
-    sizes = DEFAULT_TABLE_SIZES
+    sizes = REALTIME_TABLE_SIZES
     values = {
         "TRANSMITTANCE_WIDTH": sizes.transmittance[0], "TRANSMITTANCE_HEIGHT": sizes.transmittance[1],
         "TRANSMITTANCE_NODES": TRANSMITTANCE_NODES,
-        "MULTIPLE_WIDTH": sizes.multiple[0], "MULTIPLE_HEIGHT": sizes.multiple[1], "MULTIPLE_MOMENTS": len(HARMONICS),
+        "MULTIPLE_WIDTH": sizes.multiple[0], "MULTIPLE_HEIGHT": sizes.multiple[1], "MULTIPLE_MOMENTS": _MOMENTS,
         "MIE_PHASE_NODES": PHASE_NODES, "IRRADIANCE_SIZE": sizes.multiple[1],
         "MS_GROUND_DIRECTIONS": sizes.ground_directions, "MS_SKY_DIRECTIONS": sizes.sky_directions,
         "MS_AZIMUTHS": sizes.azimuths, "MS_STEPS": sizes.steps,

@@ -100,7 +100,7 @@ from ._gauss import MAX_GAUSS_STEPS, Gauss, gauss_legendre
 from ._geometry import _shadow_interval as _shadow_interval
 from ._geometry import norm2_minus_square, ray_sphere, safe_sqrt
 from ._midpoint import Midpoint
-from ._multiple import DEFAULT_TABLE_SIZES, ScatteringTables, TableSizes, scattering_tables
+from ._multiple import DEFAULT_TABLE_SIZES, REALTIME_TABLE_SIZES, ScatteringTables, TableSizes, scattering_tables
 from ._phase import phase_function
 from ._quadrature import MAX_STEPS, AbstractQuadrature
 from ._ray import _CARRIED as _CARRIED
@@ -112,6 +112,6 @@ from ._registry import QUADRATURE_SCHEMES, QUADRATURES, glsl_scheme_index, quadr
 SCATTERINGS = ("single", "multiple")
 
 __all__ = ["phase_function", "integrate_ray", "ray_sphere", "safe_sqrt", "QUADRATURES", "SCATTERINGS", "gauss_legendre",
-           "Physics", "FULL_PHYSICS", "Medium", "ScatteringTables", "TableSizes", "DEFAULT_TABLE_SIZES",
+           "Physics", "FULL_PHYSICS", "Medium", "ScatteringTables", "TableSizes", "DEFAULT_TABLE_SIZES", "REALTIME_TABLE_SIZES",
            "scattering_tables", "AbstractQuadrature", "Midpoint", "Gauss", "QUADRATURE_SCHEMES", "quadrature_scheme",
            "glsl_scheme_index", "MAX_STEPS", "MAX_GAUSS_STEPS", "norm2_minus_square", "float_dtype"]

@@ -17,17 +17,32 @@ planet's shadow):
 Hillaire keeps only its mean, :math:`\oint L_1\,d\omega/4\pi`, which treats the last
 scattering towards the camera as isotropic; against :mod:`atmos.reference` that misses the
 phase functions' shape by 10–20% of the multiple-scattering light (Rayleigh's
-:math:`1 + \cos^2` and Mie's forward peak). The table keeps instead its moments on the six
-real spherical harmonics of degree ≤ 2 that are even about the plane of the zenith and the
-sun (:data:`HARMONICS`), :math:`L_{lm} = \oint L_1 Y_{lm}\,d\omega`, so that by Funk–Hecke
-the light scattered towards any direction :math:`\omega` is
+:math:`1 + \cos^2` and Mie's forward peak). The table keeps instead its moments on the real
+spherical harmonics of degree ≤ :attr:`TableSizes.degree` that are even about the plane of
+the zenith and the sun (:func:`harmonic_indices`; 15 at degree 4),
+:math:`L_{lm} = \oint L_1 Y_{lm}\,d\omega`, so that by Funk–Hecke the light scattered towards
+any direction :math:`\omega` is
 :math:`J(\omega) = \sum_c \sigma_c \sum_{lm} \lambda^c_l L_{lm} Y_{lm}(\omega)`,
-:math:`\lambda_l = 2\pi\int p(t) P_l(t)\,dt` (Rayleigh 1, 0, 1/10). Higher orders follow
-Hillaire's series: with :math:`f_{ms}(x) = \oint \tfrac{1}{4\pi}\big[\int_0^{t_1} T\sigma_s\,dt
-+ T(x, z)\,a\big]\,d\omega` the fraction of uniform isotropic light at :math:`x` that comes
-back to it after one more scattering (in the air or, here added, on the ground), every order
-is assumed to share the second's distribution and
-:math:`\Psi_{lm} = L_{lm}/(1 - f_{ms})`.
+:math:`\lambda_l = 2\pi\int p(t) P_l(t)\,dt` (Rayleigh 1, 0, 1/10, then 0). Degree 4 rather
+than 2: :math:`L_1` peaks about the sun (the aureole of single scattering) and a Mie phase
+with g ≥ 0.6 scatters it on forwards (λ_l ≈ g^l), so at degree 2 the second order came out
+1.4–1.7× too bright 40–70° from the sun and clipped to 0 beyond 95° in a thick haze, and 33% off
+at p95 in a dusty Mars-like sky (``benchmarks/multiple_scattering_tables.py``).
+
+**Orders above the second.** Order n + 1's incoming light is order n's scattered once more:
+:math:`L_{n+1}(x, \omega) = \int_0^{t_1} T\,J_n(y, \omega)\,dt + T(x, z)\,\tfrac{a}{\pi}E_n(z)`,
+:math:`J_n` from order n's moments by the same Funk–Hecke sum and :math:`E_n` the ground's
+irradiance by order n's sky (:func:`_next_order_texel`, :func:`_irradiance_texel`). The orders
+3 … :attr:`TableSizes.orders` + 1 are computed one by one this way, on the coarser grid and
+lower degree of :class:`HigherOrders` (their light is smooth), and the last one stands for
+all above it through Hillaire's series: with :math:`f_{ms}(x) = \oint \tfrac{1}{4\pi}\big[\int_0^{t_1}
+T\sigma_s\,dt + T(x, z)\,a\big]\,d\omega` the fraction of uniform isotropic light at :math:`x`
+that comes back to it after one more scattering (in the air or, here added, on the ground),
+every order above is assumed to share the last one's distribution, so
+:math:`\Psi = L_1 + \dots + L_{N-1} + L_N/(1 - f_{ms})`. With ``orders = 1`` (the real-time
+shaders' :data:`REALTIME_TABLE_SIZES`) that is Hillaire's :math:`\Psi = L_1/(1 - f_{ms})`, whose
+assumption — every order distributed like the second — left a dusty Mars-like ground 9%
+off at the median and an optically thick haze, whose orders ≥ 3 are 1.5× its second, 54%.
 
 The table holds :math:`\Psi_{lm}` on :math:`x_h = \sqrt{h/(R_a - R_p)}` (rows denser near
 the ground, where Mie air lives) × :math:`x_\mu = \sqrt{(\mu_s - \mu_{min})/(1 - \mu_{min})}`
@@ -35,17 +50,18 @@ the ground, where Mie air lives) × :math:`x_\mu = \sqrt{(\mu_s - \mu_{min})/(1 
 air in sight is in the planet's shadow). Directions are a product rule: Gauss–Legendre in the
 zenith cosine, split at the local horizon (the ground below it, the sky above: the integrand
 jumps there) × equal azimuths over a half turn (the field is mirror-symmetric). Along each
-direction :attr:`TableSizes.steps` midpoint cells in :math:`u`, :math:`t = t_1 u^2`, crowd
-the samples near :math:`x`, where the transmittance falls; the sun transmittance comes from
-:mod:`._transmittance`'s table.
+direction :attr:`TableSizes.steps` cells in :math:`u`, :math:`t = t_1 u^2`, crowd the
+samples near :math:`x`, where the transmittance falls, each weighted by its mean
+transmittance (:func:`cell_transmittance`: exact for a cell of constant extinction however
+thick); the sun transmittance comes from :mod:`._transmittance`'s table.
 
 The ground's irradiance by the sky, :math:`E(\mu_s) = \int_{\mu > 0} L_{sky}(\omega)\,\mu\,d\omega`
 at :math:`h = 0`, integrates single scattering with the true phase functions plus :math:`J`
 over the upper hemisphere; it lights the ground with :math:`\tfrac{a}{\pi}E`.
 
-**Lookup.** Along a view ray, each of ``view_steps`` midpoint cells adds
-:math:`I_s\,T(o, y)\,J(y, d)\,\Delta t` (:func:`multiple_source`), and a ray that ends on the
-ground adds :math:`T(o, z)\,\tfrac{a}{\pi}\,I_s\,E(\mu_{s,z})`.
+**Lookup.** Along a view ray, each of ``view_steps`` equal cells adds
+:math:`I_s\,\bar T\,J(y, d)\,\Delta t` (:func:`multiple_source`, :math:`\bar T` the cell's
+mean transmittance from the camera), and a ray that ends on the ground adds :math:`T(o, z)\,\tfrac{a}{\pi}\,I_s\,E(\mu_{s,z})`.
 
 References: S. Hillaire, *A Scalable and Production Ready Sky and Atmosphere Rendering
 Technique*, Computer Graphics Forum 39(4), 2020; E. Bruneton, precomputed_atmospheric_scattering
@@ -69,18 +85,43 @@ from ._phase import phase_function
 from ._transmittance import TRANSMITTANCE_SIZE, bilinear, optical_depth_lookup, transmittance_table
 
 
+class HigherOrders(NamedTuple):
+    """Resolutions of the orders ≥ 3 (static): their light is smoother than the second's in
+    direction and in height, so it is computed on fewer texels and directions, at a lower degree."""
+
+    texels: tuple[int, int] = (16, 32)  # (height, sun zenith cosine): the sun columns as the second's
+    degree: int = 2
+    ground_directions: int = 4
+    sky_directions: int = 6
+    azimuths: int = 4
+    steps: int = 12
+
+
 class TableSizes(NamedTuple):
     """Resolutions of the multiple-scattering precomputation (static)."""
 
     transmittance: tuple[int, int] = TRANSMITTANCE_SIZE
     multiple: tuple[int, int] = (32, 32)  # (height, sun zenith cosine)
-    ground_directions: int = 4  # zenith-cosine nodes below the horizon
-    sky_directions: int = 6  # zenith-cosine nodes above it
-    azimuths: int = 4  # over a half turn
-    steps: int = 12  # midpoint cells along each direction
+    ground_directions: int = 6  # zenith-cosine nodes below the horizon
+    sky_directions: int = 8  # zenith-cosine nodes above it
+    azimuths: int = 6  # over a half turn
+    steps: int = 12  # cells along each direction
+    degree: int = 4  # the highest spherical-harmonic degree kept of the second order's light
+    orders: int = 3  # orders ≥ 2 computed one by one (1: the second alone); Hillaire's series covers the rest
+    higher: HigherOrders = HigherOrders()  # the resolutions of the orders ≥ 3
+
+    def of_higher_orders(self) -> "TableSizes":
+        """These sizes with :attr:`higher`'s in place of the second order's."""
+        h = self.higher
+        return self._replace(multiple=h.texels, degree=h.degree, ground_directions=h.ground_directions,
+                             sky_directions=h.sky_directions, azimuths=h.azimuths, steps=h.steps)
 
 
+#: ``scattering="multiple"``'s tables (chosen by ``benchmarks/multiple_scattering_tables.py``).
 DEFAULT_TABLE_SIZES = TableSizes()
+#: The real-time shaders' tables (:mod:`atmos._glsl`): degree 2 (six moments a texel) and the
+#: second order alone under Hillaire's series, on fewer directions — one GLSL pass each.
+REALTIME_TABLE_SIZES = TableSizes(ground_directions=4, sky_directions=6, azimuths=4, degree=2, orders=1)
 
 
 class ScatteringTables(eqx.Module):
@@ -91,46 +132,93 @@ class ScatteringTables(eqx.Module):
     transmittance
         (n_r, n_μ, 3) optical depth to the top of the atmosphere (:mod:`._transmittance`).
     multiple
-        (n_h, n_μs, 6, 3) the moments :math:`\Psi_{lm}` of the light of orders ≥ 2 arriving at a
-        point, on the real spherical harmonics :data:`HARMONICS` in the point's frame
-        (radiance per unit sun irradiance).
+        (n_h, n_μs, n_Y, 3) the moments :math:`\Psi_{lm}` of the light of orders ≥ 2 arriving at
+        a point, on the real spherical harmonics :func:`harmonic_indices` of degree ≤
+        :attr:`TableSizes.degree` in the point's frame (radiance per unit sun irradiance).
     irradiance
         (n_μs, 3) the sky's irradiance of the ground per unit sun irradiance.
     mie_moments
-        (3,) :math:`\lambda_l = 2\pi\int_{-1}^{1} p_M(t) P_l(t)\,dt`, l = 0, 1, 2, of the Mie phase.
+        (degree + 1,) :math:`\lambda_l = 2\pi\int_{-1}^{1} p_M(t) P_l(t)\,dt` of the Mie phase.
     """
 
     transmittance: Float[Array, "n_r n_mu 3"]
-    multiple: Float[Array, "n_h n_mus 6 3"]
+    multiple: Float[Array, "n_h n_mus n_Y 3"]
     irradiance: Float[Array, "n_mus 3"]
-    mie_moments: Float[Array, 3]
+    mie_moments: Float[Array, " degree_plus_1"]
 
 
-#: The real spherical harmonics kept, (l, m), each even in the azimuth from the sun: in a
+class _SecondOrder(ScatteringTables):
+    """The second order's tables (its light alone, and the ground's irradiance by the sky's
+    single scattering) with f_ms (n_h, n_μs, 3), from which the higher orders are built."""
+
+    f_ms: Float[Array, "n_h n_mus 3"]
+
+
+def harmonic_indices(degree: int) -> tuple[tuple[int, int], ...]:
+    """The real spherical harmonics (l, m) of degree l ≤ ``degree`` that are even in the
+    azimuth from the sun, m = 0 … l: (degree + 1)(degree + 2)/2 of them."""
+    return tuple((l, m) for l in range(degree + 1) for m in range(l + 1))
+
+
+#: The real-time tables' harmonics (degree 2), each even in the azimuth from the sun: in a
 #: frame with z up and x towards the sun's azimuth, Y₀₀ = 1/√(4π), Y₁₀ ∝ z, Y₁₁ ∝ x,
 #: Y₂₀ ∝ 3z² − 1, Y₂₁ ∝ xz, Y₂₂ ∝ x² − y².
-HARMONICS = ((0, 0), (1, 0), (1, 1), (2, 0), (2, 1), (2, 2))
-#: Funk–Hecke factors λ_l of the Rayleigh phase 3(1 + t²)/16π: 1, 0, 1/10.
+HARMONICS = harmonic_indices(2)
+#: Funk–Hecke factors λ_l of the Rayleigh phase 3(1 + t²)/16π: 1, 0, 1/10 (0 beyond).
 RAYLEIGH_MOMENTS = (1.0, 0.0, 0.1)
 _PHASE_NODES = 128
 
 
-def harmonics(z, x):
-    """The six :data:`HARMONICS` of a unit direction with up-component ``z`` and component
-    ``x`` towards the sun's azimuth (``x² + y² = 1 − z²``), stacked on the first axis."""
-    c0, c1 = 1.0 / math.sqrt(4.0 * math.pi), math.sqrt(3.0 / (4.0 * math.pi))
-    c20, c21, c22 = math.sqrt(5.0 / (16.0 * math.pi)), math.sqrt(15.0 / (4.0 * math.pi)), math.sqrt(15.0 / (16.0 * math.pi))
-    return jnp.stack([c0 + 0.0 * z, c1 * z, c1 * x, c20 * (3.0 * z * z - 1.0), c21 * x * z,
-                      c22 * (2.0 * x * x - (1.0 - z * z))])
+def harmonics(z, x, degree: int = 2):
+    r"""The real spherical harmonics :func:`harmonic_indices` of a unit direction with
+    up-component ``z`` and component ``x`` towards the sun's azimuth (``x² + y² = 1 − z²``),
+    stacked on the first axis: :math:`Y_{lm} = N_{lm}\,Q_{lm}(z)\,\mathrm{Re}(x + iy)^m`, with
+    :math:`\sin^m	heta\,Q_{lm}(z)` the associated Legendre function (its recurrence in l)
+    and :math:`\mathrm{Re}(x + iy)^m = \sin^m	heta\cos marphi`, a polynomial in x and y²
+    (so no azimuth, and no sign of y, is needed).
+
+    Examples
+    --------
+    Orthonormal on the sphere (Gauss–Legendre in z × equal azimuths):
+
+    >>> import numpy as np
+    >>> z, w = np.polynomial.legendre.leggauss(12)
+    >>> phi = (np.arange(24) + 0.5) * np.pi / 24
+    >>> Z, P = np.meshgrid(z, phi, indexing="ij")
+    >>> Y = np.asarray(harmonics(Z, np.sqrt(1 - Z**2) * np.cos(P), 4))
+    >>> gram = np.einsum("aij,bij,i->ab", Y, Y, w) * 2 * np.pi / 24
+    >>> Y.shape[0], bool(np.abs(gram - np.eye(15)).max() < 1e-5)
+    (15, True)
+    """
+    y2 = jnp.maximum(1.0 - z * z - x * x, 0.0)
+    # Re and Im/y of (x + iy)^m: (x + iy)^{m+1} = x A − y² B + iy (A + x B).
+    re, im = [jnp.ones_like(z)], [jnp.zeros_like(z)]
+    for m in range(degree):
+        re.append(x * re[m] - y2 * im[m])
+        im.append(re[m] + x * im[m])
+    q = {}
+    for m in range(degree + 1):
+        q[m, m] = float(math.prod(range(1, 2 * m, 2))) + 0.0 * z  # (2m − 1)!!
+        if m < degree:
+            q[m + 1, m] = (2 * m + 1) * z * q[m, m]
+        for l in range(m + 2, degree + 1):
+            q[l, m] = ((2 * l - 1) * z * q[l - 1, m] - (l + m - 1) * q[l - 2, m]) / (l - m)
+    rows = []
+    for l, m in harmonic_indices(degree):
+        norm = math.sqrt((2 * l + 1) / (4.0 * math.pi) * math.factorial(l - m) / math.factorial(l + m))
+        rows.append((norm * (math.sqrt(2.0) if m else 1.0)) * q[l, m] * re[m])
+    return jnp.stack(rows)
 
 
-def mie_moments(medium, dtype):
-    """λ_l, l = 0, 1, 2, of the medium's Mie phase function (one lobe or two; Gauss–Legendre
-    in the cosine)."""
+def mie_moments(medium, dtype, degree: int = 2):
+    """λ_l, l = 0 … ``degree``, of the medium's Mie phase function (one lobe or two;
+    Gauss–Legendre in the cosine)."""
     t, w = (jnp.asarray(a, dtype) for a in gauss_legendre(_PHASE_NODES))
     p = medium.mie_phase(t) / (4.0 * math.pi)
-    legendre = jnp.stack([jnp.ones_like(t), t, 0.5 * (3.0 * t * t - 1.0)])
-    return 2.0 * math.pi * legendre @ (w * p)
+    legendre = [jnp.ones_like(t), t]
+    for l in range(1, degree):
+        legendre.append(((2 * l + 1) * t * legendre[l] - l * legendre[l - 1]) / (l + 1))
+    return 2.0 * math.pi * jnp.stack(legendre[:degree + 1]) @ (w * p)
 
 
 def multiple_source(tables, medium, rho, h, mu_view, mu_s, nu):
@@ -141,10 +229,11 @@ def multiple_source(tables, medium, rho, h, mu_view, mu_s, nu):
     psi = bilinear(tables.multiple, safe_sqrt(h / (medium.R_a - medium.R_p)), _sun_coordinate(medium, mu_s))
     # x = sinθ cosφ of the view direction, from ν = d·s = μ_v μ_s + sinθ_v sinθ_s cosφ.
     x = _safe_div(nu - mu_view * mu_s, safe_sqrt(1.0 - mu_s * mu_s))
-    basis = harmonics(mu_view, jnp.clip(x, -1.0, 1.0))  # (6,)
-    rayleigh = jnp.asarray([RAYLEIGH_MOMENTS[degree] for degree, _ in HARMONICS], h.dtype) * basis
     lam = tables.mie_moments
-    mie = jnp.stack([lam[0], lam[1], lam[1], lam[2], lam[2], lam[2]]) * basis
+    indices = harmonic_indices(lam.shape[0] - 1)  # the degree is the moments' (static) length
+    basis = harmonics(mu_view, jnp.clip(x, -1.0, 1.0), lam.shape[0] - 1)  # (n_Y,)
+    rayleigh = jnp.asarray([RAYLEIGH_MOMENTS[l] if l < 3 else 0.0 for l, _ in indices], h.dtype) * basis
+    mie = jnp.stack([lam[l] for l, _ in indices]) * basis
     source = medium.beta_R * rho[0] * (rayleigh @ psi) + medium.beta_M * rho[1] * (mie @ psi)
     return jnp.maximum(source, 0.0)
 
@@ -178,11 +267,37 @@ def _direction_rule(medium, q, r, sizes: TableSizes, hemisphere: bool = False):
     return mus, weights, phis
 
 
+def cell_transmittance(tau, sigma_t, dt):
+    r"""The mean transmittance over a cell of length ``dt`` whose extinction ``sigma_t`` is
+    constant, entered at optical depth ``tau``: :math:`e^{-	au}(1 - e^{-x})/x`, x = σ dt.
+
+    A source that is constant over the cell then integrates exactly, however thick the cell:
+    the midpoint value :math:`e^{-	au - x/2}` undercounts a cell of optical thickness x
+    by :math:`\sinh(x/2)/(x/2)` — 4% at x = 1, 2.4× at x = 5, which near-horizontal
+    directions in a low, thick haze reach (the "energy-conserving" integration of
+    Hillaire 2015). Below x = 0.02 a cubic series (error < x⁴/120) replaces the quotient,
+    whose float32 rounding it beats there and which it keeps finite at x = 0; the GLSL's
+    ``cell_transmittance`` is the same rule.
+
+    Examples
+    --------
+    >>> import jax.numpy as jnp
+    >>> round(float(cell_transmittance(0.0, jnp.asarray(5.0), 1.0)), 6), float(cell_transmittance(0.0, jnp.asarray(0.0), 1.0))
+    (0.198652, 1.0)
+    """
+    x = sigma_t * dt
+    small = x < 0.02
+    x_safe = jnp.where(small, 1.0, x)  # the "double where": no 0/0 in either branch or its derivative
+    mean = jnp.where(small, 1.0 - x * (0.5 - x * (1.0 / 6.0 - x / 24.0)), -jnp.expm1(-x_safe) / x_safe)
+    return jnp.exp(-tau) * mean
+
+
 def _march(medium, q, r, mu, cos_sun_direction, b_sun0, steps, sample, init):
     """Integrate ``sample(t, h, q, b_sun, transmittance, σ_s, densities)`` times dt along the ray from a
     point (``q = r² − R_p²``) with zenith cosine ``mu`` to the ground or the top of the
-    atmosphere, in ``steps`` midpoint cells of u, t = t₁u². Returns the integral and, for a
-    ray that ends on the ground, (ground hit, transmittance to it, z·s there)."""
+    atmosphere, in ``steps`` cells of u, t = t₁u², each cell's transmittance its mean
+    (:func:`cell_transmittance`). Returns the integral and, for a ray that ends on the
+    ground, (ground hit, transmittance to it, z·s there)."""
     R_p, R_a = medium.R_p, medium.R_a
     b = r * mu
     # Both roots are ahead when the line meets the planet heading down; from a point on the
@@ -203,7 +318,7 @@ def _march(medium, q, r, mu, cos_sun_direction, b_sun0, steps, sample, init):
         sigma_t = medium.optical_depth(*rho)
         sigma_s = medium.scattering(rho[0], rho[1])
         b_sun = b_sun0 + t * cos_sun_direction
-        transmittance = jnp.exp(-(tau + 0.5 * dt * sigma_t))
+        transmittance = cell_transmittance(tau, sigma_t, dt)
         return tau + dt * sigma_t, jax.tree.map(lambda a, v: a + v * dt, total,
                                                  sample(t, h, q_t, b_sun, transmittance, sigma_s, rho))
 
@@ -211,20 +326,31 @@ def _march(medium, q, r, mu, cos_sun_direction, b_sun0, steps, sample, init):
     return total, hit_ground, jnp.exp(-tau), b_sun0 + t_end * cos_sun_direction
 
 
-def _multiple_texel(medium, tables_T, albedo, h, mu_s, sizes: TableSizes):
-    """The moments Ψ_lm (6, 3) at height h with the sun at zenith cosine mu_s (the module
-    docstring): the second order's incoming light on :data:`HARMONICS`, over 1 − f_ms."""
+def _direction_grid(medium, h, mu_s, sizes: TableSizes, one_direction):
+    """Sum ``one_direction(mu, x, ω·s, ν)`` (a pytree) over the product rule at height h
+    with the sun at zenith cosine mu_s, by the rule's solid-angle weights."""
     R_p = medium.R_p
     r = R_p + h
     q = h * (2.0 * R_p + h)
     sin_s = safe_sqrt(1.0 - mu_s * mu_s)
     mus, weights, phis = _direction_rule(medium, q, r, sizes)
-    p_u = 1.0 / (4.0 * math.pi)
 
-    def one_direction(mu, phi):
+    def at(mu, phi):
         x = safe_sqrt(1.0 - mu * mu) * jnp.cos(phi)
         cos_sun_direction = sin_s * x + mu_s * mu  # ω·s
-        nu = jnp.clip(cos_sun_direction, -1.0, 1.0)
+        return one_direction(q, r, mu, x, cos_sun_direction, jnp.clip(cos_sun_direction, -1.0, 1.0))
+
+    values = jax.vmap(lambda mu: jax.vmap(lambda phi: at(mu, phi))(phis))(mus)
+    return jax.tree.map(lambda v: jnp.einsum("m,mp...->...", weights, v), values)
+
+
+def _second_order_texel(medium, tables_T, albedo, h, mu_s, sizes: TableSizes):
+    """The moments (n_Y, 3) of the light of the first order (single scattering with the true
+    phase functions, and the sunlit ground) arriving at height h with the sun at zenith
+    cosine mu_s, and f_ms (3,) there (the module docstring)."""
+    R_p = medium.R_p
+
+    def one_direction(q, r, mu, x, cos_sun_direction, nu):
         F_R, F_M = phase_function(nu, 0.0) / (4.0 * math.pi), medium.mie_phase(nu) / (4.0 * math.pi)
 
         def sample(t, h_t, q_t, b_sun, transmittance, sigma_s, rho):
@@ -241,14 +367,33 @@ def _multiple_texel(medium, tables_T, albedo, h, mu_s, sizes: TableSizes):
         # Unit isotropic light everywhere gives the ground an irradiance π, which it
         # reflects as radiance a: the ground's share of the light scattered back to x.
         f = f + jnp.where(hit_ground, T_ground * albedo, 0.0)
-        return harmonics(mu, x)[:, None] * second, f
+        return harmonics(mu, x, sizes.degree)[:, None] * second, f
 
-    moments, f = jax.vmap(lambda mu: jax.vmap(lambda phi: one_direction(mu, phi))(phis))(mus)
-    moments = jnp.einsum("m,mplc->lc", weights, moments)
-    f_ms = p_u * jnp.einsum("m,mpc->c", weights, f)
-    # f_ms < 1 (scattering never exceeds extinction); the floor keeps an opaque,
-    # non-absorbing atmosphere finite, where the series itself diverges.
-    return moments / jnp.maximum(1.0 - f_ms, 1e-3)
+    moments, f = _direction_grid(medium, h, mu_s, sizes, one_direction)
+    return moments, f / (4.0 * math.pi)
+
+
+def _next_order_texel(medium, previous: ScatteringTables, albedo, h, mu_s, sizes: TableSizes):
+    """The moments (n_Y, 3) of the light of order n + 1 arriving at height h with the sun at
+    zenith cosine mu_s, from ``previous``, whose ``multiple`` holds order n's incoming light
+    and ``irradiance`` the ground's irradiance by it: :math:`J_n` (:func:`multiple_source`)
+    marched along every direction, plus the ground it lights where a direction ends on it."""
+    R_p = medium.R_p
+
+    def one_direction(q, r, mu, x, cos_sun_direction, nu):
+        def sample(t, h_t, q_t, b_sun, transmittance, sigma_s, rho):
+            r_t = jnp.sqrt(R_p * R_p + q_t)
+            # The direction's and the sun's zenith cosines at the sample, x·ω / r, x·s / r.
+            return transmittance * multiple_source(previous, medium, rho, h_t, (r * mu + t) / r_t, b_sun / r_t, nu)
+
+        light, hit_ground, T_ground, b_sun_ground = _march(
+            medium, q, r, mu, cos_sun_direction, r * mu_s, sizes.steps, sample, jnp.zeros_like(medium.beta_R))
+        sky = bilinear(previous.irradiance[:, None], _sun_coordinate(medium, jnp.clip(b_sun_ground / R_p, -1.0, 1.0)),
+                       0.0)
+        light = light + jnp.where(hit_ground, T_ground * albedo / math.pi * sky, 0.0)
+        return harmonics(mu, x, sizes.degree)[:, None] * light
+
+    return _direction_grid(medium, h, mu_s, sizes, one_direction)
 
 
 def _lowest_sun(medium):
@@ -271,8 +416,10 @@ def _table_suns(medium, n):
     return lowest + (1.0 - lowest) * jnp.linspace(0.0, 1.0, n, dtype=medium.R_p.dtype) ** 2
 
 
-def _irradiance_texel(medium, tables, mu_s, sizes: TableSizes):
-    """The sky's irradiance (3,) of the ground with the sun at zenith cosine mu_s."""
+def _irradiance_texel(medium, tables, mu_s, sizes: TableSizes, single: bool = True):
+    """The sky's irradiance (3,) of the ground with the sun at zenith cosine mu_s: its
+    single scattering (``single``, static) and the light :math:`J` of ``tables.multiple``
+    scattered once more."""
     q, r = jnp.zeros_like(mu_s), medium.R_p + jnp.zeros_like(mu_s)
     sin_s = safe_sqrt(1.0 - mu_s * mu_s)
     mus, weights, phis = _direction_rule(medium, q, r, sizes, hemisphere=True)
@@ -283,12 +430,14 @@ def _irradiance_texel(medium, tables, mu_s, sizes: TableSizes):
         F_R, F_M = phase_function(nu, 0.0) / (4.0 * math.pi), medium.mie_phase(nu) / (4.0 * math.pi)
 
         def sample(t, h_t, q_t, b_sun, transmittance, sigma_s, rho):
-            single = (medium.beta_R * rho[0] * F_R + medium.beta_M * rho[1] * F_M) * _sun_transmittance(
-                tables.transmittance, medium, q_t, b_sun)
             r_t = jnp.sqrt(medium.R_p ** 2 + q_t)
             mu_t = (r * mu + t) / r_t  # the direction's zenith cosine at the sample
             multiple = multiple_source(tables, medium, rho, h_t, mu_t, b_sun / r_t, nu)
-            return transmittance * (single + multiple)
+            if not single:
+                return transmittance * multiple
+            first = (medium.beta_R * rho[0] * F_R + medium.beta_M * rho[1] * F_M) * _sun_transmittance(
+                tables.transmittance, medium, q_t, b_sun)
+            return transmittance * (first + multiple)
 
         radiance, *_ = _march(medium, q, r, mu, cos_sun_direction, r * mu_s, sizes.steps, sample,
                               jnp.zeros_like(medium.beta_R))
@@ -298,21 +447,78 @@ def _irradiance_texel(medium, tables, mu_s, sizes: TableSizes):
     return jnp.einsum("m,mpc->c", weights, per_mu)
 
 
+def _grid(medium, texels: tuple[int, int]):
+    """The heights and sun zenith cosines of a table's rows and columns."""
+    dtype = medium.R_p.dtype
+    heights = (medium.R_a - medium.R_p) * jnp.linspace(0.0, 1.0, texels[0], dtype=dtype) ** 2
+    return heights, _table_suns(medium, texels[1])
+
+
+def _resample(table, texels: tuple[int, int]):
+    """``table`` (n_h, n_μs, …) interpolated onto another grid of :func:`_grid`: bilinear in
+    (x_h, x_μs), in which both grids are equally spaced (so no square root, whose derivative
+    at the ground's x_h = 0 would be infinite, is taken)."""
+    x_h, x_mu = (jnp.linspace(0.0, 1.0, n, dtype=table.dtype) for n in texels)
+    return jax.vmap(lambda a: jax.vmap(lambda b: bilinear(table, a, b))(x_mu))(x_h)
+
+
+def _higher_orders(medium, tables_T, second, sizes: TableSizes, lam):
+    """The incoming light of orders 3 … ``sizes.orders`` + 1 on :attr:`TableSizes.higher`'s
+    grid, the last over 1 − f_ms, summed (n_h', n_μs', n_Y', 3): each order from the one before
+    (:func:`_next_order_texel`), the first from ``second`` (the second order's tables, whose
+    irradiance is the sky's single scattering)."""
+    higher = sizes.of_higher_orders()
+    heights, mu_s = _grid(medium, higher.multiple)
+    albedo = medium["surface_albedo"]
+    lam_higher = lam[:higher.degree + 1]
+    no_irradiance = jnp.zeros((higher.multiple[1], *medium.beta_R.shape), medium.R_p.dtype)
+
+    def order_after(previous):
+        moments = jax.vmap(lambda h: jax.vmap(lambda m: _next_order_texel(medium, previous, albedo, h, m, higher))(mu_s))(
+            heights)
+        light = ScatteringTables(tables_T, moments, no_irradiance, lam_higher)
+        irradiance = jax.vmap(lambda m: _irradiance_texel(medium, light, m, higher, single=False))(mu_s)
+        return moments, irradiance
+
+    def one_order_more(carry, _):
+        moments, irradiance, total = carry
+        following = order_after(ScatteringTables(tables_T, moments, irradiance, lam_higher))
+        return (*following, total + moments), None
+
+    third, third_irradiance = order_after(second)
+    (last, _, total), _ = jax.lax.scan(one_order_more, (third, third_irradiance, jnp.zeros_like(third)), None,
+                                       length=sizes.orders - 2)
+    f_ms = _resample(second.f_ms, higher.multiple)
+    return total + last / jnp.maximum(1.0 - f_ms[:, :, None, :], 1e-3)
+
+
 def scattering_tables(medium, sizes: TableSizes = DEFAULT_TABLE_SIZES) -> ScatteringTables:
     """Build the tables of the atmosphere ``medium`` (:class:`atmos._integrator.Medium`;
-    differentiable with respect to every parameter)."""
+    differentiable with respect to every parameter): the second order's incoming light, and
+    with ``sizes.orders`` > 1 the orders above it one by one on a coarser grid
+    (:func:`_higher_orders`), the last over 1 − f_ms for all those above."""
     tables_T = transmittance_table(medium, sizes.transmittance)
-    n_h, n_mus = sizes.multiple
-    dtype = medium.R_p.dtype
-    heights = (medium.R_a - medium.R_p) * jnp.linspace(0.0, 1.0, n_h, dtype=dtype) ** 2
-    mu_s = _table_suns(medium, n_mus)
+    heights, mu_s = _grid(medium, sizes.multiple)
     albedo = medium["surface_albedo"]
-    table_ms = jax.vmap(lambda h: jax.vmap(lambda m: _multiple_texel(medium, tables_T, albedo, h, m, sizes))(mu_s))(
-        heights)
-    channels = medium.beta_R.shape
-    tables = ScatteringTables(tables_T, table_ms, jnp.zeros((n_mus, *channels), dtype), mie_moments(medium, dtype))
-    irradiance = jax.vmap(lambda m: _irradiance_texel(medium, tables, m, sizes))(mu_s)
-    return ScatteringTables(tables_T, table_ms, irradiance, tables.mie_moments)
+    lam = mie_moments(medium, medium.R_p.dtype, sizes.degree)
+    no_irradiance = jnp.zeros((sizes.multiple[1], *medium.beta_R.shape), medium.R_p.dtype)
+
+    def sky_irradiance(moments, single):
+        light = ScatteringTables(tables_T, moments, no_irradiance, lam)
+        return jax.vmap(lambda m: _irradiance_texel(medium, light, m, sizes, single))(mu_s)
+
+    second, f_ms = jax.vmap(lambda h: jax.vmap(
+        lambda m: _second_order_texel(medium, tables_T, albedo, h, m, sizes))(mu_s))(heights)
+    if sizes.orders == 1:
+        # f_ms < 1 (scattering never exceeds extinction); the floor keeps an opaque,
+        # non-absorbing atmosphere finite, where the series itself diverges.
+        psi = second / jnp.maximum(1.0 - f_ms[:, :, None, :], 1e-3)
+    else:
+        # The second order's light lights the ground as the sky's single scattering does.
+        second_tables = _SecondOrder(tables_T, second, sky_irradiance(jnp.zeros_like(second), True), lam, f_ms)
+        higher = _resample(_higher_orders(medium, tables_T, second_tables, sizes, lam), sizes.multiple)
+        psi = second.at[:, :, :higher.shape[2]].add(higher)
+    return ScatteringTables(tables_T, psi, sky_irradiance(psi, True), lam)
 
 
 def multiple_scattering_view(medium, tables: ScatteringTables, geometry, length, hit_planet, view_steps):
@@ -332,7 +538,7 @@ def multiple_scattering_view(medium, tables: ScatteringTables, geometry, length,
         r = jnp.sqrt(R_p * R_p + jnp.maximum(q, 0.0))
         # The view direction's zenith cosine and the sun's, at the sample: x·d / r, x·s / r.
         source = multiple_source(tables, medium, rho, h, (b0 + t) / r, (b_sun0 + t * mu) / r, mu)
-        transmittance = jnp.exp(-(tau + 0.5 * ds * sigma_t))
+        transmittance = cell_transmittance(tau, sigma_t, ds)
         return tau + ds * sigma_t, total + transmittance * source * ds
 
     zero3 = jnp.zeros_like(medium.beta_R)

@@ -209,6 +209,21 @@ int harmonic_degree(int k) {
 }
 
 /*
+ * The mean transmittance over a cell of length dt whose extinction sigma_t is constant, entered
+ * at optical depth tau: exp(-tau) (1 - exp(-x)) / x, x = sigma_t dt (cell_transmittance in
+ * atmos/_integrator/_multiple.py). A source constant over the cell then integrates exactly
+ * however thick the cell is, where the midpoint value exp(-tau - x/2) undercounts it by
+ * sinh(x/2)/(x/2) (2.4x at x = 5: near-horizontal directions in a low, thick haze). Below
+ * x = 0.02 a cubic series replaces the quotient, whose float32 rounding it beats there.
+ */
+vec3 cell_transmittance(vec3 tau, vec3 sigma_t, float dt) {
+  vec3 x = sigma_t * dt;
+  vec3 series = 1.0 - x * (0.5 - x * (1.0 / 6.0 - x / 24.0));
+  vec3 quotient = (1.0 - exp(-x)) / max(x, vec3(0.02));
+  return exp(-tau) * mix(quotient, series, lessThan(x, vec3(0.02)));
+}
+
+/*
  * lambda_l = 2 pi int_{-1}^{1} p_M(t) P_l(t) dt, l = 0, 1, 2, of the Mie phase (mie_moments),
  * p_M = F_M / 4 pi with F_M the medium's phase (mie_phase: one lobe or two), by
  * MIE_PHASE_NODES-node Gauss-Legendre in the cosine: the one texel (rgb = lambda_0..2) of its
@@ -268,7 +283,7 @@ vec3 multiple_texel(AtmosphereParameters atmosphere, sampler2D transmittance_tab
         vec3 sigma_t = optical_depth(m, rho);
         vec3 sigma_s = scattering_coefficient(m, rho.x, rho.y);
         float b_sun = b_sun0 + t * cos_sun_direction;
-        vec3 transmittance = exp(-(tau + 0.5 * dt * sigma_t));
+        vec3 transmittance = cell_transmittance(tau, sigma_t, dt);
         tau += dt * sigma_t;
         vec3 sun = table_sun_transmittance(transmittance_table, m, q_t, b_sun);
         vec3 first = (m.beta_R * rho.x * F_R + m.beta_M * rho.y * F_M) * sun;
@@ -355,7 +370,7 @@ vec3 irradiance_texel(AtmosphereParameters atmosphere, sampler2D transmittance_t
         vec3 rho = densities(m, h_t);
         vec3 sigma_t = optical_depth(m, rho);
         float b_sun = b_sun0 + t * cos_sun_direction;
-        vec3 transmittance = exp(-(tau + 0.5 * dt * sigma_t));
+        vec3 transmittance = cell_transmittance(tau, sigma_t, dt);
         tau += dt * sigma_t;
         vec3 single = (m.beta_R * rho.x * F_R + m.beta_M * rho.y * F_M)
                       * table_sun_transmittance(transmittance_table, m, q_t, b_sun);
@@ -397,7 +412,7 @@ vec3 multiple_scattering_view(AtmosphereParameters atmosphere, vec3 origin, vec3
     float r = sqrt(m.R_p * m.R_p + max(q, 0.0));
     vec3 source = multiple_source(multiple_table, mie_moments, m, rho, h, (g.b0 + t) / r, (g.b_sun0 + t * g.mu) / r,
                                   g.mu);
-    vec3 transmittance = exp(-(tau + 0.5 * ds * sigma_t));
+    vec3 transmittance = cell_transmittance(tau, sigma_t, ds);
     tau += ds * sigma_t;
     total += transmittance * source * ds;
   }
