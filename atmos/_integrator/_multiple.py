@@ -26,8 +26,8 @@ any direction :math:`\omega` is
 :math:`\lambda_l = 2\pi\int p(t) P_l(t)\,dt` (Rayleigh 1, 0, 1/10, then 0). Degree 4 rather
 than 2: :math:`L_1` peaks about the sun (the aureole of single scattering) and a Mie phase
 with g ≥ 0.6 scatters it on forwards (λ_l ≈ g^l), so at degree 2 the second order came out
-1.4–1.7× too bright 40–70° from the sun and clipped to 0 beyond 95° in a thick haze, and 33% off
-at p95 in a dusty Mars-like sky (``benchmarks/multiple_scattering_tables.py``).
+too dark near the sun, too bright 40–70° from it and clipped to 0 behind it in a thick haze
+(``benchmarks/multiple_scattering_tables.py`` measures the degrees and orders).
 
 **Orders above the second.** Order n + 1's incoming light is order n's scattered once more:
 :math:`L_{n+1}(x, \omega) = \int_0^{t_1} T\,J_n(y, \omega)\,dt + T(x, z)\,\tfrac{a}{\pi}E_n(z)`,
@@ -41,8 +41,8 @@ that comes back to it after one more scattering (in the air or, here added, on t
 every order above is assumed to share the last one's distribution, so
 :math:`\Psi = L_1 + \dots + L_{N-1} + L_N/(1 - f_{ms})`. With ``orders = 1`` (the real-time
 shaders' :data:`REALTIME_TABLE_SIZES`) that is Hillaire's :math:`\Psi = L_1/(1 - f_{ms})`, whose
-assumption — every order distributed like the second — left a dusty Mars-like ground 9%
-off at the median and an optically thick haze, whose orders ≥ 3 are 1.5× its second, 54%.
+assumption — every order distributed like the second — left a dusty Mars-like ground 8.8%
+off at the median and an optically thick haze 58% (the sweep's first row).
 
 The table holds :math:`\Psi_{lm}` on :math:`x_h = \sqrt{h/(R_a - R_p)}` (rows denser near
 the ground, where Mie air lives) × :math:`x_\mu = \sqrt{(\mu_s - \mu_{min})/(1 - \mu_{min})}`
