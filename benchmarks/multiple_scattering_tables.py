@@ -15,7 +15,8 @@ that of a 256² ground render's single scattering (midpoint 16×8) for scale.
         --only space,ground,hazy_g085,mars_dusty,thick
     python benchmarks/multiple_scattering_tables.py --smoke
 
-``--smoke``: two configurations, the space view type's 4 rays against the small reference grid.
+``--smoke``: two small configurations (8×8 texels, few directions, degree 2; one order and two),
+the space view type's 4 rays against the small reference grid, a 32² render for scale.
 """
 
 from __future__ import annotations
@@ -23,7 +24,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -35,18 +35,23 @@ from _machine import cpu_model, git_revision, load_avg  # noqa: E402
 
 import atmos  # noqa: E402
 from atmos import example_scene  # noqa: E402
+from atmos._integrator._multiple import HigherOrders  # noqa: E402
 from atmos.internal import DEFAULT_TABLE_SIZES, Medium, TableSizes, scattering_tables  # noqa: E402
 
 
 def parse_config(text: str) -> TableSizes:
-    """``"degree=4,orders=3,multiple=32x32"`` → the defaults with those fields replaced."""
-    fields = {}
+    """``"degree=4,orders=3,multiple=32x32,higher.texels=8x16"`` → the defaults with those
+    fields replaced (``higher.<name>``: a field of the orders ≥ 3's :class:`HigherOrders`)."""
+    fields, higher = {}, {}
     for item in filter(None, (part.strip() for part in text.split(","))):
         name, value = item.split("=")
-        if name not in TableSizes._fields:
-            raise SystemExit(f"--configs: unknown TableSizes field {name!r} (one of {', '.join(TableSizes._fields)})")
-        fields[name] = tuple(int(v) for v in value.split("x")) if "x" in value else int(value)
-    return DEFAULT_TABLE_SIZES._replace(**fields)
+        target, key, known = (higher, name[len("higher."):], HigherOrders._fields) if name.startswith("higher.") \
+            else (fields, name, TableSizes._fields)
+        if key not in known or key == "higher":
+            raise SystemExit(f"--configs: unknown field {name!r} (one of {', '.join(TableSizes._fields)} or "
+                             f"higher.{{{', '.join(HigherOrders._fields)}}})")
+        target[key] = tuple(int(v) for v in value.split("x")) if "x" in value else int(value)
+    return DEFAULT_TABLE_SIZES._replace(**fields, higher=DEFAULT_TABLE_SIZES.higher._replace(**higher))
 
 
 def label(sizes: TableSizes) -> str:
@@ -60,15 +65,15 @@ def build_seconds(sizes: TableSizes, repeat: int) -> float:
     return ms.best_time(lambda: build(medium), repeat)
 
 
-def single_render_seconds(repeat: int) -> float:
-    scene = example_scene("ground", width=256, height=256)
+def single_render_seconds(repeat: int, size: int = 256) -> float:
+    scene = example_scene("ground", width=size, height=size)
     earth = atmos.preset("earth_full")
     return ms.best_time(lambda: atmos.render(earth, scene.camera, scene.sun_direction), repeat)
 
 
 def accuracy(sizes: TableSizes, types, resolution, cache, converged) -> list[str]:
     cells = []
-    for name, atmosphere, batches in types:
+    for _, atmosphere, batches in types:
         refs, got = [], []
         with jax.enable_x64(True):
             medium = Medium.of(atmosphere)
@@ -96,8 +101,9 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     converged = ms.CONVERGED
     if args.smoke:
-        args.configs, args.only, args.rays, args.resolution, args.repeat = "orders=1;degree=2,orders=2", "space", 4, \
-            ms.SMOKE_RESOLUTION, 1
+        small = "multiple=8x8,ground_directions=2,sky_directions=3,azimuths=3,steps=6,higher.texels=4x8"
+        args.configs, args.only, args.rays, args.resolution, args.repeat = \
+            f"degree=2,orders=1,{small};degree=2,orders=2,{small}", "space", 4, ms.SMOKE_RESOLUTION, 1
         converged = ("gauss", 16, 8)
     configs = [parse_config(text) for text in args.configs.split(";")]
     names = [name.strip() for name in args.only.split(",") if name.strip()]
@@ -109,8 +115,9 @@ def main(argv=None) -> int:
     print(f"# multiple-scattering tables: settings against atmos.reference ({'smoke' if args.smoke else args.resolution}"
           f", {args.rays} rays per sun) — {cpu_model()}, {os.cpu_count()} CPUs, load {load_avg()}, "
           f"atmos {git_revision()}, jax {jax.__version__}\n")
-    print(f"A 256² ground render's single scattering (earth_full, midpoint 16×8, float32): "
-          f"{single_render_seconds(args.repeat):.3f} s\n")
+    size = 32 if args.smoke else 256
+    print(f"A {size}² ground render's single scattering (earth_full, midpoint 16×8, float32): "
+          f"{single_render_seconds(args.repeat, size):.3f} s\n")
     print("| tables | build s (earth_full, f32) | " + " | ".join(t[0] for t in types) + " |")
     print("|---|---|" + "---|" * len(types))
     for sizes in configs:

@@ -289,3 +289,35 @@ def test_multiple_against_the_reference(x64):
     err = np.abs(fast - ref).max(axis=1) / ref.max(axis=1)
     assert np.median(np.abs(single - ref).max(axis=1) / ref.max(axis=1)) > 0.15
     assert np.median(err) < 0.015 and np.max(err) < 0.03, err
+
+
+def test_dusty_planet_against_the_reference(x64):
+    """On the ground of issue 23's dusty Mars-like planet (half its light scattered more than
+    once, by dust of g = 0.6 over 11 km) the default tables are within 1.5% median and 3% max of
+    the brute-force reference (measured 0.7% / 0.8%), where Hillaire's one order at degree 2 (the
+    real-time tables, REALTIME_TABLE_SIZES) is off by more than 3% median (measured 5%): the
+    regression test of the degree-4 second order and the explicit orders 3–4."""
+    from atmos.internal import REALTIME_TABLE_SIZES, Medium, scattering_tables
+
+    rng = np.random.default_rng(5)
+    n = 6
+    el = np.radians(rng.uniform(5.0, 60.0, n))
+    az = rng.uniform(0, 2 * np.pi, n)
+    d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
+    mars = atmos.preset("earth").replace(planet_radius=3390.0, atmosphere_radius=3490.0, H_R=11.0, H_M=11.0, K_M=2e-3,
+                                         K_R=1e-5, g=0.6)
+    o = np.tile([0.0, 0.0, 3390.002], (n, 1))
+    sun = np.array([0.4, 0.6, 0.7])
+    ref = np.asarray(atmos.reference.radiance_by_order(mars, o, d, sun, resolution="coarse")).sum(axis=1)
+
+    def error(**tables):
+        fast = np.asarray(atmos.render_rays(mars, o, d, sun, scattering="multiple", quadrature="gauss", view_steps=32,
+                                            sun_steps=16, **tables))
+        return np.abs(fast - ref).max(axis=1) / ref.max(axis=1)
+
+    default = error()
+    realtime = error(tables=scattering_tables(Medium.of(mars), REALTIME_TABLE_SIZES))
+    print(f"dusty planet: default median {np.median(default):.4f} max {default.max():.4f}; "
+          f"real-time median {np.median(realtime):.4f}")
+    assert np.median(default) < 0.015 and default.max() < 0.03, default
+    assert np.median(realtime) > 0.03, realtime

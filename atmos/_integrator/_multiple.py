@@ -110,7 +110,7 @@ class TableSizes(NamedTuple):
     orders: int = 3  # orders ≥ 2 computed one by one (1: the second alone); Hillaire's series covers the rest
     higher: HigherOrders = HigherOrders()  # the resolutions of the orders ≥ 3
 
-    def of_higher_orders(self) -> "TableSizes":
+    def of_higher_orders(self) -> TableSizes:
         """These sizes with :attr:`higher`'s in place of the second order's."""
         h = self.higher
         return self._replace(multiple=h.texels, degree=h.degree, ground_directions=h.ground_directions,
@@ -157,7 +157,7 @@ class _SecondOrder(ScatteringTables):
 def harmonic_indices(degree: int) -> tuple[tuple[int, int], ...]:
     """The real spherical harmonics (l, m) of degree l ≤ ``degree`` that are even in the
     azimuth from the sun, m = 0 … l: (degree + 1)(degree + 2)/2 of them."""
-    return tuple((l, m) for l in range(degree + 1) for m in range(l + 1))
+    return tuple((ell, m) for ell in range(degree + 1) for m in range(ell + 1))
 
 
 #: The real-time tables' harmonics (degree 2), each even in the azimuth from the sun: in a
@@ -173,8 +173,8 @@ def harmonics(z, x, degree: int = 2):
     r"""The real spherical harmonics :func:`harmonic_indices` of a unit direction with
     up-component ``z`` and component ``x`` towards the sun's azimuth (``x² + y² = 1 − z²``),
     stacked on the first axis: :math:`Y_{lm} = N_{lm}\,Q_{lm}(z)\,\mathrm{Re}(x + iy)^m`, with
-    :math:`\sin^m	heta\,Q_{lm}(z)` the associated Legendre function (its recurrence in l)
-    and :math:`\mathrm{Re}(x + iy)^m = \sin^m	heta\cos marphi`, a polynomial in x and y²
+    :math:`\sin^m\theta\,Q_{lm}(z)` the associated Legendre function (its recurrence in l)
+    and :math:`\mathrm{Re}(x + iy)^m = \sin^m\theta\cos m\varphi`, a polynomial in x and y²
     (so no azimuth, and no sign of y, is needed).
 
     Examples
@@ -201,12 +201,12 @@ def harmonics(z, x, degree: int = 2):
         q[m, m] = float(math.prod(range(1, 2 * m, 2))) + 0.0 * z  # (2m − 1)!!
         if m < degree:
             q[m + 1, m] = (2 * m + 1) * z * q[m, m]
-        for l in range(m + 2, degree + 1):
-            q[l, m] = ((2 * l - 1) * z * q[l - 1, m] - (l + m - 1) * q[l - 2, m]) / (l - m)
+        for ell in range(m + 2, degree + 1):
+            q[ell, m] = ((2 * ell - 1) * z * q[ell - 1, m] - (ell + m - 1) * q[ell - 2, m]) / (ell - m)
     rows = []
-    for l, m in harmonic_indices(degree):
-        norm = math.sqrt((2 * l + 1) / (4.0 * math.pi) * math.factorial(l - m) / math.factorial(l + m))
-        rows.append((norm * (math.sqrt(2.0) if m else 1.0)) * q[l, m] * re[m])
+    for ell, m in harmonic_indices(degree):
+        norm = math.sqrt((2 * ell + 1) / (4.0 * math.pi) * math.factorial(ell - m) / math.factorial(ell + m))
+        rows.append((norm * (math.sqrt(2.0) if m else 1.0)) * q[ell, m] * re[m])
     return jnp.stack(rows)
 
 
@@ -216,8 +216,8 @@ def mie_moments(medium, dtype, degree: int = 2):
     t, w = (jnp.asarray(a, dtype) for a in gauss_legendre(_PHASE_NODES))
     p = medium.mie_phase(t) / (4.0 * math.pi)
     legendre = [jnp.ones_like(t), t]
-    for l in range(1, degree):
-        legendre.append(((2 * l + 1) * t * legendre[l] - l * legendre[l - 1]) / (l + 1))
+    for ell in range(1, degree):  # Bonnet's recurrence
+        legendre.append(((2 * ell + 1) * t * legendre[ell] - ell * legendre[ell - 1]) / (ell + 1))
     return 2.0 * math.pi * jnp.stack(legendre[:degree + 1]) @ (w * p)
 
 
@@ -232,8 +232,8 @@ def multiple_source(tables, medium, rho, h, mu_view, mu_s, nu):
     lam = tables.mie_moments
     indices = harmonic_indices(lam.shape[0] - 1)  # the degree is the moments' (static) length
     basis = harmonics(mu_view, jnp.clip(x, -1.0, 1.0), lam.shape[0] - 1)  # (n_Y,)
-    rayleigh = jnp.asarray([RAYLEIGH_MOMENTS[l] if l < 3 else 0.0 for l, _ in indices], h.dtype) * basis
-    mie = jnp.stack([lam[l] for l, _ in indices]) * basis
+    rayleigh = jnp.asarray([RAYLEIGH_MOMENTS[ell] if ell < 3 else 0.0 for ell, _ in indices], h.dtype) * basis
+    mie = jnp.stack([lam[ell] for ell, _ in indices]) * basis
     source = medium.beta_R * rho[0] * (rayleigh @ psi) + medium.beta_M * rho[1] * (mie @ psi)
     return jnp.maximum(source, 0.0)
 
@@ -269,10 +269,10 @@ def _direction_rule(medium, q, r, sizes: TableSizes, hemisphere: bool = False):
 
 def cell_transmittance(tau, sigma_t, dt):
     r"""The mean transmittance over a cell of length ``dt`` whose extinction ``sigma_t`` is
-    constant, entered at optical depth ``tau``: :math:`e^{-	au}(1 - e^{-x})/x`, x = σ dt.
+    constant, entered at optical depth ``tau``: :math:`e^{-\tau}(1 - e^{-x})/x`, x = σ dt.
 
     A source that is constant over the cell then integrates exactly, however thick the cell:
-    the midpoint value :math:`e^{-	au - x/2}` undercounts a cell of optical thickness x
+    the midpoint value :math:`e^{-\tau - x/2}` undercounts a cell of optical thickness x
     by :math:`\sinh(x/2)/(x/2)` — 4% at x = 1, 2.4× at x = 5, which near-horizontal
     directions in a low, thick haze reach (the "energy-conserving" integration of
     Hillaire 2015). Below x = 0.02 a cubic series (error < x⁴/120) replaces the quotient,
@@ -327,8 +327,10 @@ def _march(medium, q, r, mu, cos_sun_direction, b_sun0, steps, sample, init):
 
 
 def _direction_grid(medium, h, mu_s, sizes: TableSizes, one_direction):
-    """Sum ``one_direction(mu, x, ω·s, ν)`` (a pytree) over the product rule at height h
-    with the sun at zenith cosine mu_s, by the rule's solid-angle weights."""
+    """Sum ``one_direction(q, r, μ, x, ω·s, ν)`` (a pytree; q = r² − R_p² of the point, μ and
+    x = sinθ cosφ the direction's zenith cosine and component towards the sun's azimuth, ν
+    the cosine ω·s clipped to [−1, 1]) over the product rule at height h with the sun at
+    zenith cosine mu_s, by the rule's solid-angle weights."""
     R_p = medium.R_p
     r = R_p + h
     q = h * (2.0 * R_p + h)
