@@ -456,12 +456,17 @@ def _grid(medium, texels: tuple[int, int]):
     return heights, _table_suns(medium, texels[1])
 
 
+def _over_texels(texel, heights, mu_s):
+    """``texel(h, μ_s)`` (a pytree) at every row height and column sun of a table."""
+    return jax.vmap(lambda h: jax.vmap(lambda m: texel(h, m))(mu_s))(heights)
+
+
 def _resample(table, texels: tuple[int, int]):
     """``table`` (n_h, n_μs, …) interpolated onto another grid of :func:`_grid`: bilinear in
     (x_h, x_μs), in which both grids are equally spaced (so no square root, whose derivative
     at the ground's x_h = 0 would be infinite, is taken)."""
     x_h, x_mu = (jnp.linspace(0.0, 1.0, n, dtype=table.dtype) for n in texels)
-    return jax.vmap(lambda a: jax.vmap(lambda b: bilinear(table, a, b))(x_mu))(x_h)
+    return _over_texels(lambda a, b: bilinear(table, a, b), x_h, x_mu)
 
 
 def _higher_orders(medium, tables_T, second, sizes: TableSizes, lam):
@@ -476,8 +481,7 @@ def _higher_orders(medium, tables_T, second, sizes: TableSizes, lam):
     no_irradiance = jnp.zeros((higher.multiple[1], *medium.beta_R.shape), medium.R_p.dtype)
 
     def order_after(previous):
-        moments = jax.vmap(lambda h: jax.vmap(lambda m: _next_order_texel(medium, previous, albedo, h, m, higher))(mu_s))(
-            heights)
+        moments = _over_texels(lambda h, m: _next_order_texel(medium, previous, albedo, h, m, higher), heights, mu_s)
         light = ScatteringTables(tables_T, moments, no_irradiance, lam_higher)
         irradiance = jax.vmap(lambda m: _irradiance_texel(medium, light, m, higher, single=False))(mu_s)
         return moments, irradiance
@@ -509,8 +513,7 @@ def scattering_tables(medium, sizes: TableSizes = DEFAULT_TABLE_SIZES) -> Scatte
         light = ScatteringTables(tables_T, moments, no_irradiance, lam)
         return jax.vmap(lambda m: _irradiance_texel(medium, light, m, sizes, single))(mu_s)
 
-    second, f_ms = jax.vmap(lambda h: jax.vmap(
-        lambda m: _second_order_texel(medium, tables_T, albedo, h, m, sizes))(mu_s))(heights)
+    second, f_ms = _over_texels(lambda h, m: _second_order_texel(medium, tables_T, albedo, h, m, sizes), heights, mu_s)
     if sizes.orders == 1:
         # f_ms < 1 (scattering never exceeds extinction); the floor keeps an opaque,
         # non-absorbing atmosphere finite, where the series itself diverges.
