@@ -418,10 +418,10 @@ def _table_suns(medium, n):
     return lowest + (1.0 - lowest) * jnp.linspace(0.0, 1.0, n, dtype=medium.R_p.dtype) ** 2
 
 
-def _irradiance_texel(medium, tables, mu_s, sizes: TableSizes, single: bool = True):
+def _irradiance_texel(medium, tables, mu_s, sizes: TableSizes, single: bool = True, multiple: bool = True):
     """The sky's irradiance (3,) of the ground with the sun at zenith cosine mu_s: its
     single scattering (``single``, static) and the light :math:`J` of ``tables.multiple``
-    scattered once more."""
+    scattered once more (``multiple``, static; without it the table is not read)."""
     q, r = jnp.zeros_like(mu_s), medium.R_p + jnp.zeros_like(mu_s)
     sin_s = safe_sqrt(1.0 - mu_s * mu_s)
     mus, weights, phis = _direction_rule(medium, q, r, sizes, hemisphere=True)
@@ -434,12 +434,13 @@ def _irradiance_texel(medium, tables, mu_s, sizes: TableSizes, single: bool = Tr
         def sample(t, h_t, q_t, b_sun, transmittance, sigma_s, rho):
             r_t = jnp.sqrt(medium.R_p ** 2 + q_t)
             mu_t = (r * mu + t) / r_t  # the direction's zenith cosine at the sample
-            multiple = multiple_source(tables, medium, rho, h_t, mu_t, b_sun / r_t, nu)
+            if multiple:
+                scattered = multiple_source(tables, medium, rho, h_t, mu_t, b_sun / r_t, nu)
             if not single:
-                return transmittance * multiple
+                return transmittance * scattered
             first = (medium.beta_R * rho[0] * F_R + medium.beta_M * rho[1] * F_M) * _sun_transmittance(
                 tables.transmittance, medium, q_t, b_sun)
-            return transmittance * (first + multiple)
+            return transmittance * (first + scattered if multiple else first)
 
         radiance, *_ = _march(medium, q, r, mu, cos_sun_direction, r * mu_s, sizes.steps, sample,
                               jnp.zeros_like(medium.beta_R))
@@ -459,6 +460,13 @@ def _grid(medium, texels: tuple[int, int]):
 def _over_texels(texel, heights, mu_s):
     """``texel(h, μ_s)`` (a pytree) at every row height and column sun of a table."""
     return jax.vmap(lambda h: jax.vmap(lambda m: texel(h, m))(mu_s))(heights)
+
+
+def _with_the_orders_above(moments, f_ms):
+    """The last computed order's moments standing for it and every order above (Hillaire's
+    series, 1/(1 − f_ms)). f_ms < 1 (scattering never exceeds extinction); the floor keeps an
+    opaque, non-absorbing atmosphere finite, where the series itself diverges."""
+    return moments / jnp.maximum(1.0 - f_ms[:, :, None, :], 1e-3)
 
 
 def _resample(table, texels: tuple[int, int]):
@@ -494,8 +502,7 @@ def _higher_orders(medium, tables_T, second, sizes: TableSizes, lam):
     third, third_irradiance = order_after(second)
     (last, _, total), _ = jax.lax.scan(one_order_more, (third, third_irradiance, jnp.zeros_like(third)), None,
                                        length=sizes.orders - 2)
-    f_ms = _resample(second.f_ms, higher.multiple)
-    return total + last / jnp.maximum(1.0 - f_ms[:, :, None, :], 1e-3)
+    return total + _with_the_orders_above(last, _resample(second.f_ms, higher.multiple))
 
 
 def scattering_tables(medium, sizes: TableSizes = DEFAULT_TABLE_SIZES) -> ScatteringTables:
@@ -509,18 +516,16 @@ def scattering_tables(medium, sizes: TableSizes = DEFAULT_TABLE_SIZES) -> Scatte
     lam = mie_moments(medium, medium.R_p.dtype, sizes.degree)
     no_irradiance = jnp.zeros((sizes.multiple[1], *medium.beta_R.shape), medium.R_p.dtype)
 
-    def sky_irradiance(moments, single):
+    def sky_irradiance(moments, single, multiple=True):
         light = ScatteringTables(tables_T, moments, no_irradiance, lam)
-        return jax.vmap(lambda m: _irradiance_texel(medium, light, m, sizes, single))(mu_s)
+        return jax.vmap(lambda m: _irradiance_texel(medium, light, m, sizes, single, multiple))(mu_s)
 
     second, f_ms = _over_texels(lambda h, m: _second_order_texel(medium, tables_T, albedo, h, m, sizes), heights, mu_s)
     if sizes.orders == 1:
-        # f_ms < 1 (scattering never exceeds extinction); the floor keeps an opaque,
-        # non-absorbing atmosphere finite, where the series itself diverges.
-        psi = second / jnp.maximum(1.0 - f_ms[:, :, None, :], 1e-3)
+        psi = _with_the_orders_above(second, f_ms)
     else:
         # The second order's light lights the ground as the sky's single scattering does.
-        second_tables = _SecondOrder(tables_T, second, sky_irradiance(jnp.zeros_like(second), True), lam, f_ms)
+        second_tables = _SecondOrder(tables_T, second, sky_irradiance(second, True, multiple=False), lam, f_ms)
         higher = _resample(_higher_orders(medium, tables_T, second_tables, sizes, lam), sizes.multiple)
         psi = second.at[:, :, :higher.shape[2]].add(higher)
     return ScatteringTables(tables_T, psi, sky_irradiance(psi, True), lam)
