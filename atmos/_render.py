@@ -19,6 +19,7 @@ from ._devices import render_devices
 from ._errors import SceneError
 from ._integrator import (
     DEFAULT_TABLE_SIZES,
+    DEFAULT_VIEW_TABLE_SIZES,
     MAX_GAUSS_STEPS,
     MAX_STEPS,
     QUADRATURE_SCHEMES,
@@ -27,17 +28,20 @@ from ._integrator import (
     Medium,
     ScatteringTables,
     TableSizes,
+    ViewTable,
+    ViewTableSizes,
     float_dtype,
     integrate_ray,
     norm2_minus_square,
     scattering_tables,
+    view_table,
 )
 from ._rays import Rays, view_positions, view_rays, view_shape, view_size
 from ._resources import check_memory
 from ._schema import is_real_array
 
 __all__ = ["render_rays", "render", "check_steps", "check_quadrature", "check_scattering", "atmosphere_tables",
-           "tables_for", "check_sun_direction", "scaled_sun_direction", "check_rays", "check_outside_planet",
+           "tables_for", "clear_table_cache", "origin_view_table", "multiple_for", "check_sun_direction", "scaled_sun_direction", "check_rays", "check_outside_planet",
            "run_time_rules", "enforce_at_run_time", "RUN_TIME_RULES", "float_dtype", "DEFAULT_TILE_SIZE",
            "MAX_STEPS", "MAX_GAUSS_STEPS"]
 
@@ -183,9 +187,67 @@ def atmosphere_tables(medium: Medium, sizes: TableSizes = DEFAULT_TABLE_SIZES) -
     return scattering_tables(medium, sizes)
 
 
+#: Atmospheres whose tables :func:`tables_for` keeps (least recently used first out).
+TABLE_CACHE_SIZE = 8
+_TABLE_CACHE: collections.OrderedDict = collections.OrderedDict()
+
+
+def clear_table_cache() -> None:
+    """Forget the tables :func:`tables_for` keeps (benchmarks time their building this way)."""
+    _TABLE_CACHE.clear()
+
+
+def _concrete_key(medium: Medium):
+    """A key for ``medium``'s exact values and physics, or ``None`` where any value is traced."""
+    key = [medium.physics]
+    for name in sorted(medium.values):
+        value = medium.values[name]
+        if not isinstance(value, np.ndarray):
+            return None
+        key.append((name, value.dtype.str, value.shape, value.tobytes()))
+    return tuple(key)
+
+
 def tables_for(medium: Medium, scattering: str):
-    """The tables ``scattering`` needs: ``None`` for ``"single"``."""
-    return None if scattering == "single" else atmosphere_tables(medium)
+    """The tables ``scattering`` needs: ``None`` for ``"single"``. The tables depend on the
+    atmosphere alone (not the camera or the sun), so those of the last
+    :data:`TABLE_CACHE_SIZE` concrete atmospheres are kept: a sequence of renders of one
+    atmosphere — a day's sun, a turntable, both views of a scene — builds them once."""
+    if scattering == "single":
+        return None
+    key = _concrete_key(medium)
+    if key is None:
+        return atmosphere_tables(medium)
+    if key in _TABLE_CACHE:
+        _TABLE_CACHE.move_to_end(key)
+        return _TABLE_CACHE[key]
+    tables = atmosphere_tables(medium)
+    if isinstance(tables.multiple, jax.core.Tracer):
+        return tables  # built inside someone's trace: its values belong to that trace alone
+    _TABLE_CACHE[key] = tables
+    while len(_TABLE_CACHE) > TABLE_CACHE_SIZE:
+        _TABLE_CACHE.popitem(last=False)
+    return tables
+
+
+@functools.partial(jax.jit, static_argnames=("view_steps", "sizes"))
+def origin_view_table(medium: Medium, tables: ScatteringTables, origin, sun, view_steps: int,
+                      sizes: ViewTableSizes = DEFAULT_VIEW_TABLE_SIZES) -> ViewTable:
+    """The :class:`~atmos.internal.ViewTable` of the rays from ``origin`` (working precision)
+    under the sun ``sun`` (any length; normalised as :func:`render_rays` does): their orders ≥ 2
+    by one lookup each instead of a march (:mod:`atmos._integrator._view_table`)."""
+    sun = sun.astype(origin.dtype)
+    return view_table(medium, tables, origin, sun / jnp.linalg.norm(sun), view_steps, sizes)
+
+
+def multiple_for(medium: Medium, tables, origins, sun, view_steps: int, rays: int, one_origin: bool):
+    """What ``rays`` rays from ``origins`` take their orders ≥ 2 from: ``tables`` (``None``
+    for single scattering, or the per-ray march), or, for rays of one origin that outnumber
+    twice the nodes of a view table, that origin's :func:`origin_view_table`."""
+    if tables is None or not isinstance(tables, ScatteringTables) or not one_origin \
+            or rays < 2 * DEFAULT_VIEW_TABLE_SIZES.rays:
+        return tables
+    return origin_view_table(medium, tables, origins[0], jnp.asarray(sun, origins.dtype), view_steps)
 
 
 @functools.partial(jax.jit, static_argnames=("view_steps", "sun_steps", "quadrature"))
@@ -504,6 +566,7 @@ def render(
     medium = Medium.of(atmosphere)
     tables = tables_for(medium, scattering)
     n = origins.shape[0]
+    one_origin = len(positions) == 1
 
     if _is_traced(atmosphere) or _is_traced(sun_direction):
         tile_size = min(tile_size, n)  # a small image is one tile of its own size
@@ -511,6 +574,7 @@ def render(
         pad = tiles * tile_size - n
         o = jnp.pad(origins, ((0, pad), (0, 0)), mode="edge").reshape(tiles, tile_size, 3)
         d = jnp.pad(directions, ((0, pad), (0, 0)), mode="edge").reshape(tiles, tile_size, 3)
+        tables = multiple_for(medium, tables, origins, sun_direction, view_steps, n, one_origin)
         # The rays come from a valid camera; the traced atmosphere and sun are checked once
         # for the image, not per tile.
         radiance, transmittance = jax.lax.map(
@@ -541,6 +605,7 @@ def render(
         tile_size = min(tile_size, ray_bucket(-(-active.size // len(devices))))
         tiles = -(-active.size // tile_size)
         sun = jnp.asarray(sun_direction, dtype=np_dtype)
+        tables = multiple_for(medium, tables, origins, sun, view_steps, active.size, one_origin)
         pending = collections.deque()
         for k in range(tiles):
             index = active[k * tile_size : (k + 1) * tile_size]

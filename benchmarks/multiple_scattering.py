@@ -60,6 +60,7 @@ import time
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -69,7 +70,15 @@ from accuracy import ground_directions, sun_at  # noqa: E402 (the same ray sets 
 import atmos  # noqa: E402
 import atmos.reference  # noqa: E402
 from atmos import example_scene  # noqa: E402
-from atmos.internal import Medium, atmosphere_tables  # noqa: E402
+from atmos.internal import (  # noqa: E402
+    Medium,
+    atmosphere_tables,
+    clear_table_cache,
+    float_dtype,
+    origin_view_table,
+    ray_bucket,
+    rays_meet_sphere,
+)
 
 DATA = Path(__file__).resolve().parents[1] / "data_synthetic"
 
@@ -162,11 +171,20 @@ def reference(atmosphere, origins, directions, sun, resolution, cache: dict) -> 
     return cache[key]
 
 
-def fast(atmosphere, origins, directions, sun, scattering, quadrature, view_steps, sun_steps, x64) -> np.ndarray:
+def fast(atmosphere, origins, directions, sun, scattering, quadrature, view_steps, sun_steps, x64,
+         view_table=False) -> np.ndarray:
+    """``render_rays``; with ``view_table``, the orders ≥ 2 looked up in the view table of the
+    rays' shared origin (what ``render`` does for images), else marched per ray."""
     with jax.enable_x64(x64):
+        tables = None
+        if view_table:
+            medium = Medium.of(atmosphere)
+            dtype = float_dtype()
+            tables = origin_view_table(medium, atmosphere_tables(medium), jnp.asarray(origins[0], dtype),
+                                       jnp.asarray(sun, dtype), view_steps)
         return np.asarray(atmos.render_rays(atmosphere, origins, directions, sun, scattering=scattering,
-                                            quadrature=quadrature, view_steps=view_steps, sun_steps=sun_steps),
-                          np.float64)
+                                            quadrature=quadrature, view_steps=view_steps, sun_steps=sun_steps,
+                                            tables=tables), np.float64)
 
 
 def errors(radiance: np.ndarray, ref: np.ndarray) -> np.ndarray:
@@ -181,13 +199,13 @@ def accuracy_table(n: int, seed: int, resolution, cache_path: str | None, only=N
         with np.load(cache_path) as stored:
             cache = {k: stored[k] for k in stored.files}
     rows = ["| view type | rays | multiple-scattering share (median) | single: median / p95 "
-            f"| multiple, {converged[0]} {converged[1]}×{converged[2]} float64: median / p95 "
-            "| multiple, midpoint 16×8 float32: median / p95 | reference s |",
-            "|---|---|---|---|---|---|---|"]
+            f"| multiple, {converged[0]} {converged[1]}×{converged[2]} float64: median / p95 | the same, view table "
+            "| multiple, midpoint 16×8 float32: median / p95 | the same, view table | reference s |",
+            "|---|---|---|---|---|---|---|---|---|"]
     types = view_types(n, seed)
     types = types[:only] if only is None or isinstance(only, int) else [t for t in types if t[0] in only]
     for name, atmosphere, batches in types:
-        refs, share, single, exact, default = [], [], [], [], []
+        refs, share, single, exact, exact_view, default, default_view = [], [], [], [], [], [], []
         start = time.perf_counter()
         for origins, directions, sun in batches:
             by_order = reference(atmosphere, origins, directions, sun, resolution, cache)
@@ -196,17 +214,61 @@ def accuracy_table(n: int, seed: int, resolution, cache_path: str | None, only=N
             share.append(by_order[:, 2:].sum(axis=(1, 2)) / np.maximum(total.sum(axis=1), 1e-300))
             single.append(fast(atmosphere, origins, directions, sun, "single", *converged, True))
             exact.append(fast(atmosphere, origins, directions, sun, "multiple", *converged, True))
+            exact_view.append(fast(atmosphere, origins, directions, sun, "multiple", *converged, True, True))
             default.append(fast(atmosphere, origins, directions, sun, "multiple", "midpoint", 16, 8, False))
+            default_view.append(fast(atmosphere, origins, directions, sun, "multiple", "midpoint", 16, 8, False, True))
         seconds = time.perf_counter() - start
         ref = np.concatenate(refs)
         cells = [f"{np.median(np.concatenate(share)):.3f}"]
-        for candidate in (single, exact, default):
+        for candidate in (single, exact, exact_view, default, default_view):
             err = errors(np.concatenate(candidate), ref)
             cells.append(f"{100 * np.median(err):.2f}% / {100 * np.percentile(err, 95):.2f}%")
         rows.append(f"| {name} | {len(ref)} | " + " | ".join(cells) + f" | {seconds:.0f} |")
         print(rows[-1], file=sys.stderr, flush=True)
     if cache_path:
         np.savez(cache_path, **cache)
+    return rows
+
+
+def view_table_cases(size: int):
+    """[(case, atmosphere, camera, sun)]: every atmosphere of the accuracy table from the
+    ground (mid-morning, at sunset, and 3° after it, all towards the sun's azimuth), from
+    an all-sky fisheye, and from space."""
+    found = {"earth": atmos.preset("earth"), "earth_full": atmos.preset("earth_full"), **issue_23_atmospheres()}
+    cases = []
+    for name, atmosphere in found.items():
+        ground = example_scene("ground", width=size, height=size, atmosphere=atmosphere)
+        R_p = float(atmosphere.planet_radius)
+        eye = [0.0, 0.0, R_p + 2e-3 * R_p / 6360.0]
+        sky = atmos.Camera(eye, [0.0, 0.0, 2 * R_p], up=[0, 1, 0], fov_deg=180.0, width=size, height=size,
+                           projection="fisheye")
+        space = example_scene("space", width=size, height=size, atmosphere=atmosphere)
+        cases += [(f"{name} ground", atmosphere, ground.camera, ground.sun_direction),
+                  (f"{name} sunset", atmosphere, ground.camera, np.array([0.0, 1.0, 0.02])),
+                  (f"{name} twilight −3°", atmosphere, ground.camera, sun_at(-3.0, np.pi / 2)),
+                  (f"{name} all-sky", atmosphere, sky, ground.sun_direction),
+                  (f"{name} space", atmosphere, space.camera, space.sun_direction)]
+    return cases
+
+
+def view_table_error_table(size: int, limit: int | None = None) -> list[str]:
+    """The view table's own error: images rendered with the orders ≥ 2 looked up in it
+    against the same images with them marched per ray (midpoint 16×8, float32, every pixel
+    that meets the atmosphere; error as the accuracy table's, against the marched total)."""
+    rows = ["| case | pixels | median | p95 | p99 | max |", "|---|---|---|---|---|---|"]
+    for name, atmosphere, camera, sun in view_table_cases(size)[:limit]:
+        origins, directions = (np.asarray(a, np.float32).reshape(-1, 3) for a in atmos.camera_rays(camera))
+        keep = np.flatnonzero(np.asarray(atmos.pixel_mask(camera)).reshape(-1) & np.asarray(
+            rays_meet_sphere(origins, directions, float(atmosphere.atmosphere_radius))))
+        # Padded to a power of two (repeating the last ray): one compiled program per size.
+        padded = np.pad(keep, (0, ray_bucket(keep.size) - keep.size), mode="edge")
+        origins, directions = origins[padded], directions[padded]
+        march = fast(atmosphere, origins, directions, sun, "multiple", "midpoint", 16, 8, False)[:keep.size]
+        looked_up = fast(atmosphere, origins, directions, sun, "multiple", "midpoint", 16, 8, False, True)[:keep.size]
+        err = errors(looked_up, march)
+        rows.append(f"| {name} | {len(err)} | " + " | ".join(f"{100 * v:.3f}%" for v in np.percentile(
+            err, [50, 95, 99, 100])) + " |")
+        print(rows[-1], file=sys.stderr, flush=True)
     return rows
 
 
@@ -221,21 +283,28 @@ def best_time(fn, repeat: int) -> float:
 
 
 def cost_table(sizes, repeat: int, views=("ground", "space"), quadratures=atmos.QUADRATURES) -> list[str]:
+    """Render times: single scattering; multiple with the atmosphere's tables kept from the
+    render before (``tables_for``'s cache: a sequence of renders of one atmosphere); multiple
+    with the tables built in every render (the first render of an atmosphere)."""
     earth = atmos.preset("earth")
-    rows = ["| view | image | quadrature | single s | multiple s | ratio | tables s |", "|---|---|---|---|---|---|---|"]
+    rows = ["| view | image | quadrature | single s | multiple s, tables kept | ratio | multiple s, tables built "
+            "| ratio | tables s |", "|---|---|---|---|---|---|---|---|---|"]
     tables = best_time(lambda: atmosphere_tables(Medium.of(earth)), repeat)
     for view in views:
         for size in sizes:
             scene = example_scene(view, width=size, height=size)
             for quadrature in quadratures:
-                def run(scattering, scene=scene, quadrature=quadrature):
+                def run(scattering, scene=scene, quadrature=quadrature, fresh=False):
+                    if fresh:
+                        clear_table_cache()
                     return atmos.render(earth, scene.camera, scene.sun_direction, quadrature=quadrature,
                                         scattering=scattering)
 
                 single = best_time(lambda: run("single"), repeat)
-                multiple = best_time(lambda: run("multiple"), repeat)
-                rows.append(f"| {view} | {size}² | {quadrature} 16×8 | {single:.3f} | {multiple:.3f} | "
-                            f"{multiple / single:.2f}× | {tables:.3f} |")
+                kept = best_time(lambda: run("multiple"), repeat)
+                built = best_time(lambda: run("multiple", fresh=True), repeat)
+                rows.append(f"| {view} | {size}² | {quadrature} 16×8 | {single:.3f} | {kept:.3f} | "
+                            f"{kept / single:.2f}× | {built:.3f} | {built / single:.2f}× | {tables:.3f} |")
                 print(rows[-1], file=sys.stderr, flush=True)
     return rows
 
@@ -277,6 +346,8 @@ def main(argv=None) -> int:
     parser.add_argument("--sizes", default="128,256,512")
     parser.add_argument("--skip-accuracy", action="store_true")
     parser.add_argument("--skip-fits", action="store_true")
+    parser.add_argument("--skip-view-table", action="store_true")
+    parser.add_argument("--view-table-size", type=int, default=128, help="the view table's images' side [px]")
     parser.add_argument("--fit-size", default="32x24", help="fit targets' width×height")
     parser.add_argument("--only", help="comma-separated view types (default: all)")
     parser.add_argument("--smoke", action="store_true", help="a tiny run to check the script (see above)")
@@ -285,6 +356,7 @@ def main(argv=None) -> int:
     converged, cost_options = CONVERGED, {}
     if args.smoke:  # CI's check that the script runs: one view type, no fits
         args.rays, args.resolution, args.sizes, args.repeat, args.skip_fits = 4, SMOKE_RESOLUTION, "32", 1, True
+        args.view_table_size = 16
         converged, cost_options = ("gauss", 16, 8), dict(views=("ground",), quadratures=("midpoint",))
     print(f"# multiple scattering: accuracy against atmos.reference and cost — {cpu_model()}, "
           f"{os.cpu_count()} CPUs, load {load_avg()}, atmos {git_revision()}, jax {jax.__version__}")
@@ -293,6 +365,10 @@ def main(argv=None) -> int:
         print(f"\nAccuracy (reference resolution {resolution}, error relative to the reference's total):\n")
         print("\n".join(accuracy_table(args.rays, args.seed, args.resolution, args.cache, 1 if args.smoke else only,
                                        converged)))
+    if not args.skip_view_table:
+        print(f"\nThe view table against the per-ray march ({args.view_table_size}² images, midpoint 16×8, "
+              "float32):\n")
+        print("\n".join(view_table_error_table(args.view_table_size, 1 if args.smoke else None)))
     print(f"\nCost (render, earth, float32, best of {args.repeat}):\n")
     print("\n".join(cost_table([int(s) for s in args.sizes.split(",")], args.repeat, **cost_options)))
     if not args.skip_fits:

@@ -90,6 +90,7 @@ from __future__ import annotations
 #   _transmittance  the transmittance table: computation, precomputation, lookup
 #   _multiple   the multiple-scattering tables (Ψ_lm moments, sky irradiance) and their lookup
 #               along a view ray
+#   _view_table the orders ≥ 2 seen from one origin, tabulated by direction, and its lookup
 #   _ray        the view segment, a scheme's sums combined into radiance (with the lit
 #               ground and, given tables, multiple scattering), the custom_jvp combining any
 #               scheme's partial sums, and integrate_ray
@@ -107,6 +108,7 @@ from ._ray import _CARRIED as _CARRIED
 from ._ray import _integrate as _integrate
 from ._ray import integrate_ray
 from ._registry import QUADRATURE_SCHEMES, QUADRATURES, glsl_scheme_index, quadrature_scheme
+from ._view_table import DEFAULT_VIEW_TABLE_SIZES, ViewTable, ViewTableSizes, view_table
 
 #: Scattering modes accepted by ``scattering=``; the first is the default.
 SCATTERINGS = ("single", "multiple")
@@ -114,4 +116,5 @@ SCATTERINGS = ("single", "multiple")
 __all__ = ["phase_function", "integrate_ray", "ray_sphere", "safe_sqrt", "QUADRATURES", "SCATTERINGS", "gauss_legendre",
            "Physics", "FULL_PHYSICS", "Medium", "ScatteringTables", "TableSizes", "DEFAULT_TABLE_SIZES", "REALTIME_TABLE_SIZES",
            "scattering_tables", "AbstractQuadrature", "Midpoint", "Gauss", "QUADRATURE_SCHEMES", "quadrature_scheme",
-           "glsl_scheme_index", "MAX_STEPS", "MAX_GAUSS_STEPS", "norm2_minus_square", "float_dtype"]
+           "glsl_scheme_index", "MAX_STEPS", "MAX_GAUSS_STEPS", "norm2_minus_square", "float_dtype", "ViewTable",
+           "ViewTableSizes", "DEFAULT_VIEW_TABLE_SIZES", "view_table"]

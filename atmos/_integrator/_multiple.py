@@ -534,6 +534,17 @@ def scattering_tables(medium, sizes: TableSizes = DEFAULT_TABLE_SIZES) -> Scatte
 def multiple_scattering_view(medium, tables: ScatteringTables, geometry, length, hit_planet, view_steps):
     """Radiance (3,) of every order above the first along one view ray (module docstring);
     the ground's share where ``medium.physics.lit_ground``."""
+    in_scattered, ground = multiple_scattering_parts(medium, tables, geometry, length, hit_planet, view_steps)
+    return medium["sun_intensity"] * (in_scattered + ground)
+
+
+def multiple_scattering_parts(medium, tables: ScatteringTables, geometry, length, hit_planet, view_steps,
+                              per_length: bool = False):
+    """:func:`multiple_scattering_view` in its two parts, per unit sun intensity: the light
+    of orders ≥ 2 scattered towards the camera by the air (with ``per_length``, static, per
+    unit length of the ray: the cells' mean, whose limit a ray of length 0 still has), and
+    the ground's reflection of the sky's light (0 without ``medium.physics.lit_ground``, or
+    where the ray does not end on the ground)."""
     b0, q0, b_sun0, mu, hit_atmosphere = geometry
     R_p = medium.R_p
     ds = length / view_steps
@@ -549,15 +560,15 @@ def multiple_scattering_view(medium, tables: ScatteringTables, geometry, length,
         # The view direction's zenith cosine and the sun's, at the sample: x·d / r, x·s / r.
         source = multiple_source(tables, medium, rho, h, (b0 + t) / r, (b_sun0 + t * mu) / r, mu)
         transmittance = cell_transmittance(tau, sigma_t, ds)
-        return tau + ds * sigma_t, total + transmittance * source * ds
+        return tau + ds * sigma_t, total + (transmittance * source if per_length else transmittance * source * ds)
 
     zero3 = jnp.zeros_like(medium.beta_R)
     tau, total = jax.lax.fori_loop(0, view_steps, cell, (zero3, zero3), unroll=min(view_steps, 2))
-    radiance = jnp.where(hit_atmosphere, total, 0.0)
+    in_scattered = jnp.where(hit_atmosphere, total / view_steps if per_length else total, 0.0)
+    ground = jnp.zeros_like(in_scattered)
     if medium.physics.lit_ground:
         q_end = q0 + length * (2.0 * b0 + length)
         cos_sun = jnp.clip((b_sun0 + length * mu) / jnp.sqrt(R_p * R_p + jnp.maximum(q_end, 0.0)), -1.0, 1.0)
         sky = bilinear(tables.irradiance[:, None], _sun_coordinate(medium, cos_sun), 0.0)
-        ground = medium["surface_albedo"] / math.pi * sky * jnp.exp(-tau)
-        radiance = radiance + jnp.where(hit_planet, ground, 0.0)
-    return medium["sun_intensity"] * radiance
+        ground = jnp.where(hit_planet, medium["surface_albedo"] / math.pi * sky * jnp.exp(-tau), 0.0)
+    return in_scattered, ground

@@ -18,6 +18,7 @@ from ._multiple import multiple_scattering_view
 from ._phase import phase_function
 from ._quadrature import AbstractQuadrature
 from ._registry import quadrature_scheme
+from ._view_table import ViewTable, view_table_lookup
 
 
 def integrate_ray(
@@ -140,13 +141,17 @@ def _integrate_scheme(medium, origin, direction, sun, scheme: AbstractQuadrature
     setup = _ray_setup(medium, origin, direction, sun)
     radiance, transmittance = _single(setup, scheme)
     if tables is not None:
-        radiance = radiance + _multiple(setup, tables, scheme.view_steps)
+        radiance = radiance + _multiple(setup, direction, tables, scheme.view_steps)
     return radiance, transmittance
 
 
-def _multiple(setup, tables, view_steps):
-    """Radiance of every order above the first along the ray of ``setup`` (``_ray_setup``)."""
+def _multiple(setup, direction, tables, view_steps):
+    """Radiance of every order above the first along the ray of ``setup`` (``_ray_setup``):
+    marched through the atmosphere's tables, or looked up in a :class:`ViewTable` of the ray's
+    origin."""
     geometry, medium, length, hit_planet = setup
+    if isinstance(tables, ViewTable):
+        return view_table_lookup(tables, medium, direction, length, geometry[4], hit_planet)
     return multiple_scattering_view(medium, tables, geometry, length, hit_planet, view_steps)
 
 
@@ -327,7 +332,7 @@ def _integrate_jvp(scheme, primals, tangents):
         geometry, _, length, hit_planet = setup
 
         def multiple(medium, tables):
-            return _multiple((geometry, medium, length, hit_planet), tables, scheme.view_steps)
+            return _multiple((geometry, medium, length, hit_planet), direction, tables, scheme.view_steps)
 
         radiance_ms, t_ms = jax.jvp(multiple, (medium, tables),
                                     _instantiate((t_medium, t_tables), (medium, tables)))

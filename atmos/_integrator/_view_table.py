@@ -1,0 +1,257 @@
+r"""The light of orders ≥ 2 seen from one point, tabulated by direction (a *view table*, after
+Hillaire's 2020 sky-view table): what :func:`multiple_scattering_view` marches along each view
+ray, computed along a few thousand directions instead and interpolated per ray.
+
+**Why.** The orders ≥ 2 seen along a ray cost a second march: at every cell a bilinear lookup
+of 15 moments × 3 channels and their harmonics (:func:`._multiple.multiple_source`), 3–5× the
+single scattering of a 512² image. But from one origin the result is a function of the
+direction alone, and a smooth one — :math:`J` has degree ≤ 4 in direction, and the path
+through the air changes smoothly except across the horizon — so a table of it over the
+sphere of directions, built once per image, replaces the per-ray march by one interpolation.
+
+**Coordinates.** At the origin (radius r, zenith :math:`\hat z`), a direction has zenith
+angle :math:`\theta` and azimuth :math:`\varphi \in [0, \pi]` from the sun's (the field is
+mirror-symmetric about the plane of the zenith and the sun). The planet's edge is at
+:math:`\theta_h = \pi/2 + \arctan(\sqrt{r^2 - R_p^2}/R_p)` (the horizon seen from the ground,
+the planet's limb from space), and the sky ends at :math:`\theta_{top}` (0 inside the
+atmosphere; the atmosphere's limb :math:`\pi/2 + \arctan(\sqrt{r^2 - R_a^2}/R_a)` from
+space). The table has two parts that meet at :math:`\theta_h` and are never interpolated
+across it — a ray just below the horizon ends on the ground at the tangent point, one just
+above runs on through as much air again, so the light jumps there (Bruneton's 2017 tables
+split at the horizon for the same reason):
+
+* the sky, :math:`x = \sqrt{(\theta_h - \theta)/(\theta_h - \theta_{top})}`;
+* the ground, :math:`x = \sqrt{(\theta - \theta_h)/(\pi - \theta_h)}`;
+
+each × :math:`\varphi/\pi`, nodes equally spaced in both. The square roots crowd the nodes
+about the horizon, where the path changes fastest (Hillaire's compression). A ray uses the
+part its own set-up says it is in (``hit_planet``), so a node's side and a ray's always
+agree; the node at :math:`x = 0` is the tangent ray itself, taken as the limit from its side.
+
+**What is stored, and how it is interpolated.** Not the light L scattered by the air but
+L/ℓ, ℓ the ray's length in the atmosphere — the mean of :math:`T J` along the ray, which a
+ray of length 0 (the sky's last node from space, grazing the top) still has — and, for the
+ground part, apart from it the ground's reflection of the sky's light :math:`\tfrac{a}{\pi}E\,T`:
+from a camera 2 m up, L grows from 0 straight down to a 5 km path at the horizon, and L/ℓ
+barely changes. Each is kept as its logarithm (plus 10⁻⁶ of its largest value, so that 0
+stays finite) and interpolated by Catmull–Rom splines in both coordinates (:func:`bicubic`):
+across the terminator seen from space the light falls by orders of magnitude between nodes,
+which linear interpolation of the light overshot by 10–100%. Measured against the per-ray
+march (``benchmarks/multiple_scattering.py``, "the view table against the per-ray march"):
+≤ 0.01% at p95 from the ground, ~0.7% at p95 from space, where the terminator is the worst.
+
+Jacobians stay exact: the table is built by the same differentiable march, and the lookup is
+a spline of it.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ._geometry import _safe_div, norm2_minus_square, safe_sqrt
+from ._multiple import ScatteringTables, multiple_scattering_parts
+
+
+class ViewTableSizes(NamedTuple):
+    """Nodes of a :class:`ViewTable` (static)."""
+
+    sky: int = 64  # zenith angles between the sky's end and the horizon
+    ground: int = 32  # zenith angles between the horizon and the nadir
+    azimuths: int = 32  # azimuths from the sun's, over a half turn (both ends included)
+
+    @property
+    def rays(self) -> int:
+        """The directions marched to build the table."""
+        return (self.sky + self.ground) * self.azimuths
+
+
+DEFAULT_VIEW_TABLE_SIZES = ViewTableSizes()
+
+
+class ViewTable(eqx.Module):
+    """The light of orders ≥ 2 seen from one origin, by direction (module docstring): a
+    pytree of arrays, used in place of :class:`ScatteringTables` by
+    :func:`atmos.internal.integrate_ray` for rays from that origin. Per unit sun intensity.
+
+    Attributes
+    ----------
+    sky, ground
+        (n, n_φ, C) log(L/ℓ + floor) on the two parts' nodes: L the light scattered towards
+        the origin by the air along the node's ray, ℓ the ray's length in the atmosphere.
+    ground_light
+        (n_ground, n_φ, C) log(G + floor) of the ground's reflection of the sky's light G at
+        the ground part's nodes; ``None`` without a lit ground.
+    floor
+        (2, C) 10⁻⁶ of each channel's largest L/ℓ and G: below it the interpolation is linear.
+    frame
+        (3, 3) the zenith at the origin, the unit vector towards the sun's azimuth, and their
+        cross product.
+    horizon, top
+        θ_h and θ_top [rad].
+    """
+
+    sky: Float[Array, "n_sky n_phi C"]
+    ground: Float[Array, "n_ground n_phi C"]
+    ground_light: Float[Array, "n_ground n_phi C"] | None
+    floor: Float[Array, "2 C"]
+    frame: Float[Array, "3 3"]
+    horizon: Float[Array, ""]
+    top: Float[Array, ""]
+
+
+def _frame(origin, sun):
+    """The zenith at ``origin`` and two unit vectors across it, the first towards the sun's
+    azimuth (any, where the sun is at the zenith or the nadir)."""
+    up = origin / jnp.linalg.norm(origin)
+    across = sun - jnp.dot(sun, up) * up
+    # The sun on the vertical: the field is symmetric about every vertical plane; take the
+    # axis least aligned with the zenith.
+    axis = jnp.eye(3, dtype=up.dtype)[jnp.argmin(jnp.abs(up))]
+    fallback = axis - jnp.dot(axis, up) * up
+    norm2 = jnp.dot(across, across)
+    use = norm2 > 1e-12
+    across = jnp.where(use, across, fallback)
+    x_axis = across / jnp.sqrt(jnp.dot(across, across))
+    return jnp.stack([up, x_axis, jnp.cross(up, x_axis)])
+
+
+def _limbs(medium, origin):
+    """θ_h (the planet's edge) and θ_top (the sky's end) seen from ``origin``."""
+    R_p, R_a = medium.R_p, medium.R_a
+    q = norm2_minus_square(origin, R_p)  # r² − R_p², accurate for a camera metres up
+    horizon = 0.5 * math.pi + jnp.arctan2(safe_sqrt(q), R_p)
+    q_top = norm2_minus_square(origin, R_a)
+    top = jnp.where(q_top > 0, 0.5 * math.pi + jnp.arctan2(safe_sqrt(q_top), R_a), 0.0)
+    return horizon, top
+
+
+def _segment(medium, origin, direction, sun, ground: bool):
+    """The set-up of ``_ray._ray_setup`` for a node's ray, its side forced (``ground``,
+    static): the segment ends on the planet's near root, or at the top of the atmosphere,
+    whatever rounding says of a tangent ray. Every node looks into the atmosphere (between
+    θ_top and π), so it is taken to meet it, the sky's last node from space as the limit of
+    a ray that grazes its top."""
+    R_p, R_a = medium.R_p, medium.R_a
+    b = jnp.dot(origin, direction)
+    t_near = jnp.maximum(-b - safe_sqrt(b * b - norm2_minus_square(origin, R_a)), 0.0)
+    x0 = origin + t_near * direction
+    b0 = jnp.dot(x0, direction)
+    q0 = norm2_minus_square(x0, R_p)
+    if ground:
+        end = -b0 - safe_sqrt(b0 * b0 - q0)  # the near root, −b0 on the tangent
+    else:
+        end = -b0 + safe_sqrt(b0 * b0 - (q0 - (R_a - R_p) * (R_a + R_p)))
+    hit_atmosphere = jnp.ones((), bool)
+    geometry = (b0, q0, jnp.dot(x0, sun), jnp.dot(direction, sun), hit_atmosphere)
+    return geometry, jnp.maximum(end, 0.0), hit_atmosphere & ground
+
+
+def _node_directions(frame, cos_thetas, n_phi):
+    """(n_θ, n_φ, 3) unit directions at zenith cosines ``cos_thetas`` and azimuths 0 … π."""
+    up, x_axis, y_axis = frame
+    phis = jnp.linspace(0.0, math.pi, n_phi, dtype=cos_thetas.dtype)
+    sin_t = safe_sqrt(1.0 - cos_thetas * cos_thetas)[:, None, None]
+    return sin_t * (jnp.cos(phis)[None, :, None] * x_axis + jnp.sin(phis)[None, :, None] * y_axis) \
+        + cos_thetas[:, None, None] * up
+
+
+def view_table(medium, tables: ScatteringTables, origin, sun, view_steps: int,
+               sizes: ViewTableSizes = DEFAULT_VIEW_TABLE_SIZES) -> ViewTable:
+    """The :class:`ViewTable` of the orders ≥ 2 seen from ``origin`` [km] (working precision)
+    with the unit sun direction ``sun``, each node marched by
+    :func:`._multiple.multiple_scattering_view` with ``view_steps`` cells (static, as the
+    rays it stands for)."""
+    frame = _frame(origin, sun)
+    horizon, top = _limbs(medium, origin)
+    dtype = origin.dtype
+    # The sky: zenith angles from the horizon up, crowded about it.
+    x_sky = jnp.linspace(0.0, 1.0, sizes.sky, dtype=dtype)
+    cos_sky = jnp.cos(horizon - (horizon - top) * x_sky ** 2)
+    # The ground: zenith angles from the horizon down, crowded about it.
+    x_ground = jnp.linspace(0.0, 1.0, sizes.ground, dtype=dtype)
+    cos_ground = jnp.cos(horizon + (math.pi - horizon) * x_ground ** 2)
+    parts = {}
+    for name, ground, cosines in (("sky", False, cos_sky), ("ground", True, cos_ground)):
+        directions = _node_directions(frame, cosines, sizes.azimuths)
+
+        def node(direction, ground=ground):
+            geometry, length, hit_planet = _segment(medium, origin, direction, sun, ground)
+            return multiple_scattering_parts(medium, tables, geometry, length, hit_planet, view_steps,
+                                             per_length=True)
+
+        parts[name] = jax.vmap(jax.vmap(node))(directions)
+    # Per unit length: the light scattered along a short ray grows with its length, which the
+    # ground part's coordinate is, and varies little otherwise. Logarithms: across the
+    # terminator seen from space the light falls by orders of magnitude between nodes, which
+    # linear interpolation overshoots by 10–100%.
+    per_length = [parts["sky"][0], parts["ground"][0]]
+    tiny = jnp.finfo(dtype).tiny
+    floor_in = jnp.maximum(1e-6 * jnp.maximum(*(jnp.max(p, axis=(0, 1)) for p in per_length)), tiny)
+    light = parts["ground"][1]
+    floor_light = jnp.maximum(1e-6 * jnp.max(light, axis=(0, 1)), tiny)
+    ground_light = jnp.log(light + floor_light) if medium.physics.lit_ground else None
+    return ViewTable(jnp.log(per_length[0] + floor_in), jnp.log(per_length[1] + floor_in), ground_light,
+                     jnp.stack([floor_in, floor_light]), frame, horizon, top)
+
+
+def _cubic_weights(t):
+    """Catmull–Rom weights (4,) of the nodes −1, 0, 1, 2 at a fraction ``t`` past node 0."""
+    t2 = t * t
+    t3 = t2 * t
+    return jnp.stack([0.5 * (-t3 + 2.0 * t2 - t), 0.5 * (3.0 * t3 - 5.0 * t2 + 2.0), 0.5 * (-3.0 * t3 + 4.0 * t2 + t),
+                      0.5 * (t3 - t2)])
+
+
+def bicubic(table, x, y):
+    """Catmull–Rom interpolation of ``table[i, j, ...]`` sampled at ``(i/(n_i − 1), j/(n_j − 1))``
+    at ``x, y`` clamped to [0, 1]: across the rows the table is continued linearly past its
+    ends, across the columns (azimuths 0 … π) by its mirror symmetry. Exact for cubics in
+    each direction, where bilinear interpolation is exact for lines only."""
+    n_i, n_j = table.shape[:2]
+    fx = jnp.clip(x, 0.0, 1.0) * (n_i - 1)
+    fy = jnp.clip(y, 0.0, 1.0) * (n_j - 1)
+    i = jnp.clip(jnp.floor(fx), 0, n_i - 2).astype(jnp.int32)
+    j = jnp.clip(jnp.floor(fy), 0, n_j - 2).astype(jnp.int32)
+    wx, wy = _cubic_weights(fx - i), _cubic_weights(fy - j)
+    # Columns −1 and n_j are columns 1 and n_j − 2 (the mirror at φ = 0 and π).
+    cols = jnp.abs(j + jnp.arange(-1, 3))
+    cols = jnp.where(cols > n_j - 1, 2 * (n_j - 1) - cols, cols)
+    rows = jnp.clip(i + jnp.arange(-1, 3), 0, n_i - 1)
+    patch = table.reshape((n_i * n_j,) + table.shape[2:])[(rows[:, None] * n_j + cols[None, :]).reshape(-1)]
+    patch = patch.reshape((4, 4) + table.shape[2:])
+    # Rows −1 and n_i: linear continuation, 2 f(0) − f(1) and 2 f(n_i − 1) − f(n_i − 2).
+    first = jnp.where(i == 0, 2.0 * patch[1] - patch[2], patch[0])
+    last = jnp.where(i == n_i - 2, 2.0 * patch[2] - patch[1], patch[3])
+    patch = jnp.stack([first, patch[1], patch[2], last])
+    return jnp.einsum("a,b,ab...->...", wx, wy, patch)
+
+
+def view_table_lookup(view: ViewTable, medium, direction, length, hit_atmosphere, hit_planet):
+    """The radiance (C,) of orders ≥ 2 along ``direction`` from the table's origin, whose
+    segment in the atmosphere is ``length`` long: the part of the table on the ray's side of
+    the horizon (``hit_planet``), interpolated (:func:`bicubic`) in the logarithm; 0 where the
+    ray misses the atmosphere."""
+    up, x_axis, y_axis = view.frame
+    cos_t = jnp.dot(direction, up)
+    x, y = jnp.dot(direction, x_axis), jnp.abs(jnp.dot(direction, y_axis))
+    # atan2 of the direction's components: finite derivatives at the poles ("double where").
+    sin_t = safe_sqrt(x * x + y * y)
+    pole = sin_t == 0
+    phi = jnp.where(pole, 0.0, jnp.arctan2(y, jnp.where(pole, 1.0, x)))
+    u_phi = phi / math.pi
+    theta = jnp.arctan2(sin_t, cos_t)
+    x_sky = safe_sqrt(_safe_div(view.horizon - theta, view.horizon - view.top))
+    x_ground = safe_sqrt(_safe_div(theta - view.horizon, math.pi - view.horizon))
+    floor_in, floor_light = view.floor
+    log_in = jnp.where(hit_planet, bicubic(view.ground, x_ground, u_phi), bicubic(view.sky, x_sky, u_phi))
+    radiance = length * jnp.maximum(jnp.exp(log_in) - floor_in, 0.0)
+    if view.ground_light is not None:
+        light = jnp.maximum(jnp.exp(bicubic(view.ground_light, x_ground, u_phi)) - floor_light, 0.0)
+        radiance = radiance + jnp.where(hit_planet, light, 0.0)
+    return medium["sun_intensity"] * jnp.where(hit_atmosphere, radiance, 0.0)
