@@ -347,6 +347,7 @@ def main(argv=None) -> int:
     parser.add_argument("--skip-accuracy", action="store_true")
     parser.add_argument("--skip-fits", action="store_true")
     parser.add_argument("--skip-view-table", action="store_true")
+    parser.add_argument("--skip-cost", action="store_true")
     parser.add_argument("--view-table-size", type=int, default=128, help="the view table's images' side [px]")
     parser.add_argument("--fit-size", default="32x24", help="fit targets' width×height")
     parser.add_argument("--only", help="comma-separated view types (default: all)")
@@ -369,8 +370,9 @@ def main(argv=None) -> int:
         print(f"\nThe view table against the per-ray march ({args.view_table_size}² images, midpoint 16×8, "
               "float32):\n")
         print("\n".join(view_table_error_table(args.view_table_size, 1 if args.smoke else None)))
-    print(f"\nCost (render, earth, float32, best of {args.repeat}):\n")
-    print("\n".join(cost_table([int(s) for s in args.sizes.split(",")], args.repeat, **cost_options)))
+    if not args.skip_cost:
+        print(f"\nCost (render, earth, float32, best of {args.repeat}):\n")
+        print("\n".join(cost_table([int(s) for s in args.sizes.split(",")], args.repeat, **cost_options)))
     if not args.skip_fits:
         size = tuple(int(v) for v in args.fit_size.split("x"))
         print(f"\nFits of {size[0]}×{size[1]} multiple-scattering renders (float64, seconds include compilation):\n")
