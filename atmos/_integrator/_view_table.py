@@ -34,9 +34,12 @@ ray of length 0 (the sky's last node from space, grazing the top) still has — 
 ground part, apart from it the ground's reflection of the sky's light :math:`\tfrac{a}{\pi}E\,T`:
 from a camera 2 m up, L grows from 0 straight down to a 5 km path at the horizon, and L/ℓ
 barely changes. Each is kept as its logarithm (plus 10⁻⁶ of its largest value, so that 0
-stays finite) and interpolated by Catmull–Rom splines in both coordinates (:func:`bicubic`):
+stays finite) and interpolated by Catmull–Rom splines in both coordinates, sampled four
+times per node interval when the table is built (:func:`catmull_rom_matrix`; a ray then
+interpolates bilinearly between those samples, as cheap as a bilinear lookup of the nodes):
 across the terminator seen from space the light falls by orders of magnitude between nodes,
-which linear interpolation of the light overshot by 10–100%. Measured against the per-ray
+which linear interpolation of the light overshot by 10–100%, and the spline in the logarithm
+halves the bilinear one's error from space. Measured against the per-ray
 march (``benchmarks/multiple_scattering.py``, "the view table against the per-ray march"):
 ≤ 0.01% at p95 from the ground, ~0.7% at p95 from space, where the terminator is the worst.
 
@@ -52,6 +55,7 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from ._geometry import _safe_div, norm2_minus_square, safe_sqrt
@@ -64,6 +68,7 @@ class ViewTableSizes(NamedTuple):
     sky: int = 64  # zenith angles between the sky's end and the horizon
     ground: int = 32  # zenith angles between the horizon and the nadir
     azimuths: int = 32  # azimuths from the sun's, over a half turn (both ends included)
+    upsampling: int = 4  # the spline's points per node interval, between which rays interpolate linearly
 
     @property
     def rays(self) -> int:
@@ -81,28 +86,29 @@ class ViewTable(eqx.Module):
 
     Attributes
     ----------
-    sky, ground
-        (n, n_φ, C) log(L/ℓ + floor) on the two parts' nodes: L the light scattered towards
-        the origin by the air along the node's ray, ℓ the ray's length in the atmosphere.
-    ground_light
-        (n_ground, n_φ, C) log(G + floor) of the ground's reflection of the sky's light G at
-        the ground part's nodes; ``None`` without a lit ground.
+    table
+        (n_sky' + n_ground', n_φ', 2C) the sky's rows, then the ground's, on the spline's
+        points (:attr:`ViewTableSizes.upsampling` per node interval): in the first C
+        channels log(L/ℓ + floor) — L the light scattered towards the origin by the air
+        along the ray, ℓ the ray's length in the atmosphere —, in the last C log(G + floor)
+        of the ground's reflection of the sky's light G (the floor, on the sky's rows).
     floor
-        (2, C) 10⁻⁶ of each channel's largest L/ℓ and G: below it the interpolation is linear.
+        (2C,) 10⁻⁶ of each channel's largest L/ℓ and G: below it the interpolation is linear.
     frame
         (3, 3) the zenith at the origin, the unit vector towards the sun's azimuth, and their
         cross product.
     horizon, top
         θ_h and θ_top [rad].
+    sky_rows
+        n_sky' (static).
     """
 
-    sky: Float[Array, "n_sky n_phi C"]
-    ground: Float[Array, "n_ground n_phi C"]
-    ground_light: Float[Array, "n_ground n_phi C"] | None
-    floor: Float[Array, "2 C"]
+    table: Float[Array, "rows n_phi C2"]
+    floor: Float[Array, " C2"]
     frame: Float[Array, "3 3"]
     horizon: Float[Array, ""]
     top: Float[Array, ""]
+    sky_rows: int = eqx.field(static=True)
 
 
 def _frame(origin, sun):
@@ -186,57 +192,66 @@ def view_table(medium, tables: ScatteringTables, origin, sun, view_steps: int,
                                              per_length=True)
 
         parts[name] = jax.vmap(jax.vmap(node))(directions)
-    # Per unit length: the light scattered along a short ray grows with its length, which the
-    # ground part's coordinate is, and varies little otherwise. Logarithms: across the
-    # terminator seen from space the light falls by orders of magnitude between nodes, which
-    # linear interpolation overshoots by 10–100%.
-    per_length = [parts["sky"][0], parts["ground"][0]]
+    # Per unit length: the light scattered along a short ray grows with its length, and varies
+    # little otherwise. Logarithms: across the terminator seen from space the light falls by
+    # orders of magnitude between nodes, which linear interpolation overshoots by 10–100%.
+    (sky_in, _), (ground_in, ground_light) = parts["sky"], parts["ground"]
     tiny = jnp.finfo(dtype).tiny
-    floor_in = jnp.maximum(1e-6 * jnp.maximum(*(jnp.max(p, axis=(0, 1)) for p in per_length)), tiny)
-    light = parts["ground"][1]
-    floor_light = jnp.maximum(1e-6 * jnp.max(light, axis=(0, 1)), tiny)
-    ground_light = jnp.log(light + floor_light) if medium.physics.lit_ground else None
-    return ViewTable(jnp.log(per_length[0] + floor_in), jnp.log(per_length[1] + floor_in), ground_light,
-                     jnp.stack([floor_in, floor_light]), frame, horizon, top)
+    floor = jnp.maximum(1e-6 * jnp.concatenate([jnp.maximum(jnp.max(sky_in, axis=(0, 1)),
+                                                            jnp.max(ground_in, axis=(0, 1))),
+                                                jnp.max(ground_light, axis=(0, 1))]), tiny)
+    sky = jnp.log(jnp.concatenate([sky_in, jnp.zeros_like(sky_in)], axis=-1) + floor)
+    ground = jnp.log(jnp.concatenate([ground_in, ground_light], axis=-1) + floor)
+    # Catmull–Rom splines through the nodes, sampled `upsampling` times per interval: the
+    # rays' bilinear lookups then cost what one of the nodes would (a spline per ray costs
+    # four times the gathers).
+    phi = jnp.asarray(catmull_rom_matrix(sizes.azimuths, sizes.upsampling, mirrored=True), dtype)
+    sky, ground = (jnp.einsum("ai,ijc,bj->abc", jnp.asarray(catmull_rom_matrix(part.shape[0], sizes.upsampling),
+                                                            dtype), part, phi) for part in (sky, ground))
+    return ViewTable(jnp.concatenate([sky, ground]), floor, frame, horizon, top, sky.shape[0])
 
 
-def _cubic_weights(t):
-    """Catmull–Rom weights (4,) of the nodes −1, 0, 1, 2 at a fraction ``t`` past node 0."""
-    t2 = t * t
-    t3 = t2 * t
-    return jnp.stack([0.5 * (-t3 + 2.0 * t2 - t), 0.5 * (3.0 * t3 - 5.0 * t2 + 2.0), 0.5 * (-3.0 * t3 + 4.0 * t2 + t),
-                      0.5 * (t3 - t2)])
+def catmull_rom_matrix(n: int, upsampling: int, mirrored: bool = False) -> np.ndarray:
+    """The (upsampling (n − 1) + 1, n) matrix of the Catmull–Rom spline through n equally
+    spaced nodes, at ``upsampling`` equally spaced points per interval (the nodes among them).
+    Past its ends the nodes continue linearly (2 f₀ − f₁), or, ``mirrored``, as their mirror
+    image (f₋₁ = f₁: azimuths 0 … π of a field symmetric about both ends).
 
+    Examples
+    --------
+    Through the nodes, and exact for quadratics between the inner ones (the linear
+    continuation makes the end intervals first-order):
 
-def bicubic(table, x, y):
-    """Catmull–Rom interpolation of ``table[i, j, ...]`` sampled at ``(i/(n_i − 1), j/(n_j − 1))``
-    at ``x, y`` clamped to [0, 1]: across the rows the table is continued linearly past its
-    ends, across the columns (azimuths 0 … π) by its mirror symmetry. Exact for cubics in
-    each direction, where bilinear interpolation is exact for lines only."""
-    n_i, n_j = table.shape[:2]
-    fx = jnp.clip(x, 0.0, 1.0) * (n_i - 1)
-    fy = jnp.clip(y, 0.0, 1.0) * (n_j - 1)
-    i = jnp.clip(jnp.floor(fx), 0, n_i - 2).astype(jnp.int32)
-    j = jnp.clip(jnp.floor(fy), 0, n_j - 2).astype(jnp.int32)
-    wx, wy = _cubic_weights(fx - i), _cubic_weights(fy - j)
-    # Columns −1 and n_j are columns 1 and n_j − 2 (the mirror at φ = 0 and π).
-    cols = jnp.abs(j + jnp.arange(-1, 3))
-    cols = jnp.where(cols > n_j - 1, 2 * (n_j - 1) - cols, cols)
-    rows = jnp.clip(i + jnp.arange(-1, 3), 0, n_i - 1)
-    patch = table.reshape((n_i * n_j,) + table.shape[2:])[(rows[:, None] * n_j + cols[None, :]).reshape(-1)]
-    patch = patch.reshape((4, 4) + table.shape[2:])
-    # Rows −1 and n_i: linear continuation, 2 f(0) − f(1) and 2 f(n_i − 1) − f(n_i − 2).
-    first = jnp.where(i == 0, 2.0 * patch[1] - patch[2], patch[0])
-    last = jnp.where(i == n_i - 2, 2.0 * patch[2] - patch[1], patch[3])
-    patch = jnp.stack([first, patch[1], patch[2], last])
-    return jnp.einsum("a,b,ab...->...", wx, wy, patch)
+    >>> import numpy as np
+    >>> m = catmull_rom_matrix(6, 4)
+    >>> error = m @ np.linspace(0.0, 1.0, 6) ** 2 - np.linspace(0.0, 1.0, 21) ** 2
+    >>> bool(np.allclose(m[::4], np.eye(6))), bool(np.abs(error[4:-4]).max() < 1e-12)
+    (True, True)
+    """
+    points = upsampling * (n - 1) + 1
+    matrix = np.zeros((points, n))
+    for k in range(points):
+        i = min(k // upsampling, n - 2)
+        t = k / upsampling - i
+        weights = 0.5 * np.array([-t ** 3 + 2 * t ** 2 - t, 3 * t ** 3 - 5 * t ** 2 + 2, -3 * t ** 3 + 4 * t ** 2 + t,
+                                  t ** 3 - t ** 2])
+        for offset, w in zip(range(-1, 3), weights):
+            node = i + offset
+            if 0 <= node < n:
+                matrix[k, node] += w
+            elif mirrored:
+                matrix[k, 1 if node < 0 else n - 2] += w
+            else:  # the linear continuation of the two nodes at that end
+                end, inner = (0, 1) if node < 0 else (n - 1, n - 2)
+                matrix[k, end] += 2.0 * w
+                matrix[k, inner] -= w
+    return matrix
 
 
 def view_table_lookup(view: ViewTable, medium, direction, length, hit_atmosphere, hit_planet):
     """The radiance (C,) of orders ≥ 2 along ``direction`` from the table's origin, whose
-    segment in the atmosphere is ``length`` long: the part of the table on the ray's side of
-    the horizon (``hit_planet``), interpolated (:func:`bicubic`) in the logarithm; 0 where the
-    ray misses the atmosphere."""
+    segment in the atmosphere is ``length`` long: the table's part on the ray's side of the
+    horizon (``hit_planet``), bilinear in the logarithm; 0 where the ray misses the atmosphere."""
     up, x_axis, y_axis = view.frame
     cos_t = jnp.dot(direction, up)
     x, y = jnp.dot(direction, x_axis), jnp.abs(jnp.dot(direction, y_axis))
@@ -244,14 +259,25 @@ def view_table_lookup(view: ViewTable, medium, direction, length, hit_atmosphere
     sin_t = safe_sqrt(x * x + y * y)
     pole = sin_t == 0
     phi = jnp.where(pole, 0.0, jnp.arctan2(y, jnp.where(pole, 1.0, x)))
-    u_phi = phi / math.pi
     theta = jnp.arctan2(sin_t, cos_t)
     x_sky = safe_sqrt(_safe_div(view.horizon - theta, view.horizon - view.top))
     x_ground = safe_sqrt(_safe_div(theta - view.horizon, math.pi - view.horizon))
-    floor_in, floor_light = view.floor
-    log_in = jnp.where(hit_planet, bicubic(view.ground, x_ground, u_phi), bicubic(view.sky, x_sky, u_phi))
-    radiance = length * jnp.maximum(jnp.exp(log_in) - floor_in, 0.0)
-    if view.ground_light is not None:
-        light = jnp.maximum(jnp.exp(bicubic(view.ground_light, x_ground, u_phi)) - floor_light, 0.0)
-        radiance = radiance + jnp.where(hit_planet, light, 0.0)
+    # One bilinear lookup in the part on the ray's side, never across the horizon.
+    n_rows, n_phi = view.table.shape[:2]
+    first, rows = jnp.where(hit_planet, view.sky_rows, 0), jnp.where(hit_planet, n_rows - view.sky_rows, view.sky_rows)
+    f_row = jnp.clip(jnp.where(hit_planet, x_ground, x_sky), 0.0, 1.0) * (rows - 1)
+    i = jnp.clip(jnp.floor(f_row), 0, rows - 2)
+    f_phi = jnp.clip(phi / math.pi, 0.0, 1.0) * (n_phi - 1)
+    j = jnp.clip(jnp.floor(f_phi), 0, n_phi - 2)
+    a_row, a_phi = f_row - i, f_phi - j
+    k = (first + i.astype(jnp.int32)) * n_phi + j.astype(jnp.int32)
+    corners = view.table.reshape((n_rows * n_phi,) + view.table.shape[2:])[jnp.stack([k, k + 1, k + n_phi,
+                                                                                        k + n_phi + 1])]
+    log_value = (corners[0] * (1.0 - a_phi) + corners[1] * a_phi) * (1.0 - a_row) \
+        + (corners[2] * (1.0 - a_phi) + corners[3] * a_phi) * a_row
+    value = jnp.maximum(jnp.exp(log_value) - view.floor, 0.0)
+    channels = value.shape[0] // 2
+    radiance = length * value[:channels]
+    if medium.physics.lit_ground:
+        radiance = radiance + jnp.where(hit_planet, value[channels:], 0.0)
     return medium["sun_intensity"] * jnp.where(hit_atmosphere, radiance, 0.0)
