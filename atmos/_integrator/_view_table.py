@@ -65,7 +65,7 @@ from ._multiple import ScatteringTables, multiple_scattering_parts
 class ViewTableSizes(NamedTuple):
     """Nodes of a :class:`ViewTable` (static)."""
 
-    sky: int = 64  # zenith angles between the sky's end and the horizon
+    sky: int = 32  # zenith angles between the sky's end and the horizon
     ground: int = 32  # zenith angles between the horizon and the nadir
     azimuths: int = 32  # azimuths from the sun's, over a half turn (both ends included)
     upsampling: int = 4  # the spline's points per node interval, between which rays interpolate linearly
