@@ -166,7 +166,7 @@ def test_float64():
         atmosphere = atmos.preset("earth")
         (_, origins, directions, sun), = [v for v in views(atmosphere, 12) if v[0] == "ground"]
         march, looked_up, view = march_and_lookup(atmosphere, origins, directions, sun)
-        assert view.sky.dtype == jnp.float64
+        assert view.table.dtype == jnp.float64
         assert relative_errors(looked_up, march).max() < 5e-3
 
 
