@@ -37,6 +37,7 @@ test locally and fails it under ``CI=true``.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import logging
 import os
@@ -160,18 +161,27 @@ def fuzz_examples(n: int) -> int:
     return n * _FUZZ_FACTOR
 
 
+@contextlib.contextmanager
 def realtime_tables():
     """A context in which ``scattering="multiple"`` renders build the real-time shaders' tables
     (``REALTIME_TABLE_SIZES``: degree 2, the second order under Hillaire's series) instead of
-    the default ones: what the GLSL and viewer comparisons hold JAX to."""
+    the default ones, and march them along every ray (no view table): what the shaders do,
+    and what the GLSL and viewer comparisons hold JAX to. The kept tables are forgotten on
+    the way in and out, so that neither kind is taken for the other."""
     import functools
     from unittest import mock
 
     import atmos._render
-    from atmos.internal import REALTIME_TABLE_SIZES
+    from atmos.internal import REALTIME_TABLE_SIZES, clear_table_cache
 
     tables = functools.partial(atmos._render.atmosphere_tables, sizes=REALTIME_TABLE_SIZES)
-    return mock.patch.object(atmos._render, "atmosphere_tables", tables)
+    clear_table_cache()
+    try:
+        with mock.patch.object(atmos._render, "atmosphere_tables", tables), \
+                mock.patch.object(atmos._render, "multiple_for", lambda medium, tables, *args: tables):
+            yield
+    finally:
+        clear_table_cache()
 
 
 def tree_allclose(a, b, *, rtol=1e-7, atol=0.0) -> bool:

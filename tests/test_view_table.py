@@ -49,8 +49,10 @@ def march_and_lookup(atmosphere, origins, directions, sun, sizes=None, **options
     extra = {} if sizes is None else {"sizes": sizes}
     view = origin_view_table(medium, tables, jnp.asarray(origins[0]), jnp.asarray(sun, origins.dtype),
                              options.get("view_steps", 16), **extra)
-    run = lambda t: np.asarray(atmos.render_rays(atmosphere, origins, directions, sun, scattering="multiple",
-                                                 tables=t, **options), np.float64)
+    def run(found):
+        return np.asarray(atmos.render_rays(atmosphere, origins, directions, sun, scattering="multiple",
+                                            tables=found, **options), np.float64)
+
     return run(tables), run(view), view
 
 
