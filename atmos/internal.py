@@ -17,6 +17,7 @@ from ._files import (
 from ._image import encode_srgb, read_image_header
 from ._integrator import (
     DEFAULT_TABLE_SIZES,
+    DEFAULT_VIEW_TABLE_SIZES,
     FULL_PHYSICS,
     REALTIME_TABLE_SIZES,
     Medium,
@@ -49,6 +50,7 @@ from ._schema import is_real_array
 
 __all__ = [
     "DEFAULT_TABLE_SIZES",
+    "DEFAULT_VIEW_TABLE_SIZES",
     "DEFAULT_TILE_SIZE",
     "REALTIME_TABLE_SIZES",
     "TableSizes",

@@ -28,6 +28,7 @@ import numpy as np
 import atmos
 from atmos import InputError
 from atmos.internal import (
+    DEFAULT_VIEW_TABLE_SIZES,
     Medium,
     atmosphere_tables,
     check_memory,
@@ -39,6 +40,7 @@ from atmos.internal import (
     float_dtype,
     integrate_ray,
     is_real_array,
+    origin_view_table,
     ray_bucket,
     rays_meet_sphere,
     view_positions,
@@ -148,6 +150,10 @@ class FitProblem(eqx.Module):
     quadrature: str = eqx.field(static=True, default="midpoint")
     scattering: str = eqx.field(static=True, default="single")
     loss: str = eqx.field(static=True, default="linear")
+    #: Every ray shares one origin and one sun, in a view large enough that its orders ≥ 2
+    #: are looked up in that origin's view table (:func:`atmos.internal.origin_view_table`)
+    #: rather than marched along each ray (:func:`view_table_worth_it`).
+    view_table: bool = eqx.field(static=True, default=False)
 
 
 def medium_radiance(problem: FitProblem, medium: Medium):
@@ -155,15 +161,35 @@ def medium_radiance(problem: FitProblem, medium: Medium):
     problem's precision and physics, as ``problem.medium``), before the nuisances: (rays,
     channels) linear radiance, in tiles of :data:`FIT_TILE_SIZE` rays."""
     return _rays_radiance(medium, problem.origins, problem.directions, problem.suns, problem.response,
-                          problem.view_steps, problem.sun_steps, problem.quadrature, problem.scattering)
+                          problem.view_steps, problem.sun_steps, problem.quadrature, problem.scattering,
+                          problem.view_table)
 
 
-def _rays_radiance(medium, origins, directions, suns, response, view_steps, sun_steps, quadrature, scattering):
+def view_table_worth_it(scattering: str, images) -> bool:
+    """Whether a fit of ``images`` (:class:`FitImage`) takes its orders ≥ 2 from a view table:
+    multiple scattering, one camera position and one sun for every image, and at least twice
+    the table's nodes in pixels (the cameras', not the modelled rays', so that the fits of one
+    batch, which share a camera, share the choice and their program)."""
+    if scattering != "multiple":
+        return False
+    positions = np.concatenate([np.asarray(view_positions(image.camera), np.float64).reshape(-1, 3)
+                                for image in images])
+    suns = np.stack([_unit_sun(image.sun_direction) for image in images])
+    pixels = sum(math.prod(view_shape(image.camera)) for image in images)
+    return bool(np.all(positions == positions[0]) and np.all(suns == suns[0])
+                and pixels >= 2 * DEFAULT_VIEW_TABLE_SIZES.rays)
+
+
+def _rays_radiance(medium, origins, directions, suns, response, view_steps, sun_steps, quadrature, scattering,
+                   view_table=False):
     """:func:`medium_radiance` at the rays ``origins``, ``directions``, ``suns`` ((n, 3) each,
-    n a power of two)."""
+    n a power of two); with ``view_table`` (static), the rays share the first one's origin and
+    sun."""
     # The multiple-scattering tables depend on the parameters: built once per evaluation
     # (and differentiated with them), shared by every ray (they do not depend on the sun).
     tables = atmosphere_tables(medium) if scattering == "multiple" else None
+    if view_table:
+        tables = origin_view_table(medium, tables, origins[0], suns[0], view_steps)
 
     def one(o, d, s):
         return integrate_ray(medium, o, d, s, view_steps, sun_steps, quadrature, tables)[0]
@@ -179,7 +205,7 @@ def _rays_radiance(medium, origins, directions, suns, response, view_steps, sun_
     return radiance if response is None else radiance @ response
 
 
-_rays_radiance_jit = jax.jit(_rays_radiance, static_argnums=(5, 6, 7, 8))
+_rays_radiance_jit = jax.jit(_rays_radiance, static_argnums=(5, 6, 7, 8, 9))
 
 
 def model_radiance(problem: FitProblem, medium: Medium, origins, directions, suns) -> np.ndarray:
@@ -190,7 +216,7 @@ def model_radiance(problem: FitProblem, medium: Medium, origins, directions, sun
     dtype = problem.origins.dtype
     rays = (jnp.asarray(a, dtype) for a in (origins, directions, suns))
     return np.asarray(_rays_radiance_jit(medium, *rays, problem.response, problem.view_steps, problem.sun_steps,
-                                         problem.quadrature, problem.scattering), np.float64)
+                                         problem.quadrature, problem.scattering, problem.view_table), np.float64)
 
 
 def _unit_sun(sun_direction) -> np.ndarray:
@@ -418,6 +444,7 @@ def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, vi
         quadrature=quadrature,
         scattering=scattering,
         loss=loss,
+        view_table=view_table_worth_it(scattering, images),
     )
     gains = np.ones((count, channels))
     model = None

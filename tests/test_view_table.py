@@ -15,6 +15,7 @@ import pytest
 from conftest import tree_isfinite, unit
 
 import atmos
+import fitting
 from atmos.internal import (
     Medium,
     ViewTable,
@@ -190,3 +191,26 @@ def test_tables_are_kept_per_concrete_atmosphere():
     assert len(_TABLE_CACHE) == 0
     outside = np.asarray(atmos.render(earth, scene.camera, scene.sun_direction, scattering="multiple"))
     np.testing.assert_allclose(inside, outside, rtol=1e-5)
+
+
+def test_fits_of_large_views_look_up_what_render_looks_up():
+    """A multiple-scattering fit of one large view (one camera, one sun) takes its orders ≥ 2
+    from the view table, so its model at the start is the render of the start; fits of
+    small views, or of images under different suns, march every ray."""
+    from fitting._problem import build_problem, model_radiance, view_table_worth_it
+
+    earth = atmos.preset("earth")
+    scene = atmos.example_scene("ground", width=64, height=64)
+    target = np.asarray(atmos.render(earth, scene.camera, scene.sun_direction, scattering="multiple"))
+    image = fitting.FitImage(target, scene.camera, scene.sun_direction)
+    small = atmos.example_scene("ground", width=16, height=16)
+    assert view_table_worth_it("multiple", [image])
+    assert not view_table_worth_it("single", [image])
+    assert not view_table_worth_it("multiple", [fitting.FitImage(target[:16, :16], small.camera, small.sun_direction)])
+    other_sun = fitting.FitImage(target, scene.camera, [0.0, 1.0, 0.1])
+    assert not view_table_worth_it("multiple", [image, other_sun])
+    prepared = build_problem([image], earth, free=("K_M",), scattering="multiple")
+    problem = prepared.problem
+    assert problem.view_table
+    model = model_radiance(problem, problem.medium, problem.origins, problem.directions, problem.suns)
+    np.testing.assert_allclose(model[:target.size // 3], target.reshape(-1, 3), rtol=1e-5, atol=1e-7)
