@@ -55,8 +55,11 @@ def parse_config(text: str) -> TableSizes:
 
 
 def label(sizes: TableSizes) -> str:
-    return (f"degree {sizes.degree}, orders {sizes.orders}, directions {sizes.ground_directions}+{sizes.sky_directions}"
+    text = (f"degree {sizes.degree}, orders {sizes.orders}, directions {sizes.ground_directions}+{sizes.sky_directions}"
             f"×{sizes.azimuths}, steps {sizes.steps}, texels {sizes.multiple[0]}×{sizes.multiple[1]}")
+    if sizes.orders > 1:
+        text += ", third order from the second " + ("resampled" if sizes.higher.resampled_second else "itself")
+    return text
 
 
 def build_seconds(sizes: TableSizes, repeat: int) -> float:

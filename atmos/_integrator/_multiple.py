@@ -34,7 +34,8 @@ too dark near the sun, too bright 40–70° from it and clipped to 0 behind it i
 :math:`J_n` from order n's moments by the same Funk–Hecke sum and :math:`E_n` the ground's
 irradiance by order n's sky (:func:`_next_order_texel`, :func:`_irradiance_texel`). The orders
 3 … :attr:`TableSizes.orders` + 1 are computed one by one this way, on the coarser grid and
-lower degree of :class:`HigherOrders` (their light is smooth), and the last one stands for
+lower degree of :class:`HigherOrders` (their light is smooth; the third is scattered from the
+second's light resampled onto that grid and degree), and the last one stands for
 all above it through Hillaire's series: with :math:`f_{ms}(x) = \oint \tfrac{1}{4\pi}\big[\int_0^{t_1}
 T\sigma_s\,dt + T(x, z)\,a\big]\,d\omega` the fraction of uniform isotropic light at :math:`x`
 that comes back to it after one more scattering (in the air or, here added, on the ground),
@@ -95,6 +96,11 @@ class HigherOrders(NamedTuple):
     sky_directions: int = 6
     azimuths: int = 4
     steps: int = 12
+    #: The third order is scattered from the second order's light resampled onto this grid
+    #: at this degree (its lookups cost a third of those at degree 4; the tables build in 0.10 s
+    #: instead of 0.14 s, at the same accuracy: ``benchmarks/multiple_scattering_tables.py``),
+    #: not from the second order's own table.
+    resampled_second: bool = True
 
 
 class TableSizes(NamedTuple):
@@ -499,7 +505,13 @@ def _higher_orders(medium, tables_T, second, sizes: TableSizes, lam):
         following = order_after(ScatteringTables(tables_T, moments, irradiance, lam_higher))
         return (*following, total + moments), None
 
-    third, third_irradiance = order_after(second)
+    source = second
+    if sizes.higher.resampled_second:
+        # The second order's light on this grid and degree (its irradiance is per sun column,
+        # which both grids share).
+        moments = second.multiple[:, :, :len(harmonic_indices(higher.degree))]
+        source = ScatteringTables(tables_T, _resample(moments, higher.multiple), second.irradiance, lam_higher)
+    third, third_irradiance = order_after(source)
     (last, _, total), _ = jax.lax.scan(one_order_more, (third, third_irradiance, jnp.zeros_like(third)), None,
                                        length=sizes.orders - 2)
     return total + _with_the_orders_above(last, _resample(second.f_ms, higher.multiple))
