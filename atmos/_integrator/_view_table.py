@@ -76,6 +76,7 @@ class ViewTableSizes(NamedTuple):
         return (self.sky + self.ground) * self.azimuths
 
 
+#: The view table that ``render`` and the fits build (``benchmarks/multiple_scattering.py`` measures it).
 DEFAULT_VIEW_TABLE_SIZES = ViewTableSizes()
 
 
