@@ -225,15 +225,15 @@ def test_multiple_scattering(run_benchmark):
 
 def test_multiple_scattering_tables(run_benchmark):
     """multiple_scattering_tables.py: one row per configuration asked for, in order, each with a
-    build time and a finite error on the space view; a second order computed one by one costs
-    more to build than Hillaire's series alone."""
+    build time and a finite error on the space view. (Which configuration builds faster is
+    the benchmark's to say: the smoke run's builds take a few milliseconds, timed once.)"""
     stdout = run_benchmark("multiple_scattering_tables.py")
     rows = table(stdout, "build s (earth_full, f32)")
     assert [row["tables"].split(",")[1].strip() for row in rows] == ["orders 1", "orders 2"]
     for row in rows:
         median, p95 = (number(part) for part in row["space"].split("/"))
         assert 0 <= median <= p95 < 20, row
-    assert number(rows[1]["build s (earth_full, f32)"]) > number(rows[0]["build s (earth_full, f32)"]) > 0
+    assert all(number(row["build s (earth_full, f32)"]) > 0 for row in rows)
 
 
 def half_last_digit(text: str) -> float:
