@@ -523,7 +523,8 @@ def render(
         once (and kept for the next renders of the same atmosphere), and the orders ≥ 2 of a
         view from one position with at least twice a view table's 2 048 nodes in rays (a 64²
         image) are looked up in that position's view table instead of marched along every ray
-        (:mod:`atmos._integrator._view_table`: ≤ 0.05% at p95 from the ground, ~1% from space).
+        (:mod:`atmos._integrator._view_table`: ≤ 0.02% at p95 from the ground, 0.7–1.4% from
+        space, against the march).
     return_transmittance
         Also return the (height, width, C) transmittance of the background, in [0, 1].
     tile_size

@@ -41,7 +41,8 @@ across the terminator seen from space the light falls by orders of magnitude bet
 which linear interpolation of the light overshot by 10–100%, and the spline in the logarithm
 halves the bilinear one's error from space. Measured against the per-ray
 march (``benchmarks/multiple_scattering.py``, "the view table against the per-ray march"):
-≤ 0.01% at p95 from the ground, ~0.7% at p95 from space, where the terminator is the worst.
+≤ 0.02% at p95 from the ground (0.17% in an optically thick haze), 0.7–1.4% at p95 from space,
+where the terminator is the worst.
 
 Jacobians stay exact: the table is built by the same differentiable march, and the lookup is
 a spline of it.
