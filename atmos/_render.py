@@ -244,8 +244,7 @@ def multiple_for(medium: Medium, tables, origins, sun, view_steps: int, rays: in
     """What ``rays`` rays from ``origins`` take their orders ≥ 2 from: ``tables`` (``None``
     for single scattering, or the per-ray march), or, for rays of one origin that outnumber
     twice the nodes of a view table, that origin's :func:`origin_view_table`."""
-    if tables is None or not isinstance(tables, ScatteringTables) or not one_origin \
-            or rays < 2 * DEFAULT_VIEW_TABLE_SIZES.rays:
+    if tables is None or not one_origin or not DEFAULT_VIEW_TABLE_SIZES.pays_for(rays):
         return tables
     return origin_view_table(medium, tables, origins[0], jnp.asarray(sun, origins.dtype), view_steps)
 

@@ -177,7 +177,7 @@ def view_table_worth_it(scattering: str, images) -> bool:
     suns = np.stack([_unit_sun(image.sun_direction) for image in images])
     pixels = sum(math.prod(view_shape(image.camera)) for image in images)
     return bool(np.all(positions == positions[0]) and np.all(suns == suns[0])
-                and pixels >= 2 * DEFAULT_VIEW_TABLE_SIZES.rays)
+                and DEFAULT_VIEW_TABLE_SIZES.pays_for(pixels))
 
 
 def _rays_radiance(medium, origins, directions, suns, response, view_steps, sun_steps, quadrature, scattering,

@@ -59,7 +59,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._geometry import _safe_div, norm2_minus_square, safe_sqrt
+from ._geometry import _safe_div, norm2_minus_square, ray_sphere, safe_sqrt
 from ._multiple import ScatteringTables, multiple_scattering_parts
 
 
@@ -75,6 +75,11 @@ class ViewTableSizes(NamedTuple):
     def rays(self) -> int:
         """The directions marched to build the table."""
         return (self.sky + self.ground) * self.azimuths
+
+    def pays_for(self, rays: int) -> bool:
+        """Whether a view of ``rays`` rays from one origin is worth the table: at least twice
+        the directions it marches."""
+        return rays >= 2 * self.rays
 
 
 #: The view table that ``render`` and the fits build (``benchmarks/multiple_scattering.py`` measures it).
@@ -146,15 +151,16 @@ def _segment(medium, origin, direction, sun, ground: bool):
     θ_top and π), so it is taken to meet it, the sky's last node from space as the limit of
     a ray that grazes its top."""
     R_p, R_a = medium.R_p, medium.R_a
-    b = jnp.dot(origin, direction)
-    t_near = jnp.maximum(-b - safe_sqrt(b * b - norm2_minus_square(origin, R_a)), 0.0)
-    x0 = origin + t_near * direction
+    # ray_sphere's roots: formed without cancellation (a ray straight down from 2 m up ends
+    # 2 m away, not as the difference of two numbers ~6360), and −b on a tangent.
+    _, t_in, _ = ray_sphere(jnp.dot(origin, direction), norm2_minus_square(origin, R_a))
+    x0 = origin + jnp.maximum(t_in, 0.0) * direction
     b0 = jnp.dot(x0, direction)
     q0 = norm2_minus_square(x0, R_p)
     if ground:
-        end = -b0 - safe_sqrt(b0 * b0 - q0)  # the near root, −b0 on the tangent
+        _, end, _ = ray_sphere(b0, q0)  # the near root
     else:
-        end = -b0 + safe_sqrt(b0 * b0 - (q0 - (R_a - R_p) * (R_a + R_p)))
+        _, _, end = ray_sphere(b0, q0 - (R_a - R_p) * (R_a + R_p))
     hit_atmosphere = jnp.ones((), bool)
     geometry = (b0, q0, jnp.dot(x0, sun), jnp.dot(direction, sun), hit_atmosphere)
     return geometry, jnp.maximum(end, 0.0), hit_atmosphere & ground
