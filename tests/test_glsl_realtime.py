@@ -123,7 +123,7 @@ def test_sky_view_constants_are_the_shaders():
     source = generate_sky_view_shader("webgl")
     width, height = _glsl.SKY_VIEW_SIZE
     for define in (f"SKY_VIEW_WIDTH {width}", f"SKY_VIEW_HEIGHT {height}", f"SKY_VIEW_STEPS {_glsl.SKY_VIEW_STEPS}",
-                   f"SKY_VIEW_SUN_STEPS {_glsl.SKY_VIEW_SUN_STEPS}"):
+                   f"SKY_VIEW_SUN_STEPS {_glsl.SKY_VIEW_SUN_STEPS}", f"SKY_VIEW_MULTIPLE_STEPS {_glsl.SKY_VIEW_MULTIPLE_STEPS}"):
         assert f"#define {define}\n" in source
     for k, name in enumerate(_glsl.SKY_VIEW_TEXTURES):
         assert f"layout(location = {k}) out vec4 {name[2:]};" in source

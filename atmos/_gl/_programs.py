@@ -42,11 +42,13 @@ def _quadrature_define(quadrature: str) -> str:
 
 
 def _program(target: str, ray_texture: bool, exact_fma: bool, quadrature: str = "midpoint", scattering: str = "single",
-             table: str | None = None, mode: str = "direct", direct_pixels: bool = True, sky_view_pass: int = 0):
-    """The compiled (program, vertex array) of one configuration: a table pass (``table`` one of
+             table: str | None = None, mode: str = "direct", direct_pixels: bool = True, sky_view_pass: int = 0,
+             physics: tuple[str, ...] = ()):
+    r"""The compiled (program, vertex array) of one configuration: a table pass (``table`` one of
     :data:`atmos._glsl.TABLE_PASSES`), the sky-view or cells pass (``"sky_view"``, ``"sky_view_cells"``)
-    or, with ``table=None``, the image shader; made on first use, then reused."""
-    key = (target, ray_texture, exact_fma, quadrature, scattering, table, mode, direct_pixels, sky_view_pass)
+    or, with ``table=None``, the image shader; made on first use, then reused. ``physics``: the
+    ``#define``\ s of :func:`shader_physics` (none: every term compiled in)."""
+    key = (target, ray_texture, exact_fma, quadrature, scattering, table, mode, direct_pixels, sky_view_pass, physics)
     if key not in _programs:
         if target not in _VERTEX_VERSION:
             raise InputError("target", f"the GL backend renders the glsl and webgl targets, not {target!r}")
@@ -60,6 +62,8 @@ def _program(target: str, ray_texture: bool, exact_fma: bool, quadrature: str = 
                                     f"ATMOS_SCATTERING {SCATTERINGS.index(scattering)}")
             if mode == "tables":
                 fragment = with_defines(fragment, f"SKY_VIEW_DIRECT {int(direct_pixels)}", f"SKY_VIEW_PASS {sky_view_pass}")
+        if physics:
+            fragment = with_defines(fragment, *physics)
         if ray_texture:
             fragment = with_defines(fragment, "ATMOS_RAY_TEXTURE")
         if exact_fma:
@@ -68,6 +72,29 @@ def _program(target: str, ray_texture: bool, exact_fma: bool, quadrature: str = 
         program = ctx.program(vertex_shader=_VERTEX_VERSION[target] + _VERTEX_SHADER, fragment_shader=fragment)
         _programs[key] = (program, ctx.vertex_array(program, []))
     return _programs[key]
+
+
+def shader_physics(atmosphere) -> tuple[str, ...]:
+    r"""The ``#define``\ s that compile out the terms ``atmosphere`` does not need, as
+    :class:`atmos.internal.Physics` leaves them out of the JAX programs: ``ATMOS_OZONE 0`` where
+    ``K_O`` is 0 in all three channels (its density lengths would multiply 0: integrals.glsl) and
+    ``ATMOS_SPECTRAL_AEROSOL 0`` where ``angstrom_exponent`` is 0 (the factor would be 1:
+    atmosphere.glsl). Either way every bit of the image is the same; the programs are cheaper on a
+    CPU rasteriser, which runs both sides of a uniform branch. The viewer's ``physicsDefines`` is
+    this function in JavaScript.
+
+    Examples
+    --------
+    >>> from atmos import preset
+    >>> shader_physics(preset("earth"))
+    ('ATMOS_OZONE 0', 'ATMOS_SPECTRAL_AEROSOL 0')
+    >>> shader_physics(preset("earth_full", angstrom_exponent=1.3))
+    ('ATMOS_OZONE 1', 'ATMOS_SPECTRAL_AEROSOL 1')
+    """
+    rgb = rgb_atmosphere(atmosphere)
+    ozone = bool(np.any(np.asarray(rgb.K_O) != 0.0))
+    spectral = bool(np.asarray(rgb.angstrom_exponent) != 0.0)
+    return (f"ATMOS_OZONE {int(ozone)}", f"ATMOS_SPECTRAL_AEROSOL {int(spectral)}")
 
 
 def _miss_fill(target: str):

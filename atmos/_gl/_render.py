@@ -31,7 +31,7 @@ from .._glsl import (
 from .._render import check_outside_planet, check_quadrature, check_scattering, check_steps, scaled_sun_direction
 from ._context import _exact_fma_default, gl_context
 from ._geometry import atmosphere_scissor, camera_uniforms
-from ._programs import _miss_fill, _program, _read, _set, _set_atmosphere
+from ._programs import _miss_fill, _program, _read, _set, _set_atmosphere, shader_physics
 from ._tables import render_tables
 
 #: Texture units of the tables mode: unit 0 is the ray texture's, then the sky-view table's three
@@ -80,7 +80,9 @@ def render_glsl(
         discriminants and dot products) is evaluated with one rounding, as XLA evaluates
         the JAX renderer on CPUs with FMA; Mesa's llvmpipe otherwise rounds the products
         first (see docs/glsl.md). Needs the ``glsl`` target and ``GL_ARB_gpu_shader_fp64``.
-        The default: where both are there and this CPU has FMA.
+        The default: where both are there and this CPU has FMA, in the direct mode; never in the
+        tables mode, whose error is the table's interpolation (~1e-3, far above a rounding) and
+        whose frames it slows (double-precision products in every pixel's ray tests).
     timed_frames
         Draw this many more frames after the first, each ended by ``ctx.finish()``, and
         return their wall-clock seconds as a third value (for benchmarks; the table passes
@@ -119,13 +121,15 @@ def render_glsl(
     limit = int(ctx.info["GL_MAX_TEXTURE_SIZE"])
     if max(width, height) > limit:
         raise SceneError("camera.width", f"the GLSL backend renders at most {limit} pixels a side, got {width}×{height}")
-    exact_fma = _exact_fma_default(target, exact_fma)
+    exact_fma = _exact_fma_default(target, False if exact_fma is None and mode == "tables" else exact_fma)
     # The image's draws: one program, or in the tables mode with direct_pixels two (SKY_VIEW_PASS 1, the lookup,
     # which flags the pixels to integrate directly in the depth buffer, then 2, their direct integral under the
     # depth test): llvmpipe runs a branch's code for every pixel, but skips the pixels that fail an early depth test.
     two_draws = mode == "tables" and bool(direct_pixels) and bool(split_draws)
+    physics = shader_physics(atmosphere)
     draws = [_program(target, directions is not None, exact_fma, quadrature, scattering, mode=mode,
-                      direct_pixels=bool(direct_pixels), sky_view_pass=k) for k in ((1, 2) if two_draws else (0,))]
+                      direct_pixels=bool(direct_pixels), sky_view_pass=k, physics=physics)
+             for k in ((1, 2) if two_draws else (0,))]
     programs = [program for program, _ in draws]
     sun32 = _sun32(sun)
     _set_frame_uniforms(programs, camera, sun32, view_steps, sun_steps)
@@ -136,7 +140,7 @@ def render_glsl(
     try:
         if mode == "tables":
             sky_view = _sky_view_setup(atmosphere, camera, sun32, target, exact_fma, scattering, programs, resources,
-                                       cells=two_draws)
+                                       cells=two_draws, physics=physics)
         elif scattering == "multiple":
             _bind_view_tables(atmosphere, target, exact_fma, programs[0], resources)
         # After the passes, which use the same uniform names in their own programs.
@@ -284,7 +288,7 @@ def _draw_image(framebuffer, draws, split) -> None:
 
 
 def _sky_view_setup(atmosphere, camera: Camera, sun32, target: str, exact_fma: bool, scattering: str, image_programs,
-                    resources: list, cells: bool = False):
+                    resources: list, cells: bool = False, physics: tuple[str, ...] = ()):
     """The tables mode's one-off work: the table passes, the sky-view program with its uniforms and
     inputs bound, its three RGBA32F textures (bound for the image programs) and with ``cells`` the
     cells pass (split_draws; the textures then filtered LINEAR for the SKY_VIEW_PASS 1 lookup);
@@ -293,7 +297,7 @@ def _sky_view_setup(atmosphere, camera: Camera, sun32, target: str, exact_fma: b
     ctx = gl_context()
     tables = render_tables(atmosphere, target=target, exact_fma=exact_fma, names=REALTIME_TABLES[scattering])
     resources += list(tables.values())
-    program, vao = _program(target, False, exact_fma, scattering=scattering, table="sky_view")
+    program, vao = _program(target, False, exact_fma, scattering=scattering, table="sky_view", physics=physics)
     _set_atmosphere(program, atmosphere)
     _set(program, "u_camera_position", np.asarray(camera_uniforms(camera)["u_camera_position"], dtype=np.float32))
     _set(program, "u_sun_direction", np.asarray(sun32, dtype=np.float32))

@@ -25,6 +25,7 @@ from ._shader import CAMERA_UNIFORMS, SHADER_MODES, generate_shader, markdown_un
 from ._shadertoy import SHADERTOY_VIEW, shadertoy_harness
 from ._sky_view import (
     REALTIME_TABLES,
+    SKY_VIEW_MULTIPLE_STEPS,
     SKY_VIEW_SIZE,
     SKY_VIEW_STEPS,
     SKY_VIEW_SUN_STEPS,
@@ -68,6 +69,7 @@ __all__ = [
     "SKY_VIEW_SIZE",
     "SKY_VIEW_STEPS",
     "SKY_VIEW_SUN_STEPS",
+    "SKY_VIEW_MULTIPLE_STEPS",
     "SKY_VIEW_TEXTURES",
     "REALTIME_TABLES",
     "generate_sky_view_shader",

@@ -19,9 +19,14 @@ SKY_VIEW_SIZE = (128, 128)
 
 #: Gauss-Legendre nodes on each sky-view texel's view ray, and on each sun ray from them: the
 #: pass integrates every texel's ray as the direct path's ``quadrature="gauss"`` does
-#: (atmos/glsl/realtime.glsl), so that the tables mode's only error is the lookup's.
-SKY_VIEW_STEPS = 16
-SKY_VIEW_SUN_STEPS = 8
+#: (atmos/glsl/realtime.glsl), so that the tables mode's only error is the lookup's; the pixels
+#: integrated directly use the same nodes. 12×6 leaves the parity scenes' p99 against JAX's
+#: gauss 16×8 what it was at 16×8 (tests/test_glsl_realtime.py) at ~35 % less cost.
+SKY_VIEW_STEPS = 12
+SKY_VIEW_SUN_STEPS = 6
+#: Cells of the orders ≥ 2 march (``multiple_scattering_view``) of each texel and directly
+#: integrated pixel: the reference's 16 (at 12 the ground's p99 rises from 7.2e-4 to 5.4e-3).
+SKY_VIEW_MULTIPLE_STEPS = 16
 
 #: The sky-view pass's three RGBA colour attachments, as the image shader's samplers name them:
 #: (S_R, T red), (S_M, T green), (orders >= 2 + the ground, T blue).
@@ -37,7 +42,8 @@ def _realtime_defines() -> str:
     width, height = SKY_VIEW_SIZE
     return ("// The table-driven path (atmos/glsl/realtime.glsl): the sky-view table's size and its march.\n"
             f"#define ATMOS_REALTIME 1\n#define SKY_VIEW_WIDTH {width}\n#define SKY_VIEW_HEIGHT {height}\n"
-            f"#define SKY_VIEW_STEPS {SKY_VIEW_STEPS}\n#define SKY_VIEW_SUN_STEPS {SKY_VIEW_SUN_STEPS}\n")
+            f"#define SKY_VIEW_STEPS {SKY_VIEW_STEPS}\n#define SKY_VIEW_SUN_STEPS {SKY_VIEW_SUN_STEPS}\n"
+            f"#define SKY_VIEW_MULTIPLE_STEPS {SKY_VIEW_MULTIPLE_STEPS}\n")
 
 
 def _sky_view_main() -> str:

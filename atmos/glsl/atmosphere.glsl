@@ -282,7 +282,10 @@ float ozone_density(float h, float ozone_height, float ozone_half_width) {
  * wavelengths are, and formed in Python's order: (lambda / lambda_0) rounded, then its power,
  * then K_M s and (K_M + K_MA) s. Python does not compute s at all for an atmosphere known to
  * have alpha = 0 (Physics.spectral_aerosol); here the uniform's value chooses s = 1 exactly, so
- * that K_M s = K_M and the grey aerosol's render is bit for bit what it was before alpha existed.
+ * that K_M s = K_M and the grey aerosol's render is bit for bit what it was before alpha existed,
+ * and ATMOS_SPECTRAL_AEROSOL 0 (atmos._gl and the viewer define it for alpha = 0, as they define
+ * ATMOS_OZONE: integrals.glsl) leaves the power out of the program: a CPU rasteriser runs both
+ * sides of the uniform branch, and medium_from runs in every pixel of the tables mode's lookup.
  * Otherwise s is GLSL's pow() (exp2(-alpha log2(x)), a few float32 ulps from XLA's pow: the
  * exponent is at most 4 |log2(x)| ~ 2.6 for visible light, so the rounding of its product
  * costs little; once per ray).
@@ -291,9 +294,17 @@ float ozone_density(float h, float ozone_height, float ozone_half_width) {
 #define MIE_REFERENCE_WAVELENGTH 0.55
 #endif
 
+#ifndef ATMOS_SPECTRAL_AEROSOL
+#define ATMOS_SPECTRAL_AEROSOL 1
+#endif
+
 vec3 aerosol_spectrum(AtmosphereParameters atmosphere) {
+#if ATMOS_SPECTRAL_AEROSOL
   if (atmosphere.angstrom_exponent == 0.0) return vec3(1.0);
   return pow(atmosphere.wavelengths / MIE_REFERENCE_WAVELENGTH, vec3(-atmosphere.angstrom_exponent));
+#else
+  return vec3(1.0);
+#endif
 }
 
 struct Medium {

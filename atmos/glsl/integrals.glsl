@@ -217,11 +217,29 @@ float line_depth_ozone(Medium m, float q, float b) {
   return ozone_half(m, lo, s_top, p2_minus, crossings) + ozone_half(m, 0.0, max(-b, 0.0), p2_minus, crossings);
 }
 
+/*
+ * ATMOS_OZONE 0 compiles the ozone line integrals out, for an atmosphere whose K_O is 0 in every
+ * channel (atmos._gl and the viewer define it from the atmosphere, as Python's Physics skips
+ * absorption statically). Its ozone density lengths then multiply 0 in optical_depth, so leaving
+ * them out changes no bit of the result, and they are the costliest part of a line integral on a
+ * CPU rasteriser: 24 tent evaluations against 2 x the sun steps exponentials (llvmpipe's sky-view
+ * pass, 128 x 128 texels, ~30 % faster; SwiftShader's ~40 %). A uniform branch would not do: both
+ * run a branch's code for every pixel of a SIMD group, taken or not.
+ */
+#ifndef ATMOS_OZONE
+#define ATMOS_OZONE 1
+#endif
+
 // Each component's density length from a lit point to the top of the atmosphere
 // (line_depths in _view_gauss).
 vec3 line_depths(Medium m, float q, float b, int steps) {
+#if ATMOS_OZONE
+  float ozone = line_depth_ozone(m, q, b);
+#else
+  float ozone = 0.0;
+#endif
   return vec3(line_depth_gauss(q, b, m.H_R, m.R_p, m.R_a, steps), line_depth_gauss(q, b, m.H_M, m.R_p, m.R_a, steps),
-              line_depth_ozone(m, q, b));
+              ozone);
 }
 
 /*

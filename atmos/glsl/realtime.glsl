@@ -63,8 +63,9 @@
 #ifndef SKY_VIEW_WIDTH
 #define SKY_VIEW_WIDTH 128
 #define SKY_VIEW_HEIGHT 128
-#define SKY_VIEW_STEPS 16
-#define SKY_VIEW_SUN_STEPS 8
+#define SKY_VIEW_STEPS 12
+#define SKY_VIEW_SUN_STEPS 6
+#define SKY_VIEW_MULTIPLE_STEPS 16
 #endif
 // Rows per half (the upper: sky, or the atmosphere's ring from space; the lower: the planet).
 #define SKY_VIEW_HALF (SKY_VIEW_HEIGHT / 2)
@@ -77,6 +78,8 @@ struct SkyViewFrame {
   vec3 side;             // up x toward_sun: azimuth pi / 2
   float theta_top;       // zenith angle of row 0: 0 inside the atmosphere, its edge from space
   float theta_boundary;  // the horizon (inside) or the planet's limb (from space)
+  float c_planet;        // |o|^2 - R_p^2 and |o|^2 - R_a^2 (norm2_minus_square), the ray-sphere tests' c:
+  float c_top;           //   worked out once for the frame and for the lookup's two tests
 };
 
 /*
@@ -94,10 +97,10 @@ SkyViewFrame sky_view_frame(Medium m, vec3 camera, vec3 sun) {
   }
   f.toward_sun = normalize(horizontal);
   f.side = cross(f.up, f.toward_sun);
-  float q_planet = norm2_minus_square(camera, m.R_p);  // |o|^2 - R_p^2 > 0 outside the planet
-  float q_top = norm2_minus_square(camera, m.R_a);
-  f.theta_boundary = acos(clamp(-sqrt(max(q_planet, 0.0)) / r, -1.0, 1.0));
-  f.theta_top = q_top > 0.0 ? acos(clamp(-sqrt(q_top) / r, -1.0, 1.0)) : 0.0;
+  f.c_planet = norm2_minus_square(camera, m.R_p);  // > 0 outside the planet
+  f.c_top = norm2_minus_square(camera, m.R_a);
+  f.theta_boundary = acos(clamp(-sqrt(max(f.c_planet, 0.0)) / r, -1.0, 1.0));
+  f.theta_top = f.c_top > 0.0 ? acos(clamp(-sqrt(f.c_top) / r, -1.0, 1.0)) : 0.0;
   return f;
 }
 
@@ -135,8 +138,13 @@ vec3 sky_view_direction(SkyViewFrame f, ivec2 texel, out bool ground) {
  * quadrature = "gauss" (view_gauss: SKY_VIEW_STEPS Gauss-Legendre nodes on the lit pieces of the
  * segment, the planet's shadow found in closed form, SKY_VIEW_SUN_STEPS nodes on each sun ray;
  * ground_sun for a lit ground), and, with ATMOS_SCATTERING 1, by multiple_scattering_view with
- * SKY_VIEW_STEPS cells. So a texel holds the reference's own integrals for its direction, and
- * the only error of the tables mode is the interpolation between texels. A sun transmittance
+ * SKY_VIEW_MULTIPLE_STEPS cells. So a texel holds the reference's own integrals for its direction,
+ * and the only error of the tables mode is the interpolation between texels. The nodes are fewer
+ * than the reference's 16 x 8 (atmos._glsl.SKY_VIEW_STEPS, SKY_VIEW_SUN_STEPS = 12 x 6): on the
+ * parity scenes (tests/test_glsl_realtime.py) the p99 against JAX's gauss 16 x 8 stays what it
+ * was at 16 x 8 to the third digit (space 1.98e-3, ground 3.59e-3), while the pass costs ~35 %
+ * less; 10 x 5 and 8 x 8 raise it to 2.6-5.8e-3 (8 x 4: 1.2 %). The orders >= 2 keep 16 cells
+ * (SKY_VIEW_MULTIPLE_STEPS): at 12 the ground's p99 rises from 7.2e-4 to 5.4e-3. A sun transmittance
  * table would be cheaper per sample, but its bilinear optical depths are off by a few 1e-3 near
  * the horizon, which exp(-tau) turns into percent errors where the sunlight grazes the planet
  * (the terminator seen from space): per frame the pass costs SKY_VIEW_WIDTH x SKY_VIEW_HEIGHT x
@@ -219,7 +227,7 @@ void sky_view_texel(AtmosphereParameters atmosphere, vec3 camera, vec3 sun,
   }
 #if ATMOS_SCATTERING == 1
   // The orders >= 2, and the skylight the ground reflects.
-  other += multiple_scattering_view(atmosphere, camera, direction, sun, SKY_VIEW_STEPS, multiple_table,
+  other += multiple_scattering_view(atmosphere, camera, direction, sun, SKY_VIEW_MULTIPLE_STEPS, multiple_table,
                                     irradiance_table, mie_moments_table);
 #endif
   rayleigh = vec4(sky_view_encode(S_R), transmittance.r);
@@ -256,27 +264,16 @@ vec4 sky_view_bilinear(sampler2D table, float x, float y, int row0, inout float 
  * the planet's disk (dark, but not black: the relative error there is the worst of the image). So
  * a pixel whose four texels' logarithms differ by more than SKY_VIEW_SPREAD (a factor
  * e^SKY_VIEW_SPREAD between the brightest and the darkest) is integrated directly instead, by
- * integrate_ray_by's gauss scheme (the texels' scheme, at SKY_VIEW_DIRECT_STEPS nodes, below).
+ * integrate_ray_by's gauss scheme at the texels' SKY_VIEW_STEPS x SKY_VIEW_SUN_STEPS nodes.
  * That is a thin band of the image (the terminator, the planet's shadow at twilight; none on a
  * daylit sky), so the frame's cost stays the lookup's. With ATMOS_SCATTERING 1 such a pixel adds
- * multiple_scattering_view's orders >= 2 at SKY_VIEW_STEPS cells, as its texels do (so the image
+ * multiple_scattering_view's orders >= 2 at SKY_VIEW_MULTIPLE_STEPS cells, as its texels do (so the image
  * shader then reads the multiple-scattering tables too).
  */
 #ifndef SKY_VIEW_SPREAD
 #define SKY_VIEW_SPREAD 0.5
 #endif
 
-/*
- * The directly integrated pixels' gauss nodes (view x sun). Fewer than the texels' 16 x 8: on the
- * six parity scenes 12 x 6 leaves every p99 against JAX's gauss 16 x 8 as it was at 16 x 8 (space
- * 1.9e-3 against 1.8e-3, the others unchanged) and takes the 1280 x 720 view from space from ~45 to
- * ~34 ms a frame on llvmpipe; 10 x 5 and 8 x 8 raise it to 2.6-5.8e-3 (8 x 4: 1.2 %). The orders
- * >= 2 keep SKY_VIEW_STEPS cells.
- */
-#ifndef SKY_VIEW_DIRECT_STEPS
-#define SKY_VIEW_DIRECT_STEPS 12
-#define SKY_VIEW_DIRECT_SUN_STEPS 6
-#endif
 
 /*
  * SKY_VIEW_DIRECT 0 leaves those pixels to the lookup. On a GPU the branch costs the pixels that
@@ -342,8 +339,8 @@ vec4 sky_view_filtered(sampler2D table, float x, float y, int row0) {
 
 /*
  * sky_view_direct: the direct integral of a pixel the table cannot interpolate (see SKY_VIEW_SPREAD):
- * integrate_ray_by's gauss scheme at SKY_VIEW_DIRECT_STEPS x SKY_VIEW_DIRECT_SUN_STEPS nodes, plus (with
- * ATMOS_SCATTERING 1) multiple_scattering_view's orders >= 2 at SKY_VIEW_STEPS cells, as the texels hold
+ * integrate_ray_by's gauss scheme at the texels' SKY_VIEW_STEPS x SKY_VIEW_SUN_STEPS nodes, plus (with
+ * ATMOS_SCATTERING 1) multiple_scattering_view's orders >= 2 at SKY_VIEW_MULTIPLE_STEPS cells, as the texels hold
  * them. The one draw's branch and the split draws' second draw (SKY_VIEW_PASS 2) both call it.
  */
 vec3 sky_view_direct(AtmosphereParameters atmosphere, vec3 camera, vec3 direction, vec3 sun,
@@ -351,10 +348,10 @@ vec3 sky_view_direct(AtmosphereParameters atmosphere, vec3 camera, vec3 directio
                      sampler2D multiple_table, sampler2D irradiance_table, sampler2D mie_moments_table,
 #endif
                      out vec3 transmittance) {
-  vec3 direct = integrate_ray_by(1, atmosphere, camera, direction, sun, SKY_VIEW_DIRECT_STEPS, SKY_VIEW_DIRECT_SUN_STEPS,
+  vec3 direct = integrate_ray_by(1, atmosphere, camera, direction, sun, SKY_VIEW_STEPS, SKY_VIEW_SUN_STEPS,
                                  transmittance);
 #if ATMOS_SCATTERING == 1
-  direct += multiple_scattering_view(atmosphere, camera, direction, sun, SKY_VIEW_STEPS, multiple_table,
+  direct += multiple_scattering_view(atmosphere, camera, direction, sun, SKY_VIEW_MULTIPLE_STEPS, multiple_table,
                                      irradiance_table, mie_moments_table);
 #endif
   return direct;
@@ -383,19 +380,18 @@ vec3 sky_view_radiance(AtmosphereParameters atmosphere, vec3 camera, vec3 direct
 #endif
 #else
   Medium m = medium_from(atmosphere);
+  SkyViewFrame f = sky_view_frame(m, camera, sun);
   float b = dot3(camera, direction);
   float t_in, t_out;
-  bool hit_atmosphere = ray_sphere(b, norm2_minus_square(camera, m.R_a), t_in, t_out) && t_out > 0.0;
+  bool hit_atmosphere = ray_sphere(b, f.c_top, t_in, t_out) && t_out > 0.0;
   if (!hit_atmosphere) {
     transmittance = vec3(1.0);
     return vec3(0.0);
   }
-  float c_planet = norm2_minus_square(camera, m.R_p);
   float t_ground, t_ground_far;
-  bool hit_planet = ray_sphere(b, c_planet, t_ground, t_ground_far);
-  bool ground = (hit_planet && t_ground > 0.0) || (c_planet <= 0.0 && b < 0.0);
+  bool hit_planet = ray_sphere(b, f.c_planet, t_ground, t_ground_far);
+  bool ground = (hit_planet && t_ground > 0.0) || (f.c_planet <= 0.0 && b < 0.0);
 
-  SkyViewFrame f = sky_view_frame(m, camera, sun);
   float along = dot(direction, f.toward_sun), across = dot(direction, f.side);
   float sin_theta = sqrt(along * along + across * across);
   float theta = atan(sin_theta, dot(direction, f.up));

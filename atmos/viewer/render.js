@@ -132,13 +132,19 @@ void main() {
     // The split draws' lookup filters the sky-view textures LINEAR: RGBA16F is filterable in WebGL2,
     // RGBA32F only with OES_texture_float_linear; without, real time stays one draw.
     const SPLIT_DRAWS = float.linear;
-    // One program per render mode, quadrature, scattering and (real time) SKY_VIEW_PASS, linked on
+    // The terms the current parameters do not need, compiled out (atmos._gl._programs.shader_physics:
+    // the same image to the bit; the ozone line integrals are ~40 % of SwiftShader's gauss march): a
+    // parameter that makes a term needed links the programs with it.
+    const physicsDefines = () => [`ATMOS_OZONE ${params.K_O.some((v) => v !== 0) ? 1 : 0}`,
+      `ATMOS_SPECTRAL_AEROSOL ${params.angstrom_exponent !== 0 ? 1 : 0}`];
+    // One program per render mode, quadrature, scattering, (real time) SKY_VIEW_PASS and physics, linked on
     // first use: 0 the one draw, 1 the split draws' lookup, 2 their direct integral.
     const atmospherePrograms = new Map();
     function atmosphereProgramFor(quadrature, scattering, mode, skyViewPass = 0) {
-      const key = `${mode}/${quadrature}/${scattering}/${skyViewPass}`;
+      const physics = physicsDefines();
+      const key = `${mode}/${quadrature}/${scattering}/${skyViewPass}/${physics}`;
       if (!atmospherePrograms.has(key)) {
-        const defines = [`ATMOS_QUADRATURE ${quadrature}`, `ATMOS_SCATTERING ${scattering}`];
+        const defines = [`ATMOS_QUADRATURE ${quadrature}`, `ATMOS_SCATTERING ${scattering}`, ...physics];
         if (mode === "tables") defines.push(`SKY_VIEW_PASS ${skyViewPass}`);
         const source = withDefines(mode === "tables" ? sources.realtime : sources.shader, defines);
         atmospherePrograms.set(key, link(gl, source, mode === "tables" ? `real-time image (pass ${skyViewPass})` : "atmosphere"));
@@ -147,13 +153,15 @@ void main() {
     }
     let skyViewCellsProgram = null;  // the split draws' cells pass, linked on first use
     let missFillProgram = null;
-    // The sky-view pass, one program per scattering.
+    // The sky-view pass, one program per scattering and physics.
     const skyViewPrograms = new Map();
     function skyViewProgramFor(scattering) {
-      if (!skyViewPrograms.has(scattering)) {
-        skyViewPrograms.set(scattering, link(gl, withDefines(sources.skyView, [`ATMOS_SCATTERING ${scattering}`]), "sky-view"));
+      const physics = physicsDefines();
+      const key = `${scattering}/${physics}`;
+      if (!skyViewPrograms.has(key)) {
+        skyViewPrograms.set(key, link(gl, withDefines(sources.skyView, [`ATMOS_SCATTERING ${scattering}`, ...physics]), "sky-view"));
       }
-      return skyViewPrograms.get(scattering);
+      return skyViewPrograms.get(key);
     }
     const displayProgram = link(gl, DISPLAY, "display");
     const vao = gl.createVertexArray();
