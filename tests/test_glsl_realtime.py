@@ -157,3 +157,23 @@ def test_atmosphere_scissor_holds_every_ray_that_meets_the_atmosphere(name):
     assert w * h < 0.5 * camera.width * camera.height
     inside = atmos.example_scene("ground", width=32, height=18)
     assert _gl.atmosphere_scissor(inside.camera, float(inside.atmosphere.atmosphere_radius)) is None
+
+
+@pytest.mark.parametrize("name", ["space", "full_ground"])
+def test_unrolled_line_rule_is_the_loop(gl, monkeypatch, name):
+    """The tables mode's line integrals, summed by the generated line_gauss_sum (the rule's nodes and weights as
+    literals, ATMOS_LINE_STEPS), give the image the library's loop over the node arrays gives, to the bit: the
+    same terms in the same order."""
+    from atmos._gl import _programs
+    from atmos._glsl import _sky_view
+
+    scene = test_glsl.scenes()[name].replace(scattering="multiple" if name.startswith("full") else "single")
+    unrolled = gl.render_scene_glsl(scene, mode="tables", return_transmittance=True)
+    assert "#define ATMOS_LINE_STEPS" in _glsl.generate_sky_view_shader("glsl")
+    monkeypatch.setattr(_sky_view, "_line_gauss_sum", lambda steps: "")
+    _programs._programs.clear()
+    try:
+        looped = gl.render_scene_glsl(scene, mode="tables", return_transmittance=True)
+    finally:
+        _programs._programs.clear()
+    assert np.array_equal(unrolled[0], looped[0]) and np.array_equal(unrolled[1], looped[1])

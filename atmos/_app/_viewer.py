@@ -20,6 +20,10 @@
     ``generate_sky_view_shader("webgl", cells=True)``: the cells pass of the real-time mode's split
     draws (the image shader as ``SKY_VIEW_PASS`` 1, the lookup, then 2, the direct integral of the
     pixels the cells flag, under the depth test), as ``atmos._gl.render_glsl`` draws it.
+``/direct_tiles.frag``, ``/direct_tiles.vert``
+    ``generate_direct_tiles_shader("webgl", "fragment" | "vertex")``: the split draws' tiles pass
+    (which screen tiles hold a pixel the lookup flagged) and their second draw's vertex shader (the
+    flagged tiles only), so that a CPU rasteriser shades no more than those tiles.
 ``/transmittance.frag``, ``/mie_moments.frag``, ``/multiple.frag``, ``/irradiance.frag``
     ``generate_table_shader(name, "webgl")``: the table passes of ``scattering="multiple"``
     (:data:`atmos._glsl.TABLE_PASSES`, listed in ``params.json`` as ``table_passes``), which
@@ -128,6 +132,7 @@ def _documents(params: dict) -> dict[str, tuple[bytes, str]]:
         SHADER_MODES,
         SKY_VIEW_TEXTURES,
         TABLE_PASSES,
+        generate_direct_tiles_shader,
         generate_shader,
         generate_sky_view_shader,
         generate_table_shader,
@@ -142,6 +147,9 @@ def _documents(params: dict) -> dict[str, tuple[bytes, str]]:
     # The cells pass of the split draws (the image as the lookup, then the flagged pixels' direct integral).
     docs["/sky_view_cells.frag"] = (generate_sky_view_shader("webgl", cells=True).encode("utf-8"),
                                     "text/plain; charset=utf-8")
+    for stage, suffix in (("fragment", "frag"), ("vertex", "vert")):
+        docs[f"/direct_tiles.{suffix}"] = (generate_direct_tiles_shader("webgl", stage).encode("utf-8"),
+                                           "text/plain; charset=utf-8")
     for name in TABLE_PASSES:
         docs[f"/{name}.frag"] = (generate_table_shader(name, "webgl").encode("utf-8"), "text/plain; charset=utf-8")
     docs["/schema.json"] = (json.dumps(schema_spec(), ensure_ascii=False).encode("utf-8"), "application/json")

@@ -7,7 +7,13 @@ import numpy as np
 
 from .. import _schema
 from .._errors import InputError
-from .._glsl import generate_shader, generate_sky_view_shader, generate_table_shader, with_defines
+from .._glsl import (
+    generate_direct_tiles_shader,
+    generate_shader,
+    generate_sky_view_shader,
+    generate_table_shader,
+    with_defines,
+)
 from .._integrator import SCATTERINGS, glsl_scheme_index
 from .._rgb import rgb_atmosphere
 from ._context import _FP64, gl_context
@@ -46,13 +52,17 @@ def _program(target: str, ray_texture: bool, exact_fma: bool, quadrature: str = 
              physics: tuple[str, ...] = ()):
     r"""The compiled (program, vertex array) of one configuration: a table pass (``table`` one of
     :data:`atmos._glsl.TABLE_PASSES`), the sky-view or cells pass (``"sky_view"``, ``"sky_view_cells"``)
-    or, with ``table=None``, the image shader; made on first use, then reused. ``physics``: the
-    ``#define``\ s of :func:`shader_physics` (none: every term compiled in)."""
+    or the split draws' tiles pass (``"direct_tiles"``) or, with ``table=None``, the image shader (with
+    ``sky_view_pass=2`` over the tile vertex shader: atmos._glsl._direct_tiles); made on first use, then
+    reused. ``physics``: the ``#define``\ s of :func:`shader_physics` (none: every term compiled in)."""
     key = (target, ray_texture, exact_fma, quadrature, scattering, table, mode, direct_pixels, sky_view_pass, physics)
     if key not in _programs:
         if target not in _VERTEX_VERSION:
             raise InputError("target", f"the GL backend renders the glsl and webgl targets, not {target!r}")
-        if table in ("sky_view", "sky_view_cells"):
+        vertex = _VERTEX_VERSION[target] + _VERTEX_SHADER
+        if table == "direct_tiles":
+            fragment = generate_direct_tiles_shader(target, "fragment")
+        elif table in ("sky_view", "sky_view_cells"):
             fragment = with_defines(generate_sky_view_shader(target, cells=table == "sky_view_cells"),
                                     f"ATMOS_SCATTERING {SCATTERINGS.index(scattering)}")
         elif table is not None:
@@ -62,6 +72,8 @@ def _program(target: str, ray_texture: bool, exact_fma: bool, quadrature: str = 
                                     f"ATMOS_SCATTERING {SCATTERINGS.index(scattering)}")
             if mode == "tables":
                 fragment = with_defines(fragment, f"SKY_VIEW_DIRECT {int(direct_pixels)}", f"SKY_VIEW_PASS {sky_view_pass}")
+                if sky_view_pass == 2:
+                    vertex = generate_direct_tiles_shader(target, "vertex")
         if physics:
             fragment = with_defines(fragment, *physics)
         if ray_texture:
@@ -69,7 +81,7 @@ def _program(target: str, ray_texture: bool, exact_fma: bool, quadrature: str = 
         if exact_fma:
             fragment = with_defines(fragment, "ATMOS_EXACT_FMA", extensions=(_FP64,))
         ctx = gl_context()
-        program = ctx.program(vertex_shader=_VERTEX_VERSION[target] + _VERTEX_SHADER, fragment_shader=fragment)
+        program = ctx.program(vertex_shader=vertex, fragment_shader=fragment)
         _programs[key] = (program, ctx.vertex_array(program, []))
     return _programs[key]
 

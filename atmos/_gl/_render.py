@@ -12,6 +12,7 @@ draws (:func:`_draw_image`).
 from __future__ import annotations
 
 import time
+from typing import NamedTuple
 
 import numpy as np
 
@@ -27,6 +28,7 @@ from .._glsl import (
     TABLE_PASSES,
     TABLE_UNIFORMS,
     VIEW_TABLES,
+    direct_tile_grid,
 )
 from .._render import check_outside_planet, check_quadrature, check_scattering, check_steps, scaled_sun_direction
 from ._context import _exact_fma_default, gl_context
@@ -38,8 +40,11 @@ from ._tables import render_tables
 #: textures (read by the image shader), then the tables its pass reads.
 _SKY_VIEW_UNITS = {name: 1 + k for k, name in enumerate(SKY_VIEW_TEXTURES)}
 _TABLE_UNITS = {name: 1 + len(SKY_VIEW_TEXTURES) + k for k, name in enumerate(TABLE_PASSES)}
-#: The cells pass's flags (split_draws), after those.
+#: The cells pass's flags (split_draws), after those; then the lookup's transmittance, which the tiles pass
+#: reads, and the tiles, which the second draw's vertex shader reads (atmos._glsl._direct_tiles).
 _CELLS_UNIT = 1 + len(SKY_VIEW_TEXTURES) + len(TABLE_PASSES)
+_IMAGE_TRANSMITTANCE_UNIT = _CELLS_UNIT + 1
+_TILES_UNIT = _CELLS_UNIT + 2
 
 
 def render_glsl(
@@ -148,14 +153,14 @@ def render_glsl(
             _set_atmosphere(program, atmosphere)
         if directions is not None:
             _bind_ray_texture(directions, width, height, programs, resources)
-        framebuffer, split = _image_framebuffer(atmosphere, camera, target, two_draws, resources)
+        framebuffer, split = _image_framebuffer(atmosphere, camera, target, two_draws, draws, resources)
         framebuffer.use()
         ctx.viewport = (0, 0, width, height)
         for frame in range(1 + timed_frames):
             start = time.perf_counter()
             if sky_view is not None:
                 _draw_sky_view(sky_view, framebuffer, width, height)
-            _draw_image(framebuffer, draws, split)
+            _draw_image(framebuffer, draws, split, width, height)
             ctx.finish()
             if frame:
                 times.append(time.perf_counter() - start)
@@ -229,10 +234,9 @@ def _bind_ray_texture(directions, width: int, height: int, programs, resources: 
         _set(program, "u_ray_directions", np.int32(0))
 
 
-def _image_framebuffer(atmosphere, camera: Camera, target: str, two_draws: bool, resources: list):
+def _image_framebuffer(atmosphere, camera: Camera, target: str, two_draws: bool, draws, resources: list):
     """The image's framebuffer (radiance and transmittance, RGBA32F; with ``two_draws`` a depth buffer
-    for the flags) and the split draws' ``(scissor box, fill vertex array)``: ``None`` without
-    ``two_draws``, ``(None, None)`` where the lookup draws the whole image."""
+    for the flags) and the split draws' :class:`_Split`: ``None`` without ``two_draws``."""
     ctx = gl_context()
     width, height = camera.width, camera.height
     colour = ctx.texture((width, height), 4, dtype="f4")
@@ -245,10 +249,34 @@ def _image_framebuffer(atmosphere, camera: Camera, target: str, two_draws: bool,
         resources.append(depth)
         # From space the lookup draws only the box around the atmosphere; a fill draw writes the rest.
         scissor = atmosphere_scissor(camera, float(atmosphere.atmosphere_radius))
-        split = (scissor, _miss_fill(target) if scissor is not None else None)
+        # The tiles pass reads the lookup's transmittance (its alpha: the flags) into one texel a tile.
+        grid = direct_tile_grid(width, height)
+        tiles = ctx.texture(grid, 1, dtype="f4")
+        tiles.filter = (ctx.NEAREST, ctx.NEAREST)
+        tiles_framebuffer = ctx.framebuffer(color_attachments=[tiles])
+        resources += [tiles, tiles_framebuffer]
+        tiles_program, tiles_vao = _program(target, False, False, table="direct_tiles")
+        _set(tiles_program, "u_image_transmittance", np.int32(_IMAGE_TRANSMITTANCE_UNIT))
+        _set(tiles_program, "u_resolution", np.array([width, height], dtype=np.float32))
+        _set(draws[1][0], "u_direct_tiles", np.int32(_TILES_UNIT))
+        transmittance.use(location=_IMAGE_TRANSMITTANCE_UNIT)
+        tiles.use(location=_TILES_UNIT)
+        split = _Split(scissor, _miss_fill(target) if scissor is not None else None, tiles_vao, tiles_framebuffer,
+                       grid)
     framebuffer = ctx.framebuffer(color_attachments=[colour, transmittance], depth_attachment=depth)
     resources.append(framebuffer)
     return framebuffer, split
+
+
+class _Split(NamedTuple):
+    """The split draws' state: the lookup's scissor box (``None``: the whole image) and the fill draw
+    of the rest, the tiles pass (vertex array, framebuffer) and its (columns, rows)."""
+
+    scissor: tuple[int, int, int, int] | None
+    fill: object
+    tiles: object
+    tiles_framebuffer: object
+    grid: tuple[int, int]
 
 
 def _draw_sky_view(sky_view, framebuffer, width: int, height: int) -> None:
@@ -265,26 +293,32 @@ def _draw_sky_view(sky_view, framebuffer, width: int, height: int) -> None:
     ctx.viewport = (0, 0, width, height)
 
 
-def _draw_image(framebuffer, draws, split) -> None:
-    """The image: one draw over a cleared framebuffer, or with ``split`` (scissor, fill) the two draws."""
+def _draw_image(framebuffer, draws, split: _Split | None, width: int, height: int) -> None:
+    """The image: one draw over a cleared framebuffer, or with ``split`` the split draws (the lookup, the
+    tiles pass, the direct integral of the flagged tiles' flagged pixels)."""
     ctx = gl_context()
     if split is None:
         framebuffer.clear(0.0, 0.0, 0.0, 0.0)
         draws[0][1].render(vertices=3)
         return
-    scissor, fill = split
     # No clear (4 ms at 1280×720 on llvmpipe): the first draw writes every pixel's colour and depth.
     ctx.enable(ctx.DEPTH_TEST)
     ctx.depth_func = "1"  # always: the lookup writes every pixel's flag
-    if scissor is not None:
-        fill.render(vertices=3)  # depth 0.5: not flagged
-        ctx.scissor = scissor
+    if split.scissor is not None:
+        split.fill.render(vertices=3)  # depth 0.5: not flagged
+        ctx.scissor = split.scissor
     draws[0][1].render(vertices=3)
-    ctx.depth_func = "<"  # the triangle's depth 0.5 < 1: only the flagged pixels
-    draws[1][1].render(vertices=3)
     ctx.scissor = None
     ctx.disable(ctx.DEPTH_TEST)
-    ctx.depth_func = "<"
+    split.tiles_framebuffer.use()
+    ctx.viewport = (0, 0, *split.grid)
+    split.tiles.render(vertices=3)
+    framebuffer.use()
+    ctx.viewport = (0, 0, width, height)
+    ctx.enable(ctx.DEPTH_TEST)
+    ctx.depth_func = "<"  # the tiles' depth 0.5 < 1: only the flagged pixels of the flagged tiles
+    draws[1][1].render(vertices=6, instances=split.grid[0] * split.grid[1])
+    ctx.disable(ctx.DEPTH_TEST)
 
 
 def _sky_view_setup(atmosphere, camera: Camera, sun32, target: str, exact_fma: bool, scattering: str, image_programs,

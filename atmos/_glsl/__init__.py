@@ -6,6 +6,7 @@
 - :mod:`._source`: a shader put together (``#version``, header, defines, block, the libraries in
   ``atmos/glsl/``, entry point), and :func:`with_defines`;
 - :mod:`._sky_view`: the sky-view and cells passes of the tables mode;
+- :mod:`._direct_tiles`: the tiles of its split draws (the screen tiles that hold a pixel integrated directly);
 - :mod:`._tables` and :mod:`._table_passes`: the tables of ``scattering="multiple"`` and their passes;
 - :mod:`._rules`: the Gauss–Legendre rules carried as constant arrays;
 - :mod:`._shadertoy`: the Shadertoy entry point and a harness to run it elsewhere;
@@ -17,6 +18,7 @@ Examples
 '#version 330 core'
 """
 
+from ._direct_tiles import DIRECT_TILE, direct_tile_grid, generate_direct_tiles_shader
 from ._limits import GAUSS_RULE_STEPS, MAX_GAUSS_SUN_STEPS, MAX_SHADER_SUN_STEPS, MAX_SUN_STEPS, MAX_VIEW_STEPS
 from ._literals import float_literal
 from ._parameters import parameter_uniforms
@@ -73,6 +75,9 @@ __all__ = [
     "SKY_VIEW_TEXTURES",
     "REALTIME_TABLES",
     "generate_sky_view_shader",
+    "DIRECT_TILE",
+    "direct_tile_grid",
+    "generate_direct_tiles_shader",
     "parameter_uniforms",
     "uniform_names",
     "library_source",

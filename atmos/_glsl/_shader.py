@@ -148,10 +148,10 @@ _REALTIME_DEPTH = "#if SKY_VIEW_PASS == 1\n  gl_FragDepth = 0.0;  // not integra
 def _camera_main(mode: str = "direct") -> str:
     uniforms = "\n".join(f"uniform {kind} {name};  // {meaning}" for kind, name, meaning in CAMERA_UNIFORMS)
     tables, integrate = _DIRECT_TABLES, _DIRECT_INTEGRATE
-    depth = ""
+    depth, alpha = "", "1.0"
     if mode == "tables":
         tables, integrate = _REALTIME_TABLES_SOURCE, _REALTIME_INTEGRATE
-        depth = _REALTIME_DEPTH
+        depth, alpha = _REALTIME_DEPTH, "sky_view_transmittance_alpha()"
     return f"""
 // ---- Camera, sun and steps ----
 
@@ -241,7 +241,7 @@ void main() {{
   vec3 direction = camera_ray();
 {integrate}
   frag_color = vec4(radiance, (transmittance.r + transmittance.g + transmittance.b) / 3.0);
-  frag_transmittance = vec4(transmittance, 1.0);
+  frag_transmittance = vec4(transmittance, {alpha});
 }}
 """
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from .._atmosphere import Atmosphere
 from .._errors import InputError
+from ._rules import _line_gauss_sum
 from ._source import _VERSION, _assemble
 from ._tables import TABLE_PASSES, TABLE_UNIFORMS, VIEW_TABLES
 
@@ -43,7 +44,7 @@ def _realtime_defines() -> str:
     return ("// The table-driven path (atmos/glsl/realtime.glsl): the sky-view table's size and its march.\n"
             f"#define ATMOS_REALTIME 1\n#define SKY_VIEW_WIDTH {width}\n#define SKY_VIEW_HEIGHT {height}\n"
             f"#define SKY_VIEW_STEPS {SKY_VIEW_STEPS}\n#define SKY_VIEW_SUN_STEPS {SKY_VIEW_SUN_STEPS}\n"
-            f"#define SKY_VIEW_MULTIPLE_STEPS {SKY_VIEW_MULTIPLE_STEPS}\n")
+            f"#define SKY_VIEW_MULTIPLE_STEPS {SKY_VIEW_MULTIPLE_STEPS}\n" + _line_gauss_sum(SKY_VIEW_SUN_STEPS))
 
 
 def _sky_view_main() -> str:

@@ -327,6 +327,9 @@ float sky_view_cell_flag(sampler2D rayleigh_table, sampler2D mie_table, sampler2
 #if SKY_VIEW_PASS == 1
 // The cells pass's flags (SKY_VIEW_PASS 1 only).
 uniform sampler2D u_sky_view_cells;
+// This pixel's flag, which the lookup also writes as its transmittance's alpha, 1 - flag (the
+// tiles pass reads it: atmos._glsl._direct_tiles); 0 on the paths that return before the lookup.
+float sky_view_direct_flag = 0.0;
 
 // sky_view_bilinear's interpolation by the hardware (the textures' filter LINEAR, clamped to the
 // edge): texel (i, j)'s centre is at ((i + 1/2) / width, (j + 1/2) / height).
@@ -355,6 +358,18 @@ vec3 sky_view_direct(AtmosphereParameters atmosphere, vec3 camera, vec3 directio
                                      irradiance_table, mie_moments_table);
 #endif
   return direct;
+}
+
+/*
+ * The alpha of the image's transmittance attachment: 1, as the direct mode writes it, but in the split
+ * draws' lookup, where it is 0 for a pixel to be integrated directly (its second draw writes 1 back).
+ */
+float sky_view_transmittance_alpha() {
+#if SKY_VIEW_PASS == 1
+  return 1.0 - sky_view_direct_flag;
+#else
+  return 1.0;
+#endif
 }
 
 /*
@@ -415,7 +430,8 @@ vec3 sky_view_radiance(AtmosphereParameters atmosphere, vec3 camera, vec3 direct
   // The cell sky_view_bilinear would read; its flag: pass 2 integrates this pixel directly.
   ivec2 cell = ivec2(min(int(clamp(x, 0.0, float(SKY_VIEW_WIDTH - 1))), SKY_VIEW_WIDTH - 2),
                      row0 + min(int(clamp(y, 0.0, float(SKY_VIEW_HALF - 1))), SKY_VIEW_HALF - 2));
-  gl_FragDepth = texelFetch(u_sky_view_cells, cell, 0).r;
+  sky_view_direct_flag = texelFetch(u_sky_view_cells, cell, 0).r;
+  gl_FragDepth = sky_view_direct_flag;
 #else
   float spread = 0.0;
   vec4 R = sky_view_bilinear(rayleigh_table, x, y, row0, spread);

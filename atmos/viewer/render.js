@@ -147,7 +147,10 @@ void main() {
         const defines = [`ATMOS_QUADRATURE ${quadrature}`, `ATMOS_SCATTERING ${scattering}`, ...physics];
         if (mode === "tables") defines.push(`SKY_VIEW_PASS ${skyViewPass}`);
         const source = withDefines(mode === "tables" ? sources.realtime : sources.shader, defines);
-        atmospherePrograms.set(key, link(gl, source, mode === "tables" ? `real-time image (pass ${skyViewPass})` : "atmosphere"));
+        const label = mode === "tables" ? `real-time image (pass ${skyViewPass})` : "atmosphere";
+        // The split draws' second draw: the flagged tiles' squares (/direct_tiles.vert), not one triangle.
+        const vertex = mode === "tables" && skyViewPass === 2 ? sources.directTilesVertex : undefined;
+        atmospherePrograms.set(key, link(gl, source, label, vertex));
       }
       return atmospherePrograms.get(key);
     }
@@ -166,11 +169,17 @@ void main() {
     const displayProgram = link(gl, DISPLAY, "display");
     const vao = gl.createVertexArray();
 
+    // The split draws' tiles (atmos._glsl._direct_tiles): DIRECT_TILE x DIRECT_TILE pixels, one texel of the
+    // tiles pass's target each.
+    const DIRECT_TILE = definedIn(sources.directTiles, "DIRECT_TILE", "direct_tiles.frag");
+    let directTilesProgram = null;  // linked on first use
     // The image target: radiance and transmittance, and with the split draws a depth buffer (the
-    // flags of the pixels to integrate directly).
+    // flags of the pixels to integrate directly) and the tiles pass's target (target.tiles).
     function makeTarget(width, height) {
       const target = makeTargets(gl, float, width, height, 2, "image");
       if (!SPLIT_DRAWS) return target;
+      target.tiles = makeTargets(gl, float, Math.ceil(width / DIRECT_TILE), Math.ceil(height / DIRECT_TILE), 1,
+        "direct tiles");
       const depth = gl.createRenderbuffer();
       gl.bindRenderbuffer(gl.RENDERBUFFER, depth);
       gl.renderbufferStorage(gl.RENDERBUFFER, gl.DEPTH_COMPONENT24, width, height);
@@ -181,7 +190,7 @@ void main() {
       gl.bindRenderbuffer(gl.RENDERBUFFER, null);
       if (!complete) throw new Error(`${FLOAT_NAME} image framebuffer with a depth buffer is incomplete`);
       const free = target.free;
-      target.free = () => { free(); gl.deleteRenderbuffer(depth); };
+      target.free = () => { free(); target.tiles.free(); gl.deleteRenderbuffer(depth); };
       return target;
     }
 
@@ -269,6 +278,10 @@ void main() {
     let skyView = null;  // the pass's framebuffer, made on first use
     let skyViewCells = null;  // the cells pass's (split draws), likewise
     const CELLS_UNIT = SKY_VIEW_UNIT + SKY_VIEW_TEXTURES.length;
+    // The tiles pass reads the lookup's transmittance on its own unit (no sampler of the image's draws
+    // uses it, so that the attachment is never also their input), the second draw the tiles on the next.
+    const IMAGE_TRANSMITTANCE_UNIT = CELLS_UNIT + 1;
+    const TILES_UNIT = CELLS_UNIT + 2;
     let skyViewDraws = 0;
 
     // The sky-view pass for this camera position and sun, then the image shader's uniforms.
@@ -371,14 +384,32 @@ void main() {
       }
       gl.useProgram(programs[0]);
       gl.drawArrays(gl.TRIANGLES, 0, 3);
-      // The triangle's depth 0.5 < 1: only the flagged pixels, tested before the shader runs (it
-      // writes no depth and does not discard).
+      gl.disable(gl.SCISSOR_TEST);
+      gl.disable(gl.DEPTH_TEST);
+      // The tiles pass: which DIRECT_TILE-pixel tiles hold a flagged pixel (the lookup's transmittance alpha).
+      const tiles = target.tiles;
+      if (!directTilesProgram) directTilesProgram = link(gl, sources.directTiles, "direct tiles");
+      gl.useProgram(directTilesProgram);
+      gl.activeTexture(gl.TEXTURE0 + IMAGE_TRANSMITTANCE_UNIT);
+      gl.bindTexture(gl.TEXTURE_2D, target.textures[1]);
+      gl.uniform1i(directTilesProgram.loc("u_image_transmittance"), IMAGE_TRANSMITTANCE_UNIT);
+      gl.uniform2f(directTilesProgram.loc("u_resolution"), target.width, target.height);
+      gl.bindFramebuffer(gl.FRAMEBUFFER, tiles.fb);
+      gl.viewport(0, 0, tiles.width, tiles.height);
+      gl.drawArrays(gl.TRIANGLES, 0, 3);
+      // The flagged tiles' squares at depth 0.5 < 1: only their flagged pixels, tested before the shader runs
+      // (it writes no depth and does not discard); no other pixel is rasterised at all.
+      gl.bindFramebuffer(gl.FRAMEBUFFER, target.fb);
+      gl.viewport(0, 0, target.width, target.height);
+      gl.enable(gl.DEPTH_TEST);
       gl.depthFunc(gl.LESS);
       gl.depthMask(false);
       gl.useProgram(programs[1]);
-      gl.drawArrays(gl.TRIANGLES, 0, 3);
+      gl.activeTexture(gl.TEXTURE0 + TILES_UNIT);
+      gl.bindTexture(gl.TEXTURE_2D, tiles.textures[0]);
+      gl.uniform1i(programs[1].loc("u_direct_tiles"), TILES_UNIT);
+      gl.drawArraysInstanced(gl.TRIANGLES, 0, 6, tiles.width * tiles.height);
       gl.depthMask(true);
-      gl.disable(gl.SCISSOR_TEST);
       gl.disable(gl.DEPTH_TEST);
       return basis;
     }

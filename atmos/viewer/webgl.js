@@ -82,11 +82,11 @@ void main() {
     return shader;
   }
 
-  // A program of the full-screen triangle and a fragment shader; program.loc(name) caches the
-  // uniform locations.
-  function link(gl, fragmentSource, label) {
+  // A program of a fragment shader and the full-screen triangle's vertex shader (or vertexSource);
+  // program.loc(name) caches the uniform locations.
+  function link(gl, fragmentSource, label, vertexSource = VERTEX) {
     const program = gl.createProgram();
-    gl.attachShader(program, compile(gl, gl.VERTEX_SHADER, VERTEX, "vertex"));
+    gl.attachShader(program, compile(gl, gl.VERTEX_SHADER, vertexSource, `${label} vertex`));
     gl.attachShader(program, compile(gl, gl.FRAGMENT_SHADER, fragmentSource, label));
     gl.linkProgram(program);
     if (!gl.getProgramParameter(program, gl.LINK_STATUS)) {
