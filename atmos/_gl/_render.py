@@ -255,14 +255,20 @@ def _image_framebuffer(atmosphere, camera: Camera, target: str, two_draws: bool,
         tiles.filter = (ctx.NEAREST, ctx.NEAREST)
         tiles_framebuffer = ctx.framebuffer(color_attachments=[tiles])
         resources += [tiles, tiles_framebuffer]
+        # The depth pass writes the flags of the flagged tiles' pixels into the depth buffer alone (its
+        # input, the transmittance attachment, must not be bound for output meanwhile).
+        depth_framebuffer = ctx.framebuffer(depth_attachment=depth)
+        resources.append(depth_framebuffer)
         tiles_program, tiles_vao = _program(target, False, False, table="direct_tiles")
-        _set(tiles_program, "u_image_transmittance", np.int32(_IMAGE_TRANSMITTANCE_UNIT))
-        _set(tiles_program, "u_resolution", np.array([width, height], dtype=np.float32))
-        _set(draws[1][0], "u_direct_tiles", np.int32(_TILES_UNIT))
+        depth_program, depth_vao = _program(target, False, False, table="direct_depth")
+        for program in (tiles_program, depth_program, draws[1][0]):
+            _set(program, "u_image_transmittance", np.int32(_IMAGE_TRANSMITTANCE_UNIT))
+            _set(program, "u_resolution", np.array([width, height], dtype=np.float32))
+            _set(program, "u_direct_tiles", np.int32(_TILES_UNIT))
         transmittance.use(location=_IMAGE_TRANSMITTANCE_UNIT)
         tiles.use(location=_TILES_UNIT)
         split = _Split(scissor, _miss_fill(target) if scissor is not None else None, tiles_vao, tiles_framebuffer,
-                       grid)
+                       grid, depth_vao, depth_framebuffer)
     framebuffer = ctx.framebuffer(color_attachments=[colour, transmittance], depth_attachment=depth)
     resources.append(framebuffer)
     return framebuffer, split
@@ -270,13 +276,16 @@ def _image_framebuffer(atmosphere, camera: Camera, target: str, two_draws: bool,
 
 class _Split(NamedTuple):
     """The split draws' state: the lookup's scissor box (``None``: the whole image) and the fill draw
-    of the rest, the tiles pass (vertex array, framebuffer) and its (columns, rows)."""
+    of the rest, the tiles pass (vertex array, framebuffer) and its (columns, rows), the depth pass
+    (vertex array, framebuffer of the depth buffer alone)."""
 
     scissor: tuple[int, int, int, int] | None
     fill: object
     tiles: object
     tiles_framebuffer: object
     grid: tuple[int, int]
+    depth: object
+    depth_framebuffer: object
 
 
 def _draw_sky_view(sky_view, framebuffer, width: int, height: int) -> None:
@@ -295,29 +304,30 @@ def _draw_sky_view(sky_view, framebuffer, width: int, height: int) -> None:
 
 def _draw_image(framebuffer, draws, split: _Split | None, width: int, height: int) -> None:
     """The image: one draw over a cleared framebuffer, or with ``split`` the split draws (the lookup, the
-    tiles pass, the direct integral of the flagged tiles' flagged pixels)."""
+    tiles pass, the depth pass and the direct integral over the flagged tiles: atmos._glsl._direct_tiles)."""
     ctx = gl_context()
     if split is None:
         framebuffer.clear(0.0, 0.0, 0.0, 0.0)
         draws[0][1].render(vertices=3)
         return
-    # No clear (4 ms at 1280×720 on llvmpipe): the first draw writes every pixel's colour and depth.
-    ctx.enable(ctx.DEPTH_TEST)
-    ctx.depth_func = "1"  # always: the lookup writes every pixel's flag
+    # No clear (4 ms at 1280×720 on llvmpipe): the fill and the lookup write every pixel; no depth test.
     if split.scissor is not None:
-        split.fill.render(vertices=3)  # depth 0.5: not flagged
+        split.fill.render(vertices=3)
         ctx.scissor = split.scissor
     draws[0][1].render(vertices=3)
     ctx.scissor = None
-    ctx.disable(ctx.DEPTH_TEST)
     split.tiles_framebuffer.use()
     ctx.viewport = (0, 0, *split.grid)
     split.tiles.render(vertices=3)
-    framebuffer.use()
-    ctx.viewport = (0, 0, width, height)
+    tiles = split.grid[0] * split.grid[1]
     ctx.enable(ctx.DEPTH_TEST)
-    ctx.depth_func = "<"  # the tiles' depth 0.5 < 1: only the flagged pixels of the flagged tiles
-    draws[1][1].render(vertices=6, instances=split.grid[0] * split.grid[1])
+    split.depth_framebuffer.use()
+    ctx.viewport = (0, 0, width, height)
+    ctx.depth_func = "1"  # always: every pixel of a flagged tile gets its flag
+    split.depth.render(vertices=6, instances=tiles)
+    framebuffer.use()
+    ctx.depth_func = "<"  # the tiles' depth 0.5 < 1: only their flagged pixels
+    draws[1][1].render(vertices=6, instances=tiles)
     ctx.disable(ctx.DEPTH_TEST)
 
 

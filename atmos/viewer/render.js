@@ -172,7 +172,8 @@ void main() {
     // The split draws' tiles (atmos._glsl._direct_tiles): DIRECT_TILE x DIRECT_TILE pixels, one texel of the
     // tiles pass's target each.
     const DIRECT_TILE = definedIn(sources.directTiles, "DIRECT_TILE", "direct_tiles.frag");
-    let directTilesProgram = null;  // linked on first use
+    let directTilesProgram = null;  // the tiles and depth passes, linked on first use
+    let directDepthProgram = null;
     // The image target: radiance and transmittance, and with the split draws a depth buffer (the
     // flags of the pixels to integrate directly) and the tiles pass's target (target.tiles).
     function makeTarget(width, height) {
@@ -185,12 +186,20 @@ void main() {
       gl.renderbufferStorage(gl.RENDERBUFFER, gl.DEPTH_COMPONENT24, width, height);
       gl.bindFramebuffer(gl.FRAMEBUFFER, target.fb);
       gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.RENDERBUFFER, depth);
-      const complete = gl.checkFramebufferStatus(gl.FRAMEBUFFER) === gl.FRAMEBUFFER_COMPLETE;
+      let complete = gl.checkFramebufferStatus(gl.FRAMEBUFFER) === gl.FRAMEBUFFER_COMPLETE;
+      // The depth pass's framebuffer: the same depth buffer alone.
+      target.depthFb = gl.createFramebuffer();
+      gl.bindFramebuffer(gl.FRAMEBUFFER, target.depthFb);
+      gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.RENDERBUFFER, depth);
+      gl.drawBuffers([gl.NONE]);
+      complete = complete && gl.checkFramebufferStatus(gl.FRAMEBUFFER) === gl.FRAMEBUFFER_COMPLETE;
       gl.bindFramebuffer(gl.FRAMEBUFFER, null);
       gl.bindRenderbuffer(gl.RENDERBUFFER, null);
       if (!complete) throw new Error(`${FLOAT_NAME} image framebuffer with a depth buffer is incomplete`);
       const free = target.free;
-      target.free = () => { free(); target.tiles.free(); gl.deleteRenderbuffer(depth); };
+      target.free = () => {
+        free(); target.tiles.free(); gl.deleteFramebuffer(target.depthFb); gl.deleteRenderbuffer(depth);
+      };
       return target;
     }
 
@@ -370,44 +379,54 @@ void main() {
         gl.drawArrays(gl.TRIANGLES, 0, 3);
         return basis;
       }
-      // As atmos._gl.render_glsl: no clear, the first draws write every pixel's colour and depth.
-      gl.enable(gl.DEPTH_TEST);
-      gl.depthMask(true);
-      gl.depthFunc(gl.ALWAYS);  // the lookup writes every pixel's flag
+      // As atmos._gl.render_glsl (atmos._glsl._direct_tiles has the sequence): no clear, the fill and the
+      // lookup write every pixel, its flag into the transmittance's alpha; no depth test yet.
       const box = atmosphereScissor(basis, target.width, target.height, params.atmosphere_radius);
       if (box) {
         if (!missFillProgram) missFillProgram = link(gl, MISS_FILL, "miss fill");
         gl.useProgram(missFillProgram);
-        gl.drawArrays(gl.TRIANGLES, 0, 3);  // depth 0.5: not flagged
+        gl.drawArrays(gl.TRIANGLES, 0, 3);
         gl.enable(gl.SCISSOR_TEST);
         gl.scissor(...box);
       }
       gl.useProgram(programs[0]);
       gl.drawArrays(gl.TRIANGLES, 0, 3);
       gl.disable(gl.SCISSOR_TEST);
-      gl.disable(gl.DEPTH_TEST);
-      // The tiles pass: which DIRECT_TILE-pixel tiles hold a flagged pixel (the lookup's transmittance alpha).
+      // The tiles pass: which DIRECT_TILE-pixel tiles hold a flagged pixel.
       const tiles = target.tiles;
       if (!directTilesProgram) directTilesProgram = link(gl, sources.directTiles, "direct tiles");
-      gl.useProgram(directTilesProgram);
+      if (!directDepthProgram) {
+        directDepthProgram = link(gl, sources.directDepth, "direct depth", sources.directTilesVertex);
+      }
       gl.activeTexture(gl.TEXTURE0 + IMAGE_TRANSMITTANCE_UNIT);
       gl.bindTexture(gl.TEXTURE_2D, target.textures[1]);
-      gl.uniform1i(directTilesProgram.loc("u_image_transmittance"), IMAGE_TRANSMITTANCE_UNIT);
-      gl.uniform2f(directTilesProgram.loc("u_resolution"), target.width, target.height);
+      gl.activeTexture(gl.TEXTURE0 + TILES_UNIT);
+      gl.bindTexture(gl.TEXTURE_2D, tiles.textures[0]);
+      for (const program of [directTilesProgram, directDepthProgram, programs[1]]) {
+        gl.useProgram(program);
+        gl.uniform1i(program.loc("u_image_transmittance"), IMAGE_TRANSMITTANCE_UNIT);
+        gl.uniform1i(program.loc("u_direct_tiles"), TILES_UNIT);
+        gl.uniform2f(program.loc("u_resolution"), target.width, target.height);
+      }
+      gl.useProgram(directTilesProgram);
       gl.bindFramebuffer(gl.FRAMEBUFFER, tiles.fb);
       gl.viewport(0, 0, tiles.width, tiles.height);
       gl.drawArrays(gl.TRIANGLES, 0, 3);
-      // The flagged tiles' squares at depth 0.5 < 1: only their flagged pixels, tested before the shader runs
-      // (it writes no depth and does not discard); no other pixel is rasterised at all.
-      gl.bindFramebuffer(gl.FRAMEBUFFER, target.fb);
-      gl.viewport(0, 0, target.width, target.height);
+      // The depth pass, into the depth buffer alone (its input is the transmittance attachment): each pixel of
+      // a flagged tile gets its flag as its depth; the other tiles are not rasterised, nor their depth read.
       gl.enable(gl.DEPTH_TEST);
+      gl.depthMask(true);
+      gl.depthFunc(gl.ALWAYS);
+      gl.bindFramebuffer(gl.FRAMEBUFFER, target.depthFb);
+      gl.viewport(0, 0, target.width, target.height);
+      gl.useProgram(directDepthProgram);
+      gl.drawArraysInstanced(gl.TRIANGLES, 0, 6, tiles.width * tiles.height);
+      // The flagged tiles' squares at depth 0.5 < 1: only their flagged pixels, tested before the shader runs
+      // (it writes no depth and does not discard).
+      gl.bindFramebuffer(gl.FRAMEBUFFER, target.fb);
       gl.depthFunc(gl.LESS);
       gl.depthMask(false);
       gl.useProgram(programs[1]);
-      gl.activeTexture(gl.TEXTURE0 + TILES_UNIT);
-      gl.bindTexture(gl.TEXTURE_2D, tiles.textures[0]);
-      gl.uniform1i(programs[1].loc("u_direct_tiles"), TILES_UNIT);
       gl.drawArraysInstanced(gl.TRIANGLES, 0, 6, tiles.width * tiles.height);
       gl.depthMask(true);
       gl.disable(gl.DEPTH_TEST);
