@@ -522,9 +522,10 @@ def test_the_pages_scissor_box_is_atmos_gl_atmosphere_scissor(readback, view):
 SKY_VIEW_PASSES_IN_A_FRAME = "() => { const n = window.atmos.skyViewDraws(); window.atmos.draw(); return window.atmos.skyViewDraws() - n; }"
 
 
-def test_render_mode_control_defaults_to_the_reference_and_switches(browser, server):
-    """The render select offers real time (tables) and the reference (direct, the default: the faster on SwiftShader,
-    docs/viewer.md), with real time's split draws off and the box disabled in the reference; real time draws the
+def test_render_mode_control_defaults_to_real_time_and_switches(browser, server):
+    """The render select offers real time (tables, the default: the faster in split draws on SwiftShader,
+    docs/viewer.md) and the reference (direct); on SwiftShader, a CPU rasteriser, real time opens in the split draws
+    where the sky-view textures can be filtered, and the box is disabled in the reference; real time draws the
     sky-view pass every frame and runs the table passes only when a parameter changes, not when the sun moves;
     switching to direct stops the sky-view pass, enables the step and quadrature controls and draws an image close to
     the real-time one but not the same, with no GL or console error (on a 240×135 page)."""
@@ -533,12 +534,13 @@ def test_render_mode_control_defaults_to_the_reference_and_switches(browser, ser
     page = open_viewer(browser, server.url, width=240, height=135)
     options = page.eval_on_selector_all("#render option", "os => os.map(o => [o.value, o.textContent])")
     assert options == [["direct", "reference (direct)"], ["tables", "real time (tables)"]]
-    assert page.input_value("#render") == "direct"
-    assert page.is_disabled("#split_draws") and not page.is_checked("#split_draws")
-    assert page.evaluate("() => window.atmos.tableBuilds()") == 0  # single scattering's direct march needs none
-    page.select_option("#render", "tables")
+    assert page.input_value("#render") == "tables"
     assert page.is_disabled("#view_steps") and page.is_disabled("#quadrature")
-    assert page.is_enabled("#split_draws") == page.evaluate("() => window.atmos.splitDraws")
+    split = page.evaluate("() => window.atmos.splitDraws")
+    assert page.is_enabled("#split_draws") == split and page.is_checked("#split_draws") == split
+    page.select_option("#render", "direct")
+    assert page.is_disabled("#split_draws")
+    page.select_option("#render", "tables")
     single_builds = 1 if REALTIME_TABLES["single"] else 0  # how many table builds single scattering needs
     canvas_pixels(page)
     assert page.evaluate("() => window.atmos.tableBuilds()") == single_builds

@@ -11,17 +11,20 @@
 // atmosphere passes, the sky-view pass (/sky_view.frag: a small table of the light around the
 // camera, SKY_VIEW_WIDTH x SKY_VIEW_HEIGHT texels into three float textures) and the image shader
 // (/realtime.frag) that looks every pixel up there; its table passes (the transmittance table, and
-// with "multiple" the other three) run only when an atmosphere parameter changes. "direct" (the
-// reference, the default: the faster on SwiftShader, docs/viewer.md) marches every pixel's ray with
-// /shader.frag. Float render targets are RGBA32F (EXT_color_buffer_float), else RGBA16F
-// (EXT_color_buffer_half_float).
-// With the "split draws" box (off by default: no faster on SwiftShader) real time draws the image as
-// atmos._gl.render_glsl's split draws, offered where the sky-view textures can be filtered LINEAR
-// (RGBA16F always, RGBA32F with OES_texture_float_linear): a cells pass (/sky_view_cells.frag) flags the table cells whose pixels are integrated directly, the lookup
-// (SKY_VIEW_PASS 1) writes that flag as the pixel's depth, and the direct integral (SKY_VIEW_PASS 2)
-// is drawn under the depth test, so that only the flagged pixels run it; from space the lookup is
-// scissored to the box around the atmosphere and a fill draw writes the rest. Otherwise it is one
-// draw (SKY_VIEW_PASS 0), with the branch to the direct integral inside.
+// with "multiple" the other three) run only when an atmosphere parameter changes; it is the default.
+// "direct" (the reference) marches every pixel's ray with /shader.frag. Float render targets are
+// RGBA32F (EXT_color_buffer_float), else RGBA16F (EXT_color_buffer_half_float).
+// With the "split draws" box (on by default on a CPU rasteriser, webgl.js's cpuRasteriser) real time
+// draws the image as atmos._gl.render_glsl's split draws, offered where the sky-view textures can be
+// filtered LINEAR (RGBA16F always, RGBA32F with OES_texture_float_linear): a cells pass
+// (/sky_view_cells.frag) flags the table cells whose pixels are integrated directly, the lookup
+// (SKY_VIEW_PASS 1) writes that flag into its transmittance's alpha, the tiles pass
+// (/direct_tiles.frag) finds the 16x16-pixel tiles that hold a flagged pixel, and over those tiles only
+// (/direct_tiles.vert) a depth pass (/direct_depth.frag) writes the flags as depth and the direct
+// integral (SKY_VIEW_PASS 2) is drawn under the depth test, so that only the flagged pixels run it
+// (atmos._glsl._direct_tiles); from space the lookup is scissored to the box around the atmosphere and
+// a fill draw writes the rest. Otherwise it is one draw (SKY_VIEW_PASS 0), with the branch to the
+// direct integral inside: a GPU's choice.
 // The reusable pieces (camera basis, scissor box, compile and link, float targets) are webgl.js's.
 "use strict";
 

@@ -8,7 +8,7 @@
 "use strict";
 
 (function () {
-  const { sub, norm, unit, PROJECTIONS, cameraBasis, atmosphereScissor } = window.atmosWebGL;
+  const { sub, norm, unit, PROJECTIONS, cameraBasis, atmosphereScissor, cpuRasteriser } = window.atmosWebGL;
   const { createRenderer } = window.atmosRenderer;
 
   const $ = (id) => document.getElementById(id);
@@ -63,9 +63,10 @@
     const { FLOAT_NAME, SPLIT_DRAWS, skyViewSize, makeTarget, drawSkyView, invalidateTables } = renderer;
     const radius = (key) => params[key];
     const state = {
-      // An index into MODES: the reference (direct), the faster on SwiftShader at the tests' 480×270
-      // page (docs/viewer.md, "Render modes"), unless the server offers only the tables mode.
-      render: Math.max(0, MODES.indexOf("direct")),
+      // An index into MODES: real time (tables), the faster on a GPU and, in split draws, on SwiftShader
+      // at 1280×720 and on the ground at 480×270 (docs/viewer.md, "Render modes"), unless the server offers
+      // only the reference.
+      render: Math.max(0, MODES.indexOf("tables")),
       mode: "space", exposure: 1, viewSteps: data.view_steps ?? 16, sunSteps: data.sun_steps ?? 8,
       quadrature: Math.max(0, quadratures.indexOf(data.quadrature ?? quadratures[0])),
       scattering: Math.max(0, scatterings.indexOf(data.scattering ?? scatterings[0])),
@@ -75,10 +76,10 @@
       // An index into PROJECTIONS; a fisheye has its own field of view (180: all-sky).
       projection: 0, fisheyeFov: 180,
       // Real time as the split draws (the "split draws" box, where the sky-view textures are
-      // filterable) or the one draw, the default: on SwiftShader the split draws were no faster from
-      // space and 3-4x slower on the ground (docs/viewer.md), and on a GPU the one draw is
-      // realtime.glsl's choice.
-      splitDraws: false,
+      // filterable) or the one draw: the split draws on a CPU rasteriser (SwiftShader, llvmpipe: there a
+      // branch costs every pixel, and the one draw is 2-4x slower, docs/viewer.md), the one draw on a GPU
+      // (realtime.glsl's choice: there the branch costs only the pixels that take it).
+      splitDraws: cpuRasteriser(gl),
     };
     const sun0 = unit(data.sun_direction ?? [1, 0.3, 0.5]);
     state.sunAz = Math.atan2(sun0[0], sun0[2]) / DEG;

@@ -130,6 +130,14 @@ void main() {
     return { format, name, linear };
   }
 
+  // Whether the context is a CPU rasteriser (SwiftShader, Mesa's llvmpipe or softpipe): there a shader's
+  // branch costs every pixel of a SIMD group, taken or not, so real time draws the split draws.
+  function cpuRasteriser(gl) {
+    const info = gl.getExtension("WEBGL_debug_renderer_info");
+    const renderer = String(gl.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : gl.RENDERER));
+    return /swiftshader|llvmpipe|softpipe/i.test(renderer);
+  }
+
   // A width x height texture of floatFormat's `float`, NEAREST-filtered.
   function floatTexture(gl, float, width, height) {
     const t = gl.createTexture();
@@ -170,6 +178,6 @@ void main() {
 
   window.atmosWebGL = Object.freeze({
     sub, cross, dot, norm, unit, PROJECTIONS, cameraBasis, SCISSOR_MARGIN, atmosphereScissor,
-    link, withDefines, definedIn, floatFormat, floatTexture, makeTargets, setCamera,
+    link, withDefines, definedIn, floatFormat, cpuRasteriser, floatTexture, makeTargets, setCamera,
   });
 })();
