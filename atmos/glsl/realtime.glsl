@@ -335,11 +335,12 @@ uniform sampler2D u_sky_view_cells;
 float sky_view_direct_flag = 0.0;
 
 // sky_view_bilinear's interpolation by the hardware (the textures' filter LINEAR, clamped to the
-// edge): texel (i, j)'s centre is at ((i + 1/2) / width, (j + 1/2) / height).
+// edge): texel (i, j)'s centre is at ((i + 1/2) / width, (j + 1/2) / height). At level 0 explicitly:
+// the table has no mipmaps, and implicit derivatives are undefined after the misses' early return.
 vec4 sky_view_filtered(sampler2D table, float x, float y, int row0) {
   float fx = clamp(x, 0.0, float(SKY_VIEW_WIDTH - 1));
   float fy = clamp(y, 0.0, float(SKY_VIEW_HALF - 1));
-  return texture(table, vec2((fx + 0.5) / float(SKY_VIEW_WIDTH), (fy + float(row0) + 0.5) / float(SKY_VIEW_HEIGHT)));
+  return textureLod(table, vec2((fx + 0.5) / float(SKY_VIEW_WIDTH), (fy + float(row0) + 0.5) / float(SKY_VIEW_HEIGHT)), 0.0);
 }
 #endif
 
