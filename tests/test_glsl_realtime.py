@@ -86,16 +86,19 @@ def test_tables_mode_matches_jax(gl, jax_reference, name):
     assert np.array_equal(got_transmittance.max(axis=-1) == 0, transmittance.max(axis=-1) == 0)
 
 
+@pytest.mark.parametrize("direct_tiles", [False, True], ids=["one_triangle", "tiles"])
 @pytest.mark.parametrize("name", ["space", "twilight_from_space"])
-def test_split_draws_match_the_one_draw(gl, name):
+def test_split_draws_match_the_one_draw(gl, name, direct_tiles):
     """The image drawn as the lookup and then, under the depth test, the directly integrated pixels (split_draws,
-    llvmpipe's fast path) is the one draw with its branch (the viewer's) to float rounding (the hardware's bilinear
+    the CPU rasterisers' path: the second draw one triangle, llvmpipe's, or over the flagged screen tiles only,
+    SwiftShader's) is the one draw with its branch (a GPU's) to float rounding (the hardware's bilinear
     weights against sky_view_bilinear's arithmetic, ~5e-7 on llvmpipe): the same pixels are integrated directly
-    (the cells pass's flags are the one draw's spread test), by the same code. Where the flags differed, or the depth test let no pixel (or every
-    pixel) through, the shadow edge's pixels would be off by up to ~20 % (direct_pixels=False's error), so the
-    lookup-only image must differ from both by much more than they differ from each other."""
+    (the cells pass's flags are the one draw's spread test), by the same code. Where the flags differed, or the
+    depth test or the tiles let no pixel (or every pixel) through, the shadow edge's pixels would be off by up to
+    ~20 % (direct_pixels=False's error), so the lookup-only image must differ from both by much more than they
+    differ from each other."""
     one, one_transmittance = same_rays(gl, name, "gauss", mode="tables", split_draws=False)
-    split, split_transmittance = same_rays(gl, name, "gauss", mode="tables")
+    split, split_transmittance = same_rays(gl, name, "gauss", mode="tables", direct_tiles=direct_tiles)
     lookup, _ = same_rays(gl, name, "gauss", mode="tables", direct_pixels=False)
     split_p99, split_worst = p99_and_max(split, one)
     _, lookup_worst = p99_and_max(lookup, one)

@@ -20,11 +20,11 @@
     ``generate_sky_view_shader("webgl", cells=True)``: the cells pass of the real-time mode's split
     draws (the image shader as ``SKY_VIEW_PASS`` 1, the lookup, then 2, the direct integral of the
     pixels the cells flag, under the depth test), as ``atmos._gl.render_glsl`` draws it.
-``/direct_tiles.frag``, ``/direct_tiles.vert``, ``/direct_depth.frag``
-    ``generate_direct_tiles_shader("webgl", "tiles" | "vertex" | "depth")``: the split draws' tiles
-    pass (which screen tiles hold a pixel the lookup flagged), the vertex shader of the draws over
-    the flagged tiles only, and their depth pass, so that a CPU rasteriser shades no more than those
-    tiles (atmos._glsl._direct_tiles).
+``/direct_tiles.frag``, ``/direct_tiles.vert``
+    ``generate_direct_tiles_shader("webgl", "tiles" | "vertex")``: the split draws' tiles pass
+    (which screen tiles hold a pixel the lookup flagged) and the vertex shader of their second draw
+    over the flagged tiles only, so that SwiftShader shades no more than those tiles
+    (atmos._glsl._direct_tiles).
 ``/transmittance.frag``, ``/mie_moments.frag``, ``/multiple.frag``, ``/irradiance.frag``
     ``generate_table_shader(name, "webgl")``: the table passes of ``scattering="multiple"``
     (:data:`atmos._glsl.TABLE_PASSES`, listed in ``params.json`` as ``table_passes``), which
@@ -148,7 +148,7 @@ def _documents(params: dict) -> dict[str, tuple[bytes, str]]:
     # The cells pass of the split draws (the image as the lookup, then the flagged pixels' direct integral).
     docs["/sky_view_cells.frag"] = (generate_sky_view_shader("webgl", cells=True).encode("utf-8"),
                                     "text/plain; charset=utf-8")
-    for stage, name in (("tiles", "direct_tiles.frag"), ("vertex", "direct_tiles.vert"), ("depth", "direct_depth.frag")):
+    for stage, name in (("tiles", "direct_tiles.frag"), ("vertex", "direct_tiles.vert")):
         docs[f"/{name}"] = (generate_direct_tiles_shader("webgl", stage).encode("utf-8"), "text/plain; charset=utf-8")
     for name in TABLE_PASSES:
         docs[f"/{name}.frag"] = (generate_table_shader(name, "webgl").encode("utf-8"), "text/plain; charset=utf-8")

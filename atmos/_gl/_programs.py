@@ -49,23 +49,21 @@ def _quadrature_define(quadrature: str) -> str:
 
 def _program(target: str, ray_texture: bool, exact_fma: bool, quadrature: str = "midpoint", scattering: str = "single",
              table: str | None = None, mode: str = "direct", direct_pixels: bool = True, sky_view_pass: int = 0,
-             physics: tuple[str, ...] = ()):
+             physics: tuple[str, ...] = (), tiles: bool = False):
     r"""The compiled (program, vertex array) of one configuration: a table pass (``table`` one of
     :data:`atmos._glsl.TABLE_PASSES`), the sky-view or cells pass (``"sky_view"``, ``"sky_view_cells"``)
-    or the split draws' tiles and depth passes (``"direct_tiles"``, ``"direct_depth"``) or, with
-    ``table=None``, the image shader (with
-    ``sky_view_pass=2`` over the tile vertex shader: atmos._glsl._direct_tiles); made on first use, then
-    reused. ``physics``: the ``#define``\ s of :func:`shader_physics` (none: every term compiled in)."""
-    key = (target, ray_texture, exact_fma, quadrature, scattering, table, mode, direct_pixels, sky_view_pass, physics)
+    or the split draws' tiles pass (``"direct_tiles"``) or, with ``table=None``, the image shader (with
+    ``sky_view_pass=2`` and ``tiles``, over the tile vertex shader: atmos._glsl._direct_tiles); made on
+    first use, then reused. ``physics``: the ``#define``\ s of :func:`shader_physics` (none: every term
+    compiled in)."""
+    key = (target, ray_texture, exact_fma, quadrature, scattering, table, mode, direct_pixels, sky_view_pass, physics,
+           tiles)
     if key not in _programs:
         if target not in _VERTEX_VERSION:
             raise InputError("target", f"the GL backend renders the glsl and webgl targets, not {target!r}")
         vertex = _VERTEX_VERSION[target] + _VERTEX_SHADER
         if table == "direct_tiles":
             fragment = generate_direct_tiles_shader(target, "tiles")
-        elif table == "direct_depth":  # instanced over the tiles
-            fragment = generate_direct_tiles_shader(target, "depth")
-            vertex = generate_direct_tiles_shader(target, "vertex")
         elif table in ("sky_view", "sky_view_cells"):
             fragment = with_defines(generate_sky_view_shader(target, cells=table == "sky_view_cells"),
                                     f"ATMOS_SCATTERING {SCATTERINGS.index(scattering)}")
@@ -76,7 +74,7 @@ def _program(target: str, ray_texture: bool, exact_fma: bool, quadrature: str = 
                                     f"ATMOS_SCATTERING {SCATTERINGS.index(scattering)}")
             if mode == "tables":
                 fragment = with_defines(fragment, f"SKY_VIEW_DIRECT {int(direct_pixels)}", f"SKY_VIEW_PASS {sky_view_pass}")
-                if sky_view_pass == 2:
+                if sky_view_pass == 2 and tiles:
                     vertex = generate_direct_tiles_shader(target, "vertex")
         if physics:
             fragment = with_defines(fragment, *physics)

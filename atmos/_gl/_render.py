@@ -64,6 +64,7 @@ def render_glsl(
     mode: str = "direct",
     direct_pixels: bool = True,
     split_draws: bool = True,
+    direct_tiles: bool = False,
 ):
     """Render an image through the generated GLSL shader, headlessly (float32).
 
@@ -110,7 +111,12 @@ def render_glsl(
         (``SKY_VIEW_PASS 1``, which flags the pixels to integrate directly in a depth buffer) and
         then their direct integral (``SKY_VIEW_PASS 2``) under the depth test (the default: llvmpipe
         skips the unflagged pixels' shading), or once, with the direct integral in a branch
-        (``SKY_VIEW_PASS 0``, what the viewer draws; on llvmpipe every pixel pays for the branch).
+        (``SKY_VIEW_PASS 0``, what the viewer draws on a GPU; on llvmpipe every pixel pays for the branch).
+    direct_tiles
+        Split draws only: the second draw over only the screen tiles that hold a flagged pixel, found
+        by a tiles pass (what the viewer draws on SwiftShader, which shades every pixel a draw covers:
+        atmos._glsl._direct_tiles), instead of one triangle over the image (the default: on llvmpipe,
+        whose early depth test skips the unflagged pixels, the tiles pass only adds a wait).
 
     Returns
     -------
@@ -132,8 +138,9 @@ def render_glsl(
     # depth test): llvmpipe runs a branch's code for every pixel, but skips the pixels that fail an early depth test.
     two_draws = mode == "tables" and bool(direct_pixels) and bool(split_draws)
     physics = shader_physics(atmosphere)
+    tiles = two_draws and bool(direct_tiles)
     draws = [_program(target, directions is not None, exact_fma, quadrature, scattering, mode=mode,
-                      direct_pixels=bool(direct_pixels), sky_view_pass=k, physics=physics)
+                      direct_pixels=bool(direct_pixels), sky_view_pass=k, physics=physics, tiles=tiles)
              for k in ((1, 2) if two_draws else (0,))]
     programs = [program for program, _ in draws]
     sun32 = _sun32(sun)
@@ -153,7 +160,7 @@ def render_glsl(
             _set_atmosphere(program, atmosphere)
         if directions is not None:
             _bind_ray_texture(directions, width, height, programs, resources)
-        framebuffer, split = _image_framebuffer(atmosphere, camera, target, two_draws, draws, resources)
+        framebuffer, split = _image_framebuffer(atmosphere, camera, target, two_draws, tiles, draws, resources)
         framebuffer.use()
         ctx.viewport = (0, 0, width, height)
         for frame in range(1 + timed_frames):
@@ -234,9 +241,10 @@ def _bind_ray_texture(directions, width: int, height: int, programs, resources: 
         _set(program, "u_ray_directions", np.int32(0))
 
 
-def _image_framebuffer(atmosphere, camera: Camera, target: str, two_draws: bool, draws, resources: list):
+def _image_framebuffer(atmosphere, camera: Camera, target: str, two_draws: bool, tiles: bool, draws, resources: list):
     """The image's framebuffer (radiance and transmittance, RGBA32F; with ``two_draws`` a depth buffer
-    for the flags) and the split draws' :class:`_Split`: ``None`` without ``two_draws``."""
+    for the flags) and the split draws' :class:`_Split` (``None`` without ``two_draws``; with ``tiles``
+    the tiles pass's)."""
     ctx = gl_context()
     width, height = camera.width, camera.height
     colour = ctx.texture((width, height), 4, dtype="f4")
@@ -249,26 +257,21 @@ def _image_framebuffer(atmosphere, camera: Camera, target: str, two_draws: bool,
         resources.append(depth)
         # From space the lookup draws only the box around the atmosphere; a fill draw writes the rest.
         scissor = atmosphere_scissor(camera, float(atmosphere.atmosphere_radius))
-        # The tiles pass reads the lookup's transmittance (its alpha: the flags) into one texel a tile.
-        grid = direct_tile_grid(width, height)
-        tiles = ctx.texture(grid, 1, dtype="f4")
-        tiles.filter = (ctx.NEAREST, ctx.NEAREST)
-        tiles_framebuffer = ctx.framebuffer(color_attachments=[tiles])
-        resources += [tiles, tiles_framebuffer]
-        # The depth pass writes the flags of the flagged tiles' pixels into the depth buffer alone (its
-        # input, the transmittance attachment, must not be bound for output meanwhile).
-        depth_framebuffer = ctx.framebuffer(depth_attachment=depth)
-        resources.append(depth_framebuffer)
-        tiles_program, tiles_vao = _program(target, False, False, table="direct_tiles")
-        depth_program, depth_vao = _program(target, False, False, table="direct_depth")
-        for program in (tiles_program, depth_program, draws[1][0]):
-            _set(program, "u_image_transmittance", np.int32(_IMAGE_TRANSMITTANCE_UNIT))
-            _set(program, "u_resolution", np.array([width, height], dtype=np.float32))
-            _set(program, "u_direct_tiles", np.int32(_TILES_UNIT))
-        transmittance.use(location=_IMAGE_TRANSMITTANCE_UNIT)
-        tiles.use(location=_TILES_UNIT)
-        split = _Split(scissor, _miss_fill(target) if scissor is not None else None, tiles_vao, tiles_framebuffer,
-                       grid, depth_vao, depth_framebuffer)
+        split = _Split(scissor, _miss_fill(target) if scissor is not None else None)
+        if tiles:  # the tiles pass reads the lookup's transmittance (its alpha: the flags), a texel a tile
+            grid = direct_tile_grid(width, height)
+            tile_flags = ctx.texture(grid, 1, dtype="f4")
+            tile_flags.filter = (ctx.NEAREST, ctx.NEAREST)
+            tiles_framebuffer = ctx.framebuffer(color_attachments=[tile_flags])
+            resources += [tile_flags, tiles_framebuffer]
+            tiles_program, tiles_vao = _program(target, False, False, table="direct_tiles")
+            for program in (tiles_program, draws[1][0]):
+                _set(program, "u_image_transmittance", np.int32(_IMAGE_TRANSMITTANCE_UNIT))
+                _set(program, "u_resolution", np.array([width, height], dtype=np.float32))
+                _set(program, "u_direct_tiles", np.int32(_TILES_UNIT))
+            transmittance.use(location=_IMAGE_TRANSMITTANCE_UNIT)
+            tile_flags.use(location=_TILES_UNIT)
+            split = split._replace(tiles=tiles_vao, tiles_framebuffer=tiles_framebuffer, grid=grid)
     framebuffer = ctx.framebuffer(color_attachments=[colour, transmittance], depth_attachment=depth)
     resources.append(framebuffer)
     return framebuffer, split
@@ -276,16 +279,14 @@ def _image_framebuffer(atmosphere, camera: Camera, target: str, two_draws: bool,
 
 class _Split(NamedTuple):
     """The split draws' state: the lookup's scissor box (``None``: the whole image) and the fill draw
-    of the rest, the tiles pass (vertex array, framebuffer) and its (columns, rows), the depth pass
-    (vertex array, framebuffer of the depth buffer alone)."""
+    of the rest; with ``direct_tiles`` the tiles pass (vertex array, framebuffer) and its (columns,
+    rows)."""
 
     scissor: tuple[int, int, int, int] | None
     fill: object
-    tiles: object
-    tiles_framebuffer: object
-    grid: tuple[int, int]
-    depth: object
-    depth_framebuffer: object
+    tiles: object = None
+    tiles_framebuffer: object = None
+    grid: tuple[int, int] = (0, 0)
 
 
 def _draw_sky_view(sky_view, framebuffer, width: int, height: int) -> None:
@@ -303,31 +304,35 @@ def _draw_sky_view(sky_view, framebuffer, width: int, height: int) -> None:
 
 
 def _draw_image(framebuffer, draws, split: _Split | None, width: int, height: int) -> None:
-    """The image: one draw over a cleared framebuffer, or with ``split`` the split draws (the lookup, the
-    tiles pass, the depth pass and the direct integral over the flagged tiles: atmos._glsl._direct_tiles)."""
+    """The image: one draw over a cleared framebuffer, or with ``split`` the split draws (the lookup,
+    then the direct integral of the flagged pixels under the depth test; with the tiles, over the
+    flagged tiles only: atmos._glsl._direct_tiles)."""
     ctx = gl_context()
     if split is None:
         framebuffer.clear(0.0, 0.0, 0.0, 0.0)
         draws[0][1].render(vertices=3)
         return
-    # No clear (4 ms at 1280×720 on llvmpipe): the fill and the lookup write every pixel; no depth test.
+    # No clear (4 ms at 1280×720 on llvmpipe): the first draw writes every pixel's colour and depth.
+    ctx.enable(ctx.DEPTH_TEST)
+    ctx.depth_func = "1"  # always: the lookup writes every pixel's flag
     if split.scissor is not None:
-        split.fill.render(vertices=3)
+        split.fill.render(vertices=3)  # depth 0.5: not flagged
         ctx.scissor = split.scissor
     draws[0][1].render(vertices=3)
+    ctx.depth_func = "<"  # depth 0.5 < 1: only the flagged pixels
+    if split.tiles is None:
+        draws[1][1].render(vertices=3)
+    else:
+        ctx.scissor = None
+        ctx.disable(ctx.DEPTH_TEST)
+        split.tiles_framebuffer.use()
+        ctx.viewport = (0, 0, *split.grid)
+        split.tiles.render(vertices=3)
+        framebuffer.use()
+        ctx.viewport = (0, 0, width, height)
+        ctx.enable(ctx.DEPTH_TEST)
+        draws[1][1].render(vertices=6, instances=split.grid[0] * split.grid[1])
     ctx.scissor = None
-    split.tiles_framebuffer.use()
-    ctx.viewport = (0, 0, *split.grid)
-    split.tiles.render(vertices=3)
-    tiles = split.grid[0] * split.grid[1]
-    ctx.enable(ctx.DEPTH_TEST)
-    split.depth_framebuffer.use()
-    ctx.viewport = (0, 0, width, height)
-    ctx.depth_func = "1"  # always: every pixel of a flagged tile gets its flag
-    split.depth.render(vertices=6, instances=tiles)
-    framebuffer.use()
-    ctx.depth_func = "<"  # the tiles' depth 0.5 < 1: only their flagged pixels
-    draws[1][1].render(vertices=6, instances=tiles)
     ctx.disable(ctx.DEPTH_TEST)
 
 

@@ -1,25 +1,26 @@
 """The tiles of the tables mode's split draws: which screen tiles hold a pixel to integrate directly.
 
-The split draws (atmos._gl.render_glsl, the viewer) draw the image in two parts: the lookup of
-every pixel (``SKY_VIEW_PASS 1``), which flags the pixels whose texels straddle the planet's
-shadow, and then the direct integral of only those (``SKY_VIEW_PASS 2``) under the depth test.
-llvmpipe skips the shading of a group of pixels that all fail an early depth test; SwiftShader
-does not: it shades the whole of a full-screen second draw, at the cost of a direct march of
-every pixel (at 480×270 on the ground ~0.4 s against the lookup's ~20 ms, though hardly a pixel
-is flagged). And a lookup that wrote its flag as ``gl_FragDepth`` would pay a depth write in
-every pixel. So the flags travel through :data:`DIRECT_TILE` × :data:`DIRECT_TILE` pixel tiles,
-and only the flagged tiles are rasterised after the lookup:
+The split draws (atmos._gl.render_glsl, the viewer) draw the image in two: the lookup of every
+pixel (``SKY_VIEW_PASS 1``), which flags the pixels whose texels straddle the planet's shadow as
+their depth, and then the direct integral of only those (``SKY_VIEW_PASS 2``) under the depth
+test. llvmpipe skips the shading of a group of pixels that all fail an early depth test;
+SwiftShader does not: it shades every pixel a draw covers, and a full-screen second draw cost it
+a direct march of the whole image (at 480×270 on the ground ~0.4 s against the lookup's ~20 ms,
+though hardly a pixel is flagged). So for SwiftShader (the viewer's split draws, and
+``render_glsl(direct_tiles=True)``) the second draw covers only :data:`DIRECT_TILE` ×
+:data:`DIRECT_TILE` pixel tiles that hold a flagged pixel:
 
-1. the lookup writes its flag into the alpha of its transmittance attachment (0 where the pixel is
-   to be integrated directly, 1 elsewhere: what the attachment's alpha otherwise holds);
+1. the lookup also writes its flag into the alpha of its transmittance attachment (0 where the
+   pixel is to be integrated directly, 1 elsewhere: what the attachment's alpha otherwise holds);
 2. the **tiles pass** (:func:`generate_direct_tiles_shader` ``"tiles"``), one fragment per tile of
    a :func:`direct_tile_grid` target, writes 1 where any of its pixels' alphas is below 1;
-3. the **depth pass** (``"depth"``) and then the second image draw are instanced over the tiles,
-   two triangles a tile, with the **tile vertex shader** (``"vertex"``), which places a flagged
-   tile's square at depth 0.5 and sends every other tile outside the clip volume. The depth pass
-   (depth test "always", into the depth buffer alone) writes each pixel's flag as its depth; the
-   second draw, at depth 0.5 under "less", then passes only the flagged pixels, and their direct
-   integral writes the alpha back to 1. Outside the flagged tiles the depth buffer is never read.
+3. the second draw is instanced, two triangles a tile, with the **tile vertex shader**
+   (``"vertex"``), which places a flagged tile's square at depth 0.5 and sends every other tile
+   outside the clip volume; within a flagged tile the depth test passes only the flagged pixels,
+   and their direct integral writes the alpha back to 1.
+
+On llvmpipe the full-screen second draw is the faster: the tiles pass is one more pass that its
+threads finish before the next begins (at 1280×720 on two cores, ~5 ms a frame more from space).
 """
 
 from __future__ import annotations
@@ -55,18 +56,8 @@ void main() {{
 }}
 """
 
-_DEPTH_FRAGMENT = """
-// The depth pass (atmos._glsl._direct_tiles), drawn over the flagged tiles into the depth buffer alone: each
-// pixel's depth is its flag, 1 where the lookup wrote 0 into its transmittance's alpha (integrate directly).
-uniform sampler2D u_image_transmittance;  // the lookup's transmittance attachment
-
-void main() {{
-  gl_FragDepth = 1.0 - texelFetch(u_image_transmittance, ivec2(gl_FragCoord.xy), 0).a;
-}}
-"""
-
 _TILES_VERTEX = """
-// The split draws' second draw (atmos._glsl._direct_tiles): instance k is tile (k mod columns, k / columns) of
+// The split draws' second draw over the tiles (atmos._glsl._direct_tiles): instance k is tile (k mod columns, k / columns) of
 // u_direct_tiles (the tiles pass's), vertex v (0..5) a corner of its two triangles. A flagged tile is its square
 // of pixels at depth 0.5 (z = 0, as the full-screen triangle's), clamped to the image; any other is sent outside
 // the clip volume, where nothing of it is rasterised.
@@ -106,10 +97,9 @@ def generate_direct_tiles_shader(target: str, stage: str) -> str:
     stage
         ``"tiles"``: the tiles pass, drawn over the full-screen triangle into :func:`direct_tile_grid`
         texels, reading the lookup's transmittance attachment as ``u_image_transmittance`` and the
-        image's size as ``u_resolution``. ``"vertex"``: the vertex shader of the instanced draws over
-        the tiles (the depth pass and ``generate_shader(target, mode="tables")`` under
-        ``#define SKY_VIEW_PASS 2``), reading the tiles pass's texture as ``u_direct_tiles``.
-        ``"depth"``: the depth pass's fragment shader, reading ``u_image_transmittance``.
+        image's size as ``u_resolution``. ``"vertex"``: the vertex shader of the second draw
+        (``generate_shader(target, mode="tables")`` under ``#define SKY_VIEW_PASS 2``) instanced over
+        the tiles, reading the tiles pass's texture as ``u_direct_tiles``.
 
     Examples
     --------
@@ -118,7 +108,7 @@ def generate_direct_tiles_shader(target: str, stage: str) -> str:
     """
     if target not in _VERSION:
         raise InputError("--target", f"the tiles pass exists for the glsl and webgl targets, not {target!r}")
-    sources = {"tiles": _TILES_FRAGMENT, "vertex": _TILES_VERTEX, "depth": _DEPTH_FRAGMENT}
+    sources = {"tiles": _TILES_FRAGMENT, "vertex": _TILES_VERTEX}
     if stage not in sources:
         raise InputError("stage", f"must be one of {', '.join(sources)}, got {stage!r}")
     return _VERSION[target] + "\n" + _PRECISION[target] + sources[stage].format(tile=DIRECT_TILE)

@@ -141,13 +141,17 @@ _REALTIME_INTEGRATE = ("  vec3 radiance = sky_view_radiance(atmosphere_parameter
                        + ",\n#endif\n                                    transmittance);")
 
 
+# The first of the split image draws (SKY_VIEW_PASS 1, realtime.glsl) writes gl_FragDepth on every path.
+_REALTIME_DEPTH = "#if SKY_VIEW_PASS == 1\n  gl_FragDepth = 0.0;  // not integrated directly (sky_view_radiance)\n#endif\n"
+
+
 def _camera_main(mode: str = "direct") -> str:
     uniforms = "\n".join(f"uniform {kind} {name};  // {meaning}" for kind, name, meaning in CAMERA_UNIFORMS)
     tables, integrate = _DIRECT_TABLES, _DIRECT_INTEGRATE
-    alpha = "1.0"
+    depth, alpha = "", "1.0"
     if mode == "tables":
         tables, integrate = _REALTIME_TABLES_SOURCE, _REALTIME_INTEGRATE
-        alpha = "sky_view_transmittance_alpha()"
+        depth, alpha = _REALTIME_DEPTH, "sky_view_transmittance_alpha()"
     return f"""
 // ---- Camera, sun and steps ----
 
@@ -227,7 +231,7 @@ void main() {{
   frag_transmittance = vec4(0.0);
   return;
 #endif
-  if (!camera_pixel_is_ray()) {{
+{depth}  if (!camera_pixel_is_ray()) {{
     // Not a ray (outside a fisheye's circle): black, and nothing of the background shows.
     frag_color = vec4(0.0);
     frag_transmittance = vec4(0.0, 0.0, 0.0, 1.0);

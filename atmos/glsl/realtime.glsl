@@ -289,18 +289,19 @@ vec4 sky_view_bilinear(sampler2D table, float x, float y, int row0, inout float 
 /*
  * One draw or two. SKY_VIEW_PASS 0 (the default on a GPU) is the one draw above. On a CPU
  * rasteriser (llvmpipe, SwiftShader) the image is drawn in split draws instead, so that the branch
- * is in neither image shader (atmos._glsl._direct_tiles has the whole sequence):
- *   SKY_VIEW_PASS 1   the lookup of every pixel (as SKY_VIEW_DIRECT 0), which writes its flag into
- *                     its transmittance's alpha: 0 where the pixel is to be integrated directly, 1
- *                     elsewhere (sky_view_transmittance_alpha);
- *   then              the tiles pass finds the screen tiles that hold a flagged pixel, and a depth
- *                     pass over those tiles only writes each of their pixels' flag as its depth;
- *   SKY_VIEW_PASS 2   the direct integral alone, drawn over the flagged tiles at depth 0.5 with the
- *                     test "less" and no depth writes: only their flagged pixels pass. The shader
- *                     writes no depth and does not discard, so the test runs before it, and llvmpipe
- *                     skips the shading of every SIMD group of pixels that all fail (a discard, or an
- *                     if, would not be skipped); SwiftShader shades no pixel outside the tiles.
- * atmos._gl and the viewer draw them in that order (render_glsl's split_draws).
+ * is in neither image shader:
+ *   SKY_VIEW_PASS 1   the lookup of every pixel (as SKY_VIEW_DIRECT 0), which writes its flag as
+ *                     gl_FragDepth (1 where the pixel is to be integrated directly, 0 elsewhere;
+ *                     depth test "always") and into its transmittance's alpha (1 - flag:
+ *                     sky_view_transmittance_alpha);
+ *   SKY_VIEW_PASS 2   the direct integral alone, drawn at depth 0.5 with the test "less" and no
+ *                     depth writes: only the flagged pixels pass. The shader writes no depth and does
+ *                     not discard, so the test runs before it, and llvmpipe skips the shading of every
+ *                     SIMD group of pixels that all fail (a discard, or an if, would not be skipped).
+ * SwiftShader skips none: it shades every pixel a draw covers. So there the second draw covers only
+ * the screen tiles that hold a flagged pixel, which a tiles pass finds from the alphas
+ * (atmos._glsl._direct_tiles); llvmpipe, whose threads would wait for that pass, draws one
+ * triangle. atmos._gl draws 1 then 2 (render_glsl's split_draws, direct_tiles).
  */
 #ifndef SKY_VIEW_PASS
 #define SKY_VIEW_PASS 0
@@ -435,6 +436,7 @@ vec3 sky_view_radiance(AtmosphereParameters atmosphere, vec3 camera, vec3 direct
   ivec2 cell = ivec2(min(int(clamp(x, 0.0, float(SKY_VIEW_WIDTH - 1))), SKY_VIEW_WIDTH - 2),
                      row0 + min(int(clamp(y, 0.0, float(SKY_VIEW_HALF - 1))), SKY_VIEW_HALF - 2));
   sky_view_direct_flag = texelFetch(u_sky_view_cells, cell, 0).r;
+  gl_FragDepth = sky_view_direct_flag;
 #else
   float spread = 0.0;
   vec4 R = sky_view_bilinear(rayleigh_table, x, y, row0, spread);

@@ -18,11 +18,11 @@
 // draws the image as atmos._gl.render_glsl's split draws, offered where the sky-view textures can be
 // filtered LINEAR (RGBA16F always, RGBA32F with OES_texture_float_linear): a cells pass
 // (/sky_view_cells.frag) flags the table cells whose pixels are integrated directly, the lookup
-// (SKY_VIEW_PASS 1) writes that flag into its transmittance's alpha, the tiles pass
-// (/direct_tiles.frag) finds the 16x16-pixel tiles that hold a flagged pixel, and over those tiles only
-// (/direct_tiles.vert) a depth pass (/direct_depth.frag) writes the flags as depth and the direct
-// integral (SKY_VIEW_PASS 2) is drawn under the depth test, so that only the flagged pixels run it
-// (atmos._glsl._direct_tiles); from space the lookup is scissored to the box around the atmosphere and
+// (SKY_VIEW_PASS 1) writes that flag as the pixel's depth and into its transmittance's alpha, the tiles
+// pass (/direct_tiles.frag) finds the 16x16-pixel tiles that hold a flagged pixel, and over those tiles
+// only (/direct_tiles.vert) the direct integral (SKY_VIEW_PASS 2) is drawn under the depth test, so that
+// only the flagged pixels run it (atmos._glsl._direct_tiles, render_glsl's direct_tiles: SwiftShader
+// shades every pixel a draw covers); from space the lookup is scissored to the box around the atmosphere and
 // a fill draw writes the rest. Otherwise it is one draw (SKY_VIEW_PASS 0), with the branch to the
 // direct integral inside: a GPU's choice.
 // The reusable pieces (camera basis, scissor box, compile and link, float targets) are webgl.js's.
@@ -175,8 +175,7 @@ void main() {
     // The split draws' tiles (atmos._glsl._direct_tiles): DIRECT_TILE x DIRECT_TILE pixels, one texel of the
     // tiles pass's target each.
     const DIRECT_TILE = definedIn(sources.directTiles, "DIRECT_TILE", "direct_tiles.frag");
-    let directTilesProgram = null;  // the tiles and depth passes, linked on first use
-    let directDepthProgram = null;
+    let directTilesProgram = null;  // the tiles pass, linked on first use
     // The image target: radiance and transmittance, and with the split draws a depth buffer (the
     // flags of the pixels to integrate directly) and the tiles pass's target (target.tiles).
     function makeTarget(width, height) {
@@ -189,20 +188,12 @@ void main() {
       gl.renderbufferStorage(gl.RENDERBUFFER, gl.DEPTH_COMPONENT24, width, height);
       gl.bindFramebuffer(gl.FRAMEBUFFER, target.fb);
       gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.RENDERBUFFER, depth);
-      let complete = gl.checkFramebufferStatus(gl.FRAMEBUFFER) === gl.FRAMEBUFFER_COMPLETE;
-      // The depth pass's framebuffer: the same depth buffer alone.
-      target.depthFb = gl.createFramebuffer();
-      gl.bindFramebuffer(gl.FRAMEBUFFER, target.depthFb);
-      gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.RENDERBUFFER, depth);
-      gl.drawBuffers([gl.NONE]);
-      complete = complete && gl.checkFramebufferStatus(gl.FRAMEBUFFER) === gl.FRAMEBUFFER_COMPLETE;
+      const complete = gl.checkFramebufferStatus(gl.FRAMEBUFFER) === gl.FRAMEBUFFER_COMPLETE;
       gl.bindFramebuffer(gl.FRAMEBUFFER, null);
       gl.bindRenderbuffer(gl.RENDERBUFFER, null);
       if (!complete) throw new Error(`${FLOAT_NAME} image framebuffer with a depth buffer is incomplete`);
       const free = target.free;
-      target.free = () => {
-        free(); target.tiles.free(); gl.deleteFramebuffer(target.depthFb); gl.deleteRenderbuffer(depth);
-      };
+      target.free = () => { free(); target.tiles.free(); gl.deleteRenderbuffer(depth); };
       return target;
     }
 
@@ -382,30 +373,31 @@ void main() {
         gl.drawArrays(gl.TRIANGLES, 0, 3);
         return basis;
       }
-      // As atmos._gl.render_glsl (atmos._glsl._direct_tiles has the sequence): no clear, the fill and the
-      // lookup write every pixel, its flag into the transmittance's alpha; no depth test yet.
+      // As atmos._gl.render_glsl(direct_tiles=True): no clear, the fill and the lookup write every pixel's
+      // colour and depth (the flag), the flag also into the transmittance's alpha.
+      gl.enable(gl.DEPTH_TEST);
+      gl.depthMask(true);
+      gl.depthFunc(gl.ALWAYS);
       const box = atmosphereScissor(basis, target.width, target.height, params.atmosphere_radius);
       if (box) {
         if (!missFillProgram) missFillProgram = link(gl, MISS_FILL, "miss fill");
         gl.useProgram(missFillProgram);
-        gl.drawArrays(gl.TRIANGLES, 0, 3);
+        gl.drawArrays(gl.TRIANGLES, 0, 3);  // depth 0.5: not flagged
         gl.enable(gl.SCISSOR_TEST);
         gl.scissor(...box);
       }
       gl.useProgram(programs[0]);
       gl.drawArrays(gl.TRIANGLES, 0, 3);
       gl.disable(gl.SCISSOR_TEST);
-      // The tiles pass: which DIRECT_TILE-pixel tiles hold a flagged pixel.
+      gl.disable(gl.DEPTH_TEST);
+      // The tiles pass: which DIRECT_TILE-pixel tiles hold a flagged pixel (atmos._glsl._direct_tiles).
       const tiles = target.tiles;
       if (!directTilesProgram) directTilesProgram = link(gl, sources.directTiles, "direct tiles");
-      if (!directDepthProgram) {
-        directDepthProgram = link(gl, sources.directDepth, "direct depth", sources.directTilesVertex);
-      }
       gl.activeTexture(gl.TEXTURE0 + IMAGE_TRANSMITTANCE_UNIT);
       gl.bindTexture(gl.TEXTURE_2D, target.textures[1]);
       gl.activeTexture(gl.TEXTURE0 + TILES_UNIT);
       gl.bindTexture(gl.TEXTURE_2D, tiles.textures[0]);
-      for (const program of [directTilesProgram, directDepthProgram, programs[1]]) {
+      for (const program of [directTilesProgram, programs[1]]) {
         gl.useProgram(program);
         gl.uniform1i(program.loc("u_image_transmittance"), IMAGE_TRANSMITTANCE_UNIT);
         gl.uniform1i(program.loc("u_direct_tiles"), TILES_UNIT);
@@ -415,18 +407,12 @@ void main() {
       gl.bindFramebuffer(gl.FRAMEBUFFER, tiles.fb);
       gl.viewport(0, 0, tiles.width, tiles.height);
       gl.drawArrays(gl.TRIANGLES, 0, 3);
-      // The depth pass, into the depth buffer alone (its input is the transmittance attachment): each pixel of
-      // a flagged tile gets its flag as its depth; the other tiles are not rasterised, nor their depth read.
-      gl.enable(gl.DEPTH_TEST);
-      gl.depthMask(true);
-      gl.depthFunc(gl.ALWAYS);
-      gl.bindFramebuffer(gl.FRAMEBUFFER, target.depthFb);
-      gl.viewport(0, 0, target.width, target.height);
-      gl.useProgram(directDepthProgram);
-      gl.drawArraysInstanced(gl.TRIANGLES, 0, 6, tiles.width * tiles.height);
       // The flagged tiles' squares at depth 0.5 < 1: only their flagged pixels, tested before the shader runs
-      // (it writes no depth and does not discard).
+      // (it writes no depth and does not discard); no other pixel is rasterised at all, which SwiftShader
+      // needs: it shades every pixel a draw covers, whatever the depth test says.
       gl.bindFramebuffer(gl.FRAMEBUFFER, target.fb);
+      gl.viewport(0, 0, target.width, target.height);
+      gl.enable(gl.DEPTH_TEST);
       gl.depthFunc(gl.LESS);
       gl.depthMask(false);
       gl.useProgram(programs[1]);

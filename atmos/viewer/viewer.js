@@ -31,10 +31,10 @@
 
   async function main() {
     const [schema, data, shaderSource, realtimeSource, skyViewSource, skyViewCellsSource, tilesSource,
-      tilesVertexSource, depthSource] = await Promise.all([
+      tilesVertexSource] = await Promise.all([
       fetchOk("schema.json", "json"), fetchOk("params.json", "json"), fetchOk("shader.frag", "text"),
       fetchOk("realtime.frag", "text"), fetchOk("sky_view.frag", "text"), fetchOk("sky_view_cells.frag", "text"),
-      fetchOk("direct_tiles.frag", "text"), fetchOk("direct_tiles.vert", "text"), fetchOk("direct_depth.frag", "text"),
+      fetchOk("direct_tiles.frag", "text"), fetchOk("direct_tiles.vert", "text"),
     ]);
     // atmos._glsl.TABLE_PASSES, in the order they run (params.json lists them).
     const TABLES = data.table_passes ?? ["transmittance", "mie_moments", "multiple", "irradiance"];
@@ -58,8 +58,7 @@
     // The passes (render.js) read params at each draw: it is edited in place, never replaced.
     const renderer = createRenderer(gl, { schema, params, data, tablePasses: TABLES, scatterings, sources: {
       shader: shaderSource, realtime: realtimeSource, skyView: skyViewSource, skyViewCells: skyViewCellsSource,
-      directTiles: tilesSource, directTilesVertex: tilesVertexSource, directDepth: depthSource,
-      tables: tableSources } });
+      directTiles: tilesSource, directTilesVertex: tilesVertexSource, tables: tableSources } });
     const { FLOAT_NAME, SPLIT_DRAWS, skyViewSize, makeTarget, drawSkyView, invalidateTables } = renderer;
     const radius = (key) => params[key];
     const state = {
