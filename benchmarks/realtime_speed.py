@@ -10,7 +10,9 @@ shadow's edge in a depth buffer, then the direct integral of only those under th
 test; from space the lookup is scissored to the box around the atmosphere,
 :func:`atmos._gl.atmosphere_scissor`, and a fill draw writes the rest; the table passes, none
 for single scattering, run once and are not counted), ``tables, one draw`` (``split_draws=False``:
-the viewer's shader, the direct integral in a branch that llvmpipe runs for every pixel),
+the viewer's shader on a GPU, the direct integral in a branch that llvmpipe runs for every pixel),
+``tables, tiles`` (``direct_tiles=True``: the viewer's split draws on SwiftShader, the second draw over
+only the screen tiles that hold a flagged pixel, found by a tiles pass),
 ``tables, lookup only`` (``direct_pixels=False``: one draw with ``SKY_VIEW_DIRECT 0``, less
 accurate from space) and ``direct`` (the reference: midpoint quadrature, 16×8 steps, every
 pixel marched). Each cell is the median of ``--frames`` frames
@@ -45,6 +47,7 @@ PASS_PROBE = 8
 #: The timed variants: row label, render_glsl's mode and keywords, whether the sky-view pass is timed for it.
 VARIANTS = (
     ("tables", "tables", {}, True),
+    ("tables, tiles", "tables", {"direct_tiles": True}, True),
     ("tables, one draw", "tables", {"split_draws": False}, True),
     ("tables, lookup only", "tables", {"direct_pixels": False}, True),
     (f"direct {DIRECT_STEPS[0]}×{DIRECT_STEPS[1]}", "direct", {}, False),

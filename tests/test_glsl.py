@@ -354,20 +354,23 @@ def test_webgl_target_computes_what_the_glsl_target_does(gl):
 
 @pytest.mark.parametrize("name", ["space", "twilight_from_space", "ground"])
 def test_terms_compiled_out_change_no_bit(gl, monkeypatch, name):
-    """An atmosphere without ozone and with a grey aerosol is drawn by programs with ATMOS_OZONE 0 and
-    ATMOS_SPECTRAL_AEROSOL 0 (shader_physics): the direct gauss march and both tables-mode draws give the
-    image, and its transmittance, that the programs with every term compiled in give, to the bit (the terms
-    left out multiply 0, or are 1). An atmosphere with either term keeps it."""
+    """An atmosphere without ozone, with a grey aerosol of one lobe is drawn by programs with ATMOS_OZONE 0,
+    ATMOS_SPECTRAL_AEROSOL 0 and ATMOS_TWO_LOBES 0 (shader_physics): the direct gauss march and both tables-mode
+    draws give the image, and its transmittance, that the programs with every term compiled in give, to the bit
+    (the terms left out multiply 0, or are 1). An atmosphere with any of the terms keeps it."""
     from atmos._gl import _render
 
     scene = scenes()[name].replace(quadrature="gauss")
-    assert gl.shader_physics(scene.atmosphere) == ("ATMOS_OZONE 0", "ATMOS_SPECTRAL_AEROSOL 0")
-    assert gl.shader_physics(atmos.preset("earth_full")) == ("ATMOS_OZONE 1", "ATMOS_SPECTRAL_AEROSOL 0")
+    lean_physics = ("ATMOS_OZONE 0", "ATMOS_SPECTRAL_AEROSOL 0", "ATMOS_TWO_LOBES 0")
+    assert gl.shader_physics(scene.atmosphere) == lean_physics
+    assert gl.shader_physics(atmos.preset("earth_full")) == ("ATMOS_OZONE 1", *lean_physics[1:])
     assert gl.shader_physics(atmos.preset("earth", angstrom_exponent=1.3))[1] == "ATMOS_SPECTRAL_AEROSOL 1"
+    assert gl.shader_physics(atmos.preset("earth", g2_weight=0.2))[2] == "ATMOS_TWO_LOBES 1"
+    full_physics = tuple(define[:-1] + "1" for define in lean_physics)
     for kwargs in ({"mode": "direct"}, {"mode": "tables"}, {"mode": "tables", "split_draws": False}):
         lean = gl.render_scene_glsl(scene, return_transmittance=True, **kwargs)
         with monkeypatch.context() as patch:
-            patch.setattr(_render, "shader_physics", lambda atmosphere: ("ATMOS_OZONE 1", "ATMOS_SPECTRAL_AEROSOL 1"))
+            patch.setattr(_render, "shader_physics", lambda atmosphere: full_physics)
             full = gl.render_scene_glsl(scene, return_transmittance=True, **kwargs)
         assert np.array_equal(lean[0], full[0]) and np.array_equal(lean[1], full[1]), kwargs
 

@@ -404,8 +404,9 @@ def _real_time_against_reference(page, view: str, scattering: str) -> tuple[np.n
 
 
 # p99 bounds of the real-time ground view against the converged direct march, by scattering. Measured on
-# SwiftShader: 5.2e-3 single; 1.8e-2 multiple, whose orders >= 2 the sky-view pass marches in SKY_VIEW_STEPS = 16
-# cells (it was 5.8e-3 at 32); the default direct 16×8 midpoint march is off by 1.2e-1 (single) there.
+# SwiftShader: 5.2e-3 single; 8.8e-3 multiple (1.8e-2 when last measured, before this session's changes to the
+# tables mode), whose orders >= 2 the sky-view pass marches in SKY_VIEW_MULTIPLE_STEPS = 16 cells (it was 5.8e-3
+# at 32); the default direct 16×8 midpoint march is off by 1.2e-1 (single) there.
 REAL_TIME_P99 = {"single": 1e-2, "multiple": 3e-2}
 
 

@@ -92,7 +92,8 @@ def shader_physics(atmosphere) -> tuple[str, ...]:
     r"""The ``#define``\ s that compile out the terms ``atmosphere`` does not need, as
     :class:`atmos.internal.Physics` leaves them out of the JAX programs: ``ATMOS_OZONE 0`` where
     ``K_O`` is 0 in all three channels (its density lengths would multiply 0: integrals.glsl) and
-    ``ATMOS_SPECTRAL_AEROSOL 0`` where ``angstrom_exponent`` is 0 (the factor would be 1:
+    ``ATMOS_SPECTRAL_AEROSOL 0`` where ``angstrom_exponent`` is 0 (the factor would be 1) and
+    ``ATMOS_TWO_LOBES 0`` where ``g2_weight`` is 0 (the second Mie lobe would weigh 0: both in
     atmosphere.glsl). Either way every bit of the image is the same; the programs are cheaper on a
     CPU rasteriser, which runs both sides of a uniform branch. The viewer's ``physicsDefines`` is
     this function in JavaScript.
@@ -101,14 +102,15 @@ def shader_physics(atmosphere) -> tuple[str, ...]:
     --------
     >>> from atmos import preset
     >>> shader_physics(preset("earth"))
-    ('ATMOS_OZONE 0', 'ATMOS_SPECTRAL_AEROSOL 0')
-    >>> shader_physics(preset("earth_full", angstrom_exponent=1.3))
-    ('ATMOS_OZONE 1', 'ATMOS_SPECTRAL_AEROSOL 1')
+    ('ATMOS_OZONE 0', 'ATMOS_SPECTRAL_AEROSOL 0', 'ATMOS_TWO_LOBES 0')
+    >>> shader_physics(preset("earth_full", angstrom_exponent=1.3, g2_weight=0.2))
+    ('ATMOS_OZONE 1', 'ATMOS_SPECTRAL_AEROSOL 1', 'ATMOS_TWO_LOBES 1')
     """
     rgb = rgb_atmosphere(atmosphere)
     ozone = bool(np.any(np.asarray(rgb.K_O) != 0.0))
     spectral = bool(np.asarray(rgb.angstrom_exponent) != 0.0)
-    return (f"ATMOS_OZONE {int(ozone)}", f"ATMOS_SPECTRAL_AEROSOL {int(spectral)}")
+    two_lobes = bool(np.asarray(rgb.g2_weight) != 0.0)
+    return (f"ATMOS_OZONE {int(ozone)}", f"ATMOS_SPECTRAL_AEROSOL {int(spectral)}", f"ATMOS_TWO_LOBES {int(two_lobes)}")
 
 
 def _miss_fill(target: str):

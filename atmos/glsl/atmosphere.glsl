@@ -172,12 +172,22 @@ float phase_function(float mu, float g) {
  * second lobe out of the program for an atmosphere known to have w = 0 (Physics.two_lobes);
  * here the uniform's value chooses, so that w = 0 gives F(mu, g) exactly, as before the lobe
  * existed. (The mixture itself would too in IEEE arithmetic, (1 - 0) F + 0 F2 = F, but a
- * compiler may contract it into other roundings.)
+ * compiler may contract it into other roundings.) ATMOS_TWO_LOBES 0 (atmos._gl and the viewer
+ * define it for w = 0, as ATMOS_OZONE: integrals.glsl) leaves the second lobe out of the program,
+ * which a CPU rasteriser would otherwise evaluate in every pixel of the tables mode's lookup.
  */
+#ifndef ATMOS_TWO_LOBES
+#define ATMOS_TWO_LOBES 1
+#endif
+
 float mie_phase(AtmosphereParameters atmosphere, float mu) {
+#if ATMOS_TWO_LOBES
   float w = atmosphere.g2_weight;
   if (w == 0.0) return phase_function(mu, atmosphere.g);
   return (1.0 - w) * phase_function(mu, atmosphere.g) + w * phase_function(mu, atmosphere.g2);
+#else
+  return phase_function(mu, atmosphere.g);
+#endif
 }
 
 /*

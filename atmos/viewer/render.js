@@ -139,7 +139,7 @@ void main() {
     // the same image to the bit; the ozone line integrals are ~40 % of SwiftShader's gauss march): a
     // parameter that makes a term needed links the programs with it.
     const physicsDefines = () => [`ATMOS_OZONE ${params.K_O.some((v) => v !== 0) ? 1 : 0}`,
-      `ATMOS_SPECTRAL_AEROSOL ${params.angstrom_exponent !== 0 ? 1 : 0}`];
+      `ATMOS_SPECTRAL_AEROSOL ${params.angstrom_exponent !== 0 ? 1 : 0}`, `ATMOS_TWO_LOBES ${params.g2_weight !== 0 ? 1 : 0}`];
     // One program per render mode, quadrature, scattering, (real time) SKY_VIEW_PASS and physics, linked on
     // first use: 0 the one draw, 1 the split draws' lookup, 2 their direct integral.
     const atmospherePrograms = new Map();
