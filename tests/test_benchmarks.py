@@ -257,14 +257,14 @@ def frame_times_consistent(rows, ms_column: str, fps_column: str) -> bool:
 
 
 def test_realtime_speed(run_benchmark):
-    """realtime_speed.py (GL): both views in all four modes; the three table modes share one
+    """realtime_speed.py (GL): both views in all five modes; the four table modes share one
     timed sky-view pass, the direct march has none; fps is 1000 / ms."""
     require_gl()
     stdout = run_benchmark("realtime_speed.py")
     rows = table(stdout, "sky-view pass ms")
     assert [(row["view"], row["mode"]) for row in rows] == [
         (view, mode) for view in ("space", "ground")
-        for mode in ("tables", "tables, one draw", "tables, lookup only", "direct 16×8")]
+        for mode in ("tables", "tables, tiles", "tables, one draw", "tables, lookup only", "direct 16×8")]
     for view in ("space", "ground"):
         *tables, direct = (row for row in rows if row["view"] == view)
         assert direct["sky-view pass ms"] == "—" and len({row["sky-view pass ms"] for row in tables}) == 1
