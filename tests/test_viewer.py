@@ -139,9 +139,11 @@ def test_changing_a_control_changes_the_pixels(browser, server):
 READBACK_WIDTH, READBACK_HEIGHT = 64, 36
 READBACK_CONFIGURATIONS = [("earth", "midpoint", "single"), ("earth", "gauss", "single"), ("earth", "midpoint", "multiple"),
                            ("aerosol", "midpoint", "single"), ("aerosol", "gauss", "single"),
-                           ("aerosol", "midpoint", "multiple")]
-#: The readback's atmospheres: earth, and earth with a spectral, two-lobe aerosol (test_glsl.AEROSOL).
-READBACK_ATMOSPHERES = {"earth": atmos.preset("earth"), "aerosol": atmos.preset("earth", **AEROSOL)}
+                           ("aerosol", "midpoint", "multiple"), ("full", "gauss", "single")]
+#: The readback's atmospheres: earth, earth with a spectral, two-lobe aerosol (test_glsl.AEROSOL), and earth_full,
+#: whose ozone the gauss march integrates only in programs linked with ATMOS_OZONE 1 (the page's physicsDefines).
+READBACK_ATMOSPHERES = {"earth": atmos.preset("earth"), "aerosol": atmos.preset("earth", **AEROSOL),
+                        "full": atmos.preset("earth_full")}
 
 
 @pytest.fixture(scope="module")
@@ -186,7 +188,8 @@ def readback(browser, server):
 @pytest.mark.parametrize("atmosphere, quadrature, scattering", READBACK_CONFIGURATIONS)
 def test_float_readback_matches_jax(readback, atmosphere, quadrature, scattering):
     """renderFloat of a 64×36 space view of earth (and of earth with a spectral, two-lobe aerosol: the page's
-    u_angstrom_exponent, u_g2, u_g2_weight) matches atmos.render (float32, 16×8 steps, the same quadrature and
+    u_angstrom_exponent, u_g2, u_g2_weight; and of earth_full, with ozone) matches atmos.render (float32, 16×8 steps,
+    the same quadrature and
     scattering; multiple through the page's table passes) to p99 ≤ 1e-3, and its alpha is the mean transmittance."""
     got, (radiance, transmittance) = readback(quadrature, scattering, atmosphere)
     assert radiance.dtype == np.float32
