@@ -143,7 +143,8 @@ vec3 sky_view_direction(SkyViewFrame f, ivec2 texel, out bool ground) {
  * than the reference's 16 x 8 (atmos._glsl.SKY_VIEW_STEPS, SKY_VIEW_SUN_STEPS = 12 x 6): on the
  * parity scenes (tests/test_glsl_realtime.py) the p99 against JAX's gauss 16 x 8 stays what it
  * was at 16 x 8 to the third digit (space 1.98e-3, ground 3.59e-3), while the pass costs ~35 %
- * less; 10 x 5 and 8 x 8 raise it to 2.6-5.8e-3 (8 x 4: 1.2 %). The orders >= 2 keep 16 cells
+ * less (for the directly integrated pixels, 10 x 5 and 8 x 8 raised it to 2.6-5.8e-3, 8 x 4 to
+ * 1.2 %). The orders >= 2 keep 16 cells
  * (SKY_VIEW_MULTIPLE_STEPS): at 12 the ground's p99 rises from 7.2e-4 to 5.4e-3. A sun transmittance
  * table would be cheaper per sample, but its bilinear optical depths are off by a few 1e-3 near
  * the horizon, which exp(-tau) turns into percent errors where the sunlight grazes the planet
@@ -273,7 +274,6 @@ vec4 sky_view_bilinear(sampler2D table, float x, float y, int row0, inout float 
 #ifndef SKY_VIEW_SPREAD
 #define SKY_VIEW_SPREAD 0.5
 #endif
-
 
 /*
  * SKY_VIEW_DIRECT 0 leaves those pixels to the lookup. On a GPU the branch costs the pixels that
