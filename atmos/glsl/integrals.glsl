@@ -135,6 +135,10 @@ float g_line_nodes[MAX_GAUSS_SUN_STEPS];
 float g_line_weights[MAX_GAUSS_SUN_STEPS];
 
 void set_line_nodes(int n) {
+#ifdef ATMOS_LINE_STEPS
+  // line_depth_gauss sums that rule unrolled (line_gauss_sum, below): nothing reads the arrays.
+  if (n == ATMOS_LINE_STEPS) return;
+#endif
   for (int k = 0; k < MAX_GAUSS_SUN_STEPS; ++k) {
     if (k >= n) break;
     gauss_legendre_node(n, k, g_line_nodes[k], g_line_weights[k]);
