@@ -75,20 +75,17 @@ def _gauss_rules() -> str:
 
 def _line_gauss_sum(steps: int) -> str:
     """``ATMOS_LINE_STEPS`` and ``line_gauss_sum``: the sum of ``line_depth_gauss`` (integrals.glsl)
-    over the ``steps``-node rule of :func:`gauss_rule_table` unrolled, each node and weight a float32
-    literal (node ``k >= ceil(n / 2)`` the negative of node ``n - 1 - k``, as ``gauss_legendre_node``
-    reads them), the terms added in the loop's order."""
-    nodes, weights = gauss_rule_table(steps)
-    start = steps * steps // 4
-    terms = []
-    for k in range(steps):
-        mirrored = 2 * k >= steps
-        index = start + (steps - 1 - k if mirrored else k)
-        node = -nodes[index] if mirrored else nodes[index]
-        terms.append(f"  total += line_depth_term({float_literal(weights[index])}, "
-                     f"centre + half_width * {float_literal(node)}, c, p, p_altitude, H);\n")
+    over the ``steps``-node rule unrolled, each node and weight a float32 literal (numpy's rule
+    rounded once, the values :func:`gauss_rule_table` carries: numpy's rule is symmetric, so
+    ``gauss_legendre_node``'s mirrored nodes are these to the bit), the terms added in the loop's
+    order."""
+    from .._integrator._gauss import gauss_legendre
+
+    nodes, weights = (values.astype(np.float32) for values in gauss_legendre(steps))
+    terms = "".join(f"  total += line_depth_term({float_literal(w)}, centre + half_width * {float_literal(x)}, "
+                    "c, p, p_altitude, H);\n" for x, w in zip(nodes, weights))
     return (f"// The line integrals' {steps}-node Gauss-Legendre rule unrolled (line_depth_gauss in the library).\n"
             f"#define ATMOS_LINE_STEPS {steps}\n"
             "float line_depth_term(float weight, float z, float c, float p, float p_altitude, float H);\n"
             "float line_gauss_sum(float centre, float half_width, float c, float p, float p_altitude, float H) {\n"
-            "  float total = 0.0;\n" + "".join(terms) + "  return total;\n}\n")
+            "  float total = 0.0;\n" + terms + "  return total;\n}\n")

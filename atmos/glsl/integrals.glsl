@@ -152,14 +152,7 @@ float to_z(float w) {
   return kw / sqrt(1.0 + kw * kw);
 }
 
-/*
- * Density length with scale height H from a lit point with q = r^2 - R_p^2 to the top of
- * the atmosphere along a direction with b = x.u (_line_depth_gauss), with the first `steps`
- * line nodes. Along the line r(w) = p + H w^2 with p its closest approach to the centre;
- * the nodes are spread in z = k (w - c) / sqrt(1 + k^2 (w - c)^2), k = 1/2, about the
- * interval's densest point c.
- */
-// The term of node z (weight `weight`) of line_depth_gauss's sum.
+// The term of node z (weight `weight`) of line_depth_gauss's sum (below).
 float line_depth_term(float weight, float z, float c, float p, float p_altitude, float H) {
   float inv = inversesqrt(1.0 - z * z);  // sqrt(1 + k^2 (w - c)^2)
   float w = c + z * inv / Z_SCALE;
@@ -169,6 +162,13 @@ float line_depth_term(float weight, float z, float c, float p, float p_altitude,
   return weight * exp(-max(p_altitude + height_above_p, 0.0) / H) * dt_dz;
 }
 
+/*
+ * Density length with scale height H from a lit point with q = r^2 - R_p^2 to the top of
+ * the atmosphere along a direction with b = x.u (_line_depth_gauss), with the first `steps`
+ * line nodes. Along the line r(w) = p + H w^2 with p its closest approach to the centre;
+ * the nodes are spread in z = k (w - c) / sqrt(1 + k^2 (w - c)^2), k = 1/2, about the
+ * interval's densest point c.
+ */
 /*
  * A shader whose line integrals all have the same number of nodes (the tables mode's: its sky-view
  * pass and its directly integrated pixels) defines ATMOS_LINE_STEPS to it and carries that rule
