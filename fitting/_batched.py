@@ -47,7 +47,6 @@ from ._problem import (
     FitImage,
     build_problem,
     predict_images,
-    residuals,
     residuals_and_aux,
 )
 from ._result import FitResult, FitStep, finish_solve, solved_jacobian
@@ -72,8 +71,8 @@ def _solve_loop(solver, u0, problem, active, give_up_step, give_up_loss, max_ste
     at ``u`` (:func:`fitting._result.solved_jacobian`; meaningless if ``steps`` is 0).
     """
     dtype = u0.dtype
-    f_struct = jax.eval_shape(residuals, u0, problem)
-    state = solver.init(residuals_and_aux, u0, problem, SOLVER_OPTIONS, f_struct, None, frozenset())
+    f_struct, aux_struct = jax.eval_shape(residuals_and_aux, u0, problem)
+    state = solver.init(residuals_and_aux, u0, problem, SOLVER_OPTIONS, f_struct, aux_struct, frozenset())
     # The loop carries the state's arrays; the rest (the linearised operator's jaxpr) is
     # static across steps, as in optimistix's own loop.
     dynamic_state, static_state = eqx.partition(state, eqx.is_array)

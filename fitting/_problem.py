@@ -231,26 +231,40 @@ def _bucket_padded(indices: np.ndarray) -> np.ndarray:
     return np.pad(indices, (0, ray_bucket(indices.size) - indices.size), mode="edge")
 
 
-def predict_images(problem: FitProblem, atmosphere: atmos.Atmosphere, exposures, gains, images) -> list[np.ndarray]:
+def predict_images(problem: FitProblem, atmosphere: atmos.Atmosphere, exposures, gains, images,
+                   solved=None) -> list[np.ndarray]:
     """Each image's model render through the fitted ``atmosphere``, its exposure and white
     balance applied: the fit's own model (:func:`model_radiance`, in the problem's physics)
     at every ray of the image that can meet the atmosphere, 0 elsewhere (as
-    :func:`atmos.render`); an (H, W, C) array for a camera, (n, C) for rays."""
+    :func:`atmos.render`); an (H, W, C) array for a camera, (n, C) for rays.
+
+    ``solved = (rows, radiance)``: each image's modelled pixels (:attr:`PreparedFit.rows`)
+    and the problem's radiance at the solution, nuisances applied (the solver's aux,
+    :func:`residuals_and_radiance`). Those pixels are taken from it, and only the rest (the
+    masked ones) are rendered: an unmasked fit compiles no forward program for its prediction."""
     medium = Medium.of(atmosphere, problem.origins.dtype, problem.free.names)
     channels = problem.target.shape[-1]
-    out = []
-    for image, exposure, gain in zip(images, exposures, gains):
+    out, offset = [], 0
+    for k, (image, exposure, gain) in enumerate(zip(images, exposures, gains)):
         origins, directions, valid = view_rays(image.camera)
         sun = _unit_sun(image.sun_direction)
         meets = np.asarray(rays_meet_sphere(origins, directions, float(atmosphere.atmosphere_radius)))
         active = np.flatnonzero(valid & meets)
+        known, known_rows = np.zeros((0, channels)), np.zeros(0, np.int64)
+        if solved is not None:
+            known_rows = solved[0][k]
+            known = np.asarray(solved[1][offset:offset + known_rows.size], np.float64)
+            offset += known_rows.size
+            active = np.setdiff1d(active, known_rows)
         model = np.zeros((origins.shape[0], channels))
         if active.size:
             padded = _bucket_padded(active)
             o, d = (np.asarray(a, np.float64)[padded] for a in (origins, directions))
             model[active] = model_radiance(problem, medium, o, d, np.broadcast_to(sun, o.shape))[:active.size]
-        scale = float(exposure) * np.asarray(gain, np.float64)
-        out.append((scale * model).reshape(view_shape(image.camera) + (channels,)))
+        model *= float(exposure) * np.asarray(gain, np.float64)
+        # A modelled ray that misses the fitted atmosphere (its radius free) is 0, as rendered.
+        model[known_rows] = np.where(meets[known_rows, None], known, 0.0)
+        out.append(model.reshape(view_shape(image.camera) + (channels,)))
     return out
 
 
@@ -278,19 +292,36 @@ def residuals(u, problem: FitProblem):
     -------
     (channels·rays + n,) residuals [radiance × √weight; the priors' in σ].
     """
-    data = (problem.sqrt_weights[:, None] * (_radiance(problem, u) - problem.target)).reshape(-1)
+    return residuals_and_radiance(u, problem)[0]
+
+
+def residuals_and_radiance(u, problem: FitProblem):
+    """:func:`residuals` and the model radiance they come from: (rays, channels), each ray's
+    image's exposure and white balance applied (the problem's padded rays, in its order)."""
+    radiance = _radiance(problem, u)
+    data = (problem.sqrt_weights[:, None] * (radiance - problem.target)).reshape(-1)
     data = robust_residuals(data, problem.loss, problem.loss_scale)
     prior = problem.prior_weight * (problem.free.values(u) - problem.prior_mean)
-    return jnp.concatenate([data, prior])
+    return jnp.concatenate([data, prior]), radiance
+
+
+def jacobian_residuals_and_radiance(u, problem: FitProblem):
+    """``(J, r, radiance)`` at ``u`` (:func:`residuals_and_radiance`) from one forward-mode
+    pass: one compiled program, not two or three."""
+    def with_copies(v):
+        r, radiance = residuals_and_radiance(v, problem)
+        return r, (r, radiance)
+
+    jacobian, (r, radiance) = jax.jacfwd(with_copies, has_aux=True)(u)
+    return jacobian, r, radiance
 
 
 def jacobian_and_residuals(u, problem: FitProblem):
-    """``(J, r)`` at ``u`` from one forward-mode pass (one compiled program, not two): the
-    statistics after a solve need both. The solvers hand over the ones their final state
-    holds (:func:`fitting._result.solved_jacobian`), so this runs only where there are none
-    (no step taken, or the start returned in place of non-finite parameters)."""
-    r_twice = lambda v: (residuals(v, problem),) * 2  # noqa: E731
-    return jax.jacfwd(r_twice, has_aux=True)(u)
+    """``(J, r)`` at ``u`` from one forward-mode pass: the statistics after a solve need both.
+    The solvers hand over the ones their final state holds
+    (:func:`fitting._result.solved_jacobian`), so this runs only where there are none (no
+    step taken, or the start returned in place of non-finite parameters)."""
+    return jacobian_residuals_and_radiance(u, problem)[:2]
 
 
 # The rule's Jacobian is traced once per problem, not once per caller: optimistix's init
@@ -298,12 +329,13 @@ def jacobian_and_residuals(u, problem: FitProblem):
 # linearises them again. A jit with inline=True keeps its traced jaxpr in JAX's cache (the
 # second caller reuses it) and is inlined into the caller's program, so XLA compiles the same
 # program as without it (the fits' parameters bit for bit; a fit's first call −1 to −2.5 s).
-_jacobian_and_residuals_traced_once = jax.jit(jacobian_and_residuals, inline=True)
+_jacobian_residuals_and_radiance_traced_once = jax.jit(jacobian_residuals_and_radiance, inline=True)
 
 
 @eqx.filter_custom_jvp
 def _residuals_with_jacobian(u, problem: FitProblem):
-    """:func:`residuals`, whose linearisation is its Jacobian, materialised.
+    """:func:`residuals_and_radiance`, whose linearisation is the residuals' Jacobian,
+    materialised (the radiance is an output the solver keeps, not differentiated).
 
     optimistix's Gauss–Newton steps take ``jax.linearize`` of the residuals and then apply
     the linear map several times (the Jacobian's matrix for the step, the trust region's
@@ -312,22 +344,26 @@ def _residuals_with_jacobian(u, problem: FitProblem):
     partial sums. For ``scattering="multiple"`` it holds the tables' and the lookup
     march's linearised programs, and each application costs about as much as the
     Jacobian itself. Here the primal computes ``(J, r)`` in one forward-mode pass
-    (:func:`jacobian_and_residuals`) and the tangent is ``J @ du``, a matrix product."""
-    return residuals(u, problem)
+    (:func:`jacobian_residuals_and_radiance`) and the tangent is ``J @ du``, a matrix product."""
+    r, radiance = residuals_and_radiance(u, problem)
+    return r, jax.lax.stop_gradient(radiance)
 
 
 @_residuals_with_jacobian.def_jvp
 def _residuals_with_jacobian_jvp(primals, tangents):
     u, problem = primals
     t_u, _ = tangents  # the problem is data, not differentiated
-    jacobian, r = _jacobian_and_residuals_traced_once(u, problem)
-    return r, (jnp.zeros_like(r) if t_u is None else jacobian @ t_u)
+    jacobian, r, radiance = _jacobian_residuals_and_radiance_traced_once(u, problem)
+    return (r, radiance), (jnp.zeros_like(r) if t_u is None else jacobian @ t_u, jnp.zeros_like(radiance))
 
 
 def residuals_and_aux(u, problem):
-    """:func:`residuals` in optimistix's form ``fn(y, args) -> (residuals, aux)`` (no aux),
-    its linearisation the materialised Jacobian (:func:`_residuals_with_jacobian`)."""
-    return _residuals_with_jacobian(u, problem), None
+    """:func:`residuals` in optimistix's form ``fn(y, args) -> (residuals, aux)``, its
+    linearisation the materialised Jacobian (:func:`_residuals_with_jacobian`). The aux is
+    the model radiance (:func:`residuals_and_radiance`): the solver's state keeps it at its
+    accepted iterate, so that a fit's start (its closed-form exposure) and its prediction
+    need no compiled forward program of their own (:func:`fitting._solve.start_radiance`)."""
+    return _residuals_with_jacobian(u, problem)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -340,14 +376,21 @@ class PreparedFit:
     fitted: int
     mask_reports: list
     images: list
+    #: Each image's modelled pixels (flat indices), whose rays are the problem's, in order.
+    rows: tuple = ()
 
 
 def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, view_steps=16, sun_steps=8,
                   quadrature="midpoint", scattering="single", exposure=None, bounds=None, priors=None, loss="linear",
-                  loss_scale=None, auto_mask=False, response=None) -> PreparedFit:
+                  loss_scale=None, auto_mask=False, response=None, start_radiance=None) -> PreparedFit:
     """The :class:`FitProblem` and start ``u0`` that :func:`fitting.fit_many` solves (arguments as
     there; for benchmarks that drive other solvers on the same residuals). Call it in the
-    precision the problem should have (``jax.enable_x64``)."""
+    precision the problem should have (``jax.enable_x64``).
+
+    ``start_radiance(problem, u)``, where the start's radiance is needed (a free exposure's
+    closed-form start, a robust loss's scale): the radiance (:func:`residuals_and_radiance`)
+    at ``u``, exposures and gains 1 — :func:`fitting._solve.start_radiance` takes it from the
+    solver's own compiled step; ``None``: :func:`model_radiance`'s forward program."""
     if not isinstance(initial, atmos.Atmosphere):
         raise InputError("initial", f"must be an atmos.Atmosphere (atmos.preset or Atmosphere.from_dict), got {type(initial).__name__}")
     images = list(images)
@@ -374,7 +417,7 @@ def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, vi
     loss, loss_scale = check_loss(loss, loss_scale)
 
     # Rays of every image, those that can meet the atmosphere, concatenated.
-    pieces, constant_loss, fitted, reports = [], 0.0, 0, []
+    pieces, constant_loss, fitted, reports, modelled_pixels = [], 0.0, 0, [], []
     radii_free = bool({"atmosphere_radius", "planet_radius"} & set(free.names))
     for k, image in enumerate(images):
         sun = _unit_sun(image.sun_direction)
@@ -406,6 +449,7 @@ def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, vi
         constant_loss += 0.5 * float(np.sum(flat_w[constant, None] * flat_target[constant] ** 2))
         fitted += int(keep.sum())
         index = np.flatnonzero(modelled)
+        modelled_pixels.append(index)
         pieces.append((origins[index], directions[index], np.broadcast_to(sun, (index.size, 3)),
                        np.full(index.size, k, np.int32), flat_target[index], flat_w[index]))
     check_memory(ray_bucket(fitted) * FIT_BYTES_PER_RAY, "target",
@@ -450,7 +494,10 @@ def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, vi
     model = None
 
     def start_model():  # the start's radiance at the modelled rays
-        return model_radiance(problem, problem.medium, problem.origins, problem.directions, problem.suns)[:n_rays]
+        if start_radiance is None:
+            return model_radiance(problem, problem.medium, problem.origins, problem.directions, problem.suns)[:n_rays]
+        u = placeholder.to_unconstrained(initial, np.ones(count), np.ones((count, channels)))
+        return np.asarray(start_radiance(problem, jnp.asarray(u, dtype)), np.float64)[:n_rays]
 
     if (exposures is None and EXPOSURE in free.names) or WHITE_BALANCE in free.names:
         model = start_model()
@@ -471,7 +518,7 @@ def build_problem(images, initial, *, free=DEFAULT_FREE, per_image=NUISANCES, vi
          jnp.asarray(prior_weight, dtype)),
     )
     u0 = bound.to_unconstrained(initial, exposures, gains)
-    return PreparedFit(problem, u0, constant_loss, fitted, reports, images)
+    return PreparedFit(problem, u0, constant_loss, fitted, reports, images, tuple(modelled_pixels))
 
 
 def _check_target(target, camera, valid, mask, weights, suffix="", *, channels: int):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -27,7 +28,7 @@ from atmos import InputError
 
 from ._arguments import check_solver_options
 from ._parameters import DEFAULT_FREE, NUISANCES, FreeParameters
-from ._problem import SOLVER_OPTIONS, FitImage, build_problem, predict_images, residuals, residuals_and_aux
+from ._problem import SOLVER_OPTIONS, FitImage, build_problem, predict_images, residuals_and_aux
 from ._result import RESULTS, FitResult, FitStep, finish_solve, solved_jacobian
 
 __all__ = ["fit", "fit_many", "prefer_restart", "mirrored_start", "after_restart", "RESTART_BUDGET",
@@ -251,22 +252,24 @@ def fit_many(
         prepared = build_problem(images, initial, free=free, per_image=per_image, view_steps=view_steps, sun_steps=sun_steps,
                                  quadrature=quadrature, scattering=scattering, exposure=exposure, bounds=bounds,
                                  priors=priors, loss=loss, loss_scale=loss_scale, auto_mask=auto_mask,
-                                 response=response)
+                                 response=response, start_radiance=functools.partial(start_radiance, rtol=rtol, atol=atol))
         problem, u0, bound = prepared.problem, prepared.u0, prepared.problem.free
         constant_loss, fitted, reports = prepared.constant_loss, prepared.fitted, prepared.mask_reports
         images = prepared.images
         options = dict(max_steps=max_steps, rtol=rtol, atol=atol, progress=progress, constant_loss=constant_loss,
                        fitted=fitted)
-        first = _solve(problem, u0, **options)
+        first, radiance = _solve(problem, u0, **options)
         chosen, restarts, steps, history, seconds = first, (), first.steps, first.history, first.seconds
         mirrored = mirrored_start(first, bound)
         if reflect_g and mirrored is not None:
             # Restart from the solution with the asymmetry mirrored (same free set, so the
             # same compiled solver); it must beat the first solve within a few steps or it
             # is abandoned, and is kept only under prefer_restart's rule.
-            second = _solve(problem, mirrored, give_up=(RESTART_BUDGET, first.loss), **options)
+            second, second_radiance = _solve(problem, mirrored, give_up=(RESTART_BUDGET, first.loss), **options)
             chosen, restarts, steps, history, seconds = after_restart(first, second)
-        predictions = predict_images(problem, chosen.atmosphere, chosen.exposure, chosen.white_balance, images)
+            radiance = second_radiance if chosen is second else radiance
+        solved = None if radiance is None else (prepared.rows, radiance)
+        predictions = predict_images(problem, chosen.atmosphere, chosen.exposure, chosen.white_balance, images, solved)
     return dataclasses.replace(chosen, steps=steps, history=history, seconds=seconds, restarts=restarts,
                                prediction=predictions, mask_report=reports)
 
@@ -318,8 +321,8 @@ def mirrored_start(first: FitResult, bound: FreeParameters):
 
 @eqx.filter_jit
 def _lm_init(solver, u, problem):
-    f_struct = jax.eval_shape(residuals, u, problem)
-    return solver.init(residuals_and_aux, u, problem, SOLVER_OPTIONS, f_struct, None, frozenset())
+    f_struct, aux_struct = jax.eval_shape(residuals_and_aux, u, problem)
+    return solver.init(residuals_and_aux, u, problem, SOLVER_OPTIONS, f_struct, aux_struct, frozenset())
 
 
 @eqx.filter_jit
@@ -331,14 +334,28 @@ def _lm_step(solver, u, problem, state):
     return u, state, done, result, loss, state.num_accepted_steps
 
 
+def start_radiance(problem, u, *, rtol: float, atol: float):
+    """The model radiance (rays, channels) of ``problem`` at ``u``, from the first step of the
+    solver that will solve it (the step's state keeps the radiance of its start, the
+    residuals' aux), for :func:`fitting._problem.build_problem`'s closed-form exposure and
+    loss scale. The step is thrown away; its program is the solve's, compiled once for both,
+    where a forward program of its own would cost a second compilation of the model (9 s of
+    a multiple-scattering fit's first call at 128²)."""
+    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+    _, state, *_ = _lm_step(solver, u, problem, _lm_init(solver, u, problem))
+    return state.aux
+
+
 # After the loop, not in _lm_step: materialising the state's linearised operator compiles
 # in a fraction of a second (the tangent's jaxpr is already there) and runs once per solve,
 # while in the step it would run on every step for the one the loop stops at.
 _solved_jacobian_jit = eqx.filter_jit(solved_jacobian)
 
 
-def _solve(problem, u0, *, max_steps, rtol, atol, progress, constant_loss, fitted, give_up=None) -> FitResult:
-    """One Levenberg–Marquardt solve from ``u0``. ``give_up = (k, loss)`` stops it after step
+def _solve(problem, u0, *, max_steps, rtol, atol, progress, constant_loss, fitted, give_up=None):
+    """One Levenberg–Marquardt solve from ``u0``: its :class:`FitResult` and the model radiance
+    at its solution (the solver's aux, :func:`fitting._problem.residuals_and_radiance`; None
+    without a step or with the start returned). ``give_up = (k, loss)`` stops it after step
     k unless its loss is below ``loss`` by then."""
     dtype = problem.origins.dtype
     solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
@@ -373,5 +390,7 @@ def _solve(problem, u0, *, max_steps, rtol, atol, progress, constant_loss, fitte
     u = jax.block_until_ready(u)
     seconds = time.perf_counter() - start
     jacobian = _solved_jacobian_jit(state) if history else None
-    return finish_solve(problem, u0, u, done=bool(done), result=result, abandoned=abandoned, history=tuple(history),
-                         seconds=seconds, constant_loss=constant_loss, fitted=fitted, jacobian=jacobian)
+    radiance = np.asarray(state.aux) if history and bool(jnp.all(jnp.isfinite(u))) else None
+    solved = finish_solve(problem, u0, u, done=bool(done), result=result, abandoned=abandoned, history=tuple(history),
+                          seconds=seconds, constant_loss=constant_loss, fitted=fitted, jacobian=jacobian)
+    return solved, radiance

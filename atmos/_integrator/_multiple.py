@@ -328,7 +328,7 @@ def _march(medium, q, r, mu, cos_sun_direction, b_sun0, steps, sample, init):
         return tau + dt * sigma_t, jax.tree.map(lambda a, v: a + v * dt, total,
                                                  sample(t, h, q_t, b_sun, transmittance, sigma_s, rho))
 
-    tau, total = jax.lax.fori_loop(0, steps, cell, (jnp.zeros_like(medium.beta_R), init), unroll=min(steps, 2))
+    tau, total = jax.lax.fori_loop(0, steps, cell, (jnp.zeros_like(medium.beta_R), init), unroll=1)
     return total, hit_ground, jnp.exp(-tau), b_sun0 + t_end * cos_sun_direction
 
 
@@ -500,20 +500,21 @@ def _higher_orders(medium, tables_T, second, sizes: TableSizes, lam):
         irradiance = jax.vmap(lambda m: _irradiance_texel(medium, light, m, higher, single=False))(mu_s)
         return moments, irradiance
 
-    def one_order_more(carry, _):
+    def one_order_more(carry, order):
         moments, irradiance, total = carry
         following = order_after(ScatteringTables(tables_T, moments, irradiance, lam_higher))
-        return (*following, total + moments), None
+        # The carry enters as the second order's light, which is not the higher orders'.
+        return (*following, total + jnp.where(order > 0, moments, 0.0)), None
 
-    source = second
     if sizes.higher.resampled_second:
-        # The second order's light on this grid and degree (its irradiance is per sun column,
-        # which both grids share).
-        moments = second.multiple[:, :, :len(harmonic_indices(higher.degree))]
-        source = ScatteringTables(tables_T, _resample(moments, higher.multiple), second.irradiance, lam_higher)
-    third, third_irradiance = order_after(source)
-    (last, _, total), _ = jax.lax.scan(one_order_more, (third, third_irradiance, jnp.zeros_like(third)), None,
-                                       length=sizes.orders - 2)
+        # The second order's light on this grid and degree (its irradiance is per sun
+        # column, which both grids share) enters the scan over orders 3 … N, so that the
+        # order step is compiled once.
+        moments = _resample(second.multiple[:, :, :len(harmonic_indices(higher.degree))], higher.multiple)
+        carry, orders = (moments, second.irradiance), jnp.arange(sizes.orders - 1)
+    else:
+        carry, orders = order_after(second), jnp.arange(1, sizes.orders)
+    (last, _, total), _ = jax.lax.scan(one_order_more, (*carry, jnp.zeros_like(carry[0])), orders)
     return total + _with_the_orders_above(last, _resample(second.f_ms, higher.multiple))
 
 
