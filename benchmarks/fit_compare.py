@@ -54,6 +54,7 @@ import atmos
 import fitting
 from atmos import read_image
 from fitting._problem import FitProblem, build_problem, residuals
+from fitting._solve import levenberg_marquardt
 
 try:
     import optax
@@ -201,7 +202,7 @@ def _run(argv: list[str] | None) -> None:
 
     defaults = inspect.signature(fitting.fit_many).parameters  # fit passes its options on to fit_many
     rtol, atol = defaults["rtol"].default, defaults["atol"].default
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, verbose=verbose)
+    solver = levenberg_marquardt(rtol, atol, verbose=verbose)  # fitting.fit's solver
 
     def lm():
         trace.restart()

@@ -50,7 +50,7 @@ from ._problem import (
     residuals_and_aux,
 )
 from ._result import FitResult, FitStep, finish_solve, solved_jacobian
-from ._solve import RESTART_BUDGET, STALL_STEPS, after_restart, loss_stalled, mirrored_start
+from ._solve import RESTART_BUDGET, STALL_STEPS, after_restart, levenberg_marquardt, loss_stalled, mirrored_start
 
 __all__ = ["fit_batch"]
 
@@ -315,7 +315,7 @@ def fit_batch(
                                  "(one compiled program serves the batch)")
         problems = jax.tree.map(lambda *leaves: jnp.stack(leaves), *padded)
         dtype = padded[0].origins.dtype
-        solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+        solver = levenberg_marquardt(rtol, atol)
 
         def solve(starts, active, give_up_step, give_up_loss):
             start = time.perf_counter()

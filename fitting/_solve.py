@@ -31,7 +31,7 @@ from ._parameters import DEFAULT_FREE, NUISANCES, FreeParameters
 from ._problem import SOLVER_OPTIONS, FitImage, build_problem, predict_images, residuals_and_aux
 from ._result import RESULTS, FitResult, FitStep, finish_solve, solved_jacobian
 
-__all__ = ["fit", "fit_many", "prefer_restart", "mirrored_start", "after_restart", "RESTART_BUDGET",
+__all__ = ["fit", "fit_many", "prefer_restart", "mirrored_start", "after_restart", "levenberg_marquardt", "RESTART_BUDGET",
            "RESTART_CONDITION_FACTOR", "STALL_STEPS", "loss_stalled"]
 
 #: Steps within which the mirrored-g restart must reach a lower loss than the first solve.
@@ -49,6 +49,21 @@ RESTART_CONDITION_FACTOR = 10.0
 #: its step limit. That parameter's spread is then the covariance's to report. The window
 #: (MINPACK's ftol test is per step) keeps one slow stretch from ending a solve.
 STALL_STEPS = 10
+
+
+#: The trust region grows (by optimistix's factor 3.5) after a step whose actual reduction of
+#: the loss is above this fraction of the one its linear model predicted: MINPACK's 3/4, not
+#: optimistix's 0.99, which along a curved valley (K_M against H_M) keeps the region where it
+#: is while every step is accepted (``benchmarks/fit_speed.py`` part b measures the steps).
+TRUST_REGION_GROWTH_CUTOFF = 0.75
+
+
+def levenberg_marquardt(rtol: float, atol: float, **options) -> optx.LevenbergMarquardt:
+    """optimistix's Levenberg–Marquardt (``options``: its other arguments) with the trust
+    region's growth rule of :data:`TRUST_REGION_GROWTH_CUTOFF`: every fit's solver, one and
+    batched."""
+    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, **options)
+    return eqx.tree_at(lambda s: s.search, solver, optx.ClassicalTrustRegion(high_cutoff=TRUST_REGION_GROWTH_CUTOFF))
 
 
 def loss_stalled(window_start, loss, rtol):
@@ -341,7 +356,7 @@ def start_radiance(problem, u, *, rtol: float, atol: float):
     loss scale. The step is thrown away; its program is the solve's, compiled once for both,
     where a forward program of its own would cost a second compilation of the model (9 s of
     a multiple-scattering fit's first call at 128²)."""
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+    solver = levenberg_marquardt(rtol, atol)
     _, state, *_ = _lm_step(solver, u, problem, _lm_init(solver, u, problem))
     return state.aux
 
@@ -358,7 +373,7 @@ def _solve(problem, u0, *, max_steps, rtol, atol, progress, constant_loss, fitte
     without a step or with the start returned). ``give_up = (k, loss)`` stops it after step
     k unless its loss is below ``loss`` by then."""
     dtype = problem.origins.dtype
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+    solver = levenberg_marquardt(rtol, atol)
     history: list[FitStep] = []
     start = time.perf_counter()
     u = jnp.asarray(u0, dtype)
