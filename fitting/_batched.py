@@ -48,6 +48,7 @@ from ._problem import (
     build_problem,
     predict_images,
     residuals_and_aux,
+    residuals_structs,
 )
 from ._result import FitResult, FitStep, finish_solve, solved_jacobian
 from ._solve import RESTART_BUDGET, STALL_STEPS, after_restart, levenberg_marquardt, loss_stalled, mirrored_start
@@ -71,7 +72,7 @@ def _solve_loop(solver, u0, problem, active, give_up_step, give_up_loss, max_ste
     at ``u`` (:func:`fitting._result.solved_jacobian`; meaningless if ``steps`` is 0).
     """
     dtype = u0.dtype
-    f_struct, aux_struct = jax.eval_shape(residuals_and_aux, u0, problem)
+    f_struct, aux_struct = residuals_structs(problem)
     state = solver.init(residuals_and_aux, u0, problem, SOLVER_OPTIONS, f_struct, aux_struct, frozenset())
     # The loop carries the state's arrays; the rest (the linearised operator's jaxpr) is
     # static across steps, as in optimistix's own loop.

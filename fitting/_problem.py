@@ -52,7 +52,7 @@ from ._loss import check_loss, default_loss_scale, robust_residuals
 from ._masks import auto_mask as make_auto_mask
 from ._parameters import DEFAULT_FREE, EXPOSURE, NUISANCES, WHITE_BALANCE, FreeParameters, parameter_names
 
-__all__ = ["FitImage", "FitProblem", "PreparedFit", "build_problem", "residuals", "residuals_and_aux",
+__all__ = ["FitImage", "FitProblem", "PreparedFit", "build_problem", "residuals", "residuals_and_aux", "residuals_structs",
            "medium_radiance", "model_radiance", "predict_images", "check_response", "jacobian_and_residuals",
            "SOLVER_OPTIONS", "FIT_BYTES_PER_RAY"]
 
@@ -355,6 +355,15 @@ def _residuals_with_jacobian_jvp(primals, tangents):
     t_u, _ = tangents  # the problem is data, not differentiated
     jacobian, r, radiance = _jacobian_residuals_and_radiance_traced_once(u, problem)
     return (r, radiance), (jnp.zeros_like(r) if t_u is None else jacobian @ t_u, jnp.zeros_like(radiance))
+
+
+def residuals_structs(problem: FitProblem):
+    """The shapes of :func:`residuals_and_aux`'s two outputs (residuals, radiance), from the
+    problem's arrays: ``jax.eval_shape`` of the function would trace the whole model once
+    more for them (4–5 s of a multiple-scattering fit's first call)."""
+    dtype = problem.target.dtype
+    count = problem.target.size + problem.prior_weight.size
+    return jax.ShapeDtypeStruct((count,), dtype), jax.ShapeDtypeStruct(problem.target.shape, dtype)
 
 
 def residuals_and_aux(u, problem):

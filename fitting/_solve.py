@@ -28,7 +28,7 @@ from atmos import InputError
 
 from ._arguments import check_solver_options
 from ._parameters import DEFAULT_FREE, NUISANCES, FreeParameters
-from ._problem import SOLVER_OPTIONS, FitImage, build_problem, predict_images, residuals_and_aux
+from ._problem import SOLVER_OPTIONS, FitImage, build_problem, predict_images, residuals_and_aux, residuals_structs
 from ._result import RESULTS, FitResult, FitStep, finish_solve, solved_jacobian
 
 __all__ = ["fit", "fit_many", "prefer_restart", "mirrored_start", "after_restart", "levenberg_marquardt", "RESTART_BUDGET",
@@ -336,7 +336,7 @@ def mirrored_start(first: FitResult, bound: FreeParameters):
 
 @eqx.filter_jit
 def _lm_init(solver, u, problem):
-    f_struct, aux_struct = jax.eval_shape(residuals_and_aux, u, problem)
+    f_struct, aux_struct = residuals_structs(problem)
     return solver.init(residuals_and_aux, u, problem, SOLVER_OPTIONS, f_struct, aux_struct, frozenset())
 
 

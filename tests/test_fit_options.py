@@ -429,3 +429,46 @@ def test_a_solver_option_of_the_wrong_type_is_refused_naming_it(kwargs, field):
     with pytest.raises(atmos.InputError) as info:
         fitting.fit_batch([target, target], camera, sun, initial, **options)
     assert info.value.field in (field, f"{field}[0]")  # fit_batch names the target of a per-target value
+
+
+def test_the_solvers_prediction_equals_a_render_of_its_solution():
+    """A fit's prediction at its modelled pixels is the solver's last accepted radiance (the
+    residuals' aux), and at masked pixels a render: both equal predict_images' render of the
+    fitted atmosphere at every pixel (to rounding), with a free exposure whose start, too,
+    comes from the solver's step. Fails if the aux rows are put on the wrong pixels, left
+    unscaled by the exposure, or the masked pixels are left out."""
+    from fitting._problem import build_problem, predict_images
+
+    camera, sun = tiny_scene(8, 6)
+    truth = atmos.preset("earth")
+    target = 0.7 * tiny_render(truth, camera, sun)
+    mask = np.ones(target.shape[:2], bool)
+    mask[2:4, 1:5] = False
+    for image_mask in (None, mask):
+        result = fitting.fit(target, camera, sun, truth.replace(H_M=1.6), free="H_M,exposure", mask=image_mask,
+                             reflect_g=False, **MODEL)
+        with jax.enable_x64(True):
+            prepared = build_problem([fitting.FitImage(target, camera, sun, image_mask)], truth, free="H_M,exposure",
+                                     **MODEL)
+            rendered = predict_images(prepared.problem, result.atmosphere, [result.exposure], [result.white_balance],
+                                      prepared.images)[0]
+        assert result.success and result.exposure == pytest.approx(0.7, rel=1e-6)
+        np.testing.assert_allclose(result.prediction, rendered, rtol=1e-10, atol=1e-14)
+        np.testing.assert_allclose(result.prediction, target, rtol=1e-5, atol=1e-9)
+
+
+def test_residuals_structs_are_the_traced_shapes():
+    """The solver is initialised from residuals_structs instead of tracing the model for the
+    shapes of its residuals and radiance: they equal jax.eval_shape's, without and with priors
+    (one more residual per free component)."""
+    from fitting._problem import build_problem, residuals_and_aux, residuals_structs
+
+    camera, sun = tiny_scene(8, 6)
+    truth = atmos.preset("earth")
+    target = tiny_render(truth, camera, sun)
+    with jax.enable_x64(True):
+        for options in ({}, {"priors": {"H_M": (1.2, 0.1)}, "free": "H_M,K_M,exposure"}):
+            prepared = build_problem([fitting.FitImage(target, camera, sun)], truth, **{"free": "H_M", **options},
+                                     **MODEL)
+            traced = jax.eval_shape(residuals_and_aux, jnp.asarray(prepared.u0), prepared.problem)
+            assert residuals_structs(prepared.problem) == traced
