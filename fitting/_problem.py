@@ -52,9 +52,10 @@ from ._loss import check_loss, default_loss_scale, robust_residuals
 from ._masks import auto_mask as make_auto_mask
 from ._parameters import DEFAULT_FREE, EXPOSURE, NUISANCES, WHITE_BALANCE, FreeParameters, parameter_names
 
-__all__ = ["FitImage", "FitProblem", "PreparedFit", "build_problem", "residuals", "residuals_and_aux", "residuals_structs",
-           "medium_radiance", "model_radiance", "predict_images", "check_response", "jacobian_and_residuals",
-           "SOLVER_OPTIONS", "FIT_BYTES_PER_RAY"]
+__all__ = ["FitImage", "FitProblem", "PreparedFit", "build_problem", "residuals", "residuals_and_radiance",
+           "residuals_and_aux", "residuals_structs", "medium_radiance", "model_radiance", "predict_images",
+           "check_response", "jacobian_and_residuals", "jacobian_residuals_and_radiance", "SOLVER_OPTIONS",
+           "FIT_BYTES_PER_RAY"]
 
 #: Peak memory of a fit per modelled ray [bytes], float64: 2.7 kB measured over the process
 #: baseline for a 512×512 five-parameter fit (``benchmarks/cost.py``), rounded up. A fit
