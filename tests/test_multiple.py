@@ -296,7 +296,7 @@ def test_dusty_planet_against_the_reference(x64):
     once, by dust of g = 0.6 over 11 km) the default tables are within 1.5% median and 3% max of
     the brute-force reference (measured 0.7% / 0.8%), where Hillaire's one order at degree 2 (the
     real-time tables, REALTIME_TABLE_SIZES) is off by more than 3% median (measured 5%): the
-    regression test of the degree-4 second order and the explicit orders 3–4."""
+    regression test of the degree-6 second order and the explicit orders 3–5."""
     from atmos.internal import REALTIME_TABLE_SIZES, Medium, scattering_tables
 
     rng = np.random.default_rng(5)
@@ -321,3 +321,36 @@ def test_dusty_planet_against_the_reference(x64):
           f"real-time median {np.median(realtime):.4f}")
     assert np.median(default) < 0.015 and default.max() < 0.03, default
     assert np.median(realtime) > 0.03, realtime
+
+
+def test_dusty_planet_from_space_in_and_out_of_its_shadow(x64):
+    """Seen from space, issue 23's dusty planet a little past its terminator (the sun 7–9°
+    below the horizon at the ground) is lit only by a narrow band of sunlit dust near its
+    horizon: there the default tables (degree 6) are within 7% of the brute-force reference
+    (measured 4.7% and 5.3%; the coarse reference's own error there is ~2%) where the second
+    order at degree 4, the previous defaults, was 18% off; on its day side they are within 1.5%
+    (measured 0.2% and 0.8%) where those defaults' orders ≥ 3 at degree 2 left 3.9–4.4%."""
+    from atmos._integrator._multiple import HigherOrders
+    from atmos.internal import TableSizes, scattering_tables
+
+    mars = atmos.preset("earth").replace(planet_radius=3390.0, atmosphere_radius=3490.0, H_R=11.0, H_M=11.0, K_M=2e-3,
+                                         K_R=1e-5, g=0.6)
+    o = np.tile([0.0, 0.0, 3.0 * 3390.0], (4, 1))
+    # Rays of benchmarks/multiple_scattering.py's "mars_dusty_space" view type: two past the
+    # terminator, two in daylight.
+    d = np.array([[-0.24792671, -0.05259053, -0.96735036], [-0.11691046, -0.25123313, -0.96084023],
+                  [0.14493653, 0.11950905, -0.98219705], [0.24338254, -0.03763647, -0.96919984]])
+    sun = np.array([1.0, 0.3, 0.5])
+    ref = np.asarray(atmos.reference.radiance_by_order(mars, o, d, sun, resolution="coarse")).sum(axis=1)
+
+    def error(**tables):
+        fast = np.asarray(atmos.render_rays(mars, o, d, sun, scattering="multiple", quadrature="gauss", view_steps=32,
+                                            sun_steps=16, **tables))
+        return np.abs(fast - ref).max(axis=1) / ref.max(axis=1)
+
+    default = error()
+    previous = TableSizes(degree=4, orders=3, higher=HigherOrders(texels=(16, 32), degree=2, steps=12))
+    before = error(tables=scattering_tables(Medium.of(mars), previous))
+    print(f"dusty planet from space: default {np.round(default, 4)}, previous defaults {np.round(before, 4)}")
+    assert default[:2].max() < 0.07 and default[2:].max() < 0.015, default
+    assert before[0] > 0.12 and before[2:].min() > 0.03, before

@@ -19,14 +19,17 @@ scattering towards the camera as isotropic; against :mod:`atmos.reference` that 
 phase functions' shape by 10–20% of the multiple-scattering light (Rayleigh's
 :math:`1 + \cos^2` and Mie's forward peak). The table keeps instead its moments on the real
 spherical harmonics of degree ≤ :attr:`TableSizes.degree` that are even about the plane of
-the zenith and the sun (:func:`harmonic_indices`; 15 at degree 4),
+the zenith and the sun (:func:`harmonic_indices`; 28 at degree 6),
 :math:`L_{lm} = \oint L_1 Y_{lm}\,d\omega`, so that by Funk–Hecke the light scattered towards
 any direction :math:`\omega` is
 :math:`J(\omega) = \sum_c \sigma_c \sum_{lm} \lambda^c_l L_{lm} Y_{lm}(\omega)`,
-:math:`\lambda_l = 2\pi\int p(t) P_l(t)\,dt` (Rayleigh 1, 0, 1/10, then 0). Degree 4 rather
+:math:`\lambda_l = 2\pi\int p(t) P_l(t)\,dt` (Rayleigh 1, 0, 1/10, then 0). Degree 6 rather
 than 2: :math:`L_1` peaks about the sun (the aureole of single scattering) and a Mie phase
 with g ≥ 0.6 scatters it on forwards (λ_l ≈ g^l), so at degree 2 the second order came out
-too dark near the sun, too bright 40–70° from it and clipped to 0 behind it in a thick haze
+too dark near the sun, too bright 40–70° from it and clipped to 0 behind it in a thick haze;
+and in the planet's shadow :math:`L_1` comes from a narrow band of sunlit air near the
+horizon, which at degree 4 a dusty Mars-like atmosphere's g = 0.6 scattered towards a
+camera in space 50–90% too dimly
 (``benchmarks/multiple_scattering_tables.py`` measures the degrees and orders).
 
 **Orders above the second.** Order n + 1's incoming light is order n's scattered once more:
@@ -88,18 +91,23 @@ from ._transmittance import TRANSMITTANCE_SIZE, bilinear, optical_depth_lookup, 
 
 class HigherOrders(NamedTuple):
     """Resolutions of the orders ≥ 3 (static): their light is smoother than the second's in
-    direction and in height, so it is computed on fewer texels and directions, at a lower degree."""
+    direction and in height, so it is computed on fewer texels, directions and cells, at a lower
+    degree. The sun columns stay as dense as the second's: below the horizon the light of these
+    orders falls by orders of magnitude between columns (16 columns left a dusty planet's
+    terminator 30% off; ``benchmarks/multiple_scattering_tables.py``)."""
 
-    texels: tuple[int, int] = (16, 32)  # (height, sun zenith cosine): the sun columns as the second's
-    degree: int = 2
+    texels: tuple[int, int] = (12, 32)  # (height, sun zenith cosine)
+    #: Degree 4, not 2: in a dusty or hazy atmosphere these orders are a third to half of the
+    #: light, and at degree 2 their shape (brighter towards the horizon) left a dusty planet
+    #: seen from space 3% off at the median.
+    degree: int = 4
     ground_directions: int = 4
     sky_directions: int = 6
     azimuths: int = 4
-    steps: int = 12
+    steps: int = 8
     #: The third order is scattered from the second order's light resampled onto this grid
-    #: at this degree (its lookups cost a third of those at degree 4; the tables build in 0.10 s
-    #: instead of 0.14 s, at the same accuracy: ``benchmarks/multiple_scattering_tables.py``),
-    #: not from the second order's own table.
+    #: at this degree (its lookups cost a fraction of those at the second's degree, at the same
+    #: accuracy: ``benchmarks/multiple_scattering_tables.py``), not from the second order's own table.
     resampled_second: bool = True
 
 
@@ -112,8 +120,11 @@ class TableSizes(NamedTuple):
     sky_directions: int = 8  # zenith-cosine nodes above it
     azimuths: int = 6  # over a half turn
     steps: int = 12  # cells along each direction
-    degree: int = 4  # the highest spherical-harmonic degree kept of the second order's light
-    orders: int = 3  # orders ≥ 2 computed one by one (1: the second alone); Hillaire's series covers the rest
+    #: The highest spherical-harmonic degree kept of the second order's light: 6, as a Mie phase
+    #: of g ≥ 0.6 scattering a narrow band of sunlit air into the planet's shadow needs
+    #: (λ_l ≈ g^l; at degree 4 the second order there came out 50–90% low).
+    degree: int = 6
+    orders: int = 4  # orders ≥ 2 computed one by one (1: the second alone); Hillaire's series covers the rest
     higher: HigherOrders = HigherOrders()  # the resolutions of the orders ≥ 3
 
     def of_higher_orders(self) -> TableSizes:
@@ -507,11 +518,12 @@ def _higher_orders(medium, tables_T, second, sizes: TableSizes, lam):
         return (*following, total + jnp.where(order > 0, moments, 0.0)), None
 
     if sizes.higher.resampled_second:
-        # The second order's light on this grid and degree (its irradiance is per sun
-        # column, which both grids share) enters the scan over orders 3 … N, so that the
-        # order step is compiled once.
+        # The second order's light and its irradiance of the ground on this grid and degree
+        # enter the scan over orders 3 … N, so that the order step is compiled once.
         moments = _resample(second.multiple[:, :, :len(harmonic_indices(higher.degree))], higher.multiple)
-        carry, orders = (moments, second.irradiance), jnp.arange(sizes.orders - 1)
+        x_mu = jnp.linspace(0.0, 1.0, higher.multiple[1], dtype=second.irradiance.dtype)
+        irradiance = jax.vmap(lambda x: bilinear(second.irradiance[:, None], x, 0.0))(x_mu)
+        carry, orders = (moments, irradiance), jnp.arange(sizes.orders - 1)
     else:
         carry, orders = order_after(second), jnp.arange(1, sizes.orders)
     (last, _, total), _ = jax.lax.scan(one_order_more, (*carry, jnp.zeros_like(carry[0])), orders)
