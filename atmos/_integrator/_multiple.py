@@ -256,25 +256,6 @@ def multiple_source(tables, medium, rho, h, mu_view, mu_s, nu):
     return jnp.maximum(source, 0.0)
 
 
-def over_grid(fn, xs, ys):
-    """``fn(x, y)`` (a pytree) at every pair of the 1-D arrays ``xs`` × ``ys``, each leaf shaped
-    (len(xs), len(ys), …): one ``vmap`` over the flattened pairs, not one inside another.
-
-    The same values as nested maps; a loop inside ``fn`` is batched once instead of once per
-    level (each level re-batches its body to a fixed point), which halved the tracing of the
-    tables' Jacobian.
-
-    Examples
-    --------
-    >>> import jax.numpy as jnp
-    >>> over_grid(lambda x, y: 10 * x + y, jnp.arange(2), jnp.arange(3)).tolist()
-    [[0, 1, 2], [10, 11, 12]]
-    """
-    x, y = (a.reshape(-1) for a in jnp.meshgrid(xs, ys, indexing="ij"))
-    values = jax.vmap(fn)(x, y)
-    return jax.tree.map(lambda v: v.reshape(xs.shape[0], ys.shape[0], *v.shape[1:]), values)
-
-
 def _sun_transmittance(tables_T, medium, q, b_sun):
     """Transmittance to the sun from a point (``q = r² − R_p²``, ``b_sun = x·s``): the
     table's, or 0 in the planet's shadow."""
@@ -379,7 +360,7 @@ def _direction_grid(medium, h, mu_s, sizes: TableSizes, one_direction):
         cos_sun_direction = sin_s * x + mu_s * mu  # ω·s
         return one_direction(q, r, mu, x, cos_sun_direction, jnp.clip(cos_sun_direction, -1.0, 1.0))
 
-    values = over_grid(at, mus, phis)
+    values = jax.vmap(lambda mu: jax.vmap(lambda phi: at(mu, phi))(phis))(mus)
     return jax.tree.map(lambda v: jnp.einsum("m,mp...->...", weights, v), values)
 
 
@@ -483,7 +464,7 @@ def _irradiance_texel(medium, tables, mu_s, sizes: TableSizes, single: bool = Tr
                               jnp.zeros_like(medium.beta_R))
         return radiance * mu
 
-    per_mu = over_grid(one_direction, mus, phis)
+    per_mu = jax.vmap(lambda mu: jax.vmap(lambda phi: one_direction(mu, phi))(phis))(mus)
     return jnp.einsum("m,mpc->c", weights, per_mu)
 
 
@@ -496,7 +477,7 @@ def _grid(medium, texels: tuple[int, int]):
 
 def _over_texels(texel, heights, mu_s):
     """``texel(h, μ_s)`` (a pytree) at every row height and column sun of a table."""
-    return over_grid(texel, heights, mu_s)
+    return jax.vmap(lambda h: jax.vmap(lambda m: texel(h, m))(mu_s))(heights)
 
 
 def _with_the_orders_above(moments, f_ms):
