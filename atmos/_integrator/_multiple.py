@@ -128,9 +128,10 @@ class TableSizes(NamedTuple):
     higher: HigherOrders = HigherOrders()  # the resolutions of the orders ≥ 3
 
     def of_higher_orders(self) -> TableSizes:
-        """These sizes with :attr:`higher`'s in place of the second order's."""
+        """These sizes with :attr:`higher`'s in place of the second order's (their degree at most
+        the second's: the third order is scattered from the second's moments)."""
         h = self.higher
-        return self._replace(multiple=h.texels, degree=h.degree, ground_directions=h.ground_directions,
+        return self._replace(multiple=h.texels, degree=min(h.degree, self.degree), ground_directions=h.ground_directions,
                              sky_directions=h.sky_directions, azimuths=h.azimuths, steps=h.steps)
 
 
