@@ -15,6 +15,9 @@ that of a 256² ground render's single scattering (midpoint 16×8) for scale.
         --only space,ground,hazy_g085,mars_dusty,thick
     python benchmarks/multiple_scattering_tables.py --smoke
 
+``--by-order`` adds a table of each configuration's second order and orders ≥ 3, each
+against the reference's (what located the previous defaults' errors on the dusty planet).
+
 ``--smoke``: two small configurations (8×8 texels, few directions, degree 2; one order and two),
 the space view type's 4 rays against the small reference grid, a 32² render for scale.
 """
@@ -58,7 +61,10 @@ def label(sizes: TableSizes) -> str:
     text = (f"degree {sizes.degree}, orders {sizes.orders}, directions {sizes.ground_directions}+{sizes.sky_directions}"
             f"×{sizes.azimuths}, steps {sizes.steps}, texels {sizes.multiple[0]}×{sizes.multiple[1]}")
     if sizes.orders > 1:
-        text += ", third order from the second " + ("resampled" if sizes.higher.resampled_second else "itself")
+        h = sizes.higher
+        text += (f"; orders ≥ 3 at degree {min(h.degree, sizes.degree)}, directions {h.ground_directions}+"
+                 f"{h.sky_directions}×{h.azimuths}, steps {h.steps}, texels {h.texels[0]}×{h.texels[1]}, "
+                 "third order from the second " + ("resampled" if h.resampled_second else "itself"))
     return text
 
 
@@ -91,6 +97,35 @@ def accuracy(sizes: TableSizes, types, resolution, cache, converged) -> list[str
     return cells
 
 
+def by_order(sizes: TableSizes, types, resolution, cache, converged) -> list[str]:
+    """Per view type, the second order and the orders ≥ 3 of these tables against the
+    reference's (each rendered alone, ``scattering_tables(..., part=...)``, minus the single
+    scattering): median / max over rays and channels of |ours / reference − 1|, on the rays
+    whose part of the reference is at least 1e-3 of the view type's brightest total (the
+    ground's share of each order is compared only where the albedo is 0)."""
+    cells = []
+    for _, atmosphere, batches in types:
+        worst = {"second": [], "higher": []}
+        with jax.enable_x64(True):
+            medium = Medium.of(atmosphere)
+            parts = {part: jax.jit(lambda m, part=part: scattering_tables(m, sizes, part))(medium) for part in worst}
+            refs = [ms.reference(atmosphere, o, d, s, resolution, cache) for o, d, s in batches]
+            floor = 1e-3 * max(ref.sum(axis=1).max() for ref in refs)
+            for (origins, directions, sun), ref in zip(batches, refs):
+                kw = dict(quadrature=converged[0], view_steps=converged[1], sun_steps=converged[2])
+                single = np.asarray(atmos.render_rays(atmosphere, origins, directions, sun, **kw), np.float64)
+                for part, table in parts.items():
+                    ours = np.asarray(atmos.render_rays(atmosphere, origins, directions, sun, scattering="multiple",
+                                                        tables=table, **kw), np.float64) - single
+                    theirs = ref[:, 2] if part == "second" else ref[:, 3:].sum(axis=1)
+                    keep = theirs.max(axis=1) >= floor
+                    worst[part].append(np.abs(ours[keep] / theirs[keep] - 1.0).max(axis=1))
+        for part in worst:
+            err = np.concatenate(worst[part])
+            cells.append(f"{100 * np.median(err):.1f}% / {100 * err.max():.1f}%" if err.size else "–")
+    return cells
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--configs", default="degree=2,orders=1,ground_directions=4,sky_directions=6,azimuths=4;"
@@ -100,6 +135,8 @@ def main(argv=None) -> int:
     parser.add_argument("--resolution", default="coarse")
     parser.add_argument("--cache", help="an .npz of reference results to reuse and extend (as multiple_scattering.py's)")
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--by-order", action="store_true",
+                        help="also each configuration's second order and orders ≥ 3 against the reference's")
     parser.add_argument("--smoke", action="store_true")
     args = parser.parse_args(argv)
     converged = ms.CONVERGED
@@ -107,6 +144,7 @@ def main(argv=None) -> int:
         small = "multiple=8x8,ground_directions=2,sky_directions=3,azimuths=3,steps=6,higher.texels=4x8"
         args.configs, args.only, args.rays, args.resolution, args.repeat = \
             f"degree=2,orders=1,{small};degree=2,orders=2,{small}", "space", 4, ms.SMOKE_RESOLUTION, 1
+        args.by_order = True
         converged = ("gauss", 16, 8)
     configs = [parse_config(text) for text in args.configs.split(";")]
     names = [name.strip() for name in args.only.split(",") if name.strip()]
@@ -128,6 +166,13 @@ def main(argv=None) -> int:
         cells = accuracy(sizes, types, args.resolution, cache, converged)
         print(f"| {label(sizes)}{' (default)' if sizes == DEFAULT_TABLE_SIZES else ''} | {seconds:.3f} | "
               + " | ".join(cells) + " |", flush=True)
+    if args.by_order:
+        print("\nOrder by order (|ours / reference − 1|, median / max over rays; second order, then orders ≥ 3):\n")
+        print("| tables | " + " | ".join(f"{t[0]}: 2nd | {t[0]}: ≥ 3rd" for t in types) + " |")
+        print("|---|" + "---|" * (2 * len(types)))
+        for sizes in (c for c in configs if c.orders > 1):  # orders 1 has no separate orders ≥ 3
+            print(f"| {label(sizes)} | " + " | ".join(by_order(sizes, types, args.resolution, cache, converged)) + " |",
+                  flush=True)
     if args.cache:
         np.savez(args.cache, **cache)
     return 0

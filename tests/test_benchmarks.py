@@ -225,7 +225,7 @@ def test_multiple_scattering(run_benchmark):
 
 def test_multiple_scattering_tables(run_benchmark):
     """multiple_scattering_tables.py: one row per configuration asked for, in order, each with a
-    build time and a finite error on the space view. (Which configuration builds faster is
+    build time and a finite error on the space view, and the order-by-order table's row. (Which configuration builds faster is
     the benchmark's to say: the smoke run's builds take a few milliseconds, timed once.)"""
     stdout = run_benchmark("multiple_scattering_tables.py")
     rows = table(stdout, "build s (earth_full, f32)")
@@ -234,6 +234,12 @@ def test_multiple_scattering_tables(run_benchmark):
         median, p95 = (number(part) for part in row["space"].split("/"))
         assert 0 <= median <= p95 < 20, row
     assert all(number(row["build s (earth_full, f32)"]) > 0 for row in rows)
+    # Order by order (the configurations with orders ≥ 3 only): both parts measured, finite.
+    (ordered,) = table(stdout, "space: 2nd")
+    assert ordered["tables"].split(",")[1].strip() == "orders 2"
+    for column in ("space: 2nd", "space: ≥ 3rd"):
+        median, worst = (number(part) for part in ordered[column].split("/"))
+        assert 0 <= median <= worst < 1e3, ordered
 
 
 def half_last_digit(text: str) -> float:

@@ -532,11 +532,19 @@ def _higher_orders(medium, tables_T, second, sizes: TableSizes, lam):
     return total + _with_the_orders_above(last, _resample(second.f_ms, higher.multiple))
 
 
-def scattering_tables(medium, sizes: TableSizes = DEFAULT_TABLE_SIZES) -> ScatteringTables:
+def scattering_tables(medium, sizes: TableSizes = DEFAULT_TABLE_SIZES, part: str = "all") -> ScatteringTables:
     """Build the tables of the atmosphere ``medium`` (:class:`atmos._integrator.Medium`;
     differentiable with respect to every parameter): the second order's incoming light, and
     with ``sizes.orders`` > 1 the orders above it one by one on a coarser grid
-    (:func:`_higher_orders`), the last over 1 − f_ms for all those above."""
+    (:func:`_higher_orders`), the last over 1 − f_ms for all those above.
+
+    ``part`` (static) keeps some orders only, to compare them order by order with
+    :mod:`atmos.reference` (``benchmarks/multiple_scattering_tables.py --by-order``):
+    ``"second"`` the second order's light alone (no series), ``"higher"`` the orders ≥ 3
+    alone; the ground's irradiance is then by those orders' light alone (the sky's single
+    scattering left out)."""
+    if part not in ("all", "second", "higher") or (part != "all" and sizes.orders == 1):
+        raise ValueError(f"part: 'all', 'second' or 'higher' (the last two with orders > 1), not {part!r}")
     tables_T = transmittance_table(medium, sizes.transmittance)
     heights, mu_s = _grid(medium, sizes.multiple)
     albedo = medium["surface_albedo"]
@@ -554,6 +562,11 @@ def scattering_tables(medium, sizes: TableSizes = DEFAULT_TABLE_SIZES) -> Scatte
         # The second order's light lights the ground as the sky's single scattering does.
         second_tables = _SecondOrder(tables_T, second, sky_irradiance(second, True, multiple=False), lam, f_ms)
         higher = _resample(_higher_orders(medium, tables_T, second_tables, sizes, lam), sizes.multiple)
+        if part == "second":
+            return ScatteringTables(tables_T, second, sky_irradiance(second, False), lam)
+        if part == "higher":
+            alone = jnp.zeros_like(second).at[:, :, :higher.shape[2]].set(higher)
+            return ScatteringTables(tables_T, alone, sky_irradiance(alone, False), lam)
         psi = second.at[:, :, :higher.shape[2]].add(higher)
     return ScatteringTables(tables_T, psi, sky_irradiance(psi, True), lam)
 
