@@ -100,9 +100,10 @@ def accuracy(sizes: TableSizes, types, resolution, cache, converged) -> list[str
 def by_order(sizes: TableSizes, types, resolution, cache, converged) -> list[str]:
     """Per view type, the second order and the orders ≥ 3 of these tables against the
     reference's (each rendered alone, ``scattering_tables(..., part=...)``, minus the single
-    scattering): median / max over rays and channels of |ours / reference − 1|, on the rays
-    whose part of the reference is at least 1e-3 of the view type's brightest total (the
-    ground's share of each order is compared only where the albedo is 0)."""
+    scattering): median / max over rays of the error of :func:`multiple_scattering.errors`
+    with the part in place of the total, |ours − reference| / max(reference, 1e-3 × the view
+    type's brightest total), its largest channel (the ground's share of each order is
+    compared only where the albedo is 0)."""
     cells = []
     for _, atmosphere, batches in types:
         worst = {"second": [], "higher": []}
@@ -118,11 +119,10 @@ def by_order(sizes: TableSizes, types, resolution, cache, converged) -> list[str
                     ours = np.asarray(atmos.render_rays(atmosphere, origins, directions, sun, scattering="multiple",
                                                         tables=table, **kw), np.float64) - single
                     theirs = ref[:, 2] if part == "second" else ref[:, 3:].sum(axis=1)
-                    keep = theirs.max(axis=1) >= floor
-                    worst[part].append(np.abs(ours[keep] / theirs[keep] - 1.0).max(axis=1))
+                    worst[part].append((np.abs(ours - theirs) / np.maximum(theirs, floor)).max(axis=1))
         for part in worst:
             err = np.concatenate(worst[part])
-            cells.append(f"{100 * np.median(err):.1f}% / {100 * err.max():.1f}%" if err.size else "–")
+            cells.append(f"{100 * np.median(err):.1f}% / {100 * err.max():.1f}%")
     return cells
 
 
@@ -167,7 +167,8 @@ def main(argv=None) -> int:
         print(f"| {label(sizes)}{' (default)' if sizes == DEFAULT_TABLE_SIZES else ''} | {seconds:.3f} | "
               + " | ".join(cells) + " |", flush=True)
     if args.by_order:
-        print("\nOrder by order (|ours / reference − 1|, median / max over rays; second order, then orders ≥ 3):\n")
+        print("\nOrder by order (the error of each part against the reference's, median / max over rays; second "
+              "order, then orders ≥ 3):\n")
         print("| tables | " + " | ".join(f"{t[0]}: 2nd | {t[0]}: ≥ 3rd" for t in types) + " |")
         print("|---|" + "---|" * (2 * len(types)))
         for sizes in (c for c in configs if c.orders > 1):  # orders 1 has no separate orders ≥ 3

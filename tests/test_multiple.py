@@ -291,10 +291,32 @@ def test_multiple_against_the_reference(x64):
     assert np.median(err) < 0.015 and np.max(err) < 0.03, err
 
 
+def dusty_planet():
+    """Issue 23's dusty Mars-like planet: half its light scattered more than once, by dust of
+    g = 0.6 over 11 km (vertical Mie depth 0.28), no absorption, a black ground."""
+    return atmos.preset("earth").replace(planet_radius=3390.0, atmosphere_radius=3490.0, H_R=11.0, H_M=11.0, K_M=2e-3,
+                                         K_R=1e-5, g=0.6)
+
+
+def errors_against_the_reference(atmosphere, origins, directions, sun):
+    """``error(**render_rays_options)``: per ray, the largest channel's |fast − reference| over the
+    reference's brightest channel, ``scattering="multiple"`` gauss 32×16 against the coarse
+    brute-force reference (computed once)."""
+    ref = np.asarray(atmos.reference.radiance_by_order(atmosphere, origins, directions, sun,
+                                                       resolution="coarse")).sum(axis=1)
+
+    def error(**tables):
+        fast = np.asarray(atmos.render_rays(atmosphere, origins, directions, sun, scattering="multiple",
+                                            quadrature="gauss", view_steps=32, sun_steps=16, **tables))
+        return np.abs(fast - ref).max(axis=1) / ref.max(axis=1)
+
+    return error
+
+
 def test_dusty_planet_against_the_reference(x64):
     """On the ground of issue 23's dusty Mars-like planet (half its light scattered more than
     once, by dust of g = 0.6 over 11 km) the default tables are within 1.5% median and 3% max of
-    the brute-force reference (measured 0.7% / 0.8%), where Hillaire's one order at degree 2 (the
+    the brute-force reference (measured 0.3% / 0.6%), where Hillaire's one order at degree 2 (the
     real-time tables, REALTIME_TABLE_SIZES) is off by more than 3% median (measured 5%): the
     regression test of the degree-6 second order and the explicit orders 3–5."""
     from atmos.internal import REALTIME_TABLE_SIZES, Medium, scattering_tables
@@ -304,17 +326,8 @@ def test_dusty_planet_against_the_reference(x64):
     el = np.radians(rng.uniform(5.0, 60.0, n))
     az = rng.uniform(0, 2 * np.pi, n)
     d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
-    mars = atmos.preset("earth").replace(planet_radius=3390.0, atmosphere_radius=3490.0, H_R=11.0, H_M=11.0, K_M=2e-3,
-                                         K_R=1e-5, g=0.6)
-    o = np.tile([0.0, 0.0, 3390.002], (n, 1))
-    sun = np.array([0.4, 0.6, 0.7])
-    ref = np.asarray(atmos.reference.radiance_by_order(mars, o, d, sun, resolution="coarse")).sum(axis=1)
-
-    def error(**tables):
-        fast = np.asarray(atmos.render_rays(mars, o, d, sun, scattering="multiple", quadrature="gauss", view_steps=32,
-                                            sun_steps=16, **tables))
-        return np.abs(fast - ref).max(axis=1) / ref.max(axis=1)
-
+    mars = dusty_planet()
+    error = errors_against_the_reference(mars, np.tile([0.0, 0.0, 3390.002], (n, 1)), d, np.array([0.4, 0.6, 0.7]))
     default = error()
     realtime = error(tables=scattering_tables(Medium.of(mars), REALTIME_TABLE_SIZES))
     print(f"dusty planet: default median {np.median(default):.4f} max {default.max():.4f}; "
@@ -327,29 +340,21 @@ def test_dusty_planet_from_space_in_and_out_of_its_shadow(x64):
     """Seen from space, issue 23's dusty planet a little past its terminator (the sun 7–9°
     below the horizon at the ground) is lit only by a narrow band of sunlit dust near its
     horizon: there the default tables (degree 6) are within 7% of the brute-force reference
-    (measured 4.7% and 5.3%; the coarse reference's own error there is ~2%) where the second
+    (measured 4.6% and 5.3%; the coarse reference's own error there is ~2%) where the second
     order at degree 4, the previous defaults, was 18% off; on its day side they are within 1.5%
     (measured 0.2% and 0.8%) where those defaults' orders ≥ 3 at degree 2 left 3.9–4.4%."""
     from atmos._integrator._multiple import HigherOrders
     from atmos.internal import TableSizes, scattering_tables
 
-    mars = atmos.preset("earth").replace(planet_radius=3390.0, atmosphere_radius=3490.0, H_R=11.0, H_M=11.0, K_M=2e-3,
-                                         K_R=1e-5, g=0.6)
-    o = np.tile([0.0, 0.0, 3.0 * 3390.0], (4, 1))
+    mars = dusty_planet()
     # Rays of benchmarks/multiple_scattering.py's "mars_dusty_space" view type: two past the
     # terminator, two in daylight.
     d = np.array([[-0.24792671, -0.05259053, -0.96735036], [-0.11691046, -0.25123313, -0.96084023],
                   [0.14493653, 0.11950905, -0.98219705], [0.24338254, -0.03763647, -0.96919984]])
-    sun = np.array([1.0, 0.3, 0.5])
-    ref = np.asarray(atmos.reference.radiance_by_order(mars, o, d, sun, resolution="coarse")).sum(axis=1)
-
-    def error(**tables):
-        fast = np.asarray(atmos.render_rays(mars, o, d, sun, scattering="multiple", quadrature="gauss", view_steps=32,
-                                            sun_steps=16, **tables))
-        return np.abs(fast - ref).max(axis=1) / ref.max(axis=1)
-
+    error = errors_against_the_reference(mars, np.tile([0.0, 0.0, 3.0 * 3390.0], (4, 1)), d, np.array([1.0, 0.3, 0.5]))
     default = error()
-    previous = TableSizes(degree=4, orders=3, higher=HigherOrders(texels=(16, 32), degree=2, steps=12))
+    previous = TableSizes(multiple=(32, 32), steps=12, degree=4, orders=3,
+                          higher=HigherOrders(texels=(16, 32), degree=2, steps=12))
     before = error(tables=scattering_tables(Medium.of(mars), previous))
     print(f"dusty planet from space: default {np.round(default, 4)}, previous defaults {np.round(before, 4)}")
     assert default[:2].max() < 0.07 and default[2:].max() < 0.015, default
