@@ -62,7 +62,7 @@ def label(sizes: TableSizes) -> str:
             f"×{sizes.azimuths}, steps {sizes.steps}, texels {sizes.multiple[0]}×{sizes.multiple[1]}")
     if sizes.orders > 1:
         h = sizes.higher
-        text += (f"; orders ≥ 3 at degree {min(h.degree, sizes.degree)}, directions {h.ground_directions}+"
+        text += (f"; orders ≥ 3 at degree {sizes.of_higher_orders().degree}, directions {h.ground_directions}+"
                  f"{h.sky_directions}×{h.azimuths}, steps {h.steps}, texels {h.texels[0]}×{h.texels[1]}, "
                  "third order from the second " + ("resampled" if h.resampled_second else "itself"))
     return text

@@ -337,7 +337,7 @@ def test_dusty_planet_against_the_reference(x64):
 
 
 def test_dusty_planet_from_space_in_and_out_of_its_shadow(x64):
-    """Seen from space, issue 23's dusty planet a little past its terminator (the sun 7–9°
+    """Seen from space, issue 23's dusty planet a little past its terminator (the sun 3–9°
     below the horizon at the ground) is lit only by a narrow band of sunlit dust near its
     horizon: there the default tables (degree 6) are within 7% of the brute-force reference
     (measured 4.6% and 5.3%; the coarse reference's own error there is ~2%) where the second

@@ -523,8 +523,7 @@ def _higher_orders(medium, tables_T, second, sizes: TableSizes, lam):
         # The second order's light and its irradiance of the ground on this grid and degree
         # enter the scan over orders 3 … N, so that the order step is compiled once.
         moments = _resample(second.multiple[:, :, :len(harmonic_indices(higher.degree))], higher.multiple)
-        x_mu = jnp.linspace(0.0, 1.0, higher.multiple[1], dtype=second.irradiance.dtype)
-        irradiance = jax.vmap(lambda x: bilinear(second.irradiance[:, None], x, 0.0))(x_mu)
+        irradiance = _resample(second.irradiance[:, None], (higher.multiple[1], 1))[:, 0]
         carry, orders = (moments, irradiance), jnp.arange(sizes.orders - 1)
     else:
         carry, orders = order_after(second), jnp.arange(1, sizes.orders)
@@ -560,10 +559,10 @@ def scattering_tables(medium, sizes: TableSizes = DEFAULT_TABLE_SIZES, part: str
         psi = _with_the_orders_above(second, f_ms)
     else:
         # The second order's light lights the ground as the sky's single scattering does.
-        second_tables = _SecondOrder(tables_T, second, sky_irradiance(second, True, multiple=False), lam, f_ms)
-        higher = _resample(_higher_orders(medium, tables_T, second_tables, sizes, lam), sizes.multiple)
         if part == "second":
             return ScatteringTables(tables_T, second, sky_irradiance(second, False), lam)
+        second_tables = _SecondOrder(tables_T, second, sky_irradiance(second, True, multiple=False), lam, f_ms)
+        higher = _resample(_higher_orders(medium, tables_T, second_tables, sizes, lam), sizes.multiple)
         if part == "higher":
             alone = jnp.zeros_like(second).at[:, :, :higher.shape[2]].set(higher)
             return ScatteringTables(tables_T, alone, sky_irradiance(alone, False), lam)
