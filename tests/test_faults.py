@@ -416,6 +416,28 @@ def test_signal_in_process_exits_with_its_code_and_restores_handlers(tmp_path, m
     assert sorted(p.name for p in tmp_path.iterdir()) == ["scene.json"]
 
 
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+@pytest.mark.parametrize("terminal", [True, False], ids=["in-place-line", "signal-before-its-newline"])
+def test_interrupt_message_gets_a_line_of_its_own_after_a_progress_line(tmp_path, monkeypatch, capsys, signals_not_ignored, terminal):
+    """The closing message after an open progress line (a terminal's in-place line, or, in
+    stop 35's CI, a SIGINT landing between a line and its newline) starts a line of its own."""
+    example_scene("space", width=8, height=6).to_json(tmp_path / "scene.json")
+    monkeypatch.chdir(tmp_path)
+    status_line = sys.modules["atmos._app._status_line"]
+
+    def render(self, progress=None, **kwargs):
+        if terminal:
+            status_line.write_progress("render:  50% (1/2 tiles, 1.0 s)", in_place=True, last=False)
+        else:  # what print() left: the line written, the signal raised before its newline
+            status_line._line_open[0] = True
+            sys.stderr.write("render:  50% (1/2 tiles, 1.0 s)")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(atmos.Scene, "render", render)
+    assert main(["render", "scene.json", "-o", "out.exr"]) == 130
+    assert capsys.readouterr().err.splitlines()[-1] == "atmos render: interrupted"
+
+
 def test_lost_interrupt_still_stops_the_rename(tmp_path, monkeypatch, capsys):
     """A signal whose exception Python swallowed (raised in a gc callback) still keeps the old output: the rename checks again, exit 143."""
     example_scene("space", width=8, height=6).to_json(tmp_path / "scene.json")

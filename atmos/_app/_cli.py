@@ -19,6 +19,7 @@ import sys
 import threading
 
 from .._errors import InputError
+from ._status_line import close_open_line
 
 EXIT_BAD_INPUT = 2
 
@@ -243,6 +244,7 @@ def main(argv: list[str] | None = None) -> int:
         command = args.command
         return args.run(args)
     except InputError as e:
+        close_open_line()
         print(f"atmos {command}: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt as e:
@@ -250,6 +252,7 @@ def main(argv: list[str] | None = None) -> int:
             signal.signal(signum, signal.SIG_IGN)
         signum = getattr(e, "signum", signal.SIGINT)
         what = "interrupted" if signum == signal.SIGINT else f"terminated ({signal.Signals(signum).name})"
+        close_open_line()  # the signal may have come while a progress line was being written
         print(f"atmos{' ' + command if command else ''}: {what}", file=sys.stderr)
         code = 128 + signum
         if argv is None:

@@ -11,6 +11,7 @@ import sys
 import time
 
 from .._options import positive_float
+from ._status_line import write_progress
 
 __all__ = ["add_render_command", "add_render_options", "render_scene"]
 
@@ -53,10 +54,8 @@ def _progress_printer(label: str):
             return
         shown[0] = True
         line = f"{label}: {100 * done // total:3d}% ({done}/{total} tiles, {elapsed:.1f} s)"
-        if tty:
-            print("\r" + line, end="\n" if done == total else "", file=sys.stderr, flush=True)
-        elif done == total or done % max(1, total // 10) == 0:
-            print(line, file=sys.stderr, flush=True)
+        if tty or done == total or done % max(1, total // 10) == 0:
+            write_progress(line, in_place=tty, last=done == total)
 
     return progress
 

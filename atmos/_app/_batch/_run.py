@@ -7,6 +7,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 
+from .._status_line import write_progress
 from ._manifest import KEY_COLUMNS, BatchJob
 from ._table import ResultsTable
 
@@ -56,10 +57,8 @@ class _ProgressLine:
         eta = "?" if left is None else f"{left // 3600}:{left // 60 % 60:02d}:{left % 60:02d}"
         skipped = f" ({self.skipped} done before)" if self.skipped else ""
         line = f"{self.label}: {done}/{self.total} jobs{skipped}, {failed} failed, {elapsed:.0f} s, ETA {eta}"
-        if self.tty:
-            print("\r" + line + "\033[K", end="\n" if done == self.total else "", file=sys.stderr, flush=True)
-        elif done == self.total or done % self.step == 0:
-            print(line, file=sys.stderr, flush=True)
+        if self.tty or done == self.total or done % self.step == 0:
+            write_progress(line, in_place=self.tty, last=done == self.total)
 
 
 def groups_of(specs: Sequence[dict], key: Callable[[dict], str], size: int, slots: int = 1) -> list[list[int]]:
