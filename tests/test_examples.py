@@ -195,11 +195,13 @@ def test_fit_panorama_converges_and_writes_an_environment_map(tmp_path, run_exam
 
 
 def test_fit_sky_scan_converges_on_the_morning_scan_with_a_physical_aerosol(tmp_path, run_example):
-    """fit_sky_scan.py fits the 07:50 Kider scan (7 bands, multiple scattering, α free) to convergence with a
-    residual and an aerosol where benchmarks/fit_measured.py measured it (7.5% relative RMS, α 2.4, g 0.64,
-    H_M 1.3 km, τ550 0.06): fails if reading, the absolute sun or the spectral fit breaks. The exposure's bound
-    is loose (0.5-1.5; the fit gives 0.70, issue 22's goal is within 10% of 1, not met yet)."""
-    stdout, result = run_example("fit_sky_scan.py", "--out", str(tmp_path / "out"))
+    """fit_sky_scan.py fits the 07:50 Kider scan (multiple scattering, α free) to convergence with a residual
+    and an aerosol near where benchmarks/fit_measured.py measured it at 7 bands (7.5% relative RMS, α 2.4, g
+    0.64, H_M 1.3 km, τ550 0.06): fails if reading, the absolute sun or the spectral fit breaks. At 3 of the
+    example's 7 bands (440, 560, 680 nm), a third of the 7-band fit's time (92 s against 283-317 s in CI): 40
+    steps, 7.7% RMS, α 2.22, g 0.635, H_M 3.4 km, τ550 0.044. The exposure's bound is loose (0.5-1.5; the fit
+    gives 0.82, 0.70 at 7 bands; issue 22's goal is within 10% of 1, not met yet)."""
+    stdout, result = run_example("fit_sky_scan.py", "--wavelengths", "0.44,0.56,0.68", "--out", str(tmp_path / "out"))
     assert result.success, result.message
     assert relative_rms_residual(stdout) < 0.09
     atm = result.atmosphere

@@ -215,16 +215,25 @@ def test_multiple_adds_light_and_keeps_transmittance(x64, name, quadrature):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", list(ray_catalogue()))
-def test_multiple_jacobian_finite_everywhere(name):
+def test_multiple_jacobian_finite_everywhere():
     """Derivatives of the multiple-scattering radiance (tables included) w.r.t. every
     parameter are finite on misses, tangents, shadow and the ground, in float32 (float64:
-    the central-difference test below)."""
+    the central-difference test below). One program for the whole ray catalogue: vmap over
+    the rays batches their view marches, while the tables' Jacobian, which depends on the
+    atmosphere alone, is built once (not once per ray)."""
     with jax.enable_x64(False):
         atm = atmos.preset("earth_full")
-        o, d, s = ray_catalogue(atm)[name]
-        jac = jax.jacfwd(lambda a: atmos.render_rays(a, o[None], d[None], s, scattering="multiple"))(atm)
-        assert tree_isfinite(jac)
+        cases = ray_catalogue(atm)
+        o, d, s = (jnp.asarray(np.stack([case[i] for case in cases.values()]), jnp.float32) for i in range(3))
+
+        def jacobian(o, d, s):
+            return jax.jacfwd(lambda a: atmos.render_rays(a, o[None], d[None], s, scattering="multiple"))(atm)
+
+        jac = jax.vmap(jacobian)(o, d, s)
+        finite = [(jax.tree_util.keystr(path), np.isfinite(np.asarray(leaf)).reshape(len(cases), -1).all(axis=1))
+                  for path, leaf in jax.tree_util.tree_flatten_with_path(jac)[0]]
+        bad = {name: [key for key, ok in finite if not ok[i]] for i, name in enumerate(cases)}
+        assert not any(bad.values()), {name: keys for name, keys in bad.items() if keys}
 
 
 def multiple_part(atmosphere, ray):
@@ -234,19 +243,26 @@ def multiple_part(atmosphere, ray):
             - atmos.render_rays(atmosphere, o[None], d[None], s))[0]
 
 
+#: The parameters whose derivatives the central differences check (a scalar or one RGB component each).
+DIFFERENTIATED = ("K_R", "K_M", "g", "H_R", "H_M", "K_O", "surface_albedo")
+
+
 @pytest.fixture(scope="module")
 def multiple_part_jacobian():
     """earth_full, its ground_horizon ray and jacfwd of the multiple-scattering part w.r.t.
-    every field (float64): one forward-mode pass serves every key of the test below."""
+    the parameters of :data:`DIFFERENTIATED` (float64): one forward-mode pass serves every
+    key of the test below (the tables' derivative carries 11 tangents, not all 28 components of
+    the atmosphere)."""
     with jax.enable_x64(True):
         atm = atmos.preset("earth_full")
         ray = ray_catalogue(atm)["ground_horizon"]
-        jacobian = jax.jacfwd(multiple_part)(atm, ray)
+        values = {key: jnp.asarray(getattr(atm, key), jnp.float64) for key in DIFFERENTIATED}
+        jacobian = jax.jacfwd(lambda v: multiple_part(atm.replace(**v), ray))(values)
     return atm, ray, jacobian
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("key", ["K_R", "K_M", "g", "H_R", "H_M", "K_O", "surface_albedo"])
+@pytest.mark.parametrize("key", DIFFERENTIATED)
 def test_multiple_jacobian_matches_central_differences(x64, multiple_part_jacobian, key):
     """jacfwd through the tables and the view march agrees with central differences of the
     multiple-scattering part alone (no stop_gradient anywhere: the tables' dependence on
@@ -256,7 +272,7 @@ def test_multiple_jacobian_matches_central_differences(x64, multiple_part_jacobi
     def ms(a):
         return multiple_part(a, ray)
 
-    exact = np.asarray(getattr(jacobian, key))
+    exact = np.asarray(jacobian[key])
     value = np.asarray(getattr(atm, key), np.float64)
     k = 1 if value.shape else None  # one component of an RGB parameter
     step = 1e-4 * abs(float(value.flat[k or 0]))
