@@ -436,9 +436,13 @@ def derivative_per_ray(medium, rays, derivative, integrator, quadrature):
 
 
 #: Small multiple-scattering tables: the derivative's plumbing, not the tables' accuracy (the
-#: default degree and orders, so that the higher orders' coarser grid is in the derivative too).
+#: default orders, so that the higher orders' coarser grid is in the derivative too). Degree 2:
+#: the harmonics are one code at every degree, and the default 6's unrolled polynomials at
+#: every lookup site made the two multiple-scattering cases below take 57 s and 44 s against
+#: 45 s and 34 s (alone, a cold compilation cache; 96-100 s each in CI beside another worker).
 SMALL_TABLES = dict(transmittance=(8, 16), multiple=(6, 6), ground_directions=2, sky_directions=3, azimuths=3,
-                    steps=4, higher=dict(texels=(4, 6), ground_directions=2, sky_directions=3, azimuths=2, steps=4))
+                    steps=4, degree=2,
+                    higher=dict(texels=(4, 6), ground_directions=2, sky_directions=3, azimuths=2, steps=4, degree=2))
 
 
 def catalogue_arrays(atm):
