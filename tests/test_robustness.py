@@ -183,10 +183,10 @@ def multiple_radiance_and_jacobian(atmosphere, origin, direction, sun):
     16×8) and the Jacobian of the radiance w.r.t. every field of the atmosphere (the tables'
     dependence included), from one ``jax.jacfwd``.
 
-    The call is the one ``test_multiple_jacobian_finite_everywhere`` (test_multiple.py)
-    differentiates: the same jitted tables and view march, traced with the same shapes, so a
-    session that runs both compiles them once. Under the trace the atmosphere's optional
-    terms (absorption, the lit ground) are all integrated, zero or not."""
+    Under the trace the atmosphere's optional terms (absorption, the lit ground) are all
+    integrated, zero or not. (``test_multiple_jacobian_finite_everywhere``, test_multiple.py,
+    differentiates the whole ray catalogue in one vmapped program instead: the two used to
+    share this program, but in CI their files start side by side, so each compiled it anyway.)"""
 
     def radiance_with_aux(a):
         radiance, transmittance = atmos.render_rays(a, origin[None], direction[None], sun, scattering="multiple",
