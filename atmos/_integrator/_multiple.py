@@ -567,6 +567,9 @@ def scattering_tables(medium, sizes: TableSizes = DEFAULT_TABLE_SIZES, part: str
             alone = jnp.zeros_like(second).at[:, :, :higher.shape[2]].set(higher)
             return ScatteringTables(tables_T, alone, sky_irradiance(alone, False), lam)
         psi = second.at[:, :, :higher.shape[2]].add(higher)
+        # The sky's single scattering is the second order's irradiance already: only the
+        # light of orders ≥ 2 scattered once more is integrated again (one march, not two).
+        return ScatteringTables(tables_T, psi, second_tables.irradiance + sky_irradiance(psi, False), lam)
     return ScatteringTables(tables_T, psi, sky_irradiance(psi, True), lam)
 
 
