@@ -427,7 +427,7 @@ def test_interrupt_message_gets_a_line_of_its_own_after_a_progress_line(tmp_path
 
     def render(self, progress=None, **kwargs):
         if terminal:
-            status_line.write_progress("render:  50% (1/2 tiles, 1.0 s)", in_place=True, last=False)
+            status_line.write_progress("render:  50% (1/2 tiles, 1.0 s)", 1, 2, in_place=True)
         else:  # what print() left: the line written, the signal raised before its newline
             status_line._line_open[0] = True
             sys.stderr.write("render:  50% (1/2 tiles, 1.0 s)")

@@ -16,6 +16,8 @@ import numpy as np
 import atmos
 from atmos import InputError
 
+from ._status_line import write_line
+
 EXIT_NOT_CONVERGED = 1
 
 
@@ -334,7 +336,7 @@ def cmd_fit(args) -> int:
 
     def progress(step):
         if not args.quiet:
-            print(f"step {step.step:3d}  loss {step.loss:.6e}  {'accepted' if step.accepted else 'rejected'}", file=sys.stderr, flush=True)
+            write_line(f"step {step.step:3d}  loss {step.loss:.6e}  {'accepted' if step.accepted else 'rejected'}")
 
     result, (targets, scenes, keeps), (view_steps, sun_steps, quadrature, scattering) = run_fit(args, progress)
     images = targets

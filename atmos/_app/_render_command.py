@@ -54,8 +54,7 @@ def _progress_printer(label: str):
             return
         shown[0] = True
         line = f"{label}: {100 * done // total:3d}% ({done}/{total} tiles, {elapsed:.1f} s)"
-        if tty or done == total or done % max(1, total // 10) == 0:
-            write_progress(line, in_place=tty, last=done == total)
+        write_progress(line, done, total, in_place=tty)
 
     return progress
 

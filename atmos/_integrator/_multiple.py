@@ -557,20 +557,19 @@ def scattering_tables(medium, sizes: TableSizes = DEFAULT_TABLE_SIZES, part: str
     second, f_ms = _over_texels(lambda h, m: _second_order_texel(medium, tables_T, albedo, h, m, sizes), heights, mu_s)
     if sizes.orders == 1:
         psi = _with_the_orders_above(second, f_ms)
-    else:
-        # The second order's light lights the ground as the sky's single scattering does.
-        if part == "second":
-            return ScatteringTables(tables_T, second, sky_irradiance(second, False), lam)
-        second_tables = _SecondOrder(tables_T, second, sky_irradiance(second, True, multiple=False), lam, f_ms)
-        higher = _resample(_higher_orders(medium, tables_T, second_tables, sizes, lam), sizes.multiple)
-        if part == "higher":
-            alone = jnp.zeros_like(second).at[:, :, :higher.shape[2]].set(higher)
-            return ScatteringTables(tables_T, alone, sky_irradiance(alone, False), lam)
-        psi = second.at[:, :, :higher.shape[2]].add(higher)
-        # The sky's single scattering is the second order's irradiance already: only the
-        # light of orders ≥ 2 scattered once more is integrated again (one march, not two).
-        return ScatteringTables(tables_T, psi, second_tables.irradiance + sky_irradiance(psi, False), lam)
-    return ScatteringTables(tables_T, psi, sky_irradiance(psi, True), lam)
+        return ScatteringTables(tables_T, psi, sky_irradiance(psi, True), lam)
+    # The second order's light lights the ground as the sky's single scattering does.
+    if part == "second":
+        return ScatteringTables(tables_T, second, sky_irradiance(second, False), lam)
+    second_tables = _SecondOrder(tables_T, second, sky_irradiance(second, True, multiple=False), lam, f_ms)
+    higher = _resample(_higher_orders(medium, tables_T, second_tables, sizes, lam), sizes.multiple)
+    if part == "higher":
+        alone = jnp.zeros_like(second).at[:, :, :higher.shape[2]].set(higher)
+        return ScatteringTables(tables_T, alone, sky_irradiance(alone, False), lam)
+    psi = second.at[:, :, :higher.shape[2]].add(higher)
+    # The sky's single scattering is the second order's irradiance already: only the light
+    # of orders ≥ 2 scattered once more is integrated again (one march, not two).
+    return ScatteringTables(tables_T, psi, second_tables.irradiance + sky_irradiance(psi, False), lam)
 
 
 def multiple_scattering_view(medium, tables: ScatteringTables, geometry, length, hit_planet, view_steps):

@@ -46,7 +46,6 @@ class _ProgressLine:
         self.label, self.total, self.skipped = label, total, skipped
         self.start = time.perf_counter()
         self.tty = sys.stderr.isatty()
-        self.step = max(1, total // 10)
 
     def update(self, done: int, failed: int) -> None:
         if self.total == 0:
@@ -57,8 +56,7 @@ class _ProgressLine:
         eta = "?" if left is None else f"{left // 3600}:{left // 60 % 60:02d}:{left % 60:02d}"
         skipped = f" ({self.skipped} done before)" if self.skipped else ""
         line = f"{self.label}: {done}/{self.total} jobs{skipped}, {failed} failed, {elapsed:.0f} s, ETA {eta}"
-        if self.tty or done == self.total or done % self.step == 0:
-            write_progress(line, in_place=self.tty, last=done == self.total)
+        write_progress(line, done, self.total, in_place=self.tty)
 
 
 def groups_of(specs: Sequence[dict], key: Callable[[dict], str], size: int, slots: int = 1) -> list[list[int]]:
